@@ -1,0 +1,146 @@
+"""`<model>_<design>_controller.json`: the synthesized controller, exact and self-contained.
+
+Fields (format version 1):
+  format, generator, model, source, design, preset, gamma, guarantee, options, solver,
+  scheduling: {names, maps (expressions of the measured outputs), lower, upper},
+  inputs (measured outputs y; the controller input is e = r - y), outputs (control inputs u),
+  decision: {formula, X, Y, Ahat, Chat (affine: [M0, M1, ...] with M(rho) = M0 + sum rho_i M_i),
+             Bhat, Dhat, A, B2, C2 (the generalized plant's, affine), Bk, Dk},
+  realization: {form: 'primal' (li2: the paper's K with states [x~_k; x^_k]) or 'incremental'
+                (l2: dK itself), formula},
+  verification: the checks of verify.py and their numbers,
+  samples: one per verification grid point: {rho, plant: {A, B1, B2, C1, C2, D11, D12, D21, D22},
+            controller: {Ak, Bk, Ck, Dk}}.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .affine import Affine
+from .errors import LpvFmuError
+from .expressions import expression_to_text, parse_expression
+from .genplant import MATRIX_NAMES, GeneralizedPlant
+from .model import Plant
+from .realization import Decision, IncrementalController, RealizedController, realize
+from .verify import Verification, verification_grid
+
+FORMAT_VERSION = 1
+FORMULA = ("Dk = Dhat; Bk = Bhat - Y(rho) B2 Dk (constant); "
+           "Ck(rho) = (Chat(rho) - Dk C2(rho) X(rho)) (I - Y(rho) X(rho))^-1; "
+           "Ak(rho) = (Ahat(rho) - Bk C2(rho) X(rho) - Y(rho) B2(rho) Chat(rho) - Y(rho) A(rho) X(rho)) "
+           "(I - Y(rho) X(rho))^-1")
+PRIMAL_FORMULA = ("x~' = Ak x~ + Ak Bk e; x^' = Ck x~ + Ck Bk e; u = x^ + Dk e  "
+                  "(state [x~_k; x^_k], e = r - y)")
+
+
+def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
+                       verification: Verification | None) -> dict:
+    d = inc.decision
+    samples = []
+    for rho in verification_grid(gp):
+        P = gp.at(rho)
+        Ak, Bk, Ck, Dk = inc.matrices(rho)
+        samples.append({"rho": rho.tolist(),
+                        "plant": {n: P[n].tolist() for n in MATRIX_NAMES},
+                        "controller": {"Ak": Ak.tolist(), "Bk": Bk.tolist(), "Ck": Ck.tolist(),
+                                       "Dk": Dk.tolist()}})
+    return {
+        "format": FORMAT_VERSION,
+        "generator": f"lpvfmu {__version__}",
+        "model": plant.name,
+        "source": plant.source,
+        "design": inc.design,
+        "preset": inc.preset,
+        "gamma": inc.gamma,
+        "guarantee": inc.guarantee,
+        "options": inc.options,
+        "solver": inc.solver,
+        "scheduling": {"names": list(inc.scheduling_names),
+                       "maps": [expression_to_text(m) for m in inc.scheduling_maps],
+                       "lower": inc.lower.tolist(), "upper": inc.upper.tolist()},
+        "inputs": list(inc.input_names),
+        "outputs": list(inc.output_names),
+        "decision": {"formula": FORMULA, "X": d.X.to_json(), "Y": d.Y.to_json(),
+                     "Ahat": d.Ahat.to_json(), "Chat": d.Chat.to_json(), "Bhat": d.Bhat.tolist(),
+                     "Dhat": d.Dhat.tolist(), "A": inc.A.to_json(), "B2": inc.B2.to_json(),
+                     "C2": inc.C2.to_json(), "Bk": inc.Bk.tolist(), "Dk": inc.Dk.tolist()},
+        "realization": {"form": "primal" if inc.design == "li2" else "incremental",
+                        "formula": PRIMAL_FORMULA if inc.design == "li2" else "dK(rho) as is"},
+        "verification": verification.to_json() if verification else None,
+        "samples": samples,
+    }
+
+
+def write_json_atomic(path: Path, data: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_controller_json(path: Path, inc: IncrementalController, plant: Plant,
+                          gp: GeneralizedPlant, verification: Verification | None) -> Path:
+    return write_json_atomic(path, controller_to_json(inc, plant, gp, verification))
+
+
+def _mat(x, rows: int | None = None) -> np.ndarray:
+    a = np.array(x, dtype=float)
+    return a.reshape(rows if rows is not None else len(x), -1) if a.ndim < 2 else a
+
+
+def _affine(data, shape) -> Affine:
+    return Affine(tuple(np.array(T, dtype=float).reshape(shape) for T in data))
+
+
+def controller_from_json(data: dict, source: str = "<json>") -> tuple[IncrementalController, RealizedController]:
+    """Rebuild dK(rho) (and the realized controller) exactly from the JSON's decision data."""
+    try:
+        if data.get("format") != FORMAT_VERSION:
+            raise LpvFmuError(f"{source}: unsupported controller JSON format {data.get('format')!r}")
+        dec, sch = data["decision"], data["scheduling"]
+        n = len(dec["X"][0])
+        nu, ny = len(data["outputs"]), len(data["inputs"])
+        allowed = {name: Plant.symbol(name) for name in data["inputs"]}
+        maps = tuple(parse_expression(m, allowed, source=source, field=f"scheduling.maps[{i}]")
+                     for i, m in enumerate(sch["maps"]))
+        decision = Decision(X=_affine(dec["X"], (n, n)), Y=_affine(dec["Y"], (n, n)),
+                            Ahat=_affine(dec["Ahat"], (n, n)), Bhat=_mat(dec["Bhat"]).reshape(n, ny),
+                            Chat=_affine(dec["Chat"], (nu, n)), Dhat=np.array(dec["Dhat"]).reshape(nu, ny))
+        inc = IncrementalController(
+            design=data["design"], preset=data["preset"], gamma=float(data["gamma"]),
+            guarantee=data["guarantee"], options=data["options"],
+            scheduling_names=tuple(sch["names"]), scheduling_maps=maps,
+            lower=np.array(sch["lower"], float), upper=np.array(sch["upper"], float),
+            input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),
+            decision=decision, A=_affine(dec["A"], (n, n)), B2=_affine(dec["B2"], (n, nu)),
+            C2=_affine(dec["C2"], (ny, n)), Bk=np.array(dec["Bk"], float).reshape(n, ny),
+            Dk=np.array(dec["Dk"], float).reshape(nu, ny), solver=data.get("solver", {}))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise LpvFmuError(f"{source}: not a controller JSON of lpvfmu ({type(exc).__name__}: {exc})") from None
+    return inc, realize(inc)
+
+
+def load_controller_json(path) -> tuple[IncrementalController, RealizedController]:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise LpvFmuError(f"{path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise LpvFmuError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
+    return controller_from_json(data, source=str(path))

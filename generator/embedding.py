@@ -1,0 +1,216 @@
+"""Stage 3: LPV embeddings of the plant, affine in the scheduling variables rho = psi(y).
+
+* incremental (design 'li2'): the Jacobians Abar, Bbar2, Cbar2 of the incremental form written as
+  affine functions of rho (paper eq. delta P_LPV);
+* primal (design 'l2'): the factorization f(x, u) - f(0, 0) = A(x, u) x + B(x, u) u with
+  A = int_0^1 df/dx(l x, l u) dl, B = int_0^1 df/du(l x, l u) dl (and likewise h2), which gives the
+  paper's k2 x1^2 term for the Duffing, written as affine functions of rho.
+
+Each entry is either given by the user (an expression of rho in the model file) or found
+automatically: the entry, a function of (x, u), is fitted by least squares to c0 + sum c_i psi_i
+on random samples, and accepted only if the fit is exact to round-off. Every embedding is then
+checked on a fresh, denser sample set against the plant itself (primal) or its Jacobians
+(incremental); a mismatch raises EmbeddingError naming the entry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from .affine import Affine
+from .errors import EmbeddingError, ModelError
+from .incremental import incremental_form
+from .model import Plant
+
+#: box of the random samples of every state and input (the identities hold everywhere;
+#: the box only has to exercise them)
+SAMPLE_HALF_WIDTH = 2.0
+FIT_SAMPLES = 400
+CHECK_SAMPLES = 4000
+REL_TOL = 1e-8
+_GAUSS_NODES = 24       # Gauss-Legendre nodes of the factorization integral (exact to degree 47)
+
+
+@dataclass(frozen=True, eq=False)
+class Scheduling:
+    """rho = psi(y) on the box [lower, upper]."""
+
+    names: tuple[str, ...]
+    maps: tuple[sp.Expr, ...]          # expressions of the measured outputs (numeric parameters)
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def n_rho(self) -> int:
+        return len(self.names)
+
+    def vertices(self) -> np.ndarray:
+        corners = np.array(np.meshgrid(*zip(self.lower, self.upper), indexing="ij"))
+        return corners.reshape(self.n_rho, -1).T
+
+    def grid(self, points_per_axis: int) -> np.ndarray:
+        axes = [np.linspace(lo, hi, points_per_axis) for lo, hi in zip(self.lower, self.upper)]
+        mesh = np.array(np.meshgrid(*axes, indexing="ij"))
+        return mesh.reshape(self.n_rho, -1).T
+
+
+@dataclass(frozen=True, eq=False)
+class LPVModel:
+    """The embedded plant x' = A(rho) x + B2(rho) u, y = C2(rho) x (primal or incremental)."""
+
+    design: str
+    form: str                          # 'primal' or 'incremental'
+    scheduling: Scheduling
+    A: Affine
+    B2: Affine
+    C2: Affine
+    check: dict                        # what was checked and the largest deviation
+
+
+def _lambdify(plant: Plant, expr):
+    return sp.lambdify(plant.x + plant.u, expr, modules="numpy")
+
+
+def _samples(plant: Plant, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-SAMPLE_HALF_WIDTH, SAMPLE_HALF_WIDTH, size=(n, len(plant.x) + len(plant.u)))
+
+
+def _evaluate(fun, pts: np.ndarray) -> np.ndarray:
+    val = np.asarray(fun(*pts.T), dtype=float)
+    return np.broadcast_to(val, (pts.shape[0],)).copy()
+
+
+def _gauss_legendre_factor(plant: Plant, expr: sp.Expr):
+    """Numeric function (x, u) -> int_0^1 expr(l x, l u) dl by Gauss-Legendre quadrature."""
+    fun = _lambdify(plant, expr)
+    nodes, weights = np.polynomial.legendre.leggauss(_GAUSS_NODES)
+    lam, wts = 0.5 * (nodes + 1.0), 0.5 * weights
+
+    def factor(pts: np.ndarray) -> np.ndarray:
+        return sum(w * _evaluate(fun, l * pts) for l, w in zip(lam, wts))
+    return factor
+
+
+def _scheduling(plant: Plant, design: str) -> Scheduling:
+    spec = plant.designs[design]
+    return Scheduling(tuple(s.name for s in spec.scheduling),
+                      tuple(plant.numeric(s.map) for s in spec.scheduling),
+                      np.array([s.lower for s in spec.scheduling], dtype=float),
+                      np.array([s.upper for s in spec.scheduling], dtype=float))
+
+
+def _user_entry(plant: Plant, design: str, key: str, expr: sp.Expr, rho: tuple) -> np.ndarray:
+    """Coefficients [c0, c1, ...] of a user entry written as an affine expression of rho."""
+    e = sp.expand(plant.numeric(expr))
+    coeffs = [float(e.subs({r: 0 for r in rho}))]
+    for r in rho:
+        c = sp.diff(e, r)
+        if c.free_symbols:
+            raise ModelError(f"embedding entry is not affine in the scheduling variables: {expr}",
+                             source=plant.source, field=f"designs.{design}.embedding.{key}")
+        coeffs.append(float(c))
+    return np.array(coeffs)
+
+
+_PAPER_NAMES = {"Abar": "A", "Bbar2": "B2", "Cbar2": "C2"}
+
+
+def embed(plant: Plant, design: str) -> LPVModel:
+    """The LPV embedding of `design` ('l2' primal, 'li2' incremental), checked against the plant."""
+    if design not in plant.designs:
+        raise ModelError(f"the model has no design '{design}' (has: {', '.join(plant.designs)})",
+                         source=plant.source, field="designs")
+    form = "incremental" if design == "li2" else "primal"
+    sched = _scheduling(plant, design)
+    rho_syms = tuple(plant.symbol(n) for n in sched.names)
+    inc = incremental_form(plant)
+    nx, nu = len(plant.x), len(plant.u)
+
+    # psi(h2(x)) as numeric functions of the samples
+    psi_x = plant.scheduling_in_states(design)
+    psi_funs = [_lambdify(plant, p) for p in psi_x]
+
+    if form == "primal":
+        zero = {s: 0 for s in plant.x + plant.u}
+        for i, fi in enumerate(list(plant.f) + list(plant.h2)):
+            if abs(float(sp.sympify(fi).subs(zero))) > 1e-12:
+                what = f"der({plant.states[i].name})" if i < nx else f"output {plant.outputs[i - nx].name}"
+                raise EmbeddingError(
+                    f"{plant.source}: the L2 design needs an equilibrium at the origin, but {what} is "
+                    f"{float(sp.sympify(fi).subs(zero)):.6g} at x = 0, u = 0")
+        lam = sp.Symbol("lambda_", real=True)
+        scale = {s: lam * s for s in plant.x + plant.u}
+
+        def entry_function(expr):
+            return _gauss_legendre_factor(plant, expr)
+    else:
+        def entry_function(expr):
+            fun = _lambdify(plant, expr)
+            return lambda pts: _evaluate(fun, pts)
+
+    user = plant.designs[design].embedding
+    fit_pts = _samples(plant, FIT_SAMPLES, seed=1)
+    check_pts = _samples(plant, CHECK_SAMPLES, seed=2)
+    basis_fit = np.column_stack([np.ones(FIT_SAMPLES)] + [_evaluate(f, fit_pts) for f in psi_funs])
+    basis_check = np.column_stack([np.ones(CHECK_SAMPLES)] + [_evaluate(f, check_pts) for f in psi_funs])
+
+    matrices: dict[str, list[np.ndarray]] = {}
+    check_entries = {}
+    worst = 0.0
+    for name, i, j, expr in inc.entries():
+        paper = _PAPER_NAMES[name]
+        key = f"{paper}[{i},{j}]"
+        fun = entry_function(expr)
+        target_check = fun(check_pts)
+        if key in user:
+            coeffs = _user_entry(plant, design, key, user[key], rho_syms)
+        elif not sp.sympify(expr).free_symbols:
+            coeffs = np.zeros(1 + sched.n_rho)
+            coeffs[0] = float(expr)
+        else:
+            coeffs, *_ = np.linalg.lstsq(basis_fit, fun(fit_pts), rcond=None)
+        dev = np.max(np.abs(basis_check @ coeffs - target_check))
+        scale_ = 1.0 + np.max(np.abs(target_check))
+        worst = max(worst, dev / scale_)
+        if dev > REL_TOL * scale_:
+            what = "the entry given in the model" if key in user else "no affine function of " + \
+                ", ".join(sched.names) + " reproduces it"
+            raise EmbeddingError(
+                f"{plant.source}: design '{design}' ({form} embedding): entry {key} = "
+                f"{sp.sstr(expr if form == 'incremental' else sp.Integral(expr.subs(scale), (lam, 0, 1)))}"
+                f" is not reproduced: {what} (max deviation {dev:.3g} on {CHECK_SAMPLES} samples)")
+        shape = {"Abar": (nx, nx), "Bbar2": (nx, nu), "Cbar2": (len(plant.y), nx)}[name]
+        mats = matrices.setdefault(paper, [np.zeros(shape) for _ in range(1 + sched.n_rho)])
+        for k, c in enumerate(coeffs):
+            mats[k][i, j] = 0.0 if abs(c) < 1e-13 * scale_ else c
+        check_entries[key] = float(dev)
+
+    lpv = LPVModel(design, form, sched, Affine(tuple(matrices["A"])), Affine(tuple(matrices["B2"])),
+                   Affine(tuple(matrices["C2"])),
+                   {"samples": CHECK_SAMPLES, "max_relative_deviation": float(worst)})
+    if form == "primal":
+        _check_primal(plant, lpv, check_pts, basis_check)
+    return lpv
+
+
+def _check_primal(plant: Plant, lpv: LPVModel, pts: np.ndarray, basis: np.ndarray) -> None:
+    """f(x, u) - f(0, 0) = A(rho) x + B2(rho) u and h2(x) = C2(rho) x on the samples."""
+    nx = len(plant.x)
+    x, u = pts[:, :nx], pts[:, nx:]
+    rho = basis[:, 1:]
+    for k, (fi, label) in enumerate(zip(list(plant.f) + list(plant.h2),
+                                        [f"der({s.name})" for s in plant.states]
+                                        + [o.name for o in plant.outputs])):
+        target = _evaluate(_lambdify(plant, fi), pts)
+        if k < nx:
+            row = np.array([lpv.A(r)[k] @ xi + lpv.B2(r)[k] @ ui for r, xi, ui in zip(rho, x, u)])
+        else:
+            row = np.array([lpv.C2(r)[k - nx] @ xi for r, xi in zip(rho, x)])
+        dev = np.max(np.abs(row - target))
+        if dev > REL_TOL * (1.0 + np.max(np.abs(target))):
+            raise EmbeddingError(f"{plant.source}: primal embedding of {label} does not reproduce the "
+                                 f"plant (max deviation {dev:.3g})")

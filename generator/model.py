@@ -1,0 +1,689 @@
+"""Stage 1: the plant model (equations, weights, wiring, per-design scheduling).
+
+The dataclasses here are the typed output of this stage. A model comes from a TOML file
+(`load_model`), from a dict (`model_from_dict`, the Python API) or is the built-in Duffing
+oscillator (`builtin_model`). Expressions are sympy expressions over real symbols named as in
+the model; parameters stay symbolic (the plant FMU exposes them), `Plant.numeric` substitutes
+their values.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import keyword
+import math
+import numbers
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import sympy as sp
+
+from .errors import ModelError
+from .expressions import ALLOWED_FUNCTIONS, expression_to_text, parse_expression
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A state, control input, disturbance input or measured output of the plant."""
+
+    name: str
+    start: float = 0.0
+    unit: str = ""
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Disturbance(Variable):
+    """A physical input disturbance added to the control input `adds_to` (e.g. a force in N)."""
+
+    adds_to: str = ""
+
+
+@dataclass(frozen=True)
+class Output(Variable):
+    """A measured output y_i = h2_i(x)."""
+
+    expression: sp.Expr = sp.S.Zero
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """A SISO weighting filter num(s)/den(s), coefficients in descending powers of s."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    @property
+    def is_static(self) -> bool:
+        return len(self.den) == 1
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """How the generalized plant is built. Only the paper's 'tracking' wiring exists so far:
+    w = [r; d_i], z = [W1 e; W2 u], controller input e = r - y, plant input u + W3 d_i.
+    W1 has one filter per measured output, W2 and W3 one per control input."""
+
+    kind: str
+    W1: tuple[TransferFunction, ...]
+    W2: tuple[TransferFunction, ...]
+    W3: tuple[TransferFunction, ...]
+
+
+@dataclass(frozen=True)
+class SchedulingVariable:
+    """rho_i = map(y) on the interval [lower, upper]; the map uses measured outputs only."""
+
+    name: str
+    map: sp.Expr
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """Per design ('l2' on the primal embedding, 'li2' on the incremental one): the scheduling
+    variables and, optionally, embedding entries written by the user in terms of rho, keyed
+    'A[i,j]', 'B2[i,j]', 'C1[i,j]', 'D12[i,j]' or 'C2[i,j]' (matrices of f, h1, h2 as in the
+    paper's eq. for delta P; 0-based indices)."""
+
+    name: str
+    scheduling: tuple[SchedulingVariable, ...]
+    embedding: Mapping[str, sp.Expr] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A nonlinear plant x' = f(x, u), y = h2(x), with its weights, wiring and designs."""
+
+    name: str
+    description: str
+    source: str
+    parameters: Mapping[str, float]
+    states: tuple[Variable, ...]
+    inputs: tuple[Variable, ...]
+    disturbances: tuple[Disturbance, ...]
+    derivatives: tuple[sp.Expr, ...]
+    outputs: tuple[Output, ...]
+    wiring: Wiring
+    designs: Mapping[str, DesignSpec]
+
+    # -- symbols ---------------------------------------------------------------------------
+    @staticmethod
+    def symbol(name: str) -> sp.Symbol:
+        return sp.Symbol(name, real=True)
+
+    @property
+    def x(self) -> tuple[sp.Symbol, ...]:
+        return tuple(self.symbol(v.name) for v in self.states)
+
+    @property
+    def u(self) -> tuple[sp.Symbol, ...]:
+        return tuple(self.symbol(v.name) for v in self.inputs)
+
+    @property
+    def y(self) -> tuple[sp.Symbol, ...]:
+        return tuple(self.symbol(v.name) for v in self.outputs)
+
+    @property
+    def rho_symbols(self) -> dict[str, tuple[sp.Symbol, ...]]:
+        return {d: tuple(self.symbol(s.name) for s in spec.scheduling)
+                for d, spec in self.designs.items()}
+
+    def numeric(self, expr: sp.Expr) -> sp.Expr:
+        """`expr` with the parameters replaced by their values."""
+        return sp.sympify(expr).subs({self.symbol(k): v for k, v in self.parameters.items()})
+
+    @property
+    def f(self) -> sp.Matrix:
+        """f(x, u) with numeric parameters."""
+        return sp.Matrix([self.numeric(e) for e in self.derivatives])
+
+    @property
+    def h2(self) -> sp.Matrix:
+        """h2(x) with numeric parameters."""
+        return sp.Matrix([self.numeric(o.expression) for o in self.outputs])
+
+    def to_dict(self) -> dict:
+        """The model as a dict in the layout of the TOML file (`model_from_dict` reads it back)."""
+        def variable(v: Variable, **extra) -> dict:
+            out = dict(extra)
+            out.update({k: getattr(v, k) for k in ("start", "unit", "description")
+                        if getattr(v, k) != Variable.__dataclass_fields__[k].default})
+            return out
+
+        def weights(tfs: tuple[TransferFunction, ...]) -> list[dict]:
+            return [{"num": list(tf.num), "den": list(tf.den)} for tf in tfs]
+
+        text = expression_to_text
+        return {
+            "model": {"name": self.name, "description": self.description},
+            "parameters": dict(self.parameters),
+            "states": {v.name: variable(v, derivative=text(f))
+                       for v, f in zip(self.states, self.derivatives)},
+            "inputs": {v.name: variable(v) for v in self.inputs},
+            "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
+            "outputs": {o.name: {"expression": text(o.expression),
+                                 **{k: getattr(o, k) for k in ("unit", "description")
+                                    if getattr(o, k)}} for o in self.outputs},
+            "generalized_plant": {"wiring": self.wiring.kind, "W1": weights(self.wiring.W1),
+                                  "W2": weights(self.wiring.W2), "W3": weights(self.wiring.W3)},
+            "designs": {d: {"scheduling": {s.name: {"map": text(s.map),
+                                                    "range": [s.lower, s.upper]}
+                                           for s in spec.scheduling},
+                            "embedding": {k: text(e) for k, e in spec.embedding.items()}}
+                        for d, spec in self.designs.items()},
+        }
+
+    def scheduling_in_states(self, design: str) -> sp.Matrix:
+        """psi(h2(x)): the scheduling map of `design` written in the states."""
+        sub = dict(zip(self.y, self.h2))
+        return sp.Matrix([self.numeric(s.map).subs(sub) for s in self.designs[design].scheduling])
+
+
+# ==========================================================================================
+# Loading and validation
+# ==========================================================================================
+
+BUILTIN_MODEL_NAME = "duffing"
+
+#: Design names and the embedding each one uses (the paper's L2 and Li2 designs).
+DESIGN_NAMES = ("l2", "li2")
+WIRINGS = ("tracking",)
+#: Matrices of delta P whose entries a user may write: name -> (rows, columns) as counts of
+#: 'states', 'inputs', 'outputs'. In the tracking wiring the performance output of the plant is
+#: the measured output (h1 = h2 = y), so C1 and C2 have one row per measured output.
+EMBEDDING_MATRICES = {
+    "A": ("states", "states"), "B2": ("states", "inputs"), "C1": ("outputs", "states"),
+    "D12": ("outputs", "inputs"), "C2": ("outputs", "states"),
+}
+
+C99_KEYWORDS = frozenset("""
+    auto break case char const continue default do double else enum extern float for goto if
+    inline int long register restrict return short signed sizeof static struct switch typedef
+    union unsigned void volatile while _Bool _Complex _Imaginary""".split())
+_MATH_BASE = """
+    acos asin atan atan2 cos sin tan acosh asinh atanh cosh sinh tanh exp exp2 expm1 frexp
+    ldexp log log10 log1p log2 logb ilogb modf scalbn scalbln cbrt fabs hypot pow sqrt erf erfc
+    lgamma tgamma ceil floor nearbyint rint lrint llrint round lround llround trunc fmod
+    remainder remquo copysign nan nextafter nexttoward fdim fmax fmin fma""".split()
+MATH_H_NAMES = frozenset(
+    _MATH_BASE + [n + "f" for n in _MATH_BASE] + [n + "l" for n in _MATH_BASE]
+    + """isnan isinf isfinite isnormal signbit fpclassify isgreater isless islessgreater
+    isunordered HUGE_VAL HUGE_VALF HUGE_VALL INFINITY NAN M_PI M_E""".split())
+#: Names the generated C code and the FMI interface use themselves.
+GENERATED_CODE_NAMES = frozenset(
+    """time r e rho_clipped abs sinc main NULL size_t printf malloc calloc realloc free memcpy
+    memset exit""".split()) | frozenset(ALLOWED_FUNCTIONS)
+#: Module names that sympy.lambdify's generated Python refers to (a symbol of that name breaks it).
+NUMERIC_CODE_NAMES = frozenset("numpy math mpmath scipy sympy builtins".split())
+RESERVED_PREFIXES = ("fmi", "lpv_", "_")
+RESERVED_NAMES = C99_KEYWORDS | MATH_H_NAMES | GENERATED_CODE_NAMES | NUMERIC_CODE_NAMES
+MAX_NAME_LENGTH = 63  # significant characters of an internal C99 identifier
+
+_C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+# Allowed keys of each table, in the order the reference page documents them.
+_TOP_KEYS = ("model", "parameters", "states", "inputs", "disturbances", "outputs",
+             "generalized_plant", "designs")
+_MODEL_KEYS = ("name", "description")
+_STATE_KEYS = ("derivative", "start", "unit", "description")
+_INPUT_KEYS = ("start", "unit", "description")
+_DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
+_OUTPUT_KEYS = ("expression", "unit", "description")
+_GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
+_WEIGHT_KEYS = ("num", "den")
+_DESIGN_KEYS = ("scheduling", "embedding")
+_SCHEDULING_KEYS = ("map", "range")
+
+_KIND_LABEL = {"parameters": "a parameter", "states": "a state", "inputs": "a control input",
+               "disturbances": "a disturbance", "outputs": "a measured output",
+               "scheduling": "a scheduling variable"}
+
+
+def reserved_name_problem(name: object) -> str | None:
+    """Why `name` cannot name a model variable (None if it can)."""
+    if not isinstance(name, str) or not _C_IDENTIFIER.match(name):
+        return (f"name {name!r} is not a valid C identifier (letters, digits and '_', "
+                f"not starting with a digit)")
+    if len(name) > MAX_NAME_LENGTH:
+        return f"name '{name}' is longer than {MAX_NAME_LENGTH} characters"
+    if name in C99_KEYWORDS:
+        return f"name '{name}' is a C keyword"
+    if name in MATH_H_NAMES:
+        return f"name '{name}' is reserved (a math.h name)"
+    if name in GENERATED_CODE_NAMES:
+        return f"name '{name}' is reserved (used by the generated code or the expression grammar)"
+    if name in NUMERIC_CODE_NAMES:
+        return f"name '{name}' is reserved (used by the numeric code)"
+    for prefix in RESERVED_PREFIXES:
+        if name.startswith(prefix):
+            return f"name '{name}' is reserved (it starts with the reserved prefix '{prefix}')"
+    if keyword.iskeyword(name) or keyword.issoftkeyword(name):
+        return f"name '{name}' is a Python keyword and cannot be used in expressions"
+    return None
+
+
+def load_model(path) -> Plant:
+    """Read and validate a model file (TOML, format in docs/model_reference.md).
+
+    Raises ModelError naming the file, the field (and the line where it can be found).
+    """
+    path = Path(path)
+    source = str(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ModelError(f"cannot read model file: {exc.strerror or exc}", source=source) from None
+    return _load_text(raw, source)
+
+
+def builtin_model() -> Plant:
+    """The built-in default model: the paper's Duffing oscillator (generator/models/duffing.toml)."""
+    resource = importlib.resources.files("generator.models").joinpath(f"{BUILTIN_MODEL_NAME}.toml")
+    return _load_text(resource.read_bytes(), f"<builtin:{BUILTIN_MODEL_NAME}>")
+
+
+def model_from_dict(data: dict, source: str = "<dict>") -> Plant:
+    """Build a Plant from a dict with the layout of the TOML file (the Python API).
+
+    Expressions are strings (or numbers) as in the file; the validation is the same.
+    """
+    if not isinstance(data, Mapping):
+        raise ModelError(f"expected a dict, got {type(data).__name__}", source=source)
+    return _Loader(source, None).plant(data)
+
+
+def _load_text(raw: bytes, source: str) -> Plant:
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"not UTF-8 text (byte {exc.start})", source=source) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message, line = str(exc), None
+        m = re.search(r"\s*\(at line (\d+), column (\d+)\)\s*$", message)
+        if m:
+            line = int(m.group(1))
+            message = f"{message[:m.start()]} (column {m.group(2)})"
+        else:
+            message = message.replace(" (at end of document)", " at the end of the file")
+        raise ModelError(f"malformed TOML: {message}", source=source, line=line) from None
+    return _Loader(source, text).plant(data)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _describe(value) -> str:
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, (list, tuple)):
+        return "a list"
+    return f"{type(value).__name__} {value!r}"
+
+
+class _Loader:
+    """Validates one model's data; `text` (the raw TOML, if any) lets errors name a line."""
+
+    def __init__(self, source: str, text: str | None):
+        self.source = source
+        self.lines = text.splitlines() if text is not None else None
+        self.kinds: dict[str, tuple[str, str]] = {}  # name -> (kind, field) for duplicates
+
+    # -- errors ----------------------------------------------------------------------------
+    def error(self, field: str | None, message: str) -> ModelError:
+        line = self.line_of(field) if field else None
+        return ModelError(message, source=self.source, field=field, line=line)
+
+    def line_of(self, field: str) -> int | None:
+        """Line of `field` in the TOML text: cheap search for its table header and key."""
+        if self.lines is None:
+            return None
+        path = [re.sub(r"\[\d+\]$", "", p) for p in _split_field(field)]
+        headers: dict[str, int] = {}
+        for i, raw in enumerate(self.lines):
+            m = re.match(r"\s*\[\s*([^\[\]]+?)\s*\]\s*(#.*)?$", raw)
+            if m:
+                headers.setdefault(_normal_key(m.group(1)), i)
+        header_lines = sorted(headers.values())
+        for k in range(len(path), -1, -1):
+            if k and ".".join(path[:k]) not in headers:
+                continue
+            start = headers[".".join(path[:k])] if k else -1
+            if k == len(path):
+                return start + 1
+            end = next((h for h in header_lines if h > start), len(self.lines))
+            key = re.escape(path[k])
+            pattern = re.compile(rf"""\s*(?:{key}|"{key}"|'{key}')\s*[.=]""")
+            for i in range(start + 1, end):
+                if pattern.match(self.lines[i]):
+                    return i + 1
+            if k:
+                return start + 1
+        return None
+
+    # -- typed accessors ------------------------------------------------------------------
+    def table(self, value, field: str, *, required: bool = True) -> Mapping:
+        if value is None:
+            if required:
+                raise self.error(field, "missing required field")
+            return {}
+        if not isinstance(value, Mapping):
+            raise self.error(field, f"expected a table, got {_describe(value)}")
+        return value
+
+    def check_keys(self, table: Mapping, allowed: tuple[str, ...], field: str) -> None:
+        for key in table:
+            if key not in allowed:
+                near = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
+                hint = (f" (did you mean '{near[0]}'?)" if near
+                        else f" (allowed: {', '.join(allowed)})")
+                raise self.error(_join(field, key), f"unknown key '{key}'{hint}")
+
+    def number(self, value, field: str) -> float:
+        if not _is_number(value):
+            raise self.error(field, f"expected a number, got {_describe(value)}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(field, "expected a finite number")
+        return value
+
+    def text(self, value, field: str) -> str:
+        if not isinstance(value, str):
+            raise self.error(field, f"expected a string, got {_describe(value)}")
+        return value
+
+    def name(self, name, kind: str, field: str) -> str:
+        problem = reserved_name_problem(name)
+        if problem:
+            raise self.error(field, problem)
+        if name in self.kinds:
+            other_kind, other_field = self.kinds[name]
+            raise self.error(field, f"duplicate name '{name}': already declared as "
+                                    f"{_KIND_LABEL[other_kind]} ('{other_field}')")
+        if kind != "scheduling":  # scheduling names are per design: two designs may share one
+            self.kinds[name] = (kind, field)
+        return name
+
+    def expression(self, value, namespace: Mapping[str, sp.Symbol], field: str) -> sp.Expr:
+        if _is_number(value):
+            value = repr(float(value)) if isinstance(value, float) else str(int(value))
+        elif not isinstance(value, str):
+            raise self.error(field, f"expected an expression string, got {_describe(value)}")
+        try:
+            return parse_expression(value, namespace, source=self.source, field=field)
+        except ModelError as exc:
+            raise self.error(field, exc.detail) from None
+
+    # -- the model -------------------------------------------------------------------------
+    def plant(self, data: Mapping) -> Plant:
+        self.check_keys(data, _TOP_KEYS, "")
+        model = self.table(data.get("model"), "model")
+        self.check_keys(model, _MODEL_KEYS, "model")
+        if "name" not in model:
+            raise self.error("model.name", "missing required field")
+        name = model["name"]
+        problem = reserved_name_problem(name)  # the model's name may equal a variable's
+        if problem:
+            raise self.error("model.name", problem)
+        description = self.text(model.get("description", ""), "model.description")
+
+        parameters = {}
+        for key, value in self.table(data.get("parameters"), "parameters", required=False).items():
+            field = f"parameters.{key}"
+            self.name(key, "parameters", field)
+            parameters[key] = self.number(value, field)
+
+        states = self.variables(data, "states", _STATE_KEYS, required_key="derivative")
+        inputs = self.variables(data, "inputs", _INPUT_KEYS)
+        disturbances_raw = self.variables(data, "disturbances", _DISTURBANCE_KEYS,
+                                          required_key="adds_to", at_least_one=False)
+        outputs_raw = self.variables(data, "outputs", _OUTPUT_KEYS, required_key="expression")
+
+        input_names = [v.name for v, _ in inputs]
+        disturbances = []
+        for var, entry in disturbances_raw:
+            field = f"disturbances.{var.name}.adds_to"
+            target = self.text(entry["adds_to"], field)
+            if target not in input_names:
+                raise self.error(field, f"adds_to '{target}' is not a control input "
+                                        f"(control inputs: {', '.join(input_names)})")
+            disturbances.append(Disturbance(var.name, var.start, var.unit, var.description,
+                                            adds_to=target))
+
+        namespace = {n: Plant.symbol(n) for n in self.kinds}
+        derivatives = []
+        for var, entry in states:
+            field = f"states.{var.name}.derivative"
+            expr = self.expression(entry["derivative"], namespace, field)
+            self.uses(expr, field, ("parameters", "states", "inputs"), self.equation_hint)
+            derivatives.append(expr)
+        outputs = []
+        for var, entry in outputs_raw:
+            field = f"outputs.{var.name}.expression"
+            expr = self.expression(entry["expression"], namespace, field)
+            self.uses(expr, field, ("parameters", "states"), self.output_hint)
+            outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr))
+
+        counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs)}
+        wiring = self.wiring(data.get("generalized_plant"), counts)
+        designs = self.designs(data.get("designs"), namespace, counts)
+        return Plant(name=name, description=description, source=self.source,
+                     parameters=parameters, states=tuple(v for v, _ in states),
+                     inputs=tuple(v for v, _ in inputs), disturbances=tuple(disturbances),
+                     derivatives=tuple(derivatives), outputs=tuple(outputs), wiring=wiring,
+                     designs=designs)
+
+    def variables(self, data: Mapping, kind: str, keys: tuple[str, ...], *,
+                  required_key: str | None = None, at_least_one: bool = True):
+        table = self.table(data.get(kind), kind, required=at_least_one)
+        if at_least_one and not table:
+            raise self.error(kind, f"at least one entry is required in [{kind}]")
+        out = []
+        for var_name, entry in table.items():
+            field = f"{kind}.{var_name}"
+            self.name(var_name, kind, field)
+            entry = self.table(entry, field)
+            self.check_keys(entry, keys, field)
+            if required_key and required_key not in entry:
+                raise self.error(f"{field}.{required_key}", "missing required field")
+            start = self.number(entry.get("start", 0.0), f"{field}.start")
+            unit = self.text(entry.get("unit", ""), f"{field}.unit")
+            description = self.text(entry.get("description", ""), f"{field}.description")
+            out.append((Variable(var_name, start, unit, description), entry))
+        return out
+
+    def uses(self, expr: sp.Expr, field: str, allowed_kinds: tuple[str, ...], hint) -> None:
+        for symbol in sorted(expr.free_symbols, key=lambda s: s.name):
+            kind = self.kinds[symbol.name][0]
+            if kind not in allowed_kinds:
+                raise self.error(field, hint(symbol.name, kind))
+
+    def equation_hint(self, name: str, kind: str) -> str:
+        if kind == "disturbances":
+            return (f"the equation uses disturbance '{name}'; disturbances enter the plant "
+                    f"through their control input (u + d), so write the equation in the input")
+        return (f"the equation uses {_KIND_LABEL[kind]} '{name}'; write it in the states, "
+                f"control inputs and parameters")
+
+    def output_hint(self, name: str, kind: str) -> str:
+        if kind in ("inputs", "disturbances"):
+            return (f"output expressions may not use inputs (y = h2(x) only), but this one "
+                    f"uses '{name}'")
+        return f"the output uses {_KIND_LABEL[kind]} '{name}'; write it in states and parameters"
+
+    # -- generalized plant ----------------------------------------------------------------
+    def wiring(self, value, counts: Mapping[str, int]) -> Wiring:
+        table = self.table(value, "generalized_plant")
+        self.check_keys(table, _GENPLANT_KEYS, "generalized_plant")
+        kind = self.text(table.get("wiring", "tracking"), "generalized_plant.wiring")
+        if kind not in WIRINGS:
+            raise self.error("generalized_plant.wiring",
+                             f"unknown wiring '{kind}' (supported: {', '.join(WIRINGS)})")
+        weights = {}
+        for key, count, per in (("W1", counts["outputs"], "measured output"),
+                                ("W2", counts["inputs"], "control input"),
+                                ("W3", counts["inputs"], "control input")):
+            field = f"generalized_plant.{key}"
+            if key not in table and key != "W3":
+                raise self.error(field, "missing required field")
+            spec = table.get(key, 1.0)  # W3 defaults to 1: d_i is the physical disturbance
+            if isinstance(spec, (list, tuple)):
+                if len(spec) != count:
+                    raise self.error(field, f"wrong number of weights: {len(spec)} given, "
+                                            f"expected one per {per} ({count}), or a single "
+                                            f"number or table for all")
+                weights[key] = tuple(self.weight(w, f"{field}[{i}]") for i, w in enumerate(spec))
+            else:
+                weights[key] = (self.weight(spec, field),) * count
+        return Wiring(kind, weights["W1"], weights["W2"], weights["W3"])
+
+    def weight(self, value, field: str) -> TransferFunction:
+        if _is_number(value):
+            num, den = [self.number(value, field)], [1.0]
+        else:
+            table = self.table(value, field)
+            self.check_keys(table, _WEIGHT_KEYS, field)
+            num, den = (self.coefficients(table.get(k), f"{field}.{k}") for k in _WEIGHT_KEYS)
+        if den[0] == 0.0:
+            raise self.error(f"{field}.den", "the leading denominator coefficient is zero")
+        while len(num) > 1 and num[0] == 0.0:
+            num = num[1:]
+        if num == [0.0]:
+            raise self.error(field, "the weight is identically zero")
+        if len(num) > len(den):
+            raise self.error(field, f"improper weight: numerator degree {len(num) - 1} > "
+                                    f"denominator degree {len(den) - 1}")
+        if len(den) > 1:
+            poles = np.roots(den)
+            unstable = [p for p in poles if p.real >= 0.0]
+            if unstable:
+                raise self.error(f"{field}.den", f"the weight has a pole at {unstable[0]:.4g} in "
+                                                 f"the closed right half plane (weights must be "
+                                                 f"stable)")
+        return TransferFunction(tuple(num), tuple(den))
+
+    def coefficients(self, value, field: str) -> list[float]:
+        if value is None:
+            raise self.error(field, "missing required field")
+        if _is_number(value):
+            value = [value]
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if not isinstance(value, (list, tuple)) or not value:
+            raise self.error(field, f"expected a non-empty list of numbers (descending powers "
+                                    f"of s), got {_describe(value)}")
+        return [self.number(c, f"{field}[{i}]") for i, c in enumerate(value)]
+
+    # -- designs --------------------------------------------------------------------------
+    def designs(self, value, namespace: Mapping[str, sp.Symbol],
+                counts: Mapping[str, int]) -> dict[str, DesignSpec]:
+        table = self.table(value, "designs")
+        if not table:
+            raise self.error("designs", f"at least one design is required "
+                                        f"({' or '.join(DESIGN_NAMES)})")
+        for key in table:
+            if key not in DESIGN_NAMES:
+                near = difflib.get_close_matches(str(key), DESIGN_NAMES, n=1, cutoff=0.6)
+                hint = f"; did you mean '{near[0]}'?" if near else ""
+                raise self.error(f"designs.{key}", f"unknown design '{key}' (designs are "
+                                                   f"{', '.join(DESIGN_NAMES)}{hint})")
+        return {key: self.design(key, spec, namespace, counts) for key, spec in table.items()}
+
+    def design(self, design: str, value, namespace: Mapping[str, sp.Symbol],
+               counts: Mapping[str, int]) -> DesignSpec:
+        field = f"designs.{design}"
+        table = self.table(value, field)
+        self.check_keys(table, _DESIGN_KEYS, field)
+        scheduling_table = self.table(table.get("scheduling"), f"{field}.scheduling")
+        if not scheduling_table:
+            raise self.error(f"{field}.scheduling", "at least one scheduling variable is required")
+        scheduling = []
+        for name, entry in scheduling_table.items():
+            sfield = f"{field}.scheduling.{name}"
+            self.name(name, "scheduling", sfield)
+            entry = self.table(entry, sfield)
+            self.check_keys(entry, _SCHEDULING_KEYS, sfield)
+            for key in _SCHEDULING_KEYS:
+                if key not in entry:
+                    raise self.error(f"{sfield}.{key}", "missing required field")
+            expr = self.expression(entry["map"], namespace, f"{sfield}.map")
+            measured = False
+            for symbol in sorted(expr.free_symbols, key=lambda s: s.name):
+                kind = self.kinds[symbol.name][0]
+                if kind not in ("outputs", "parameters"):
+                    raise self.error(f"{sfield}.map", f"scheduling map uses '{symbol.name}', which "
+                                                      f"is not a measured output (the controller "
+                                                      f"can only compute maps of measured "
+                                                      f"outputs and parameters)")
+                measured |= kind == "outputs"
+            if not measured:
+                raise self.error(f"{sfield}.map", "scheduling map uses no measured output "
+                                                  "(a constant scheduling variable)")
+            lower, upper = self.range(entry["range"], f"{sfield}.range")
+            scheduling.append(SchedulingVariable(name, expr, lower, upper))
+
+        rho_namespace = dict(namespace)
+        rho_namespace.update({s.name: Plant.symbol(s.name) for s in scheduling})
+        allowed = {s.name for s in scheduling} | {
+            n for n, (kind, _) in self.kinds.items() if kind == "parameters"}
+        embedding = {}
+        etable = self.table(table.get("embedding"), f"{field}.embedding", required=False)
+        for key, text in etable.items():
+            efield = f"{field}.embedding.{key}"
+            entry = self.embedding_key(key, efield, counts)
+            if entry in embedding:
+                raise self.error(efield, f"entry '{entry}' is given twice")
+            expr = self.expression(text, rho_namespace, efield)
+            for symbol in sorted(expr.free_symbols, key=lambda s: s.name):
+                if symbol.name not in allowed:
+                    raise self.error(efield, f"embedding entry uses '{symbol.name}', which is "
+                                             f"neither a scheduling variable of design "
+                                             f"'{design}' nor a parameter")
+            embedding[entry] = expr
+        return DesignSpec(design, tuple(scheduling), embedding)
+
+    def range(self, value, field: str) -> tuple[float, float]:
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            raise self.error(field, f"expected [lower, upper], got {_describe(value)}")
+        lower, upper = (self.number(v, f"{field}[{i}]") for i, v in enumerate(value))
+        if not lower < upper:
+            what = "empty" if lower == upper else "inverted"
+            raise self.error(field, f"{what} range [{lower:g}, {upper:g}]: lower must be < upper")
+        return lower, upper
+
+    def embedding_key(self, key: str, field: str, counts: Mapping[str, int]) -> str:
+        m = re.fullmatch(r"\s*([A-Za-z0-9]+)\s*\[\s*(\d+)\s*,\s*(\d+)\s*\]\s*", str(key))
+        if not m or m.group(1) not in EMBEDDING_MATRICES:
+            raise self.error(field, f"embedding key '{key}' is not of the form M[i,j] with M one "
+                                    f"of {', '.join(EMBEDDING_MATRICES)}")
+        matrix, i, j = m.group(1), int(m.group(2)), int(m.group(3))
+        rows, cols = (counts[k] for k in EMBEDDING_MATRICES[matrix])
+        if i >= rows or j >= cols:
+            raise self.error(field, f"embedding entry '{key}' is out of range: {matrix} is "
+                                    f"{rows}x{cols} (indices start at 0)")
+        return f"{matrix}[{i},{j}]"
+
+
+def _split_field(field: str) -> list[str]:
+    return [p for p in field.split(".") if p]
+
+
+def _normal_key(dotted: str) -> str:
+    return ".".join(p.strip().strip("\"'") for p in dotted.split("."))
+
+
+def _join(field: str, key) -> str:
+    return f"{field}.{key}" if field else str(key)

@@ -1,0 +1,92 @@
+"""The synthesis pipeline end to end: plant -> embedding -> generalized plant -> LMIs ->
+dK(rho) -> realized controller -> verification."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from dataclasses import dataclass
+
+from .genplant import GeneralizedPlant, generalized_plant
+from .model import Plant
+from .realization import IncrementalController, RealizedController, realize
+from .synthesis import SynthesisResult, build_controller, preset_options, synthesize
+from .verify import Verification, verify
+
+DESIGNS = ("l2", "li2")
+
+
+@dataclass(frozen=True, eq=False)
+class DesignReport:
+    design: str
+    preset: str
+    generalized_plant: GeneralizedPlant
+    synthesis: SynthesisResult
+    verification: Verification | None
+    synthesis_time: float       # wall time of embedding + generalized plant + LMIs
+    verification_time: float
+
+
+def design_controller(plant: Plant, design: str, preset: str = "default", *, check: bool = True,
+                      **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
+    """Synthesize, realize and (with check=True) verify the controller of `design`.
+
+    `overrides` replace fields of the preset's SynthesisOptions (lyapunov, rate_bound, points,
+    grid_points, coupling)."""
+    t0 = time.perf_counter()
+    options = preset_options(preset, **overrides)
+    gp = generalized_plant(plant, design)
+    result = synthesize(gp, options)
+    inc = build_controller(gp, result, design=design, preset=preset,
+                           input_names=[o.name for o in plant.outputs],
+                           output_names=[v.name for v in plant.inputs])
+    realized = realize(inc)
+    t1 = time.perf_counter()
+    ver = verify(gp, realized) if check else None
+    t2 = time.perf_counter()
+    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+
+def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi_version: int = 2,
+             out_dir: Path, run_experiment: bool = True, overrides: dict | None = None,
+             step_size: float = 1e-3, stop_time: float = 20.0, out=None) -> int:
+    """The `generate` command: synthesize + verify each design, write its JSON and controller FMU,
+    the plant FMU, and (run_experiment) the paper's experiment through fmpy. Returns the exit code:
+    0 when every verification and comparison passed, 1 otherwise."""
+    import sys
+
+    from .cli import print_design
+    from .controller_json import write_controller_json
+    from .fmu import build_controller_fmu, build_plant_fmu
+    from .model import builtin_model, load_model
+
+    out = out or sys.stdout
+    plant = builtin_model() if model is None else load_model(model)
+    source = plant.source
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ok = True
+    controllers, fmus = {}, {}
+    for design in designs:
+        inc, realized, report = design_controller(plant, design, preset, **(overrides or {}))
+        print_design(report, inc, file=out)
+        ok &= report.verification.passed
+        stem = f"{plant.name}_{design}_controller"
+        write_controller_json(out_dir / f"{stem}.json", inc, plant, report.generalized_plant,
+                              report.verification)
+        t = time.perf_counter()
+        fmus[design] = build_controller_fmu(realized, plant, out_dir / f"{stem}.fmu",
+                                            fmi_version=fmi_version, model_source=source)
+        print(f"wrote {fmus[design]} and {stem}.json ({time.perf_counter() - t:.2f} s to build)\n",
+              file=out)
+        controllers[design] = realized
+    fmus["plant"] = build_plant_fmu(plant, out_dir / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
+                                    model_source=source)
+    print(f"wrote {fmus['plant']}", file=out)
+    if run_experiment:
+        from .experiment import format_summary_table, run_paper_experiment
+        summary = run_paper_experiment(plant, fmus, controllers, out_dir, step_size=step_size,
+                                       stop_time=stop_time)
+        print(format_summary_table(summary), file=out)
+        ok &= bool(summary.get("passed", True))
+    return 0 if ok else 1

@@ -1,0 +1,389 @@
+"""Reference simulations in Python of the closed loop of a Plant and a RealizedController,
+built from the model and the synthesis result, not from the FMUs.
+
+(a) `continuous_reference`: the continuous-time closed loop, nonlinear plant and controller
+    x_c' = A(rho) x_c + B(rho) e, u = C(rho) x_c + D(rho) e with e = r - y and
+    rho = clip(psi(y), P) evaluated continuously (for the li2 primal form K the matrices follow
+    rho(t)); solved with `scipy.integrate.solve_ivp` (stiff method, tight tolerances), split at
+    the signals' discontinuities.
+(b) `sampled_data_reference`: the loop with the co-simulation master's timing and zero-order
+    hold. Gauss-Seidel: at t_k read y_k, rho_k = clip(psi(y_k)), u_k = C(rho_k) x_k + D(rho_k) e_k;
+    over [t_k, t_k+1] the plant with u_k + d_k held (solve_ivp DOP853, rtol 1e-12) and the
+    controller by its exact ZOH discretization at rho_k (scipy.linalg.expm of the augmented
+    matrix). Jacobi: the controller output read at t_k still reflects the inputs of t_{k-1}:
+    u_k = C(rho_{k-1}) x_k + D(rho_{k-1}) e_{k-1}, with e_{-1} = 0 and rho_{-1} = clip(psi(0))
+    (the FMUs' zero start values of their inputs).
+
+`compare` gives the largest deviations of a co-simulation from a reference on the same grid.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+import scipy.integrate
+import scipy.linalg
+import sympy as sp
+
+from .cosim import CoSimResult, Signal, parse_signal, time_grid
+from .errors import SimulationError
+from .model import Plant
+from .realization import RealizedController
+
+CONTINUOUS_RTOL = 1e-10
+CONTINUOUS_ATOL = 1e-12
+PLANT_RTOL = 1e-12
+PLANT_ATOL = 1e-14
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceResult:
+    """A reference trajectory on `time` (rows) with named columns.
+
+    y, r, e: one column per measured output; u: per control input; d: per disturbance;
+    rho_raw: psi(y) before clipping, rho: clipped to P; x: plant states; xc: controller states.
+    Sampled-data: the values at t_k are those held over [t_k, t_k+1].
+    """
+
+    kind: str                       # 'continuous' or 'sampled-data'
+    time: np.ndarray
+    x: np.ndarray
+    xc: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    r: np.ndarray
+    d: np.ndarray
+    e: np.ndarray
+    rho_raw: np.ndarray
+    rho: np.ndarray
+    names: Mapping[str, tuple[str, ...]]
+    stats: Mapping[str, object] = field(default_factory=dict)
+
+    def column(self, name: str) -> np.ndarray:
+        """By model name: an output, input, disturbance, state or scheduling variable."""
+        for group in ("y", "u", "d", "x", "rho_raw"):
+            names = self.names[group]
+            if name in names:
+                return getattr(self, group)[:, names.index(name)]
+        raise KeyError(name)
+
+
+class _LoopFunctions:
+    """Numeric plant and controller functions of the closed loop (scalar math, fast)."""
+
+    def __init__(self, plant: Plant, controller: RealizedController):
+        self.plant, self.controller = plant, controller
+        inc = controller.incremental
+        self.x_syms, self.u_syms = plant.x, plant.u
+        self.nx, self.nu, self.ny = len(plant.x), len(plant.u), len(plant.outputs)
+        self.nd = len(plant.disturbances)
+        self.nc = controller.n_states
+        if tuple(inc.input_names) != tuple(o.name for o in plant.outputs):
+            raise SimulationError(f"controller inputs {inc.input_names} do not match the plant's "
+                                  f"measured outputs {tuple(o.name for o in plant.outputs)}")
+        if tuple(inc.output_names) != tuple(v.name for v in plant.inputs):
+            raise SimulationError(f"controller outputs {inc.output_names} do not match the "
+                                  f"plant's inputs {tuple(v.name for v in plant.inputs)}")
+        # disturbance j adds to input i: u_eff = u + Bd d
+        self.Bd = np.zeros((self.nu, self.nd))
+        unames = [v.name for v in plant.inputs]
+        for j, dist in enumerate(plant.disturbances):
+            self.Bd[unames.index(dist.adds_to), j] = 1.0
+        xu = list(plant.x) + list(plant.u)
+        f = plant.f
+        self._f = _lambdify(xu, list(f))
+        self._fx = _lambdify(xu, f.jacobian(sp.Matrix(plant.x)).tolist())
+        self._fu = _lambdify(xu, f.jacobian(sp.Matrix(plant.u)).tolist())
+        h2 = plant.h2
+        self._h = _lambdify(list(plant.x), list(h2))
+        self._hx = _lambdify(list(plant.x), h2.jacobian(sp.Matrix(plant.x)).tolist())
+        # scheduling maps are written in the measured outputs; match their symbols by name
+        ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
+        maps = []
+        for m in inc.scheduling_maps:
+            m = sp.sympify(m)
+            m = m.subs({s: ysyms[s.name] for s in m.free_symbols if s.name in ysyms})
+            unknown = [s.name for s in m.free_symbols if s.name not in ysyms]
+            if unknown:
+                raise SimulationError(f"scheduling map {m} uses {unknown}, not measured outputs")
+            maps.append(plant.numeric(m))
+        self._psi = _lambdify(list(ysyms.values()), maps)
+        self.lower = np.asarray(inc.lower, float)
+        self.upper = np.asarray(inc.upper, float)
+        self._ss_cache: tuple | None = None
+
+    def f(self, x, u_eff) -> np.ndarray:
+        return np.array(self._f(*x, *u_eff), dtype=float)
+
+    def jac(self, x, u_eff) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array(self._fx(*x, *u_eff), dtype=float).reshape(self.nx, self.nx),
+                np.array(self._fu(*x, *u_eff), dtype=float).reshape(self.nx, self.nu))
+
+    def h(self, x) -> np.ndarray:
+        return np.array(self._h(*x), dtype=float)
+
+    def hx(self, x) -> np.ndarray:
+        return np.array(self._hx(*x), dtype=float).reshape(self.ny, self.nx)
+
+    def psi(self, y) -> np.ndarray:
+        return np.array(self._psi(*y), dtype=float).reshape(-1)
+
+    def state_space(self, rho: np.ndarray):
+        """(A, B, C, D) at rho, reusing the last evaluation when rho repeats (e.g. clipped)."""
+        key = tuple(rho)
+        if self._ss_cache is None or self._ss_cache[0] != key:
+            self._ss_cache = (key, self.controller.state_space(np.array(rho)))
+        return self._ss_cache[1]
+
+
+def _lambdify(args, expr):
+    """A lambdified function on floats; plain `math` when it can, numpy otherwise."""
+    fun = sp.lambdify(args, expr, modules="math")
+    try:
+        fun(*([0.1] * len(args)))
+        return fun
+    except (TypeError, NameError, AttributeError):
+        return sp.lambdify(args, expr, modules="numpy")
+
+
+def _signals(sig, n: int, what: str) -> tuple[Signal, ...]:
+    if isinstance(sig, (list, tuple)):
+        if len(sig) != n:
+            raise SimulationError(f"{what}: {len(sig)} signals given, the model has {n}")
+        return tuple(parse_signal(s, name=what) for s in sig)
+    return tuple(parse_signal(sig, name=what) for _ in range(n))
+
+
+def _initial_plant_state(plant: Plant, x0) -> np.ndarray:
+    if x0 is None:
+        return np.array([s.start for s in plant.states], dtype=float)
+    return np.asarray(x0, dtype=float).reshape(len(plant.states))
+
+
+def _names(plant: Plant, controller: RealizedController) -> dict[str, tuple[str, ...]]:
+    return {"y": tuple(o.name for o in plant.outputs), "u": tuple(v.name for v in plant.inputs),
+            "d": tuple(v.name for v in plant.disturbances),
+            "x": tuple(s.name for s in plant.states),
+            "rho_raw": tuple(controller.incremental.scheduling_names)}
+
+
+def continuous_reference(plant: Plant, controller: RealizedController, *, reference,
+                         disturbance=0.0, stop_time: float, t_eval=None, start_time: float = 0.0,
+                         x0=None, method: str = "Radau", rtol: float = CONTINUOUS_RTOL,
+                         atol: float = CONTINUOUS_ATOL) -> ReferenceResult:
+    """Reference (a): the continuous-time closed loop with rho(t) = clip(psi(y(t))).
+
+    reference: one Signal (or description) for every measured output, or a sequence of them;
+    disturbance: likewise for the plant's disturbance inputs. t_eval: output times (default:
+    1 ms grid). The Jacobian given to the stiff solver freezes rho (exact apart from the
+    dependence of the controller matrices on rho, which only slows Newton's convergence).
+    """
+    fn = _LoopFunctions(plant, controller)
+    refs = _signals(reference, fn.ny, "reference")
+    dists = _signals(disturbance, fn.nd, "disturbance")
+    t_eval = np.asarray(t_eval if t_eval is not None else
+                        time_grid(start_time, stop_time, 1e-3), dtype=float)
+    x_start = _initial_plant_state(plant, x0)
+    z = np.concatenate([x_start, np.zeros(fn.nc)])
+    nx = fn.nx
+    breaks = sorted({b for s in refs + dists for b in s.breakpoints(start_time, stop_time)})
+    edges = [float(start_time)] + breaks + [float(stop_time)]
+    wall0 = _time.perf_counter()
+    nfev = njev = nsteps = 0
+    states = np.zeros((len(t_eval), len(z)))
+    sig_r = np.zeros((len(t_eval), fn.ny))
+    sig_d = np.zeros((len(t_eval), fn.nd))
+
+    for seg, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        last = seg == len(edges) - 2
+
+        def sig_at(t, a=a, b=b):
+            # right-continuous inside [a, b), the left limit at b: the solver must not see the
+            # jump that starts the next segment
+            if t >= b:
+                return (np.array([s.left_limit(b) for s in refs]),
+                        np.array([s.left_limit(b) for s in dists]))
+            t = max(t, a)
+            return np.array([s(t) for s in refs]), np.array([s(t) for s in dists])
+
+        def rhs(t, z, sig_at=sig_at):
+            x, xc = z[:nx], z[nx:]
+            y = fn.h(x)
+            r, d = sig_at(t)
+            A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
+            e = r - y
+            u = C @ xc + D @ e
+            return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
+
+        def jac(t, z, sig_at=sig_at):
+            x, xc = z[:nx], z[nx:]
+            y = fn.h(x)
+            r, d = sig_at(t)
+            A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
+            u = C @ xc + D @ (r - y)
+            fx, fu = fn.jac(x, u + fn.Bd @ d)
+            hx = fn.hx(x)
+            return np.block([[fx - fu @ D @ hx, fu @ C], [-B @ hx, A]])
+
+        mask = (t_eval >= a) & ((t_eval < b) | (last & (t_eval <= b)))
+        sol = scipy.integrate.solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol,
+                                        jac=jac if method in ("Radau", "BDF", "LSODA") else None,
+                                        dense_output=True)
+        if sol.status < 0:
+            raise SimulationError(f"continuous reference: solve_ivp ({method}) failed on "
+                                  f"[{a:g}, {b:g}] s: {sol.message}")
+        nfev += sol.nfev
+        njev += sol.njev
+        nsteps += len(sol.t) - 1
+        if np.any(mask):
+            ts = t_eval[mask]
+            states[mask] = sol.sol(ts).T
+            # outputs at the grid points: right-continuous signals (a point on a jump belongs
+            # to the segment that starts there)
+            sig_r[mask] = np.column_stack([s(ts) for s in refs]) if refs else 0.0
+            sig_d[mask] = np.column_stack([s(ts) for s in dists]) if dists else 0.0
+        z = sol.y[:, -1]
+
+    return _assemble("continuous", fn, t_eval, states, sig_r, sig_d, names=_names(plant, controller),
+                     stats={"method": method, "rtol": rtol, "atol": atol, "nfev": int(nfev),
+                            "njev": int(njev), "steps": int(nsteps),
+                            "segments": len(edges) - 1,
+                            "wall_time": _time.perf_counter() - wall0})
+
+
+def _assemble(kind, fn: _LoopFunctions, t, states, r, d, *, names, stats, u=None, rho_raw=None):
+    """Outputs, controller output and scheduling recomputed from the states on the grid."""
+    nx = fn.nx
+    x, xc = states[:, :nx], states[:, nx:]
+    y = np.array([fn.h(xi) for xi in x]).reshape(len(t), fn.ny)
+    if rho_raw is None:
+        rho_raw = np.array([fn.psi(yi) for yi in y]).reshape(len(t), -1)
+    rho = np.clip(rho_raw, fn.lower, fn.upper)
+    e = r - y
+    if u is None:
+        u = np.zeros((len(t), fn.nu))
+        for k in range(len(t)):
+            A, B, C, D = fn.state_space(rho[k])
+            u[k] = C @ xc[k] + D @ e[k]
+    return ReferenceResult(kind, np.asarray(t, float), x, xc, y, u, r, d, e, rho_raw, rho,
+                           names, dict(stats))
+
+
+def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization: expm([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]]."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = scipy.linalg.expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+def sampled_data_reference(plant: Plant, controller: RealizedController, *, reference,
+                           disturbance=0.0, stop_time: float, step_size: float,
+                           start_time: float = 0.0, x0=None, timing: str = "gauss-seidel",
+                           rtol: float = PLANT_RTOL, atol: float = PLANT_ATOL) -> ReferenceResult:
+    """Reference (b): the sampled-data loop on the master's grid (see the module docstring)."""
+    if timing not in ("gauss-seidel", "jacobi"):
+        raise SimulationError(f"unknown timing '{timing}'")
+    fn = _LoopFunctions(plant, controller)
+    refs = _signals(reference, fn.ny, "reference")
+    dists = _signals(disturbance, fn.nd, "disturbance")
+    grid = time_grid(start_time, stop_time, step_size)
+    n = len(grid)
+    r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
+    d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
+    x = _initial_plant_state(plant, x0)
+    xc = np.zeros(fn.nc)
+    states = np.zeros((n, fn.nx + fn.nc))
+    u_rec = np.zeros((n, fn.nu))
+    rho_rec = np.zeros((n, len(fn.lower)))
+    zoh_cache: dict = {}
+    wall0 = _time.perf_counter()
+    nfev = 0
+    # Jacobi: the controller's held inputs from the previous exchange
+    e_prev = np.zeros(fn.ny)
+    rho_prev = np.clip(fn.psi(np.zeros(fn.ny)), fn.lower, fn.upper)
+    for k in range(n):
+        y = fn.h(x)
+        rho_raw = fn.psi(y)
+        rho = np.clip(rho_raw, fn.lower, fn.upper)
+        e = r_all[k] - y
+        if timing == "gauss-seidel":
+            A, B, C, D = fn.state_space(rho)
+            u = C @ xc + D @ e
+        else:
+            A, B, C, D = fn.state_space(rho_prev)
+            u = C @ xc + D @ e_prev
+            A, B, C, D = fn.state_space(rho)
+        states[k, :fn.nx], states[k, fn.nx:] = x, xc
+        u_rec[k], rho_rec[k] = u, rho_raw
+        if k == n - 1:
+            break
+        t0, t1 = grid[k], grid[k + 1]
+        u_eff = u + fn.Bd @ d_all[k]
+        sol = scipy.integrate.solve_ivp(lambda t, x: fn.f(x, u_eff), (t0, t1), x,
+                                        method="DOP853", rtol=rtol, atol=atol)
+        if sol.status < 0:
+            raise SimulationError(f"sampled-data reference: plant integration failed on "
+                                  f"[{t0:g}, {t1:g}] s: {sol.message}")
+        nfev += sol.nfev
+        x = sol.y[:, -1]
+        h = t1 - t0
+        key = (tuple(rho), h)
+        if key not in zoh_cache:
+            if len(zoh_cache) > 4096:
+                zoh_cache.clear()
+            zoh_cache[key] = zoh(A, B, h)
+        Phi, Gamma = zoh_cache[key]
+        xc = Phi @ xc + Gamma @ e
+        e_prev, rho_prev = e, rho
+    stats = {"timing": timing, "step_size": step_size, "plant_method": "DOP853",
+             "rtol": rtol, "atol": atol, "nfev": int(nfev),
+             "wall_time": _time.perf_counter() - wall0}
+    return _assemble("sampled-data", fn, grid, states, r_all, d_all,
+                     names=_names(plant, controller), stats=stats, u=u_rec, rho_raw=rho_rec)
+
+
+@dataclass(frozen=True)
+class Deviation:
+    """Largest |co-simulation - reference| over the common grid."""
+
+    reference: str
+    max_abs_dy: float
+    max_abs_du: float
+    t_max_dy: float
+    t_max_du: float
+    points: int
+
+    def to_dict(self) -> dict:
+        return {"reference": self.reference, "max_abs_dy": self.max_abs_dy,
+                "max_abs_du": self.max_abs_du, "t_max_dy": self.t_max_dy,
+                "t_max_du": self.t_max_du, "points": self.points}
+
+
+def compare(cosim: CoSimResult, ref: ReferenceResult, *, plant_instance: str = "plant",
+            controller_instance: str = "controller") -> Deviation:
+    """max |dy| and max |du| of a co-simulation against a reference, on the co-simulation's
+    recorded times (the reference is interpolated linearly if its grid differs)."""
+    t = cosim.time
+    if len(t) == 0:
+        return Deviation(ref.kind, math.nan, math.nan, math.nan, math.nan, 0)
+    same = len(ref.time) >= len(t) and np.allclose(ref.time[:len(t)], t, rtol=0, atol=1e-12)
+
+    def ref_on_grid(col: np.ndarray) -> np.ndarray:
+        return col[:len(t)] if same else np.interp(t, ref.time, col)
+
+    def worst(group: str, inst: str) -> tuple[float, float]:
+        dev = np.zeros(len(t))
+        for i, name in enumerate(ref.names[group]):
+            dev = np.maximum(dev, np.abs(cosim[f"{inst}.{name}"] - ref_on_grid(getattr(ref, group)[:, i])))
+        k = int(np.argmax(dev))
+        return float(dev[k]), float(t[k])
+
+    dy, ty = worst("y", plant_instance)
+    du, tu = worst("u", controller_instance)
+    return Deviation(ref.kind, dy, du, ty, tu, len(t))

@@ -1,0 +1,215 @@
+"""Stage 7: verification of a synthesized controller on a fine grid of P.
+
+* frozen closed loop stable and its H-infinity norm (Hamiltonian method) <= gamma (1 + 1e-3);
+* the LMIs' largest eigenvalue on the fine grid, relative to the LMI matrix's norm (a grid design
+  may violate them slightly between its points: reported, never hidden);
+* B_k and D_k identical at every grid point (<= 1e-12 relative);
+* the realized K's frozen transfer function equal to dK's over 1e-2 ... 1e4 rad/s;
+* the realization along a time-varying rho(t): K's response to a time-shifted input (the
+  Gateaux derivative along the trajectory's own velocity, the direction the paper's realization is
+  built on: delta u_k = d/dt u_k) equals dK's response to d e/dt (paper Thm 1 / eq. for K).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .genplant import GeneralizedPlant
+from .hinf import closed_loop, hinf_norm
+from .realization import IncrementalController, RealizedController, primal_state_space
+from .synthesis import bounded_real_lmi
+
+HINF_RTOL = 1e-7
+GAMMA_TOL = 1e-3
+BK_TOL = 1e-12
+TF_TOL = 1e-8
+GATEAUX_TOL = 1e-5
+
+
+@dataclass
+class Verification:
+    gamma: float
+    points: int
+    worst_hinf: float
+    worst_hinf_rho: list
+    all_stable: bool
+    lmi_max_eig_rel: float
+    lmi_max_eig_rho: list
+    bk_dk_max_rel: float
+    tf_max_rel: float | None         # None for l2: dK itself runs, there is no realization
+    gateaux_max_rel: float | None
+    fastest_pole: float
+    fastest_pole_rho: list
+    slowest_closed_loop_pole: float
+    rows: list = field(default_factory=list)    # per grid point: rho, hinf, max Re(pole cl), fastest Ak pole
+
+    @property
+    def passed(self) -> bool:
+        return all(ok for _, _, ok in self.checks())
+
+    def checks(self) -> list[tuple[str, str, bool]]:
+        """(check, measured, passed) for printing."""
+        return [
+            ("frozen closed loop stable", f"{self.points} points, slowest pole "
+             f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
+            ("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho={_fmt(self.worst_hinf_rho)}"
+             f" (gamma {self.gamma:.6f})", self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
+            ("LMI max eigenvalue / |LMI| on fine grid", f"{self.lmi_max_eig_rel:+.3g} at rho="
+             f"{_fmt(self.lmi_max_eig_rho)}", True),
+            ("B_k, D_k independent of rho", f"{self.bk_dk_max_rel:.2g} rel", self.bk_dk_max_rel <= BK_TOL),
+            ("K(jw) = dK(jw), 1e-2..1e4 rad/s", _rel(self.tf_max_rel),
+             self.tf_max_rel is None or self.tf_max_rel <= TF_TOL),
+            ("d/dt K(e) = dK(de/dt) along rho(t)", _rel(self.gateaux_max_rel),
+             self.gateaux_max_rel is None or self.gateaux_max_rel <= GATEAUX_TOL),
+            ("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
+             f"{_fmt(self.fastest_pole_rho)}", True),
+        ]
+
+    def to_json(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "rows"}
+        d["passed"] = self.passed
+        d["rows"] = self.rows
+        return d
+
+
+def _rel(x) -> str:
+    return "n/a (l2: dK runs as is)" if x is None else f"{x:.2g} rel"
+
+
+def _fmt(rho) -> str:
+    return "[" + ", ".join(f"{r:.3g}" for r in rho) + "]"
+
+
+def verification_grid(gp: GeneralizedPlant) -> np.ndarray:
+    """>= 41 points for one scheduling variable, >= 11 per axis for more."""
+    return gp.lpv.scheduling.grid(41 if gp.n_rho == 1 else 11)
+
+
+def lmi_residual(gp: GeneralizedPlant, ctrl: IncrementalController, rho, rate) -> float:
+    """Largest eigenvalue of the LMI matrix at (rho, rho_dot) relative to its norm."""
+    d = ctrl.decision
+    P = gp.at(rho)
+    dX = sum((r * T for r, T in zip(rate, d.X.terms[1:])), np.zeros(d.X.shape))
+    dY = sum((r * T for r, T in zip(rate, d.Y.terms[1:])), np.zeros(d.Y.shape))
+    L = bounded_real_lmi(P, d.X(rho), d.Y(rho), d.Ahat(rho), d.Bhat, d.Chat(rho), d.Dhat,
+                         ctrl.gamma, dX, dY, bmat=np.block)
+    ev = np.linalg.eigvalsh(L)
+    return float(ev[-1] / np.max(np.abs(ev)))
+
+
+def _frequency_check(ctrl: IncrementalController, grid) -> float:
+    worst = 0.0
+    ws = np.logspace(-2, 4, 61)
+    for rho in grid[:: max(1, len(grid) // 11)]:
+        Ak, Bk, Ck, Dk = ctrl.matrices(rho)
+        AK, BK, CK, DK = primal_state_space(Ak, Bk, Ck, Dk)
+        for w in ws:
+            s = 1j * w
+            g_inc = Ck @ np.linalg.solve(s * np.eye(len(Ak)) - Ak, Bk) + Dk
+            g_k = CK @ np.linalg.solve(s * np.eye(len(AK)) - AK, BK) + DK
+            worst = max(worst, np.abs(g_k - g_inc).max() / max(np.abs(g_inc).max(), 1e-300))
+    return float(worst)
+
+
+def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
+    """max |d/dt u_K - u_dK| / max |u_dK| along a time-varying rho(t) (module docstring)."""
+    inc = realized.incremental
+    lo, hi = inc.lower, inc.upper
+    n_rho = len(lo)
+    phases = np.arange(n_rho)
+
+    def rho(t):
+        return lo + (hi - lo) * (0.5 + 0.45 * np.sin(1.7 * t + phases))
+
+    def e(t):
+        return np.full(len(inc.input_names), 0.3 * np.sin(1.1 * t) + 0.1 * np.cos(2.7 * t))
+
+    def edot(t):
+        return np.full(len(inc.input_names), 0.33 * np.cos(1.1 * t) - 0.27 * np.sin(2.7 * t))
+
+    nK = realized.n_states if realized.primal_form else inc.order + len(inc.output_names)
+    nk = inc.order
+
+    def rhs(t, z):
+        # K (paper's eq. for K: x~' = Ak (x~ + Bk e), x^' = Ck (x~ + Bk e)) and dK driven by
+        # de/dt, integrated together on one time grid
+        Ak, Bk, Ck, _ = inc.matrices(rho(t))
+        v = z[:nk] + Bk @ e(t)
+        return np.concatenate([Ak @ v, Ck @ v, Ak @ z[nK:] + Bk @ edot(t)])
+
+    def jac(t, z):
+        Ak, _, Ck, _ = inc.matrices(rho(t))
+        J = np.zeros((nK + nk, nK + nk))
+        J[:nk, :nk], J[nk:nK, :nk], J[nK:, nK:] = Ak, Ck, Ak
+        return J
+
+    Bk = inc.Bk
+    z0 = np.concatenate([np.zeros(nK), Bk @ e(0.0)])      # dx_k(0) = x~_k(0) + B_k u_k(0)
+    h = 1e-3
+    ts = np.linspace(0.5, t_end, 100)
+    t_eval = np.sort(np.concatenate([ts - h, ts, ts + h]))
+    sol = solve_ivp(rhs, (0.0, t_end + 2 * h), z0, method="Radau", jac=jac, t_eval=t_eval,
+                    rtol=1e-10, atol=1e-12)
+    Z = sol.y.T.reshape(len(ts), 3, -1)
+
+    def u_K(t, z):
+        return z[nk:nK] + inc.Dk @ e(t)            # y_k = x^_k + Dk u_k
+
+    du_fd, du_inc = [], []
+    for k, t in enumerate(ts):
+        # 4th-order accurate central difference needs more points; 2nd order with h = 1e-3 is
+        # accurate to ~1e-7 relative for these smooth signals
+        du_fd.append((u_K(t + h, Z[k, 2]) - u_K(t - h, Z[k, 0])) / (2 * h))
+        Ak, Bk_, Ck, Dk = inc.matrices(rho(t))
+        du_inc.append(Ck @ Z[k, 1, nK:] + Dk @ edot(t))
+    du_fd, du_inc = np.array(du_fd), np.array(du_inc)
+    return float(np.max(np.abs(du_fd - du_inc)) / np.max(np.abs(du_inc)))
+
+
+def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
+    ctrl = realized.incremental
+    grid = verification_grid(gp)
+    nu = ctrl.options.get("rate_bound", 0.0)
+    affine = ctrl.options.get("lyapunov") != "constant"
+    rates = list(itertools.product(*[(-nu, nu)] * gp.n_rho)) if (nu > 0 and affine) else [(0.0,) * gp.n_rho]
+    rows = []
+    worst_h, worst_rho, stable = 0.0, grid[0], True
+    lmi_worst, lmi_rho = -np.inf, grid[0]
+    bk_worst = 0.0
+    fastest, fastest_rho, slowest_cl = 0.0, grid[0], -np.inf
+    scale_bk = max(np.abs(ctrl.Bk).max(), 1e-300)
+    for rho in grid:
+        Ak, Bk, Ck, Dk = ctrl.matrices(rho)
+        cl = closed_loop(gp.at(rho), Ak, Bk, Ck, Dk)
+        cl_poles = np.linalg.eigvals(cl[0])
+        slowest_cl = max(slowest_cl, float(cl_poles.real.max()))
+        h, _ = hinf_norm(*cl, rtol=HINF_RTOL)
+        h *= 1 + 2 * HINF_RTOL                   # certified upper bound of the norm
+        stable &= bool(np.all(cl_poles.real < 0))
+        if h > worst_h:
+            worst_h, worst_rho = h, rho
+        for rate in rates:
+            r = lmi_residual(gp, ctrl, rho, rate)
+            if r > lmi_worst:
+                lmi_worst, lmi_rho = r, rho
+        d = ctrl.decision
+        bk_rho = d.Bhat - d.Y(rho) @ gp.B2(rho) @ d.Dhat
+        bk_worst = max(bk_worst, float(np.abs(bk_rho - ctrl.Bk).max() / scale_bk))
+        pk = np.linalg.eigvals(Ak)
+        fast = float(pk.real.min())
+        if fast < fastest:
+            fastest, fastest_rho = fast, rho
+        rows.append({"rho": rho.tolist(), "hinf": h, "closed_loop_max_re": float(cl_poles.real.max()),
+                     "fastest_controller_pole": fast})
+    tf = _frequency_check(ctrl, grid) if realized.primal_form else None
+    gat = gateaux_check(realized) if realized.primal_form else None
+    return Verification(gamma=ctrl.gamma, points=len(grid), worst_hinf=worst_h,
+                        worst_hinf_rho=list(map(float, worst_rho)), all_stable=stable,
+                        lmi_max_eig_rel=float(lmi_worst), lmi_max_eig_rho=list(map(float, lmi_rho)),
+                        bk_dk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat,
+                        fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
+                        slowest_closed_loop_pole=slowest_cl, rows=rows)
