@@ -35,9 +35,10 @@ class Affine:
 
     def __call__(self, rho) -> np.ndarray:
         st = self._stack
-        if st.shape[0] == 1:
-            return st[0].copy()
-        return st[0] + np.tensordot(np.asarray(rho, dtype=float).reshape(-1), st[1:], axes=1)
+        out = st[0].copy()
+        for r, T in zip(np.asarray(rho, dtype=float).reshape(-1), st[1:]):
+            out += r * T
+        return out
 
     def to_json(self) -> list:
         return [T.tolist() for T in self.terms]

@@ -25,6 +25,7 @@ import jinja2
 import numpy as np
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
+from sympy.printing.precedence import PRECEDENCE
 
 from . import __version__
 from .errors import BuildError
@@ -32,8 +33,8 @@ from .model import Plant
 from .realization import RealizedController
 
 DEFAULT_EXPERIMENT = {"start": 0.0, "stop": 20.0, "step": 1e-3}
-DEFAULT_PLANT_RTOL = 1e-10
-DEFAULT_PLANT_ATOL = 1e-12
+DEFAULT_PLANT_RTOL = 1e-12
+DEFAULT_PLANT_ATOL = 1e-14
 
 C_KEYWORDS = frozenset("""
     auto break case char const continue default do double else enum extern float for goto if
@@ -84,7 +85,7 @@ class _CPrinter(C99CodePrinter):
     def _print_Pow(self, expr):
         base, exp = expr.as_base_exp()
         if exp.is_Integer and 2 <= int(exp) <= 4:
-            b = self.parenthesize(base, 1000)   # atoms stay bare, sums get brackets
+            b = self.parenthesize(base, PRECEDENCE["Mul"], strict=False)   # symbols bare, sums bracketed
             return "(" + "*".join([b] * int(exp)) + ")"
         return super()._print_Pow(expr)
 

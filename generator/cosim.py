@@ -377,19 +377,21 @@ class _Set:
 
 
 def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, str],
-                  outputs: Mapping[str, Sequence[str]], mode: str) -> list:
+                  outputs: Mapping[str, Sequence[str]], mode: str,
+                  fed: Sequence[str] = ()) -> list:
     """The ordered get/set operations of one exchange.
 
-    sources: "inst.input" -> "inst.output" (connections only); outputs: instance -> the Real
-    outputs read every step. Gauss-Seidel: an output is read only once every input it depends
+    sources: "inst.input" -> "inst.output" (connections); fed: inputs driven by external
+    signals (always available); outputs: instance -> the Real outputs read every step. Gauss-Seidel: an output is read only once every input it depends
     on has been set from already-read outputs; inputs are set as late as possible (just before
     an output needs them, else at the end), which keeps the number of FMI calls small.
     """
+    driven = set(sources) | set(fed)
     if mode == "jacobi":
         plan: list = [_Get(n, tuple(outs)) for n, outs in outputs.items() if outs]
         for name, comp in components.items():
-            ins = tuple(v.name for v in comp.variables.values()
-                        if v.causality == "input" and f"{name}.{v.name}" in sources)
+            ins = tuple(v.name for v in sorted(comp.variables.values(), key=lambda v: v.vr)
+                        if v.causality == "input" and v.key in driven)
             if ins:
                 plan.append(_Set(name, ins))
         return plan
@@ -411,7 +413,7 @@ def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, st
             if not ready:
                 continue
             needed = sorted({i for o in ready for i in comp.variables[o].depends_on
-                             if f"{name}.{i}" in sources and f"{name}.{i}" not in set_inputs},
+                             if f"{name}.{i}" in driven and f"{name}.{i}" not in set_inputs},
                             key=lambda i: comp.variables[i].vr)
             if needed:
                 plan.append(_Set(name, tuple(needed)))
@@ -426,7 +428,7 @@ def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, st
                                   + " (every output depends on an input fed by another)")
     for name, comp in components.items():
         rest = tuple(v.name for v in sorted(comp.variables.values(), key=lambda v: v.vr)
-                     if v.causality == "input" and v.key in sources and v.key not in set_inputs)
+                     if v.causality == "input" and v.key in driven and v.key not in set_inputs)
         if rest:
             plan.append(_Set(name, rest))
     return plan
@@ -682,7 +684,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
     outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
                    if v.key in read_keys] for n, c in comps.items()}
-    plan = exchange_plan(comps, sources, outputs, mode)
+    plan = exchange_plan(comps, sources, outputs, mode, fed=list(feeds))
 
     # slots in the shared value array: every read output, every driven input, recorded inputs
     slot: dict[str, int] = {}

@@ -312,15 +312,28 @@ def loop_connections(loop: LoopFmus, channels: Sequence[SignalChannel]) -> tuple
 # Atomic output
 # --------------------------------------------------------------------------------------------
 
-@contextmanager
-def _atomic_target(path: Path):
-    """Yield a temporary path in the target's folder; move it to `path` only on success."""
+def check_target(path: str | Path) -> Path:
+    """Fail early (before any build) on a target that cannot be written."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise ExportError(f"{path}: the target folder '{folder}' does not exist")
     if path.is_dir():
         raise ExportError(f"{path}: is a folder, expected a file name")
+    try:        # a real write test: permission bits do not bind root, read-only mounts do
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        raise ExportError(f"{path}: cannot write into '{folder}' ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+@contextmanager
+def _atomic_target(path: Path):
+    """Yield a temporary path in the target's folder; move it to `path` only on success."""
+    path = check_target(path)
+    folder = path.parent if str(path.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     except OSError as exc:
@@ -442,7 +455,7 @@ def write_ssp(out_path: str | Path, loop: LoopFmus, *,
               experiment: Experiment = Experiment()) -> Path:
     """The closed loop as an SSP archive: SystemStructure.ssd and resources/ with the signal
     source (generated here, its start values = this experiment), the plant and the controller."""
-    out_path = Path(out_path)
+    out_path = check_target(out_path)
     _require_fmi2(loop, "the SSP export")
     channels = signal_channels(loop, reference, disturbance)
     connections = loop_connections(loop, channels)
@@ -462,14 +475,14 @@ def write_ssp(out_path: str | Path, loop: LoopFmus, *,
         ssd = system_structure_xml(f"{loop.model}_{loop.design}_loop", components, connections,
                                    experiment)
         (root / "SystemStructure.ssd").write_text(ssd, encoding="utf-8")
-        _validate_ssd(root / "SystemStructure.ssd")
         with _atomic_target(out_path) as tmp_archive:
             _zip_folder(root, tmp_archive)
+            _validate_ssp(tmp_archive)
     return out_path
 
 
-def _validate_ssd(path: Path) -> None:
-    """Against the SSP 1.0 XSD shipped with fmpy."""
+def _validate_ssp(path: Path) -> None:
+    """SystemStructure.ssd against the SSP 1.0 XSD shipped with fmpy (fmpy's SSP reader)."""
     from fmpy.ssp.ssd import read_ssd
     try:
         read_ssd(str(path), validate=True)
@@ -496,14 +509,15 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
     'instance.' only where two components use the same name); the parameters are every
     parameter with its start value. FMI version: `fmi_version`, else 3 if a component is FMI 3,
     else 2 (the container mixes FMI 2 and 3 components)."""
+    import attrs
     import fmpy
     from fmpy.container_fmu.cli import create_container_fmu
     from fmpy.container_fmu.config import Component, Configuration
     from fmpy.container_fmu.config import Connection as ContainerConnection
     from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
-                                        ModelVariable, Unknown)
+                                        ModelVariable, Unit, Unknown)
 
-    out_path = Path(out_path)
+    out_path = check_target(out_path)
     if fmi_version is None:
         fmi_version = 3 if 3 in loop.fmi_versions else 2
     if fmi_version not in (2, 3):
@@ -569,11 +583,20 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
             coSimulation=CoSimulation(modelIdentifier="container_fmu",
                                       fixedInternalStepSize=experiment.step_size),
             modelVariables=model_variables)
+        md.unitDefinitions = [Unit(name=u) for u in
+                              sorted({v.unit for v in model_variables if v.unit})]
         md.outputs = [Unknown(variable=v, dependencies=[]) for v in outputs]
         md.initialUnknowns = [Unknown(variable=v, dependencies=[]) for v in outputs]
+        def typed(v):
+            # fmpy writes a connection's type as the FMI 2 name ('Real'), which the container
+            # binary does not know: hand it the FMI 3 name
+            return attrs.evolve(v, type={"Real": "Float64", "Integer": "Int32"}.get(v.type, v.type))
+
         container_connections = [
-            ContainerConnection(comps[c.start_element], [variables[c.start_element][c.start_connector]],
-                                comps[c.end_element], [variables[c.end_element][c.end_connector]])
+            ContainerConnection(comps[c.start_element],
+                                [typed(variables[c.start_element][c.start_connector])],
+                                comps[c.end_element],
+                                [typed(variables[c.end_element][c.end_connector])])
             for c in connections]
         config = Configuration(parallelDoStep=False, modelDescription=md,
                                components=list(comps.values()),
@@ -636,11 +659,12 @@ def _libcosim_error(what: str) -> ExportError:
     return ExportError(f"libcosim: {what}: {get_last_error_message() or 'no message'}")
 
 
-def _libcosim_record(execution, record: Sequence[str], n_steps: int) -> ImporterResult:
+def _libcosim_record(execution, record: Sequence[str], n_steps: int):
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimObserver import CosimObserver
 
-    observer = CosimObserver.create_time_series()
+    # the unbuffered observer keeps only the last 10000 samples; keep every step
+    observer = CosimObserver.create_time_series(buffer_size=n_steps + 1)
     execution.add_observer(observer)
     keys = []
     for key in record:
@@ -657,11 +681,18 @@ def _libcosim_record(execution, record: Sequence[str], n_steps: int) -> Importer
     return observer, keys
 
 
+def _n_steps(start_ns: int, stop_ns: int, step_ns: int) -> int:
+    if (stop_ns - start_ns) % step_ns:
+        raise ExportError(f"libcosim: the run {(stop_ns - start_ns) * 1e-9:g} s is not a whole "
+                          f"number of steps {step_ns * 1e-9:g} s")
+    return (stop_ns - start_ns) // step_ns
+
+
 def _libcosim_run(execution, observer, keys, start_ns: int, stop_ns: int, step_ns: int,
                   importer: str) -> ImporterResult:
     if not execution.simulate_until(stop_ns):
         raise _libcosim_error(f"the run stopped at t = {execution.status().current_time * 1e-9:g} s")
-    n_steps = int(round((stop_ns - start_ns) / step_ns))
+    n_steps = _n_steps(start_ns, stop_ns, step_ns)
     values, time = {}, None
     for key, index, ref in keys:
         t, _, v = observer.time_series_real_samples(index, ref, 1, n_steps)
@@ -715,7 +746,7 @@ def simulate_libcosim(fmus: Mapping[str, str | Path], connections: Sequence[Conn
         inst, _, name = key.partition(".")
         if not execution.real_initial_value(index[inst], ref(inst, name), float(value)):
             raise _libcosim_error(f"cannot set the initial value of {key}")
-    observer, keys = _libcosim_record(execution, record, 0)
+    observer, keys = _libcosim_record(execution, record, _n_steps(0, stop_ns, step_ns))
     return _libcosim_run(execution, observer, keys, 0, stop_ns, step_ns, "libcosim")
 
 
@@ -734,9 +765,9 @@ def simulate_libcosim_ssp(ssp_path: str | Path, *, record: Sequence[str],
         execution = CosimExecution.from_ssp_file(str(ssp_path.resolve()), step_ns)
     except AssertionError:
         raise _libcosim_error(f"cannot load {ssp_path}") from None
-    observer, keys = _libcosim_record(execution, record, 0)
-    return _libcosim_run(execution, observer, keys, _to_ns(experiment.start_time, "start time"),
-                         _to_ns(stop_time, "stop time"), step_ns, "libcosim (SSP)")
+    start_ns, stop_ns = _to_ns(experiment.start_time, "start time"), _to_ns(stop_time, "stop time")
+    observer, keys = _libcosim_record(execution, record, _n_steps(start_ns, stop_ns, step_ns))
+    return _libcosim_run(execution, observer, keys, start_ns, stop_ns, step_ns, "libcosim (SSP)")
 
 
 def read_ssp_default_experiment(ssp_path: str | Path) -> Experiment:
@@ -768,38 +799,16 @@ def read_ssp_default_experiment(ssp_path: str | Path) -> Experiment:
 # --------------------------------------------------------------------------------------------
 
 def export_mat(out_path: str | Path, loop: LoopFmus) -> Path:
-    """The controller's .mat file (generator/matexport.py) from the controller JSON beside the
-    controller FMU."""
+    """The controller's .mat file (generator/matexport.py), built from the controller JSON
+    beside the controller FMU (the decision data there are exact; see controller_json)."""
+    from .controller_json import load_controller_json
     from .matexport import write_controller_mat
+    check_target(out_path)
     if not loop.controller_json.is_file():
         raise ExportError(f"{loop.controller_json}: not found; the .mat export reads the "
                           f"controller JSON written by 'lpvfmu generate'")
-    try:
-        from .controller_json import load_controller_json
-    except ImportError:
-        raise ExportError("reading the controller JSON needs generator.controller_json, "
-                          "which this installation lacks") from None
-    loaded = load_controller_json(loop.controller_json)
-    incremental, realized = _incremental_and_realized(loaded)
+    incremental, realized = load_controller_json(loop.controller_json)
     return write_controller_mat(out_path, incremental, model=loop.model, realized=realized)
-
-
-def _incremental_and_realized(loaded):
-    """The loader may return the IncrementalController, the RealizedController or a pair."""
-    from .realization import IncrementalController, RealizedController, realize
-    if isinstance(loaded, tuple):
-        inc = next(x for x in loaded if isinstance(x, IncrementalController))
-        rea = next((x for x in loaded if isinstance(x, RealizedController)), None)
-        return inc, rea if rea is not None else realize(inc)
-    if isinstance(loaded, RealizedController):
-        return loaded.incremental, loaded
-    if isinstance(loaded, IncrementalController):
-        return loaded, realize(loaded)
-    inc = getattr(loaded, "incremental", None) or getattr(loaded, "controller", None)
-    if isinstance(inc, IncrementalController):
-        return inc, getattr(loaded, "realized", None) or realize(inc)
-    raise ExportError(f"the controller JSON loader returned {type(loaded).__name__}, "
-                      f"not a controller")
 
 
 # --------------------------------------------------------------------------------------------

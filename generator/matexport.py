@@ -37,7 +37,7 @@ def verification_points_per_axis(n_rho: int) -> int:
     return 41 if n_rho == 1 else 11
 
 RECONSTRUCTION = (
-    "Dk = Dhat; Bk = Bhat - Y(rho)*B2(rho)*Dk; "
+    "Dk = Dhat; Bk (stored) = Bhat - Y(rho)*B2(rho)*Dk, constant in rho; "
     "Ck(rho) = (Chat(rho) - Dk*C2(rho)*X(rho)) / (I - Y(rho)*X(rho)); "
     "Ak(rho) = (Ahat(rho) - Bk*C2(rho)*X(rho) - Y(rho)*B2(rho)*Chat(rho) - Y(rho)*A(rho)*X(rho))"
     " / (I - Y(rho)*X(rho))"

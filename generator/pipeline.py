@@ -64,25 +64,30 @@ def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi
     plant = builtin_model() if model is None else load_model(model)
     source = plant.source
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     ok = True
-    controllers, fmus = {}, {}
+    # synthesize every design before writing anything: a failure leaves no half set behind
+    designed = {}
     for design in designs:
         inc, realized, report = design_controller(plant, design, preset, **(overrides or {}))
         print_design(report, inc, file=out)
+        print(file=out)
         ok &= report.verification.passed
-        stem = f"{plant.name}_{design}_controller"
-        write_controller_json(out_dir / f"{stem}.json", inc, plant, report.generalized_plant,
-                              report.verification)
-        t = time.perf_counter()
-        fmus[design] = build_controller_fmu(realized, plant, out_dir / f"{stem}.fmu",
-                                            fmi_version=fmi_version, model_source=source)
-        print(f"wrote {fmus[design]} and {stem}.json ({time.perf_counter() - t:.2f} s to build)\n",
-              file=out)
-        controllers[design] = realized
+        designed[design] = (inc, realized, report)
+    controllers, fmus = {}, {}
+    # the plant first: its C comes from the user's equations, the likelier one to fail to build
     fmus["plant"] = build_plant_fmu(plant, out_dir / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
                                     model_source=source)
     print(f"wrote {fmus['plant']}", file=out)
+    for design, (inc, realized, report) in designed.items():
+        stem = f"{plant.name}_{design}_controller"
+        t = time.perf_counter()
+        fmus[design] = build_controller_fmu(realized, plant, out_dir / f"{stem}.fmu",
+                                            fmi_version=fmi_version, model_source=source)
+        write_controller_json(out_dir / f"{stem}.json", inc, plant, report.generalized_plant,
+                              report.verification)
+        print(f"wrote {fmus[design]} and {stem}.json ({time.perf_counter() - t:.2f} s to build)",
+              file=out)
+        controllers[design] = realized
     if run_experiment:
         from .experiment import format_summary_table, run_paper_experiment
         summary = run_paper_experiment(plant, fmus, controllers, out_dir, step_size=step_size,

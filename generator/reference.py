@@ -116,21 +116,23 @@ class _LoopFunctions:
         self.upper = np.asarray(inc.upper, float)
         self._ss_cache: tuple | None = None
 
+    # (plain floats into the lambdified code: numpy scalars make its arithmetic slow)
     def f(self, x, u_eff) -> np.ndarray:
-        return np.array(self._f(*x, *u_eff), dtype=float)
+        return np.array(self._f(*x.tolist(), *u_eff.tolist()), dtype=float)
 
     def jac(self, x, u_eff) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array(self._fx(*x, *u_eff), dtype=float).reshape(self.nx, self.nx),
-                np.array(self._fu(*x, *u_eff), dtype=float).reshape(self.nx, self.nu))
+        args = x.tolist() + u_eff.tolist()
+        return (np.array(self._fx(*args), dtype=float).reshape(self.nx, self.nx),
+                np.array(self._fu(*args), dtype=float).reshape(self.nx, self.nu))
 
     def h(self, x) -> np.ndarray:
-        return np.array(self._h(*x), dtype=float)
+        return np.array(self._h(*x.tolist()), dtype=float)
 
     def hx(self, x) -> np.ndarray:
-        return np.array(self._hx(*x), dtype=float).reshape(self.ny, self.nx)
+        return np.array(self._hx(*x.tolist()), dtype=float).reshape(self.ny, self.nx)
 
     def psi(self, y) -> np.ndarray:
-        return np.array(self._psi(*y), dtype=float).reshape(-1)
+        return np.array(self._psi(*y.tolist()), dtype=float).reshape(-1)
 
     def state_space(self, rho: np.ndarray):
         """(A, B, C, D) at rho, reusing the last evaluation when rho repeats (e.g. clipped)."""
@@ -325,8 +327,11 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
             break
         t0, t1 = grid[k], grid[k + 1]
         u_eff = u + fn.Bd @ d_all[k]
+        # first_step = the whole interval: DOP853's error control shrinks it if needed, and the
+        # default initial-step heuristic would cost 3-4 steps per interval
         sol = scipy.integrate.solve_ivp(lambda t, x: fn.f(x, u_eff), (t0, t1), x,
-                                        method="DOP853", rtol=rtol, atol=atol)
+                                        method="DOP853", rtol=rtol, atol=atol,
+                                        first_step=t1 - t0)
         if sol.status < 0:
             raise SimulationError(f"sampled-data reference: plant integration failed on "
                                   f"[{t0:g}, {t1:g}] s: {sol.message}")

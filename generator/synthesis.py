@@ -201,8 +201,10 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
 
     for rho in points:
         for rate in rate_vertices:
-            L, X, Y = lmi_at(rho, rate)
-            cons.append(L << -eps * np.eye(size))
+            cons.append(lmi_at(rho, rate)[0] << -eps * np.eye(size))
+    # the coupling condition is affine in rho: its vertices cover all of P
+    for rho in gp.lpv.scheduling.vertices():
+        X, Y = _at(Xt, rho), _at(Yt, rho)
         cons.append(cp.bmat([[X, beta * np.eye(n)], [beta * np.eye(n), Y]]) >> 0)
     if options.points == "vertices" and (x_var or y_var):
         # multi-convexity: the LMI is quadratic in each rho_i; a PSD curvature along every axis

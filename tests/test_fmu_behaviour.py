@@ -1,0 +1,482 @@
+"""Behaviour of the generated FMUs (FMI 2 and FMI 3) against the Python references.
+
+Controller: exact zero-order hold of controller.state_space(rho) via scipy.linalg.expm, u within
+1e-9 relative to max |u|. Plant: solve_ivp DOP853 (rtol 1e-12, atol 1e-14) with the same
+piecewise-constant inputs, y within 1e-8 m. Plus the stiff case, state rollback, many instances,
+rho clipping and the error paths of the FMI interface.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+import fmpy
+import numpy as np
+import pytest
+import scipy.linalg
+import sympy as sp
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+from fmpy.fmi3 import FMU3Slave
+from scipy.integrate import solve_ivp
+
+from test_codegen import built_fmu, controller_of, duffing
+
+VERSIONS = [2, 3]
+_libc = ctypes.CDLL(None)
+_libc.calloc.restype = ctypes.c_void_p
+_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+_libc.free.argtypes = [ctypes.c_void_p]
+
+
+class Driver:
+    """One FMU instance through fmpy's low-level API, the same calls for FMI 2 and FMI 3.
+    Log messages are collected in `messages` as (status, category, text)."""
+
+    def __init__(self, path, name="instance"):
+        self.md = read_model_description(str(path))
+        self.version = 2 if self.md.fmiVersion == "2.0" else 3
+        self.unzipdir = fmpy.extract(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.messages = []
+        kw = dict(unzipDirectory=self.unzipdir, modelIdentifier=self.md.coSimulation.modelIdentifier,
+                  instanceName=name)
+        if self.version == 2:
+            self.fmu = FMU2Slave(guid=self.md.guid, **kw)
+            self._logger = fmi2CallbackLoggerTYPE(self._log2)
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = self._logger
+            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, s: _libc.calloc(n, s))
+            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: _libc.free(p))
+            self.fmu.instantiate(callbacks=self._callbacks)
+        else:
+            self.fmu = FMU3Slave(guid=self.md.guid, **kw)
+            self.fmu.instantiate(logMessage=self._log3)
+
+    def _log2(self, env, instance, status, category, message):
+        self.messages.append((status, category.decode(), message.decode()))
+
+    def _log3(self, env, status, category, message):
+        self.messages.append((status, category.decode(), message.decode()))
+
+    def initialize(self, start_time=0.0, **start):
+        if self.version == 2:
+            self.fmu.setupExperiment(startTime=start_time)
+            self.set(**start)
+            self.fmu.enterInitializationMode()
+            self.fmu.exitInitializationMode()
+        else:
+            self.set(**start)
+            self.fmu.enterInitializationMode(startTime=start_time)
+            self.fmu.exitInitializationMode()
+        return self
+
+    def set(self, **values):
+        if values:
+            vrs, vals = [self.vr[k] for k in values], [float(v) for v in values.values()]
+            (self.fmu.setReal if self.version == 2 else self.fmu.setFloat64)(vrs, vals)
+
+    def get(self, *names):
+        vrs = [self.vr[n] for n in names]
+        return (self.fmu.getReal if self.version == 2 else self.fmu.getFloat64)(vrs)
+
+    def get_int(self, name):
+        return (self.fmu.getInteger if self.version == 2 else self.fmu.getInt32)([self.vr[name]])[0]
+
+    def step(self, t, h):
+        self.fmu.doStep(t, h)
+
+    def get_state(self):
+        return self.fmu.getFMUstate() if self.version == 2 else self.fmu.getFMUState()
+
+    def set_state(self, s):
+        (self.fmu.setFMUstate if self.version == 2 else self.fmu.setFMUState)(s)
+
+    def free_state(self, s):
+        (self.fmu.freeFMUstate if self.version == 2 else self.fmu.freeFMUState)(s)
+
+    def serialize(self, s):
+        return (self.fmu.serializeFMUstate if self.version == 2 else self.fmu.serializeFMUState)(s)
+
+    def deserialize(self, data):
+        return (self.fmu.deSerializeFMUstate if self.version == 2 else self.fmu.deserializeFMUState)(data)
+
+    def errors(self):
+        return [m for m in self.messages if m[1] == "logStatusError"]
+
+    def close(self):
+        try:
+            self.fmu.freeInstance()
+        finally:
+            import shutil
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+
+def zoh(A, B, h):
+    n = A.shape[0]
+    M = np.zeros((n + B.shape[1], n + B.shape[1]))
+    M[:n, :n], M[:n, n:] = A * h, B * h
+    E = scipy.linalg.expm(M)
+    return E[:n, :n], E[:n, n:]
+
+
+def controller_reference(realized, times, r, y):
+    """u recorded the way fmpy records it: entry k+1 holds the inputs of step k, and u at k is
+    C x_k + D e with the inputs held in the FMU at that moment."""
+    inc = realized.incremental
+    psi = sp.lambdify([sp.Symbol(n, real=True) for n in inc.input_names], list(inc.scheduling_maps))
+    x = np.zeros(realized.n_states)
+    u = np.zeros(len(times))
+    for k in range(len(times)):
+        rho = np.clip(np.array(psi(y[k]), float), inc.lower, inc.upper)
+        A, B, C, D = realized.state_space(rho)
+        e = np.array([r[k] - y[k]])
+        u[k] = (C @ x + D @ e)[0]
+        if k + 1 < len(times):
+            e = np.array([r[k + 1] - y[k + 1]])
+            rho = np.clip(np.array(psi(y[k + 1]), float), inc.lower, inc.upper)
+            A, B, _, _ = realized.state_space(rho)
+            Phi, Gamma = zoh(A, B, times[k + 1] - times[k])
+            x = Phi @ x + Gamma @ e
+    return u
+
+
+def step_signal(times, values, names):
+    """Piecewise-constant signals switching at `times` (fmpy input format)."""
+    t = np.repeat(times, 2)[1:]
+    sig = np.zeros(len(t), dtype=[("time", float)] + [(n, float) for n in names])
+    sig["time"] = t
+    for n, v in zip(names, values):
+        sig[n] = np.repeat(v, 2)[:-1]
+    return sig
+
+
+# ---- controller: fmpy.simulate_fmu against the exact ZOH reference ------------------------------
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("design", ["l2", "li2"])
+def test_controller_matches_exact_zoh(design, fmi_version):
+    rng = np.random.default_rng(1)
+    switch = np.arange(0.0, 2.0 + 1e-9, 0.05)
+    sig = step_signal(switch, [rng.uniform(-1, 1, len(switch)), rng.uniform(-1.35, 1.35, len(switch))], ["r", "y"])
+    res = fmpy.simulate_fmu(str(built_fmu(design, fmi_version)), stop_time=2.0, output_interval=1e-3, input=sig,
+                            output=["u", "r", "y", "rho", "rho_clipped"])
+    u_ref = controller_reference(controller_of(design), res["time"], res["r"], res["y"])
+    err = np.max(np.abs(res["u"] - u_ref)) / np.max(np.abs(u_ref))
+    assert err <= 1e-9, err
+    assert np.max(np.abs(u_ref)) > 1.0                   # the run exercises the controller
+    assert np.array_equal(res["rho"], res["y"] ** 2)     # raw scheduling value, exact
+    assert res["rho_clipped"][-1] == 0
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_controller_output_has_direct_feedthrough(fmi_version):
+    """After inputs are set, u = C x + D e with the current inputs (before any doStep)."""
+    realized = controller_of("li2")
+    drv = Driver(built_fmu("li2", fmi_version)).initialize(xk0_1=0.5, xk0_5=-0.25)
+    try:
+        drv.set(r=0.7, y=0.9)
+        _, _, C, D = realized.state_space(0.81)
+        x0 = np.zeros(realized.n_states)
+        x0[0], x0[4] = 0.5, -0.25
+        expected = (C @ x0 + D @ np.array([0.7 - 0.9]))[0]
+        assert drv.get("u")[0] == pytest.approx(expected, rel=1e-12)
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("design", ["stiff_l2", "stiff_li2"])
+def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version):
+    """A frozen pole at -1e7 rad/s: bounded and exact for h = 1e-5 ... 0.1 s, with step sizes
+    computed as differences of times (varying in their last bits)."""
+    realized = controller_of(design)
+    for h in (1e-5, 1e-4, 1e-3, 1e-2, 0.1):
+        drv = Driver(built_fmu(design, fmi_version)).initialize()
+        try:
+            n = 60
+            times = np.array([k * h for k in range(n + 1)]) + 0.1     # offset: h varies in the last bits
+            r = np.where(np.arange(n + 1) % 20 < 10, 1.0, -0.5)
+            y = 0.6 * np.sin(np.arange(n + 1) / 7.0)
+            x = np.zeros(realized.n_states)
+            u_fmu, u_ref = [], []
+            for k in range(n):
+                drv.set(r=r[k], y=y[k])
+                A, B, C, D = realized.state_space(y[k] ** 2)
+                e = np.array([r[k] - y[k]])
+                u_fmu.append(drv.get("u")[0])
+                u_ref.append((C @ x + D @ e)[0])
+                drv.step(times[k], times[k + 1] - times[k])
+                Phi, Gamma = zoh(A, B, times[k + 1] - times[k])
+                x = Phi @ x + Gamma @ e
+            u_fmu, u_ref = np.array(u_fmu), np.array(u_ref)
+            assert np.all(np.isfinite(u_fmu))
+            err = np.max(np.abs(u_fmu - u_ref)) / np.max(np.abs(u_ref))
+            assert err <= 1e-9, (h, err)
+        finally:
+            drv.close()
+
+
+# ---- plant: fmpy.simulate_fmu against solve_ivp ----------------------------------------------
+
+def plant_reference(times, u_total, x0):
+    """solve_ivp DOP853 over each stretch of constant input; x at every time."""
+    plant = duffing()
+    f = sp.lambdify((plant.x, plant.u), list(plant.f), "math")
+    xs = np.zeros((len(times), len(x0)))
+    xs[0] = x0
+    k = 0
+    while k < len(times) - 1:
+        j = k + 1
+        while j < len(times) - 1 and u_total[j + 1] == u_total[k + 1]:
+            j += 1
+        uk = u_total[k + 1]
+        sol = solve_ivp(lambda t, x: f(x, [uk]), (times[k], times[j]), xs[k], method="DOP853",
+                        rtol=1e-12, atol=1e-14, t_eval=times[k:j + 1])
+        xs[k:j + 1] = sol.y.T
+        k = j
+    return xs
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("step", [1e-3, 0.05])
+def test_plant_matches_solve_ivp(fmi_version, step):
+    switch = np.arange(0.0, 20.0 + 1e-9, 0.5)
+    rng = np.random.default_rng(2)
+    sig = step_signal(switch, [rng.uniform(-8, 8, len(switch)), np.where(switch >= 10, 6.0, 0.0)], ["u", "d_in"])
+    res = fmpy.simulate_fmu(str(built_fmu("plant", fmi_version)), stop_time=20.0, output_interval=step, input=sig,
+                            output=["y", "x1", "x2", "u", "d_in"], start_values={"x1_start": 0.1})
+    u_total = res["u"] + res["d_in"]      # entry k+1 holds the input of step k
+    xs = plant_reference(res["time"], u_total, np.array([0.1, 0.0]))
+    assert np.max(np.abs(res["y"] - xs[:, 0])) <= 1e-8
+    assert np.max(np.abs(res["x2"] - xs[:, 1])) <= 1e-7
+    assert np.array_equal(res["y"], res["x1"])
+    assert np.max(np.abs(res["y"])) > 0.5
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_plant_parameters_are_fmi_parameters(fmi_version):
+    """k2 = 0 makes the Duffing linear: compare with the exact linear response."""
+    drv = Driver(built_fmu("plant", fmi_version)).initialize(k2=0.0, x1_start=1.0)
+    try:
+        A = np.array([[0.0, 1.0], [-0.5, -0.2]])
+        for k in range(100):
+            drv.step(k * 0.01, 0.01)
+        x_ref = scipy.linalg.expm(A * 1.0) @ np.array([1.0, 0.0])
+        assert np.allclose(drv.get("x1", "x2"), x_ref, rtol=0, atol=1e-10)
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_plant_never_answers_ok_with_a_non_finite_state(fmi_version):
+    drv = Driver(built_fmu("plant", fmi_version)).initialize(x1_start=1e100)
+    try:
+        with pytest.raises(FMICallException):
+            drv.step(0.0, 1e-3)
+        assert drv.errors()
+        with pytest.raises(FMICallException):      # now in the error state
+            drv.step(1e-3, 1e-3)
+    finally:
+        drv.close()
+
+
+# ---- state rollback, serialization, reset, many instances --------------------------------------
+
+def _run(drv, t0, n, h=1e-3, names=("u",), inputs=None):
+    out = []
+    for k in range(n):
+        if inputs:
+            drv.set(**inputs(k))
+        drv.step(t0 + k * h, h)
+        out.append(drv.get(*names))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("kind", ["li2", "plant"])
+def test_state_rollback_and_serialization(kind, fmi_version):
+    names = ("u", "rho") if kind == "li2" else ("y", "x2")
+    inputs = (lambda k: {"r": 1.0, "y": 0.5 * math.sin(k / 10)}) if kind == "li2" else \
+        (lambda k: {"u": 3.0 * math.cos(k / 15), "d_in": 1.0})
+    drv = Driver(built_fmu(kind, fmi_version)).initialize()
+    try:
+        _run(drv, 0.0, 50, names=names, inputs=inputs)
+        state = drv.get_state()
+        blob = drv.serialize(state)
+        first = _run(drv, 0.05, 80, names=names, inputs=inputs)
+        drv.set_state(state)
+        again = _run(drv, 0.05, 80, names=names, inputs=inputs)
+        assert np.array_equal(first, again)
+        restored = drv.deserialize(blob)
+        drv.set_state(restored)
+        third = _run(drv, 0.05, 80, names=names, inputs=inputs)
+        assert np.array_equal(first, third)
+        drv.free_state(state)
+        drv.free_state(restored)
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_reset_restarts_from_start_values(fmi_version):
+    drv = Driver(built_fmu("li2", fmi_version)).initialize()
+    inputs = lambda k: {"r": 1.0, "y": 0.3}
+    try:
+        first = _run(drv, 0.0, 30, inputs=inputs)
+        drv.fmu.reset()
+        drv.initialize()
+        again = _run(drv, 0.0, 30, inputs=inputs)
+        assert np.array_equal(first, again)
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_hundred_instances_are_independent(fmi_version):
+    path = built_fmu("li2", fmi_version)
+    realized = controller_of("li2")
+    md = read_model_description(str(path))
+    unzipdir = fmpy.extract(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    cls = FMU2Slave if fmi_version == 2 else FMU3Slave
+    fmus = []
+    try:
+        for i in range(100):
+            fmu = cls(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=f"c{i}")
+            fmu.instantiate()
+            if fmi_version == 2:
+                fmu.setupExperiment(startTime=0.0)
+                fmu.enterInitializationMode()
+                fmu.exitInitializationMode()
+            else:
+                fmu.enterInitializationMode(startTime=0.0)
+                fmu.exitInitializationMode()
+            fmus.append(fmu)
+        setr = (lambda f, v, x: f.setReal(v, x)) if fmi_version == 2 else (lambda f, v, x: f.setFloat64(v, x))
+        getr = (lambda f, v: f.getReal(v)) if fmi_version == 2 else (lambda f, v: f.getFloat64(v))
+        h, n = 1e-3, 20
+        for k in range(n):                      # interleaved: each instance its own reference
+            for i, fmu in enumerate(fmus):
+                setr(fmu, [vr["r"], vr["y"]], [0.01 * i, 0.5 - 0.01 * i])
+                fmu.doStep(k * h, h)
+        u = np.array([getr(fmu, [vr["u"]])[0] for fmu in fmus])
+        for i in (0, 37, 99):
+            rho = (0.5 - 0.01 * i) ** 2
+            A, B, C, D = realized.state_space(np.clip(rho, 0, 2))
+            Phi, Gamma = zoh(A, B, h)
+            x = np.zeros(realized.n_states)
+            e = np.array([0.01 * i - (0.5 - 0.01 * i)])
+            for _ in range(n):
+                x = Phi @ x + Gamma @ e
+            u_ref = (C @ x + D @ e)[0]
+            assert u[i] == pytest.approx(u_ref, rel=1e-9, abs=1e-12)
+        assert len(set(np.round(u, 12))) == 100
+    finally:
+        for fmu in fmus:
+            fmu.freeInstance()
+
+
+# ---- scheduling outside P ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_rho_outside_range_is_clipped_counted_and_logged_once(fmi_version):
+    realized = controller_of("li2")
+    drv = Driver(built_fmu("li2", fmi_version)).initialize()
+    try:
+        y = 1.8                                  # rho = 3.24 > 2
+        x = np.zeros(realized.n_states)
+        A, B, C, D = realized.state_space(2.0)   # the controller uses rho clipped to P
+        Phi, Gamma = zoh(A, B, 1e-3)
+        for k in range(10):
+            drv.set(r=0.0, y=y if k < 5 else 0.5)
+            e = np.array([-(y if k < 5 else 0.5)])
+            if k >= 5:
+                A, B, C, D = realized.state_space(0.25)
+                Phi, Gamma = zoh(A, B, 1e-3)
+            assert drv.get("rho")[0] == (y if k < 5 else 0.5) ** 2     # raw value
+            drv.step(k * 1e-3, 1e-3)
+            x = Phi @ x + Gamma @ e
+        assert drv.get_int("rho_clipped") == 5
+        assert drv.get("u")[0] == pytest.approx((C @ x + D @ np.array([-0.5]))[0], rel=1e-9)
+        warnings = [m for m in drv.messages if m[1] == "logStatusWarning"]
+        assert len(warnings) == 1 and "clipped" in warnings[0][2]
+    finally:
+        drv.close()
+
+
+# ---- bad input: each returns an error status without crashing ---------------------------------
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_out_of_order_calls_are_rejected(fmi_version):
+    drv = Driver(built_fmu("li2", fmi_version))
+    try:
+        with pytest.raises(FMICallException):
+            drv.step(0.0, 1e-3)                  # doStep before initialization
+        with pytest.raises(FMICallException):
+            drv.get("u")                          # get in the instantiated state
+        with pytest.raises(FMICallException):
+            drv.fmu.exitInitializationMode()      # exit without enter
+        assert any("must not be called" in m[2] for m in drv.errors())
+        drv.initialize()
+        with pytest.raises(FMICallException):
+            drv.fmu.enterInitializationMode()     # twice
+        with pytest.raises(FMICallException):
+            drv.set(xk0_1=1.0)                    # fixed parameter in step mode
+        drv.step(0.0, 1e-3)                       # still usable
+        drv.fmu.terminate()
+        with pytest.raises(FMICallException):
+            drv.step(1e-3, 1e-3)                  # after terminate
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_inputs_are_rejected(fmi_version, bad):
+    drv = Driver(built_fmu("li2", fmi_version)).initialize()
+    try:
+        drv.set(r=0.5, y=0.2)
+        with pytest.raises(FMICallException):
+            drv.set(y=bad)
+        assert drv.get("y")[0] == 0.2            # the rejected value was not stored
+        assert any("not finite" in m[2] for m in drv.errors())
+        drv.step(0.0, 1e-3)
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_unknown_value_references_are_rejected(fmi_version):
+    drv = Driver(built_fmu("plant", fmi_version)).initialize()
+    try:
+        getter = drv.fmu.getReal if fmi_version == 2 else drv.fmu.getFloat64
+        setter = drv.fmu.setReal if fmi_version == 2 else drv.fmu.setFloat64
+        with pytest.raises(FMICallException):
+            getter([12345])
+        with pytest.raises(FMICallException):
+            setter([12345], [1.0])
+        with pytest.raises(FMICallException):
+            setter([drv.vr["y"]], [1.0])        # an output cannot be set
+        assert any("unknown value reference 12345" in m[2] for m in drv.errors())
+        drv.step(0.0, 1e-3)
+    finally:
+        drv.close()
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("h", [0.0, -1e-3, float("nan")])
+def test_non_positive_steps_are_rejected(fmi_version, h):
+    drv = Driver(built_fmu("plant", fmi_version)).initialize()
+    try:
+        with pytest.raises(FMICallException):
+            drv.step(0.0, h)
+        assert any("step size must be positive" in m[2] for m in drv.errors())
+        drv.step(0.0, 1e-3)                      # the instance is still usable
+        assert drv.get("time")[0] == 1e-3
+    finally:
+        drv.close()
