@@ -141,10 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
     p.add_argument("--design", choices=("l2", "li2"), default="li2")
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
-    p.add_argument("--disturbance", type=float, default=0.0, help="constant d_in in N (default 0)")
+    p.add_argument("--reference", default="step:0:0.3:5",
+                   help="reference signal of the exported loop (default step:0:0.3:5)")
+    p.add_argument("--disturbance", default="0",
+                   help="d_in of the exported loop: a constant in N or a signal description (default 0)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), help="FMI version of the container FMU")
     p.add_argument("--stop-time", type=float, default=20.0)
     p.add_argument("--step-size", type=float, default=1e-3)
-    p.add_argument("--out", required=True, help="target file")
+    p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
+                                 "_controller.mat in the current folder)")
     p.set_defaults(func=cmd_export)
     return parser
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import shutil
 import tempfile
 import uuid
@@ -569,13 +568,17 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
             mappings[cv] = [(comps[inst], v)]
             if v.causality == "output":
                 outputs.append(cv)
-        token = "{" + str(uuid.uuid4()) + "}"
+        signals_text = "; ".join(f"{c.name} = {c.signal.description}" for c in channels)
+        # the same components and experiment give the same token
+        token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "lpvfmu-container:" + "|".join(
+            [md_.instantiationToken or "" for md_ in mds.values()]
+            + [signals_text, repr(experiment), str(fmi_version)]))) + "}"
         md = ModelDescription(
             fmiVersion=f"{fmi_version}.0", modelName=f"{loop.model}_{loop.design}_loop",
             instantiationToken=token,
             description=(f"closed loop of {loop.plant.name} and {loop.controller.name} with a "
-                         f"signal source ({'; '.join(f'{c.name} = {c.signal.description}' for c in channels)}); "
-                         f"Gauss-Seidel exchange every {experiment.step_size:g} s"),
+                         f"signal source ({signals_text}); Gauss-Seidel exchange every "
+                         f"{experiment.step_size:g} s"),
             generationTool=f"lpvfmu {__version__} (fmpy container FMU)",
             defaultExperiment=DefaultExperiment(startTime=_literal(experiment.start_time),
                                                 stopTime=_literal(experiment.stop_time),
@@ -740,8 +743,9 @@ def simulate_libcosim(fmus: Mapping[str, str | Path], connections: Sequence[Conn
                                               ref(c.start_element, c.start_connector),
                                               index[c.end_element],
                                               ref(c.end_element, c.end_connector))
-        if not ok and ok is not None and ok != 0:
-            raise _libcosim_error(f"cannot connect {c}")
+        if ok != 0:                      # libcosimc: 0 success, -1 failure
+            raise _libcosim_error(f"cannot connect {c.start_element}.{c.start_connector} -> "
+                                  f"{c.end_element}.{c.end_connector}")
     for key, value in (initial_values or {}).items():
         inst, _, name = key.partition(".")
         if not execution.real_initial_value(index[inst], ref(inst, name), float(value)):

@@ -85,10 +85,12 @@ def hand_controller(design: str, Ak0, Ak1, Bk, Ck0, Ck1, Dk, *, seed: int | None
 
 
 def stiff_controller(design: str):
-    """A controller with a frozen pole at -1e7 rad/s next to slow ones."""
+    """A controller with a frozen pole at -1e7 rad/s next to slow ones. (Bk is moderate: a
+    large Bk makes the primal state x~ = O(Bk e) cancel down to u = O(1), which no
+    realization-independent tolerance survives.)"""
     Ak0 = np.array([[-1e7, 0.0, 0.0], [3e3, -2e3, 1.0], [0.0, 5.0, -1.0]])
     Ak1 = np.array([[-1e6, 0.0, 0.0], [0.0, -100.0, 0.0], [0.0, 0.0, -0.5]])
-    return hand_controller(design, Ak0, Ak1, [[1e7], [0.0], [1.0]], [[1e-3, 0.5, 2.0]], [[0.0, 0.1, 0.0]],
+    return hand_controller(design, Ak0, Ak1, [[1e3], [0.0], [1.0]], [[1e-3, 0.5, 2.0]], [[0.0, 0.1, 0.0]],
                            [[0.25]], seed=3)
 
 

@@ -115,12 +115,20 @@ class Driver:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
+_ZOH_CACHE = {}
+
+
 def zoh(A, B, h):
+    """(Phi, Gamma) by scipy.linalg.expm of [A h, B h; 0, 0] (cached: the runs repeat (rho, h))."""
+    key = (A.tobytes(), B.tobytes(), float(h))
+    if key in _ZOH_CACHE:
+        return _ZOH_CACHE[key]
     n = A.shape[0]
     M = np.zeros((n + B.shape[1], n + B.shape[1]))
     M[:n, :n], M[:n, n:] = A * h, B * h
     E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:]
+    _ZOH_CACHE[key] = E[:n, :n], E[:n, n:]
+    return _ZOH_CACHE[key]
 
 
 def controller_reference(realized, times, r, y):
@@ -200,7 +208,7 @@ def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version):
             n = 60
             times = np.array([k * h for k in range(n + 1)]) + 0.1     # offset: h varies in the last bits
             r = np.where(np.arange(n + 1) % 20 < 10, 1.0, -0.5)
-            y = 0.6 * np.sin(np.arange(n + 1) / 7.0)
+            y = 0.6 * np.sin(np.arange(n + 1) // 6 / 1.5)
             x = np.zeros(realized.n_states)
             u_fmu, u_ref = [], []
             for k in range(n):

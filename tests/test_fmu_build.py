@@ -1,0 +1,157 @@
+"""Building FMUs: fmpy validation (XSD and rules) for FMI 2 and 3, `fmpy.simulate_fmu` with no
+options, rebuilding from the FMU's own sources with fmpy's CMake build, and clean failures
+(no C compiler, a compile error) that leave no partial file."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import zipfile
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from generator.codegen import generate_plant_sources
+from generator.errors import BuildError
+from generator.fmu import build_fmu, build_plant_fmu
+
+from test_codegen import built_fmu, duffing
+
+KINDS = ["plant", "l2", "li2", "gain"]
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+@pytest.mark.parametrize("kind", KINDS)
+def test_fmu_passes_validation_and_describes_itself(kind, fmi_version):
+    path = built_fmu(kind, fmi_version)
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    assert md.fmiVersion == f"{fmi_version}.0"
+    cs = md.coSimulation
+    assert cs.canHandleVariableCommunicationStepSize
+    assert cs.canGetAndSetFMUstate and cs.canSerializeFMUstate
+    exp = md.defaultExperiment
+    assert (float(exp.startTime), float(exp.stopTime), float(exp.stepSize)) == (0.0, 20.0, 1e-3)
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+    platform = fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
+    assert f"binaries/{platform}/{cs.modelIdentifier}{fmpy.sharedLibraryExtension}" in names
+    assert {"sources/model.c", "sources/model.h", f"sources/fmi{fmi_version}Functions.c"} <= names
+    if fmi_version == 3:
+        assert "sources/buildDescription.xml" in names
+    sources = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
+    assert sorted(sources) == sorted(["model.c", f"fmi{fmi_version}Functions.c"])
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_variable_types_and_causalities(fmi_version):
+    md = read_model_description(str(built_fmu("li2", fmi_version)))
+    v = {x.name: x for x in md.modelVariables}
+    assert v["r"].causality == v["y"].causality == "input"
+    assert v["u"].causality == v["rho"].causality == v["rho_clipped"].causality == "output"
+    assert v["rho_clipped"].type == ("Integer" if fmi_version == 2 else "Int32")
+    assert v["u"].type == ("Real" if fmi_version == 2 else "Float64")
+    assert v["xk0_1"].causality == "parameter" and float(v["xk0_1"].start) == 0.0
+    assert "gamma" in md.description and "li2" in md.description
+    md = read_model_description(str(built_fmu("plant", fmi_version)))
+    v = {x.name: x for x in md.modelVariables}
+    assert {n: float(v[n].start) for n in ("m", "k1", "k2", "d")} == duffing().parameters
+    assert v["u"].causality == v["d_in"].causality == "input"
+    assert v["y"].causality == v["x1"].causality == v["x2"].causality == "output"
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+@pytest.mark.parametrize("kind", KINDS)
+def test_simulate_fmu_runs_with_no_options(kind, fmi_version):
+    result = fmpy.simulate_fmu(str(built_fmu(kind, fmi_version)))
+    assert result["time"][-1] == pytest.approx(20.0)
+    for name in result.dtype.names:
+        assert np.all(np.isfinite(result[name]))
+
+
+def _run(path, kind):
+    t = np.array([0.0, 0.5, 0.5, 2.0])
+    if kind == "plant":
+        sig = np.array(list(zip(t, [1.0, 1.0, -3.0, -3.0], [0.0, 0.0, 6.0, 6.0])),
+                       dtype=[("time", float), ("u", float), ("d_in", float)])
+    else:
+        sig = np.array(list(zip(t, [1.0, 1.0, 0.0, 0.0], [0.2, 0.2, 1.1, 1.1])),
+                       dtype=[("time", float), ("r", float), ("y", float)])
+    return fmpy.simulate_fmu(str(path), stop_time=2.0, output_interval=1e-3, input=sig)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake")
+@pytest.mark.parametrize("kind, fmi_version", [("li2", 2), ("plant", 2), ("l2", 3), ("plant", 3)])
+def test_rebuild_from_sources_with_fmpy_gives_identical_outputs(kind, fmi_version, tmp_path):
+    """The `fmpy compile` path: CMake over the FMU's sources/ (FMI 2 SourceFiles, FMI 3
+    buildDescription.xml) with fmpy's own headers."""
+    from fmpy.build import build_platform_binary
+    from fmpy.util import create_zip_archive
+
+    original = built_fmu(kind, fmi_version)
+    unzipdir = tmp_path / "unzipped"
+    fmpy.extract(str(original), unzipdir=str(unzipdir))
+    shutil.rmtree(unzipdir / "binaries")
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzipdir=unzipdir, build_dir=tmp_path / "build")
+    rebuilt = tmp_path / original.name
+    create_zip_archive(rebuilt, unzipdir)
+    a, b = _run(original, kind), _run(rebuilt, kind)
+    for name in a.dtype.names:
+        scale = max(np.max(np.abs(a[name])), 1e-300)
+        assert np.max(np.abs(a[name] - b[name])) <= 1e-15 * scale, name
+
+
+# ---- failures leave nothing behind --------------------------------------------------------------
+
+def test_missing_c_compiler_is_a_build_error(tmp_path, monkeypatch):
+    target = tmp_path / "plant.fmu"
+    monkeypatch.setenv("CC", "no-such-cc-lpvfmu")
+    with pytest.raises(BuildError, match="no C compiler"):
+        build_plant_fmu(duffing(), target)
+    monkeypatch.delenv("CC")
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    with pytest.raises(BuildError, match="no C compiler: 'cc' is not on PATH"):
+        build_plant_fmu(duffing(), target)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_compile_error_is_a_build_error_and_keeps_the_old_file(tmp_path):
+    target = tmp_path / "plant.fmu"
+    target.write_bytes(b"previous FMU")
+    sources = generate_plant_sources(duffing(), 2)
+    broken = dict(sources.files)
+    broken["sources/model.c"] = broken["sources/model.c"].replace("return MODEL_OK;", "return MODEL_OK", 1)
+    with pytest.raises(BuildError, match=r"compiling model\.c of duffing_plant failed: .*error"):
+        build_fmu(dataclasses.replace(sources, files=broken), target)
+    assert target.read_bytes() == b"previous FMU"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plant.fmu"]
+
+
+def test_warnings_are_errors(tmp_path):
+    sources = generate_plant_sources(duffing(), 3)
+    files = dict(sources.files)
+    files["sources/model.c"] += "\nstatic int unused_function(void) { return 0; }\n"
+    with pytest.raises(BuildError, match="unused"):
+        build_fmu(dataclasses.replace(sources, files=files), tmp_path / "p.fmu")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_invalid_model_description_is_rejected_before_writing(tmp_path):
+    sources = generate_plant_sources(duffing(), 2)
+    files = dict(sources.files)
+    files["modelDescription.xml"] = files["modelDescription.xml"].replace('causality="input"', 'causality="inptu"', 1)
+    with pytest.raises(BuildError, match="validation"):
+        build_fmu(dataclasses.replace(sources, files=files), tmp_path / "p.fmu")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_target_folder_is_a_build_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(BuildError):
+        build_plant_fmu(duffing(), blocker / "plant.fmu")
