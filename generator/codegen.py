@@ -164,7 +164,7 @@ class FmuVariable:
         return xml_number(self.start)
 
 
-class _VariableTable:
+class VariableTable:
     def __init__(self):
         self.variables: list[FmuVariable] = []
         self._c_names: set[str] = set()
@@ -183,6 +183,8 @@ class _VariableTable:
 
     def by_name(self, name: str) -> FmuVariable:
         return next(v for v in self.variables if v.name == name)
+
+
 
 
 @dataclass(frozen=True)
@@ -216,7 +218,15 @@ def _environment() -> jinja2.Environment:
                               trim_blocks=False, lstrip_blocks=False, autoescape=False)
 
 
-def _render(kind: str, component: dict, table: _VariableTable, fmi_version: int) -> FmuSources:
+def _render(kind: str, component: dict, table: VariableTable, fmi_version: int) -> FmuSources:
+    return render_component(f"core/{kind}.c.j2", component, table, fmi_version)
+
+
+def render_component(core_template: str, component: dict, table: "VariableTable",
+                     fmi_version: int) -> FmuSources:
+    """Render one FMU's files: the model core `core_template` (a template honouring the contract
+    of core/model.h.j2) inside the shared FMI 2 or FMI 3 wrapper."""
+    kind = core_template
     if fmi_version not in (2, 3):
         raise BuildError(f"FMI version must be 2 or 3, not {fmi_version!r}")
     env = _environment()
@@ -231,7 +241,7 @@ def _render(kind: str, component: dict, table: _VariableTable, fmi_version: int)
     component = dict(component, variables=variables, output_structure=outputs, source_files=source_files,
                      generator_version=__version__, experiment=_experiment_xml(component["experiment"]),
                      units=sorted({v.unit for v in variables if v.unit}), instantiation_token="")
-    core = env.get_template(f"core/{kind}.c.j2").render(component=component)
+    core = env.get_template(core_template).render(component=component)
     digest = hashlib.sha256("\0".join([kind, component["model_identifier"], core,
                                        repr([(v.name, v.vr, v.type, v.causality, v.variability)
                                              for v in variables])]).encode()).hexdigest()
@@ -268,10 +278,10 @@ def _experiment_of(plant: Plant) -> dict:
 
 # ---- plant ---------------------------------------------------------------------------------
 
-def plant_context(plant: Plant, model_source: str | None = None) -> tuple[dict, _VariableTable]:
+def plant_context(plant: Plant, model_source: str | None = None) -> tuple[dict, VariableTable]:
     """Template context and variables of the plant FMU."""
     where = model_source or plant.source or plant.name
-    table = _VariableTable()
+    table = VariableTable()
     reserved = {"time", "solver_rtol", "solver_atol"}
     locals_: dict[str, str] = {}
     taken_locals: set[str] = set()
@@ -375,7 +385,7 @@ def _affine_terms(name: str, affine, n_rho: int, rows: int, cols: int) -> dict:
 
 
 def controller_context(controller: RealizedController, plant: Plant,
-                       model_source: str | None = None) -> tuple[dict, _VariableTable]:
+                       model_source: str | None = None) -> tuple[dict, VariableTable]:
     """Template context and variables of the controller FMU."""
     inc = controller.incremental
     where = f"controller {inc.design}"
@@ -388,7 +398,7 @@ def controller_context(controller: RealizedController, plant: Plant,
     units.update({u.name: u.unit for u in plant.inputs})
     starts = {o.name: o.start for o in plant.outputs}
 
-    table = _VariableTable()
+    table = VariableTable()
     measured = []
     map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
     taken_locals: set[str] = set()
@@ -479,7 +489,7 @@ def generate_controller_sources(controller: RealizedController, plant: Plant, fm
 
 def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSources:
     """A trivial FMU y = k u through the same wrapper and build: the doStep-cost baseline."""
-    table = _VariableTable()
+    table = VariableTable()
     table.add("k", causality="parameter", variability="tunable", initial="exact", start=1.0, description="gain")
     table.add("u", causality="input", variability="continuous", start=0.0, description="input")
     table.add("y", causality="output", variability="continuous", initial="calculated", dependencies=("u",),

@@ -241,7 +241,8 @@ class CoSimResult:
     fmi_versions: Mapping[str, str]
     final: Mapping[str, float]           # non-Real outputs read at the end (e.g. counters)
     steps_done: int
-    wall_time: float
+    wall_time: float                     # the whole call (unzip, instantiate, run, free)
+    loop_time: float                     # the stepping loop only
     log: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
@@ -470,7 +471,7 @@ def _find_cycle(components, sources, pending) -> str:
 class _Instance:
     """One instantiated FMU with its fmpy object, callbacks kept alive and its log."""
 
-    def __init__(self, comp: _Component, unzip_dir: str):
+    def __init__(self, comp: _Component, unzip_dir: str, registry: dict[str, "_Instance"]):
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
 
@@ -478,6 +479,11 @@ class _Instance:
         self.name = comp.name
         self.log: list[str] = []
         self.initialized = False
+        self.failed = False           # an FMI call returned an error: free without terminate
+        # fmpy's FMI 2 logger proxy is process-global (the last registered logger receives
+        # every message), so messages are routed by instance name
+        self.registry = registry
+        registry[comp.name] = self
         md = comp.model_description
         cls = FMU2Slave if comp.fmi_major == 2 else FMU3Slave
         self.fmu = cls(guid=md.guid, unzipDirectory=unzip_dir,
@@ -501,7 +507,8 @@ class _Instance:
             from fmpy.logging import addLoggerProxy
 
             def logger(env, instance_name, status, category, message):
-                self._record_log(status, category, message)
+                name = instance_name.decode("utf-8", "replace") if instance_name else ""
+                self.registry.get(name, self)._record_log(status, category, message)
 
             cb = fmi2CallbackFunctions()
             cb.logger = fmi2CallbackLoggerTYPE(logger)
@@ -550,7 +557,7 @@ class _Instance:
 
     def close(self) -> None:
         """terminate (if initialized) and free; never raises (used on error paths too)."""
-        if self.initialized:
+        if self.initialized and not self.failed:
             try:
                 self.fmu.terminate()
             except Exception:
@@ -709,8 +716,10 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
 
     unzip_root = tempfile.mkdtemp(prefix="lpvfmu_cosim_")
     instances: dict[str, _Instance] = {}
+    registry: dict[str, _Instance] = {}
     n_rec = 0
     k_done = 0
+    loop_time = math.nan
     final: dict[str, float] = {}
     error: str | None = None
     try:
@@ -720,7 +729,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
             udir = os.path.join(unzip_root, name)
             try:
                 fmpy.extract(str(comp.path), udir)
-                instances[name] = _Instance(comp, udir)
+                instances[name] = _Instance(comp, udir, registry)
             except Exception as exc:
                 raise SimulationError(f"{name}: cannot load '{comp.path}': {exc}") from None
         for name, inst in instances.items():
@@ -731,6 +740,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
             except SimulationError:
                 raise
             except Exception as exc:
+                inst.failed = True
                 raise SimulationError(f"{name}: initialization failed: {exc}"
                                       f"{_last_log(inst)}") from None
 
@@ -781,6 +791,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
 
         chunk = max(1, n_steps // 100) if progress else n_steps
         bar = _Progress(n_steps) if progress else None
+        loop0 = _time.perf_counter()
         try:
             k = 0
             while True:
@@ -791,6 +802,8 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
                     bar.update(k)
                 if k == n_steps:
                     break
+            loop_time = _time.perf_counter() - loop0
+            where[:] = [n_rec, n_steps]
             for v in end_vars:
                 final[v.key] = instances[v.instance].read_scalar(v)
         finally:
@@ -806,6 +819,8 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         n_rec, k_done = where
         who = _failing_instance(exc, instances)
         inst = instances.get(who)
+        if inst is not None:
+            inst.failed = True
         error = (f"{who or 'FMU'} failed at t = {grid[k_done]:.10g} s: {exc}"
                  f"{_last_log(inst) if inst else ''}")
     finally:
@@ -820,7 +835,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         step_size=float(step_size), start_time=float(start_time), stop_time=float(stop_time),
         fmi_versions={n: c.fmi_version for n, c in comps.items()}, final=final,
         steps_done=n_steps if error is None else k_done,
-        wall_time=_time.perf_counter() - wall0,
+        wall_time=_time.perf_counter() - wall0, loop_time=loop_time,
         log={n: tuple(i.log) for n, i in instances.items()})
     if error is not None:
         raise IncompleteSimulation(error, result)

@@ -177,7 +177,7 @@ def signal_source_context(channels: Sequence[SignalChannel]):
     time, one output per channel, the channels' parameters (start = the signal's values);
     per channel its kind, the indices of its parameters and, for a table, the samples as C
     literals."""
-    from .codegen import _VariableTable as VariableTable, c_double
+    from .codegen import VariableTable, c_double
 
     if not channels:
         raise ExportError("the signal source needs at least one output")
@@ -232,29 +232,7 @@ def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Expe
         description=description,
         experiment=dict(start=experiment.start_time, stop=experiment.stop_time,
                         step=experiment.step_size))
-    if hasattr(codegen, "render_component"):
-        return codegen.render_component("signal_core.c.j2", component, table, fmi_version)
-    return _render_with_core(codegen, "signal_core.c.j2", component, table, fmi_version)
-
-
-def _render_with_core(codegen, core_template, component, table, fmi_version):
-    """codegen._render with another model-core template (until codegen exposes it)."""
-    original = codegen._environment
-
-    def environment():
-        env = original()
-        get = env.get_template
-
-        def get_template(name, *a, **kw):
-            return get(core_template if name.startswith("core/__export_core__") else name, *a, **kw)
-        env.get_template = get_template
-        return env
-
-    codegen._environment = environment
-    try:
-        return codegen._render("__export_core__", component, table, fmi_version)
-    finally:
-        codegen._environment = original
+    return codegen.render_component("signal_core.c.j2", component, table, fmi_version)
 
 
 def build_signal_source_fmu(out_path: str | Path, channels: Sequence[SignalChannel], *,
