@@ -8,11 +8,13 @@ model core whose source is the same for both FMI versions.
 
     >>> sources = generate_plant_sources(plant, fmi_version=2)      # doctest: +SKIP
     >>> sorted(sources.files)                                       # doctest: +SKIP
-    ['modelDescription.xml', 'sources/fmi2Functions.c', 'sources/model.c', 'sources/model.h']
+    ['modelDescription.xml', 'sources/fmi2Functions.c', 'sources/model.c', 'sources/model.h',
+     'sources/model_interface.h']
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import re
@@ -50,7 +52,8 @@ C_LIBRARY_NAMES = frozenset("""
 C_CORE_MACROS = frozenset("""
     N_K N_E N_U N_RHO N_X N_AUG N_RHO_DIM PRIMAL_FORM NA NA2 N_STATES N_INPUTS N_DISTURBANCES
     N_PARAMETERS N_DIST_DIM N_PAR_DIM MAX_INTERNAL_STEPS N_VARIABLES MODEL_IDENTIFIER
-    MODEL_IDENTIFIER_STRING INSTANTIATION_TOKEN FMI_VERSION
+    MODEL_IDENTIFIER_STRING INSTANTIATION_TOKEN FMI_VERSION fmu_model_identifier
+    fmu_instantiation_token fmu_n_variables model_variables
 """.split())
 
 
@@ -63,6 +66,20 @@ def c_double(value) -> str:
         raise BuildError(f"cannot generate C for the non-finite number {x!r}")
     text = repr(x)
     return text if any(ch in text for ch in ".e") else text + ".0"
+
+
+def c_string(text: str) -> str:
+    """A C string literal for `text` (quotes, backslashes and non-printable bytes escaped)."""
+    out = []
+    for byte in str(text).encode("utf-8"):
+        ch = chr(byte)
+        if ch in '"\\?':
+            out.append("\\" + ch)
+        elif 32 <= byte < 127:
+            out.append(ch)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
 
 
 def c_matrix(M) -> str:
@@ -155,11 +172,6 @@ class FmuVariable:
     dependencies: tuple[str, ...] = ()   # outputs: names of the inputs they depend on directly
 
     @property
-    def index(self) -> int:
-        """1-based index in FMI 2's ModelVariables."""
-        return self.vr + 1
-
-    @property
     def start_xml(self) -> str:
         return xml_number(self.start)
 
@@ -197,6 +209,9 @@ class FmuSources:
     files: Mapping[str, str]
     source_files: tuple[str, ...]        # the .c files under sources/ (compile all of them)
     variables: tuple[FmuVariable, ...]
+    # files under sources/ that are the same for every component (the FMI wrapper and the one
+    # header it includes): the build may reuse their compiled object
+    shared_files: tuple[str, ...] = ()
 
 
 # ---- rendering -----------------------------------------------------------------------------
@@ -212,7 +227,9 @@ def _templates_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "templates"
 
 
+@functools.lru_cache(maxsize=None)
 def _environment() -> jinja2.Environment:
+    # one environment per process: jinja2 then compiles each template once
     return jinja2.Environment(loader=jinja2.FileSystemLoader(str(_templates_dir())),
                               undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
                               trim_blocks=False, lstrip_blocks=False, autoescape=False)
@@ -225,7 +242,12 @@ def _render(kind: str, component: dict, table: VariableTable, fmi_version: int) 
 def render_component(core_template: str, component: dict, table: "VariableTable",
                      fmi_version: int) -> FmuSources:
     """Render one FMU's files: the model core `core_template` (a template honouring the contract
-    of core/model.h.j2) inside the shared FMI 2 or FMI 3 wrapper."""
+    of core/model_interface.h.j2 and core/model.h.j2) with the shared FMI 2 or FMI 3 wrapper.
+
+    The wrapper and model_interface.h are the same for every component; the component's
+    identity (model identifier, instantiation token, number of variables) is appended to the
+    core's model.c. FMI 2's modelDescription omits the independent variable `time` (value
+    reference 0), so its 1-based ModelVariables indices equal the value references."""
     kind = core_template
     if fmi_version not in (2, 3):
         raise BuildError(f"FMI version must be 2 or 3, not {fmi_version!r}")
@@ -233,29 +255,36 @@ def render_component(core_template: str, component: dict, table: "VariableTable"
     wrapper = f"fmi{fmi_version}Functions.c"
     source_files = (wrapper, "model.c")
     variables = tuple(table.variables)
+    described = variables if fmi_version == 3 else tuple(v for v in variables if v.causality != "independent")
+    index = {v.name: i + 1 for i, v in enumerate(described)}
     by_name = {v.name: v for v in variables}
-    outputs = [dict(index=v.index, vr=v.vr,
-                    dependencies_index=[by_name[d].index for d in v.dependencies],
+    outputs = [dict(index=index[v.name], vr=v.vr,
+                    dependencies_index=[index[d] for d in v.dependencies],
                     dependencies_vr=[by_name[d].vr for d in v.dependencies])
-               for v in variables if v.causality == "output"]
-    component = dict(component, variables=variables, output_structure=outputs, source_files=source_files,
-                     generator_version=__version__, experiment=_experiment_xml(component["experiment"]),
-                     units=sorted({v.unit for v in variables if v.unit}), instantiation_token="")
+               for v in described if v.causality == "output"]
+    component = dict(component, variables=variables, described_variables=described, output_structure=outputs,
+                     source_files=source_files, generator_version=__version__,
+                     experiment=_experiment_xml(component["experiment"]),
+                     units=sorted({v.unit for v in described if v.unit}), instantiation_token="")
     core = env.get_template(core_template).render(component=component)
     digest = hashlib.sha256("\0".join([kind, component["model_identifier"], core,
                                        repr([(v.name, v.vr, v.type, v.causality, v.variability)
                                              for v in variables])]).encode()).hexdigest()
     token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "lpvfmu:" + digest)) + "}"
     component["instantiation_token"] = token
+    core += env.get_template("core/identity.c.j2").render(component=component)
+    shared = dict(generator_version=__version__)
     files = {
         "modelDescription.xml": env.get_template(f"fmi{fmi_version}/modelDescription.xml.j2").render(component=component),
-        f"sources/{wrapper}": env.get_template(f"fmi{fmi_version}/{wrapper}.j2").render(component=component),
+        f"sources/{wrapper}": env.get_template(f"fmi{fmi_version}/{wrapper}.j2").render(**shared),
+        "sources/model_interface.h": env.get_template("core/model_interface.h.j2").render(**shared),
         "sources/model.h": env.get_template("core/model.h.j2").render(component=component),
         "sources/model.c": core,
     }
     if fmi_version == 3:
         files["sources/buildDescription.xml"] = env.get_template("fmi3/buildDescription.xml.j2").render(component=component)
-    return FmuSources(component["model_identifier"], fmi_version, token, files, source_files, variables)
+    return FmuSources(component["model_identifier"], fmi_version, token, files, source_files, variables,
+                      shared_files=(wrapper, "model_interface.h"))
 
 
 def _experiment_xml(exp: Mapping[str, float]) -> dict:
@@ -475,6 +504,7 @@ def controller_context(controller: RealizedController, plant: Plant,
         n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_x=n_x, primal_form=controller.primal_form,
         measured=measured, measured_used=any(m["used"] for m in measured), controls=controls, rho=rho,
         xk_start=xk_start, matrices=matrices, rho_lower=", ".join(lower), rho_upper=", ".join(upper),
+        rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""',
     )
     return component, table
 

@@ -35,10 +35,10 @@ import shutil
 import sys
 import tempfile
 import time as _time
+import zipfile
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -335,6 +335,10 @@ def inspect_fmu(path: str | Path, instance: str = "fmu") -> _Component:
     path = Path(path)
     if not path.is_file():
         raise SimulationError(f"{instance}: FMU '{path}' not found")
+    version = _fmi_version_of(path, instance)
+    if not version.startswith(("2.", "3.")):
+        raise SimulationError(f"{instance}: '{path}' is FMI {version}; only FMI 2.0 and 3.0 "
+                              f"co-simulation FMUs are supported")
     try:
         md = fmpy.read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for broken archives/XML
@@ -363,6 +367,23 @@ def inspect_fmu(path: str | Path, instance: str = "fmu") -> _Component:
         d = deps.get(v.name, inputs if v.causality == "output" else ())
         variables[v.name] = _Var(instance, v.name, v.valueReference, v.causality, v.type, d)
     return _Component(instance, path, md, major, variables)
+
+
+def _fmi_version_of(path: Path, instance: str) -> str:
+    """fmiVersion of an FMU's modelDescription.xml (read before fmpy parses the rest)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            with zf.open("modelDescription.xml") as fh:
+                for _, elem in ET.iterparse(fh, events=("start",)):
+                    return str(elem.get("fmiVersion", "?"))
+    except KeyError:
+        raise SimulationError(f"{instance}: '{path}' is not an FMU (no modelDescription.xml)") \
+            from None
+    except (zipfile.BadZipFile, ET.ParseError, OSError) as exc:
+        raise SimulationError(f"{instance}: '{path}' is not a readable FMU: {exc}") from None
+    return "?"
 
 
 @dataclass(frozen=True)
@@ -592,28 +613,8 @@ def time_grid(start_time: float, stop_time: float, step_size: float) -> np.ndarr
     return t
 
 
-def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]], *,
-               stop_time: float, step_size: float, start_time: float = 0.0,
-               signals: Mapping[str, Signal | str | float] | None = None,
-               parameters: Mapping[str, float] | None = None,
-               mode: str = "gauss-seidel", record_interval: float | None = None,
-               record: Sequence[str] | None = None, progress: bool | None = None,
-               read_at_end: Sequence[str] | None = None) -> CoSimResult:
-    """Co-simulate FMUs connected by name with a fixed communication step.
-
-    fmus: instance name -> FMU path; connections: ("plant.y", "controller.y") pairs, output ->
-    input; signals: "instance.input" -> Signal or description (see `parse_signal`); parameters:
-    "instance.variable" -> start value set before initialization. `record`: what to record
-    (default: every Real output and every signal-driven input), every `record_interval`
-    (a multiple of step_size; default every step) and at the end. `progress`: a progress bar on
-    stderr (None: only when stderr is a terminal and the run has more than 20000 steps).
-    `read_at_end`: outputs of other types (e.g. a counter) read once at the end (default: every
-    non-Real output).
-
-    Raises SimulationError for bad input, IncompleteSimulation (with `.partial`) when an FMU
-    fails mid-run. Every instance is terminated and freed in any case.
-    """
-    wall0 = _time.perf_counter()
+def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
+    """Validate the run options; returns the number of steps between records."""
     if mode not in EXCHANGE_MODES:
         raise SimulationError(f"unknown exchange mode '{mode}' (use {' or '.join(EXCHANGE_MODES)})")
     for label, v in (("step size", step_size), ("stop time", stop_time),
@@ -636,9 +637,12 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     for name in fmus:
         if not name or "." in name:
             raise SimulationError(f"instance name '{name}' must be non-empty without dots")
+    return record_every
 
-    comps = {name: inspect_fmu(path, name) for name, path in fmus.items()}
 
+def _wire(comps, connections, signals, parameters, record, read_at_end):
+    """Resolve every name: (sources: input -> output, feeds: input -> Signal, start values per
+    instance, recorded variables, variables read at the end)."""
     def resolve(key: str, what: str) -> _Var:
         inst, name = split_key(key, what)
         if inst not in comps:
@@ -651,9 +655,9 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         what = f"connection {src} -> {dst}"
         s, d = resolve(src, what), resolve(dst, what)
         if s.causality != "output":
-            raise SimulationError(f"{what}: '{src}' is a {s.causality}, not an output")
+            raise SimulationError(f"{what}: '{src}' is {_a(s.causality)}, not an output")
         if d.causality != "input":
-            raise SimulationError(f"{what}: '{dst}' is a {d.causality}, not an input")
+            raise SimulationError(f"{what}: '{dst}' is {_a(d.causality)}, not an input")
         if not (s.is_float and d.is_float):
             raise SimulationError(f"{what}: only Real/Float64 variables can be connected "
                                   f"({s.type} -> {d.type})")
@@ -687,6 +691,36 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
                        if v.causality == "output" and not v.is_float]
     end_vars = [resolve(k, f"read {k}") for k in read_at_end]
 
+    return sources, feeds, starts, rec_vars, end_vars
+
+
+def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]], *,
+               stop_time: float, step_size: float, start_time: float = 0.0,
+               signals: Mapping[str, Signal | str | float] | None = None,
+               parameters: Mapping[str, float] | None = None,
+               mode: str = "gauss-seidel", record_interval: float | None = None,
+               record: Sequence[str] | None = None, progress: bool | None = None,
+               read_at_end: Sequence[str] | None = None) -> CoSimResult:
+    """Co-simulate FMUs connected by name with a fixed communication step.
+
+    fmus: instance name -> FMU path; connections: ("plant.y", "controller.y") pairs, output ->
+    input; signals: "instance.input" -> Signal or description (see `parse_signal`); parameters:
+    "instance.variable" -> start value set before initialization. `record`: what to record
+    (default: every Real output and every signal-driven input), every `record_interval`
+    (a multiple of step_size; default every step) and at the end. `progress`: a progress bar on
+    stderr (None: only when stderr is a terminal and the run has more than 20000 steps).
+    `read_at_end`: outputs of other types (e.g. a counter) read once at the end (default: every
+    non-Real output).
+
+    Raises SimulationError for bad input, IncompleteSimulation (with `.partial`) when an FMU
+    fails mid-run. Every instance is terminated and freed in any case.
+    """
+    wall0 = _time.perf_counter()
+    record_every = _check_options(fmus, mode, step_size, start_time, stop_time, record_interval)
+    comps = {name: inspect_fmu(path, name) for name, path in fmus.items()}
+    sources, feeds, starts, rec_vars, end_vars = _wire(comps, connections, signals, parameters,
+                                                       record, read_at_end)
+
     # outputs read every exchange: connection sources and recorded outputs, in vr order
     read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
     outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
@@ -715,6 +749,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         progress = n_steps > 20000 and sys.stderr.isatty()
 
     unzip_root = tempfile.mkdtemp(prefix="lpvfmu_cosim_")
+    where = [0, 0]   # (records written, step reached) when a step raises
     instances: dict[str, _Instance] = {}
     registry: dict[str, _Instance] = {}
     n_rec = 0
@@ -748,8 +783,6 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         rec_addr, row_bytes = rec.ctypes.data, rec.shape[1] * 8
         val_addr = ctypes.addressof(values)
         memmove = ctypes.memmove
-
-        where = [0, 0]   # (records written, step reached) when a step raises
 
         def run(k0: int, k1: int, n_rec: int, last: bool = False) -> int:
             """Steps k0..k1-1 (exchange, record, doStep), then with `last` the exchange at
@@ -840,6 +873,10 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     if error is not None:
         raise IncompleteSimulation(error, result)
     return result
+
+
+def _a(word: str) -> str:
+    return ("an " if word[:1] in "aeiou" else "a ") + word
 
 
 class _TerminateRequested(Exception):
@@ -948,9 +985,10 @@ def closed_loop_connections(plant_fmu: str | Path, controller_fmu: str | Path
     if not any(d.startswith("plant.") for _, d in conns) or \
             not any(d.startswith("controller.") for _, d in conns):
         raise SimulationError(
-            f"'{plant.path.name}' and '{controller_fmu}' do not form a loop: no controller "
-            f"output matches a plant input ({', '.join(p_in) or '-'}) or no plant output "
-            f"matches a controller input ({', '.join(c_in) or '-'})")
+            f"'{plant.path}' (plant) and '{ctrl.path}' (controller) do not form a loop: "
+            f"controller outputs {', '.join(sorted(c_out)) or '-'} must feed plant inputs "
+            f"{', '.join(p_in) or '-'} and plant outputs {', '.join(sorted(p_out)) or '-'} "
+            f"controller inputs {', '.join(c_in) or '-'} (matched by name)")
     refs = [n for n in c_in if n not in p_out]
     dists = [n for n in p_in if n not in c_out]
     return conns, refs, dists

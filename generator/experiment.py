@@ -29,11 +29,11 @@ from typing import Mapping
 import numpy as np
 
 from .cosim import (CoSimResult, IncompleteSimulation, Signal, closed_loop_connections,
-                    parse_signal, simulate_closed_loop, write_csv)
+                    parse_signal, simulate_closed_loop)
 from .errors import LpvFmuError, SimulationError
 from .model import Plant
 from .realization import RealizedController
-from .reference import (ReferenceResult, compare, continuous_reference, sampled_data_reference)
+from .reference import compare, continuous_reference, sampled_data_reference
 
 PAPER_REFERENCE = "step:0:0.3:5"
 PAPER_DISTURBANCES = (0.0, 6.0)
@@ -158,9 +158,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                     stop_time: float, step_size: float, mode: str = "gauss-seidel",
                     plant: Plant | None = None, controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
-                    extra: Mapping | None = None) -> dict:
+                    extra: Mapping | None = None) -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
-    out_dir/trajectory.csv and out_dir/report.json; returns the report. On a co-simulation
+    out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
     SimulationError is raised."""
     out_dir = Path(out_dir)
@@ -185,6 +185,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         _write_run(out_dir, exc.partial, report, signal_keys, error=str(exc))
         raise
     except SimulationError as exc:
+        # failed before the first step: no trajectory (one there is from an earlier run)
+        (out_dir / "trajectory.csv").unlink(missing_ok=True)
         report["error"] = str(exc)
         write_json(out_dir / "report.json", report)
         raise
@@ -218,8 +220,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         report["deviation_note"] = ("no reference simulations: no model/controller JSON "
                                     "for the FMUs")
     write_json(out_dir / "report.json", report)
-    report["_result"] = result
-    return report
+    return report, result
 
 
 def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sig: Signal, lower, upper) -> dict:
@@ -386,7 +387,7 @@ def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: P
         for dist in PAPER_DISTURBANCES:
             name = f"{design}_d{dist:g}"
             try:
-                rep = run_closed_loop(
+                rep, result = run_closed_loop(
                     Path(fmus["plant"]), Path(fmus[design]), exp_dir / name,
                     reference=PAPER_REFERENCE, disturbance=dist, stop_time=stop_time,
                     step_size=step_size, mode=mode, plant=plant, controller=controller,
@@ -397,7 +398,7 @@ def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: P
                 runs[(design, dist)] = {"design": design, "disturbance_N": dist,
                                         "complete": False, "error": str(exc)}
                 continue
-            results[(design, dist)] = rep.pop("_result")
+            results[(design, dist)] = result
             _add_checks(rep, design, dist, step_size)
             write_json(exp_dir / name / "report.json", rep)
             runs[(design, dist)] = rep
@@ -565,22 +566,30 @@ def simulate_command(args) -> int:
 
     out = Path(args.out)
     plant_fmu, ctrl_fmu = Path(args.plant), Path(args.controller)
-    closed_loop_connections(plant_fmu, ctrl_fmu)        # checks both FMUs and their wiring
-    plant = controller = None
     json_path = ctrl_fmu.with_suffix(".json")
-    note = None
-    if json_path.is_file():
-        plant = load_model(args.model) if getattr(args, "model", None) else builtin_model()
-        _, controller = load_controller_json(json_path)
-    else:
-        note = f"no controller JSON {json_path.name} beside the controller FMU: references skipped"
-    report = run_closed_loop(plant_fmu, ctrl_fmu, out, reference=args.reference,
-                             disturbance=args.disturbance, stop_time=args.stop_time,
-                             step_size=args.step_size, mode=args.mode, plant=plant,
-                             controller=controller,
-                             progress=False if getattr(args, "no_progress", False) else None,
-                             extra={"controller_json": str(json_path) if controller else None})
-    report.pop("_result", None)
+    plant = controller = note = None
+    try:
+        closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
+        if json_path.is_file():
+            plant = load_model(args.model) if getattr(args, "model", None) else builtin_model()
+            _, controller = load_controller_json(json_path)
+        else:
+            note = (f"no controller JSON {json_path.name} beside the controller FMU: "
+                    f"references skipped")
+        report, _ = run_closed_loop(
+            plant_fmu, ctrl_fmu, out, reference=args.reference, disturbance=args.disturbance,
+            stop_time=args.stop_time, step_size=args.step_size, mode=args.mode, plant=plant,
+            controller=controller, progress=False if getattr(args, "no_progress", False) else None,
+            extra={"controller_json": str(json_path) if controller else None})
+    except LpvFmuError as exc:
+        # every failure leaves a report saying so (a partial trajectory is already written)
+        rep_path = out / "report.json"
+        if not rep_path.is_file() or json.loads(rep_path.read_text()).get("error") != str(exc):
+            # failed before the run: a trajectory.csv there is from an earlier run
+            (out / "trajectory.csv").unlink(missing_ok=True)
+            write_json(rep_path, {"complete": False, "error": str(exc),
+                                  "plant_fmu": str(plant_fmu), "controller_fmu": str(ctrl_fmu)})
+        raise
     if note:
         report["deviation_note"] = note
         write_json(out / "report.json", report)

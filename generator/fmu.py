@@ -11,7 +11,9 @@ os.replace, so a failed build never leaves a partial file.
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -51,35 +53,140 @@ def binary_folder(fmi_version: int) -> str:
     return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
 
 
-def compile_binary(sources_dir: Path, source_files, target: Path) -> None:
-    """Compile the listed sources into the shared library `target` (the translation units in
-    parallel, then one link step)."""
+CACHE_ENV = "LPVFMU_CACHE_DIR"
+_LINK_ERROR = re.compile(r"undefined reference|collect2|\bld: ")
+
+
+def object_cache_dir() -> Path | None:
+    """Where compiled component-independent objects (the FMI wrappers) are kept:
+    $LPVFMU_CACHE_DIR (empty: no cache), else $XDG_CACHE_HOME/lpvfmu/objects, else
+    ~/.cache/lpvfmu/objects."""
+    override = os.environ.get(CACHE_ENV)
+    if override is not None:
+        return Path(override) if override.strip() else None
+    base = os.environ.get("XDG_CACHE_HOME", "").strip()
+    return (Path(base) if base else Path.home() / ".cache") / "lpvfmu" / "objects"
+
+
+def _compiler_identity(cc: list[str]) -> str:
+    """The compiler command and the file it runs (path, size, mtime): a new compiler, or a
+    new version of it, gets new cache entries without running it."""
+    exe = shutil.which(cc[0])
+    try:
+        st = os.stat(os.path.realpath(exe))
+        stamp = f"{os.path.realpath(exe)}:{st.st_size}:{st.st_mtime_ns}"
+    except (OSError, TypeError):
+        stamp = "?"
+    return "\0".join(cc + [stamp])
+
+
+def _shared_object_key(cc: list[str], flags, sources_dir: Path, name: str, shared_files) -> str:
+    digest = hashlib.sha256()
+    for part in (_compiler_identity(cc), " ".join(flags), name):
+        digest.update(part.encode() + b"\0")
+    for rel in sorted(shared_files):
+        digest.update(rel.encode() + b"\0" + (sources_dir / rel).read_bytes() + b"\0")
+    headers = fmi_headers_dir()
+    for header in sorted(headers.glob("*.h")):
+        digest.update(header.name.encode() + b"\0" + header.read_bytes() + b"\0")
+    return digest.hexdigest()[:40]
+
+
+def _run_compiler(jobs) -> list[tuple[str, int, str]]:
+    """Run the (name, command) jobs in parallel: [(name, returncode, output)]."""
+    running = [(name, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+               for name, cmd in jobs]
+    results = []
+    try:
+        for name, proc in running:
+            out, _ = proc.communicate(timeout=300)
+            results.append((name, proc.returncode, out))
+    finally:
+        for _, proc in running:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return results
+
+
+def _shared_object(cc, compile_flags, include, sources_dir: Path, name: str, shared_files,
+                   scratch: Path) -> tuple[Path, list | None]:
+    """The object of the component-independent source `name`: (path, None) when the cache
+    holds it, else (path to write, the command that compiles it). Cache entries are written to
+    a temporary file and os.replace'd, so concurrent builds never see a partial object."""
+    cache = object_cache_dir()
+    if cache is not None:
+        key = _shared_object_key(cc, compile_flags, sources_dir, name, shared_files)
+        cached = cache / f"{Path(name).stem}-{key}.o"
+        if cached.is_file():
+            return cached, None
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{cached.name}.", suffix=".tmp", dir=cache)
+            os.close(fd)
+        except OSError:
+            cache = None                 # not writable: compile into the build folder
+        else:
+            return cached, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", tmp]
+    obj = scratch / (Path(name).stem + ".o")
+    return obj, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)]
+
+
+def compile_binary(sources_dir: Path, source_files, target: Path, shared_files=()) -> None:
+    """Compile the listed sources into the shared library `target`.
+
+    Sources listed in `shared_files` are the same for every component (the FMI wrapper): their
+    object comes from the user cache (object_cache_dir) when it holds one for this compiler,
+    these flags and these exact sources and FMI headers. The component's own sources are then
+    compiled and linked in one compiler call; on a cache miss the wrapper is compiled at the
+    same time, into the cache."""
     cc = c_compiler()
     include = ["-I", str(sources_dir), "-I", str(fmi_headers_dir())]
     compile_flags = [f for f in C_FLAGS if f != "-shared"]
-    objects, jobs = [], []
-    for name in source_files:
-        obj = target.parent / (Path(name).stem + ".o")
+    own = [name for name in source_files if name not in shared_files]
+    shared = [name for name in source_files if name in shared_files]
+    objects, jobs, pending = [], [], []
+    for name in shared:
+        obj, command = _shared_object(cc, compile_flags, include, sources_dir, name, shared_files, target.parent)
         objects.append(obj)
-        jobs.append((name, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)]))
-    link = cc + list(C_FLAGS) + [str(o) for o in objects] + ["-o", str(target), "-lm"]
+        if command is not None:
+            jobs.append((name, command))
+            pending.append((obj, Path(command[-1])))
     try:
-        running = [(name, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-                   for name, cmd in jobs]
-        results = [(name, proc.returncode, *proc.communicate(timeout=300)) for name, proc in running]
-        results = [(name, proc.returncode, out, err) for (name, proc), (_, _, out, err) in zip(running, results)]
-        for name, code, out, err in results:
+        if jobs:        # cache miss: every translation unit in parallel, then one link step
+            own_objects = [target.parent / (Path(name).stem + ".o") for name in own]
+            jobs += [(name, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)])
+                     for name, obj in zip(own, own_objects)]
+            results = _run_compiler(jobs)
+            failed = {name for name, code, _ in results if code != 0}
+            for (name, _), (final, written) in zip(jobs, pending):
+                if name not in failed and written != final:
+                    os.replace(written, final)
+            for name, code, out in results:
+                if code != 0:
+                    raise BuildError(f"compiling {name} of {target.stem} failed: {_first_error(out)}")
+            link = cc + list(C_FLAGS) + [str(o) for o in own_objects + objects] + ["-o", str(target), "-lm"]
+            (_, code, out), = _run_compiler([("link", link)])
             if code != 0:
-                raise BuildError(f"compiling {name} of {target.stem} failed: {_first_error(err + out)}")
-        linked = subprocess.run(link, capture_output=True, text=True, timeout=300)
+                raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
+            for obj in own_objects:
+                obj.unlink()
+        else:           # the common case: one compiler call for the component's sources
+            command = (cc + list(C_FLAGS) + include + [str(sources_dir / name) for name in own]
+                       + [str(o) for o in objects] + ["-o", str(target), "-lm"])
+            (_, code, out), = _run_compiler([("build", command)])
+            if code != 0 and _LINK_ERROR.search(out):
+                raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
+            if code != 0:
+                raise BuildError(f"compiling {', '.join(own)} of {target.stem} failed: {_first_error(out)}")
     except OSError as exc:
         raise BuildError(f"cannot run the C compiler '{cc[0]}': {exc}") from None
     except subprocess.TimeoutExpired:
         raise BuildError(f"compiling {target.stem} timed out") from None
-    if linked.returncode != 0:
-        raise BuildError(f"linking {target.name} failed: {_first_error(linked.stderr + linked.stdout)}")
-    for obj in objects:
-        obj.unlink()
+    finally:
+        for final, written in pending:
+            if written != final and written.exists():
+                written.unlink()
 
 
 def _first_error(text: str) -> str:
@@ -110,7 +217,7 @@ def build_fmu(sources: FmuSources, out_path: Path) -> Path:
         binary = (root / "binaries" / binary_folder(sources.fmi_version) /
                   (sources.model_identifier + fmpy.sharedLibraryExtension))
         binary.parent.mkdir(parents=True)
-        compile_binary(root / "sources", sources.source_files, binary)
+        compile_binary(root / "sources", sources.source_files, binary, sources.shared_files)
 
         fd, tmp_name = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_dir)
         os.close(fd)

@@ -161,7 +161,8 @@ def test_plant_sources_are_readable_and_use_model_names(fmi_version):
         assert f"const double {name} = " in core
     assert "(x1*x1*x1)" in core and "der(x2)" in core
     expected = {"modelDescription.xml", f"sources/fmi{fmi_version}Functions.c", "sources/model.c",
-                "sources/model.h"} | ({"sources/buildDescription.xml"} if fmi_version == 3 else set())
+                "sources/model.h", "sources/model_interface.h"} | \
+        ({"sources/buildDescription.xml"} if fmi_version == 3 else set())
     assert set(src.files) == expected
     names = [v.name for v in src.variables]
     assert {"u", "d_in", "y", "x1", "x2", "m", "k1", "k2", "d", "x1_start", "solver_rtol"} <= set(names)
@@ -201,13 +202,14 @@ _HARNESS = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include "model.c"
-/* print Ar, Br, Cr, Dr of the controller that runs, at each rho given on the command line */
+/* print Ar, Br, Cr, Dr of the controller that runs at each rho given on the command line
+ * (N_RHO numbers per point) */
 int main(int argc, char **argv) {
     static ModelData m;
     double rho[N_RHO_DIM];
     int i, k;
-    for (k = 1; k < argc; k++) {
-        rho[0] = strtod(argv[k], NULL);
+    for (k = 1; k + N_RHO - 1 < argc; k += N_RHO) {
+        for (i = 0; i < N_RHO; i++) rho[i] = strtod(argv[k + i], NULL);
         if (!controller_state_space(&m, rho)) { printf("fail\n"); continue; }
         for (i = 0; i < N_X * N_X; i++) printf("%.17g ", (&m.Ar[0][0])[i]);
         for (i = 0; i < N_X * N_E; i++) printf("%.17g ", (&m.Br[0][0])[i]);
@@ -220,9 +222,9 @@ int main(int argc, char **argv) {
 """
 
 
-def c_state_space(realized, rhos, tmp_path: Path):
-    """(A, B, C, D) evaluated by the generated C at each rho."""
-    src = generate_controller_sources(realized, duffing(), 2)
+def c_state_space(realized, rhos, tmp_path: Path, plant=None):
+    """(A, B, C, D) evaluated by the generated C at each rho (rows of `rhos`, or scalars)."""
+    src = generate_controller_sources(realized, plant or duffing(), 2)
     for rel, text in src.files.items():
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)
@@ -230,8 +232,10 @@ def c_state_space(realized, rhos, tmp_path: Path):
     exe = tmp_path / "harness"
     subprocess.run(["cc", "-std=c99", "-O2", "-I", str(tmp_path / "sources"), "-I", str(fmi_headers_dir()),
                     str(tmp_path / "harness.c"), "-o", str(exe), "-lm"], check=True)
-    out = subprocess.run([str(exe)] + [repr(float(r)) for r in rhos], capture_output=True, text=True,
+    rhos = np.asarray(rhos, float).reshape(len(rhos), -1)
+    out = subprocess.run([str(exe)] + [repr(float(r)) for r in rhos.ravel()], capture_output=True, text=True,
                          check=True).stdout.splitlines()
+    assert len(out) == len(rhos) and "fail" not in out
     nx, ne, nu = realized.n_states, len(realized.incremental.input_names), len(realized.incremental.output_names)
     result = []
     for line in out:
@@ -240,6 +244,16 @@ def c_state_space(realized, rhos, tmp_path: Path):
         A, B, C, D = np.split(v, sizes)
         result.append((A.reshape(nx, nx), B.reshape(nx, ne), C.reshape(nu, nx), D.reshape(nu, ne)))
     return result
+
+
+def worst_relative_error(realized, rhos, got) -> float:
+    """max over rho and the four matrices of max|C - Python| / max|Python|"""
+    worst = 0.0
+    for rho, matrices in zip(rhos, got):
+        for g, ref in zip(matrices, realized.state_space(rho)):
+            scale = max(np.max(np.abs(ref)), 1e-300)
+            worst = max(worst, np.max(np.abs(g - ref)) / scale)
+    return worst
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
@@ -254,12 +268,22 @@ def test_c_controller_matrices_match_python(kind, tmp_path):
         realized = designed(kind)[1]
     inc = realized.incremental
     rhos = np.concatenate([np.linspace(inc.lower[0], inc.upper[0], 13), [0.123456789, 1.987654321]])
-    worst = 0.0
-    for rho, got in zip(rhos, c_state_space(realized, rhos, tmp_path)):
-        for g, ref in zip(got, realized.state_space(rho)):
-            scale = max(np.max(np.abs(ref)), 1e-300)
-            worst = max(worst, np.max(np.abs(g - ref)) / scale)
-    assert worst <= 1e-10, worst
+    assert worst_relative_error(realized, rhos, c_state_space(realized, rhos, tmp_path)) <= 1e-10
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+@pytest.mark.parametrize("design", ["l2", "li2"])
+@pytest.mark.parametrize("model", ["pendulum", "cubic_pendulum"])
+def test_c_controller_matrices_match_python_for_the_examples(model, design, designs, tmp_path):
+    """Other plants: sinc in the scheduling map (pendulum l2), two scheduling variables (cubic
+    pendulum); random rho in P and its corners."""
+    _, realized, _ = designs.get(design, model=model, check=False)
+    inc = realized.incremental
+    rng = np.random.default_rng(11)
+    corners = np.array(np.meshgrid(*zip(inc.lower, inc.upper))).reshape(inc.n_rho, -1).T
+    rhos = np.vstack([rng.uniform(inc.lower, inc.upper, size=(40, inc.n_rho)), corners])
+    got = c_state_space(realized, rhos, tmp_path, plant=designs.plant(model))
+    assert worst_relative_error(realized, rhos, got) <= 1e-10
 
 
 def test_no_binary_or_header_copies_in_the_repository():

@@ -18,12 +18,14 @@ import scipy.linalg
 import sympy as sp
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime
 from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi3 import FMU3Slave
 from scipy.integrate import solve_ivp
 
-from test_codegen import built_fmu, controller_of, duffing
+from generator.fmu import build_controller_fmu
+
+from test_codegen import _WORK, built_fmu, controller_of, duffing
 
 VERSIONS = [2, 3]
 _libc = ctypes.CDLL(None)
@@ -131,11 +133,16 @@ def zoh(A, B, h):
     return _ZOH_CACHE[key]
 
 
+def scheduling_function(inc):
+    """rho(y) of the design (numpy; sympy's sinc is the unnormalized sin(y)/y)."""
+    return sp.lambdify([sp.Symbol(n, real=True) for n in inc.input_names], list(inc.scheduling_maps))
+
+
 def controller_reference(realized, times, r, y):
     """u recorded the way fmpy records it: entry k+1 holds the inputs of step k, and u at k is
     C x_k + D e with the inputs held in the FMU at that moment."""
     inc = realized.incremental
-    psi = sp.lambdify([sp.Symbol(n, real=True) for n in inc.input_names], list(inc.scheduling_maps))
+    psi = scheduling_function(inc)
     x = np.zeros(realized.n_states)
     u = np.zeros(len(times))
     for k in range(len(times)):
@@ -178,6 +185,61 @@ def test_controller_matches_exact_zoh(design, fmi_version):
     assert np.max(np.abs(u_ref)) > 1.0                   # the run exercises the controller
     assert np.array_equal(res["rho"], res["y"] ** 2)     # raw scheduling value, exact
     assert res["rho_clipped"][-1] == 0
+
+
+_EXAMPLE_FMUS = {}
+
+
+def example_fmu(designs, model, design, fmi_version):
+    """(controller FMU path, RealizedController) of an example plant, built once per process."""
+    key = (model, design, fmi_version)
+    _, realized, _ = designs.get(design, model=model, check=False)
+    if key not in _EXAMPLE_FMUS:
+        path = _WORK / f"{model}_{design}_fmi{fmi_version}.fmu"
+        build_controller_fmu(realized, designs.plant(model), path, fmi_version=fmi_version)
+        _EXAMPLE_FMUS[key] = path
+    return _EXAMPLE_FMUS[key], realized
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+@pytest.mark.parametrize("design", ["l2", "li2"])
+@pytest.mark.parametrize("model", ["pendulum", pytest.param("cubic_pendulum", marks=pytest.mark.slow)])
+def test_example_controllers_match_exact_zoh(model, design, fmi_version, designs):
+    """Other plants (sinc in the pendulum's l2 map; two scheduling variables in the cubic
+    pendulum's): fmpy.simulate_fmu against the exact ZOH, and the raw scheduling outputs."""
+    path, realized = example_fmu(designs, model, design, fmi_version)
+    inc = realized.incremental
+    rng = np.random.default_rng(4)
+    switch = np.arange(0.0, 2.0 + 1e-9, 0.05)
+    sig = step_signal(switch, [rng.uniform(-1, 1, len(switch)), rng.uniform(-1.3, 1.3, len(switch))], ["r", "y"])
+    names = list(inc.scheduling_names)
+    res = fmpy.simulate_fmu(str(path), stop_time=2.0, output_interval=1e-3, input=sig,
+                            output=["u", "r", "y", "rho_clipped", *names])
+    u_ref = controller_reference(realized, res["time"], res["r"], res["y"])
+    err = np.max(np.abs(res["u"] - u_ref)) / np.max(np.abs(u_ref))
+    assert err <= 1e-9, err
+    assert np.max(np.abs(u_ref)) > 1.0
+    rho = np.array(scheduling_function(inc)(res["y"]), float).reshape(len(names), -1)
+    for name, expected in zip(names, rho):
+        assert np.allclose(res[name], expected, rtol=1e-15, atol=1e-15), name
+    assert res["rho_clipped"][-1] == 0
+
+
+@pytest.mark.parametrize("fmi_version", VERSIONS)
+def test_clipping_warning_names_every_variable_outside(fmi_version, designs):
+    """Two scheduling variables out of range at once: one warning naming both, given once."""
+    path, realized = example_fmu(designs, "cubic_pendulum", "li2", fmi_version)
+    drv = Driver(path).initialize()
+    try:
+        for k in range(6):
+            drv.set(r=0.0, y=1.8 if k % 2 == 0 else 0.3)     # y = 1.8: rho1 = 3.24 > 2, cos(1.8) < 0.156
+            drv.step(k * 1e-3, 1e-3)
+        assert drv.get_int("rho_clipped") == 3
+        warnings = [m[2] for m in drv.messages if m[1] == "logStatusWarning"]
+        assert len(warnings) == 1, warnings
+        assert "rho1 = 3.24" in warnings[0] and f"rho2 = {math.cos(1.8)!r}" in warnings[0], warnings[0]
+    finally:
+        drv.close()
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
@@ -485,6 +547,9 @@ def test_non_positive_steps_are_rejected(fmi_version, h):
             drv.step(0.0, h)
         assert any("step size must be positive" in m[2] for m in drv.errors())
         drv.step(0.0, 1e-3)                      # the instance is still usable
-        assert drv.get("time")[0] == 1e-3
+        if fmi_version == 3:
+            assert drv.get("time")[0] == 1e-3
+        else:                                    # FMI 2 has no time variable
+            assert drv.fmu.getRealStatus(fmi2LastSuccessfulTime) == 1e-3
     finally:
         drv.close()

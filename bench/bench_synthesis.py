@@ -1,0 +1,159 @@
+"""Benchmark of the LMI synthesis (a script, not a test).
+
+Prints medians of the wall time of
+  1. each Duffing synthesis (l2 / li2 x paper / default): embedding + generalized plant + LMIs +
+     reconstruction, i.e. design_controller(check=False), split into cvxpy setup and solver time;
+     target (issue 2): <= 1.0 s with the default preset;
+  2. the growth with plant order (4 to 16): chains of 1 to 7 Duffing-like masses, the cubic
+     spring on the measured first mass (generalized plant order = 2 masses + W1 + W2);
+  3. the growth with the number of scheduling variables (1 to 3): the Duffing with further
+     nonlinear springs of the measured position, li2 maps y^2, cos(y), 1/(1 + y^2).
+and the machine it ran on.
+
+    PYTHONPATH=. python bench/bench_synthesis.py [--repeats 5] [--growth-repeats 3] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import generator  # noqa: E402,F401  (sets single-threaded BLAS before numpy loads)
+import clarabel  # noqa: E402
+import cvxpy  # noqa: E402
+import numpy  # noqa: E402
+
+from generator.model import builtin_model, model_from_dict  # noqa: E402
+from generator.pipeline import design_controller  # noqa: E402
+
+WEIGHTS = {"wiring": "tracking", "W1": {"num": [0.5012, 2.506], "den": [1.0, 2.506e-4]},
+           "W2": {"num": [10.0, 800.0], "den": [1.0, 8.0e4]}, "W3": 1.5}
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    load = ""
+    if hasattr(os, "getloadavg"):
+        load = "  load average (1 min) %.2f" % os.getloadavg()[0]
+    return (f"{platform.platform()}  {cpu}  {os.cpu_count()} CPUs{load}\n"
+            f"Python {platform.python_version()}, numpy {numpy.__version__}, cvxpy {cvxpy.__version__}, "
+            f"clarabel {clarabel.__version__}")
+
+
+def chain_model(masses: int) -> dict:
+    """`masses` masses in a chain (linear coupling springs), the first with the Duffing's cubic
+    spring to ground, the actuator and the position sensor."""
+    states, params = {}, {"m": 1.0, "k1": 0.5, "k2": 5.0, "d": 0.2, "kc": 1.0}
+    for i in range(1, masses + 1):
+        force = [f"- d*v{i}"]
+        if i == 1:
+            force += ["- k1*p1", "- k2*p1**3", "+ u"]
+        if i > 1:
+            force.append(f"- kc*(p{i} - p{i - 1})")
+        if i < masses:
+            force.append(f"- kc*(p{i} - p{i + 1})")
+        states[f"p{i}"] = {"derivative": f"v{i}"}
+        states[f"v{i}"] = {"derivative": f"({' '.join(force)})/m"}
+    rho = {"rho": {"map": "y**2", "range": [0.0, 2.0]}}
+    return {"model": {"name": f"chain{masses}"}, "parameters": params, "states": states,
+            "inputs": {"u": {}}, "disturbances": {"d_in": {"adds_to": "u"}},
+            "outputs": {"y": {"expression": "p1"}}, "generalized_plant": WEIGHTS,
+            "designs": {"l2": {"scheduling": rho}, "li2": {"scheduling": rho}}}
+
+
+def scheduled_model(n_rho: int) -> dict:
+    """The Duffing with 1..3 nonlinear springs of the measured position; for |y| <= sqrt(2) the
+    li2 maps y^2, cos(y), 1/(1 + y^2) lie in the given ranges."""
+    force = ["-k1*x1", "-k2*x1**3", "-c*sin(x1)", "-a*atan(x1)"][:n_rho + 1]
+    maps = [("rho1", "y**2", [0.0, 2.0]), ("rho2", "cos(y)", [0.15594369476537437, 1.0]),
+            ("rho3", "1/(1 + y**2)", [1.0 / 3.0, 1.0])][:n_rho]
+    return {"model": {"name": f"sched{n_rho}"},
+            "parameters": {"m": 1.0, "k1": 0.5, "k2": 5.0, "d": 0.2, "c": 2.0, "a": 1.0},
+            "states": {"x1": {"derivative": "x2"},
+                       "x2": {"derivative": "(" + " ".join(force) + " - d*x2 + u)/m"}},
+            "inputs": {"u": {}}, "disturbances": {"d_in": {"adds_to": "u"}},
+            "outputs": {"y": {"expression": "x1"}}, "generalized_plant": WEIGHTS,
+            "designs": {"li2": {"scheduling": {n: {"map": m, "range": r} for n, m, r in maps}}}}
+
+
+def time_synthesis(plant, design: str, preset: str, repeats: int):
+    """Medians of (wall, cvxpy setup, solver) seconds and the last gamma / solver status."""
+    walls, setups, solves = [], [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            inc, _, report = design_controller(plant, design, preset, check=False)
+        walls.append(time.perf_counter() - t0)
+        setups.append(report.synthesis.setup_time)
+        solves.append(report.synthesis.solve_time)
+    return (statistics.median(walls), statistics.median(setups), statistics.median(solves),
+            inc.gamma, report.synthesis.status, report)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5, help="runs per Duffing synthesis (default 5)")
+    ap.add_argument("--growth-repeats", type=int, default=3, help="runs per growth point (default 3)")
+    ap.add_argument("--quick", action="store_true", help="orders 4, 8, 12 only and 1 repeat")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.repeats = args.growth_repeats = 1
+    print(machine())
+    print()
+
+    print(f"1. Duffing synthesis (embedding + generalized plant + LMIs + reconstruction), median "
+          f"of {args.repeats}")
+    print(f"   {'design':6} {'preset':8} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
+    duffing = builtin_model()
+    for design in ("l2", "li2"):
+        for preset in ("paper", "default"):
+            wall, setup, solve, gamma, status, _ = time_synthesis(duffing, design, preset, args.repeats)
+            flag = "  (target <= 1.0 s: " + ("met)" if wall <= 1.0 else "NOT met)") \
+                if preset == "default" else ""
+            print(f"   {design:6} {preset:8} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  "
+                  f"{status}{flag}")
+    print()
+
+    masses = (1, 3, 5) if args.quick else range(1, 8)
+    print(f"2. growth with plant order (chain of Duffing-like masses, li2, default preset, 11-point "
+          f"grid), median of {args.growth_repeats}")
+    print(f"   {'order':>5} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
+    for k in masses:
+        plant = model_from_dict(chain_model(k), source=f"<chain of {k}>")
+        wall, setup, solve, gamma, status, report = time_synthesis(plant, "li2", "default",
+                                                                   args.growth_repeats)
+        print(f"   {report.generalized_plant.order:5d} {wall:8.3f} {setup:8.3f} {solve:8.3f} "
+              f"{gamma:8.4f}  {status}")
+    print()
+
+    print(f"3. growth with the number of scheduling variables (li2, default preset, default grid "
+          f"11 / 5x5 / 3x3x3), median of {args.growth_repeats}")
+    print(f"   {'n_rho':>5} {'points':>6} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
+    for n_rho in (1, 2, 3):
+        plant = model_from_dict(scheduled_model(n_rho), source=f"<{n_rho} scheduling variables>")
+        wall, setup, solve, gamma, status, report = time_synthesis(plant, "li2", "default",
+                                                                   args.growth_repeats)
+        print(f"   {n_rho:5d} {len(report.synthesis.points):6d} {wall:8.3f} {setup:8.3f} "
+              f"{solve:8.3f} {gamma:8.4f}  {status}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
