@@ -31,6 +31,8 @@ import clarabel  # noqa: E402
 import cvxpy  # noqa: E402
 import numpy  # noqa: E402
 
+from generator.errors import SynthesisError  # noqa: E402
+from generator.genplant import generalized_plant  # noqa: E402
 from generator.model import builtin_model, model_from_dict  # noqa: E402
 from generator.pipeline import design_controller  # noqa: E402
 
@@ -93,13 +95,18 @@ def scheduled_model(n_rho: int) -> dict:
 
 
 def time_synthesis(plant, design: str, preset: str, repeats: int):
-    """Medians of (wall, cvxpy setup, solver) seconds and the last gamma / solver status."""
+    """Medians of (wall, cvxpy setup, solver) seconds and the last gamma / solver status.
+    A failed synthesis is reported (wall time of the failed attempt, status = the error)."""
     walls, setups, solves = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            inc, _, report = design_controller(plant, design, preset, check=False)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                inc, _, report = design_controller(plant, design, preset, check=False)
+        except SynthesisError as exc:
+            return time.perf_counter() - t0, float("nan"), float("nan"), float("nan"), \
+                f"FAILED: {exc}", None
         walls.append(time.perf_counter() - t0)
         setups.append(report.synthesis.setup_time)
         solves.append(report.synthesis.solve_time)
@@ -111,7 +118,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs per Duffing synthesis (default 5)")
     ap.add_argument("--growth-repeats", type=int, default=3, help="runs per growth point (default 3)")
-    ap.add_argument("--quick", action="store_true", help="orders 4, 8, 12 only and 1 repeat")
+    ap.add_argument("--quick", action="store_true", help="orders 4 to 8 only and 1 repeat")
     args = ap.parse_args(argv)
     if args.quick:
         args.repeats = args.growth_repeats = 1
@@ -128,10 +135,10 @@ def main(argv=None) -> int:
             flag = "  (target <= 1.0 s: " + ("met)" if wall <= 1.0 else "NOT met)") \
                 if preset == "default" else ""
             print(f"   {design:6} {preset:8} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  "
-                  f"{status}{flag}")
+                  f"{status}{flag}", flush=True)
     print()
 
-    masses = (1, 3, 5) if args.quick else range(1, 8)
+    masses = (1, 2, 3) if args.quick else range(1, 8)
     print(f"2. growth with plant order (chain of Duffing-like masses, li2, default preset, 11-point "
           f"grid), median of {args.growth_repeats}")
     print(f"   {'order':>5} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
@@ -139,8 +146,9 @@ def main(argv=None) -> int:
         plant = model_from_dict(chain_model(k), source=f"<chain of {k}>")
         wall, setup, solve, gamma, status, report = time_synthesis(plant, "li2", "default",
                                                                    args.growth_repeats)
-        print(f"   {report.generalized_plant.order:5d} {wall:8.3f} {setup:8.3f} {solve:8.3f} "
-              f"{gamma:8.4f}  {status}")
+        order = generalized_plant(plant, "li2").order
+        print(f"   {order:5d} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  {status}",
+              flush=True)
     print()
 
     print(f"3. growth with the number of scheduling variables (li2, default preset, default grid "
@@ -150,8 +158,9 @@ def main(argv=None) -> int:
         plant = model_from_dict(scheduled_model(n_rho), source=f"<{n_rho} scheduling variables>")
         wall, setup, solve, gamma, status, report = time_synthesis(plant, "li2", "default",
                                                                    args.growth_repeats)
-        print(f"   {n_rho:5d} {len(report.synthesis.points):6d} {wall:8.3f} {setup:8.3f} "
-              f"{solve:8.3f} {gamma:8.4f}  {status}")
+        points = len(report.synthesis.points) if report else 0
+        print(f"   {n_rho:5d} {points:6d} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  {status}",
+              flush=True)
     return 0
 
 

@@ -209,9 +209,9 @@ class FmuSources:
     files: Mapping[str, str]
     source_files: tuple[str, ...]        # the .c files under sources/ (compile all of them)
     variables: tuple[FmuVariable, ...]
-    # files under sources/ that are the same for every component (the FMI wrapper and the one
-    # header it includes): the build may reuse their compiled object
-    shared_files: tuple[str, ...] = ()
+    # the .c files among source_files that do not depend on the component (the FMI wrapper; the
+    # controllers' zoh.c, which depends on their size only): the build may reuse their objects
+    shared_sources: tuple[str, ...] = ()
 
 
 # ---- rendering -----------------------------------------------------------------------------
@@ -240,20 +240,23 @@ def _render(kind: str, component: dict, table: VariableTable, fmi_version: int) 
 
 
 def render_component(core_template: str, component: dict, table: "VariableTable",
-                     fmi_version: int) -> FmuSources:
+                     fmi_version: int, *, shared_files: Mapping[str, str] | None = None) -> FmuSources:
     """Render one FMU's files: the model core `core_template` (a template honouring the contract
     of core/model_interface.h.j2 and core/model.h.j2) with the shared FMI 2 or FMI 3 wrapper.
 
     The wrapper and model_interface.h are the same for every component; the component's
     identity (model identifier, instantiation token, number of variables) is appended to the
-    core's model.c. FMI 2's modelDescription omits the independent variable `time` (value
-    reference 0), so its 1-based ModelVariables indices equal the value references."""
+    core's model.c. `shared_files` (name under sources/ -> text) are further files the core
+    uses that do not depend on the component itself; their .c files are compiled with it.
+    FMI 2's modelDescription omits the independent variable `time` (value reference 0)."""
     kind = core_template
     if fmi_version not in (2, 3):
         raise BuildError(f"FMI version must be 2 or 3, not {fmi_version!r}")
     env = _environment()
     wrapper = f"fmi{fmi_version}Functions.c"
-    source_files = (wrapper, "model.c")
+    shared_files = dict(shared_files or {})
+    kernels = tuple(name for name in shared_files if name.endswith(".c"))
+    source_files = (wrapper, "model.c") + kernels
     variables = tuple(table.variables)
     described = variables if fmi_version == 3 else tuple(v for v in variables if v.causality != "independent")
     index = {v.name: i + 1 for i, v in enumerate(described)}
@@ -281,10 +284,11 @@ def render_component(core_template: str, component: dict, table: "VariableTable"
         "sources/model.h": env.get_template("core/model.h.j2").render(component=component),
         "sources/model.c": core,
     }
+    files.update({f"sources/{name}": text for name, text in shared_files.items()})
     if fmi_version == 3:
         files["sources/buildDescription.xml"] = env.get_template("fmi3/buildDescription.xml.j2").render(component=component)
     return FmuSources(component["model_identifier"], fmi_version, token, files, source_files, variables,
-                      shared_files=(wrapper, "model_interface.h"))
+                      shared_sources=(wrapper,) + kernels)
 
 
 def _experiment_xml(exp: Mapping[str, float]) -> dict:
@@ -512,7 +516,16 @@ def controller_context(controller: RealizedController, plant: Plant,
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
                                 model_source: str | None = None) -> FmuSources:
     component, table = controller_context(controller, plant, model_source)
-    return _render("controller", component, table, fmi_version)
+    return render_component("core/controller.c.j2", component, table, fmi_version,
+                            shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))
+
+
+def zoh_kernel_files(n_x: int, n_e: int) -> dict[str, str]:
+    """zoh.c and zoh.h: the exact zero-order-hold discretization for n_x states and n_e inputs
+    (the same for every controller of this size)."""
+    env = _environment()
+    context = dict(n_x=int(n_x), n_e=int(n_e), generator_version=__version__)
+    return {name: env.get_template(f"core/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
 
 
 # ---- trivial gain (benchmark baseline) -----------------------------------------------------

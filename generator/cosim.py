@@ -489,6 +489,42 @@ def _find_cycle(components, sources, pending) -> str:
 # FMU instances
 # --------------------------------------------------------------------------------------------
 
+# fmpy's FMI 2 logger proxy keeps ONE process-global pointer to the Python logger. A per-run
+# closure registered there dangles once the run is over, and the next FMU that logs through
+# fmpy's default callbacks jumps into freed memory. So there is one persistent logger for the
+# process; it routes messages by instance name to the running instances and otherwise prints
+# them the way fmpy's default logger does.
+_FMI2 = {}
+_FMI2_ROUTES: dict[str, "_Instance"] = {}
+
+
+def _fmi2_callbacks():
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, printLogMessage)
+    from fmpy.logging import addLoggerProxy
+
+    if not _FMI2:
+        def logger(env, instance_name, status, category, message):
+            name = instance_name.decode("utf-8", "replace") if instance_name else ""
+            inst = _FMI2_ROUTES.get(name)
+            if inst is None:
+                printLogMessage(env, instance_name, status, category, message)
+            else:
+                inst._record_log(status, category, message)
+
+        _FMI2["logger"] = fmi2CallbackLoggerTYPE(logger)
+        _FMI2["callbacks"] = cb = fmi2CallbackFunctions()
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    cb = _FMI2["callbacks"]
+    # addLoggerProxy stores cb.logger in the global slot and puts its C proxy into cb: reset the
+    # field first so that the slot always holds our persistent logger, never the proxy itself
+    cb.logger = _FMI2["logger"]
+    addLoggerProxy(ctypes.byref(cb))
+    return cb
+
+
 class _Instance:
     """One instantiated FMU with its fmpy object, callbacks kept alive and its log."""
 
@@ -505,6 +541,7 @@ class _Instance:
         # every message), so messages are routed by instance name
         self.registry = registry
         registry[comp.name] = self
+        _FMI2_ROUTES[comp.name] = self
         md = comp.model_description
         cls = FMU2Slave if comp.fmi_major == 2 else FMU3Slave
         self.fmu = cls(guid=md.guid, unzipDirectory=unzip_dir,
@@ -522,21 +559,7 @@ class _Instance:
 
     def instantiate(self) -> None:
         if self.comp.fmi_major == 2:
-            from fmpy import calloc, free
-            from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                                   fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-            from fmpy.logging import addLoggerProxy
-
-            def logger(env, instance_name, status, category, message):
-                name = instance_name.decode("utf-8", "replace") if instance_name else ""
-                self.registry.get(name, self)._record_log(status, category, message)
-
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(logger)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            addLoggerProxy(ctypes.byref(cb))     # formats the C varargs before calling us
-            self._callbacks = cb
+            cb = _fmi2_callbacks()
             self.fmu.instantiate(callbacks=cb, loggingOn=False)
         else:
             def log_message(env, status, category, message):
@@ -590,6 +613,8 @@ class _Instance:
             except Exception:
                 pass
             self.instantiated = False
+        if _FMI2_ROUTES.get(self.name) is self:
+            del _FMI2_ROUTES[self.name]
 
 
 # --------------------------------------------------------------------------------------------
@@ -780,47 +805,9 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
                                       f"{_last_log(inst)}") from None
 
         stages, dosteps, term_flags = _bind_plan(plan, instances, comps, sources, slot, values)
-        rec_addr, row_bytes = rec.ctypes.data, rec.shape[1] * 8
-        val_addr = ctypes.addressof(values)
-        memmove = ctypes.memmove
-
-        def run(k0: int, k1: int, n_rec: int, last: bool = False) -> int:
-            """Steps k0..k1-1 (exchange, record, doStep), then with `last` the exchange at
-            k1 without doStep; returns the number of records written."""
-            next_rec = record_steps[n_rec]
-            k = k0
-            try:
-                for k in range(k0, k1):
-                    for s_idx, samples in feed_samples:
-                        values[s_idx] = samples[k]
-                    for copies, call, args in stages:
-                        for dst, src in copies:
-                            values[dst] = values[src]
-                        call(*args)
-                    if k == next_rec:
-                        memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)
-                        n_rec += 1
-                        next_rec = record_steps[n_rec]
-                    t, h = times[k], steps[k]
-                    for fn, comp, extra in dosteps:
-                        fn(comp, t, h, *extra)
-                    for flag, who in term_flags:
-                        if flag.value:
-                            raise _TerminateRequested(who)
-                if last:
-                    k = k1
-                    for s_idx, samples in feed_samples:
-                        values[s_idx] = samples[k]
-                    for copies, call, args in stages:
-                        for dst, src in copies:
-                            values[dst] = values[src]
-                        call(*args)
-                    memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)
-                    n_rec += 1
-            except BaseException:
-                where[:] = [n_rec, k]
-                raise
-            return n_rec
+        run = _compile_loop(stages, dosteps, term_flags, feed_samples, values=values,
+                            rec=rec, record_steps=record_steps, times=times, steps=steps,
+                            where=where)
 
         chunk = max(1, n_steps // 100) if progress else n_steps
         bar = _Progress(n_steps) if progress else None
@@ -945,6 +932,75 @@ def _bind_plan(plan, instances, comps, sources, slot, values):
                              ctypes.byref(early), ctypes.byref(last))))
             flags.append((term, name))
     return stages, dosteps, flags
+
+
+def _compile_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, record_steps,
+                  times, steps, where):
+    """The stepping loop as straight-line Python generated from the plan.
+
+    Interpreting the plan every step (loops over stages, argument tuples, star-calls) costs about
+    as much as the FMI calls themselves; the generated body makes exactly the calls a hand-written
+    loop would, with every object bound to a local name. Only integer indices and generated local
+    names enter the source: no user-controlled text. Returns
+    run(k0, k1, n_rec, last) -> records written: steps k0..k1-1 (exchange, record, doStep),
+    then with `last` the exchange at k1 without doStep; on an exception `where` holds
+    (records written, step) and the exception propagates.
+    """
+    env = {"values": values, "record_steps": record_steps, "times": times, "steps": steps,
+           "where": where, "memmove": ctypes.memmove, "rec_addr": rec.ctypes.data,
+           "row_bytes": rec.shape[1] * 8, "val_addr": ctypes.addressof(values),
+           "_TerminateRequested": _TerminateRequested}
+    exchange = []
+    for i, (slot_idx, samples) in enumerate(feed_samples):
+        env[f"feed{i}"] = samples
+        exchange.append(f"values[{int(slot_idx)}] = feed{i}[k]")
+    for i, (copies, call, args) in enumerate(stages):
+        for dst, src in copies:
+            exchange.append(f"values[{int(dst)}] = values[{int(src)}]")
+        env[f"call{i}"] = call
+        names = []
+        for j, arg in enumerate(args):
+            env[f"a{i}_{j}"] = arg
+            names.append(f"a{i}_{j}")
+        exchange.append(f"call{i}({', '.join(names)})")
+    stepping = ["t = times[k]", "h = steps[k]"]
+    for i, (fn, comp, extra) in enumerate(dosteps):
+        env[f"step{i}"], env[f"comp{i}"] = fn, comp
+        names = []
+        for j, arg in enumerate(extra):
+            env[f"x{i}_{j}"] = arg
+            names.append(f"x{i}_{j}")
+        stepping.append(f"step{i}(comp{i}, t, h{''.join(', ' + n for n in names)})")
+    for i, (flag, who) in enumerate(term_flags):
+        env[f"flag{i}"], env[f"who{i}"] = flag, who
+        stepping.append(f"if flag{i}.value: raise _TerminateRequested(who{i})")
+    record = ["memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)", "n_rec += 1"]
+
+    def block(lines, indent):
+        return "".join(" " * indent + line + "\n" for line in lines) or " " * indent + "pass\n"
+
+    source = (
+        f"def run(k0, k1, n_rec, last, {', '.join(f'{n}={n}' for n in env)}):\n"
+        "    next_rec = record_steps[n_rec]\n"
+        "    k = k0\n"
+        "    try:\n"
+        "        for k in range(k0, k1):\n"
+        + block(exchange, 12)
+        + "            if k == next_rec:\n"
+        + block(record, 16)
+        + "                next_rec = record_steps[n_rec]\n"
+        + block(stepping, 12)
+        + "        if last:\n"
+        "            k = k1\n"
+        + block(exchange + record, 12)
+        + "    except BaseException:\n"
+        "        where[0] = n_rec\n"
+        "        where[1] = k\n"
+        "        raise\n"
+        "    return n_rec\n")
+    namespace = dict(env)
+    exec(compile(source, "<cosim step loop>", "exec"), namespace)   # noqa: S102 (see docstring)
+    return namespace["run"]
 
 
 class _Progress:

@@ -27,7 +27,9 @@ from .errors import BuildError
 from .model import Plant
 from .realization import RealizedController
 
-C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-Wall", "-Wextra", "-Werror", "-shared")
+# -fvisibility=hidden: only the FMI functions (FMI2_Export / FMI3_Export) are exported, so the
+# internal symbols (model_*, fmu_*, zoh_*) of two FMUs in one process never bind to each other
+C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Werror", "-shared")
 _ZIP_DATE = (2024, 1, 1, 0, 0, 0)        # fixed timestamps: identical inputs give identical FMUs
 
 
@@ -80,15 +82,34 @@ def _compiler_identity(cc: list[str]) -> str:
     return "\0".join(cc + [stamp])
 
 
-def _shared_object_key(cc: list[str], flags, sources_dir: Path, name: str, shared_files) -> str:
+_QUOTE_INCLUDE = re.compile(r'^\s*#\s*include\s*"([^"]+)"', re.MULTILINE)
+
+
+def _included_files(path: Path, search: list[Path]) -> list[Path]:
+    """`path` and every file it includes with #include "..." (recursively), found in the
+    folder of the including file or in `search`; system headers (<...>) are not followed."""
+    found, todo = [], [path]
+    while todo:
+        current = todo.pop()
+        if current in found:
+            continue
+        found.append(current)
+        for name in _QUOTE_INCLUDE.findall(current.read_text(encoding="utf-8", errors="replace")):
+            for folder in [current.parent] + search:
+                if (folder / name).is_file():
+                    todo.append(folder / name)
+                    break
+    return found
+
+
+def _shared_object_key(cc: list[str], flags, sources_dir: Path, name: str) -> str:
+    """Hash of what the object of `name` depends on: the compiler, the flags, the source and
+    the headers it includes (the FMI headers among them)."""
     digest = hashlib.sha256()
     for part in (_compiler_identity(cc), " ".join(flags), name):
         digest.update(part.encode() + b"\0")
-    for rel in sorted(shared_files):
-        digest.update(rel.encode() + b"\0" + (sources_dir / rel).read_bytes() + b"\0")
-    headers = fmi_headers_dir()
-    for header in sorted(headers.glob("*.h")):
-        digest.update(header.name.encode() + b"\0" + header.read_bytes() + b"\0")
+    for path in _included_files(sources_dir / name, [sources_dir, fmi_headers_dir()]):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()[:40]
 
 
@@ -109,14 +130,14 @@ def _run_compiler(jobs) -> list[tuple[str, int, str]]:
     return results
 
 
-def _shared_object(cc, compile_flags, include, sources_dir: Path, name: str, shared_files,
+def _shared_object(cc, compile_flags, include, sources_dir: Path, name: str,
                    scratch: Path) -> tuple[Path, list | None]:
     """The object of the component-independent source `name`: (path, None) when the cache
     holds it, else (path to write, the command that compiles it). Cache entries are written to
     a temporary file and os.replace'd, so concurrent builds never see a partial object."""
     cache = object_cache_dir()
     if cache is not None:
-        key = _shared_object_key(cc, compile_flags, sources_dir, name, shared_files)
+        key = _shared_object_key(cc, compile_flags, sources_dir, name)
         cached = cache / f"{Path(name).stem}-{key}.o"
         if cached.is_file():
             return cached, None
@@ -132,22 +153,22 @@ def _shared_object(cc, compile_flags, include, sources_dir: Path, name: str, sha
     return obj, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)]
 
 
-def compile_binary(sources_dir: Path, source_files, target: Path, shared_files=()) -> None:
+def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources=()) -> None:
     """Compile the listed sources into the shared library `target`.
 
-    Sources listed in `shared_files` are the same for every component (the FMI wrapper): their
-    object comes from the user cache (object_cache_dir) when it holds one for this compiler,
-    these flags and these exact sources and FMI headers. The component's own sources are then
-    compiled and linked in one compiler call; on a cache miss the wrapper is compiled at the
-    same time, into the cache."""
+    Sources listed in `shared_sources` do not depend on the component (the FMI wrapper, a
+    controller's zoh.c): their object comes from the user cache (object_cache_dir) when it holds
+    one for this compiler, these flags and these exact sources and included headers. The
+    component's own sources are then compiled and linked in one compiler call; on a cache miss
+    the missing objects are compiled at the same time, into the cache."""
     cc = c_compiler()
     include = ["-I", str(sources_dir), "-I", str(fmi_headers_dir())]
     compile_flags = [f for f in C_FLAGS if f != "-shared"]
-    own = [name for name in source_files if name not in shared_files]
-    shared = [name for name in source_files if name in shared_files]
+    own = [name for name in source_files if name not in shared_sources]
+    shared = [name for name in source_files if name in shared_sources]
     objects, jobs, pending = [], [], []
     for name in shared:
-        obj, command = _shared_object(cc, compile_flags, include, sources_dir, name, shared_files, target.parent)
+        obj, command = _shared_object(cc, compile_flags, include, sources_dir, name, target.parent)
         objects.append(obj)
         if command is not None:
             jobs.append((name, command))
@@ -217,7 +238,7 @@ def build_fmu(sources: FmuSources, out_path: Path) -> Path:
         binary = (root / "binaries" / binary_folder(sources.fmi_version) /
                   (sources.model_identifier + fmpy.sharedLibraryExtension))
         binary.parent.mkdir(parents=True)
-        compile_binary(root / "sources", sources.source_files, binary, sources.shared_files)
+        compile_binary(root / "sources", sources.source_files, binary, sources.shared_sources)
 
         fd, tmp_name = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_dir)
         os.close(fd)

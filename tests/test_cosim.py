@@ -353,3 +353,29 @@ def test_signal_on_connected_or_unknown_input(built):
 def test_signal_kind_is_data():
     s = Signal("constant", (1.0,))
     assert s(0.0) == 1.0 and s.breakpoints(0, 1) == ()
+
+
+def test_fmpy_default_logger_still_works_after_a_cosimulation(built):
+    """fmpy keeps one global pointer to the Python logger; after our master ran, an FMU that logs
+    through fmpy's default callbacks must not jump into a freed closure (it used to segfault).
+    Run in a subprocess so that a crash fails this test instead of killing the session."""
+    import subprocess
+    import sys
+    import textwrap
+    _, _, fmus = built
+    code = textwrap.dedent(f"""
+        import fmpy, numpy as np
+        from generator.cosim import simulate_closed_loop
+        simulate_closed_loop({str(fmus['plant2'])!r}, {str(fmus['l2_2'])!r}, reference="step:0:0.3:5",
+                             disturbance=0.0, stop_time=0.05, step_size=1e-3)
+        import gc; gc.collect()
+        # y = 5 is outside P = [0, 2] for rho = y**2: the controller logs its clipping warning
+        inputs = np.array([(0.0, 0.0, 5.0), (1.0, 0.0, 5.0)],
+                          dtype=[("time", float), ("r", float), ("y", float)])
+        res = fmpy.simulate_fmu({str(fmus['l2_2'])!r}, stop_time=0.01, step_size=1e-3, input=inputs)
+        print("clipped", int(res["rho_clipped"][-1]))
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parent.parent)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert int(proc.stdout.split("clipped")[-1]) > 0

@@ -64,29 +64,6 @@ def fmu_dirs(tmp_path_factory, designs):
 
 
 _SOURCES: dict = {}
-_LOGGER: list = []
-
-
-def _persistent_fmpy_logger() -> None:
-    """fmpy's logging proxy keeps one global logger pointer; whoever registered last (our master
-    registers a per-run closure) may have been freed, and the next FMU run with fmpy's default
-    callbacks would crash when an FMU logs. Register a closure that lives as long as the tests."""
-    from ctypes import byref
-    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, printLogMessage)
-    from fmpy import calloc, free
-    from fmpy.logging import addLoggerProxy
-    if not _LOGGER:
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(printLogMessage)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        _LOGGER.append(cb)
-    cb = _LOGGER[0]
-    # addLoggerProxy replaces cb.logger by the proxy; give it the Python closure again
-    cb.logger = fmi2CallbackLoggerTYPE(printLogMessage)
-    _LOGGER.append(cb.logger)
-    addLoggerProxy(byref(cb))
 
 
 def signal_fmu(tmp_path_factory, loop: ex.LoopFmus, disturbance, version: int,
@@ -110,7 +87,6 @@ def master(tmp_path_factory, loop, disturbance, mode, *, stop_time=20.0, version
     pairs = [(f"{c.start_element}.{c.start_connector}", f"{c.end_element}.{c.end_connector}")
              for c in conns]
     result = cosimulate(fmus, pairs, stop_time=stop_time, step_size=H, mode=mode)
-    _persistent_fmpy_logger()
     return result, fmus, conns
 
 
@@ -137,7 +113,6 @@ def test_signal_source_outputs_equal_the_masters_signals(tmp_path, version):
     path = ex.build_signal_source_fmu(tmp_path / "s.fmu", channels, fmi_version=version,
                                       experiment=ex.Experiment(stop_time=2.5, step_size=0.01))
     res = cosimulate({"s": path}, [], stop_time=2.5, step_size=0.01)
-    _persistent_fmpy_logger()
     for ch in channels:
         expected = ch.signal(res.time)
         tol = 1e-14 if ch.signal.kind == "sine" else 0.0
@@ -192,7 +167,6 @@ def test_signal_source_loop_equals_master_with_external_signals(tmp_path_factory
     ref, _, _ = master(tmp_path_factory, loop, 6.0, "gauss-seidel", stop_time=8.0)
     ext = simulate_closed_loop(loop.plant, loop.controller, reference=ex.DEFAULT_REFERENCE,
                                disturbance=6.0, stop_time=8.0, step_size=H)
-    _persistent_fmpy_logger()
     assert np.max(np.abs(ref["plant.y"] - ext["plant.y"])) == 0.0
     assert np.max(np.abs(ref["plant.y"])) > 0.1
 
@@ -377,7 +351,6 @@ def test_fmpy_compile_rebuilds_identical_fmus(tmp_path, tmp_path_factory, fmu_di
     pairs = [(f"{c.start_element}.{c.start_connector}", f"{c.end_element}.{c.end_connector}")
              for c in conns]
     again = cosimulate(rebuilt, pairs, stop_time=8.0, step_size=H)
-    _persistent_fmpy_logger()
     for key in ("plant.y", "controller.u"):
         assert np.array_equal(again[key], ref[key]), key
 

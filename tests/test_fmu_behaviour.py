@@ -290,6 +290,52 @@ def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version):
             drv.close()
 
 
+def zoh_high_precision(A, B, h, digits=40):
+    """(Phi, Gamma) from mpmath's expm of [A h, B h; 0, 0] at `digits` digits (as floats)."""
+    import mpmath
+    with mpmath.workdps(digits):
+        n, m = A.shape[0], B.shape[1]
+        M = mpmath.zeros(n + m, n + m)
+        hh = mpmath.mpf(h)
+        for i in range(n):
+            for j in range(n + m):
+                M[i, j] = mpmath.mpf(float(A[i, j] if j < n else B[i, j - n])) * hh
+        E = np.array(mpmath.expm(M, method="pade").tolist(), dtype=float)
+    return E[:n, :n], E[:n, n:]
+
+
+@pytest.mark.parametrize("design", ["stiff_l2", "stiff_li2"])
+def test_stiff_controller_matches_a_high_precision_zoh(design):
+    """Against a 40-digit matrix exponential (scipy's expm itself is off by up to 1.6e-10 here):
+    the scaling and squaring of E - I keeps the slow modes exact next to the -1e7 rad/s pole
+    (error 5e-10 when squaring E itself)."""
+    realized = controller_of(design)
+    for h in (1e-2, 0.1):
+        drv = Driver(built_fmu(design, 2)).initialize()
+        try:
+            n = 60
+            r = np.where(np.arange(n) % 20 < 10, 1.0, -0.5)
+            y = 0.6 * np.sin(np.arange(n) // 6 / 1.5)
+            cache = {}
+            x = np.zeros(realized.n_states)
+            u_fmu, u_ref = [], []
+            for k in range(n):
+                drv.set(r=r[k], y=y[k])
+                A, B, C, D = realized.state_space(y[k] ** 2)
+                e = np.array([r[k] - y[k]])
+                u_fmu.append(drv.get("u")[0])
+                u_ref.append((C @ x + D @ e)[0])
+                drv.step(k * h, h)
+                if y[k] not in cache:
+                    cache[y[k]] = zoh_high_precision(A, B, h)
+                Phi, Gamma = cache[y[k]]
+                x = Phi @ x + Gamma @ e
+            err = np.max(np.abs(np.array(u_fmu) - u_ref)) / np.max(np.abs(u_ref))
+            assert err <= 1e-11, (h, err)
+        finally:
+            drv.close()
+
+
 # ---- plant: fmpy.simulate_fmu against solve_ivp ----------------------------------------------
 
 def plant_reference(times, u_total, x0):
