@@ -41,7 +41,8 @@ def _overrides(args) -> dict:
             "grid_points": args.grid_points, "coupling": args.coupling}
 
 
-def print_design(report, inc, file=sys.stdout) -> None:
+def print_design(report, inc, file=None) -> None:
+    file = file or sys.stdout
     print(f"design {inc.design}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
     print(f"guarantee: {inc.guarantee}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",

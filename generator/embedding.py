@@ -175,8 +175,12 @@ def embed(plant: Plant, design: str) -> LPVModel:
             coeffs, *_ = np.linalg.lstsq(basis_fit, fun(fit_pts), rcond=None)
         dev = np.max(np.abs(basis_check @ coeffs - target_check))
         scale_ = 1.0 + np.max(np.abs(target_check))
-        worst = max(worst, dev / scale_)
-        if dev > REL_TOL * scale_:
+        # a primal factorization is not unique: a user entry is checked with the whole plant
+        # (_check_primal), not against the integral factorization's entry
+        entry_checked = not (key in user and form == "primal")
+        if entry_checked:
+            worst = max(worst, dev / scale_)
+        if entry_checked and dev > REL_TOL * scale_:
             what = "the entry given in the model" if key in user else "no affine function of " + \
                 ", ".join(sched.names) + " reproduces it"
             raise EmbeddingError(

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from .genplant import GeneralizedPlant, generalized_plant
 from .model import Plant
 from .realization import IncrementalController, RealizedController, realize
+from .errors import SynthesisError
 from .synthesis import SynthesisResult, build_controller, preset_options, synthesize
 from .verify import Verification, verify
 
@@ -36,7 +37,10 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     t0 = time.perf_counter()
     options = preset_options(preset, **overrides)
     gp = generalized_plant(plant, design)
-    result = synthesize(gp, options)
+    try:
+        result = synthesize(gp, options)
+    except SynthesisError as exc:
+        raise type(exc)(f"{plant.source}: {exc}") from None
     inc = build_controller(gp, result, design=design, preset=preset,
                            input_names=[o.name for o in plant.outputs],
                            output_names=[v.name for v in plant.inputs])

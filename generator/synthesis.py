@@ -226,7 +226,7 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     t2 = time.perf_counter()
     status = prob.status
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        raise InfeasibleError(f"the LMI problem is infeasible (solver status '{status}'): no "
+        raise InfeasibleError(f"design '{gp.design}': the LMI problem is infeasible (solver status '{status}'): no "
                               f"controller achieves the LMIs with options {asdict(options)}")
     if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE) or gamma.value is None:
         raise SynthesisError(f"LMI solver returned status '{status}' without a solution")

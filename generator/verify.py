@@ -152,7 +152,8 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
     h = 1e-3
     ts = np.linspace(0.5, t_end, 100)
     t_eval = np.sort(np.concatenate([ts - h, ts, ts + h]))
-    sol = solve_ivp(rhs, (0.0, t_end + 2 * h), z0, method="Radau", jac=jac, t_eval=t_eval,
+    # LSODA switches to BDF on the stiff (fast-pole) stretches: 10x cheaper than Radau here
+    sol = solve_ivp(rhs, (0.0, t_end + 2 * h), z0, method="LSODA", jac=jac, t_eval=t_eval,
                     rtol=1e-10, atol=1e-12)
     Z = sol.y.T.reshape(len(ts), 3, -1)
 
