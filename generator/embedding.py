@@ -216,5 +216,12 @@ def _check_primal(plant: Plant, lpv: LPVModel, pts: np.ndarray, basis: np.ndarra
             row = np.array([lpv.C2(r)[k - nx] @ xi for r, xi in zip(rho, x)])
         dev = np.max(np.abs(row - target))
         if dev > REL_TOL * (1.0 + np.max(np.abs(target))):
-            raise EmbeddingError(f"{plant.source}: primal embedding of {label} does not reproduce the "
-                                 f"plant (max deviation {dev:.3g})")
+            mats = ("A", "B2") if k < nx else ("C2",)
+            row_k = k if k < nx else k - nx
+            given = [key for key in plant.designs[lpv.design].embedding
+                     if key.startswith(mats) and key.split("[")[1].split(",")[0] == str(row_k)]
+            what = (f"the entries given in the model ({', '.join(sorted(given))})" if given
+                    else "the factorization")
+            raise EmbeddingError(f"{plant.source}: design '{lpv.design}' (primal embedding): row of "
+                                 f"{label} is not reproduced by {what}: A(rho) x + B2(rho) u differs "
+                                 f"from the plant by up to {dev:.3g} on {len(pts)} samples")

@@ -231,7 +231,8 @@ def c_state_space(realized, rhos, tmp_path: Path, plant=None):
     (tmp_path / "harness.c").write_text(_HARNESS)
     exe = tmp_path / "harness"
     subprocess.run(["cc", "-std=c99", "-O2", "-I", str(tmp_path / "sources"), "-I", str(fmi_headers_dir()),
-                    str(tmp_path / "harness.c"), "-o", str(exe), "-lm"], check=True)
+                    str(tmp_path / "harness.c"), str(tmp_path / "sources" / "zoh.c"), "-o", str(exe), "-lm"],
+                   check=True)
     rhos = np.asarray(rhos, float).reshape(len(rhos), -1)
     out = subprocess.run([str(exe)] + [repr(float(r)) for r in rhos.ravel()], capture_output=True, text=True,
                          check=True).stdout.splitlines()

@@ -148,9 +148,6 @@ def test_unknown_design_is_a_model_error():
         embed(model_from_dict(data), "l2")
 
 
-@pytest.mark.xfail(strict=True, reason="embedding.py compares a user's primal entries one by one "
-                   "with the integral factorization; factorizations are not unique "
-                   "(notes/requests.md)")
 def test_user_primal_factorization_other_than_the_integral_one_is_accepted():
     """x2' = -k1 x1 - d x2 - x1 x2 + u, y = x1: the integral factorization has A[1,0] = -k1 - x2/2
     (unmeasured), but A = [0 1; -k1  -d - rho] with rho = y reproduces f exactly."""

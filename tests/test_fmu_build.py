@@ -43,7 +43,9 @@ def test_fmu_passes_validation_and_describes_itself(kind, fmi_version):
     if fmi_version == 3:
         assert "sources/buildDescription.xml" in names
     sources = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
-    assert sorted(sources) == sorted(["model.c", f"fmi{fmi_version}Functions.c"])
+    kernel = ["zoh.c"] if kind in ("l2", "li2") else []
+    assert sorted(sources) == sorted(["model.c", f"fmi{fmi_version}Functions.c"] + kernel)
+    assert {f"sources/{name}" for name in sources} <= names
 
 
 @pytest.mark.parametrize("fmi_version", [2, 3])

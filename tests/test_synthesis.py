@@ -1,7 +1,6 @@
 """LMI synthesis: gamma against the frozen lower bounds and the issue's reference figures, the
 options and their guarantees, infeasible and inaccurate solver outcomes, the other examples."""
 
-import copy
 import dataclasses
 import tomllib
 import warnings
@@ -38,8 +37,11 @@ def frozen_plant(gp, rho):
 
 @pytest.fixture(scope="module")
 def lti_optimum(duffing):
-    """design -> rho -> (gamma, LTI controller) of the frozen H-inf problem (constant Lyapunov,
-    coupling 1: the standard LTI output-feedback LMIs, whose optimum is the LTI H-inf optimum)."""
+    """design -> rho -> (LMI gamma, achieved H-inf norm, LTI controller, frozen plant) of the frozen
+    H-inf problem (constant Lyapunov, coupling 1: the standard LTI output-feedback LMIs, whose
+    optimum is the LTI H-inf optimum gamma*). clarabel ends these with 'optimal_inaccurate': its
+    gamma is a certified bound of the controller it returns, but up to ~1 % above gamma*; the
+    achieved norm (Hamiltonian) is the sharper estimate from above of gamma*."""
     opts = SynthesisOptions(lyapunov="constant", points="vertices", coupling=1.0)
     out = {}
     for design in ("l2", "li2"):
@@ -51,30 +53,33 @@ def lti_optimum(duffing):
                 res = synthesize(gpf, opts)
             inc = build_controller(gpf, res, design=design, preset="lti", input_names=["y"],
                                    output_names=["u"])
-            out.setdefault(design, {})[rho] = (res.gamma, inc.matrices([rho]), gp.at([rho]))
+            P = gp.at([rho])
+            achieved, _ = hinf_norm(*closed_loop(P, *inc.matrices([rho])))
+            out.setdefault(design, {})[rho] = (res.gamma, achieved, P)
     return out
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
 def test_frozen_lower_bounds_are_the_lti_optima(lti_optimum, design):
     for rho, expected in FROZEN_LOWER_BOUND[design].items():
-        gamma, K, P = lti_optimum[design][rho]
-        assert gamma == pytest.approx(expected, rel=0.01), (design, rho)
-        # the LTI controller achieves its bound (verified by the Hamiltonian H-inf norm)
-        h, _ = hinf_norm(*closed_loop(P, *K))
-        assert h <= gamma * (1 + 1e-3)
+        gamma, achieved, _ = lti_optimum[design][rho]
+        # the LTI controller achieves its LMI bound (Hamiltonian H-inf norm) ...
+        assert achieved <= gamma * (1 + 1e-3)
+        # ... and the issue's figure for gamma* lies within 1 % of [achieved, LMI gamma]
+        assert achieved * 0.99 <= expected <= gamma * 1.01, (design, rho, achieved, gamma)
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
 @pytest.mark.parametrize("preset", ["paper", "default"])
 def test_lpv_gamma_is_above_the_frozen_lower_bounds(designs, lti_optimum, design, preset):
-    """gamma >= the LTI optimum at every frozen rho, and the LPV controller frozen at rho (an LTI
-    controller) cannot beat the LTI optimum there, while its frozen H-inf norm stays <= gamma."""
+    """gamma >= the frozen LTI optimum at rho = 0 and 2, and the LPV controller frozen at rho (an
+    LTI controller) cannot beat the LTI optimum there, while its frozen H-inf norm stays <= gamma."""
     inc, _, report = designs.get(design, preset)
-    for rho, (gamma_lti, _, P) in lti_optimum[design].items():
+    for rho, (gamma_lti, achieved, P) in lti_optimum[design].items():
         assert inc.gamma >= gamma_lti * (1 - SOLVER_RTOL)
         h, _ = hinf_norm(*closed_loop(P, *inc.matrices([rho])))
-        assert gamma_lti * (1 - SOLVER_RTOL) <= h <= inc.gamma * (1 + 1e-3)
+        # gamma* is within ~1 % below the achieved LTI norm (issue's figures): 2 % margin
+        assert 0.98 * achieved <= h <= inc.gamma * (1 + 1e-3)
     assert report.verification.worst_hinf <= inc.gamma * (1 + 1e-3)
     assert report.verification.all_stable
 
