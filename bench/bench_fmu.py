@@ -109,11 +109,18 @@ _CORE_DRIVER = r"""
 #include <stdio.h>
 #include <time.h>
 #include "model.c"
-/* the model core alone (no FMI wrapper, no Python): argv = steps, kind (0 controller, 1 plant,
- * 2 trivial); prints the lowest over 20 blocks of ns per step (setting the inputs included; the lowest
- * keeps other processes on the machine out of the figure) */
-static double now(void) { struct timespec ts; clock_gettime(CLOCK_MONOTONIC, &ts); return ts.tv_sec * 1e9 + ts.tv_nsec; }
-static int cmp(const void *a, const void *b) { double x = *(const double *)a, y = *(const double *)b; return (x > y) - (x < y); }
+/* The model core alone (no FMI wrapper, no Python): argv = steps, kind (0 controller, 1 plant,
+ * 2 trivial). Prints ns per step (setting the inputs included), the lowest of 20 blocks: that
+ * keeps other processes on the machine out of the figure. */
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec * 1e9 + ts.tv_nsec;
+}
+static int cmp(const void *a, const void *b) {
+    const double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
 int main(int argc, char **argv) {
     const long steps = atol(argv[1]);
     const int kind = atoi(argv[2]);
@@ -128,9 +135,15 @@ int main(int argc, char **argv) {
         const double t0 = now();
         for (k = b * steps; k < (b + 1) * steps; k++) {
             const double t = k * h;
-            if (kind == 0) { model_set_float64(m, CORE_IN1, 1.0, NULL); model_set_float64(m, CORE_IN2, 1.2 * sin(37.0 * t), NULL); }
-            else if (kind == 1) { model_set_float64(m, CORE_IN1, 5.0 * sin(3.0 * t), NULL); model_set_float64(m, CORE_IN2, t > 1.0 ? 6.0 : 0.0, NULL); }
-            else model_set_float64(m, CORE_IN1, t, NULL);
+            if (kind == 0) {            /* controller: r, y (a new rho every step) */
+                model_set_float64(m, CORE_IN1, 1.0, NULL);
+                model_set_float64(m, CORE_IN2, 1.2 * sin(37.0 * t), NULL);
+            } else if (kind == 1) {     /* plant: u, d_in */
+                model_set_float64(m, CORE_IN1, 5.0 * sin(3.0 * t), NULL);
+                model_set_float64(m, CORE_IN2, t > 1.0 ? 6.0 : 0.0, NULL);
+            } else {
+                model_set_float64(m, CORE_IN1, t, NULL);
+            }
             if (model_do_step(m, t, h, NULL) != MODEL_OK) { printf("nan\n"); return 1; }
         }
         block[b] = (now() - t0) / steps;
@@ -140,7 +153,8 @@ int main(int argc, char **argv) {
     return 0;
 }
 """
-_CORE_INPUTS = {"controller": (0, "vr_r", "vr_y"), "plant": (1, "vr_u", "vr_d_in"), "gain": (2, "vr_u", "vr_u")}
+_CORE_INPUTS = {"controller": (0, "vr_r", "vr_y"), "plant": (1, "vr_u", "vr_d_in"),
+                "gain": (2, "vr_u", "vr_u")}
 
 
 def core_step_cost(sources, kind: str, steps: int = 1000) -> float:
@@ -236,8 +250,8 @@ def main() -> None:
             print(f"  FMI {v}  plant                  {plant_cost:6.2f} us   (target <= 1.5; "
                   f"{plant_cost - trivial:+.2f} us over trivial)")
 
-        print("\nmodel core alone in a C loop (no FMI wrapper, no Python), median ns per step, inputs set"
-              " every step (same core for FMI 2 and 3):")
+        print("\nmodel core alone in a C loop (no FMI wrapper, no Python; same core for FMI 2 and 3), "
+              "ns per step with the inputs set every step, lowest of 20 blocks:")
         sources = {"controller l2": generate_controller_sources(controllers["l2"], plant, 2),
                    "controller li2": generate_controller_sources(controllers["li2"], plant, 2),
                    "plant": generate_plant_sources(plant, 2), "trivial": generate_gain_sources(2)}

@@ -16,14 +16,13 @@ Fields (format version 1):
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
 from .affine import Affine
+from .atomic import atomic_output
 from .errors import LpvFmuError
 from .expressions import expression_to_text, parse_expression
 from .genplant import MATRIX_NAMES, GeneralizedPlant
@@ -79,17 +78,8 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
 
 
 def write_json_atomic(path: Path, data: dict) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "w") as fh:
+        json.dump(data, fh, indent=1)
     return path
 
 

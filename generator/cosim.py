@@ -262,17 +262,10 @@ class CoSimResult:
 
 def write_csv(path: Path, header: Sequence[str], data: np.ndarray) -> None:
     """Write a numeric table with full precision, atomically (temp file + os.replace)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(",".join(header) + "\n")
-            np.savetxt(fh, data, delimiter=",", fmt="%.17g")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from .atomic import atomic_output
+    with atomic_output(path) as tmp, open(tmp, "w", newline="") as fh:
+        fh.write(",".join(header) + "\n")
+        np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
 
 class IncompleteSimulation(SimulationError):

@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time as _time
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
+from .atomic import atomic_output
 from .cosim import (CoSimResult, IncompleteSimulation, Signal, closed_loop_connections,
                     parse_signal, simulate_closed_loop)
 from .errors import LpvFmuError, SimulationError
@@ -130,17 +129,9 @@ def _json_default(o):
 
 def write_json(path: Path, data: dict) -> None:
     """JSON written atomically (temp file + os.replace); NaN/inf become null."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_finite(data), fh, indent=1, default=_json_default)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "w") as fh:
+        json.dump(_finite(data), fh, indent=1, default=_json_default)
+        fh.write("\n")
 
 
 def _finite(o):
@@ -307,16 +298,8 @@ def _save(fig, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
-    try:
+    with atomic_output(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=130)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

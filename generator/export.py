@@ -34,6 +34,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from . import __version__
+from .atomic import atomic_output
 from .cosim import Signal, closed_loop_connections, inspect_fmu, parse_signal
 from .errors import LpvFmuError
 
@@ -310,20 +311,11 @@ def check_target(path: str | Path) -> Path:
 def _atomic_target(path: Path):
     """Yield a temporary path in the target's folder; move it to `path` only on success."""
     path = check_target(path)
-    folder = path.parent if str(path.parent) else Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise ExportError(f"{path}: cannot write into '{folder}' ({exc.strerror})") from None
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:
+            yield tmp
     except OSError as exc:
         raise ExportError(f"{path}: cannot write ({exc.strerror})") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _zip_folder(folder: Path, archive: Path) -> None:

@@ -160,14 +160,30 @@ def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources
     controller's zoh.c): their object comes from the user cache (object_cache_dir) when it holds
     one for this compiler, these flags and these exact sources and included headers. The
     component's own sources are then compiled and linked in one compiler call; on a cache miss
-    the missing objects are compiled at the same time, into the cache."""
+    the missing objects are compiled at the same time, into the cache. A cached object that
+    does not link is dropped from the cache and compiled again."""
     cc = c_compiler()
+    try:
+        cached = _compile_binary(cc, sources_dir, source_files, target, shared_sources)
+        if cached:      # a cached object did not link (e.g. damaged): compile everything afresh
+            for obj in cached:
+                obj.unlink(missing_ok=True)
+            _compile_binary(cc, sources_dir, source_files, target, shared_sources, retry=False)
+    except OSError as exc:
+        raise BuildError(f"cannot run the C compiler '{cc[0]}': {exc}") from None
+    except subprocess.TimeoutExpired:
+        raise BuildError(f"compiling {target.stem} timed out") from None
+
+
+def _compile_binary(cc, sources_dir: Path, source_files, target: Path, shared_sources,
+                    retry=True) -> list[Path]:
+    """One attempt of compile_binary; returns the cached objects to drop when linking them
+    failed and `retry` is set (else raises BuildError)."""
     include = ["-I", str(sources_dir), "-I", str(fmi_headers_dir())]
     compile_flags = [f for f in C_FLAGS if f != "-shared"]
     own = [name for name in source_files if name not in shared_sources]
-    shared = [name for name in source_files if name in shared_sources]
-    objects, jobs, pending = [], [], []
-    for name in shared:
+    objects, jobs, pending = [], [], []          # pending: (cache path, temporary file written)
+    for name in (name for name in source_files if name in shared_sources):
         obj, command = _shared_object(cc, compile_flags, include, sources_dir, name, target.parent)
         objects.append(obj)
         if command is not None:
@@ -176,13 +192,12 @@ def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources
     try:
         if jobs:        # cache miss: every translation unit in parallel, then one link step
             own_objects = [target.parent / (Path(name).stem + ".o") for name in own]
-            jobs += [(name, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)])
-                     for name, obj in zip(own, own_objects)]
-            results = _run_compiler(jobs)
-            failed = {name for name, code, _ in results if code != 0}
-            for (name, _), (final, written) in zip(jobs, pending):
-                if name not in failed and written != final:
-                    os.replace(written, final)
+            results = _run_compiler(jobs + [
+                (name, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)])
+                for name, obj in zip(own, own_objects)])
+            for (_, code, _), (final, written) in zip(results, pending):
+                if code == 0 and written != final:
+                    os.replace(written, final)      # atomic: concurrent builds see whole objects
             for name, code, out in results:
                 if code != 0:
                     raise BuildError(f"compiling {name} of {target.stem} failed: {_first_error(out)}")
@@ -192,18 +207,18 @@ def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources
                 raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
             for obj in own_objects:
                 obj.unlink()
-        else:           # the common case: one compiler call for the component's sources
-            command = (cc + list(C_FLAGS) + include + [str(sources_dir / name) for name in own]
-                       + [str(o) for o in objects] + ["-o", str(target), "-lm"])
-            (_, code, out), = _run_compiler([("build", command)])
-            if code != 0 and _LINK_ERROR.search(out):
-                raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
-            if code != 0:
-                raise BuildError(f"compiling {', '.join(own)} of {target.stem} failed: {_first_error(out)}")
-    except OSError as exc:
-        raise BuildError(f"cannot run the C compiler '{cc[0]}': {exc}") from None
-    except subprocess.TimeoutExpired:
-        raise BuildError(f"compiling {target.stem} timed out") from None
+            return []
+        # the common case: one compiler call for the component's sources
+        command = (cc + list(C_FLAGS) + include + [str(sources_dir / name) for name in own]
+                   + [str(o) for o in objects] + ["-o", str(target), "-lm"])
+        (_, code, out), = _run_compiler([("build", command)])
+        if code != 0 and _LINK_ERROR.search(out):
+            if retry and objects:
+                return objects
+            raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
+        if code != 0:
+            raise BuildError(f"compiling {', '.join(own)} of {target.stem} failed: {_first_error(out)}")
+        return []
     finally:
         for final, written in pending:
             if written != final and written.exists():

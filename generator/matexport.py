@@ -16,8 +16,6 @@ IncrementalController, so a test can check that the stored data reproduce the Py
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +24,7 @@ import sympy as sp
 
 from . import __version__
 from .affine import Affine
+from .atomic import atomic_output
 from .errors import LpvFmuError
 from .realization import Decision, IncrementalController, RealizedController, realize
 
@@ -184,19 +183,9 @@ def write_controller_mat(path, controller: IncrementalController, *, model: str,
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise LpvFmuError(f"{path}: the target folder {folder} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise LpvFmuError(f"{path}: cannot write into {folder} ({exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            scipy.io.savemat(f, {"controller": struct}, long_field_names=True, do_compression=True,
-                             oned_as="column")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        scipy.io.savemat(f, {"controller": struct}, long_field_names=True, do_compression=True,
+                         oned_as="column")
     return path
 
 

@@ -16,6 +16,11 @@ reconstructed with N = I, M = I - X Y (realization.py). B_k = B^ - Y(rho) B2 D^ 
 of rho (paper's footnote) because either Y is constant or Y_i B2 = 0 is imposed. With X affine
 and Y, N constant, the term Y dX + N dM' vanishes, so A_k needs no rhodot; with Y affine that term
 is dY X, which is why Y affine is offered for nu = 0 (frozen rho) only.
+
+Numerics: near the optimum the decision variables grow without bound (mainly Y on the weights'
+states, which the controller knows exactly, and I - X Y singular for beta = 1), so the optimum is
+an infimum and the gamma clarabel returns is where its tolerances stop it: round-off-level changes
+of the problem data move it by up to about 0.5 %, a tighter tolerance lowers it (by ~1 % per decade).
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from dataclasses import asdict, dataclass, replace
 
 import cvxpy as cp
 import numpy as np
+import scipy.linalg
+import scipy.sparse
 
 from .affine import Affine
 from .errors import InfeasibleError, SynthesisError
@@ -35,6 +42,10 @@ from .realization import Decision, IncrementalController
 
 LYAPUNOV_CHOICES = ("constant", "affine_x", "affine_y")
 POINT_CHOICES = ("grid", "vertices")
+
+# one thread: the KKT systems are small, a second thread only adds overhead (on a loaded 2-core
+# machine clarabel took 0.65 s instead of 1.2 s for the Duffing, same iterations and result)
+CLARABEL_SETTINGS = {"max_threads": 1}
 
 
 @dataclass(frozen=True)
@@ -108,43 +119,34 @@ class SynthesisResult:
     setup_time: float
 
 
-def _sym(n: int, name: str):
-    return cp.Variable((n, n), symmetric=True, name=name)
+def _t(M):
+    """Transpose of a matrix, of a stack of matrices (numpy, last two axes) or of a cvxpy expression."""
+    return np.swapaxes(M, -1, -2) if isinstance(M, np.ndarray) else M.T
 
 
-def _affine_var(shape, n_rho: int, varying: bool, name: str, symmetric: bool = False):
-    make = (lambda nm: _sym(shape[0], nm)) if symmetric else (lambda nm: cp.Variable(shape, name=nm))
-    terms = [make(f"{name}0")]
-    terms += [make(f"{name}{i + 1}") for i in range(n_rho)] if varying else []
-    return terms
-
-
-def _at(terms, rho):
-    out = terms[0]
-    for r, T in zip(rho, terms[1:]):
-        out = out + r * T
-    return out
-
-
-def bounded_real_lmi(P: dict, X, Y, Ah, Bh, Ch, Dh, gamma, dX, dY, bmat=cp.bmat):
+def bounded_real_lmi(P: dict, X, Y, Ah, Bh, Ch, Dh, gamma, dX, dY, bmat=cp.bmat, plant_terms=True):
     """The bounded-real LMI matrix of the module docstring at one (rho, rho_dot); with numpy
-    arrays and bmat=np.block it evaluates a solution (verify.py)."""
+    arrays and bmat=np.block it evaluates a solution (verify.py). The decision arguments may also be
+    stacks (k, p, q) of numpy matrices: then it returns the stack of the k LMI matrices. With
+    plant_terms=False the terms without a decision variable (A', B1', C1, D11) are left out: the
+    LMI's linear part, which synthesize() evaluates on stacks of basis matrices."""
     A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21"))
     nw, nz = B1.shape[1], C1.shape[0]
-    M11 = A @ X + X @ A.T + B2 @ Ch + (B2 @ Ch).T - dX
-    M21 = Ah + (A + B2 @ Dh @ C2).T
-    M22 = A.T @ Y + Y @ A + Bh @ C2 + (Bh @ C2).T + dY
-    M31 = (B1 + B2 @ Dh @ D21).T
-    M32 = (Y @ B1 + Bh @ D21).T
+    c = 1.0 if plant_terms else 0.0
+    M11 = A @ X + X @ A.T + B2 @ Ch + _t(B2 @ Ch) - dX
+    M21 = Ah + _t(c * A + B2 @ Dh @ C2)
+    M22 = A.T @ Y + Y @ A + Bh @ C2 + _t(Bh @ C2) + dY
+    M31 = _t(c * B1 + B2 @ Dh @ D21)
+    M32 = _t(Y @ B1 + Bh @ D21)
     M41 = C1 @ X + D12 @ Ch
-    M42 = C1 + D12 @ Dh @ C2
-    M43 = D11 + D12 @ Dh @ D21
+    M42 = c * C1 + D12 @ Dh @ C2
+    M43 = c * D11 + D12 @ Dh @ D21
     Iw, Iz = np.eye(nw), np.eye(nz)
-    M = bmat([[M11, M21.T, M31.T, M41.T],
-                 [M21, M22, M32.T, M42.T],
-                 [M31, M32, -gamma * Iw, M43.T],
-                 [M41, M42, M43, -gamma * Iz]])
-    return 0.5 * (M + M.T)
+    M = bmat([[M11, _t(M21), _t(M31), _t(M41)],
+              [M21, M22, _t(M32), _t(M42)],
+              [M31, M32, -gamma * Iw, _t(M43)],
+              [M41, M42, M43, -gamma * Iz]])
+    return 0.5 * (M + _t(M))
 
 
 def lmi_points(gp: GeneralizedPlant, options: SynthesisOptions) -> np.ndarray:
@@ -158,8 +160,67 @@ def default_grid_points(n_rho: int) -> int:
     return {1: 11, 2: 5}.get(n_rho, 3)
 
 
+def _sym_basis(n: int) -> np.ndarray:
+    """E_ii and E_ij + E_ji (i < j): a basis of the symmetric n x n matrices, (n(n+1)/2, n, n)."""
+    out = np.zeros((n * (n + 1) // 2, n, n))
+    for k, (i, j) in enumerate((i, j) for i in range(n) for j in range(i, n)):
+        out[k, i, j] = out[k, j, i] = 1.0
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Block:
+    name: str            # decision matrix: gamma, X, Y, Ahat, Bhat, Chat, Dhat
+    term: int            # 0: its constant term; i >= 1: its coefficient of rho_i
+    basis: np.ndarray    # (k, p, q): the term is sum_j z[offset + j] basis[j]
+    offset: int
+
+
+class _Layout:
+    """The decision variables as one vector z: each term of each decision matrix is a linear
+    combination of basis matrices with coefficients taken from z."""
+
+    def __init__(self, shapes: dict):
+        self.shapes = shapes
+        self.blocks: list[_Block] = []
+        self.size = 0
+
+    def add(self, name: str, term: int, basis: np.ndarray) -> None:
+        self.blocks.append(_Block(name, term, basis, self.size))
+        self.size += len(basis)
+
+    def stacks(self, rho, rate) -> dict:
+        """Every decision matrix (and dX, dY) at (rho, rho_dot) for z = e_0 ... e_{size-1}: one
+        stack (size, p, q) per matrix, so that one batched evaluation of an expression linear in
+        them gives all its coefficients of z."""
+        out = {name: np.zeros((self.size,) + shape) for name, shape in self.shapes.items()}
+        out["dX"], out["dY"] = np.zeros_like(out["X"]), np.zeros_like(out["Y"])
+        for b in self.blocks:
+            rows = slice(b.offset, b.offset + len(b.basis))
+            out[b.name][rows] += (1.0 if b.term == 0 else rho[b.term - 1]) * b.basis
+            if b.term and b.name in ("X", "Y"):
+                out["d" + b.name][rows] += rate[b.term - 1] * b.basis
+        return out
+
+    def values(self, z: np.ndarray, n_rho: int) -> dict:
+        """name -> [term 0, ..., term n_rho] of the decision matrices at the solution z."""
+        out = {name: [np.zeros(shape) for _ in range(1 + n_rho)] for name, shape in self.shapes.items()}
+        for b in self.blocks:
+            out[b.name][b.term] = out[b.name][b.term] + np.tensordot(
+                z[b.offset:b.offset + len(b.basis)], b.basis, axes=1)
+        return out
+
+
 def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResult:
-    """Minimize gamma subject to the LMIs; raises InfeasibleError / SynthesisError."""
+    """Minimize gamma subject to the LMIs; raises InfeasibleError / SynthesisError.
+
+    Every LMI is affine in the decision variables. They are collected in one vector z (gamma, the
+    free entries of the terms of X, Y, A^, C^ and of B^, D^), and each LMI is imposed as
+    F0 + sum_j z_j F_j with the F_j obtained from bounded_real_lmi itself, evaluated once on stacks
+    of basis matrices: cvxpy then compiles one small affine expression per LMI instead of thousands
+    of atoms. Y_i B2 = 0 is imposed by the parametrization Y_i = N S_i N' (columns of N: an
+    orthonormal basis of the null space of B2'), which gives exactly the symmetric Y_i with
+    Y_i B2 = 0."""
     t0 = time.perf_counter()
     n_rho = gp.n_rho
     options.validate(n_rho)
@@ -169,20 +230,40 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     x_var = options.lyapunov == "affine_x"
     y_var = options.lyapunov == "affine_y"
 
-    Xt = _affine_var((n, n), n_rho, x_var, "X", symmetric=True)
-    Yt = _affine_var((n, n), n_rho, y_var, "Y", symmetric=True)
-    Aht = _affine_var((n, n), n_rho, True, "Ahat")
-    Cht = _affine_var((nu, n), n_rho, True, "Chat")
-    Bh = cp.Variable((n, ny), name="Bhat")
-    Dh = cp.Variable((nu, ny), name="Dhat")
-    gamma = cp.Variable(name="gamma")
+    layout = _Layout({"gamma": (1, 1), "X": (n, n), "Y": (n, n), "Ahat": (n, n), "Bhat": (n, ny),
+                      "Chat": (nu, n), "Dhat": (nu, ny)})
+    layout.add("gamma", 0, np.ones((1, 1, 1)))
+    sym = _sym_basis(n)
+    null_b2 = scipy.linalg.null_space(gp.B2.terms[0].T)       # Y_i B2 = 0 (paper's footnote)
+    y_term_basis = null_b2 @ _sym_basis(null_b2.shape[1]) @ null_b2.T
+    for term in range(1 + n_rho):
+        if term == 0 or x_var:
+            layout.add("X", term, sym)
+        if term == 0 or y_var:
+            layout.add("Y", term, sym if term == 0 else y_term_basis)
+        layout.add("Ahat", term, np.eye(n * n).reshape(-1, n, n))
+        layout.add("Chat", term, np.eye(nu * n).reshape(-1, nu, n))
+    layout.add("Bhat", 0, np.eye(n * ny).reshape(-1, n, ny))
+    if b2_constant:                     # else D^ = 0: B_k = B^ - Y B2(rho) D^ constant needs it
+        layout.add("Dhat", 0, np.eye(nu * ny).reshape(-1, nu, ny))
+    z = cp.Variable(layout.size, name="z")
 
-    cons = []
-    if not b2_constant:
-        cons.append(Dh == 0)            # B_k = B^ - Y B2(rho) D^ constant needs D^ = 0
-    if y_var:
-        B2 = gp.B2.terms[0]
-        cons += [Yi @ B2 == 0 for Yi in Yt[1:]]    # Y_i B2 = 0: B_k constant (paper's footnote)
+    def psd(F0, F):
+        """The constraint F0 + sum_j z_j F[j] >= 0 (F0 and every F[j] symmetric m x m)."""
+        m = F0.shape[0]
+        coeffs = scipy.sparse.csr_matrix(F.reshape(layout.size, m * m).T)
+        return cp.reshape(coeffs @ z, (m, m), order="C") + F0 >> 0
+
+    def lmi_at(rho, rate):
+        """(F0, F): the LMI matrix at (rho, rho_dot) is F0 + sum_j z_j F[j]."""
+        P = gp.at(rho)
+        zero = {name: np.zeros(shape) for name, shape in layout.shapes.items()}
+        F0 = bounded_real_lmi(P, zero["X"], zero["Y"], zero["Ahat"], zero["Bhat"], zero["Chat"],
+                              zero["Dhat"], 0.0, zero["X"], zero["Y"], bmat=np.block)
+        s = layout.stacks(rho, rate)
+        F = bounded_real_lmi(P, s["X"], s["Y"], s["Ahat"], s["Bhat"], s["Chat"], s["Dhat"],
+                             s["gamma"], s["dX"], s["dY"], bmat=np.block, plant_terms=False)
+        return F0, F
 
     scale = max(1.0, max(np.abs(T).max() for T in gp.A.terms))
     eps = options.strictness * scale
@@ -192,20 +273,17 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     size = 2 * n + gp.B1.shape[1] + gp.C1.shape[0]
     beta = options.coupling
 
-    def lmi_at(rho, rate):
-        P = gp.at(rho)
-        X, Y = _at(Xt, rho), _at(Yt, rho)
-        dX = _at([0 * Xt[0]] + Xt[1:], rate) if x_var else np.zeros((n, n))
-        dY = _at([0 * Yt[0]] + Yt[1:], rate) if y_var else np.zeros((n, n))
-        return bounded_real_lmi(P, X, Y, _at(Aht, rho), Bh, _at(Cht, rho), Dh, gamma, dX, dY), X, Y
-
+    cons = []
     for rho in points:
         for rate in rate_vertices:
-            cons.append(lmi_at(rho, rate)[0] << -eps * np.eye(size))
+            F0, F = lmi_at(rho, rate)
+            cons.append(psd(-F0 - eps * np.eye(size), -F))        # LMI < -eps I
     # the coupling condition is affine in rho: its vertices cover all of P
     for rho in gp.lpv.scheduling.vertices():
-        X, Y = _at(Xt, rho), _at(Yt, rho)
-        cons.append(cp.bmat([[X, beta * np.eye(n)], [beta * np.eye(n), Y]]) >> 0)
+        s = layout.stacks(rho, rate_vertices[0])
+        zn = np.zeros((layout.size, n, n))
+        cons.append(psd(np.block([[np.zeros((n, n)), beta * np.eye(n)], [beta * np.eye(n), np.zeros((n, n))]]),
+                        np.block([[s["X"], zn], [zn, s["Y"]]])))  # [X beta I; beta I Y] >= 0
     if options.points == "vertices" and (x_var or y_var):
         # multi-convexity: the LMI is quadratic in each rho_i; a PSD curvature along every axis
         # makes negativity on the vertices sufficient on all of P
@@ -213,14 +291,15 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
         for i in range(n_rho):
             e = np.zeros(n_rho)
             e[i] = 1.0
-            Lp, Lm, L0 = (lmi_at(center + s * e, rate_vertices[0])[0] for s in (1.0, -1.0, 0.0))
-            cons.append(0.5 * (Lp + Lm) - L0 >> 0)
-    prob = cp.Problem(cp.Minimize(gamma), cons)
+            (Fp0, Fp), (Fm0, Fm), (Fc0, Fc) = (lmi_at(center + s * e, rate_vertices[0])
+                                               for s in (1.0, -1.0, 0.0))
+            cons.append(psd(0.5 * (Fp0 + Fm0) - Fc0, 0.5 * (Fp + Fm) - Fc))
+    prob = cp.Problem(cp.Minimize(z[0]), cons)
     t1 = time.perf_counter()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            prob.solve(solver=cp.CLARABEL)
+            prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
     except cp.error.SolverError as exc:
         raise SynthesisError(f"LMI solver failed: {exc}") from None
     t2 = time.perf_counter()
@@ -228,30 +307,24 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         raise InfeasibleError(f"design '{gp.design}': the LMI problem is infeasible (solver status '{status}'): no "
                               f"controller achieves the LMIs with options {asdict(options)}")
-    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE) or gamma.value is None:
+    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE) or z.value is None:
         raise SynthesisError(f"LMI solver returned status '{status}' without a solution")
     if status == cp.OPTIMAL_INACCURATE:
         warnings.warn("LMI solver status 'optimal_inaccurate': the verification decides whether the "
                       "controller is acceptable", RuntimeWarning, stacklevel=2)
 
-    def val(terms, shape):
-        vals = [np.array(T.value, dtype=float) for T in terms]
-        vals += [np.zeros(shape)] * (1 + n_rho - len(vals))
-        return Affine(tuple(vals))
-
-    X, Y = val(Xt, (n, n)), val(Yt, (n, n))
-    X = Affine(tuple(0.5 * (T + T.T) for T in X.terms))
-    Y = Affine(tuple(0.5 * (T + T.T) for T in Y.terms))
+    v = layout.values(np.asarray(z.value, dtype=float), n_rho)
+    X = Affine(tuple(0.5 * (T + T.T) for T in v["X"]))
+    Y = Affine(tuple(0.5 * (T + T.T) for T in v["Y"]))
     if y_var:
-        # Y_i B2 = 0 holds to solver accuracy; project it exactly so that B_k is constant to
-        # round-off (the verification checks B_k on every grid point)
+        # Y_i B2 = 0 holds to round-off; project it exactly so that B_k is constant to round-off
+        # (the verification checks B_k on every grid point)
         B2 = gp.B2.terms[0]
         Pn = np.eye(n) - B2 @ np.linalg.pinv(B2)
         Y = Affine((Y.terms[0],) + tuple(Pn @ T @ Pn for T in Y.terms[1:]))
-    decision = Decision(X=X, Y=Y, Ahat=val(Aht, (n, n)), Bhat=np.array(Bh.value, float),
-                        Chat=val(Cht, (nu, n)), Dhat=np.zeros((nu, ny)) if not b2_constant
-                        else np.array(Dh.value, float))
-    return SynthesisResult(float(gamma.value), options, decision, points, status, t2 - t1, t1 - t0)
+    decision = Decision(X=X, Y=Y, Ahat=Affine(tuple(v["Ahat"])), Bhat=v["Bhat"][0],
+                        Chat=Affine(tuple(v["Chat"])), Dhat=v["Dhat"][0])
+    return SynthesisResult(float(z.value[0]), options, decision, points, status, t2 - t1, t1 - t0)
 
 
 def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, design: str, preset: str,

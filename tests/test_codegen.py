@@ -21,8 +21,8 @@ import sympy as sp
 
 from generator import __version__
 from generator.affine import Affine
-from generator.codegen import (c_double, c_expression, c_identifier, generate_controller_sources,
-                               generate_plant_sources)
+from generator.codegen import (c_double, c_expression, c_identifier, c_string, generate_controller_sources,
+                               generate_gain_sources, generate_plant_sources)
 from generator.errors import BuildError
 from generator.fmu import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
 from generator.realization import Decision, IncrementalController, realize
@@ -194,6 +194,36 @@ def test_generated_sources_are_deterministic():
     b = generate_controller_sources(realized, duffing(), 3)
     assert a.files == b.files and a.instantiation_token == b.instantiation_token
     assert generate_controller_sources(designed("l2")[1], duffing(), 3).instantiation_token != a.instantiation_token
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_wrapper_is_the_same_for_every_component(fmi_version):
+    """The FMI wrapper and the header it includes do not depend on the component (the build
+    reuses their object); the controllers' zoh.c depends on their size only."""
+    wrapper = f"fmi{fmi_version}Functions.c"
+    rng = np.random.default_rng(3)
+    other_li2 = hand_controller("li2", rng.normal(size=(4, 4)) - 3 * np.eye(4), rng.normal(size=(4, 4)),
+                                rng.normal(size=(4, 1)), rng.normal(size=(1, 4)), rng.normal(size=(1, 4)),
+                                [[0.1]], seed=5)[1]
+    sources = {"plant": generate_plant_sources(duffing(), fmi_version), "gain": generate_gain_sources(fmi_version),
+               "l2": generate_controller_sources(designed("l2")[1], duffing(), fmi_version),
+               "li2": generate_controller_sources(designed("li2")[1], duffing(), fmi_version),
+               "other_li2": generate_controller_sources(other_li2, duffing(), fmi_version)}
+    for name in (f"sources/{wrapper}", "sources/model_interface.h"):
+        assert len({src.files[name] for src in sources.values()}) == 1, name
+    for kind, src in sources.items():
+        assert src.shared_sources == ((wrapper,) if kind in ("plant", "gain") else (wrapper, "zoh.c"))
+        assert src.model_identifier not in src.files[f"sources/{wrapper}"]
+        assert f'fmu_instantiation_token[] = "{src.instantiation_token}"' in src.files["sources/model.c"]
+    assert designed("li2")[1].n_states == other_li2.n_states == 5
+    assert sources["li2"].files["sources/zoh.c"] == sources["other_li2"].files["sources/zoh.c"]
+    assert sources["li2"].files["sources/zoh.h"] == sources["other_li2"].files["sources/zoh.h"]
+    assert sources["l2"].files["sources/zoh.h"] != sources["li2"].files["sources/zoh.h"]   # 4 states
+
+
+def test_c_string_escapes():
+    assert c_string('rho"1\\') == '"rho\\"1\\\\"'
+    assert c_string("a?b\n") == '"a\\?b\\012"'
 
 
 # ---- C evaluation of the controller matrices == Python ---------------------------------------

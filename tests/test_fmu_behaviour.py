@@ -579,6 +579,12 @@ def test_unknown_value_references_are_rejected(fmi_version):
         with pytest.raises(FMICallException):
             setter([drv.vr["y"]], [1.0])        # an output cannot be set
         assert any("unknown value reference 12345" in m[2] for m in drv.errors())
+        if fmi_version == 2:                    # time (value reference 0) is not an FMI 2 variable
+            with pytest.raises(FMICallException):
+                getter([0])
+            assert any("unknown value reference 0" in m[2] for m in drv.errors())
+        else:
+            assert getter([0]) == [0.0]
         drv.step(0.0, 1e-3)
     finally:
         drv.close()

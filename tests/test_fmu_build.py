@@ -5,7 +5,9 @@ options, rebuilding from the FMU's own sources with fmpy's CMake build, and clea
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import shutil
+import threading
 import zipfile
 
 import fmpy
@@ -16,9 +18,9 @@ from fmpy.validation import validate_fmu
 
 from generator.codegen import generate_plant_sources
 from generator.errors import BuildError
-from generator.fmu import build_fmu, build_plant_fmu
+from generator.fmu import CACHE_ENV, build_controller_fmu, build_fmu, build_gain_fmu, build_plant_fmu
 
-from test_codegen import built_fmu, duffing
+from test_codegen import built_fmu, controller_of, duffing
 
 KINDS = ["plant", "l2", "li2", "gain"]
 
@@ -63,6 +65,49 @@ def test_variable_types_and_causalities(fmi_version):
     assert {n: float(v[n].start) for n in ("m", "k1", "k2", "d")} == duffing().parameters
     assert v["u"].causality == v["d_in"].causality == "input"
     assert v["y"].causality == v["x1"].causality == v["x2"].causality == "output"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_fmi2_omits_time_and_keeps_indices_consistent(kind):
+    """FMI 2 needs no independent variable (importers warn about one without a start value):
+    the value references stay those of FMI 3 (time = 0 there), the 1-based ModelStructure
+    indices point at the right variables, and dependencies name the direct inputs."""
+    md2 = read_model_description(str(built_fmu(kind, 2)))
+    md3 = read_model_description(str(built_fmu(kind, 3)))
+    assert all(v.causality != "independent" for v in md2.modelVariables)
+    time = [v for v in md3.modelVariables if v.causality == "independent"]
+    assert [(v.name, v.valueReference) for v in time] == [("time", 0)]
+    assert {(v.name, v.valueReference) for v in md2.modelVariables} == \
+        {(v.name, v.valueReference) for v in md3.modelVariables if v.causality != "independent"}
+    for md in (md2, md3):
+        outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        assert [u.variable.name for u in md.outputs] == outputs
+        assert [u.variable.name for u in md.initialUnknowns] == outputs
+        deps = {u.variable.name: sorted(d.name for d in (u.dependencies or [])) for u in md.outputs}
+        if kind in ("l2", "li2"):
+            assert deps == {"u": ["r", "y"], "rho": ["y"], "rho_clipped": []}
+        elif kind == "gain":
+            assert deps == {"y": ["u"]}
+        else:
+            assert deps == {"y": [], "x1": [], "x2": []}
+
+
+@pytest.mark.skipif(importlib.util.find_spec("libcosimpy") is None, reason="needs libcosimpy")
+def test_libcosim_loads_the_fmi2_fmus_without_fmil_messages(capfd):
+    """libcosim's FMI Library used to print 'Start attribute is required ...' twice per FMU
+    for the FMI 2 time variable."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    log_output_level(CosimLogLevel.WARNING)
+    capfd.readouterr()
+    execution = CosimExecution.from_step_size(1_000_000)
+    for kind in ("plant", "li2", "gain"):
+        assert execution.add_local_slave(CosimLocalSlave(str(built_fmu(kind, 2)), kind)) >= 0
+    assert execution.simulate_until(10_000_000)
+    captured = capfd.readouterr()
+    assert "FMI2XML" not in captured.err + captured.out
+    assert "[error]" not in captured.err + captured.out
 
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
@@ -157,3 +202,76 @@ def test_unwritable_target_folder_is_a_build_error(tmp_path):
     blocker.write_text("not a folder")
     with pytest.raises(BuildError):
         build_plant_fmu(duffing(), blocker / "plant.fmu")
+
+
+# ---- the object cache of the component-independent sources ----------------------------------------
+
+def _cache_entries(cache):
+    return sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
+
+
+def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(CACHE_ENV, str(cache))
+    build_plant_fmu(duffing(), tmp_path / "plant.fmu", fmi_version=2)
+    entries = _cache_entries(cache)
+    assert len(entries) == 1 and entries[0].startswith("fmi2Functions-") and entries[0].endswith(".o")
+    build_gain_fmu(tmp_path / "gain.fmu", fmi_version=2)                  # same wrapper object
+    assert _cache_entries(cache) == entries
+    for kind in ("l2", "li2", "stiff_li2"):                              # zoh.c per controller size
+        build_controller_fmu(controller_of(kind), duffing(), tmp_path / f"{kind}.fmu", fmi_version=2)
+    sizes = {controller_of(kind).n_states for kind in ("l2", "li2", "stiff_li2")}
+    assert len([e for e in _cache_entries(cache) if e.startswith("zoh-")]) == len(sizes)
+    assert len(_cache_entries(cache)) == 1 + len(sizes)                  # no temporary files left
+    for name in ("plant", "gain", "l2", "li2", "stiff_li2"):
+        assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
+
+
+def test_damaged_cache_entry_is_rebuilt(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(CACHE_ENV, str(cache))
+    build_gain_fmu(tmp_path / "a.fmu", fmi_version=3)
+    entry, = (cache / e for e in _cache_entries(cache))
+    entry.write_bytes(b"not an object file")
+    build_gain_fmu(tmp_path / "b.fmu", fmi_version=3)
+    assert entry.read_bytes() != b"not an object file"
+    result = fmpy.simulate_fmu(str(tmp_path / "b.fmu"), stop_time=0.01)
+    assert result["time"][-1] == pytest.approx(0.01)
+
+
+def test_unusable_or_disabled_cache_still_builds(tmp_path, monkeypatch):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("x")
+    monkeypatch.setenv(CACHE_ENV, str(blocker / "cache"))
+    build_gain_fmu(tmp_path / "a.fmu", fmi_version=2)
+    monkeypatch.setenv(CACHE_ENV, "")                     # empty: no cache at all
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    build_gain_fmu(tmp_path / "b.fmu", fmi_version=2)
+    assert not (tmp_path / "xdg").exists() and not (tmp_path / "home").exists()
+    for name in ("a", "b"):
+        assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
+
+
+def test_concurrent_builds_share_an_empty_cache(tmp_path, monkeypatch):
+    """Builds racing to fill the cache: each writes its own temporary object and os.replace's
+    it, so every build links a whole object and nothing partial stays behind."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(CACHE_ENV, str(cache))
+    errors = []
+
+    def build(i):
+        try:
+            build_gain_fmu(tmp_path / f"gain{i}.fmu", fmi_version=2)
+        except Exception as exc:           # collected for the assertion below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=build, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert len(_cache_entries(cache)) == 1
+    for i in range(4):
+        assert validate_fmu(str(tmp_path / f"gain{i}.fmu")) == []
