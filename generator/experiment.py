@@ -41,7 +41,8 @@ CONTINUOUS_TOL_AT_1E4 = 1e-3     # m, acceptance: co-simulation vs reference (a)
 SETTLING_BAND = 0.02             # 2 % of the step height
 WINDOW = 5.0                     # s, the last seconds for max |e| and peak-to-peak e
 TRACK_TOL = 0.02                 # "tracks": max |e| over the window <= 2 % of the step height
-OSCILLATION_P2P = 0.2            # "large oscillations": peak-to-peak e >= 20 % of the step height
+OSCILLATION_P2P = 3.0            # "large oscillations": peak-to-peak e after the step >= 3 step heights
+#                                 (a well-damped step response swings e by about one step height)
 
 
 # --------------------------------------------------------------------------------------------
@@ -73,6 +74,7 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
             yy = y[after]
             over = np.max((yy - v1) / height) * 100.0
             out["overshoot_percent"] = float(max(0.0, over))
+            out["peak_to_peak_e_after_step"] = float(np.max(np.ptp(e[after], axis=0)))
             outside_band = np.any(np.abs(yy - v1) > SETTLING_BAND * abs(height), axis=1)
             if outside_band[-1]:
                 out["settling_time"] = None          # not settled by the end of the run
@@ -465,12 +467,13 @@ def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
     mm = m("l2", 6.0)
     if mm is not None:
         p2p_tol = OSCILLATION_P2P * abs(mm["step_height"] or 1.0)
-        osc = mm["peak_to_peak_e_last"] >= p2p_tol
+        osc = (mm.get("peak_to_peak_e_after_step") or 0.0) >= p2p_tol
         leaves = mm["time_rho_outside"] > 0
         verdicts["l2_oscillates_with_6N"] = osc
         verdicts["l2_rho_leaves_P_with_6N"] = leaves
-        parts.append(f"l2, 6 N: peak-to-peak e over the last {WINDOW:g} s = "
-                     f"{mm['peak_to_peak_e_last']:.3g} m ({'>=' if osc else '<'} {p2p_tol:.3g} m), "
+        parts.append(f"l2, 6 N: peak-to-peak e after the step = "
+                     f"{mm.get('peak_to_peak_e_after_step') or 0.0:.3g} m ({'>=' if osc else '<'} "
+                     f"{p2p_tol:.3g} m), over the last {WINDOW:g} s {mm['peak_to_peak_e_last']:.3g} m, "
                      f"max rho = {mm['max_rho']:.3g}, rho outside P for "
                      f"{mm['time_rho_outside']:.3g} s, u in [{mm['u_min']:.3g}, {mm['u_max']:.3g}] N")
     mm = m("li2", 6.0)

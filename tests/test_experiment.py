@@ -42,6 +42,7 @@ def test_metrics_of_known_step_responses():
     last = t >= 15.0
     assert m["max_abs_e_last"] == pytest.approx(np.max(np.abs(r - y)[last]))
     assert m["peak_to_peak_e_last"] == pytest.approx(np.ptp((r - y)[last]))
+    assert m["peak_to_peak_e_after_step"] == pytest.approx(np.ptp((r - y)[t >= ts]))
     assert m["max_rho"] == pytest.approx(np.max(y) ** 2)
     outside = (rho > 0.1)[:-1]
     assert m["time_rho_outside"] == pytest.approx(1e-3 * outside.sum(), rel=1e-9)
@@ -59,7 +60,8 @@ def test_metrics_of_a_loop_that_does_not_settle():
 
 
 def _run(design, dist, **metrics):
-    base = dict(step_height=0.3, max_abs_e_last=1e-5, peak_to_peak_e_last=1e-5, settling_time=3.0,
+    base = dict(step_height=0.3, max_abs_e_last=1e-5, peak_to_peak_e_last=1e-5,
+                peak_to_peak_e_after_step=0.4, settling_time=3.0,
                 overshoot_percent=20.0, max_rho=0.3, time_rho_outside=0.0, u_min=-1, u_max=1)
     base.update(metrics)
     return {"design": design, "disturbance_N": dist, "complete": True, "metrics": base}
@@ -67,7 +69,7 @@ def _run(design, dist, **metrics):
 
 def test_claim_is_decided_from_the_numbers():
     runs = {("l2", 0.0): _run("l2", 0.0), ("li2", 0.0): _run("li2", 0.0),
-            ("l2", 6.0): _run("l2", 6.0, peak_to_peak_e_last=0.2, max_rho=15.0,
+            ("l2", 6.0): _run("l2", 6.0, peak_to_peak_e_after_step=7.0, max_rho=15.0,
                               time_rho_outside=2.0, settling_time=None),
             ("li2", 6.0): _run("li2", 6.0)}
     claim = assess_claim(runs)
