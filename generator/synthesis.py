@@ -19,8 +19,9 @@ is dY X, which is why Y affine is offered for nu = 0 (frozen rho) only.
 
 Numerics: near the optimum the decision variables grow without bound (mainly Y on the weights'
 states, which the controller knows exactly, and I - X Y singular for beta = 1), so the optimum is
-an infimum and the gamma clarabel returns is where its tolerances stop it: round-off-level changes
-of the problem data move it by up to about 0.5 %, a tighter tolerance lowers it (by ~1 % per decade).
+an infimum and the gamma clarabel returns is where its tolerances stop it: round-off-level
+changes of the problem data move it by up to about 0.5 %, a tighter tolerance lowers it (by about
+1 % per decade of tolerance).
 """
 
 from __future__ import annotations
@@ -120,17 +121,20 @@ class SynthesisResult:
 
 
 def _t(M):
-    """Transpose of a matrix, of a stack of matrices (numpy, last two axes) or of a cvxpy expression."""
+    """Transpose of a matrix, of a stack of matrices (numpy: the last two axes) or of a cvxpy
+    expression."""
     return np.swapaxes(M, -1, -2) if isinstance(M, np.ndarray) else M.T
 
 
-def bounded_real_lmi(P: dict, X, Y, Ah, Bh, Ch, Dh, gamma, dX, dY, bmat=cp.bmat, plant_terms=True):
+def bounded_real_lmi(P: dict, X, Y, Ah, Bh, Ch, Dh, gamma, dX, dY, bmat=cp.bmat,
+                      plant_terms=True):
     """The bounded-real LMI matrix of the module docstring at one (rho, rho_dot); with numpy
     arrays and bmat=np.block it evaluates a solution (verify.py). The decision arguments may also be
     stacks (k, p, q) of numpy matrices: then it returns the stack of the k LMI matrices. With
     plant_terms=False the terms without a decision variable (A', B1', C1, D11) are left out: the
     LMI's linear part, which synthesize() evaluates on stacks of basis matrices."""
-    A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21"))
+    A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12",
+                                                       "D21"))
     nw, nz = B1.shape[1], C1.shape[0]
     c = 1.0 if plant_terms else 0.0
     M11 = A @ X + X @ A.T + B2 @ Ch + _t(B2 @ Ch) - dX
@@ -204,7 +208,8 @@ class _Layout:
 
     def values(self, z: np.ndarray, n_rho: int) -> dict:
         """name -> [term 0, ..., term n_rho] of the decision matrices at the solution z."""
-        out = {name: [np.zeros(shape) for _ in range(1 + n_rho)] for name, shape in self.shapes.items()}
+        out = {name: [np.zeros(shape) for _ in range(1 + n_rho)]
+               for name, shape in self.shapes.items()}
         for b in self.blocks:
             out[b.name][b.term] = out[b.name][b.term] + np.tensordot(
                 z[b.offset:b.offset + len(b.basis)], b.basis, axes=1)
@@ -278,12 +283,12 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
         for rate in rate_vertices:
             F0, F = lmi_at(rho, rate)
             cons.append(psd(-F0 - eps * np.eye(size), -F))        # LMI < -eps I
-    # the coupling condition is affine in rho: its vertices cover all of P
+    # the coupling condition [X beta I; beta I Y] >= 0 is affine in rho: its vertices cover all of P
+    coupling0 = np.kron([[0.0, beta], [beta, 0.0]], np.eye(n))
     for rho in gp.lpv.scheduling.vertices():
         s = layout.stacks(rho, rate_vertices[0])
         zn = np.zeros((layout.size, n, n))
-        cons.append(psd(np.block([[np.zeros((n, n)), beta * np.eye(n)], [beta * np.eye(n), np.zeros((n, n))]]),
-                        np.block([[s["X"], zn], [zn, s["Y"]]])))  # [X beta I; beta I Y] >= 0
+        cons.append(psd(coupling0, np.block([[s["X"], zn], [zn, s["Y"]]])))
     if options.points == "vertices" and (x_var or y_var):
         # multi-convexity: the LMI is quadratic in each rho_i; a PSD curvature along every axis
         # makes negativity on the vertices sufficient on all of P
@@ -291,8 +296,8 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
         for i in range(n_rho):
             e = np.zeros(n_rho)
             e[i] = 1.0
-            (Fp0, Fp), (Fm0, Fm), (Fc0, Fc) = (lmi_at(center + s * e, rate_vertices[0])
-                                               for s in (1.0, -1.0, 0.0))
+            (Fp0, Fp), (Fm0, Fm), (Fc0, Fc) = (lmi_at(center + sign * e, rate_vertices[0])
+                                               for sign in (1.0, -1.0, 0.0))
             cons.append(psd(0.5 * (Fp0 + Fm0) - Fc0, 0.5 * (Fp + Fm) - Fc))
     prob = cp.Problem(cp.Minimize(z[0]), cons)
     t1 = time.perf_counter()

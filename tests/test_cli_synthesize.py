@@ -164,8 +164,10 @@ def _inaccurate_solver(monkeypatch, gamma_factor=1.0):
         value = original(self, *args, **kwargs)
         self._status = cp.OPTIMAL_INACCURATE
         for v in self.variables():
-            if v.name() == "gamma":
-                v.value = v.value * gamma_factor
+            if v.name() == "z":              # the decision vector; z[0] is gamma
+                z = v.value.copy()
+                z[0] *= gamma_factor
+                v.value = z
         return value
     monkeypatch.setattr(cp.Problem, "solve", solve)
 

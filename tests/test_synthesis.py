@@ -196,7 +196,10 @@ def test_uncontrollable_unstable_mode_is_infeasible():
     data = tomllib.loads((EXAMPLES / "duffing.toml").read_text())
     data["states"]["x3"] = {"derivative": "x3"}
     gp = generalized_plant(model_from_dict(data), "l2")
-    with pytest.raises(InfeasibleError, match=r"infeasible \(solver status 'infeasible'\)") as info:
+    # clarabel's certificate may be exact or 'inaccurate' (it depends on round-off): both are
+    # infeasibility, and the message names the status
+    with pytest.raises(InfeasibleError,
+                       match=r"infeasible \(solver status 'infeasible(_inaccurate)?'\)") as info:
         synthesize(gp, preset_options("default"))
     assert "\n" not in str(info.value)
 
