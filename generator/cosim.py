@@ -222,8 +222,20 @@ def _read_signal_csv(path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
 # Result
 # --------------------------------------------------------------------------------------------
 
+class RecordedValues:
+    """`result["instance.variable"]`: a recorded trajectory, with a clear error for a name that
+    was not recorded (shared by our results and other importers')."""
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.values[name]
+        except KeyError:
+            raise KeyError(f"'{name}' was not recorded (recorded: {', '.join(self.values)})") \
+                from None
+
+
 @dataclass(frozen=True, eq=False)
-class CoSimResult:
+class CoSimResult(RecordedValues):
     """Recorded trajectories ("instance.variable" -> array on `time`).
 
     Recorded values at t_k are those of the exchange at t_k, i.e. what every FMU's inputs were
@@ -244,13 +256,6 @@ class CoSimResult:
     wall_time: float                     # the whole call (unzip, instantiate, run, free)
     loop_time: float                     # the stepping loop only
     log: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        try:
-            return self.values[name]
-        except KeyError:
-            raise KeyError(f"'{name}' was not recorded (recorded: {', '.join(self.values)})") \
-                from None
 
     def to_csv(self, path: str | Path, columns: Mapping[str, str] | None = None) -> None:
         """Write time and the `columns` (header -> recorded name; default: all) atomically."""

@@ -35,7 +35,8 @@ import numpy as np
 
 from . import __version__
 from .atomic import atomic_output
-from .cosim import Signal, closed_loop_connections, inspect_fmu, parse_signal
+from .cosim import (RecordedValues, Signal, closed_loop_connections, inspect_fmu,
+                    parse_signal)
 from .errors import LpvFmuError
 
 EXPORT_KINDS = ("ssp", "container", "mat")
@@ -591,7 +592,7 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
 # --------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
-class ImporterResult:
+class ImporterResult(RecordedValues):
     """Trajectories recorded by another importer: "instance.variable" -> array on `time`.
 
     libcosim records after every step, so time starts at t0 + h (values after the first step);
@@ -600,13 +601,6 @@ class ImporterResult:
     importer: str
     time: np.ndarray
     values: Mapping[str, np.ndarray] = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        try:
-            return self.values[name]
-        except KeyError:
-            raise KeyError(f"'{name}' was not recorded (recorded: {', '.join(self.values)})") \
-                from None
 
 
 def _to_ns(seconds: float, what: str) -> int:
