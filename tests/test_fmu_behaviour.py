@@ -258,6 +258,34 @@ def test_controller_output_has_direct_feedthrough(fmi_version):
         drv.close()
 
 
+def stiff_run_error(realized, fmu, times, discretize) -> float:
+    """Drive the controller FMU with a square-wave r and a stepped y (rho changes every few steps)
+    on the communication points `times`; max |u_fmu - u_ref| / max |u_ref|, where the reference
+    advances x with discretize(A, B, h) -> (Phi, Gamma) at each step's frozen rho."""
+    drv = Driver(fmu).initialize()
+    try:
+        n = len(times) - 1
+        r = np.where(np.arange(n) % 20 < 10, 1.0, -0.5)
+        y = 0.6 * np.sin(np.arange(n) // 6 / 1.5)
+        x = np.zeros(realized.n_states)
+        u_fmu, u_ref = [], []
+        for k in range(n):
+            drv.set(r=r[k], y=y[k])
+            A, B, C, D = realized.state_space(y[k] ** 2)
+            e = np.array([r[k] - y[k]])
+            u_fmu.append(drv.get("u")[0])
+            u_ref.append((C @ x + D @ e)[0])
+            h = times[k + 1] - times[k]
+            drv.step(times[k], h)
+            Phi, Gamma = discretize(A, B, h)
+            x = Phi @ x + Gamma @ e
+        u_fmu, u_ref = np.array(u_fmu), np.array(u_ref)
+        assert np.all(np.isfinite(u_fmu))
+        return float(np.max(np.abs(u_fmu - u_ref)) / np.max(np.abs(u_ref)))
+    finally:
+        drv.close()
+
+
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("design", ["stiff_l2", "stiff_li2"])
 def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version):
@@ -265,29 +293,9 @@ def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version):
     computed as differences of times (varying in their last bits)."""
     realized = controller_of(design)
     for h in (1e-5, 1e-4, 1e-3, 1e-2, 0.1):
-        drv = Driver(built_fmu(design, fmi_version)).initialize()
-        try:
-            n = 60
-            times = np.array([k * h for k in range(n + 1)]) + 0.1     # offset: h varies in the last bits
-            r = np.where(np.arange(n + 1) % 20 < 10, 1.0, -0.5)
-            y = 0.6 * np.sin(np.arange(n + 1) // 6 / 1.5)
-            x = np.zeros(realized.n_states)
-            u_fmu, u_ref = [], []
-            for k in range(n):
-                drv.set(r=r[k], y=y[k])
-                A, B, C, D = realized.state_space(y[k] ** 2)
-                e = np.array([r[k] - y[k]])
-                u_fmu.append(drv.get("u")[0])
-                u_ref.append((C @ x + D @ e)[0])
-                drv.step(times[k], times[k + 1] - times[k])
-                Phi, Gamma = zoh(A, B, times[k + 1] - times[k])
-                x = Phi @ x + Gamma @ e
-            u_fmu, u_ref = np.array(u_fmu), np.array(u_ref)
-            assert np.all(np.isfinite(u_fmu))
-            err = np.max(np.abs(u_fmu - u_ref)) / np.max(np.abs(u_ref))
-            assert err <= 1e-9, (h, err)
-        finally:
-            drv.close()
+        times = np.array([k * h for k in range(61)]) + 0.1     # offset: h varies in the last bits
+        err = stiff_run_error(realized, built_fmu(design, fmi_version), times, zoh)
+        assert err <= 1e-9, (h, err)
 
 
 def zoh_high_precision(A, B, h, digits=40):
@@ -311,29 +319,17 @@ def test_stiff_controller_matches_a_high_precision_zoh(design):
     (error 5e-10 when squaring E itself)."""
     realized = controller_of(design)
     for h in (1e-2, 0.1):
-        drv = Driver(built_fmu(design, 2)).initialize()
-        try:
-            n = 60
-            r = np.where(np.arange(n) % 20 < 10, 1.0, -0.5)
-            y = 0.6 * np.sin(np.arange(n) // 6 / 1.5)
-            cache = {}
-            x = np.zeros(realized.n_states)
-            u_fmu, u_ref = [], []
-            for k in range(n):
-                drv.set(r=r[k], y=y[k])
-                A, B, C, D = realized.state_space(y[k] ** 2)
-                e = np.array([r[k] - y[k]])
-                u_fmu.append(drv.get("u")[0])
-                u_ref.append((C @ x + D @ e)[0])
-                drv.step(k * h, h)
-                if y[k] not in cache:
-                    cache[y[k]] = zoh_high_precision(A, B, h)
-                Phi, Gamma = cache[y[k]]
-                x = Phi @ x + Gamma @ e
-            err = np.max(np.abs(np.array(u_fmu) - u_ref)) / np.max(np.abs(u_ref))
-            assert err <= 1e-11, (h, err)
-        finally:
-            drv.close()
+        cache = {}
+
+        def discretize(A, B, h_step):
+            # y takes few distinct values: one 40-digit expm per frozen rho
+            key = (A.tobytes(), B.tobytes(), h_step)
+            if key not in cache:
+                cache[key] = zoh_high_precision(A, B, h_step)
+            return cache[key]
+        times = np.arange(61) * h            # exact multiples: the same h at every step
+        err = stiff_run_error(realized, built_fmu(design, 2), times, discretize)
+        assert err <= 1e-11, (h, err)
 
 
 # ---- plant: fmpy.simulate_fmu against solve_ivp ----------------------------------------------
