@@ -32,12 +32,10 @@ from fmpy import read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 
-from generator.fmu import (CACHE_ENV, build_controller_fmu, build_gain_fmu, build_plant_fmu,  # noqa: E402
-                           c_compiler, object_cache_dir)
-from generator.codegen import (generate_controller_sources, generate_gain_sources,  # noqa: E402
-                               generate_plant_sources)
+from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_gain_fmu, build_plant_fmu, c_compiler, object_cache_dir
+from generator.fmu.codegen import generate_controller_sources, generate_gain_sources, generate_plant_sources
 from generator.model import builtin_model  # noqa: E402
-from generator.pipeline import design_controller  # noqa: E402
+from generator.synthesis.design import design_controller
 
 
 def machine() -> str:

@@ -32,9 +32,9 @@ import cvxpy  # noqa: E402
 import numpy  # noqa: E402
 
 from generator.errors import SynthesisError  # noqa: E402
-from generator.genplant import generalized_plant  # noqa: E402
+from generator.lpv.genplant import generalized_plant
 from generator.model import builtin_model, model_from_dict  # noqa: E402
-from generator.pipeline import design_controller  # noqa: E402
+from generator.synthesis.design import design_controller
 
 WEIGHTS = {"wiring": "tracking", "W1": {"num": [0.5012, 2.506], "den": [1.0, 2.506e-4]},
            "W2": {"num": [10.0, 800.0], "den": [1.0, 8.0e4]}, "W3": 1.5}

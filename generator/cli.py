@@ -17,7 +17,7 @@ DEFAULT_OUT = Path("fmus")
 
 
 def _load_plant(model: str | None):
-    from .model import builtin_model, load_model
+    from .model.loader import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
 
 
@@ -58,8 +58,8 @@ def print_design(report, inc, file=None) -> None:
 
 
 def cmd_synthesize(args) -> int:
-    from .controller_json import write_controller_json
-    from .pipeline import design_controller
+    from .interop.controller_json import write_controller_json
+    from .synthesis.design import design_controller
     plant = _load_plant(args.model)
     inc, realized, report = design_controller(plant, args.design, args.preset, **_overrides(args))
     print_design(report, inc)
@@ -70,7 +70,7 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from .pipeline import generate
+    from .synthesis.design import generate
     return generate(model=args.model, designs=("l2", "li2") if args.design == "both" else (args.design,),
                     preset=args.preset, fmi_version=args.fmi, out_dir=Path(args.out),
                     run_experiment=not args.no_check, overrides=_overrides(args),
@@ -78,12 +78,12 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .experiment import simulate_command
+    from .experiment.runs import simulate_command
     return simulate_command(args)
 
 
 def cmd_export(args) -> int:
-    from .export import export_command
+    from .interop.mat import export_command
     return export_command(args)
 
 

@@ -55,8 +55,8 @@ class DesignCache:
 
     def get(self, design: str, preset: str = "default", *, model: str = "duffing",
             check: bool = True, **overrides):
-        from generator.pipeline import design_controller
-        from generator.verify import verify
+        from generator.synthesis.design import design_controller
+        from generator.synthesis.verify import verify
 
         key = (model, design, preset, tuple(sorted(overrides.items())))
         if key not in self._designs:

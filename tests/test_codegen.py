@@ -20,12 +20,11 @@ import pytest
 import sympy as sp
 
 from generator import __version__
-from generator.affine import Affine
-from generator.codegen import (c_double, c_expression, c_identifier, c_string, generate_controller_sources,
-                               generate_gain_sources, generate_plant_sources)
+from generator.lpv.affine import Affine
+from generator.fmu.codegen import c_double, c_expression, c_identifier, c_string, generate_controller_sources, generate_gain_sources, generate_plant_sources
 from generator.errors import BuildError
-from generator.fmu import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
-from generator.realization import Decision, IncrementalController, realize
+from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
+from generator.synthesis.realization import Decision, IncrementalController, realize
 
 # ---- shared fixtures (imported by the other FMU test files) ---------------------------------
 
@@ -42,7 +41,7 @@ def duffing():
 @functools.lru_cache(maxsize=None)
 def designed(design: str):
     """(IncrementalController, RealizedController) of the default preset."""
-    from generator.pipeline import design_controller
+    from generator.synthesis.design import design_controller
     inc, realized, _ = design_controller(duffing(), design, check=False)
     return inc, realized
 

@@ -18,11 +18,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator.cosim import (IncompleteSimulation, Signal, closed_loop_connections, cosimulate,
-                             exchange_plan, inspect_fmu, parse_signal, simulate_closed_loop,
-                             time_grid)
+from generator.sim.results import IncompleteSimulation
+from generator.sim.signals import Signal, parse_signal, time_grid
+from generator.sim.closed_loop import closed_loop_connections, simulate_closed_loop
+from generator.sim.master import cosimulate
+from generator.sim.plan import exchange_plan
+from generator.sim.fmi import inspect_fmu
 from generator.errors import SimulationError
-from generator.reference import compare, continuous_reference, sampled_data_reference
+from generator.experiment.reference import compare, continuous_reference, sampled_data_reference
 
 STEP = "step:0:0.3:5"
 
@@ -31,9 +34,9 @@ STEP = "step:0:0.3:5"
 def artifacts():
     """(plant, {design: RealizedController}, {name: FMU path}) built once per test process.
     FMU names: plant2, plant3, l2_2, l2_3, li2_2, li2_3, gain2, gain3 (2/3: FMI version)."""
-    from generator.fmu import build_controller_fmu, build_gain_fmu, build_plant_fmu
+    from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu
     from generator.model import builtin_model
-    from generator.pipeline import design_controller
+    from generator.synthesis.design import design_controller
 
     plant = builtin_model()
     controllers = {d: design_controller(plant, d, check=False)[1] for d in ("l2", "li2")}
@@ -365,7 +368,7 @@ def test_fmpy_default_logger_still_works_after_a_cosimulation(built):
     _, _, fmus = built
     code = textwrap.dedent(f"""
         import fmpy, numpy as np
-        from generator.cosim import simulate_closed_loop
+        from generator.sim.closed_loop import simulate_closed_loop
         simulate_closed_loop({str(fmus['plant2'])!r}, {str(fmus['l2_2'])!r}, reference="step:0:0.3:5",
                              disturbance=0.0, stop_time=0.05, step_size=1e-3)
         import gc; gc.collect()

@@ -8,7 +8,7 @@ import pytest
 import sympy as sp
 
 from conftest import EXAMPLE_MODELS, EXAMPLES, load_example
-from generator.embedding import embed
+from generator.lpv.embedding import embed
 from generator.errors import EmbeddingError, ModelError
 from generator.model import model_from_dict
 

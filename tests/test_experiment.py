@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from generator.errors import SimulationError
-from generator.experiment import (assess_claim, closed_loop_metrics, format_summary_table,
-                                  process_sensitivity, run_paper_experiment, simulate_command)
+from generator.experiment.paper import assess_claim, format_summary_table, run_paper_experiment
+from generator.experiment.metrics import closed_loop_metrics
+from generator.experiment.sensitivity import process_sensitivity
+from generator.experiment.runs import simulate_command
 from test_cosim import artifacts
 
 
@@ -120,8 +122,8 @@ def fmus_with_json(built, tmp_path_factory):
     """The li2 FMI 3 controller FMU with its synthesis JSON beside it (as `generate` writes)."""
     import shutil
 
-    from generator.controller_json import write_controller_json
-    from generator.genplant import generalized_plant
+    from generator.interop.controller_json import write_controller_json
+    from generator.lpv.genplant import generalized_plant
     plant, controllers, fmus = built
     d = tmp_path_factory.mktemp("with_json")
     ctrl = d / "duffing_li2_controller.fmu"
@@ -192,8 +194,8 @@ def test_cli_exits_2_and_writes_the_report(built, tmp_path, capsys):
 
 
 def test_partial_trajectory_of_a_failing_run(built, tmp_path, monkeypatch):
-    import generator.experiment as exp
-    from generator.cosim import IncompleteSimulation
+    import generator.experiment.runs as exp
+    from generator.sim.results import IncompleteSimulation
     fmus = built[2]
     out = tmp_path / "run"
     real = exp.simulate_closed_loop

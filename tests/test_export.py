@@ -19,12 +19,13 @@ import pytest
 import scipy.io
 import sympy as sp
 
-from generator import export as ex
-from generator import matexport
-from generator.affine import Affine
-from generator.cosim import cosimulate, parse_signal
+from generator import interop as ex
+from generator.interop import matexport
+from generator.lpv.affine import Affine
+from generator.sim.master import cosimulate
+from generator.sim.signals import parse_signal
 from generator.errors import LpvFmuError
-from generator.realization import Decision, IncrementalController, realize
+from generator.synthesis.realization import Decision, IncrementalController, realize
 
 H = 1e-3
 Y_TOL = 1e-9          # m, the issue's bound between importers in the matching mode
@@ -37,7 +38,7 @@ Y_TOL = 1e-9          # m, the issue's bound between importers in the matching m
 @pytest.fixture(scope="module")
 def designs():
     from generator.model import builtin_model
-    from generator.pipeline import design_controller
+    from generator.synthesis.design import design_controller
     plant = builtin_model()
     return plant, {d: design_controller(plant, d, check=False) for d in ("li2", "l2")}
 
@@ -46,8 +47,8 @@ def designs():
 def fmu_dirs(tmp_path_factory, designs):
     """{2: folder, 3: folder} with duffing_plant.fmu, duffing_<design>_controller.fmu/.json
     (FMI 3: li2 only)."""
-    from generator.controller_json import write_controller_json
-    from generator.fmu import build_controller_fmu, build_plant_fmu
+    from generator.interop.controller_json import write_controller_json
+    from generator.fmu.build import build_controller_fmu, build_plant_fmu
     plant, ctrls = designs
     dirs = {}
     for version, names in ((2, ("li2", "l2")), (3, ("li2",))):
@@ -162,7 +163,7 @@ def test_libcosim_closed_loop_equals_jacobi_master(tmp_path_factory, fmu_dirs, d
 
 def test_signal_source_loop_equals_master_with_external_signals(tmp_path_factory, fmu_dirs):
     """The generated source drives the loop exactly like the master's own signals."""
-    from generator.cosim import simulate_closed_loop
+    from generator.sim.closed_loop import simulate_closed_loop
     loop = ex.find_loop_fmus(fmu_dirs[2], "duffing", "li2")
     ref, _, _ = master(tmp_path_factory, loop, 6.0, "gauss-seidel", stop_time=8.0)
     ext = simulate_closed_loop(loop.plant, loop.controller, reference=ex.DEFAULT_REFERENCE,
@@ -385,7 +386,7 @@ def _rel(a, b):
 @pytest.mark.parametrize("design", ["li2", "l2"])
 def test_mat_export_loads_back_and_matches_the_python_controller(tmp_path, fmu_dirs, designs,
                                                                   design):
-    from generator.verify import verification_grid
+    from generator.synthesis.verify import verification_grid
     _, ctrls = designs
     inc, realized, report = ctrls[design]
     out = tmp_path / "c.mat"

@@ -6,7 +6,7 @@ import pytest
 import sympy as sp
 
 from generator.errors import ModelError
-from generator.expressions import ALLOWED_FUNCTIONS, expression_to_text, parse_expression
+from generator.model.expressions import ALLOWED_FUNCTIONS, expression_to_text, parse_expression
 from generator.model import Plant
 
 x, y, k = (Plant.symbol(n) for n in ("x", "y", "k"))

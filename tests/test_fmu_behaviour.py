@@ -23,7 +23,7 @@ from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi3 import FMU3Slave
 from scipy.integrate import solve_ivp
 
-from generator.fmu import build_controller_fmu
+from generator.fmu.build import build_controller_fmu
 
 from test_codegen import _WORK, built_fmu, controller_of, duffing
 

@@ -16,9 +16,9 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from generator.codegen import generate_plant_sources
+from generator.fmu.codegen import generate_plant_sources
 from generator.errors import BuildError
-from generator.fmu import CACHE_ENV, build_controller_fmu, build_fmu, build_gain_fmu, build_plant_fmu
+from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_fmu, build_gain_fmu, build_plant_fmu
 
 from test_codegen import built_fmu, controller_of, duffing
 

@@ -5,7 +5,7 @@ import pytest
 
 from conftest import EXAMPLE_MODELS, load_example, reference_generalized_plant
 from generator.errors import ModelError
-from generator.genplant import MATRIX_NAMES, generalized_plant, realize_weight
+from generator.lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from generator.model import TransferFunction
 
 TF_RTOL = 1e-9

@@ -5,7 +5,7 @@ import pytest
 import sympy as sp
 
 from conftest import EXAMPLE_MODELS, load_example
-from generator.incremental import incremental_form
+from generator.lpv.incremental import incremental_form
 
 FD_STEP = 1e-6
 # central differences: truncation ~ h^2 |f'''| and round-off ~ eps |f| / h, both ~1e-10 here

@@ -62,7 +62,7 @@ def test_builtin_weights_wiring_and_designs():
 
 
 def test_builtin_ships_as_package_data_identical_to_the_example():
-    packaged = resources.files("generator.models").joinpath("duffing.toml").read_text()
+    packaged = resources.files("generator.model").joinpath("duffing.toml").read_text()
     assert packaged == DUFFING_TEXT
 
 

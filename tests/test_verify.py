@@ -8,11 +8,10 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import minimize_scalar
 
-from generator.affine import Affine
-from generator.hinf import closed_loop, hinf_norm, sigma_max
-from generator.realization import IncrementalController, realize
-from generator.verify import (BK_TOL, GATEAUX_TOL, TF_TOL, gateaux_check, lmi_residual, verify,
-                              verification_grid)
+from generator.lpv.affine import Affine
+from generator.synthesis.hinf import closed_loop, hinf_norm, sigma_max
+from generator.synthesis.realization import IncrementalController, realize
+from generator.synthesis.verify import BK_TOL, GATEAUX_TOL, TF_TOL, gateaux_check, lmi_residual, verify, verification_grid
 
 
 # ---------------------------------------------------------------------------- H-inf norm
@@ -116,7 +115,7 @@ def test_verification_of_the_duffing_designs(designs, design, preset):
 
 
 def test_verification_grid_sizes(designs):
-    from generator.genplant import generalized_plant
+    from generator.lpv.genplant import generalized_plant
     assert len(verification_grid(generalized_plant(designs.plant("duffing"), "li2"))) == 41
     grid = verification_grid(generalized_plant(designs.plant("cubic_pendulum"), "li2"))
     assert grid.shape == (121, 2)
@@ -222,7 +221,7 @@ def test_gateaux_check_fails_for_a_wrong_realization(designs, wrong_realization)
     assert err > 1e3 * GATEAUX_TOL
     assert independent_gateaux_error(wrong_realization) > 1e-2
     # the frozen comparison cannot see it: only the time-varying check catches this error
-    from generator.verify import _frequency_check
+    from generator.synthesis.verify import _frequency_check
     grid = np.linspace(0, 2, 11).reshape(-1, 1)
     assert _frequency_check(wrong_realization.incremental, grid) <= TF_TOL
 

@@ -22,7 +22,7 @@ from typing import Callable, Mapping
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
-from .errors import ModelError
+from ..errors import ModelError
 
 #: Functions an expression may call, each with exactly one argument.
 #: sinc(x) = sin(x)/x with sinc(0) = 1 (unnormalized, as sympy.sinc).

@@ -11,190 +11,40 @@ from __future__ import annotations
 
 import difflib
 import importlib.resources
-import keyword
 import math
 import numbers
 import re
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 import sympy as sp
 
-from .errors import ModelError
-from .expressions import ALLOWED_FUNCTIONS, expression_to_text, parse_expression
-
-
-@dataclass(frozen=True)
-class Variable:
-    """A state, control input, disturbance input or measured output of the plant."""
-
-    name: str
-    start: float = 0.0
-    unit: str = ""
-    description: str = ""
-
-
-@dataclass(frozen=True)
-class Disturbance(Variable):
-    """A physical input disturbance added to the control input `adds_to` (e.g. a force in N)."""
-
-    adds_to: str = ""
-
-
-@dataclass(frozen=True)
-class Output(Variable):
-    """A measured output y_i = h2_i(x)."""
-
-    expression: sp.Expr = sp.S.Zero
-
-
-@dataclass(frozen=True)
-class TransferFunction:
-    """A SISO weighting filter num(s)/den(s), coefficients in descending powers of s."""
-
-    num: tuple[float, ...]
-    den: tuple[float, ...]
-
-    @property
-    def is_static(self) -> bool:
-        return len(self.den) == 1
-
-
-@dataclass(frozen=True)
-class Wiring:
-    """How the generalized plant is built. Only the paper's 'tracking' wiring exists so far:
-    w = [r; d_i], z = [W1 e; W2 u], controller input e = r - y, plant input u + W3 d_i.
-    W1 has one filter per measured output, W2 and W3 one per control input."""
-
-    kind: str
-    W1: tuple[TransferFunction, ...]
-    W2: tuple[TransferFunction, ...]
-    W3: tuple[TransferFunction, ...]
-
-
-@dataclass(frozen=True)
-class SchedulingVariable:
-    """rho_i = map(y) on the interval [lower, upper]; the map uses measured outputs only."""
-
-    name: str
-    map: sp.Expr
-    lower: float
-    upper: float
-
-
-@dataclass(frozen=True)
-class DesignSpec:
-    """Per design ('l2' on the primal embedding, 'li2' on the incremental one): the scheduling
-    variables and, optionally, embedding entries written by the user in terms of rho, keyed
-    'A[i,j]', 'B2[i,j]', 'C1[i,j]', 'D12[i,j]' or 'C2[i,j]' (matrices of f, h1, h2 as in the
-    paper's eq. for delta P; 0-based indices)."""
-
-    name: str
-    scheduling: tuple[SchedulingVariable, ...]
-    embedding: Mapping[str, sp.Expr] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Plant:
-    """A nonlinear plant x' = f(x, u), y = h2(x), with its weights, wiring and designs."""
-
-    name: str
-    description: str
-    source: str
-    parameters: Mapping[str, float]
-    states: tuple[Variable, ...]
-    inputs: tuple[Variable, ...]
-    disturbances: tuple[Disturbance, ...]
-    derivatives: tuple[sp.Expr, ...]
-    outputs: tuple[Output, ...]
-    wiring: Wiring
-    designs: Mapping[str, DesignSpec]
-
-    # -- symbols ---------------------------------------------------------------------------
-    @staticmethod
-    def symbol(name: str) -> sp.Symbol:
-        return sp.Symbol(name, real=True)
-
-    @property
-    def x(self) -> tuple[sp.Symbol, ...]:
-        return tuple(self.symbol(v.name) for v in self.states)
-
-    @property
-    def u(self) -> tuple[sp.Symbol, ...]:
-        return tuple(self.symbol(v.name) for v in self.inputs)
-
-    @property
-    def y(self) -> tuple[sp.Symbol, ...]:
-        return tuple(self.symbol(v.name) for v in self.outputs)
-
-    @property
-    def rho_symbols(self) -> dict[str, tuple[sp.Symbol, ...]]:
-        return {d: tuple(self.symbol(s.name) for s in spec.scheduling)
-                for d, spec in self.designs.items()}
-
-    def numeric(self, expr: sp.Expr) -> sp.Expr:
-        """`expr` with the parameters replaced by their values."""
-        return sp.sympify(expr).subs({self.symbol(k): v for k, v in self.parameters.items()})
-
-    @property
-    def f(self) -> sp.Matrix:
-        """f(x, u) with numeric parameters."""
-        return sp.Matrix([self.numeric(e) for e in self.derivatives])
-
-    @property
-    def h2(self) -> sp.Matrix:
-        """h2(x) with numeric parameters."""
-        return sp.Matrix([self.numeric(o.expression) for o in self.outputs])
-
-    def to_dict(self) -> dict:
-        """The model as a dict in the layout of the TOML file (`model_from_dict` reads it back)."""
-        def variable(v: Variable, **extra) -> dict:
-            out = dict(extra)
-            out.update({k: getattr(v, k) for k in ("start", "unit", "description")
-                        if getattr(v, k) != Variable.__dataclass_fields__[k].default})
-            return out
-
-        def weights(tfs: tuple[TransferFunction, ...]) -> list[dict]:
-            return [{"num": list(tf.num), "den": list(tf.den)} for tf in tfs]
-
-        text = expression_to_text
-        return {
-            "model": {"name": self.name, "description": self.description},
-            "parameters": dict(self.parameters),
-            "states": {v.name: variable(v, derivative=text(f))
-                       for v, f in zip(self.states, self.derivatives)},
-            "inputs": {v.name: variable(v) for v in self.inputs},
-            "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
-            "outputs": {o.name: {"expression": text(o.expression),
-                                 **{k: getattr(o, k) for k in ("unit", "description")
-                                    if getattr(o, k)}} for o in self.outputs},
-            "generalized_plant": {"wiring": self.wiring.kind, "W1": weights(self.wiring.W1),
-                                  "W2": weights(self.wiring.W2), "W3": weights(self.wiring.W3)},
-            "designs": {d: {"scheduling": {s.name: {"map": text(s.map),
-                                                    "range": [s.lower, s.upper]}
-                                           for s in spec.scheduling},
-                            "embedding": {k: text(e) for k, e in spec.embedding.items()}}
-                        for d, spec in self.designs.items()},
-        }
-
-    def scheduling_in_states(self, design: str) -> sp.Matrix:
-        """psi(h2(x)): the scheduling map of `design` written in the states."""
-        sub = dict(zip(self.y, self.h2))
-        return sp.Matrix([self.numeric(s.map).subs(sub) for s in self.designs[design].scheduling])
-
-
-# ==========================================================================================
-# Loading and validation
-# ==========================================================================================
+from ..errors import ModelError
+from .expressions import parse_expression
+from .names import reserved_name_problem
+from .plant import (
+    DesignSpec,
+    Disturbance,
+    Output,
+    Plant,
+    SchedulingVariable,
+    TransferFunction,
+    Variable,
+    Wiring,
+)
 
 BUILTIN_MODEL_NAME = "duffing"
 
+
 #: Design names and the embedding each one uses (the paper's L2 and Li2 designs).
 DESIGN_NAMES = ("l2", "li2")
+
+
 WIRINGS = ("tracking",)
+
+
 #: Matrices of delta P whose entries a user may write: name -> (rows, columns) as counts of
 #: 'states', 'inputs', 'outputs'. In the tracking wiring the performance output of the plant is
 #: the measured output (h1 = h2 = y), so C1 and C2 have one row per measured output.
@@ -203,70 +53,42 @@ EMBEDDING_MATRICES = {
     "D12": ("outputs", "inputs"), "C2": ("outputs", "states"),
 }
 
-C99_KEYWORDS = frozenset("""
-    auto break case char const continue default do double else enum extern float for goto if
-    inline int long register restrict return short signed sizeof static struct switch typedef
-    union unsigned void volatile while _Bool _Complex _Imaginary""".split())
-_MATH_BASE = """
-    acos asin atan atan2 cos sin tan acosh asinh atanh cosh sinh tanh exp exp2 expm1 frexp
-    ldexp log log10 log1p log2 logb ilogb modf scalbn scalbln cbrt fabs hypot pow sqrt erf erfc
-    lgamma tgamma ceil floor nearbyint rint lrint llrint round lround llround trunc fmod
-    remainder remquo copysign nan nextafter nexttoward fdim fmax fmin fma""".split()
-MATH_H_NAMES = frozenset(
-    _MATH_BASE + [n + "f" for n in _MATH_BASE] + [n + "l" for n in _MATH_BASE]
-    + """isnan isinf isfinite isnormal signbit fpclassify isgreater isless islessgreater
-    isunordered HUGE_VAL HUGE_VALF HUGE_VALL INFINITY NAN M_PI M_E""".split())
-#: Names the generated C code and the FMI interface use themselves.
-GENERATED_CODE_NAMES = frozenset(
-    """time r e rho_clipped abs sinc main NULL size_t printf malloc calloc realloc free memcpy
-    memset exit""".split()) | frozenset(ALLOWED_FUNCTIONS)
-#: Module names that sympy.lambdify's generated Python refers to (a symbol of that name breaks it).
-NUMERIC_CODE_NAMES = frozenset("numpy math mpmath scipy sympy builtins".split())
-RESERVED_PREFIXES = ("fmi", "lpv_", "_")
-RESERVED_NAMES = C99_KEYWORDS | MATH_H_NAMES | GENERATED_CODE_NAMES | NUMERIC_CODE_NAMES
-MAX_NAME_LENGTH = 63  # significant characters of an internal C99 identifier
-
-_C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 # Allowed keys of each table, in the order the reference page documents them.
 _TOP_KEYS = ("model", "parameters", "states", "inputs", "disturbances", "outputs",
              "generalized_plant", "designs")
+
+
 _MODEL_KEYS = ("name", "description")
+
+
 _STATE_KEYS = ("derivative", "start", "unit", "description")
+
+
 _INPUT_KEYS = ("start", "unit", "description")
+
+
 _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
+
+
 _OUTPUT_KEYS = ("expression", "unit", "description")
+
+
 _GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
+
+
 _WEIGHT_KEYS = ("num", "den")
+
+
 _DESIGN_KEYS = ("scheduling", "embedding")
+
+
 _SCHEDULING_KEYS = ("map", "range")
+
 
 _KIND_LABEL = {"parameters": "a parameter", "states": "a state", "inputs": "a control input",
                "disturbances": "a disturbance", "outputs": "a measured output",
                "scheduling": "a scheduling variable"}
-
-
-def reserved_name_problem(name: object) -> str | None:
-    """Why `name` cannot name a model variable (None if it can)."""
-    if not isinstance(name, str) or not _C_IDENTIFIER.match(name):
-        return (f"name {name!r} is not a valid C identifier (letters, digits and '_', "
-                f"not starting with a digit)")
-    if len(name) > MAX_NAME_LENGTH:
-        return f"name '{name}' is longer than {MAX_NAME_LENGTH} characters"
-    if name in C99_KEYWORDS:
-        return f"name '{name}' is a C keyword"
-    if name in MATH_H_NAMES:
-        return f"name '{name}' is reserved (a math.h name)"
-    if name in GENERATED_CODE_NAMES:
-        return f"name '{name}' is reserved (used by the generated code or the expression grammar)"
-    if name in NUMERIC_CODE_NAMES:
-        return f"name '{name}' is reserved (used by the numeric code)"
-    for prefix in RESERVED_PREFIXES:
-        if name.startswith(prefix):
-            return f"name '{name}' is reserved (it starts with the reserved prefix '{prefix}')"
-    if keyword.iskeyword(name) or keyword.issoftkeyword(name):
-        return f"name '{name}' is a Python keyword and cannot be used in expressions"
-    return None
 
 
 def load_model(path) -> Plant:
@@ -284,8 +106,8 @@ def load_model(path) -> Plant:
 
 
 def builtin_model() -> Plant:
-    """The built-in default model: the paper's Duffing oscillator (generator/models/duffing.toml)."""
-    resource = importlib.resources.files("generator.models").joinpath(f"{BUILTIN_MODEL_NAME}.toml")
+    """The built-in default model: the paper's Duffing oscillator (generator/model/duffing.toml)."""
+    resource = importlib.resources.files("generator.model").joinpath(f"{BUILTIN_MODEL_NAME}.toml")
     return _load_text(resource.read_bytes(), f"<builtin:{BUILTIN_MODEL_NAME}>")
 
 

@@ -22,11 +22,11 @@ import numpy as np
 import scipy.io
 import sympy as sp
 
-from . import __version__
-from .affine import Affine
-from .atomic import atomic_output
-from .errors import LpvFmuError
-from .realization import Decision, IncrementalController, RealizedController, realize
+from .. import __version__
+from ..errors import LpvFmuError
+from ..files import atomic_output
+from ..lpv.affine import Affine
+from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
 
 FORMAT_NAME = "lpvfmu-controller-mat"
 FORMAT_VERSION = 1

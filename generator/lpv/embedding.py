@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from ..errors import EmbeddingError, ModelError
+from ..model.plant import Plant
 from .affine import Affine
-from .errors import EmbeddingError, ModelError
 from .incremental import incremental_form
-from .model import Plant
 
 #: box of the random samples of every state and input (the identities hold everywhere;
 #: the box only has to exercise them)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
-from .affine import Affine
+from ..lpv.affine import Affine
 
 
 @dataclass(frozen=True, eq=False)

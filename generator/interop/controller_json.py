@@ -20,15 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .affine import Affine
-from .atomic import atomic_output
-from .errors import LpvFmuError
-from .expressions import expression_to_text, parse_expression
-from .genplant import MATRIX_NAMES, GeneralizedPlant
-from .model import Plant
-from .realization import Decision, IncrementalController, RealizedController, realize
-from .verify import Verification, verification_grid
+from .. import __version__
+from ..errors import LpvFmuError
+from ..files import atomic_output
+from ..lpv.affine import Affine
+from ..lpv.genplant import MATRIX_NAMES, GeneralizedPlant
+from ..model.expressions import expression_to_text, parse_expression
+from ..model.plant import Plant
+from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
+from ..synthesis.verify import Verification, verification_grid
 
 FORMAT_VERSION = 1
 FORMULA = ("Dk = Dhat; Bk = Bhat - Y(rho) B2 Dk (constant); "

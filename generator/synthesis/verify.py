@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .genplant import GeneralizedPlant
+from ..lpv.genplant import GeneralizedPlant
 from .hinf import closed_loop, hinf_norm
+from .lmi import bounded_real_lmi
 from .realization import IncrementalController, RealizedController, primal_state_space
-from .synthesis import bounded_real_lmi
 
 HINF_RTOL = 1e-7
 GAMMA_TOL = 1e-3

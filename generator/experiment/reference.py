@@ -29,10 +29,11 @@ import scipy.integrate
 import scipy.linalg
 import sympy as sp
 
-from .cosim import CoSimResult, Signal, parse_signal, time_grid
-from .errors import SimulationError
-from .model import Plant
-from .realization import RealizedController
+from ..errors import SimulationError
+from ..model.plant import Plant
+from ..sim.results import CoSimResult
+from ..sim.signals import Signal, parse_signal, time_grid
+from ..synthesis.realization import RealizedController
 
 CONTINUOUS_RTOL = 1e-10
 CONTINUOUS_ATOL = 1e-12

@@ -4,14 +4,14 @@ dK(rho) -> realized controller -> verification."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 
-from .genplant import GeneralizedPlant, generalized_plant
-from .model import Plant
+from ..errors import SynthesisError
+from ..lpv.genplant import GeneralizedPlant, generalized_plant
+from ..model.plant import Plant
+from .lmi import SynthesisResult, build_controller, preset_options, synthesize
 from .realization import IncrementalController, RealizedController, realize
-from .errors import SynthesisError
-from .synthesis import SynthesisResult, build_controller, preset_options, synthesize
 from .verify import Verification, verify
 
 DESIGNS = ("l2", "li2")
@@ -59,10 +59,10 @@ def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi
     0 when every verification and comparison passed, 1 otherwise."""
     import sys
 
-    from .cli import print_design
-    from .controller_json import write_controller_json
-    from .fmu import build_controller_fmu, build_plant_fmu
-    from .model import builtin_model, load_model
+    from ..cli import print_design
+    from ..fmu.build import build_controller_fmu, build_plant_fmu
+    from ..interop.controller_json import write_controller_json
+    from ..model.loader import builtin_model, load_model
 
     out = out or sys.stdout
     plant = builtin_model() if model is None else load_model(model)
@@ -93,7 +93,7 @@ def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi
               file=out)
         controllers[design] = realized
     if run_experiment:
-        from .experiment import format_summary_table, run_paper_experiment
+        from ..experiment.paper import format_summary_table, run_paper_experiment
         summary = run_paper_experiment(plant, fmus, controllers, out_dir, step_size=step_size,
                                        stop_time=stop_time)
         print(format_summary_table(summary), file=out)

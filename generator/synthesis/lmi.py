@@ -36,9 +36,9 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from .affine import Affine
-from .errors import InfeasibleError, SynthesisError
-from .genplant import GeneralizedPlant
+from ..errors import InfeasibleError, SynthesisError
+from ..lpv.affine import Affine
+from ..lpv.genplant import GeneralizedPlant
 from .realization import Decision, IncrementalController
 
 LYAPUNOV_CHOICES = ("constant", "affine_x", "affine_y")

@@ -14,10 +14,10 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from ..errors import ModelError
+from ..model.plant import Plant, TransferFunction
 from .affine import Affine
 from .embedding import LPVModel, embed
-from .errors import ModelError
-from .model import Plant, TransferFunction
 
 MATRIX_NAMES = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
 

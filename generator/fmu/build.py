@@ -21,11 +21,10 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from .codegen import (FmuSources, generate_controller_sources, generate_gain_sources,
-                      generate_plant_sources)
-from .errors import BuildError
-from .model import Plant
-from .realization import RealizedController
+from ..errors import BuildError
+from ..model.plant import Plant
+from ..synthesis.realization import RealizedController
+from .codegen import FmuSources, generate_controller_sources, generate_gain_sources, generate_plant_sources
 
 # -fvisibility=hidden: only the FMI functions (FMI2_Export / FMI3_Export) are exported, so the
 # internal symbols (model_*, fmu_*, zoh_*) of two FMUs in one process never bind to each other

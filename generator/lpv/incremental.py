@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .model import Plant
+from ..model.plant import Plant
 
 
 @dataclass(frozen=True)

@@ -29,10 +29,10 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import PRECEDENCE
 
-from . import __version__
-from .errors import BuildError
-from .model import Plant
-from .realization import RealizedController
+from .. import __version__
+from ..errors import BuildError
+from ..model.plant import Plant
+from ..synthesis.realization import RealizedController
 
 DEFAULT_EXPERIMENT = {"start": 0.0, "stop": 20.0, "step": 1e-3}
 DEFAULT_PLANT_RTOL = 1e-12
@@ -224,7 +224,7 @@ def _templates_dir() -> Path:
             return path
     except (ModuleNotFoundError, TypeError):
         pass
-    return Path(__file__).resolve().parent.parent / "templates"
+    return Path(__file__).resolve().parents[2] / "templates"
 
 
 @functools.lru_cache(maxsize=None)

@@ -1,0 +1,1 @@
+"""Experiments on the generated FMUs: runs, reference simulations, metrics, figures, the paper's claim."""

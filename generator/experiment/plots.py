@@ -1,0 +1,73 @@
+"""Figures of the experiment (matplotlib, no screen needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from ..files import atomic_output
+from ..sim.results import CoSimResult
+
+COLORS = {"l2": "#0072BD", "li2": "#D95319", "reference": "#EDB120", "bound": "#D95319"}
+
+
+LABELS = {"l2": r"$\mathcal{L}_2$ controller", "li2": r"$\mathcal{L}_{i2}$ controller"}
+
+
+def _save(fig, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    with atomic_output(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=130)
+    return path
+
+
+def plot_time(runs: Mapping[str, CoSimResult], key: str, path: Path, *, title: str,
+              ylabel: str, reference: str | None = None) -> Path:
+    """One signal of several runs over time (and, dashed, the reference)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.5, 3.6))
+    ax = fig.add_subplot()
+    for design, res in runs.items():
+        style = "--" if key.endswith(".u") and design == "li2" else "-"
+        ax.plot(res.time, res[key], style, color=COLORS.get(design), lw=1.3,
+                label=LABELS.get(design, design))
+    if reference:
+        any_run = next(iter(runs.values()))
+        ax.plot(any_run.time, any_run[reference], "--", color=COLORS["reference"], lw=1.3,
+                label="reference $r$")
+    ax.set_title(title)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_sensitivity(sens: dict, path: Path) -> Path:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.5, 4.2))
+    ax = fig.add_subplot()
+    w = sens["omega"]
+    for i, (rho, mag) in enumerate(zip(sens["rho"], sens["magnitude"])):
+        ax.semilogx(w, 20 * np.log10(mag), color=COLORS["l2"], lw=1.0,
+                    alpha=0.45 + 0.55 * i / max(1, len(sens["rho"]) - 1),
+                    label=(r"$d_\mathrm{in} \to e$, $\mathcal{L}_2$ closed loop, frozen $\rho$ = "
+                           + ", ".join(f"{r:g}" for r in sens["rho"])) if i == 0 else None)
+    ax.semilogx(w, 20 * np.log10(sens["bound"]), "--", color=COLORS["bound"], lw=1.5,
+                label=r"$W_1^{-1} W_3^{-1}$")
+    ax.set_title(r"Process sensitivity ($d_\mathrm{in} \to e$) of the $\mathcal{L}_2$ closed loop "
+                 r"at frozen $\rho$")
+    ax.set_xlabel("frequency [rad/s]")
+    ax.set_ylabel("magnitude [dB]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)

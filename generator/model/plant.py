@@ -1,0 +1,176 @@
+"""Stage 1: the plant model (equations, weights, wiring, per-design scheduling).
+
+The dataclasses here are the typed output of this stage. A model comes from a TOML file
+(`load_model`), from a dict (`model_from_dict`, the Python API) or is the built-in Duffing
+oscillator (`builtin_model`). Expressions are sympy expressions over real symbols named as in
+the model; parameters stay symbolic (the plant FMU exposes them), `Plant.numeric` substitutes
+their values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import sympy as sp
+
+from .expressions import expression_to_text
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A state, control input, disturbance input or measured output of the plant."""
+
+    name: str
+    start: float = 0.0
+    unit: str = ""
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Disturbance(Variable):
+    """A physical input disturbance added to the control input `adds_to` (e.g. a force in N)."""
+
+    adds_to: str = ""
+
+
+@dataclass(frozen=True)
+class Output(Variable):
+    """A measured output y_i = h2_i(x)."""
+
+    expression: sp.Expr = sp.S.Zero
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """A SISO weighting filter num(s)/den(s), coefficients in descending powers of s."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    @property
+    def is_static(self) -> bool:
+        return len(self.den) == 1
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """How the generalized plant is built. Only the paper's 'tracking' wiring exists so far:
+    w = [r; d_i], z = [W1 e; W2 u], controller input e = r - y, plant input u + W3 d_i.
+    W1 has one filter per measured output, W2 and W3 one per control input."""
+
+    kind: str
+    W1: tuple[TransferFunction, ...]
+    W2: tuple[TransferFunction, ...]
+    W3: tuple[TransferFunction, ...]
+
+
+@dataclass(frozen=True)
+class SchedulingVariable:
+    """rho_i = map(y) on the interval [lower, upper]; the map uses measured outputs only."""
+
+    name: str
+    map: sp.Expr
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """Per design ('l2' on the primal embedding, 'li2' on the incremental one): the scheduling
+    variables and, optionally, embedding entries written by the user in terms of rho, keyed
+    'A[i,j]', 'B2[i,j]', 'C1[i,j]', 'D12[i,j]' or 'C2[i,j]' (matrices of f, h1, h2 as in the
+    paper's eq. for delta P; 0-based indices)."""
+
+    name: str
+    scheduling: tuple[SchedulingVariable, ...]
+    embedding: Mapping[str, sp.Expr] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A nonlinear plant x' = f(x, u), y = h2(x), with its weights, wiring and designs."""
+
+    name: str
+    description: str
+    source: str
+    parameters: Mapping[str, float]
+    states: tuple[Variable, ...]
+    inputs: tuple[Variable, ...]
+    disturbances: tuple[Disturbance, ...]
+    derivatives: tuple[sp.Expr, ...]
+    outputs: tuple[Output, ...]
+    wiring: Wiring
+    designs: Mapping[str, DesignSpec]
+
+    # -- symbols ---------------------------------------------------------------------------
+    @staticmethod
+    def symbol(name: str) -> sp.Symbol:
+        return sp.Symbol(name, real=True)
+
+    @property
+    def x(self) -> tuple[sp.Symbol, ...]:
+        return tuple(self.symbol(v.name) for v in self.states)
+
+    @property
+    def u(self) -> tuple[sp.Symbol, ...]:
+        return tuple(self.symbol(v.name) for v in self.inputs)
+
+    @property
+    def y(self) -> tuple[sp.Symbol, ...]:
+        return tuple(self.symbol(v.name) for v in self.outputs)
+
+    @property
+    def rho_symbols(self) -> dict[str, tuple[sp.Symbol, ...]]:
+        return {d: tuple(self.symbol(s.name) for s in spec.scheduling)
+                for d, spec in self.designs.items()}
+
+    def numeric(self, expr: sp.Expr) -> sp.Expr:
+        """`expr` with the parameters replaced by their values."""
+        return sp.sympify(expr).subs({self.symbol(k): v for k, v in self.parameters.items()})
+
+    @property
+    def f(self) -> sp.Matrix:
+        """f(x, u) with numeric parameters."""
+        return sp.Matrix([self.numeric(e) for e in self.derivatives])
+
+    @property
+    def h2(self) -> sp.Matrix:
+        """h2(x) with numeric parameters."""
+        return sp.Matrix([self.numeric(o.expression) for o in self.outputs])
+
+    def to_dict(self) -> dict:
+        """The model as a dict in the layout of the TOML file (`model_from_dict` reads it back)."""
+        def variable(v: Variable, **extra) -> dict:
+            out = dict(extra)
+            out.update({k: getattr(v, k) for k in ("start", "unit", "description")
+                        if getattr(v, k) != Variable.__dataclass_fields__[k].default})
+            return out
+
+        def weights(tfs: tuple[TransferFunction, ...]) -> list[dict]:
+            return [{"num": list(tf.num), "den": list(tf.den)} for tf in tfs]
+
+        text = expression_to_text
+        return {
+            "model": {"name": self.name, "description": self.description},
+            "parameters": dict(self.parameters),
+            "states": {v.name: variable(v, derivative=text(f))
+                       for v, f in zip(self.states, self.derivatives)},
+            "inputs": {v.name: variable(v) for v in self.inputs},
+            "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
+            "outputs": {o.name: {"expression": text(o.expression),
+                                 **{k: getattr(o, k) for k in ("unit", "description")
+                                    if getattr(o, k)}} for o in self.outputs},
+            "generalized_plant": {"wiring": self.wiring.kind, "W1": weights(self.wiring.W1),
+                                  "W2": weights(self.wiring.W2), "W3": weights(self.wiring.W3)},
+            "designs": {d: {"scheduling": {s.name: {"map": text(s.map),
+                                                    "range": [s.lower, s.upper]}
+                                           for s in spec.scheduling},
+                            "embedding": {k: text(e) for k, e in spec.embedding.items()}}
+                        for d, spec in self.designs.items()},
+        }
+
+    def scheduling_in_states(self, design: str) -> sp.Matrix:
+        """psi(h2(x)): the scheduling map of `design` written in the states."""
+        sub = dict(zip(self.y, self.h2))
+        return sp.Matrix([self.numeric(s.map).subs(sub) for s in self.designs[design].scheduling])

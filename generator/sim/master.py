@@ -1,0 +1,429 @@
+"""Co-simulation master over fmpy's FMU2Slave / FMU3Slave (fmpy runs one FMU at a time;
+connecting several is ours).
+
+Variables are addressed as "instance.variable" (the instance name must not contain a dot).
+Every communication step k, at t_k = t0 + k h, runs one exchange and then doStep(t_k, h_k) on
+every instance, with h_k = t_{k+1} - t_k (so an FMU that accumulates its time lands exactly
+on t_{k+1}; h_k varies in its last bits).
+
+Exchange modes:
+
+* ``gauss-seidel`` (default): outputs and inputs are exchanged in an order that respects direct
+  feedthrough, taken from modelDescription's ModelStructure (an output without a
+  ``dependencies`` attribute depends on every input). For the closed loop: plant y(t_k) ->
+  controller y -> controller u(t_k) = C x_k + D e_k -> plant u. An algebraic loop that no order
+  resolves is a SimulationError naming the cycle.
+* ``jacobi``: every output is read right after doStep (at t_0: right after initialization),
+  before any new input is set; then all inputs are set. This is what libcosim and SSP importers
+  do: an output with direct feedthrough reflects the inputs of the previous step.
+
+External signals (`Signal`, `parse_signal`) drive unconnected inputs; they are sampled at t_k
+and held over the step (zero-order hold), like every exchanged value.
+
+The inner loop uses fmpy's low-level wrappers (fmi2GetReal / fmi3GetFloat64, ...) on ctypes
+arrays built once; every exchanged value lives in one ctypes array `values` (getReal writes into
+views of it, setReal reads from views of it), and a record is one memmove of that array.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time as _time
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..errors import SimulationError
+from .fmi import _Instance, _Var, inspect_fmu
+from .plan import EXCHANGE_MODES, _Get, exchange_plan, split_key
+from .results import CoSimResult, IncompleteSimulation
+from .signals import Signal, parse_signal, time_grid
+
+
+def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
+    """Validate the run options; returns the number of steps between records."""
+    if mode not in EXCHANGE_MODES:
+        raise SimulationError(f"unknown exchange mode '{mode}' (use {' or '.join(EXCHANGE_MODES)})")
+    for label, v in (("step size", step_size), ("stop time", stop_time),
+                     ("start time", start_time)):
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise SimulationError(f"{label} must be a finite number, got {v!r}")
+    if step_size <= 0:
+        raise SimulationError(f"step size must be positive, got {step_size:g}")
+    if stop_time <= start_time:
+        raise SimulationError(f"stop time {stop_time:g} must be after start time {start_time:g}")
+    record_every = 1
+    if record_interval is not None:
+        ratio = record_interval / step_size
+        record_every = int(round(ratio))
+        if record_every < 1 or abs(ratio - record_every) > 1e-6 * ratio:
+            raise SimulationError(f"record interval {record_interval:g} must be a positive "
+                                  f"multiple of the step size {step_size:g}")
+    if not fmus:
+        raise SimulationError("no FMUs given")
+    for name in fmus:
+        if not name or "." in name:
+            raise SimulationError(f"instance name '{name}' must be non-empty without dots")
+    return record_every
+
+
+def _wire(comps, connections, signals, parameters, record, read_at_end):
+    """Resolve every name: (sources: input -> output, feeds: input -> Signal, start values per
+    instance, recorded variables, variables read at the end)."""
+    def resolve(key: str, what: str) -> _Var:
+        inst, name = split_key(key, what)
+        if inst not in comps:
+            raise SimulationError(f"{what}: unknown instance '{inst}' "
+                                  f"(instances: {', '.join(comps)})")
+        return comps[inst].var(name, what)
+
+    sources: dict[str, str] = {}
+    for src, dst in connections:
+        what = f"connection {src} -> {dst}"
+        s, d = resolve(src, what), resolve(dst, what)
+        if s.causality != "output":
+            raise SimulationError(f"{what}: '{src}' is {_a(s.causality)}, not an output")
+        if d.causality != "input":
+            raise SimulationError(f"{what}: '{dst}' is {_a(d.causality)}, not an input")
+        if not (s.is_float and d.is_float):
+            raise SimulationError(f"{what}: only Real/Float64 variables can be connected "
+                                  f"({s.type} -> {d.type})")
+        if d.key in sources:
+            raise SimulationError(f"{what}: '{dst}' is already driven by {sources[d.key]}")
+        sources[d.key] = s.key
+    feeds: dict[str, Signal] = {}
+    for key, sig in (signals or {}).items():
+        v = resolve(key, f"signal for {key}")
+        if v.causality != "input" or not v.is_float:
+            raise SimulationError(f"signal for {key}: not a Real input ({v.causality} {v.type})")
+        if v.key in sources:
+            raise SimulationError(f"signal for {key}: input already driven by {sources[v.key]}")
+        feeds[v.key] = parse_signal(sig, name=key)
+    starts: dict[str, dict[str, float]] = {n: {} for n in comps}
+    for key, value in (parameters or {}).items():
+        v = resolve(key, f"parameter {key}")
+        if not v.is_float or v.causality in ("output", "independent"):
+            raise SimulationError(f"parameter {key}: cannot set a {v.causality} {v.type}")
+        starts[v.instance][v.name] = float(value)
+
+    if record is None:
+        record = [v.key for c in comps.values() for v in c.variables.values()
+                  if v.causality == "output" and v.is_float] + list(feeds)
+    rec_vars = [resolve(k, f"record {k}") for k in record]
+    for v in rec_vars:
+        if not v.is_float or v.causality not in ("output", "input"):
+            raise SimulationError(f"record {v.key}: only Real inputs and outputs can be recorded")
+    if read_at_end is None:
+        read_at_end = [v.key for c in comps.values() for v in c.variables.values()
+                       if v.causality == "output" and not v.is_float]
+    end_vars = [resolve(k, f"read {k}") for k in read_at_end]
+
+    return sources, feeds, starts, rec_vars, end_vars
+
+
+def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]], *,
+               stop_time: float, step_size: float, start_time: float = 0.0,
+               signals: Mapping[str, Signal | str | float] | None = None,
+               parameters: Mapping[str, float] | None = None,
+               mode: str = "gauss-seidel", record_interval: float | None = None,
+               record: Sequence[str] | None = None, progress: bool | None = None,
+               read_at_end: Sequence[str] | None = None) -> CoSimResult:
+    """Co-simulate FMUs connected by name with a fixed communication step.
+
+    fmus: instance name -> FMU path; connections: ("plant.y", "controller.y") pairs, output ->
+    input; signals: "instance.input" -> Signal or description (see `parse_signal`); parameters:
+    "instance.variable" -> start value set before initialization. `record`: what to record
+    (default: every Real output and every signal-driven input), every `record_interval`
+    (a multiple of step_size; default every step) and at the end. `progress`: a progress bar on
+    stderr (None: only when stderr is a terminal and the run has more than 20000 steps).
+    `read_at_end`: outputs of other types (e.g. a counter) read once at the end (default: every
+    non-Real output).
+
+    Raises SimulationError for bad input, IncompleteSimulation (with `.partial`) when an FMU
+    fails mid-run. Every instance is terminated and freed in any case.
+    """
+    wall0 = _time.perf_counter()
+    record_every = _check_options(fmus, mode, step_size, start_time, stop_time, record_interval)
+    comps = {name: inspect_fmu(path, name) for name, path in fmus.items()}
+    sources, feeds, starts, rec_vars, end_vars = _wire(comps, connections, signals, parameters,
+                                                       record, read_at_end)
+
+    # outputs read every exchange: connection sources and recorded outputs, in vr order
+    read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
+    outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
+                   if v.key in read_keys] for n, c in comps.items()}
+    plan = exchange_plan(comps, sources, outputs, mode, fed=list(feeds))
+
+    # slots in the shared value array: every read output, every driven input, recorded inputs
+    slot: dict[str, int] = {}
+    for op in plan:
+        for name in op.names:
+            slot.setdefault(f"{op.instance}.{name}", len(slot))
+    for key in list(feeds) + [v.key for v in rec_vars]:
+        slot.setdefault(key, len(slot))
+    values = (ctypes.c_double * max(1, len(slot)))()
+
+    grid = time_grid(float(start_time), float(stop_time), float(step_size))
+    n_steps = len(grid) - 1
+    times = grid[:-1].tolist()
+    steps = np.diff(grid).tolist()
+    record_steps = list(range(0, n_steps + 1, record_every))
+    if record_steps[-1] != n_steps:
+        record_steps.append(n_steps)
+    rec = np.zeros((len(record_steps), len(slot) or 1))
+    feed_samples = [(slot[k], s(grid).tolist()) for k, s in feeds.items()]
+    if progress is None:
+        progress = n_steps > 20000 and sys.stderr.isatty()
+
+    unzip_root = tempfile.mkdtemp(prefix="lpvfmu_cosim_")
+    where = [0, 0]   # (records written, step reached) when a step raises
+    instances: dict[str, _Instance] = {}
+    registry: dict[str, _Instance] = {}
+    n_rec = 0
+    k_done = 0
+    loop_time = math.nan
+    final: dict[str, float] = {}
+    error: str | None = None
+    try:
+        import fmpy
+
+        for name, comp in comps.items():
+            udir = os.path.join(unzip_root, name)
+            try:
+                fmpy.extract(str(comp.path), udir)
+                instances[name] = _Instance(comp, udir, registry)
+            except Exception as exc:
+                raise SimulationError(f"{name}: cannot load '{comp.path}': {exc}") from None
+        for name, inst in instances.items():
+            try:
+                inst.instantiate()
+                inst.set_start(starts[name])
+                inst.initialize(float(start_time), float(stop_time))
+            except SimulationError:
+                raise
+            except Exception as exc:
+                inst.failed = True
+                raise SimulationError(f"{name}: initialization failed: {exc}"
+                                      f"{_last_log(inst)}") from None
+
+        stages, dosteps, term_flags = _bind_plan(plan, instances, comps, sources, slot, values)
+        run = _compile_loop(stages, dosteps, term_flags, feed_samples, values=values,
+                            rec=rec, record_steps=record_steps, times=times, steps=steps,
+                            where=where)
+
+        chunk = max(1, n_steps // 100) if progress else n_steps
+        bar = _Progress(n_steps) if progress else None
+        loop0 = _time.perf_counter()
+        try:
+            k = 0
+            while True:
+                k1 = min(n_steps, k + chunk)
+                n_rec = run(k, k1, n_rec, last=k1 == n_steps)
+                k = k1
+                if bar:
+                    bar.update(k)
+                if k == n_steps:
+                    break
+            loop_time = _time.perf_counter() - loop0
+            where[:] = [n_rec, n_steps]
+            for v in end_vars:
+                final[v.key] = instances[v.instance].read_scalar(v)
+        finally:
+            if bar:
+                bar.close()
+    except _TerminateRequested as exc:
+        n_rec, k_done = where
+        error = f"{exc.who} requested termination at t = {grid[k_done + 1]:.10g} s"
+        k_done += 1
+    except SimulationError:
+        raise
+    except Exception as exc:
+        n_rec, k_done = where
+        who = _failing_instance(exc, instances)
+        inst = instances.get(who)
+        if inst is not None:
+            inst.failed = True
+        error = (f"{who or 'FMU'} failed at t = {grid[k_done]:.10g} s: {exc}"
+                 f"{_last_log(inst) if inst else ''}")
+    finally:
+        for inst in instances.values():
+            inst.close()
+        shutil.rmtree(unzip_root, ignore_errors=True)
+
+    rec_times = grid[record_steps[:n_rec]]
+    values_out = {v.key: rec[:n_rec, slot[v.key]].copy() for v in rec_vars}
+    result = CoSimResult(
+        time=rec_times, values=values_out, complete=error is None, error=error, mode=mode,
+        step_size=float(step_size), start_time=float(start_time), stop_time=float(stop_time),
+        fmi_versions={n: c.fmi_version for n, c in comps.items()}, final=final,
+        steps_done=n_steps if error is None else k_done,
+        wall_time=_time.perf_counter() - wall0, loop_time=loop_time,
+        log={n: tuple(i.log) for n, i in instances.items()})
+    if error is not None:
+        raise IncompleteSimulation(error, result)
+    return result
+
+
+def _a(word: str) -> str:
+    return ("an " if word[:1] in "aeiou" else "a ") + word
+
+
+class _TerminateRequested(Exception):
+    def __init__(self, who: str):
+        super().__init__(who)
+        self.who = who
+
+
+def _last_log(inst: _Instance | None) -> str:
+    if inst is None or not inst.log:
+        return ""
+    errors = [m for m in inst.log if not m.startswith(("[OK]", "[WARNING]"))]
+    return f" (FMU log: {(errors or inst.log)[-1]})"
+
+
+def _failing_instance(exc: BaseException, instances: Mapping[str, _Instance]) -> str | None:
+    """The instance whose fmpy call raised (from the traceback's `self`)."""
+    by_id = {id(i.fmu): n for n, i in instances.items()}
+    tb = exc.__traceback__
+    who = None
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get("self")
+        if obj is not None and id(obj) in by_id:
+            who = by_id[id(obj)]
+        tb = tb.tb_next
+    return who
+
+
+def _bind_plan(plan, instances, comps, sources, slot, values):
+    """Prebind the fmpy low-level calls of the plan to ctypes arrays (views of `values`)."""
+    from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+    dbl = ctypes.c_double
+    stages = []
+    for op in plan:
+        inst = instances[op.instance]
+        comp = comps[op.instance]
+        n = len(op.names)
+        vrs = (ctypes.c_uint * n)(*[comp.variables[x].vr for x in op.names])
+        keys = [f"{op.instance}.{x}" for x in op.names]
+        first = slot[keys[0]]
+        # consecutive slots by construction: a view of `values` starting at the first one
+        assert [slot[k] for k in keys] == list(range(first, first + n))
+        view = (dbl * n).from_buffer(values, first * ctypes.sizeof(dbl))
+        f = inst.fmu
+        c = f.component
+        if isinstance(op, _Get):
+            call, args = ((f.fmi2GetReal, (c, vrs, n, view)) if comp.fmi_major == 2 else
+                          (f.fmi3GetFloat64, (c, vrs, n, view, n)))
+            copies = ()
+        else:
+            call, args = ((f.fmi2SetReal, (c, vrs, n, view)) if comp.fmi_major == 2 else
+                          (f.fmi3SetFloat64, (c, vrs, n, view, n)))
+            copies = tuple((slot[k], slot[sources[k]]) for k in keys if k in sources)
+        stages.append((copies, call, args))
+    dosteps, flags = [], []
+    for name, inst in instances.items():
+        f = inst.fmu
+        if comps[name].fmi_major == 2:
+            dosteps.append((f.fmi2DoStep, f.component, (1,)))
+        else:
+            event, term, early, last = fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64()
+            inst._step_out = (event, term, early, last)    # keep them alive
+            dosteps.append((f.fmi3DoStep, f.component,
+                            (fmi3Boolean(True), ctypes.byref(event), ctypes.byref(term),
+                             ctypes.byref(early), ctypes.byref(last))))
+            flags.append((term, name))
+    return stages, dosteps, flags
+
+
+def _compile_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, record_steps,
+                  times, steps, where):
+    """The stepping loop as straight-line Python generated from the plan.
+
+    Interpreting the plan every step (loops over stages, argument tuples, star-calls) costs about
+    as much as the FMI calls themselves; the generated body makes exactly the calls a hand-written
+    loop would, with every object bound to a local name. Only integer indices and generated local
+    names enter the source: no user-controlled text. Returns
+    run(k0, k1, n_rec, last) -> records written: steps k0..k1-1 (exchange, record, doStep),
+    then with `last` the exchange at k1 without doStep; on an exception `where` holds
+    (records written, step) and the exception propagates.
+    """
+    env = {"values": values, "record_steps": record_steps, "times": times, "steps": steps,
+           "where": where, "memmove": ctypes.memmove, "rec_addr": rec.ctypes.data,
+           "row_bytes": rec.shape[1] * 8, "val_addr": ctypes.addressof(values),
+           "_TerminateRequested": _TerminateRequested}
+    exchange = []
+    for i, (slot_idx, samples) in enumerate(feed_samples):
+        env[f"feed{i}"] = samples
+        exchange.append(f"values[{int(slot_idx)}] = feed{i}[k]")
+    for i, (copies, call, args) in enumerate(stages):
+        for dst, src in copies:
+            exchange.append(f"values[{int(dst)}] = values[{int(src)}]")
+        env[f"call{i}"] = call
+        names = []
+        for j, arg in enumerate(args):
+            env[f"a{i}_{j}"] = arg
+            names.append(f"a{i}_{j}")
+        exchange.append(f"call{i}({', '.join(names)})")
+    stepping = ["t = times[k]", "h = steps[k]"]
+    for i, (fn, comp, extra) in enumerate(dosteps):
+        env[f"step{i}"], env[f"comp{i}"] = fn, comp
+        names = []
+        for j, arg in enumerate(extra):
+            env[f"x{i}_{j}"] = arg
+            names.append(f"x{i}_{j}")
+        stepping.append(f"step{i}(comp{i}, t, h{''.join(', ' + n for n in names)})")
+    for i, (flag, who) in enumerate(term_flags):
+        env[f"flag{i}"], env[f"who{i}"] = flag, who
+        stepping.append(f"if flag{i}.value: raise _TerminateRequested(who{i})")
+    record = ["memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)", "n_rec += 1"]
+
+    def block(lines, indent):
+        return "".join(" " * indent + line + "\n" for line in lines) or " " * indent + "pass\n"
+
+    source = (
+        f"def run(k0, k1, n_rec, last, {', '.join(f'{n}={n}' for n in env)}):\n"
+        "    next_rec = record_steps[n_rec]\n"
+        "    k = k0\n"
+        "    try:\n"
+        "        for k in range(k0, k1):\n"
+        + block(exchange, 12)
+        + "            if k == next_rec:\n"
+        + block(record, 16)
+        + "                next_rec = record_steps[n_rec]\n"
+        + block(stepping, 12)
+        + "        if last:\n"
+        "            k = k1\n"
+        + block(exchange + record, 12)
+        + "    except BaseException:\n"
+        "        where[0] = n_rec\n"
+        "        where[1] = k\n"
+        "        raise\n"
+        "    return n_rec\n")
+    namespace = dict(env)
+    exec(compile(source, "<cosim step loop>", "exec"), namespace)   # noqa: S102 (see docstring)
+    return namespace["run"]
+
+
+class _Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, n_steps: int):
+        self.n, self.t0 = n_steps, _time.perf_counter()
+
+    def update(self, k: int) -> None:
+        frac = k / self.n
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\rco-simulation [{bar:<30}] {100 * frac:5.1f}% "
+                         f"({_time.perf_counter() - self.t0:.1f} s)")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        sys.stderr.write("\n")
+        sys.stderr.flush()
