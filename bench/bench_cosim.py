@@ -94,12 +94,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import fmpy
-    from generator.sim.master import cosimulate
-    from generator.sim.closed_loop import simulate_closed_loop
+
+    from generator.experiment.reference import continuous_reference
     from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu
     from generator.model import builtin_model
+    from generator.sim.closed_loop import simulate_closed_loop
+    from generator.sim.master import cosimulate
     from generator.synthesis.design import design_controller
-    from generator.experiment.reference import continuous_reference
 
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}, fmpy {fmpy.__version__}")

@@ -32,7 +32,14 @@ from fmpy import read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 
-from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_gain_fmu, build_plant_fmu, c_compiler, object_cache_dir
+from generator.fmu.build import (
+    CACHE_ENV,
+    build_controller_fmu,
+    build_gain_fmu,
+    build_plant_fmu,
+    c_compiler,
+    object_cache_dir,
+)
 from generator.fmu.codegen import generate_controller_sources, generate_gain_sources, generate_plant_sources
 from generator.model import builtin_model  # noqa: E402
 from generator.synthesis.design import design_controller

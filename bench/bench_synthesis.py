@@ -26,11 +26,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import generator  # noqa: E402,F401  (sets single-threaded BLAS before numpy loads)
 import clarabel  # noqa: E402
 import cvxpy  # noqa: E402
 import numpy  # noqa: E402
 
+import generator  # noqa: E402,F401  (sets single-threaded BLAS before numpy loads)
 from generator.errors import SynthesisError  # noqa: E402
 from generator.lpv.genplant import generalized_plant
 from generator.model import builtin_model, model_from_dict  # noqa: E402

@@ -1,23 +1,29 @@
 """lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export.
 
-User errors (LpvFmuError) are printed as one line and exit with code 2; no traceback.
+This module owns argparse and every line printed; it calls the library (`generator`'s public
+API) with explicit keyword arguments. User errors (LpvFmuError) are printed as one line and
+exit with code 2; no traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 import warnings
 from pathlib import Path
 
 from . import __version__
+from .designs import DESIGN_NAMES
 from .errors import LpvFmuError
+from .experiment.scenario import PAPER, WINDOW
 
 DEFAULT_OUT = Path("fmus")
+_SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
 
 
 def _load_plant(model: str | None):
-    from .model.loader import builtin_model, load_model
+    from .model import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
 
 
@@ -41,7 +47,11 @@ def _overrides(args) -> dict:
             "grid_points": args.grid_points, "coupling": args.coupling}
 
 
+_MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
+
+
 def print_design(report, inc, file=None) -> None:
+    """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
     print(f"design {inc.design}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
     print(f"guarantee: {inc.guarantee}", file=file)
@@ -50,18 +60,17 @@ def print_design(report, inc, file=None) -> None:
     ver = report.verification
     if ver is None:
         return
-    width = max(len(c) for c, _, _ in ver.checks())
+    width = max(len(c.name) for c in ver.checks())
     print(f"verification on {ver.points} scheduling points ({report.verification_time:.1f} s):", file=file)
-    for check, measured, ok in ver.checks():
-        print(f"  {'ok  ' if ok else 'FAIL'} {check:<{width}}  {measured}", file=file)
-    print(f"fastest frozen controller pole: {ver.fastest_pole:.4g} rad/s", file=file)
+    for check in ver.checks():
+        print(f"  {_MARK[check.state]} {check.name:<{width}}  {check.measured}", file=file)
 
 
 def cmd_synthesize(args) -> int:
     from .interop.controller_json import write_controller_json
     from .synthesis.design import design_controller
     plant = _load_plant(args.model)
-    inc, realized, report = design_controller(plant, args.design, args.preset, **_overrides(args))
+    inc, _, report = design_controller(plant, args.design, args.preset, **_overrides(args))
     print_design(report, inc)
     path = write_controller_json(Path(args.out) / f"{plant.name}_{args.design}_controller.json", inc,
                                  plant, report.generalized_plant, report.verification)
@@ -70,21 +79,61 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from .synthesis.design import generate
-    return generate(model=args.model, designs=("l2", "li2") if args.design == "both" else (args.design,),
-                    preset=args.preset, fmi_version=args.fmi, out_dir=Path(args.out),
-                    run_experiment=not args.no_check, overrides=_overrides(args),
-                    step_size=args.step_size, stop_time=args.stop_time)
+    from .experiment.paper import format_summary_table, run_paper_experiment
+    from .synthesis.design import design_controller
+    from .workflow import build_fmus
+
+    plant = _load_plant(args.model)
+    designs = DESIGN_NAMES if args.design == "both" else (args.design,)
+    ok = True
+    # every design synthesized and verified before anything is written
+    designed = {}
+    for design in designs:
+        inc, realized, report = design_controller(plant, design, args.preset, **_overrides(args))
+        print_design(report, inc)
+        print()
+        ok &= report.verification.passed
+        designed[design] = (inc, realized, report)
+    t = time.perf_counter()
+    built = build_fmus(plant, designed, Path(args.out), fmi_version=args.fmi)
+    for path in built.files():
+        print(f"wrote {path}")
+    print(f"({time.perf_counter() - t:.2f} s to build)")
+    if not args.no_check:
+        summary = run_paper_experiment(plant, built.fmus(), built.controllers, Path(args.out),
+                                       step_size=args.step_size, stop_time=args.stop_time)
+        print(format_summary_table(summary))
+        ok &= bool(summary.get("passed", True))
+    return 0 if ok else 1
 
 
 def cmd_simulate(args) -> int:
-    from .experiment.runs import simulate_command
-    return simulate_command(args)
+    from .experiment.runs import simulate
+    out = Path(args.out)
+    report = simulate(args.plant, args.controller, out, reference=args.reference,
+                            disturbance=args.disturbance, stop_time=args.stop_time,
+                            step_size=args.step_size, mode=args.mode, model=args.model,
+                            progress=False if args.no_progress else None)
+    m = report["metrics"]
+    print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
+    print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
+          f"max rho: {m.get('max_rho')}, u in [{m.get('u_min')}, {m.get('u_max')}]")
+    for kind, d in (report.get("deviation") or {}).items():
+        print(f"deviation from the {kind.replace('_', '-')} reference: max |dy| = "
+              f"{d['max_abs_dy']:.3g}, max |du| = {d['max_abs_du']:.3g}")
+    if report.get("deviation") is None and report.get("deviation_note"):
+        print(report["deviation_note"])
+    return 0
 
 
 def cmd_export(args) -> int:
-    from .interop.mat import export_command
-    return export_command(args)
+    from .interop.exports import export_loop
+    path = export_loop(args.kind, fmus_dir=args.fmus, model=args.model, design=args.design,
+                       reference=args.reference, disturbance=args.disturbance,
+                       stop_time=args.stop_time, step_size=args.step_size, out=args.out,
+                       fmi_version=args.fmi)
+    print(f"wrote {path}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Synthesize the L2 (primal) or Li2 (incremental) LPV controller of a "
                        "model, verify it on a fine grid and write <out>/<model>_<design>_controller.json.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
-    p.add_argument("--design", choices=("l2", "li2"), default="li2", help="default: li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default="li2", help="default: li2")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_synthesize)
@@ -109,12 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
                        "<out>/<model>_<design>_controller.fmu (+ JSON); then, unless --no-check, run the "
                        "paper's experiment through fmpy and compare with the reference simulations.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
-    p.add_argument("--design", choices=("l2", "li2", "both"), default="both", help="default: both")
+    p.add_argument("--design", choices=DESIGN_NAMES + ("both",), default="both", help="default: both")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     p.add_argument("--no-check", action="store_true", help="skip the experiment and the comparisons")
-    p.add_argument("--step-size", type=float, default=1e-3, help="experiment communication step (s)")
-    p.add_argument("--stop-time", type=float, default=20.0, help="experiment horizon (s)")
+    p.add_argument("--step-size", type=float, default=PAPER.step_size, help="experiment communication step (s)")
+    p.add_argument("--stop-time", type=float, default=PAPER.stop_time, help="experiment horizon (s)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_generate)
 
@@ -123,12 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
                        "and DIR/report.json (metrics and deviations from the reference simulations).")
     p.add_argument("--plant", required=True, help="plant FMU")
     p.add_argument("--controller", required=True, help="controller FMU")
-    p.add_argument("--model", help="model file for the reference simulations (default: built-in)")
-    p.add_argument("--stop-time", type=float, default=20.0)
-    p.add_argument("--step-size", type=float, default=1e-3)
-    p.add_argument("--reference", default="step:0:0.3:5",
-                   help="reference signal: step:V0:V1:T, constant:V, or a CSV file time,value "
-                        "(default step:0:0.3:5)")
+    p.add_argument("--model", help="model file of the controller for the reference simulations "
+                                   "(default: the one its JSON names)")
+    p.add_argument("--stop-time", type=float, default=PAPER.stop_time)
+    p.add_argument("--step-size", type=float, default=PAPER.step_size)
+    p.add_argument("--reference", default=PAPER.reference,
+                   help=f"reference signal: {_SIGNAL_HELP} (default {PAPER.reference})")
     p.add_argument("--disturbance", default="constant:0",
                    help="physical input disturbance d_in, same syntax (default constant:0)")
     p.add_argument("--mode", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
@@ -140,22 +189,22 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Export generated FMUs and controllers to other tool chains.")
     p.add_argument("kind", choices=("ssp", "container", "mat"))
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
-    p.add_argument("--design", choices=("l2", "li2"), default="li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default="li2")
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
-    p.add_argument("--reference", default="step:0:0.3:5",
-                   help="reference signal of the exported loop (default step:0:0.3:5)")
+    p.add_argument("--reference", default=PAPER.reference,
+                   help=f"reference signal of the exported loop (default {PAPER.reference})")
     p.add_argument("--disturbance", default="0",
                    help="d_in of the exported loop: a constant in N or a signal description (default 0)")
     p.add_argument("--fmi", type=int, choices=(2, 3), help="FMI version of the container FMU")
-    p.add_argument("--stop-time", type=float, default=20.0)
-    p.add_argument("--step-size", type=float, default=1e-3)
+    p.add_argument("--stop-time", type=float, default=PAPER.stop_time)
+    p.add_argument("--step-size", type=float, default=PAPER.step_size)
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
                                  "_controller.mat in the current folder)")
     p.set_defaults(func=cmd_export)
     return parser
 
 
-def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:  # noqa: ARG001
     return f"lpvfmu: warning: {message}\n"
 
 

@@ -1,31 +1,94 @@
-"""Outputs appear whole or not at all: written to a temp file beside the target, then renamed."""
+"""Writing outputs: whole or not at all, with the usual file mode, reproducible archives.
+
+Every file the project writes goes through `atomic_output` (a temp file beside the target,
+renamed into place on success) and every archive (FMU, SSP) through `write_zip`.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
+import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
 from .errors import LpvFmuError
 
+#: fixed timestamps in archives: identical inputs give byte-identical FMUs and SSPs
+ZIP_DATE = (2024, 1, 1, 0, 0, 0)
+#: regular file, rw-r--r-- (the file-type bits matter to unzip and some importers)
+_ZIP_FILE_MODE = 0o100644
+
+
+def _current_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def default_file_mode() -> int:
+    """0666 & ~umask, the mode `open()` would give (mkstemp alone gives 0600)."""
+    return 0o666 & ~_current_umask()
+
 
 @contextmanager
 def atomic_output(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
-    """Yield a temp path in the target's folder; on success it replaces `path`, on any error it is
-    removed (a failed write never leaves a partial file or clobbers the old one)."""
+    """Yield a temp path in the target's folder; on success it replaces `path` (with the usual
+    file mode), on any error it is removed (a failed write never leaves a partial file or
+    clobbers the old one)."""
     path = Path(path)
     try:
+        if path.is_dir():
+            raise LpvFmuError(f"{path}: is a folder, expected a file name")
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    except OSError as exc:
-        raise LpvFmuError(f"{path}: cannot write into '{path.parent}' ({exc.strerror})") from None
+    except (OSError, FileExistsError) as exc:
+        raise LpvFmuError(f"{path}: cannot write into '{path.parent}' "
+                          f"({getattr(exc, 'strerror', None) or exc})") from None
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_zip(root: Path, target: Path) -> None:
+    """Every file under `root` into the zip `target`: sorted, fixed dates, regular-file modes."""
+    with zipfile.ZipFile(target, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for path in sorted(p for p in Path(root).rglob("*") if p.is_file()):
+            info = zipfile.ZipInfo(path.relative_to(root).as_posix(), date_time=ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = _ZIP_FILE_MODE << 16
+            info.create_system = 3      # unix: the mode bits above are meaningful
+            zf.writestr(info, path.read_bytes())
+
+
+@contextmanager
+def staged_folder(out_dir: str | Path) -> Iterator[Path]:
+    """A staging folder inside `out_dir` for a set of outputs; on success every file in it is
+    moved into `out_dir`, on any error (or Ctrl-C) the staging folder is removed and `out_dir`
+    keeps what it had."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise LpvFmuError(f"{out_dir}: is a file, expected an output folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(dir=out_dir, prefix=".lpvfmu-staging-"))
+    except OSError as exc:
+        raise LpvFmuError(f"{out_dir}: cannot write there ({exc.strerror})") from None
+    try:
+        yield staging
+        mode = default_file_mode()
+        for path in sorted(p for p in staging.rglob("*") if p.is_file()):
+            target = out_dir / path.relative_to(staging)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.chmod(path, mode)
+            os.replace(path, target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

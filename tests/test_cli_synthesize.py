@@ -8,8 +8,8 @@ import warnings
 
 import cvxpy as cp
 import pytest
-
 from conftest import EXAMPLES
+
 from generator import cli
 from generator.cli import main
 
@@ -58,7 +58,11 @@ def test_paper_preset_on_the_builtin_model(capsys, tmp_path, design):
     gamma = float(re.search(r"gamma = ([0-9.]+)", out).group(1))
     assert gamma == pytest.approx(PAPER_GAMMA[design], rel=0.01)
     assert "guarantee: " in out and "verification on 41 scheduling points" in out
-    assert "FAIL" not in out and re.search(r"fastest frozen controller pole: -[0-9.e+]+ rad/s", out)
+    assert "FAIL" not in out and re.search(r"info fastest frozen controller pole +-[0-9.e+]+ rad/s", out)
+    # the printout is honest: every check line is pass, FAIL or info, none reads 'ok'
+    lines = out.split("scheduling points")[1].splitlines()[1:]
+    states = [line.split()[0] for line in lines if line.startswith("  ")]
+    assert states and set(states) <= {"pass", "info"} and " ok " not in out
     path = out_dir / f"duffing_{design}_controller.json"
     assert f"wrote {path}" in out
     data = json.loads(path.read_text())

@@ -20,10 +20,18 @@ import pytest
 import sympy as sp
 
 from generator import __version__
-from generator.lpv.affine import Affine
-from generator.fmu.codegen import c_double, c_expression, c_identifier, c_string, generate_controller_sources, generate_gain_sources, generate_plant_sources
 from generator.errors import BuildError
 from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
+from generator.fmu.codegen import (
+    c_double,
+    c_expression,
+    c_identifier,
+    c_string,
+    generate_controller_sources,
+    generate_gain_sources,
+    generate_plant_sources,
+)
+from generator.lpv.affine import Affine
 from generator.synthesis.realization import Decision, IncrementalController, realize
 
 # ---- shared fixtures (imported by the other FMU test files) ---------------------------------

@@ -5,8 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from generator.interop.controller_json import controller_from_json, controller_to_json, load_controller_json, write_controller_json
 from generator.errors import LpvFmuError
+from generator.interop.controller_json import (
+    controller_from_json,
+    controller_to_json,
+    load_controller_json,
+    write_controller_json,
+)
 from generator.lpv.genplant import MATRIX_NAMES
 
 REQUIRED = {"design", "preset", "gamma", "guarantee", "scheduling", "decision", "samples"}

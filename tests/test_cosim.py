@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator.sim.results import IncompleteSimulation
-from generator.sim.signals import Signal, parse_signal, time_grid
-from generator.sim.closed_loop import closed_loop_connections, simulate_closed_loop
-from generator.sim.master import cosimulate
-from generator.sim.plan import exchange_plan
-from generator.sim.fmi import inspect_fmu
 from generator.errors import SimulationError
 from generator.experiment.reference import compare, continuous_reference, sampled_data_reference
+from generator.sim.closed_loop import closed_loop_connections, simulate_closed_loop
+from generator.sim.fmi import inspect_fmu
+from generator.sim.master import cosimulate
+from generator.sim.plan import exchange_plan
+from generator.sim.results import IncompleteSimulation
+from generator.sim.signals import Signal, parse_signal, time_grid
 
 STEP = "step:0:0.3:5"
 
@@ -127,11 +127,11 @@ def test_gauss_seidel_orders_direct_feedthrough(built):
     plan = exchange_plan(comps, sources, outputs, "gauss-seidel",
                          fed=["controller.r", "plant.d_in"])
     steps = [(type(op).__name__, op.instance, op.names) for op in plan]
-    assert steps == [("_Get", "plant", ("y",)), ("_Set", "controller", ("r", "y")),
-                     ("_Get", "controller", ("u", "rho")), ("_Set", "plant", ("u", "d_in"))]
+    assert steps == [("GetOutputs", "plant", ("y",)), ("SetInputs", "controller", ("r", "y")),
+                     ("GetOutputs", "controller", ("u", "rho")), ("SetInputs", "plant", ("u", "d_in"))]
     jac = exchange_plan(comps, sources, outputs, "jacobi", fed=["controller.r", "plant.d_in"])
     kinds = [type(op).__name__ for op in jac]
-    assert kinds == ["_Get", "_Get", "_Set", "_Set"]     # every output read before any input set
+    assert kinds == ["GetOutputs", "GetOutputs", "SetInputs", "SetInputs"]     # every output read before any input set
 
 
 def test_connections_by_name(built):

@@ -6,10 +6,10 @@ import tomllib
 import numpy as np
 import pytest
 import sympy as sp
-
 from conftest import EXAMPLE_MODELS, EXAMPLES, load_example
-from generator.lpv.embedding import embed
+
 from generator.errors import EmbeddingError, ModelError
+from generator.lpv.embedding import embed
 from generator.model import model_from_dict
 
 RTOL = 1e-9

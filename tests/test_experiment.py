@@ -4,18 +4,16 @@ full 20 s experiment (slow)."""
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
 import pytest
+from test_cosim import artifacts
 
 from generator.errors import SimulationError
-from generator.experiment.paper import assess_claim, format_summary_table, run_paper_experiment
 from generator.experiment.metrics import closed_loop_metrics
+from generator.experiment.paper import assess_claim, format_summary_table, run_paper_experiment
 from generator.experiment.sensitivity import process_sensitivity
-from generator.experiment.runs import simulate_command
-from test_cosim import artifacts
 
 
 @pytest.fixture(scope="module")
@@ -112,9 +110,27 @@ def test_process_sensitivity_respects_the_l2_bound(built):
 def _args(fmus, out, **kw):
     a = dict(plant=str(fmus["plant2"]), controller=str(fmus["li2_3"]), stop_time=6.0,
              step_size=1e-3, reference="step:0:0.3:5", disturbance="6", mode="gauss-seidel",
-             out=str(out), model=None, no_progress=True)
+             out=str(out), model=None)
     a.update(kw)
-    return argparse.Namespace(**a)
+    return a
+
+
+def simulate_command(args: dict) -> int:
+    """`lpvfmu simulate` through the CLI's entry point."""
+    from generator.cli import main
+    argv = ["simulate", "--no-progress"]
+    for key, value in args.items():
+        if value is not None:
+            argv += [f"--{key.replace('_', '-')}", str(value)]
+    return main(argv)
+
+
+def simulate_library(args: dict) -> dict:
+    from generator.experiment.runs import simulate
+    return simulate(args["plant"], args["controller"], args["out"], reference=args["reference"],
+                    disturbance=args["disturbance"], stop_time=args["stop_time"],
+                    step_size=args["step_size"], mode=args["mode"], model=args["model"],
+                    progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +180,7 @@ def test_simulate_command_without_json_skips_the_references(built, tmp_path):
     (dict(reference="wobble:1"), "reference: unknown signal 'wobble:1'"),
     (dict(controller="PLANT"), "do not form a loop"),
 ])
-def test_simulate_command_bad_input(built, tmp_path, change, message):
+def test_simulate_bad_input_writes_nothing(built, tmp_path, change, message):
     fmus = built[2]
     if change.get("controller") == "PLANT":
         change = dict(controller=str(fmus["plant3"]))
@@ -174,13 +190,13 @@ def test_simulate_command_bad_input(built, tmp_path, change, message):
     out.mkdir()
     (out / "trajectory.csv").write_text("stale\n")
     with pytest.raises(SimulationError, match=message):
-        simulate_command(_args(fmus, out, **change))
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["complete"] is False and message.split("'")[0] in rep["error"]
-    assert not (out / "trajectory.csv").exists()
+        simulate_library(_args(fmus, out, **change))
+    # an argument error writes nothing: an earlier run's files stay as they were
+    assert sorted(p.name for p in out.iterdir()) == ["trajectory.csv"]
+    assert (out / "trajectory.csv").read_text() == "stale\n"
 
 
-def test_cli_exits_2_and_writes_the_report(built, tmp_path, capsys):
+def test_cli_exits_2_and_writes_nothing_for_a_bad_option(built, tmp_path, capsys):
     from generator.cli import main
     fmus = built[2]
     out = tmp_path / "run"
@@ -189,8 +205,7 @@ def test_cli_exits_2_and_writes_the_report(built, tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "step size must be positive" in err[0]
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["complete"] is False and "step size must be positive" in rep["error"]
+    assert not out.exists()
 
 
 def test_partial_trajectory_of_a_failing_run(built, tmp_path, monkeypatch):

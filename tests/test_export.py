@@ -5,7 +5,6 @@ controller."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -20,12 +19,15 @@ import scipy.io
 import sympy as sp
 
 from generator import interop as ex
+from generator.errors import LpvFmuError
+from generator.experiment.scenario import PAPER
 from generator.interop import matexport
 from generator.lpv.affine import Affine
 from generator.sim.master import cosimulate
 from generator.sim.signals import parse_signal
-from generator.errors import LpvFmuError
 from generator.synthesis.realization import Decision, IncrementalController, realize
+
+PAPER_EXPERIMENT = ex.Experiment(stop_time=PAPER.stop_time, step_size=PAPER.step_size)
 
 H = 1e-3
 Y_TOL = 1e-9          # m, the issue's bound between importers in the matching mode
@@ -47,8 +49,8 @@ def designs():
 def fmu_dirs(tmp_path_factory, designs):
     """{2: folder, 3: folder} with duffing_plant.fmu, duffing_<design>_controller.fmu/.json
     (FMI 3: li2 only)."""
-    from generator.interop.controller_json import write_controller_json
     from generator.fmu.build import build_controller_fmu, build_plant_fmu
+    from generator.interop.controller_json import write_controller_json
     plant, ctrls = designs
     dirs = {}
     for version, names in ((2, ("li2", "l2")), (3, ("li2",))):
@@ -68,18 +70,19 @@ _SOURCES: dict = {}
 
 
 def signal_fmu(tmp_path_factory, loop: ex.LoopFmus, disturbance, version: int,
-               reference=ex.DEFAULT_REFERENCE) -> Path:
+               reference=PAPER.reference) -> Path:
     key = (str(loop.plant), str(loop.controller), str(disturbance), str(reference), version)
     if key not in _SOURCES:
         path = tmp_path_factory.mktemp("signals") / "duffing_signals.fmu"
         ex.build_signal_source_fmu(path, ex.signal_channels(loop, reference, disturbance),
-                                   fmi_version=version, model_identifier="duffing_signals")
+                                   experiment=PAPER_EXPERIMENT, fmi_version=version,
+                                   model_identifier="duffing_signals")
         _SOURCES[key] = path
     return _SOURCES[key]
 
 
 def master(tmp_path_factory, loop, disturbance, mode, *, stop_time=20.0, version=None,
-           reference=ex.DEFAULT_REFERENCE):
+           reference=PAPER.reference):
     """Our master (generator.cosim) on the loop driven by the generated signal source."""
     version = version or loop.controller_fmi
     sig = signal_fmu(tmp_path_factory, loop, disturbance, version, reference)
@@ -93,9 +96,18 @@ def master(tmp_path_factory, loop, disturbance, mode, *, stop_time=20.0, version
 
 def export_args(**kw):
     base = dict(kind="ssp", fmus=None, design="li2", model="duffing", disturbance=0.0, out=None,
-                stop_time=20.0, step_size=H)
+                stop_time=20.0, step_size=H, reference=PAPER.reference, fmi=None)
     base.update(kw)
-    return argparse.Namespace(**base)
+    return base
+
+
+def run_export(args: dict) -> int:
+    """`lpvfmu export` as the CLI calls it (explicit keywords)."""
+    ex.export_loop(args["kind"], fmus_dir=args["fmus"], model=args["model"], design=args["design"],
+                   reference=args["reference"], disturbance=args["disturbance"],
+                   stop_time=args["stop_time"], step_size=args["step_size"], out=args["out"],
+                   fmi_version=args["fmi"])
+    return 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -129,7 +141,9 @@ def test_signal_source_outputs_equal_the_masters_signals(tmp_path, version):
 def test_signal_source_runs_from_its_default_experiment(tmp_path, fmu_dirs):
     import fmpy
     loop = ex.find_loop_fmus(fmu_dirs[2], "duffing", "li2")
-    path = ex.build_signal_source_fmu(tmp_path / "s.fmu", ex.signal_channels(loop, disturbance=6))
+    path = ex.build_signal_source_fmu(tmp_path / "s.fmu",
+                                      ex.signal_channels(loop, PAPER.reference, disturbance=6),
+                                      experiment=PAPER_EXPERIMENT)
     md = fmpy.read_model_description(str(path))
     assert (float(md.defaultExperiment.stopTime), float(md.defaultExperiment.stepSize)) == (20, H)
     params = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter"}
@@ -166,7 +180,7 @@ def test_signal_source_loop_equals_master_with_external_signals(tmp_path_factory
     from generator.sim.closed_loop import simulate_closed_loop
     loop = ex.find_loop_fmus(fmu_dirs[2], "duffing", "li2")
     ref, _, _ = master(tmp_path_factory, loop, 6.0, "gauss-seidel", stop_time=8.0)
-    ext = simulate_closed_loop(loop.plant, loop.controller, reference=ex.DEFAULT_REFERENCE,
+    ext = simulate_closed_loop(loop.plant, loop.controller, reference=PAPER.reference,
                                disturbance=6.0, stop_time=8.0, step_size=H)
     assert np.max(np.abs(ref["plant.y"] - ext["plant.y"])) == 0.0
     assert np.max(np.abs(ref["plant.y"])) > 0.1
@@ -187,12 +201,14 @@ def test_libcosim_rejects_fmi3(fmu_dirs):
 def ssp_files(tmp_path_factory, fmu_dirs):
     loop = ex.find_loop_fmus(fmu_dirs[2], "duffing", "li2")
     d = tmp_path_factory.mktemp("ssp")
-    return loop, {dist: ex.write_ssp(d / f"loop_d{dist:g}.ssp", loop, disturbance=dist)
+    return loop, {dist: ex.write_ssp(d / f"loop_d{dist:g}.ssp", loop, reference=PAPER.reference,
+                                 disturbance=dist, experiment=PAPER_EXPERIMENT)
                   for dist in (0.0, 6.0)}
 
 
 def test_ssp_archive_holds_fmus_connections_parameters_and_experiment(ssp_files):
     import xml.etree.ElementTree as ET
+
     from fmpy.ssp.ssd import read_ssd
     loop, files = ssp_files
     path = files[6.0]
@@ -262,7 +278,8 @@ def test_ssp_in_fmpy_with_disturbance_differs_only_in_the_first_step(tmp_path_fa
 def test_ssp_export_rejects_fmi3(tmp_path, fmu_dirs):
     loop = ex.find_loop_fmus(fmu_dirs[3], "duffing", "li2")
     with pytest.raises(LpvFmuError, match="FMI 2.0"):
-        ex.write_ssp(tmp_path / "x.ssp", loop)
+        ex.write_ssp(tmp_path / "x.ssp", loop, reference=PAPER.reference, disturbance=0.0,
+                     experiment=PAPER_EXPERIMENT)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -287,7 +304,8 @@ def _container_vs_master(tmp_path_factory, loop, path, disturbance, version):
 def test_container_fmu_equals_gauss_seidel_master(tmp_path_factory, fmu_dirs, version, design):
     loop = ex.find_loop_fmus(fmu_dirs[version], "duffing", design)
     path = ex.build_container_fmu(tmp_path_factory.mktemp("c") / "loop.fmu", loop,
-                                  disturbance=6.0)
+                                  reference=PAPER.reference, disturbance=6.0,
+                                  experiment=PAPER_EXPERIMENT)
     res = _container_vs_master(tmp_path_factory, loop, path, 6.0, version)
     # the paper's claim, visible in the container's own outputs
     if design == "li2":
@@ -302,7 +320,8 @@ def test_container_fmu_mixes_fmi2_and_fmi3(tmp_path_factory, fmu_dirs):
     shutil.copy(fmu_dirs[3] / "duffing_li2_controller.fmu", d)
     loop = ex.find_loop_fmus(d, "duffing", "li2")
     assert loop.fmi_versions == (2, 3)
-    path = ex.build_container_fmu(d / "loop.fmu", loop, disturbance=6.0)
+    path = ex.build_container_fmu(d / "loop.fmu", loop, reference=PAPER.reference,
+                                  disturbance=6.0, experiment=PAPER_EXPERIMENT)
     import fmpy
     assert fmpy.read_model_description(str(path)).fmiVersion == "3.0"
     _container_vs_master(tmp_path_factory, loop, path, 6.0, 3)
@@ -311,7 +330,7 @@ def test_container_fmu_mixes_fmi2_and_fmi3(tmp_path_factory, fmu_dirs):
 def test_fmpy_simulate_command_runs_the_container(tmp_path, fmu_dirs):
     """`fmpy simulate duffing_li2_loop.fmu` exactly as in docs/toolchains.md."""
     out = tmp_path / "loop.fmu"
-    assert ex.export_command(export_args(kind="container", fmus=str(fmu_dirs[2]), out=str(out),
+    assert run_export(export_args(kind="container", fmus=str(fmu_dirs[2]), out=str(out),
                                          disturbance=6.0)) == 0
     proc = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(out), "--output-file",
                            str(tmp_path / "out.csv")], capture_output=True, text=True,
@@ -390,7 +409,7 @@ def test_mat_export_loads_back_and_matches_the_python_controller(tmp_path, fmu_d
     _, ctrls = designs
     inc, realized, report = ctrls[design]
     out = tmp_path / "c.mat"
-    assert ex.export_command(export_args(kind="mat", fmus=str(fmu_dirs[2]), design=design,
+    assert run_export(export_args(kind="mat", fmus=str(fmu_dirs[2]), design=design,
                                          out=str(out))) == 0
     c = scipy.io.loadmat(out)["controller"][0, 0]
     assert c["format"][0] == "lpvfmu-controller-mat" and c["design"][0] == design
@@ -476,7 +495,7 @@ def test_mat_with_two_scheduling_variables_is_an_lpvtools_grid(tmp_path):
 def test_export_command_writes_each_kind(tmp_path, fmu_dirs):
     for kind, name in (("ssp", "a.ssp"), ("container", "a.fmu"), ("mat", "a.mat")):
         out = tmp_path / name
-        assert ex.export_command(export_args(kind=kind, fmus=str(fmu_dirs[2]), out=str(out),
+        assert run_export(export_args(kind=kind, fmus=str(fmu_dirs[2]), out=str(out),
                                              stop_time=5.0)) == 0
         assert out.is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.fmu", "a.mat", "a.ssp"]
@@ -523,9 +542,9 @@ def test_export_bad_input_is_a_clear_error(tmp_path, fmu_dirs, case):
         out = target_dir
     args = export_args(kind=kind, fmus=str(src), out=str(out))
     if case == "bad_step":
-        args.step_size = -1.0
+        args["step_size"] = -1.0
     if case == "bad_kind":
-        args.kind = "zip"
+        args["kind"] = "zip"
     expected = {"no_fmus": "not found", "missing_controller": "controller.fmu: not found",
                 "fmi3_ssp": "FMI 2.0", "mixed_ssp": "FMI 2.0", "no_folder": "does not exist",
                 "readonly": "cannot write", "target_is_dir": "is a folder",
@@ -533,7 +552,7 @@ def test_export_bad_input_is_a_clear_error(tmp_path, fmu_dirs, case):
                 "no_json": "controller.json: not found"}[case]
     before = sorted(p.name for p in target_dir.iterdir()) if case != "readonly" else None
     with pytest.raises(LpvFmuError, match=expected) as info:
-        ex.export_command(args)
+        run_export(args)
     assert info.value.exit_code == 2
     assert "\n" not in str(info.value)
     if before is not None:

@@ -6,8 +6,8 @@ import pytest
 import sympy as sp
 
 from generator.errors import ModelError
-from generator.model.expressions import ALLOWED_FUNCTIONS, expression_to_text, parse_expression
 from generator.model import Plant
+from generator.model.expressions import ALLOWED_FUNCTIONS, expression_to_text, parse_expression
 
 x, y, k = (Plant.symbol(n) for n in ("x", "y", "k"))
 NAMES = {"x": x, "y": y, "k": k}

@@ -18,14 +18,19 @@ import scipy.linalg
 import sympy as sp
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime
-from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2LastSuccessfulTime,
+)
 from fmpy.fmi3 import FMU3Slave
 from scipy.integrate import solve_ivp
+from test_codegen import _WORK, built_fmu, controller_of, duffing
 
 from generator.fmu.build import build_controller_fmu
-
-from test_codegen import _WORK, built_fmu, controller_of, duffing
 
 VERSIONS = [2, 3]
 _libc = ctypes.CDLL(None)

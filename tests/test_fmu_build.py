@@ -15,12 +15,11 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
+from test_codegen import built_fmu, controller_of, duffing
 
-from generator.fmu.codegen import generate_plant_sources
 from generator.errors import BuildError
 from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_fmu, build_gain_fmu, build_plant_fmu
-
-from test_codegen import built_fmu, controller_of, duffing
+from generator.fmu.codegen import generate_plant_sources
 
 KINDS = ["plant", "l2", "li2", "gain"]
 

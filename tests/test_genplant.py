@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import EXAMPLE_MODELS, load_example, reference_generalized_plant
+
 from generator.errors import ModelError
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from generator.model import TransferFunction

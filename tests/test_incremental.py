@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import sympy as sp
-
 from conftest import EXAMPLE_MODELS, load_example
+
 from generator.lpv.incremental import incremental_form
 
 FD_STEP = 1e-6

@@ -10,8 +10,14 @@ import pytest
 import sympy as sp
 
 from generator.errors import LpvFmuError, ModelError
-from generator.model import (BUILTIN_MODEL_NAME, Plant, TransferFunction, builtin_model, load_model,
-                             model_from_dict)
+from generator.model import (
+    BUILTIN_MODEL_NAME,
+    Plant,
+    TransferFunction,
+    builtin_model,
+    load_model,
+    model_from_dict,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

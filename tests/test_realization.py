@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from generator.lpv.affine import Affine
-from generator.synthesis.realization import Decision, IncrementalController, RealizedController, primal_state_space, realize
+from generator.synthesis.realization import (
+    Decision,
+    IncrementalController,
+    RealizedController,
+    primal_state_space,
+    realize,
+)
 
 CASES = [("l2", "paper"), ("l2", "default"), ("li2", "paper"), ("li2", "default")]
 

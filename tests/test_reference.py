@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from generator.lpv.affine import Affine
-from generator.sim.results import CoSimResult
 from generator.errors import SimulationError
-from generator.model import builtin_model
-from generator.synthesis.realization import Decision, IncrementalController, realize
 from generator.experiment.reference import compare, continuous_reference, sampled_data_reference, zoh
+from generator.lpv.affine import Affine
+from generator.model import builtin_model
+from generator.sim.results import CoSimResult
+from generator.synthesis.realization import Decision, IncrementalController, realize
 
 KP, KI = 10.0, 1.0          # PI gains: s^3 + 0.2 s^2 + 10.5 s + 1 is Hurwitz
 R_STEP = (0.0, 0.3, 0.5)    # reference step 0 -> 0.3 at 0.5 s

@@ -8,14 +8,21 @@ import warnings
 import cvxpy as cp
 import numpy as np
 import pytest
-
 from conftest import EXAMPLES
-from generator.lpv.affine import Affine
+
 from generator.errors import InfeasibleError, SynthesisError
+from generator.lpv.affine import Affine
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant
-from generator.synthesis.hinf import closed_loop, hinf_norm
 from generator.model import model_from_dict
-from generator.synthesis.lmi import PRESETS, SynthesisOptions, build_controller, default_grid_points, preset_options, synthesize
+from generator.synthesis.hinf import closed_loop, hinf_norm
+from generator.synthesis.lmi import (
+    PRESETS,
+    SynthesisOptions,
+    build_controller,
+    default_grid_points,
+    preset_options,
+    synthesize,
+)
 
 # the reference figures (cvxpy 1.9 + clarabel, same generalized plant)
 PAPER_GAMMA = {"l2": 0.906, "li2": 0.982}

@@ -11,7 +11,15 @@ from scipy.optimize import minimize_scalar
 from generator.lpv.affine import Affine
 from generator.synthesis.hinf import closed_loop, hinf_norm, sigma_max
 from generator.synthesis.realization import IncrementalController, realize
-from generator.synthesis.verify import BK_TOL, GATEAUX_TOL, TF_TOL, gateaux_check, lmi_residual, verify, verification_grid
+from generator.synthesis.verify import (
+    BK_TOL,
+    GATEAUX_TOL,
+    TF_TOL,
+    gateaux_check,
+    lmi_residual,
+    verification_grid,
+    verify,
+)
 
 
 # ---------------------------------------------------------------------------- H-inf norm
@@ -102,7 +110,7 @@ def test_verification_of_the_duffing_designs(designs, design, preset):
     assert ver.points == 41 == len(ver.rows) and ver.passed
     assert ver.all_stable and ver.slowest_closed_loop_pole < 0
     assert ver.worst_hinf <= inc.gamma * (1 + 1e-3)
-    assert ver.bk_dk_max_rel <= BK_TOL
+    assert ver.bk_max_rel <= BK_TOL
     # a grid design may violate its LMIs between grid points; here it does not (beyond round-off)
     assert ver.lmi_max_eig_rel <= 1e-6
     if design == "li2":
@@ -126,7 +134,7 @@ def test_hinf_check_fails_when_gamma_is_claimed_too_low(designs):
     bad = dataclasses.replace(inc, gamma=0.9 * inc.gamma)
     ver = verify(report.generalized_plant, realize(bad))
     assert not ver.passed
-    failed = [c for c, _, ok in ver.checks() if not ok]
+    failed = [c.name for c in ver.checks() if c.state == "fail"]
     assert failed == ["frozen Hinf <= gamma (1 + 1e-3)"]
     # the LMIs at the claimed gamma do not hold either
     assert lmi_residual(report.generalized_plant, bad, np.array([0.0]), (0.0,)) > 0
@@ -142,7 +150,7 @@ def test_bk_check_fails_when_y_b2_is_not_zero(designs):
     bad_decision = dataclasses.replace(d, Y=Affine((d.Y.terms[0], d.Y.terms[1] + Y1)))
     bad = dataclasses.replace(inc, decision=bad_decision)
     ver = verify(report.generalized_plant, realize(bad))
-    assert ver.bk_dk_max_rel > 1e3 * BK_TOL and not ver.passed
+    assert ver.bk_max_rel > 1e3 * BK_TOL and not ver.passed
 
 
 # -------------------------------------------------- the realization along a time-varying rho(t)
@@ -246,3 +254,22 @@ def test_closed_loop_is_the_lower_lft():
     state = np.concatenate([x, xk])
     np.testing.assert_allclose(Acl @ state + Bcl @ w, np.concatenate([dx, dxk]), rtol=1e-12)
     np.testing.assert_allclose(Ccl @ state + Dcl @ w, z, rtol=1e-12)
+
+
+def test_every_line_of_the_verification_is_pass_fail_or_info(designs):
+    """A line that no threshold judges (the LMI residual between grid points, the fastest pole,
+    D_k constant by construction) reads 'info', never 'pass'."""
+    for design in ("l2", "li2"):
+        _, _, report = designs.get(design, "default")
+        checks = {c.name: c.state for c in report.verification.checks()}
+        assert set(checks.values()) <= {"pass", "fail", "info"}
+        assert checks["LMI max eigenvalue / |LMI| on fine grid"] == "info"
+        assert checks["fastest frozen controller pole"] == "info"
+        assert checks["D_k independent of rho"] == "info"
+        assert checks["B_k independent of rho"] == "pass"
+        # the realization checks apply to the primal realization only
+        primal = design == "li2"
+        assert (checks["K(jw) = dK(jw), 1e-2..1e4 rad/s"] == "pass") == primal
+        assert (checks["d/dt K(e) = dK(de/dt) along rho(t)"] == "pass") == primal
+        as_json = report.verification.to_json()["checks"]
+        assert [c["state"] for c in as_json] == list(checks.values())

@@ -23,6 +23,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ..designs import design_of
 from ..errors import SimulationError
 from ..model.plant import Plant
 from ..sim.results import CoSimResult
@@ -31,8 +32,7 @@ from .runs import run_closed_loop, write_json
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
     OSCILLATION_P2P,
-    PAPER_DISTURBANCES,
-    PAPER_REFERENCE,
+    PAPER,
     SAMPLED_DATA_TOL,
     TRACK_TOL,
     WINDOW,
@@ -41,7 +41,7 @@ from .sensitivity import process_sensitivity
 
 
 def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: Path, *,
-                         step_size: float = 1e-3, stop_time: float = 20.0,
+                         step_size: float = PAPER.step_size, stop_time: float = PAPER.stop_time,
                          mode: str = "gauss-seidel", progress: bool | None = None,
                          continuous: bool = True) -> dict:
     """The paper's experiment through fmpy: for each design in `controllers` ('l2', 'li2') and
@@ -53,12 +53,12 @@ def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: P
     results: dict[tuple[str, float], CoSimResult] = {}
     errors = []
     for design, controller in controllers.items():
-        for dist in PAPER_DISTURBANCES:
+        for dist in PAPER.disturbances:
             name = f"{design}_d{dist:g}"
             try:
                 rep, result = run_closed_loop(
                     Path(fmus["plant"]), Path(fmus[design]), exp_dir / name,
-                    reference=PAPER_REFERENCE, disturbance=dist, stop_time=stop_time,
+                    reference=PAPER.reference, disturbance=dist, stop_time=stop_time,
                     step_size=step_size, mode=mode, plant=plant, controller=controller,
                     progress=progress, continuous=continuous,
                     extra={"design": design, "disturbance_N": dist})
@@ -78,7 +78,7 @@ def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: P
         c is not False for r in runs.values() for c in r.get("checks", {}).values())
     summary = {"runs": list(runs.values()), "claim": claim, "figures": [str(f) for f in figures],
                "passed": bool(passed), "errors": errors, "step_size": step_size,
-               "stop_time": stop_time, "mode": mode, "reference_signal": PAPER_REFERENCE,
+               "stop_time": stop_time, "mode": mode, "reference_signal": PAPER.reference,
                "out_dir": str(exp_dir)}
     write_json(exp_dir / "summary.json", summary)
     return summary
@@ -89,11 +89,13 @@ def _add_checks(rep: dict, design: str, dist: float, step_size: float) -> None:
     checks = {}
     dev = rep.get("deviation") or {}
     sd = dev.get("sampled_data")
-    # the L2 run with 6 N oscillates with rho far outside P: sensitive, reported only
-    if sd is not None and not (design == "l2" and dist != 0):
+    # a non-incremental design under a disturbance offset (the L2 run with 6 N oscillates with
+    # rho far outside P) is sensitive to the last bits: its deviations are reported only
+    sensitive = not design_of(design).incremental and dist != 0
+    if sd is not None and not sensitive:
         checks[f"sampled_data_max_dy<={SAMPLED_DATA_TOL:g}"] = bool(sd["max_abs_dy"] <= SAMPLED_DATA_TOL)
     ct = dev.get("continuous")
-    if ct is not None and step_size <= 1e-4 * (1 + 1e-9) and not (design == "l2" and dist != 0):
+    if ct is not None and step_size <= 1e-4 * (1 + 1e-9) and not sensitive:
         checks[f"continuous_max_dy<={CONTINUOUS_TOL_AT_1E4:g}"] = \
             bool(ct["max_abs_dy"] <= CONTINUOUS_TOL_AT_1E4)
     rep["checks"] = checks

@@ -8,13 +8,13 @@ from typing import Mapping
 
 import numpy as np
 
+from ..designs import DESIGNS
 from ..files import atomic_output
 from ..sim.results import CoSimResult
 
-COLORS = {"l2": "#0072BD", "li2": "#D95319", "reference": "#EDB120", "bound": "#D95319"}
+COLORS = {"reference": "#EDB120", "bound": "#D95319"}
 
 
-LABELS = {"l2": r"$\mathcal{L}_2$ controller", "li2": r"$\mathcal{L}_{i2}$ controller"}
 
 
 def _save(fig, path: Path) -> Path:
@@ -34,9 +34,11 @@ def plot_time(runs: Mapping[str, CoSimResult], key: str, path: Path, *, title: s
     fig = Figure(figsize=(7.5, 3.6))
     ax = fig.add_subplot()
     for design, res in runs.items():
-        style = "--" if key.endswith(".u") and design == "li2" else "-"
-        ax.plot(res.time, res[key], style, color=COLORS.get(design), lw=1.3,
-                label=LABELS.get(design, design))
+        known = DESIGNS.get(design)
+        # the incremental design's u dashed: it lies on top of the other one in parts
+        style = "--" if key.endswith(".u") and known and known.incremental else "-"
+        ax.plot(res.time, res[key], style, color=known.color if known else None, lw=1.3,
+                label=known.label if known else design)
     if reference:
         any_run = next(iter(runs.values()))
         ax.plot(any_run.time, any_run[reference], "--", color=COLORS["reference"], lw=1.3,
@@ -57,7 +59,7 @@ def plot_sensitivity(sens: dict, path: Path) -> Path:
     ax = fig.add_subplot()
     w = sens["omega"]
     for i, (rho, mag) in enumerate(zip(sens["rho"], sens["magnitude"])):
-        ax.semilogx(w, 20 * np.log10(mag), color=COLORS["l2"], lw=1.0,
+        ax.semilogx(w, 20 * np.log10(mag), color=DESIGNS["l2"].color, lw=1.0,
                     alpha=0.45 + 0.55 * i / max(1, len(sens["rho"]) - 1),
                     label=(r"$d_\mathrm{in} \to e$, $\mathcal{L}_2$ closed loop, frozen $\rho$ = "
                            + ", ".join(f"{r:g}" for r in sens["rho"])) if i == 0 else None)

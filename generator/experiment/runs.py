@@ -12,16 +12,16 @@ from typing import Mapping
 
 import numpy as np
 
-from ..errors import LpvFmuError, SimulationError
+from ..errors import SimulationError
 from ..files import atomic_output
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections, simulate_closed_loop
+from ..sim.master import check_run_options
 from ..sim.results import CoSimResult, IncompleteSimulation
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of
 from .reference import compare, continuous_reference, sampled_data_reference
-from .scenario import WINDOW
 
 
 def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
@@ -68,14 +68,19 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                     stop_time: float, step_size: float, mode: str = "gauss-seidel",
                     plant: Plant | None = None, controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
-                    extra: Mapping | None = None) -> tuple[dict, CoSimResult]:
+                    extra: Mapping | None = None, deviation_note: str | None = None
+                    ) -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
     SimulationError is raised."""
     out_dir = Path(out_dir)
+    # argument errors before anything is written
+    check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
     ref_sig = parse_signal(reference, name="reference")
     dist_sig = parse_signal(disturbance, name="disturbance")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SimulationError(f"{out_dir}: is a file, expected an output folder")
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
         "controller_fmu": str(controller_fmu), "mode": mode, "step_size": step_size,
@@ -127,8 +132,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
             report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
     else:
         report["deviation"] = None
-        report["deviation_note"] = ("no reference simulations: no model/controller JSON "
-                                    "for the FMUs")
+        report["deviation_note"] = deviation_note or ("no reference simulations: no "
+                                                      "model/controller JSON for the FMUs")
     write_json(out_dir / "report.json", report)
     return report, result
 
@@ -162,51 +167,77 @@ def _write_run(out_dir: Path, result: CoSimResult, report: dict, signal_keys,
     return info
 
 
-def simulate_command(args) -> int:
-    """`lpvfmu simulate`: the plant and controller FMUs in closed loop; DIR/trajectory.csv and
-    DIR/report.json. The references need the controller's synthesis result: the JSON that
-    `generate` writes beside the controller FMU (<stem>.json); without it they are skipped.
-    Returns 0 (SimulationError for bad input, exit code 2 from the CLI)."""
-    from ..interop.controller_json import load_controller_json
-    from ..model.loader import builtin_model, load_model
+def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | None) -> Plant:
+    """The model for the reference simulations: the one the controller JSON names. An explicit
+    `model` must agree with it; without one, the JSON's source file (or the built-in model)."""
+    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model
+    named, source = data.get("model"), data.get("source") or ""
+    if model is not None:
+        plant = load_model(model)
+        if plant.name != named:
+            raise SimulationError(f"--model {model} is the model '{plant.name}', but "
+                                  f"{controller_json.name} was synthesized for '{named}'")
+        return plant
+    if source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
+        return builtin_model()
+    if source and Path(source).is_file():
+        plant = load_model(source)
+        if plant.name == named:
+            return plant
+    raise SimulationError(f"{controller_json.name} was synthesized for the model '{named}' "
+                          f"({source or 'no source recorded'}): give its model file with --model")
 
-    out = Path(args.out)
-    plant_fmu, ctrl_fmu = Path(args.plant), Path(args.controller)
+
+def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
+                   reference: Signal | str | float, disturbance: Signal | str | float,
+                   stop_time: float, step_size: float, mode: str = "gauss-seidel",
+                   model: str | Path | None = None, progress: bool | None = None) -> dict:
+    """Co-simulate a plant FMU and a controller FMU in closed loop; write
+    out_dir/trajectory.csv and out_dir/report.json and return the report.
+
+    The reference simulations need the controller's synthesis result, the JSON that `generate`
+    writes beside the controller FMU (<stem>.json), and the model it names (see
+    `_plant_of_controller`); without the JSON they are skipped (the report says so).
+
+    Parameters
+    ----------
+    plant_fmu, controller_fmu : path
+        The generated FMUs (their roles are checked from their variables).
+    reference, disturbance : Signal or str or float
+        Signals (`generator.sim.signals.parse_signal`): r of every controller reference input,
+        d_in of every plant disturbance input.
+    stop_time, step_size : float
+        Horizon and communication step (s).
+    mode : {'gauss-seidel', 'jacobi'}
+        Exchange mode of the master.
+    model : path, optional
+        The model file of the controller (must be the one its JSON names).
+
+    Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
+    fails mid-run (the partial trajectory and a report saying so are written).
+    """
+    import json as _json
+
+    from ..interop.controller_json import controller_from_json
+
+    out = Path(out_dir)
+    plant_fmu, ctrl_fmu = Path(plant_fmu), Path(controller_fmu)
     json_path = ctrl_fmu.with_suffix(".json")
     plant = controller = note = None
-    try:
-        closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
-        if json_path.is_file():
-            plant = load_model(args.model) if getattr(args, "model", None) else builtin_model()
-            _, controller = load_controller_json(json_path)
-        else:
-            note = (f"no controller JSON {json_path.name} beside the controller FMU: "
-                    f"references skipped")
-        report, _ = run_closed_loop(
-            plant_fmu, ctrl_fmu, out, reference=args.reference, disturbance=args.disturbance,
-            stop_time=args.stop_time, step_size=args.step_size, mode=args.mode, plant=plant,
-            controller=controller, progress=False if getattr(args, "no_progress", False) else None,
-            extra={"controller_json": str(json_path) if controller else None})
-    except LpvFmuError as exc:
-        # every failure leaves a report saying so (a partial trajectory is already written)
-        rep_path = out / "report.json"
-        if not rep_path.is_file() or json.loads(rep_path.read_text()).get("error") != str(exc):
-            # failed before the run: a trajectory.csv there is from an earlier run
-            (out / "trajectory.csv").unlink(missing_ok=True)
-            write_json(rep_path, {"complete": False, "error": str(exc),
-                                  "plant_fmu": str(plant_fmu), "controller_fmu": str(ctrl_fmu)})
-        raise
-    if note:
-        report["deviation_note"] = note
-        write_json(out / "report.json", report)
-    m = report["metrics"]
-    dev = report.get("deviation") or {}
-    print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
-    print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
-          f"max rho: {m.get('max_rho')}, u in [{m.get('u_min')}, {m.get('u_max')}]")
-    for kind, d in dev.items():
-        print(f"deviation from the {kind.replace('_', '-')} reference: max |dy| = "
-              f"{d['max_abs_dy']:.3g}, max |du| = {d['max_abs_du']:.3g}")
-    if note:
-        print(note)
-    return 0
+    closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
+    if json_path.is_file():
+        try:
+            data = _json.loads(json_path.read_text())
+        except (OSError, ValueError) as exc:
+            raise SimulationError(f"{json_path}: not a controller JSON ({exc})") from None
+        plant = _plant_of_controller(json_path, data, model)
+        _, controller = controller_from_json(data, str(json_path))
+    else:
+        note = (f"no controller JSON {json_path.name} beside the controller FMU: "
+                f"references skipped")
+    report, _ = run_closed_loop(
+        plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
+        stop_time=stop_time, step_size=step_size, mode=mode, plant=plant,
+        controller=controller, progress=progress,
+        extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
+    return report

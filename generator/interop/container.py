@@ -14,23 +14,22 @@ from .. import __version__
 from ..sim.signals import Signal
 from .loop import (
     CONTROLLER_INSTANCE,
-    DEFAULT_REFERENCE,
     PLANT_INSTANCE,
     SIGNALS_INSTANCE,
     ExportError,
     LoopFmus,
-    _atomic_target,
+    atomic_target,
     check_target,
-    loop_connections,
 )
 from .signal_source import Experiment, build_signal_source_fmu, signal_channels
-from .ssp import _literal
+from .ssp import xml_literal
+from .wiring import loop_connections
 
 
 def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
-                        reference: Signal | str | float = DEFAULT_REFERENCE,
+                        reference: Signal | str | float,
                         disturbance: Signal | str | float = 0.0,
-                        experiment: Experiment = Experiment(),
+                        experiment: Experiment,
                         fmi_version: int | None = None) -> Path:
     """One FMU holding signal source, plant and controller (fmpy's container FMU).
 
@@ -120,9 +119,9 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
                          f"signal source ({signals_text}); Gauss-Seidel exchange every "
                          f"{experiment.step_size:g} s"),
             generationTool=f"lpvfmu {__version__} (fmpy container FMU)",
-            defaultExperiment=DefaultExperiment(startTime=_literal(experiment.start_time),
-                                                stopTime=_literal(experiment.stop_time),
-                                                stepSize=_literal(experiment.step_size)),
+            defaultExperiment=DefaultExperiment(startTime=xml_literal(experiment.start_time),
+                                                stopTime=xml_literal(experiment.stop_time),
+                                                stepSize=xml_literal(experiment.step_size)),
             coSimulation=CoSimulation(modelIdentifier="container_fmu",
                                       fixedInternalStepSize=experiment.step_size),
             modelVariables=model_variables)
@@ -151,6 +150,6 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
         problems = fmpy.validation.validate_fmu(str(built))
         if problems:
             raise ExportError(f"the container FMU does not validate: {'; '.join(problems)}")
-        with _atomic_target(out_path) as tmp_fmu:
+        with atomic_target(out_path) as tmp_fmu:
             shutil.copyfile(built, tmp_fmu)
     return out_path

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..designs import design_of
 from ..errors import LpvFmuError
 from ..files import atomic_output
 from ..lpv.affine import Affine
@@ -42,6 +43,7 @@ PRIMAL_FORMULA = ("x~' = Ak x~ + Ak Bk e; x^' = Ck x~ + Ck Bk e; u = x^ + Dk e  
 def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
                        verification: Verification | None) -> dict:
     d = inc.decision
+    primal = design_of(inc.design).primal_realization
     samples = []
     for rho in verification_grid(gp):
         P = gp.at(rho)
@@ -70,8 +72,8 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
                      "Ahat": d.Ahat.to_json(), "Chat": d.Chat.to_json(), "Bhat": d.Bhat.tolist(),
                      "Dhat": d.Dhat.tolist(), "A": inc.A.to_json(), "B2": inc.B2.to_json(),
                      "C2": inc.C2.to_json(), "Bk": inc.Bk.tolist(), "Dk": inc.Dk.tolist()},
-        "realization": {"form": "primal" if inc.design == "li2" else "incremental",
-                        "formula": PRIMAL_FORMULA if inc.design == "li2" else "dK(rho) as is"},
+        "realization": {"form": "primal" if primal else "incremental",
+                        "formula": PRIMAL_FORMULA if primal else "dK(rho) as is"},
         "verification": verification.to_json() if verification else None,
         "samples": samples,
     }

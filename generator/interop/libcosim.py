@@ -13,8 +13,9 @@ import numpy as np
 
 from ..sim.fmi import inspect_fmu
 from ..sim.results import RecordedValues
-from .loop import Connection, ExportError
+from .loop import ExportError
 from .ssp import read_ssp_default_experiment
+from .wiring import Connection
 
 
 @dataclass(frozen=True, eq=False)

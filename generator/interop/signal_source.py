@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import LpvFmuError
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.signals import Signal, parse_signal
-from .loop import DEFAULT_REFERENCE, DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME, ExportError, LoopFmus
+from .loop import ExportError, LoopFmus
 
 #: parameter names per signal kind, suffixed to the output's name (e.g. r_before, r_after, r_time)
 SIGNAL_PARAMETERS = {
@@ -47,9 +47,9 @@ class SignalChannel:
 class Experiment:
     """Start, stop and communication step of an exported loop's default experiment."""
 
+    stop_time: float
+    step_size: float
     start_time: float = 0.0
-    stop_time: float = DEFAULT_STOP_TIME
-    step_size: float = DEFAULT_STEP_SIZE
 
     def __post_init__(self):
         for label, v in (("start time", self.start_time), ("stop time", self.stop_time),
@@ -63,7 +63,7 @@ class Experiment:
                               f"{self.start_time:g}")
 
 
-def signal_channels(loop: LoopFmus, reference: Signal | str | float = DEFAULT_REFERENCE,
+def signal_channels(loop: LoopFmus, reference: Signal | str | float,
                     disturbance: Signal | str | float = 0.0) -> tuple[SignalChannel, ...]:
     """The reference drives every controller input no plant output feeds (r), the disturbance
     every plant input no controller output feeds (d_in); names, units and descriptions from the
@@ -153,7 +153,7 @@ def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Expe
 
 
 def build_signal_source_fmu(out_path: str | Path, channels: Sequence[SignalChannel], *,
-                            experiment: Experiment = Experiment(), fmi_version: int = 2,
+                            experiment: Experiment, fmi_version: int = 2,
                             model_identifier: str = "signals") -> Path:
     """Generate, compile, validate and write the signal-source FMU (atomically, fmu.build_fmu)."""
     from ..fmu.build import build_fmu

@@ -5,7 +5,6 @@ consumers here (fmpy.ssp, libcosim) are.
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import zipfile
@@ -14,29 +13,19 @@ from typing import Mapping, Sequence
 from xml.sax.saxutils import quoteattr
 
 from .. import __version__
+from ..files import write_zip
 from ..sim.signals import Signal
 from .loop import (
     CONTROLLER_INSTANCE,
-    DEFAULT_REFERENCE,
     PLANT_INSTANCE,
     SIGNALS_INSTANCE,
-    Connection,
     ExportError,
     LoopFmus,
-    _atomic_target,
+    atomic_target,
     check_target,
-    loop_connections,
 )
 from .signal_source import Experiment, build_signal_source_fmu, signal_channels
-
-
-def _zip_folder(folder: Path, archive: Path) -> None:
-    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as z:
-        for root, _, files in os.walk(folder):
-            for f in sorted(files):
-                p = Path(root) / f
-                z.write(p, p.relative_to(folder).as_posix())
-
+from .wiring import Connection, loop_connections
 
 _SSD_NS = ('xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
            'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
@@ -49,7 +38,7 @@ def _ssc_type(fmi_type: str) -> str:
             "Boolean": "Boolean", "String": "String"}.get(fmi_type, "Real")
 
 
-def _literal(value: float) -> str:
+def xml_literal(value: float) -> str:
     return repr(float(value))
 
 
@@ -79,7 +68,7 @@ def _component_xml(name: str, source: str, fmu: Path, connectors_of: set[str]) -
                   '                <ssv:Parameters>']
         for v in params:
             lines.append(f'                  <ssv:Parameter name={quoteattr(v.name)}>'
-                         f'<ssv:Real value="{_literal(float(v.start))}"/></ssv:Parameter>')
+                         f'<ssv:Real value="{xml_literal(float(v.start))}"/></ssv:Parameter>')
         lines += ['                </ssv:Parameters>', '              </ssv:ParameterSet>',
                   '            </ssd:ParameterValues>', '          </ssd:ParameterBinding>',
                   '        </ssd:ParameterBindings>']
@@ -105,12 +94,12 @@ def system_structure_xml(name: str, components: Mapping[str, tuple[str, Path]],
               f'endElement={quoteattr(c.end_element)} endConnector={quoteattr(c.end_connector)}/>'
               for c in connections]
     parts += ['    </ssd:Connections>', '  </ssd:System>',
-              f'  <ssd:DefaultExperiment startTime="{_literal(experiment.start_time)}" '
-              f'stopTime="{_literal(experiment.stop_time)}">',
+              f'  <ssd:DefaultExperiment startTime="{xml_literal(experiment.start_time)}" '
+              f'stopTime="{xml_literal(experiment.stop_time)}">',
               '    <ssd:Annotations>',
               '      <ssc:Annotation type="com.opensimulationplatform">',
               f'        <osp:Algorithm><osp:FixedStepAlgorithm '
-              f'baseStepSize="{_literal(experiment.step_size)}"/></osp:Algorithm>',
+              f'baseStepSize="{xml_literal(experiment.step_size)}"/></osp:Algorithm>',
               '      </ssc:Annotation>',
               '    </ssd:Annotations>',
               '  </ssd:DefaultExperiment>',
@@ -127,9 +116,9 @@ def _require_fmi2(loop: LoopFmus, what: str) -> None:
 
 
 def write_ssp(out_path: str | Path, loop: LoopFmus, *,
-              reference: Signal | str | float = DEFAULT_REFERENCE,
+              reference: Signal | str | float,
               disturbance: Signal | str | float = 0.0,
-              experiment: Experiment = Experiment()) -> Path:
+              experiment: Experiment) -> Path:
     """The closed loop as an SSP archive: SystemStructure.ssd and resources/ with the signal
     source (generated here, its start values = this experiment), the plant and the controller."""
     out_path = check_target(out_path)
@@ -152,8 +141,8 @@ def write_ssp(out_path: str | Path, loop: LoopFmus, *,
         ssd = system_structure_xml(f"{loop.model}_{loop.design}_loop", components, connections,
                                    experiment)
         (root / "SystemStructure.ssd").write_text(ssd, encoding="utf-8")
-        with _atomic_target(out_path) as tmp_archive:
-            _zip_folder(root, tmp_archive)
+        with atomic_target(out_path) as tmp_archive:
+            write_zip(root, tmp_archive)
             _validate_ssp(tmp_archive)
     return out_path
 

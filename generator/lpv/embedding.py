@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
+from ..designs import design_of
 from ..errors import EmbeddingError, ModelError
 from ..model.plant import Plant
 from .affine import Affine
@@ -124,7 +125,7 @@ def embed(plant: Plant, design: str) -> LPVModel:
     if design not in plant.designs:
         raise ModelError(f"the model has no design '{design}' (has: {', '.join(plant.designs)})",
                          source=plant.source, field="designs")
-    form = "incremental" if design == "li2" else "primal"
+    form = design_of(design).embedding
     sched = _scheduling(plant, design)
     rho_syms = tuple(plant.symbol(n) for n in sched.names)
     inc = incremental_form(plant)

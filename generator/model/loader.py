@@ -21,6 +21,7 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
+from ..designs import DESIGN_NAMES
 from ..errors import ModelError
 from .expressions import parse_expression
 from .names import reserved_name_problem
@@ -38,8 +39,6 @@ from .plant import (
 BUILTIN_MODEL_NAME = "duffing"
 
 
-#: Design names and the embedding each one uses (the paper's L2 and Li2 designs).
-DESIGN_NAMES = ("l2", "li2")
 
 
 WIRINGS = ("tracking",)

@@ -15,7 +15,7 @@ _MAX_LOG_MESSAGES = 200
 
 
 @dataclass(frozen=True, eq=False)
-class _Var:
+class FmuVariableInfo:
     instance: str
     name: str
     vr: int
@@ -33,18 +33,18 @@ class _Var:
 
 
 @dataclass(frozen=True, eq=False)
-class _Component:
+class FmuInfo:
     name: str
     path: Path
     model_description: object
     fmi_major: int
-    variables: Mapping[str, _Var]
+    variables: Mapping[str, FmuVariableInfo]
 
     @property
     def fmi_version(self) -> str:
         return self.model_description.fmiVersion
 
-    def var(self, name: str, what: str) -> _Var:
+    def var(self, name: str, what: str) -> FmuVariableInfo:
         v = self.variables.get(name)
         if v is None:
             outs = [n for n, x in self.variables.items() if x.causality == "output"]
@@ -55,7 +55,7 @@ class _Component:
         return v
 
 
-def inspect_fmu(path: str | Path, instance: str = "fmu") -> _Component:
+def inspect_fmu(path: str | Path, instance: str = "fmu") -> FmuInfo:
     """Read and check an FMU's model description (co-simulation, FMI 2 or 3, this platform)."""
     import fmpy
 
@@ -92,8 +92,8 @@ def inspect_fmu(path: str | Path, instance: str = "fmu") -> _Component:
     variables = {}
     for v in md.modelVariables:
         d = deps.get(v.name, inputs if v.causality == "output" else ())
-        variables[v.name] = _Var(instance, v.name, v.valueReference, v.causality, v.type, d)
-    return _Component(instance, path, md, major, variables)
+        variables[v.name] = FmuVariableInfo(instance, v.name, v.valueReference, v.causality, v.type, d)
+    return FmuInfo(instance, path, md, major, variables)
 
 
 def _fmi_version_of(path: Path, instance: str) -> str:
@@ -121,7 +121,7 @@ def _fmi_version_of(path: Path, instance: str) -> str:
 _FMI2 = {}
 
 
-_FMI2_ROUTES: dict[str, "_Instance"] = {}
+_FMI2_ROUTES: dict[str, "FmuInstance"] = {}
 
 
 def _fmi2_callbacks():
@@ -156,10 +156,10 @@ def _fmi2_callbacks():
     return cb
 
 
-class _Instance:
+class FmuInstance:
     """One instantiated FMU with its fmpy object, callbacks kept alive and its log."""
 
-    def __init__(self, comp: _Component, unzip_dir: str, registry: dict[str, "_Instance"]):
+    def __init__(self, comp: FmuInfo, unzip_dir: str, registry: dict[str, "FmuInstance"]):
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
 
@@ -218,7 +218,7 @@ class _Instance:
             self.fmu.exitInitializationMode()
         self.initialized = True
 
-    def read_scalar(self, var: _Var) -> float:
+    def read_scalar(self, var: FmuVariableInfo) -> float:
         """A value of any numeric type (for the end-of-run readout)."""
         f = self.fmu
         if self.comp.fmi_major == 2:

@@ -40,14 +40,20 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..errors import SimulationError
-from .fmi import _Instance, _Var, inspect_fmu
-from .plan import EXCHANGE_MODES, _Get, exchange_plan, split_key
+from .fmi import FmuInstance, FmuVariableInfo, inspect_fmu
+from .plan import EXCHANGE_MODES, GetOutputs, exchange_plan, split_key
 from .results import CoSimResult, IncompleteSimulation
 from .signals import Signal, parse_signal, time_grid
 
+#: the most communication steps of one run: the master records into memory (a 20 s run at 1 ms
+#: is 2e4 steps; 5e7 steps of ten recorded values are 4 GB)
+MAX_STEPS = 50_000_000
 
-def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
-    """Validate the run options; returns the number of steps between records."""
+
+def check_run_options(*, mode: str, step_size: float, start_time: float, stop_time: float,
+                      record_interval: float | None = None) -> int:
+    """Validate the options of a run before anything is loaded or written (SimulationError
+    naming the option); returns the number of steps between records."""
     if mode not in EXCHANGE_MODES:
         raise SimulationError(f"unknown exchange mode '{mode}' (use {' or '.join(EXCHANGE_MODES)})")
     for label, v in (("step size", step_size), ("stop time", stop_time),
@@ -65,6 +71,17 @@ def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval
         if record_every < 1 or abs(ratio - record_every) > 1e-6 * ratio:
             raise SimulationError(f"record interval {record_interval:g} must be a positive "
                                   f"multiple of the step size {step_size:g}")
+    n_steps = (stop_time - start_time) / step_size
+    if n_steps > MAX_STEPS:
+        raise SimulationError(f"stop time {stop_time:g} s at step size {step_size:g} s is "
+                              f"{n_steps:.3g} communication steps, more than the limit "
+                              f"{MAX_STEPS:.0e}: shorten the run or enlarge the step")
+    return record_every
+
+
+def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
+    record_every = check_run_options(mode=mode, step_size=step_size, start_time=start_time,
+                                     stop_time=stop_time, record_interval=record_interval)
     if not fmus:
         raise SimulationError("no FMUs given")
     for name in fmus:
@@ -76,7 +93,7 @@ def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval
 def _wire(comps, connections, signals, parameters, record, read_at_end):
     """Resolve every name: (sources: input -> output, feeds: input -> Signal, start values per
     instance, recorded variables, variables read at the end)."""
-    def resolve(key: str, what: str) -> _Var:
+    def resolve(key: str, what: str) -> FmuVariableInfo:
         inst, name = split_key(key, what)
         if inst not in comps:
             raise SimulationError(f"{what}: unknown instance '{inst}' "
@@ -183,8 +200,8 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
 
     unzip_root = tempfile.mkdtemp(prefix="lpvfmu_cosim_")
     where = [0, 0]   # (records written, step reached) when a step raises
-    instances: dict[str, _Instance] = {}
-    registry: dict[str, _Instance] = {}
+    instances: dict[str, FmuInstance] = {}
+    registry: dict[str, FmuInstance] = {}
     n_rec = 0
     k_done = 0
     loop_time = math.nan
@@ -197,7 +214,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
             udir = os.path.join(unzip_root, name)
             try:
                 fmpy.extract(str(comp.path), udir)
-                instances[name] = _Instance(comp, udir, registry)
+                instances[name] = FmuInstance(comp, udir, registry)
             except Exception as exc:
                 raise SimulationError(f"{name}: cannot load '{comp.path}': {exc}") from None
         for name, inst in instances.items():
@@ -213,9 +230,9 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
                                       f"{_last_log(inst)}") from None
 
         stages, dosteps, term_flags = _bind_plan(plan, instances, comps, sources, slot, values)
-        run = _compile_loop(stages, dosteps, term_flags, feed_samples, values=values,
-                            rec=rec, record_steps=record_steps, times=times, steps=steps,
-                            where=where)
+        run = _stepping_loop(stages, dosteps, term_flags, feed_samples, values=values,
+                              rec=rec, record_steps=record_steps, times=times, steps=steps,
+                              where=where)
 
         chunk = max(1, n_steps // 100) if progress else n_steps
         bar = _Progress(n_steps) if progress else None
@@ -280,14 +297,14 @@ class _TerminateRequested(Exception):
         self.who = who
 
 
-def _last_log(inst: _Instance | None) -> str:
+def _last_log(inst: FmuInstance | None) -> str:
     if inst is None or not inst.log:
         return ""
     errors = [m for m in inst.log if not m.startswith(("[OK]", "[WARNING]"))]
     return f" (FMU log: {(errors or inst.log)[-1]})"
 
 
-def _failing_instance(exc: BaseException, instances: Mapping[str, _Instance]) -> str | None:
+def _failing_instance(exc: BaseException, instances: Mapping[str, FmuInstance]) -> str | None:
     """The instance whose fmpy call raised (from the traceback's `self`)."""
     by_id = {id(i.fmu): n for n, i in instances.items()}
     tb = exc.__traceback__
@@ -318,7 +335,7 @@ def _bind_plan(plan, instances, comps, sources, slot, values):
         view = (dbl * n).from_buffer(values, first * ctypes.sizeof(dbl))
         f = inst.fmu
         c = f.component
-        if isinstance(op, _Get):
+        if isinstance(op, GetOutputs):
             call, args = ((f.fmi2GetReal, (c, vrs, n, view)) if comp.fmi_major == 2 else
                           (f.fmi3GetFloat64, (c, vrs, n, view, n)))
             copies = ()
@@ -342,73 +359,59 @@ def _bind_plan(plan, instances, comps, sources, slot, values):
     return stages, dosteps, flags
 
 
-def _compile_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, record_steps,
-                  times, steps, where):
-    """The stepping loop as straight-line Python generated from the plan.
+def _stepping_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, record_steps,
+                   times, steps, where):
+    """The stepping loop over the plan's pre-bound calls.
 
-    Interpreting the plan every step (loops over stages, argument tuples, star-calls) costs about
-    as much as the FMI calls themselves; the generated body makes exactly the calls a hand-written
-    loop would, with every object bound to a local name. Only integer indices and generated local
-    names enter the source: no user-controlled text. Returns
-    run(k0, k1, n_rec, last) -> records written: steps k0..k1-1 (exchange, record, doStep),
-    then with `last` the exchange at k1 without doStep; on an exception `where` holds
-    (records written, step) and the exception propagates.
+    Returns run(k0, k1, n_rec, last) -> records written: steps k0..k1-1 (exchange, record,
+    doStep), then with `last` the exchange at k1 without doStep; on an exception `where` holds
+    (records written, step) and the exception propagates. Every FMI call and its ctypes
+    arguments are bound once here; a step is one pass over these lists.
     """
-    env = {"values": values, "record_steps": record_steps, "times": times, "steps": steps,
-           "where": where, "memmove": ctypes.memmove, "rec_addr": rec.ctypes.data,
-           "row_bytes": rec.shape[1] * 8, "val_addr": ctypes.addressof(values),
-           "_TerminateRequested": _TerminateRequested}
-    exchange = []
-    for i, (slot_idx, samples) in enumerate(feed_samples):
-        env[f"feed{i}"] = samples
-        exchange.append(f"values[{int(slot_idx)}] = feed{i}[k]")
-    for i, (copies, call, args) in enumerate(stages):
-        for dst, src in copies:
-            exchange.append(f"values[{int(dst)}] = values[{int(src)}]")
-        env[f"call{i}"] = call
-        names = []
-        for j, arg in enumerate(args):
-            env[f"a{i}_{j}"] = arg
-            names.append(f"a{i}_{j}")
-        exchange.append(f"call{i}({', '.join(names)})")
-    stepping = ["t = times[k]", "h = steps[k]"]
-    for i, (fn, comp, extra) in enumerate(dosteps):
-        env[f"step{i}"], env[f"comp{i}"] = fn, comp
-        names = []
-        for j, arg in enumerate(extra):
-            env[f"x{i}_{j}"] = arg
-            names.append(f"x{i}_{j}")
-        stepping.append(f"step{i}(comp{i}, t, h{''.join(', ' + n for n in names)})")
-    for i, (flag, who) in enumerate(term_flags):
-        env[f"flag{i}"], env[f"who{i}"] = flag, who
-        stepping.append(f"if flag{i}.value: raise _TerminateRequested(who{i})")
-    record = ["memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)", "n_rec += 1"]
+    memmove = ctypes.memmove
+    rec_addr, row_bytes = rec.ctypes.data, rec.shape[1] * 8
+    val_addr = ctypes.addressof(values)
+    # in plan order: signal feeds, then per stage the copies of connected values followed by
+    # the stage's get/set call
+    calls = [(call, args) for _, call, args in stages]
+    copy_groups = [cs for cs, _, _ in stages]
 
-    def block(lines, indent):
-        return "".join(" " * indent + line + "\n" for line in lines) or " " * indent + "pass\n"
+    def exchange(k):
+        for slot_idx, samples in feed_samples:
+            values[slot_idx] = samples[k]
+        for group, (call, args) in zip(copy_groups, calls):
+            for dst, src in group:
+                values[dst] = values[src]
+            call(*args)
 
-    source = (
-        f"def run(k0, k1, n_rec, last, {', '.join(f'{n}={n}' for n in env)}):\n"
-        "    next_rec = record_steps[n_rec]\n"
-        "    k = k0\n"
-        "    try:\n"
-        "        for k in range(k0, k1):\n"
-        + block(exchange, 12)
-        + "            if k == next_rec:\n"
-        + block(record, 16)
-        + "                next_rec = record_steps[n_rec]\n"
-        + block(stepping, 12)
-        + "        if last:\n"
-        "            k = k1\n"
-        + block(exchange + record, 12)
-        + "    except BaseException:\n"
-        "        where[0] = n_rec\n"
-        "        where[1] = k\n"
-        "        raise\n"
-        "    return n_rec\n")
-    namespace = dict(env)
-    exec(compile(source, "<cosim step loop>", "exec"), namespace)   # noqa: S102 (see docstring)
-    return namespace["run"]
+    def run(k0, k1, n_rec, last):
+        next_rec = record_steps[n_rec]
+        k = k0
+        try:
+            for k in range(k0, k1):
+                exchange(k)
+                if k == next_rec:
+                    memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)
+                    n_rec += 1
+                    next_rec = record_steps[n_rec]
+                t, h = times[k], steps[k]
+                for fn, comp, extra in dosteps:
+                    fn(comp, t, h, *extra)
+                for flag, who in term_flags:
+                    if flag.value:
+                        raise _TerminateRequested(who)
+            if last:
+                k = k1
+                exchange(k)
+                memmove(rec_addr + n_rec * row_bytes, val_addr, row_bytes)
+                n_rec += 1
+        except BaseException:
+            where[0] = n_rec
+            where[1] = k
+            raise
+        return n_rec
+
+    return run
 
 
 class _Progress:

@@ -7,24 +7,24 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 from ..errors import SimulationError
-from .fmi import _Component
+from .fmi import FmuInfo
 
 EXCHANGE_MODES = ("gauss-seidel", "jacobi")
 
 
 @dataclass(frozen=True)
-class _Get:
+class GetOutputs:
     instance: str
     names: tuple[str, ...]
 
 
 @dataclass(frozen=True)
-class _Set:
+class SetInputs:
     instance: str
     names: tuple[str, ...]
 
 
-def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, str],
+def exchange_plan(components: Mapping[str, FmuInfo], sources: Mapping[str, str],
                   outputs: Mapping[str, Sequence[str]], mode: str,
                   fed: Sequence[str] = ()) -> list:
     """The ordered get/set operations of one exchange.
@@ -36,12 +36,12 @@ def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, st
     """
     driven = set(sources) | set(fed)
     if mode == "jacobi":
-        plan: list = [_Get(n, tuple(outs)) for n, outs in outputs.items() if outs]
+        plan: list = [GetOutputs(n, tuple(outs)) for n, outs in outputs.items() if outs]
         for name, comp in components.items():
             ins = tuple(v.name for v in sorted(comp.variables.values(), key=lambda v: v.vr)
                         if v.causality == "input" and v.key in driven)
             if ins:
-                plan.append(_Set(name, ins))
+                plan.append(SetInputs(name, ins))
         return plan
 
     pending = {n: list(outs) for n, outs in outputs.items()}
@@ -64,9 +64,9 @@ def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, st
                              if f"{name}.{i}" in driven and f"{name}.{i}" not in set_inputs},
                             key=lambda i: comp.variables[i].vr)
             if needed:
-                plan.append(_Set(name, tuple(needed)))
+                plan.append(SetInputs(name, tuple(needed)))
                 set_inputs.update(f"{name}.{i}" for i in needed)
-            plan.append(_Get(name, tuple(ready)))
+            plan.append(GetOutputs(name, tuple(ready)))
             read.update(f"{name}.{o}" for o in ready)
             pending[name] = [o for o in pending[name] if o not in ready]
             progressed = True
@@ -78,7 +78,7 @@ def exchange_plan(components: Mapping[str, _Component], sources: Mapping[str, st
         rest = tuple(v.name for v in sorted(comp.variables.values(), key=lambda v: v.vr)
                      if v.causality == "input" and v.key in driven and v.key not in set_inputs)
         if rest:
-            plan.append(_Set(name, rest))
+            plan.append(SetInputs(name, rest))
     return plan
 
 

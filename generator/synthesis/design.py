@@ -1,11 +1,10 @@
-"""The synthesis pipeline end to end: plant -> embedding -> generalized plant -> LMIs ->
-dK(rho) -> realized controller -> verification."""
+"""One design end to end: plant -> embedding -> generalized plant -> LMIs -> dK(rho) ->
+realized controller -> verification."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from ..errors import SynthesisError
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
@@ -14,11 +13,11 @@ from .lmi import SynthesisResult, build_controller, preset_options, synthesize
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
 
-DESIGNS = ("l2", "li2")
-
 
 @dataclass(frozen=True, eq=False)
 class DesignReport:
+    """How a design was obtained: its generalized plant, the LMI solution, the verification, timings."""
+
     design: str
     preset: str
     generalized_plant: GeneralizedPlant
@@ -32,8 +31,31 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.
 
-    `overrides` replace fields of the preset's SynthesisOptions (lyapunov, rate_bound, points,
-    grid_points, coupling)."""
+    Parameters
+    ----------
+    plant : Plant
+        The model (`generator.load_model`).
+    design : str
+        A registered design (`generator.designs.DESIGNS`): 'l2' or 'li2'.
+    preset : str
+        'default' or 'paper' (`generator.synthesis.lmi.PRESETS`).
+    check : bool
+        Verify the controller on a fine grid (`generator.synthesis.verify.verify`).
+    **overrides
+        Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
+        grid_points, coupling); None leaves a field as the preset has it.
+
+    Returns
+    -------
+    (IncrementalController, RealizedController, DesignReport)
+
+    Examples
+    --------
+    >>> from generator import builtin_model, design_controller
+    >>> inc, realized, report = design_controller(builtin_model(), "li2")  # doctest: +SKIP
+    >>> report.verification.passed  # doctest: +SKIP
+    True
+    """
     t0 = time.perf_counter()
     options = preset_options(preset, **overrides)
     gp = generalized_plant(plant, design)
@@ -49,53 +71,3 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     ver = verify(gp, realized) if check else None
     t2 = time.perf_counter()
     return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
-
-
-def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi_version: int = 2,
-             out_dir: Path, run_experiment: bool = True, overrides: dict | None = None,
-             step_size: float = 1e-3, stop_time: float = 20.0, out=None) -> int:
-    """The `generate` command: synthesize + verify each design, write its JSON and controller FMU,
-    the plant FMU, and (run_experiment) the paper's experiment through fmpy. Returns the exit code:
-    0 when every verification and comparison passed, 1 otherwise."""
-    import sys
-
-    from ..cli import print_design
-    from ..fmu.build import build_controller_fmu, build_plant_fmu
-    from ..interop.controller_json import write_controller_json
-    from ..model.loader import builtin_model, load_model
-
-    out = out or sys.stdout
-    plant = builtin_model() if model is None else load_model(model)
-    source = plant.source
-    out_dir = Path(out_dir)
-    ok = True
-    # synthesize every design before writing anything: a failure leaves no half set behind
-    designed = {}
-    for design in designs:
-        inc, realized, report = design_controller(plant, design, preset, **(overrides or {}))
-        print_design(report, inc, file=out)
-        print(file=out)
-        ok &= report.verification.passed
-        designed[design] = (inc, realized, report)
-    controllers, fmus = {}, {}
-    # the plant first: its C comes from the user's equations, the likelier one to fail to build
-    fmus["plant"] = build_plant_fmu(plant, out_dir / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
-                                    model_source=source)
-    print(f"wrote {fmus['plant']}", file=out)
-    for design, (inc, realized, report) in designed.items():
-        stem = f"{plant.name}_{design}_controller"
-        t = time.perf_counter()
-        fmus[design] = build_controller_fmu(realized, plant, out_dir / f"{stem}.fmu",
-                                            fmi_version=fmi_version, model_source=source)
-        write_controller_json(out_dir / f"{stem}.json", inc, plant, report.generalized_plant,
-                              report.verification)
-        print(f"wrote {fmus[design]} and {stem}.json ({time.perf_counter() - t:.2f} s to build)",
-              file=out)
-        controllers[design] = realized
-    if run_experiment:
-        from ..experiment.paper import format_summary_table, run_paper_experiment
-        summary = run_paper_experiment(plant, fmus, controllers, out_dir, step_size=step_size,
-                                       stop_time=stop_time)
-        print(format_summary_table(summary), file=out)
-        ok &= bool(summary.get("passed", True))
-    return 0 if ok else 1

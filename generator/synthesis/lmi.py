@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
+from ..designs import design_of
 from ..errors import InfeasibleError, SynthesisError
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
@@ -88,10 +89,7 @@ class SynthesisOptions:
                  "see the verification)" if self.points == "grid" else
                  "LMIs imposed on the vertices of P" + (" with multi-convexity"
                                                          if self.lyapunov != "constant" else ""))
-        what = ("L2 gain of the LPV closed loop (primal embedding)" if design == "l2" else
-                "L2 gain of the incremental LPV closed loop, hence (paper Thm 1) incremental L2 gain "
-                "of the nonlinear closed loop while rho stays in P")
-        return f"{what} <= gamma {rate}; {where}"
+        return f"{design_of(design).guarantee} <= gamma {rate}; {where}"
 
 
 PRESETS = {

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
+from ..designs import design_of
 from ..lpv.affine import Affine
 
 
@@ -123,4 +124,4 @@ def primal_state_space(Ak, Bk, Ck, Dk):
 
 def realize(controller: IncrementalController) -> RealizedController:
     """The controller to run: the primal form K for 'li2', dK itself for 'l2'."""
-    return RealizedController(controller, primal_form=controller.design == "li2")
+    return RealizedController(controller, primal_form=design_of(controller.design).primal_realization)

@@ -30,6 +30,20 @@ TF_TOL = 1e-8
 GATEAUX_TOL = 1e-5
 
 
+@dataclass(frozen=True)
+class Check:
+    """One line of the verification: its name, what was measured, and 'pass', 'fail' or 'info'."""
+
+    name: str
+    measured: str
+    state: str
+
+    @classmethod
+    def of(cls, name: str, measured: str, passed: bool | None) -> Check:
+        """A thresholded check; passed=None: not applicable to this design ('info')."""
+        return cls(name, measured, "info" if passed is None else "pass" if passed else "fail")
+
+
 @dataclass
 class Verification:
     gamma: float
@@ -39,7 +53,7 @@ class Verification:
     all_stable: bool
     lmi_max_eig_rel: float
     lmi_max_eig_rho: list
-    bk_dk_max_rel: float
+    bk_max_rel: float
     tf_max_rel: float | None         # None for l2: dK itself runs, there is no realization
     gateaux_max_rel: float | None
     fastest_pole: float
@@ -49,29 +63,36 @@ class Verification:
 
     @property
     def passed(self) -> bool:
-        return all(ok for _, _, ok in self.checks())
+        return all(c.state != "fail" for c in self.checks())
 
-    def checks(self) -> list[tuple[str, str, bool]]:
-        """(check, measured, passed) for printing."""
+    def checks(self) -> list[Check]:
+        """Every line of the verification: 'pass' or 'fail' for a check with a threshold,
+        'info' for a measured figure that no threshold judges."""
         return [
-            ("frozen closed loop stable", f"{self.points} points, slowest pole "
-             f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
-            ("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho={_fmt(self.worst_hinf_rho)}"
-             f" (gamma {self.gamma:.6f})", self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
-            ("LMI max eigenvalue / |LMI| on fine grid", f"{self.lmi_max_eig_rel:+.3g} at rho="
-             f"{_fmt(self.lmi_max_eig_rho)}", True),
-            ("B_k, D_k independent of rho", f"{self.bk_dk_max_rel:.2g} rel", self.bk_dk_max_rel <= BK_TOL),
-            ("K(jw) = dK(jw), 1e-2..1e4 rad/s", _rel(self.tf_max_rel),
-             self.tf_max_rel is None or self.tf_max_rel <= TF_TOL),
-            ("d/dt K(e) = dK(de/dt) along rho(t)", _rel(self.gateaux_max_rel),
-             self.gateaux_max_rel is None or self.gateaux_max_rel <= GATEAUX_TOL),
-            ("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
-             f"{_fmt(self.fastest_pole_rho)}", True),
+            Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
+                     f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
+            Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho="
+                     f"{_fmt(self.worst_hinf_rho)} (gamma {self.gamma:.6f})",
+                     self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
+            Check("LMI max eigenvalue / |LMI| on fine grid", f"{self.lmi_max_eig_rel:+.3g} at rho="
+                  f"{_fmt(self.lmi_max_eig_rho)} (between grid points the LMIs are not imposed)",
+                  "info"),
+            Check.of("B_k independent of rho", f"{self.bk_max_rel:.2g} rel", self.bk_max_rel <= BK_TOL),
+            Check("D_k independent of rho", "D_k = D^, a constant decision variable: constant "
+                  "by construction, not measured", "info"),
+            Check.of("K(jw) = dK(jw), 1e-2..1e4 rad/s", _rel(self.tf_max_rel),
+                     None if self.tf_max_rel is None else self.tf_max_rel <= TF_TOL),
+            Check.of("d/dt K(e) = dK(de/dt) along rho(t)", _rel(self.gateaux_max_rel),
+                     None if self.gateaux_max_rel is None else self.gateaux_max_rel <= GATEAUX_TOL),
+            Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
+                  f"{_fmt(self.fastest_pole_rho)}", "info"),
         ]
 
     def to_json(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k != "rows"}
         d["passed"] = self.passed
+        d["checks"] = [{"check": c.name, "measured": c.measured, "state": c.state}
+                       for c in self.checks()]
         d["rows"] = self.rows
         return d
 
@@ -211,6 +232,6 @@ def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
     return Verification(gamma=ctrl.gamma, points=len(grid), worst_hinf=worst_h,
                         worst_hinf_rho=list(map(float, worst_rho)), all_stable=stable,
                         lmi_max_eig_rel=float(lmi_worst), lmi_max_eig_rho=list(map(float, lmi_rho)),
-                        bk_dk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat,
+                        bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
                         slowest_closed_loop_pole=slowest_cl, rows=rows)

@@ -1,0 +1,69 @@
+"""`lpvfmu export`: the closed loop of generated FMUs for another tool chain, by kind."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..sim.signals import Signal
+from .container import build_container_fmu
+from .loop import ExportError, LoopFmus, check_target, find_loop_fmus
+from .signal_source import Experiment
+from .ssp import write_ssp
+
+EXPORT_KINDS = ("ssp", "container", "mat")
+
+
+def default_target(kind: str, model: str, design: str) -> Path:
+    """`<model>_<design>_loop.ssp` / `_loop.fmu` / `_controller.mat` in the current folder."""
+    suffix = {"ssp": "_loop.ssp", "container": "_loop.fmu", "mat": "_controller.mat"}[kind]
+    return Path(f"{model}_{design}{suffix}")
+
+
+def export_mat(out_path: str | Path, loop: LoopFmus) -> Path:
+    """The controller's .mat file (format in matexport.py), built from the controller JSON
+    beside the controller FMU (the decision data there are exact; see controller_json)."""
+    from .controller_json import load_controller_json
+    from .matexport import write_controller_mat
+    check_target(out_path)
+    if not loop.controller_json.is_file():
+        raise ExportError(f"{loop.controller_json}: not found; the .mat export reads the "
+                          f"controller JSON written by 'lpvfmu generate'")
+    incremental, realized = load_controller_json(loop.controller_json)
+    return write_controller_mat(out_path, incremental, model=loop.model, realized=realized)
+
+
+def export_loop(kind: str, *, fmus_dir: str | Path, model: str, design: str,
+                reference: Signal | str | float, disturbance: Signal | str | float,
+                stop_time: float, step_size: float, out: str | Path | None = None,
+                fmi_version: int | None = None) -> Path:
+    """Export the loop of `<fmus_dir>/<model>_plant.fmu` and `<model>_<design>_controller.fmu`.
+
+    Parameters
+    ----------
+    kind : {'ssp', 'container', 'mat'}
+        An SSP archive, one container FMU of the closed loop, or the controller for MATLAB.
+    reference, disturbance : Signal or str or float
+        The exported loop's signals (signal syntax of `lpvfmu simulate`; not used by 'mat').
+    stop_time, step_size : float
+        The exported loop's default experiment (not used by 'mat').
+    out : path, optional
+        Target file (default: `default_target`).
+    fmi_version : int, optional
+        FMI version of the container FMU (default: 3 if a component is FMI 3, else 2).
+
+    Returns
+    -------
+    Path of the written file. Raises ExportError (an LpvFmuError) on bad input.
+    """
+    if kind not in EXPORT_KINDS:
+        raise ExportError(f"unknown export kind '{kind}' (use {', '.join(EXPORT_KINDS)})")
+    loop = find_loop_fmus(fmus_dir, model, design)
+    target = Path(out) if out is not None else default_target(kind, model, design)
+    if kind == "mat":
+        return export_mat(target, loop)
+    experiment = Experiment(stop_time=stop_time, step_size=step_size)
+    if kind == "ssp":
+        return write_ssp(target, loop, reference=reference, disturbance=disturbance,
+                         experiment=experiment)
+    return build_container_fmu(target, loop, reference=reference, disturbance=disturbance,
+                               experiment=experiment, fmi_version=fmi_version)

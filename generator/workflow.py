@@ -1,0 +1,73 @@
+"""The main job's last stage before the experiment: a model's whole set of FMUs, written together.
+
+`build_fmus` builds `<model>_plant.fmu` and, per design, `<model>_<design>_controller.fmu` and
+its `.json` in a staging folder inside the output folder and moves them into place only when
+every one is built: a failed build or Ctrl-C leaves the output folder as it was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+from .files import staged_folder
+from .fmu.build import build_controller_fmu, build_plant_fmu
+from .interop.controller_json import write_controller_json
+from .model.plant import Plant
+from .synthesis.design import DesignReport
+from .synthesis.realization import IncrementalController, RealizedController
+
+
+@dataclass(frozen=True)
+class GeneratedSet:
+    """The files `build_fmus` wrote, and the controllers in them."""
+
+    plant_fmu: Path
+    controller_fmus: dict[str, Path]
+    controller_jsons: dict[str, Path]
+    controllers: dict[str, RealizedController]
+
+    def fmus(self) -> dict[str, Path]:
+        """'plant' and each design -> its FMU."""
+        return {"plant": self.plant_fmu, **self.controller_fmus}
+
+    def files(self) -> list[Path]:
+        return [self.plant_fmu] + [p for d in self.controller_fmus
+                                   for p in (self.controller_fmus[d], self.controller_jsons[d])]
+
+
+def build_fmus(plant: Plant,
+               designed: Mapping[str, tuple[IncrementalController, RealizedController, DesignReport]],
+               out_dir: str | Path, *, fmi_version: int = 2) -> GeneratedSet:
+    """Build the plant FMU and every designed controller's FMU and JSON into `out_dir`.
+
+    Parameters
+    ----------
+    plant : Plant
+        The model (`generator.load_model`).
+    designed : mapping
+        design -> the (incremental, realized, report) triple of `generator.design_controller`.
+    out_dir : path
+        Output folder (created if needed); all files appear together or none does.
+    fmi_version : {2, 3}
+
+    Returns
+    -------
+    GeneratedSet
+    """
+    out_dir = Path(out_dir)
+    stems = {d: f"{plant.name}_{d}_controller" for d in designed}
+    with staged_folder(out_dir) as stage:
+        # the plant first: its C comes from the user's equations, the likelier one to fail
+        build_plant_fmu(plant, stage / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
+                        model_source=plant.source)
+        for design, (inc, realized, report) in designed.items():
+            build_controller_fmu(realized, plant, stage / f"{stems[design]}.fmu",
+                                 fmi_version=fmi_version, model_source=plant.source)
+            write_controller_json(stage / f"{stems[design]}.json", inc, plant,
+                                  report.generalized_plant, report.verification)
+    return GeneratedSet(plant_fmu=out_dir / f"{plant.name}_plant.fmu",
+                        controller_fmus={d: out_dir / f"{s}.fmu" for d, s in stems.items()},
+                        controller_jsons={d: out_dir / f"{s}.json" for d, s in stems.items()},
+                        controllers={d: t[1] for d, t in designed.items()})

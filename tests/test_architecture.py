@@ -1,0 +1,149 @@
+"""The package's layering (docs/architecture.md), checked over the import statements with ast.
+
+Every module of generator/ belongs to a layer; a module may import from its own layer and from
+the layers listed as allowed below it, nothing else (imports inside functions count too), and
+the module import graph has no cycle.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "generator"
+
+#: layer -> the layers it may import from (besides itself). The foundation modules (errors,
+#: files, designs, the package's __init__) are importable by all.
+ALLOWED = {
+    "foundation": set(),
+    "model": {"foundation"},
+    "lpv": {"foundation", "model"},
+    "synthesis": {"foundation", "model", "lpv"},
+    "fmu": {"foundation", "model", "lpv", "synthesis"},
+    "sim": {"foundation"},
+    "interop": {"foundation", "model", "lpv", "synthesis", "fmu", "sim"},
+    "experiment": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop"},
+    "campaign": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment"},
+    "top": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
+            "campaign"},
+}
+FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs",
+              "generator.__init__"}
+TOP = {"generator.cli", "generator.workflow", "generator.__main__"}
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def layer_of(module: str) -> str:
+    if module in FOUNDATION:
+        return "foundation"
+    if module in TOP:
+        return "top"
+    parts = module.split(".")
+    if len(parts) >= 2 and parts[1] in ALLOWED:
+        return parts[1]
+    raise AssertionError(f"{module}: not assigned to a layer (add it to tests/test_architecture.py "
+                         f"and docs/architecture.md)")
+
+
+def imports_of(path: Path, module: str) -> set[str]:
+    """Every generator module imported by `path` (absolute or relative, at any depth)."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.split(".")[0] == "generator"}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.split(".")[0] != "generator":
+                continue
+            if node.module is None or target in _ALL:
+                # `from . import x`: x may be a submodule
+                subs = {f"{target}.{a.name}" for a in node.names}
+                found |= (subs & _ALL) or {target}
+            else:
+                found.add(target)
+    return {m for m in found if m != module}
+
+
+_FILES = {module_name(p): p for p in PACKAGE.rglob("*.py")}
+_ALL = set(_FILES)
+
+
+def _graph() -> dict[str, set[str]]:
+    graph = {}
+    for module, path in _FILES.items():
+        deps = set()
+        for target in imports_of(path, module):
+            # an import of a name from a package resolves to the package's __init__
+            while target not in _ALL and "." in target:
+                target = target.rpartition(".")[0]
+            deps.add(target)
+        graph[module] = deps - {module}
+    return graph
+
+
+def test_every_module_has_a_layer():
+    for module in _FILES:
+        layer_of(module)
+
+
+def test_imports_follow_the_layers():
+    bad = []
+    for module, deps in _graph().items():
+        mine = layer_of(module)
+        for dep in deps:
+            theirs = layer_of(dep)
+            if theirs != mine and theirs not in ALLOWED[mine]:
+                bad.append(f"{module} ({mine}) imports {dep} ({theirs})")
+    assert not bad, "imports against docs/architecture.md:\n" + "\n".join(sorted(bad))
+
+
+def test_no_import_cycle():
+    graph = _graph()
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(node, stack):
+        state[node] = 1
+        stack.append(node)
+        for dep in sorted(graph.get(node, ())):
+            # a package's __init__ importing its own submodules is not a cycle of modules
+            if node == dep.rpartition(".")[0] and not dep.startswith(node + ".__"):
+                continue
+            if state.get(dep) == 1:
+                cycles.append(" -> ".join(stack[stack.index(dep):] + [dep]))
+            elif dep not in state:
+                visit(dep, stack)
+        stack.pop()
+        state[node] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [])
+    assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+def test_the_checker_sees_a_forbidden_direction(tmp_path):
+    """The check itself: sim importing the model layer is reported."""
+    module = "generator.sim.fake"
+    path = tmp_path / "fake.py"
+    path.write_text("from ..model.plant import Plant\n")
+    deps = imports_of(path, module)
+    assert deps == {"generator.model.plant"}
+    assert layer_of("generator.model.plant") not in ALLOWED[layer_of(module)]
+
+
+def test_no_argparse_below_the_cli():
+    users = [m for m, p in _FILES.items()
+             if m not in TOP and ("argparse" in p.read_text() or "Namespace" in p.read_text())]
+    campaign_cli = {m for m in users if m == "generator.campaign.cli"}
+    assert set(users) - campaign_cli == set(), f"argparse below cli.py: {users}"
