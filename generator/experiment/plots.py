@@ -58,7 +58,7 @@ def plot_sensitivity(sens: dict, path: Path) -> Path:
     fig = Figure(figsize=(7.5, 4.2))
     ax = fig.add_subplot()
     w = sens["omega"]
-    for i, (rho, mag) in enumerate(zip(sens["rho"], sens["magnitude"])):
+    for i, mag in enumerate(sens["magnitude"]):
         ax.semilogx(w, 20 * np.log10(mag), color=DESIGNS["l2"].color, lw=1.0,
                     alpha=0.45 + 0.55 * i / max(1, len(sens["rho"]) - 1),
                     label=(r"$d_\mathrm{in} \to e$, $\mathcal{L}_2$ closed loop, frozen $\rho$ = "

@@ -74,7 +74,7 @@ def grid_axes(controller: IncrementalController, points_per_axis: int | None = N
             for lo, hi in zip(np.atleast_1d(controller.lower), np.atleast_1d(controller.upper))]
 
 
-def _sample(fn, axes, shape_of):
+def _sample(fn, axes):
     """fn(rho) sampled on the tensor grid of `axes`: array (rows, cols, N1, ..., Nm)."""
     sizes = [len(a) for a in axes]
     out = None
@@ -111,7 +111,7 @@ def controller_mat_struct(controller: IncrementalController, *, model: str,
     y_names = controller.input_names
     maps = [sp.sympify(m) for m in controller.scheduling_maps]
     sampled_dk = {
-        name: _sample(lambda rho, k=k: controller.matrices(rho)[k], axes, None)
+        name: _sample(lambda rho, k=k: controller.matrices(rho)[k], axes)
         for k, name in enumerate(("Ak", "Bk", "Ck", "Dk"))
     }
     struct = {
@@ -160,7 +160,7 @@ def controller_mat_struct(controller: IncrementalController, *, model: str,
     }
     if realized.primal_form:
         struct["grid"]["K"] = {
-            name: _sample(lambda rho, k=k: realized.state_space(rho)[k], axes, None)
+            name: _sample(lambda rho, k=k: realized.state_space(rho)[k], axes)
             for k, name in enumerate(("A", "B", "C", "D"))
         }
     return struct

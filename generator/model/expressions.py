@@ -221,10 +221,10 @@ class _GrammarPrinter(StrPrinter):
     def _print_Abs(self, expr):
         return f"abs({self._print(expr.args[0])})"
 
-    def _print_Exp1(self, expr):
+    def _print_Exp1(self, expr):  # noqa: ARG002 (sympy's printer signature)
         return "exp(1)"
 
-    def _print_Pi(self, expr):
+    def _print_Pi(self, expr):  # noqa: ARG002 (sympy's printer signature)
         return "(4*atan(1))"  # sympy evaluates atan(1) to pi/4, so this parses back to pi
 
     def _print_Float(self, expr):

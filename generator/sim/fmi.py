@@ -193,7 +193,7 @@ class FmuInstance:
             cb = _fmi2_callbacks()
             self.fmu.instantiate(callbacks=cb, loggingOn=False)
         else:
-            def log_message(env, status, category, message):
+            def log_message(env, status, category, message):  # noqa: ARG001 (FMI 3 callback)
                 self._record_log(status, category, message)
 
             self.fmu.instantiate(logMessage=log_message, loggingOn=False)
