@@ -128,6 +128,19 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
 
 
 def load_controller_json(path) -> tuple[IncrementalController, RealizedController]:
+    """Read `<model>_<design>_controller.json` (written by `generate` / `synthesize`).
+
+    Parameters
+    ----------
+    path : path
+        The JSON file.
+
+    Returns
+    -------
+    (IncrementalController, RealizedController)
+        dK(rho) rebuilt exactly from the decision data, and the controller that runs.
+        Raises LpvFmuError naming the file for anything that is not such a JSON.
+    """
     path = Path(path)
     try:
         data = json.loads(path.read_text())

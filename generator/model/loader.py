@@ -93,7 +93,22 @@ _KIND_LABEL = {"parameters": "a parameter", "states": "a state", "inputs": "a co
 def load_model(path) -> Plant:
     """Read and validate a model file (TOML, format in docs/model_reference.md).
 
-    Raises ModelError naming the file, the field (and the line where it can be found).
+    Parameters
+    ----------
+    path : path
+        The model file. Its text is parsed, never executed: expressions go through the
+        whitelisted grammar of `generator.model.expressions`.
+
+    Returns
+    -------
+    Plant
+        Raises ModelError naming the file, the field (and the line where it can be found).
+
+    Examples
+    --------
+    >>> from generator import load_model
+    >>> load_model("examples/pendulum.toml").name  # doctest: +SKIP
+    'pendulum'
     """
     path = Path(path)
     source = str(path)

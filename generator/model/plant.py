@@ -120,11 +120,6 @@ class Plant:
     def y(self) -> tuple[sp.Symbol, ...]:
         return tuple(self.symbol(v.name) for v in self.outputs)
 
-    @property
-    def rho_symbols(self) -> dict[str, tuple[sp.Symbol, ...]]:
-        return {d: tuple(self.symbol(s.name) for s in spec.scheduling)
-                for d, spec in self.designs.items()}
-
     def numeric(self, expr: sp.Expr) -> sp.Expr:
         """`expr` with the parameters replaced by their values."""
         return sp.sympify(expr).subs({self.symbol(k): v for k, v in self.parameters.items()})

@@ -159,7 +159,7 @@ def _fmi2_callbacks():
 class FmuInstance:
     """One instantiated FMU with its fmpy object, callbacks kept alive and its log."""
 
-    def __init__(self, comp: FmuInfo, unzip_dir: str, registry: dict[str, "FmuInstance"]):
+    def __init__(self, comp: FmuInfo, unzip_dir: str):
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
 
@@ -170,8 +170,6 @@ class FmuInstance:
         self.failed = False           # an FMI call returned an error: free without terminate
         # fmpy's FMI 2 logger proxy is process-global (the last registered logger receives
         # every message), so messages are routed by instance name
-        self.registry = registry
-        registry[comp.name] = self
         _FMI2_ROUTES[comp.name] = self
         md = comp.model_description
         cls = FMU2Slave if comp.fmi_major == 2 else FMU3Slave

@@ -201,7 +201,6 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     unzip_root = tempfile.mkdtemp(prefix="lpvfmu_cosim_")
     where = [0, 0]   # (records written, step reached) when a step raises
     instances: dict[str, FmuInstance] = {}
-    registry: dict[str, FmuInstance] = {}
     n_rec = 0
     k_done = 0
     loop_time = math.nan
@@ -214,7 +213,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
             udir = os.path.join(unzip_root, name)
             try:
                 fmpy.extract(str(comp.path), udir)
-                instances[name] = FmuInstance(comp, udir, registry)
+                instances[name] = FmuInstance(comp, udir)
             except Exception as exc:
                 raise SimulationError(f"{name}: cannot load '{comp.path}': {exc}") from None
         for name, inst in instances.items():
