@@ -8,8 +8,10 @@ plant, designed and hand-made controllers, and FMUs built once per test process.
 from __future__ import annotations
 
 import atexit
+import collections
 import functools
 import math
+import re
 import shutil
 import subprocess
 import tempfile
@@ -21,8 +23,8 @@ import sympy as sp
 
 from generator import __version__
 from generator.affine import Affine
-from generator.codegen import (c_double, c_expression, c_identifier, c_string, generate_controller_sources,
-                               generate_gain_sources, generate_plant_sources)
+from generator.codegen import (c_double, c_expression, c_local, c_string, c_value_reference,
+                               generate_controller_sources, generate_gain_sources, generate_plant_sources)
 from generator.errors import BuildError
 from generator.fmu import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
 from generator.realization import Decision, IncrementalController, realize
@@ -141,13 +143,17 @@ def test_c_expression_prints_powers_functions_and_constants():
         c_expression(y + x1, {"y": "y"}, "scheduling map")
 
 
-def test_c_identifier_avoids_keywords_library_names_and_core_locals():
-    assert c_identifier("m") == "m"
-    assert c_identifier("double") != "double"
-    assert c_identifier("exp") != "exp"
-    assert c_identifier("x_") != "x_"                   # the cores' own locals end in '_'
-    assert c_identifier("a b") == "v_a_b"
-    assert c_identifier("y", taken={"y"}) != "y"
+def test_generated_identifiers_are_prefixed_so_model_names_cannot_collide():
+    """Value references are vr_<name> (vrn<vr>_... for names that are no C identifier: never a
+    vr_ name), the equations' locals v_<name>: no model name reaches C bare."""
+    assert c_value_reference("x1", 3) == "vr_x1"
+    assert c_value_reference("der(x1)", 14) == "vrn14_der_x1_"
+    assert c_value_reference("der(x1)", 14) != c_value_reference("n14_der_x1_", 5)
+    assert c_value_reference("der x1", 7) != c_value_reference("der(x1)", 8)
+    for name in ("EOF", "FP_NAN", "double", "exp", "x_", "LPVFMU_MODEL_H"):
+        assert c_local(name, "t") == "v_" + name
+    with pytest.raises(BuildError, match="not a C identifier"):
+        c_local("a b", "t")
 
 
 # ---- generated sources -----------------------------------------------------------------------
@@ -158,14 +164,14 @@ def test_plant_sources_are_readable_and_use_model_names(fmi_version):
     core = src.files["sources/model.c"]
     assert f"lpvfmu {__version__}" in core and "models/duffing.toml" in core
     for name in ("m", "k1", "k2", "d", "x1", "x2"):
-        assert f"const double {name} = " in core
-    assert "(x1*x1*x1)" in core and "der(x2)" in core
+        assert f"const double v_{name} = " in core
+    assert "(v_x1*v_x1*v_x1)" in core and "der(x2)" in core
     expected = {"modelDescription.xml", f"sources/fmi{fmi_version}Functions.c", "sources/model.c",
-                "sources/model.h", "sources/model_interface.h"} | \
+                "sources/model.h", "sources/model_interface.h", "sources/fmi_common.c", "sources/fmi_common.h"} | \
         ({"sources/buildDescription.xml"} if fmi_version == 3 else set())
     assert set(src.files) == expected
     names = [v.name for v in src.variables]
-    assert {"u", "d_in", "y", "x1", "x2", "m", "k1", "k2", "d", "x1_start", "solver_rtol"} <= set(names)
+    assert {"u", "d_in", "y", "x1", "x2", "m", "k1", "k2", "d", "x1_start", "solver_rtol", "der(x1)"} <= set(names)
     # one core for both versions: only the wrapper differs
     other = generate_plant_sources(duffing(), 5 - fmi_version, model_source="models/duffing.toml")
     assert other.files["sources/model.c"] == core
@@ -179,7 +185,7 @@ def test_controller_sources_name_matrices_as_in_the_paper(design):
     for name in ("X0", "Y0", "Ahat0", "Chat0", "Bk", "Dk", "A0", "B2_0", "C2_0"):
         assert f"static const double {name}[" in core
     assert f"Design: {design}, preset: default, gamma = {c_double(inc.gamma)}" in core
-    assert "rho_[0] = (y*y);" in core
+    assert "rho_[0] = (v_y*v_y);" in core
     assert ("PRIMAL_FORM 1" in core) == (design == "li2")
     xml = src.files["modelDescription.xml"]
     assert f"gamma = {inc.gamma:.6g}" in xml and "guarantee" in xml
@@ -198,8 +204,8 @@ def test_generated_sources_are_deterministic():
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
 def test_wrapper_is_the_same_for_every_component(fmi_version):
-    """The FMI wrapper and the header it includes do not depend on the component (the build
-    reuses their object); the controllers' zoh.c depends on their size only."""
+    """The FMI adapter, the shared FMI logic and the headers they include do not depend on the
+    component (the build reuses their objects); the controllers' zoh.c depends on their size only."""
     wrapper = f"fmi{fmi_version}Functions.c"
     rng = np.random.default_rng(3)
     other_li2 = hand_controller("li2", rng.normal(size=(4, 4)) - 3 * np.eye(4), rng.normal(size=(4, 4)),
@@ -209,11 +215,12 @@ def test_wrapper_is_the_same_for_every_component(fmi_version):
                "l2": generate_controller_sources(designed("l2")[1], duffing(), fmi_version),
                "li2": generate_controller_sources(designed("li2")[1], duffing(), fmi_version),
                "other_li2": generate_controller_sources(other_li2, duffing(), fmi_version)}
-    for name in (f"sources/{wrapper}", "sources/model_interface.h"):
+    for name in (f"sources/{wrapper}", "sources/fmi_common.c", "sources/fmi_common.h", "sources/model_interface.h"):
         assert len({src.files[name] for src in sources.values()}) == 1, name
     for kind, src in sources.items():
-        assert src.shared_sources == ((wrapper,) if kind in ("plant", "gain") else (wrapper, "zoh.c"))
-        assert src.model_identifier not in src.files[f"sources/{wrapper}"]
+        shared = (wrapper, "fmi_common.c")
+        assert src.shared_sources == (shared if kind in ("plant", "gain") else shared + ("zoh.c",))
+        assert src.model_identifier not in src.files[f"sources/{wrapper}"] + src.files["sources/fmi_common.c"]
         assert f'fmu_instantiation_token[] = "{src.instantiation_token}"' in src.files["sources/model.c"]
     assert designed("li2")[1].n_states == other_li2.n_states == 5
     assert sources["li2"].files["sources/zoh.c"] == sources["other_li2"].files["sources/zoh.c"]
@@ -224,6 +231,7 @@ def test_wrapper_is_the_same_for_every_component(fmi_version):
 def test_c_string_escapes():
     assert c_string('rho"1\\') == '"rho\\"1\\\\"'
     assert c_string("a?b\n") == '"a\\?b\\012"'
+    assert c_string("a*/b/*c") == '"a*\\057b\\057*c"'        # no comment delimiter in a literal
 
 
 # ---- C evaluation of the controller matrices == Python ---------------------------------------
@@ -315,6 +323,39 @@ def test_c_controller_matrices_match_python_for_the_examples(model, design, desi
     rhos = np.vstack([rng.uniform(inc.lower, inc.upper, size=(40, inc.n_rho)), corners])
     got = c_state_space(realized, rhos, tmp_path, plant=designs.plant(model))
     assert worst_relative_error(realized, rhos, got) <= 1e-10
+
+
+def _version_neutral_lines(path: Path) -> collections.Counter:
+    """The non-trivial lines of a template (at least three letters or digits: no blank lines,
+    braces or punctuation alone), stripped, with fmi2 / fmi3 replaced by one token."""
+    lines = (re.sub(r"fmi[23]", "fmiX", line.strip(), flags=re.IGNORECASE) for line in path.read_text().splitlines())
+    return collections.Counter(line for line in lines if sum(ch.isalnum() for ch in line) >= 3)
+
+
+def test_fmi_adapters_share_their_logic_in_one_c_file():
+    """The FMI 2 and FMI 3 adapters only adapt signatures: after replacing fmi2 / fmi3 by one
+    token, at most 60 non-trivial lines are identical between them (193 before the shared
+    fmi_common.c); the logic they forward to is in common/."""
+    templates = Path(__file__).resolve().parent.parent / "templates"
+    fmi2 = _version_neutral_lines(templates / "fmi2" / "fmi2Functions.c.j2")
+    fmi3 = _version_neutral_lines(templates / "fmi3" / "fmi3Functions.c.j2")
+    identical = sum((fmi2 & fmi3).values())
+    assert identical <= 60, sorted((fmi2 & fmi3).elements())
+    common = (templates / "common" / "fmi_common.c.j2").read_text()
+    for function in ("fmu_do_step", "fmu_deserialize", "fmu_set_float64", "fmu_instantiate"):
+        assert f"FmuStatus {function}(" in common or f"Instance *{function}(" in common
+        assert function in (templates / "fmi2" / "fmi2Functions.c.j2").read_text()
+        assert function in (templates / "fmi3" / "fmi3Functions.c.j2").read_text()
+
+
+def test_one_variable_table_and_one_folder_of_cores():
+    """model_variables[] is emitted by one template (common/identity.c.j2), every core is in cores/."""
+    templates = Path(__file__).resolve().parent.parent / "templates"
+    emitting = sorted(str(p.relative_to(templates)) for p in templates.rglob("*.j2")
+                      if "VariableInfo model_variables[N_VARIABLES]" in p.read_text())
+    assert emitting == ["common/identity.c.j2"]
+    assert sorted(p.name for p in templates.glob("*.j2")) == []
+    assert {"plant.c.j2", "controller.c.j2", "gain.c.j2", "signal.c.j2"} <= {p.name for p in (templates / "cores").iterdir()}
 
 
 def test_no_binary_or_header_copies_in_the_repository():

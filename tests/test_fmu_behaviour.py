@@ -262,7 +262,7 @@ def stiff_run_error(realized, fmu, times, discretize) -> float:
     """Drive the controller FMU with a square-wave r and a stepped y (rho changes every few steps)
     on the communication points `times`; max |u_fmu - u_ref| / max |u_ref|, where the reference
     advances x with discretize(A, B, h) -> (Phi, Gamma) at each step's frozen rho."""
-    drv = Driver(fmu).initialize()
+    drv = Driver(fmu).initialize(start_time=times[0])
     try:
         n = len(times) - 1
         r = np.where(np.arange(n) % 20 < 10, 1.0, -0.5)

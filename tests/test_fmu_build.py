@@ -46,7 +46,7 @@ def test_fmu_passes_validation_and_describes_itself(kind, fmi_version):
         assert "sources/buildDescription.xml" in names
     sources = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
     kernel = ["zoh.c"] if kind in ("l2", "li2") else []
-    assert sorted(sources) == sorted(["model.c", f"fmi{fmi_version}Functions.c"] + kernel)
+    assert sorted(sources) == sorted(["model.c", "fmi_common.c", f"fmi{fmi_version}Functions.c"] + kernel)
     assert {f"sources/{name}" for name in sources} <= names
 
 
@@ -81,15 +81,20 @@ def test_fmi2_omits_time_and_keeps_indices_consistent(kind):
         {(v.name, v.valueReference) for v in md3.modelVariables if v.causality != "independent"}
     for md in (md2, md3):
         outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        derivatives = [v.name for v in md.modelVariables if v.derivative is not None]
         assert [u.variable.name for u in md.outputs] == outputs
-        assert [u.variable.name for u in md.initialUnknowns] == outputs
-        deps = {u.variable.name: sorted(d.name for d in (u.dependencies or [])) for u in md.outputs}
+        assert [u.variable.name for u in md.derivatives] == derivatives
+        assert [u.variable.name for u in md.initialUnknowns] == outputs + derivatives
+        deps = {u.variable.name: sorted(d.name for d in (u.dependencies or [])) for u in md.outputs + md.derivatives}
         if kind in ("l2", "li2"):
             assert deps == {"u": ["r", "y"], "rho": ["y"], "rho_clipped": []}
         elif kind == "gain":
             assert deps == {"y": ["u"]}
-        else:
-            assert deps == {"y": [], "x1": [], "x2": []}
+        else:       # no direct feedthrough from the inputs; model exchange: the states
+            assert deps == {"y": ["x1"], "x1": ["x1"], "x2": ["x2"],
+                            "der(x1)": ["x2"], "der(x2)": ["d_in", "u", "x1", "x2"]}
+            assert {v.name: v.derivative.name for v in md.modelVariables if v.derivative} == \
+                {"der(x1)": "x1", "der(x2)": "x2"}
 
 
 @pytest.mark.skipif(importlib.util.find_spec("libcosimpy") is None, reason="needs libcosimpy")
@@ -215,14 +220,18 @@ def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch)
     monkeypatch.setenv(CACHE_ENV, str(cache))
     build_plant_fmu(duffing(), tmp_path / "plant.fmu", fmi_version=2)
     entries = _cache_entries(cache)
-    assert len(entries) == 1 and entries[0].startswith("fmi2Functions-") and entries[0].endswith(".o")
-    build_gain_fmu(tmp_path / "gain.fmu", fmi_version=2)                  # same wrapper object
+    assert [e.split("-")[0] for e in entries] == ["fmi2Functions", "fmi_common"]
+    assert all(e.endswith(".o") for e in entries)
+    build_gain_fmu(tmp_path / "gain.fmu", fmi_version=2)                  # same adapter and FMI logic
     assert _cache_entries(cache) == entries
     for kind in ("l2", "li2", "stiff_li2"):                              # zoh.c per controller size
         build_controller_fmu(controller_of(kind), duffing(), tmp_path / f"{kind}.fmu", fmi_version=2)
     sizes = {controller_of(kind).n_states for kind in ("l2", "li2", "stiff_li2")}
     assert len([e for e in _cache_entries(cache) if e.startswith("zoh-")]) == len(sizes)
-    assert len(_cache_entries(cache)) == 1 + len(sizes)                  # no temporary files left
+    assert len(_cache_entries(cache)) == 2 + len(sizes)                  # no temporary files left
+    build_gain_fmu(tmp_path / "gain3.fmu", fmi_version=3)                 # the FMI logic is version-independent
+    assert [e.split("-")[0] for e in _cache_entries(cache) if not e.startswith("zoh-")] == \
+        ["fmi2Functions", "fmi3Functions", "fmi_common"]
     for name in ("plant", "gain", "l2", "li2", "stiff_li2"):
         assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
 
@@ -231,7 +240,7 @@ def test_damaged_cache_entry_is_rebuilt(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     monkeypatch.setenv(CACHE_ENV, str(cache))
     build_gain_fmu(tmp_path / "a.fmu", fmi_version=3)
-    entry, = (cache / e for e in _cache_entries(cache))
+    entry, = (cache / e for e in _cache_entries(cache) if e.startswith("fmi_common-"))
     entry.write_bytes(b"not an object file")
     build_gain_fmu(tmp_path / "b.fmu", fmi_version=3)
     assert entry.read_bytes() != b"not an object file"
@@ -272,6 +281,6 @@ def test_concurrent_builds_share_an_empty_cache(tmp_path, monkeypatch):
     for t in threads:
         t.join()
     assert errors == []
-    assert len(_cache_entries(cache)) == 1
+    assert len(_cache_entries(cache)) == 2              # the adapter and the FMI logic
     for i in range(4):
         assert validate_fmu(str(tmp_path / f"gain{i}.fmu")) == []
