@@ -183,9 +183,12 @@ class _CPrinter(C99CodePrinter):
 
 def _c_double_of(number) -> str:
     try:
-        return c_double(float(number))
+        value = float(number)
     except OverflowError:
-        raise BuildError(f"cannot generate C for the number {number}: it exceeds the double range") from None
+        value = math.inf
+    if not math.isfinite(value):
+        raise BuildError(f"cannot generate C for the number {str(number)[:40]}: it exceeds the double range")
+    return c_double(value)
 
 
 def c_expression(expr, names: Mapping[str, str], where: str) -> str:
