@@ -2,7 +2,7 @@
 
 Experiment (paper, section "Simulation Results"): reference step 0 -> 0.3 at t = 5 s, horizon
 20 s, physical input disturbance d_in = 0 and a constant 6 N from t = 0, for the L2 and the Li2
-controller. Each run is co-simulated from the generated FMUs (cosim.py) and compared with the
+controller. Each run is co-simulated from the generated FMUs (sim/master.py) and compared with the
 two reference simulations of reference.py. Output under `<out>/experiment/`:
 
     <design>_d<0|6>/trajectory.csv   time, r, d_in, y, u, rho, x1, x2 (the model's names)

@@ -90,7 +90,7 @@ def _model_variables(fmu: Path) -> dict:
 
 
 def signal_source_context(channels: Sequence[SignalChannel]):
-    """The signal core's template context (templates/signal_core.c.j2) and its variable table:
+    """The signal core's template context (templates/cores/signal.c.j2) and its variable table:
     time, one output per channel, the channels' parameters (start = the signal's values);
     per channel its kind, the indices of its parameters and, for a table, the samples as C
     literals."""
@@ -149,7 +149,7 @@ def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Expe
         description=description,
         experiment=dict(start=experiment.start_time, stop=experiment.stop_time,
                         step=experiment.step_size))
-    return codegen.render_component("signal_core.c.j2", component, table, fmi_version)
+    return codegen.render_component("signal.c.j2", component, table, fmi_version)
 
 
 def build_signal_source_fmu(out_path: str | Path, channels: Sequence[SignalChannel], *,
