@@ -1,13 +1,18 @@
 """lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export.
 
 This module owns argparse and every line printed; it calls the library (`generator`'s public
-API) with explicit keyword arguments. User errors (LpvFmuError) are printed as one line and
-exit with code 2; no traceback.
+API) with explicit keyword arguments. User errors (LpvFmuError, a bad command line, an OS error
+writing the outputs) are printed as one line and exit with code 2; no traceback.
+
+Every option is checked before any work (`_check_options`): numbers finite and in range when
+argparse reads them, then the combinations (stop time / step size), the output folder or file,
+the signals -- so a bad option never costs a synthesis or a build and never writes anything.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 import warnings
@@ -22,6 +27,49 @@ DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
 
 
+class UsageError(LpvFmuError):
+    """A bad command line: argparse's message or an option that fails its check."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors raised as UsageError (one line, exit 2, through `main`)
+    instead of a usage block and sys.exit."""
+
+    def error(self, message):
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ---- option types: every number finite, every count a positive integer ----------------------
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _positive(what: str):
+    def positive(text: str) -> float:
+        value = _number(text)
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"{what} must be positive, got {text!r}")
+        return value
+    return positive
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return value
+
+
 def _load_plant(model: str | None):
     from .model import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
@@ -34,11 +82,11 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--lyapunov", choices=("constant", "affine_x", "affine_y"),
                    help="which Lyapunov block depends on rho (affine_y: filter block, frozen rho only; "
                         "affine_x: state-feedback block, with --rate-bound; constant: any rate)")
-    g.add_argument("--rate-bound", type=float, metavar="NU",
+    g.add_argument("--rate-bound", type=_number, metavar="NU",
                    help="bound nu on |d rho/dt| (a guarantee for rates up to nu; needs --lyapunov affine_x)")
     g.add_argument("--points", choices=("grid", "vertices"), help="impose the LMIs on a grid or the vertices")
-    g.add_argument("--grid-points", type=int, metavar="N", help="grid points per scheduling axis")
-    g.add_argument("--coupling", type=float, metavar="BETA",
+    g.add_argument("--grid-points", type=_count, metavar="N", help="grid points per scheduling axis")
+    g.add_argument("--coupling", type=_number, metavar="BETA",
                    help="coupling margin beta >= 1 in [X beta I; beta I Y] >= 0")
 
 
@@ -64,6 +112,56 @@ def print_design(report, inc, file=None) -> None:
     print(f"verification on {ver.points} scheduling points ({report.verification_time:.1f} s):", file=file)
     for check in ver.checks():
         print(f"  {_MARK[check.state]} {check.name:<{width}}  {check.measured}", file=file)
+
+
+# ---- the checks of the options, before any work ---------------------------------------------
+
+def _check_run(args, mode: str = "gauss-seidel") -> None:
+    from .sim.master import check_run_options
+    try:
+        check_run_options(mode=mode, step_size=args.step_size, start_time=0.0,
+                          stop_time=args.stop_time)
+    except LpvFmuError as exc:
+        raise UsageError(f"--stop-time {args.stop_time:g} / --step-size {args.step_size:g}: "
+                         f"{exc}") from None
+
+
+def _check_signal(option: str, text: str) -> None:
+    from .sim.signals import parse_signal
+    try:
+        parse_signal(text, name=option)
+    except LpvFmuError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _check_out_folder(out: str) -> None:
+    from .files import check_output_folder
+    try:
+        check_output_folder(out)
+    except LpvFmuError as exc:
+        raise UsageError(f"--out {exc}") from None
+
+
+def _check_options(args) -> None:
+    """Every option of the sub-command checked, before anything is loaded, run or written."""
+    if args.command in ("synthesize", "generate", "simulate"):
+        _check_out_folder(args.out)
+    if args.command in ("generate", "simulate", "export"):
+        _check_run(args, getattr(args, "mode", "gauss-seidel"))
+    if args.command == "simulate":
+        _check_signal("--reference", args.reference)
+        _check_signal("--disturbance", args.disturbance)
+    if args.command == "export":
+        from .interop.exports import default_target
+        from .interop.loop import check_target
+        _check_signal("--reference", args.reference)
+        _check_signal("--disturbance", args.disturbance)
+        target = args.out if args.out is not None else default_target(args.kind, args.model,
+                                                                      args.design)
+        try:
+            check_target(target)
+        except LpvFmuError as exc:
+            raise UsageError(f"--out {exc}") from None
 
 
 def cmd_synthesize(args) -> int:
@@ -137,7 +235,7 @@ def cmd_export(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="lpvfmu", description="Incremental LPV control of nonlinear plants, delivered as FMI "
         "co-simulation FMUs (Koelewijn, Toth, Nijmeijer).")
     parser.add_argument("--version", action="version", version=f"lpvfmu {__version__}")
@@ -162,8 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     p.add_argument("--no-check", action="store_true", help="skip the experiment and the comparisons")
-    p.add_argument("--step-size", type=float, default=PAPER.step_size, help="experiment communication step (s)")
-    p.add_argument("--stop-time", type=float, default=PAPER.stop_time, help="experiment horizon (s)")
+    p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size, help="experiment communication step (s)")
+    p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time, help="experiment horizon (s)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_generate)
 
@@ -174,8 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", required=True, help="controller FMU")
     p.add_argument("--model", help="model file of the controller for the reference simulations "
                                    "(default: the one its JSON names)")
-    p.add_argument("--stop-time", type=float, default=PAPER.stop_time)
-    p.add_argument("--step-size", type=float, default=PAPER.step_size)
+    p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time)
+    p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size)
     p.add_argument("--reference", default=PAPER.reference,
                    help=f"reference signal: {_SIGNAL_HELP} (default {PAPER.reference})")
     p.add_argument("--disturbance", default="constant:0",
@@ -196,8 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", default="0",
                    help="d_in of the exported loop: a constant in N or a signal description (default 0)")
     p.add_argument("--fmi", type=int, choices=(2, 3), help="FMI version of the container FMU")
-    p.add_argument("--stop-time", type=float, default=PAPER.stop_time)
-    p.add_argument("--step-size", type=float, default=PAPER.step_size)
+    p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time)
+    p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size)
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
                                  "_controller.mat in the current folder)")
     p.set_defaults(func=cmd_export)
@@ -208,17 +306,26 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:  #
     return f"lpvfmu: warning: {message}\n"
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv=None) -> int:
     warnings.formatwarning = _one_line_warning
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
+        _check_options(args)
         with warnings.catch_warnings():
             warnings.simplefilter("default")
             return int(args.func(args) or 0)
     except LpvFmuError as exc:
-        print(f"lpvfmu: error: {exc}", file=sys.stderr)
+        print(f"lpvfmu: error: {_one_line(exc)}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:      # the environment (a full disk, a folder gone): not a bug
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"lpvfmu: error: {_one_line(where + (exc.strerror or str(exc)))}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("lpvfmu: interrupted", file=sys.stderr)
         return 130

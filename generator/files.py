@@ -39,12 +39,14 @@ def atomic_output(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
     file mode), on any error it is removed (a failed write never leaves a partial file or
     clobbers the old one)."""
     path = Path(path)
+    created = _missing_folders(path.parent)
     try:
         if path.is_dir():
             raise LpvFmuError(f"{path}: is a folder, expected a file name")
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     except (OSError, FileExistsError) as exc:
+        _remove_empty(created)
         raise LpvFmuError(f"{path}: cannot write into '{path.parent}' "
                           f"({getattr(exc, 'strerror', None) or exc})") from None
     os.close(fd)
@@ -55,6 +57,7 @@ def atomic_output(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        _remove_empty(created)
         raise
 
 
@@ -69,26 +72,92 @@ def write_zip(root: Path, target: Path) -> None:
             zf.writestr(info, path.read_bytes())
 
 
+def check_output_folder(out_dir: str | Path, what: str = "output folder") -> Path:
+    """Fail early, writing nothing, if `out_dir` cannot become an output folder: an existing
+    non-folder, a non-folder on the way to it, or a folder it would be created in that is not
+    writable."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise LpvFmuError(f"{out_dir}: is a file, expected an {what}")
+    existing = out_dir
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise LpvFmuError(f"{out_dir}: cannot create the {what}: '{existing}' is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise LpvFmuError(f"{out_dir}: cannot write into '{existing}' (permission denied)")
+    return out_dir
+
+
+def _missing_folders(folder: Path) -> list[Path]:
+    """`folder` and its ancestors that do not exist yet, deepest first."""
+    missing = []
+    while not folder.exists() and folder.parent != folder:
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
 @contextmanager
 def staged_folder(out_dir: str | Path) -> Iterator[Path]:
     """A staging folder inside `out_dir` for a set of outputs; on success every file in it is
     moved into `out_dir`, on any error (or Ctrl-C) the staging folder is removed and `out_dir`
-    keeps what it had."""
+    keeps what it had (a folder created for the set is removed again).
+
+    The moves themselves are undone too if they are interrupted: a file about to be replaced
+    is first linked into the staging folder and put back."""
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise LpvFmuError(f"{out_dir}: is a file, expected an output folder")
+    check_output_folder(out_dir)
+    created = _missing_folders(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(dir=out_dir, prefix=".lpvfmu-staging-"))
     except OSError as exc:
+        _remove_empty(created)
         raise LpvFmuError(f"{out_dir}: cannot write there ({exc.strerror})") from None
     try:
         yield staging
-        mode = default_file_mode()
-        for path in sorted(p for p in staging.rglob("*") if p.is_file()):
+        _move_all(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        _remove_empty(created)
+        raise
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+def _move_all(staging: Path, out_dir: Path) -> None:
+    mode = default_file_mode()
+    files = sorted(p for p in staging.rglob("*") if p.is_file())
+    backups = Path(tempfile.mkdtemp(dir=staging, prefix=".replaced-"))
+    done: list[tuple[Path, Path | None]] = []       # (target, backup of what it replaced)
+    try:
+        for i, path in enumerate(files):
             target = out_dir / path.relative_to(staging)
             target.parent.mkdir(parents=True, exist_ok=True)
+            backup = None
+            if target.is_file():
+                backup = backups / str(i)
+                try:
+                    os.link(target, backup)
+                except OSError:             # no hard links here (e.g. FAT): a copy
+                    shutil.copy2(target, backup)
             os.chmod(path, mode)
             os.replace(path, target)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+            done.append((target, backup))
+    except BaseException:
+        for target, backup in reversed(done):
+            if backup is not None:
+                os.replace(backup, target)
+            else:
+                target.unlink(missing_ok=True)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in folders:              # deepest first
+        try:
+            folder.rmdir()
+        except OSError:
+            return

@@ -4,6 +4,7 @@ and trajectory.csv + report.json of the run.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time as _time
@@ -13,7 +14,7 @@ from typing import Mapping
 import numpy as np
 
 from ..errors import SimulationError
-from ..files import atomic_output
+from ..files import atomic_output, check_output_folder, staged_folder
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections, simulate_closed_loop
 from ..sim.master import check_run_options
@@ -73,14 +74,17 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
-    SimulationError is raised."""
+    SimulationError is raised.
+
+    The two files are written together, when everything is computed (`_write_run`): an error
+    before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
+    the SHA-256 of its trajectory ("trajectory_sha256")."""
     out_dir = Path(out_dir)
     # argument errors before anything is written
     check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
     ref_sig = parse_signal(reference, name="reference")
     dist_sig = parse_signal(disturbance, name="disturbance")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise SimulationError(f"{out_dir}: is a file, expected an output folder")
+    check_output_folder(out_dir)
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
         "controller_fmu": str(controller_fmu), "mode": mode, "step_size": step_size,
@@ -97,16 +101,13 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                                       disturbance=dist_sig, stop_time=stop_time,
                                       step_size=step_size, mode=mode, progress=progress)
     except IncompleteSimulation as exc:
-        _write_run(out_dir, exc.partial, report, signal_keys, error=str(exc))
+        report.update(_run_info(exc.partial, error=str(exc)))
+        _write_run(out_dir, exc.partial, report, signal_keys)
         raise
-    except SimulationError as exc:
-        # failed before the first step: no trajectory (one there is from an earlier run)
-        (out_dir / "trajectory.csv").unlink(missing_ok=True)
-        report["error"] = str(exc)
-        write_json(out_dir / "report.json", report)
-        raise
+    # a SimulationError before the first step (an FMU that does not load, an algebraic loop)
+    # propagates with nothing written: there is no trajectory to report on
     report["wall_time"] = {"cosimulation": _time.perf_counter() - t0}
-    report.update(_write_run(out_dir, result, report, signal_keys, error=None))
+    report.update(_run_info(result, error=None))
     # raw scheduling values: the controller's outputs other than its control inputs
     # (rho_clipped is a counter, read at the end)
     rhos = [k for k in result.values if k.startswith("controller.") and k not in us
@@ -134,7 +135,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         report["deviation"] = None
         report["deviation_note"] = deviation_note or ("no reference simulations: no "
                                                       "model/controller JSON for the FMUs")
-    write_json(out_dir / "report.json", report)
+    _write_run(out_dir, result, report, signal_keys)
     return report, result
 
 
@@ -151,20 +152,22 @@ def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sig: Signal, lower,
     return m
 
 
-def _write_run(out_dir: Path, result: CoSimResult, report: dict, signal_keys,
-               *, error: str | None) -> dict:
-    cols = trajectory_columns(result, signal_keys)
-    result.to_csv(out_dir / "trajectory.csv", cols)
-    info = {"complete": result.complete and error is None, "error": error,
+def _run_info(result: CoSimResult, *, error: str | None) -> dict:
+    return {"complete": result.complete and error is None, "error": error,
             "fmi_versions": dict(result.fmi_versions), "steps_done": result.steps_done,
             "recorded_points": len(result.time),
             "final_time": float(result.time[-1]) if len(result.time) else None,
             "fmu_counters": dict(result.final),
             "fmu_log": {k: list(v) for k, v in result.log.items() if v}}
-    if error is not None:
-        report.update(info)
-        write_json(out_dir / "report.json", report)
-    return info
+
+
+def _write_run(out_dir: Path, result: CoSimResult, report: dict, signal_keys) -> None:
+    """trajectory.csv and report.json of one run, moved into `out_dir` together."""
+    with staged_folder(out_dir) as stage:
+        result.to_csv(stage / "trajectory.csv", trajectory_columns(result, signal_keys))
+        report["trajectory_sha256"] = hashlib.sha256(
+            (stage / "trajectory.csv").read_bytes()).hexdigest()
+        write_json(stage / "report.json", report)
 
 
 def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | None) -> Plant:
@@ -172,20 +175,33 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
     `model` must agree with it; without one, the JSON's source file (or the built-in model)."""
     from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model
     named, source = data.get("model"), data.get("source") or ""
+    if not isinstance(named, str) or not isinstance(source, str):
+        raise SimulationError(f"{controller_json}: not a controller JSON of lpvfmu (no model name)")
+    plant = None
     if model is not None:
         plant = load_model(model)
         if plant.name != named:
             raise SimulationError(f"--model {model} is the model '{plant.name}', but "
                                   f"{controller_json.name} was synthesized for '{named}'")
-        return plant
-    if source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
-        return builtin_model()
-    if source and Path(source).is_file():
+    elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
+        plant = builtin_model()
+    elif source and Path(source).is_file():
         plant = load_model(source)
-        if plant.name == named:
-            return plant
-    raise SimulationError(f"{controller_json.name} was synthesized for the model '{named}' "
-                          f"({source or 'no source recorded'}): give its model file with --model")
+        if plant.name != named:
+            plant = None
+    if plant is None:
+        raise SimulationError(f"{controller_json.name} was synthesized for the model '{named}' "
+                              f"({source or 'no source recorded'}): give its model file with "
+                              f"--model")
+    # the same name is not enough: the controller's signals must be the model's
+    inputs, outputs = data.get("inputs"), data.get("outputs")
+    if inputs != [o.name for o in plant.outputs] or outputs != [v.name for v in plant.inputs]:
+        raise SimulationError(
+            f"{controller_json.name} does not fit the model '{plant.name}' ({plant.source}): "
+            f"controller inputs {inputs} / outputs {outputs}, but the model's measured outputs "
+            f"are {[o.name for o in plant.outputs]} and its control inputs "
+            f"{[v.name for v in plant.inputs]}")
+    return plant
 
 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
@@ -230,8 +246,14 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
             data = _json.loads(json_path.read_text())
         except (OSError, ValueError) as exc:
             raise SimulationError(f"{json_path}: not a controller JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise SimulationError(f"{json_path}: not a controller JSON (expected an object)")
         plant = _plant_of_controller(json_path, data, model)
         _, controller = controller_from_json(data, str(json_path))
+    elif model is not None:
+        raise SimulationError(f"--model {model}: the reference simulations also need the "
+                              f"controller JSON {json_path.name} beside the controller FMU, "
+                              f"which is missing")
     else:
         note = (f"no controller JSON {json_path.name} beside the controller FMU: "
                 f"references skipped")

@@ -122,17 +122,37 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
             decision=decision, A=_affine(dec["A"], (n, n)), B2=_affine(dec["B2"], (n, nu)),
             C2=_affine(dec["C2"], (ny, n)), Bk=np.array(dec["Bk"], float).reshape(n, ny),
             Dk=np.array(dec["Dk"], float).reshape(nu, ny), solver=data.get("solver", {}))
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise LpvFmuError(f"{source}: not a controller JSON of lpvfmu ({type(exc).__name__}: {exc})") from None
+    _check_finite(inc, source)
     return inc, realize(inc)
+
+
+def _check_finite(inc: IncrementalController, source: str) -> None:
+    """Every number of the controller finite, every range non-empty (a JSON file may hold NaN)."""
+    d = inc.decision
+    arrays = {"decision.X": d.X.terms, "decision.Y": d.Y.terms, "decision.Ahat": d.Ahat.terms,
+              "decision.Chat": d.Chat.terms, "decision.Bhat": [d.Bhat], "decision.Dhat": [d.Dhat],
+              "decision.A": inc.A.terms, "decision.B2": inc.B2.terms, "decision.C2": inc.C2.terms,
+              "decision.Bk": [inc.Bk], "decision.Dk": [inc.Dk], "scheduling.lower": [inc.lower],
+              "scheduling.upper": [inc.upper], "gamma": [np.array([inc.gamma])]}
+    for field, terms in arrays.items():
+        if not all(np.all(np.isfinite(np.asarray(t, dtype=float))) for t in terms):
+            raise LpvFmuError(f"{source}: field '{field}': not finite (NaN or infinity)")
+    if inc.lower.shape != inc.upper.shape or not np.all(inc.lower < inc.upper):
+        raise LpvFmuError(f"{source}: field 'scheduling': every range needs lower < upper")
 
 
 def load_controller_json(path) -> tuple[IncrementalController, RealizedController]:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
+        if not isinstance(data, dict):
+            raise LpvFmuError(f"{path}: not a controller JSON of lpvfmu (expected an object)")
     except OSError as exc:
         raise LpvFmuError(f"{path}: cannot read ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
         raise LpvFmuError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
+    except UnicodeDecodeError as exc:
+        raise LpvFmuError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     return controller_from_json(data, source=str(path))

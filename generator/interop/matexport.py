@@ -7,10 +7,13 @@ The file holds one struct, `controller`, with
   an affine matrix M(rho) = M0 + sum_i rho_i M_i is stored as a 3-D array M(:, :, 1 + i);
 * dK(rho) = (Ak, Bk, Ck, Dk) and, for li2, the realized primal form K = (A, B, C, D) sampled on the
   verification grid, laid out for LPVTools' `pmat` (rows x cols x N1 x ... x Nm);
-* gamma, the guarantee, the scheduling names, maps (sympy and MATLAB syntax) and ranges.
+* gamma, the guarantee, the scheduling names, maps (in the model-file grammar, which sympy
+  also reads, and in MATLAB syntax) and ranges.
 
 docs/toolchains.md documents every field. `load_incremental_controller` reads the file back into an
 IncrementalController, so a test can check that the stored data reproduce the Python controller.
+Reading runs no code from the file: the maps go through the model files' whitelisted parser
+(`generator.model.expressions.parse_expression`), never through sympify.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from .. import __version__
 from ..errors import LpvFmuError
 from ..files import atomic_output
 from ..lpv.affine import Affine
+from ..model.expressions import expression_to_text, parse_expression
+from ..model.names import reserved_name_problem
 from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
 
 FORMAT_NAME = "lpvfmu-controller-mat"
@@ -128,7 +133,7 @@ def controller_mat_struct(controller: IncrementalController, *, model: str,
         "outputs": _cell(controller.output_names),     # control inputs u
         "scheduling": {
             "names": _cell(controller.scheduling_names),
-            "maps": _cell([sp.sstr(m) for m in maps]),
+            "maps": _cell([expression_to_text(m) for m in maps]),
             "maps_matlab": _cell([sp.octave_code(m) for m in maps]),
             "map_arguments": _cell(y_names),
             "lower": np.atleast_1d(np.asarray(controller.lower, dtype=float)).reshape(-1, 1),
@@ -227,12 +232,27 @@ def _strings(value) -> tuple[str, ...]:
 
 
 def load_incremental_controller(path) -> IncrementalController:
-    """Rebuild the IncrementalController from a .mat file written by `write_controller_mat`."""
+    """Rebuild the IncrementalController from a .mat file written by `write_controller_mat`.
+
+    Raises LpvFmuError for a file that is not one (naming the file and, for a bad map, the
+    field); no text of the file is ever evaluated."""
     s = read_controller_mat(path)
+    try:
+        return _controller_of_struct(s, str(path))
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise LpvFmuError(f"{path}: not a controller .mat file of lpvfmu "
+                          f"({type(exc).__name__}: {exc})") from None
+
+
+def _controller_of_struct(s: dict, path: str) -> IncrementalController:
     dec, gp, sch = s["decision"], s["genplant"], s["scheduling"]
     y_names = _strings(sch["map_arguments"])
+    for name in y_names:
+        if reserved_name_problem(name):
+            raise LpvFmuError(f"{path}: scheduling.map_arguments: {reserved_name_problem(name)}")
     symbols = {n: sp.Symbol(n, real=True) for n in y_names}
-    maps = tuple(sp.sympify(m, locals=symbols) for m in _strings(sch["maps"]))
+    maps = tuple(parse_expression(m, symbols, source=path, field=f"scheduling.maps[{i}]")
+                 for i, m in enumerate(_strings(sch["maps"])))
 
     def mat2d(a):
         return np.atleast_2d(np.asarray(a, dtype=float))

@@ -22,6 +22,7 @@ import sympy as sp
 
 from ..designs import design_of
 from ..errors import EmbeddingError, ModelError
+from ..model.loader import field_error
 from ..model.plant import Plant
 from .affine import Affine
 from .incremental import incremental_form
@@ -81,8 +82,31 @@ def _samples(plant: Plant, n: int, seed: int) -> np.ndarray:
 
 
 def _evaluate(fun, pts: np.ndarray) -> np.ndarray:
-    val = np.asarray(fun(*pts.T), dtype=float)
+    # sqrt or log of a negative sample, 1/0, overflow: NaN/inf here, reported by _require_finite
+    with np.errstate(all="ignore"):
+        val = np.asarray(fun(*pts.T), dtype=float)
     return np.broadcast_to(val, (pts.shape[0],)).copy()
+
+
+def _equation_field(plant: Plant, matrix: str, row: int) -> str:
+    """The model-file field an entry of the incremental form (or the embedding) comes from."""
+    if matrix in ("Abar", "Bbar2", "A", "B2"):
+        return f"states.{plant.states[row].name}.derivative"
+    return f"outputs.{plant.outputs[row].name}.expression"
+
+
+def _require_finite(plant: Plant, values: np.ndarray, pts: np.ndarray, field: str, what: str) -> None:
+    """ModelError naming `field` if `values` (of `what` on the samples `pts`) is not finite."""
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return
+    k = int(np.argmax(bad))
+    names = [v.name for v in plant.states] + [v.name for v in plant.inputs]
+    at = ", ".join(f"{n} = {v:.3g}" for n, v in zip(names, pts[k]))
+    raise field_error(plant, field, f"{what} is {values[k]} at {at} (the embedding samples "
+                      f"every state and input on [-{SAMPLE_HALF_WIDTH:g}, {SAMPLE_HALF_WIDTH:g}] "
+                      f"and needs finite, real values there: a root or log of a negative "
+                      f"number, a division by zero, an overflow?)")
 
 
 def _gauss_legendre_factor(plant: Plant, expr: sp.Expr):
@@ -138,11 +162,17 @@ def embed(plant: Plant, design: str) -> LPVModel:
     if form == "primal":
         zero = {s: 0 for s in plant.x + plant.u}
         for i, fi in enumerate(list(plant.f) + list(plant.h2)):
-            if abs(float(sp.sympify(fi).subs(zero))) > 1e-12:
-                what = f"der({plant.states[i].name})" if i < nx else f"output {plant.outputs[i - nx].name}"
+            what = f"der({plant.states[i].name})" if i < nx else f"output {plant.outputs[i - nx].name}"
+            at_zero = sp.sympify(fi).subs(zero)
+            if not (at_zero.is_number and at_zero.is_finite and at_zero.is_real):
+                raise field_error(plant, _equation_field(plant, "Abar" if i < nx else "Cbar2",
+                                                         i if i < nx else i - nx),
+                                  f"{what} is {at_zero} at x = 0, u = 0 (the L2 design needs "
+                                  f"an equilibrium at the origin)")
+            if abs(float(at_zero)) > 1e-12:
                 raise EmbeddingError(
                     f"{plant.source}: the L2 design needs an equilibrium at the origin, but {what} is "
-                    f"{float(sp.sympify(fi).subs(zero)):.6g} at x = 0, u = 0")
+                    f"{float(at_zero):.6g} at x = 0, u = 0")
         lam = sp.Symbol("lambda_", real=True)
         scale = {s: lam * s for s in plant.x + plant.u}
 
@@ -158,6 +188,11 @@ def embed(plant: Plant, design: str) -> LPVModel:
     check_pts = _samples(plant, CHECK_SAMPLES, seed=2)
     basis_fit = np.column_stack([np.ones(FIT_SAMPLES)] + [_evaluate(f, fit_pts) for f in psi_funs])
     basis_check = np.column_stack([np.ones(CHECK_SAMPLES)] + [_evaluate(f, check_pts) for f in psi_funs])
+    for k, s in enumerate(plant.designs[design].scheduling):
+        field = f"designs.{design}.scheduling.{s.name}.map"
+        for basis, pts in ((basis_fit, fit_pts), (basis_check, check_pts)):
+            _require_finite(plant, basis[:, 1 + k], pts, field,
+                            f"scheduling variable {s.name} = {psi_x[k]}")
 
     matrices: dict[str, list[np.ndarray]] = {}
     check_entries = {}
@@ -166,15 +201,30 @@ def embed(plant: Plant, design: str) -> LPVModel:
         paper = _PAPER_NAMES[name]
         key = f"{paper}[{i},{j}]"
         fun = entry_function(expr)
+        field = _equation_field(plant, name, i)
+        label = (f"the Jacobian entry {key} = {expr}" if form == "incremental"
+                 else f"the integrand of the factorization entry {key} = {expr}")
         target_check = fun(check_pts)
+        _require_finite(plant, target_check, check_pts, field, label)
         if key in user:
             coeffs = _user_entry(plant, design, key, user[key], rho_syms)
         elif not sp.sympify(expr).free_symbols:
             coeffs = np.zeros(1 + sched.n_rho)
             coeffs[0] = float(expr)
         else:
-            coeffs, *_ = np.linalg.lstsq(basis_fit, fun(fit_pts), rcond=None)
-        dev = np.max(np.abs(basis_check @ coeffs - target_check))
+            target_fit = fun(fit_pts)
+            _require_finite(plant, target_fit, fit_pts, field, label)
+            with np.errstate(all="ignore"):
+                coeffs, *_ = np.linalg.lstsq(basis_fit, target_fit, rcond=None)
+        if not np.all(np.isfinite(coeffs)):
+            raise field_error(plant, f"designs.{design}.embedding.{key}" if key in user else field,
+                              f"the embedding of {label} has non-finite coefficients "
+                              f"({', '.join(f'{c:.3g}' for c in coeffs)}): values too large?")
+        with np.errstate(all="ignore"):
+            dev = np.max(np.abs(basis_check @ coeffs - target_check))
+        if not np.isfinite(dev):
+            raise field_error(plant, field, f"the embedding of {label} overflows on the "
+                                            f"samples (values too large?)")
         scale_ = 1.0 + np.max(np.abs(target_check))
         # a primal factorization is not unique: a user entry is checked with the whole plant
         # (_check_primal), not against the integral factorization's entry
@@ -211,6 +261,8 @@ def _check_primal(plant: Plant, lpv: LPVModel, pts: np.ndarray, basis: np.ndarra
                                         [f"der({s.name})" for s in plant.states]
                                         + [o.name for o in plant.outputs])):
         target = _evaluate(_lambdify(plant, fi), pts)
+        _require_finite(plant, target, pts, _equation_field(plant, "Abar" if k < nx else "Cbar2",
+                                                            k if k < nx else k - nx), label)
         if k < nx:
             row = np.array([lpv.A(r)[k] @ xi + lpv.B2(r)[k] @ ui for r, xi, ui in zip(rho, x, u)])
         else:

@@ -10,6 +10,12 @@ syntax tree and runs nothing); the tree is then walked and every node must be on
 
 The sympy expression is built here from the nodes (sympify is never called on user text).
 Anything else raises ModelError naming the file, the field and what is wrong.
+
+Numbers are exact (0.1 is 1/10) as long as C can read them that way: a rational number of the
+result whose numerator or denominator is 2^63 or more (an integer literal such as
+9223372036854775808, a float literal such as 1e20, a product such as 10**19 * 3) is replaced by
+the nearest double -- what a C compiler would compute from a double literal -- because C has
+no integer constant that large (see `C_INTEGER_LIMIT`).
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ ALLOWED_FUNCTIONS: Mapping[str, Callable[[sp.Expr], sp.Expr]] = {
 MAX_SYMBOLIC_EXPONENT = 100
 MAX_NUMBER_LOG10 = 300
 MAX_LENGTH = 10_000
+#: exact numbers with a numerator or denominator this large become doubles (no C integer type
+#: holds them; the C printer would write them as integer constants)
+C_INTEGER_LIMIT = 2**63
 
 _BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 _BAD_BINARY = {
@@ -102,18 +111,45 @@ def parse_expression(text: str, allowed: Mapping[str, sp.Symbol], *, source: str
         tree = ast.parse(code, mode="eval")
     except SyntaxError as exc:
         where = f" at column {exc.offset}" if exc.offset and "\n" not in text else ""
-        raise fail(f"invalid expression syntax{where}: {exc.msg} in {text.strip()!r}") from None
-    except (RecursionError, MemoryError, ValueError):
-        raise fail("expression is nested too deeply or contains invalid characters") from None
+        raise fail(f"invalid expression syntax{where}: {exc.msg} in {_quote(text)}") from None
+    except (RecursionError, MemoryError):
+        raise fail("expression is nested too deeply") from None
+    except ValueError as exc:        # NUL bytes, an integer literal of > 4300 digits
+        raise fail(f"invalid expression ({exc})") from None
     try:
         expr = _Builder(allowed, fail).build(tree.body)
     except RecursionError:
         raise fail("expression is nested too deeply") from None
     if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
-        raise fail(f"expression {text.strip()!r} is infinite or undefined (division by zero?)")
+        raise fail(f"expression {_quote(text)} is infinite or undefined (division by zero?)")
     if expr.has(sp.I):
-        raise fail(f"expression {text.strip()!r} is not real (root or log of a negative number?)")
-    return expr
+        raise fail(f"expression {_quote(text)} is not real (root or log of a negative number?)")
+    return _huge_rationals_as_doubles(expr, fail)
+
+
+def _quote(text: str, limit: int = 80) -> str:
+    """`text` quoted for an error message, shortened to `limit` characters."""
+    text = " ".join(text.split())
+    return repr(text if len(text) <= limit else text[:limit - 3] + "...")
+
+
+def _huge_rationals_as_doubles(expr: sp.Expr, fail: Callable[[str], ModelError]) -> sp.Expr:
+    """Every rational of `expr` with |numerator| or denominator >= C_INTEGER_LIMIT replaced by
+    the nearest double (a sympy Float of 53 bits)."""
+    huge = [a for a in expr.atoms(sp.Rational)
+            if abs(a.p) >= C_INTEGER_LIMIT or a.q >= C_INTEGER_LIMIT]
+    if not huge:
+        return expr
+    doubles = {}
+    for a in huge:
+        try:
+            value = float(a)
+        except OverflowError:
+            value = math.inf
+        if not math.isfinite(value):
+            raise fail("number out of range (beyond the largest double, ~1.8e308)")
+        doubles[a] = sp.Float(value)
+    return expr.xreplace(doubles)
 
 
 class _Builder:
@@ -155,6 +191,8 @@ class _Builder:
         if isinstance(value, bool):
             raise self.fail("booleans are not allowed")
         if isinstance(value, int):
+            if value.bit_length() > 1024:      # > ~1.8e308: not even a double
+                raise self.fail("number out of range (beyond the largest double, ~1.8e308)")
             return sp.Integer(value)
         if isinstance(value, float):
             if not math.isfinite(value):

@@ -24,7 +24,7 @@ import sympy as sp
 from ..designs import DESIGN_NAMES
 from ..errors import ModelError
 from .expressions import parse_expression
-from .names import reserved_name_problem
+from .names import generated_name_clash, reserved_name_problem, text_problem
 from .plant import (
     DesignSpec,
     Disturbance,
@@ -160,6 +160,9 @@ class _Loader:
         self.source = source
         self.lines = text.splitlines() if text is not None else None
         self.kinds: dict[str, tuple[str, str]] = {}  # name -> (kind, field) for duplicates
+        self.parameters: dict[str, float] = {}
+        self.state_names: list[str] = []
+        self.output_names: list[str] = []
 
     # -- errors ----------------------------------------------------------------------------
     def error(self, field: str | None, message: str) -> ModelError:
@@ -224,6 +227,14 @@ class _Loader:
             raise self.error(field, f"expected a string, got {_describe(value)}")
         return value
 
+    def printable(self, value, field: str) -> str:
+        """A description or a unit: one line of printable text (names.text_problem)."""
+        text = self.text(value, field)
+        problem = text_problem(text)
+        if problem:
+            raise self.error(field, problem)
+        return text
+
     def name(self, name, kind: str, field: str) -> str:
         problem = reserved_name_problem(name)
         if problem:
@@ -235,6 +246,29 @@ class _Loader:
         if kind != "scheduling":  # scheduling names are per design: two designs may share one
             self.kinds[name] = (kind, field)
         return name
+
+    def generated_clash(self, name: str, field: str) -> None:
+        problem = generated_name_clash(name, states=self.state_names, outputs=self.output_names)
+        if problem:
+            raise self.error(field, problem)
+
+    def finite_after_substitution(self, expr: sp.Expr, field: str) -> None:
+        """`expr` with the parameter values substituted must stay finite and real (m = 0 in
+        u/m is ComplexInfinity, log(a) with a = 0 is -oo)."""
+        values = {Plant.symbol(k): v for k, v in self.parameters.items()
+                  if Plant.symbol(k) in expr.free_symbols}
+        if not values:
+            return
+        try:
+            numeric = expr.subs(values)
+        except (ArithmeticError, ValueError, TypeError) as exc:
+            raise self.error(field, f"cannot substitute the parameter values ({exc})") from None
+        if numeric.has(sp.zoo, sp.nan, sp.oo, -sp.oo, sp.I):
+            zeros = {s: v for s, v in values.items() if v == 0.0}
+            given = ", ".join(f"{s} = {v:g}" for s, v in sorted((zeros or values).items(), key=str))
+            raise self.error(field, f"the expression is infinite, undefined or not real with "
+                                    f"the parameter values ({given}): a division by zero, or "
+                                    f"a root or log of a non-positive number?")
 
     def expression(self, value, namespace: Mapping[str, sp.Symbol], field: str) -> sp.Expr:
         if _is_number(value):
@@ -257,9 +291,9 @@ class _Loader:
         problem = reserved_name_problem(name)  # the model's name may equal a variable's
         if problem:
             raise self.error("model.name", problem)
-        description = self.text(model.get("description", ""), "model.description")
+        description = self.printable(model.get("description", ""), "model.description")
 
-        parameters = {}
+        parameters = self.parameters = {}
         for key, value in self.table(data.get("parameters"), "parameters", required=False).items():
             field = f"parameters.{key}"
             self.name(key, "parameters", field)
@@ -271,6 +305,10 @@ class _Loader:
                                           required_key="adds_to", at_least_one=False)
         outputs_raw = self.variables(data, "outputs", _OUTPUT_KEYS, required_key="expression")
 
+        self.state_names = [v.name for v, _ in states]
+        self.output_names = [v.name for v, _ in outputs_raw]
+        for var_name, (_, field) in self.kinds.items():
+            self.generated_clash(var_name, field)
         input_names = [v.name for v, _ in inputs]
         disturbances = []
         for var, entry in disturbances_raw:
@@ -288,12 +326,14 @@ class _Loader:
             field = f"states.{var.name}.derivative"
             expr = self.expression(entry["derivative"], namespace, field)
             self.uses(expr, field, ("parameters", "states", "inputs"), self.equation_hint)
+            self.finite_after_substitution(expr, field)
             derivatives.append(expr)
         outputs = []
         for var, entry in outputs_raw:
             field = f"outputs.{var.name}.expression"
             expr = self.expression(entry["expression"], namespace, field)
             self.uses(expr, field, ("parameters", "states"), self.output_hint)
+            self.finite_after_substitution(expr, field)
             outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr))
 
         counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs)}
@@ -319,8 +359,8 @@ class _Loader:
             if required_key and required_key not in entry:
                 raise self.error(f"{field}.{required_key}", "missing required field")
             start = self.number(entry.get("start", 0.0), f"{field}.start")
-            unit = self.text(entry.get("unit", ""), f"{field}.unit")
-            description = self.text(entry.get("description", ""), f"{field}.description")
+            unit = self.printable(entry.get("unit", ""), f"{field}.unit")
+            description = self.printable(entry.get("description", ""), f"{field}.description")
             out.append((Variable(var_name, start, unit, description), entry))
         return out
 
@@ -433,6 +473,7 @@ class _Loader:
         for name, entry in scheduling_table.items():
             sfield = f"{field}.scheduling.{name}"
             self.name(name, "scheduling", sfield)
+            self.generated_clash(name, sfield)
             entry = self.table(entry, sfield)
             self.check_keys(entry, _SCHEDULING_KEYS, sfield)
             for key in _SCHEDULING_KEYS:
@@ -451,6 +492,7 @@ class _Loader:
             if not measured:
                 raise self.error(f"{sfield}.map", "scheduling map uses no measured output "
                                                   "(a constant scheduling variable)")
+            self.finite_after_substitution(expr, f"{sfield}.map")
             lower, upper = self.range(entry["range"], f"{sfield}.range")
             scheduling.append(SchedulingVariable(name, expr, lower, upper))
 
@@ -471,6 +513,7 @@ class _Loader:
                     raise self.error(efield, f"embedding entry uses '{symbol.name}', which is "
                                              f"neither a scheduling variable of design "
                                              f"'{design}' nor a parameter")
+            self.finite_after_substitution(expr, efield)
             embedding[entry] = expr
         return DesignSpec(design, tuple(scheduling), embedding)
 
@@ -496,6 +539,19 @@ class _Loader:
             raise self.error(field, f"embedding entry '{key}' is out of range: {matrix} is "
                                     f"{rows}x{cols} (indices start at 0)")
         return f"{matrix}[{i},{j}]"
+
+
+def field_error(plant: Plant, field: str, message: str) -> ModelError:
+    """A ModelError about `field` of `plant`'s model file, with the line when the file can be
+    read again (for checks after loading, e.g. the finiteness of the embedding)."""
+    line = None
+    try:
+        path = Path(plant.source)
+        if not plant.source.startswith("<") and path.is_file():
+            line = _Loader(plant.source, path.read_text(encoding="utf-8")).line_of(field)
+    except (OSError, UnicodeDecodeError, ValueError):
+        line = None
+    return ModelError(message, source=plant.source, field=field, line=line)
 
 
 def _split_field(field: str) -> list[str]:

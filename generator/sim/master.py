@@ -48,6 +48,11 @@ from .signals import Signal, parse_signal, time_grid
 #: the most communication steps of one run: the master records into memory (a 20 s run at 1 ms
 #: is 2e4 steps; 5e7 steps of ten recorded values are 4 GB)
 MAX_STEPS = 50_000_000
+#: the most memory the step tables and the record of one run may take (bytes): per step the
+#: time, the step and one sample per signal as Python floats (~32 bytes each), per record one
+#: double per recorded value
+MAX_RUN_MEMORY = 2 * 1024**3
+_PY_FLOAT_BYTES = 32
 
 
 def check_run_options(*, mode: str, step_size: float, start_time: float, stop_time: float,
@@ -186,6 +191,15 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         slot.setdefault(key, len(slot))
     values = (ctypes.c_double * max(1, len(slot)))()
 
+    n_estimate = int(math.ceil((stop_time - start_time) / step_size))
+    n_records = n_estimate // record_every + 2
+    memory = (n_estimate * _PY_FLOAT_BYTES * (2 + len(feeds)) + n_records * 8 * max(1, len(slot)))
+    if memory > MAX_RUN_MEMORY:
+        raise SimulationError(
+            f"a run of {n_estimate:.3g} communication steps recording {len(slot)} values needs "
+            f"about {memory / 1024**3:.1f} GiB, more than the limit "
+            f"{MAX_RUN_MEMORY / 1024**3:.0f} GiB: shorten the run, enlarge the step or record "
+            f"less often")
     grid = time_grid(float(start_time), float(stop_time), float(step_size))
     n_steps = len(grid) - 1
     times = grid[:-1].tolist()
