@@ -344,6 +344,8 @@ OPTION_CASES = [
     ("opt-simulate-reference", [*SIM, "--reference", "wobble:1"], r"--reference: unknown signal 'wobble:1'"),
     ("opt-simulate-reference-arity", [*SIM, "--reference", "step:0:1"], r"--reference: .*'step' takes 3"),
     ("opt-simulate-reference-nan", [*SIM, "--reference", "step:0:nan:5"], r"--reference: .*must be finite"),
+    ("opt-simulate-reference-plain-nan", [*SIM, "--reference", "nan"], r"--reference: signal 'nan': must be finite"),
+    ("opt-simulate-disturbance-inf", [*SIM, "--disturbance=-inf"], r"--disturbance: signal '-inf': must be finite"),
     ("opt-simulate-reference-csv", [*SIM, "--reference", "csv:missing.csv"], r"--reference: signal file"),
     ("opt-simulate-disturbance", [*SIM, "--disturbance", "sine:1"], r"--disturbance: .*'sine' takes 2 or 3"),
     ("opt-simulate-out-file", [*SIM, "--out", "FILE"], r"--out .*FILE: is a file"),
@@ -489,7 +491,7 @@ def _interrupt_after_the_plant(monkeypatch):
         raise KeyboardInterrupt
 
     class Report:
-        verification = type("V", (), {"passed": True, "checks": lambda self: []})()
+        verification = type("V", (), {"passed": True, "checks": lambda _self: []})()
         synthesis = type("S", (), {"status": "optimal"})()
         synthesis_time = verification_time = 0.0
         generalized_plant = None
@@ -500,10 +502,10 @@ def _interrupt_after_the_plant(monkeypatch):
         gamma = 1.0
         guarantee = "-"
 
-    monkeypatch.setattr(design, "design_controller", lambda *a, **k: (Inc(), None, Report()))
+    monkeypatch.setattr(design, "design_controller", lambda *_a, **_k: (Inc(), None, Report()))
     monkeypatch.setattr(workflow, "build_plant_fmu", plant_fmu)
     monkeypatch.setattr(workflow, "build_controller_fmu", controller_fmu)
-    monkeypatch.setattr(cli, "print_design", lambda *a, **k: None)
+    monkeypatch.setattr(cli, "print_design", lambda *_a, **_k: None)
     return built
 
 

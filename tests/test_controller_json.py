@@ -86,7 +86,8 @@ def test_writing_is_atomic(written, designs, tmp_path, monkeypatch):
     monkeypatch.setattr(json, "dump", broken_dump)
     with pytest.raises(RuntimeError):
         write_controller_json(target, inc, designs.plant(), report.generalized_plant, None)
-    assert list(target.parent.iterdir()) == []
+    # nothing at all: not even the folder atomic_output created for it
+    assert not target.parent.exists()
 
 
 def test_not_a_controller_json_is_one_clear_error(tmp_path, written):

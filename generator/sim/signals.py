@@ -103,7 +103,10 @@ def _reached(t: np.ndarray, at: float, left: bool) -> np.ndarray:
 
 
 def constant(value: float) -> Signal:
-    return Signal("constant", (float(value),), description=f"constant:{value:g}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise SimulationError(f"a constant signal must be finite, got {value!r}")
+    return Signal("constant", (value,), description=f"constant:{value:g}")
 
 
 def parse_signal(text: str | float | Signal, *, name: str = "signal") -> Signal:
@@ -118,12 +121,18 @@ def parse_signal(text: str | float | Signal, *, name: str = "signal") -> Signal:
     if isinstance(text, Signal):
         return text
     if isinstance(text, (int, float)):
+        if not math.isfinite(text):
+            raise SimulationError(f"{name}: signal {text!r}: must be finite")
         return constant(text)
     s = str(text).strip()
     try:
-        return constant(float(s))
+        value = float(s)
     except ValueError:
         pass
+    else:
+        if not math.isfinite(value):
+            raise SimulationError(f"{name}: signal '{text}': must be finite")
+        return constant(value)
     interpolation = "linear"
     for suffix in (":linear", ":hold"):
         if s.endswith(suffix):
