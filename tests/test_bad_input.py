@@ -463,6 +463,16 @@ def test_fmu_controller_json_with_code_in_a_map(capsys, tmp_path, pendulum_set, 
     assert not (tmp_path / "PWNED").exists()
 
 
+def test_size_run_memory_is_bounded_before_the_first_step(capsys, tmp_path, pendulum_set):
+    """4e7 steps pass the step limit, but their tables would take ~5 GiB: refused before any
+    FMU is loaded."""
+    args = _sim(pendulum_set, tmp_path / "out")
+    args[args.index("--stop-time") + 1] = "40000"
+    assert_user_error(capsys, args, r"a run of 4e\+07 communication steps recording \d+ values "
+                                    r"needs about \d+\.\d GiB, more than the limit 2 GiB",
+                      tmp_path / "out")
+
+
 def test_fmu_export_without_fmus(capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert_user_error(capsys, ["export", "ssp", "--fmus", tmp_path / "none", "--out", tmp_path / "x.ssp"],
@@ -625,3 +635,28 @@ def test_pendulum_fmus_without_model_use_the_pendulum(capsys, tmp_path, pendulum
     assert main([str(a) for a in _sim(pendulum_set, out2, "--model", EXAMPLES / "pendulum.toml")]) == 0
     capsys.readouterr()
     assert (out2 / "trajectory.csv").read_bytes() == (out_dir / "trajectory.csv").read_bytes()
+
+
+def test_mat_file_maps_are_parsed_not_evaluated(designs, tmp_path, monkeypatch):
+    """A .mat file's scheduling map is text from a file: the whitelisted parser reads it, so
+    code in it is an error naming the file and the field, and never runs."""
+    from generator.errors import LpvFmuError
+    from generator.interop import matexport
+    monkeypatch.chdir(tmp_path)
+    inc = designs.get("l2", check=False)[0]
+    path = matexport.write_controller_mat(tmp_path / "c.mat", inc, model="duffing")
+    assert matexport.load_incremental_controller(path).scheduling_maps == inc.scheduling_maps
+    real = matexport.read_controller_mat(path)
+    for text, pattern in (("__import__('os').system('touch PWNED')", r"attribute access"),
+                          ("exec('open(\"PWNED\", \"w\")')", r"unknown function 'exec'"),
+                          ("y**2 if 1 else 0", r"conditional expressions")):
+        hostile = dict(real, scheduling=dict(real["scheduling"], maps=text))
+        monkeypatch.setattr(matexport, "read_controller_mat", lambda _p, s=hostile: s)
+        with pytest.raises(LpvFmuError, match=r"c\.mat: field 'scheduling\.maps\[0\]': " + pattern):
+            matexport.load_incremental_controller(path)
+    assert not (tmp_path / "PWNED").exists()
+    broken = dict(real)
+    del broken["decision"]
+    monkeypatch.setattr(matexport, "read_controller_mat", lambda _p: broken)
+    with pytest.raises(LpvFmuError, match=r"c\.mat: not a controller \.mat file of lpvfmu"):
+        matexport.load_incremental_controller(path)

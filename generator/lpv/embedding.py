@@ -203,7 +203,7 @@ def embed(plant: Plant, design: str) -> LPVModel:
         fun = entry_function(expr)
         field = _equation_field(plant, name, i)
         label = (f"the Jacobian entry {key} = {expr}" if form == "incremental"
-                 else f"the integrand of the factorization entry {key} = {expr}")
+                 else f"the factorization entry {key} = int_0^1 ({expr})(l x, l u) dl")
         target_check = fun(check_pts)
         _require_finite(plant, target_check, check_pts, field, label)
         if key in user:
