@@ -192,6 +192,14 @@ def cmd_generate(args) -> int:
         print()
         ok &= report.verification.passed
         designed[design] = (inc, realized, report)
+    failed = [d for d, (_, _, r) in designed.items() if not r.verification.passed]
+    if failed and not args.force:
+        print(f"lpvfmu: error: the verification of {', '.join(failed)} failed (see FAIL above): "
+              f"no FMUs written; --force writes them, labelled unverified", file=sys.stderr)
+        return 1
+    if failed:
+        print(f"lpvfmu: warning: --force: writing the unverified {', '.join(failed)} controller "
+              f"FMU(s), labelled so in their description and JSON", file=sys.stderr)
     t = time.perf_counter()
     built = build_fmus(plant, designed, Path(args.out), fmi_version=args.fmi)
     for path in built.files():
@@ -260,6 +268,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     p.add_argument("--no-check", action="store_true", help="skip the experiment and the comparisons")
+    p.add_argument("--force", action="store_true",
+                   help="write the FMUs even when a verification fails (labelled unverified)")
     p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size, help="experiment communication step (s)")
     p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time, help="experiment horizon (s)")
     _add_synthesis_options(p)
