@@ -146,7 +146,7 @@ def plant_response(plant, switch, values, x0, times):
         t0, t1 = edges[i], min(edges[i + 1], times[-1])
         if t1 <= t0:
             break
-        sol = solve_ivp(lambda t, z: f(z, [u]), (t0, t1), x, method="DOP853", rtol=1e-12, atol=1e-14,
+        sol = solve_ivp(lambda _t, z, u=u: f(z, [u]), (t0, t1), x, method="DOP853", rtol=1e-12, atol=1e-14,
                         dense_output=True)
         inside = (times >= t0) & (times <= t1)
         xs[inside] = sol.sol(times[inside]).T
