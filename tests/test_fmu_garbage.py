@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 import sympy as sp
 from fmpy.fmi1 import FMICallException
-
 from test_codegen import built_fmu, controller_of, duffing
 from test_fmu_behaviour import Driver
 

@@ -23,11 +23,10 @@ from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
-
-from generator.fmu import build_plant_fmu
-
 from test_codegen import _WORK, built_fmu, duffing
 from test_fmu_behaviour import step_signal
+
+from generator.fmu.build import build_plant_fmu
 
 VERSIONS = [2, 3]
 _EXAMPLE_PLANTS = {}

@@ -40,6 +40,7 @@ from sympy.printing.precedence import PRECEDENCE
 
 from .. import __version__
 from ..errors import BuildError
+from ..model.names import controller_state_start_name, reference_input_name, state_start_name
 from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
 
@@ -446,7 +447,7 @@ def plant_generated_names(plant: Plant) -> dict[str, str]:
     equal one of them. der(<state>) is not listed: it is no C identifier, so no model name."""
     names = {"time": "independent variable", "solver_rtol": "solver tolerance parameter",
              "solver_atol": "solver tolerance parameter"}
-    names.update({f"{s.name}_start": f"start value parameter of state {s.name}" for s in plant.states})
+    names.update({state_start_name(s.name): f"start value parameter of state {s.name}" for s in plant.states})
     return names
 
 
@@ -469,7 +470,7 @@ def plant_context(plant: Plant, model_source: str | None = None) -> tuple[dict, 
                                in_f=name in f_symbols, in_h=name in h_symbols, in_jacobian=name in jac_symbols))
     states = []
     for i, s in enumerate(plant.states):
-        v0 = table.add(f"{s.name}_start", causality="parameter", variability="fixed", initial="exact",
+        v0 = table.add(state_start_name(s.name), causality="parameter", variability="fixed", initial="exact",
                        start=float(s.start), unit=s.unit, description=f"initial value of state {s.name}")
         states.append(dict(name=s.name, c_local=c_local(s.name, where), index=i, start=c_double(s.start),
                            start_c_name=v0.c_name, in_f=s.name in f_symbols, in_h=s.name in h_symbols,
@@ -595,17 +596,12 @@ def _affine_terms(name: str, affine, n_rho: int, rows: int, cols: int) -> dict:
     return dict(name=name, rows=rows, cols=cols, affine=True, terms=terms)
 
 
-def reference_name(measured_output: str, n_measured: int) -> str:
-    """The controller's reference input for a measured output: r (one measured output) or r_<y>."""
-    return "r" if n_measured == 1 else f"r_{measured_output}"
-
-
 def controller_generated_names(measured_outputs: Sequence[str], n_states: int) -> dict[str, str]:
     """The controller FMU's variables the generator adds (name -> what it is); no measured
     output, control input or scheduling variable may equal one of them."""
     names = {"time": "independent variable", "rho_clipped": "clipping counter output"}
-    names.update({reference_name(y, len(measured_outputs)): f"reference input for {y}" for y in measured_outputs})
-    names.update({f"xk0_{i + 1}": "initial controller state parameter" for i in range(n_states)})
+    names.update({reference_input_name(y, len(measured_outputs)): f"reference input for {y}" for y in measured_outputs})
+    names.update({controller_state_start_name(i): "initial controller state parameter" for i in range(n_states)})
     return names
 
 
@@ -629,7 +625,7 @@ def controller_context(controller: RealizedController, plant: Plant,
     measured = []
     map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
     for name in inc.input_names:
-        rname = reference_name(name, n_e)
+        rname = reference_input_name(name, n_e)
         vr_r = table.add(rname, causality="input", variability="continuous", start=0.0, unit=units.get(name, ""),
                          description=f"reference for {name}")
         measured.append(dict(name=name, r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
@@ -662,7 +658,7 @@ def controller_context(controller: RealizedController, plant: Plant,
                     if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)])
     xk_start = []
     for i in range(n_x):
-        v = table.add(f"xk0_{i + 1}", causality="parameter", variability="fixed", initial="exact", start=0.0,
+        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed", initial="exact", start=0.0,
                       description=f"initial controller state {state_labels[i]}")
         xk_start.append(dict(c_name=v.c_name))
 
