@@ -79,11 +79,14 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from .experiment.paper import format_summary_table, run_paper_experiment
+    from .experiment.cases import experiment_plan
+    from .experiment.job import format_experiment_summary, run_model_experiment
     from .synthesis.design import design_controller
     from .workflow import build_fmus
 
     plant = _load_plant(args.model)
+    # the experiment's signals and options checked before any synthesis
+    plan = experiment_plan(plant, stop_time=args.stop_time, step_size=args.step_size)
     designs = DESIGN_NAMES if args.design == "both" else (args.design,)
     ok = True
     # every design synthesized and verified before anything is written
@@ -100,9 +103,10 @@ def cmd_generate(args) -> int:
         print(f"wrote {path}")
     print(f"({time.perf_counter() - t:.2f} s to build)")
     if not args.no_check:
-        summary = run_paper_experiment(plant, built.fmus(), built.controllers, Path(args.out),
-                                       step_size=args.step_size, stop_time=args.stop_time)
-        print(format_summary_table(summary))
+        if plan.note:
+            print(f"note: {plan.note}")
+        summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, Path(args.out))
+        print(format_experiment_summary(summary))
         ok &= bool(summary.get("passed", True))
     return 0 if ok else 1
 
@@ -156,14 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("generate", help="generate the plant and controller FMUs (and run the experiment)",
                        description="Synthesize, generate and build <out>/<model>_plant.fmu and "
                        "<out>/<model>_<design>_controller.fmu (+ JSON); then, unless --no-check, run the "
-                       "paper's experiment through fmpy and compare with the reference simulations.")
+                       "model's experiment (its [experiment] table; the built-in Duffing's is the paper's) "
+                       "through fmpy and compare with the reference simulations.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
     p.add_argument("--design", choices=DESIGN_NAMES + ("both",), default="both", help="default: both")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     p.add_argument("--no-check", action="store_true", help="skip the experiment and the comparisons")
-    p.add_argument("--step-size", type=float, default=PAPER.step_size, help="experiment communication step (s)")
-    p.add_argument("--stop-time", type=float, default=PAPER.stop_time, help="experiment horizon (s)")
+    p.add_argument("--step-size", type=float, help="experiment communication step (s; default: the model's "
+                                                   "[experiment], else 1 ms)")
+    p.add_argument("--stop-time", type=float, help="experiment horizon (s; default: the model's [experiment], "
+                                                   "else 20 s)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_generate)
 

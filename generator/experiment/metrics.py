@@ -3,13 +3,17 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 from ..sim.signals import Signal
 from .scenario import SETTLING_BAND, WINDOW
 
+Step = tuple[float, float, float]
 
-def step_of(signal: Signal) -> tuple[float, float, float] | None:
+
+def step_of(signal: Signal) -> Step | None:
     """(before, after, time) of a step signal, else None."""
     if signal.kind == "step":
         v0, v1, t = signal.params
@@ -17,42 +21,74 @@ def step_of(signal: Signal) -> tuple[float, float, float] | None:
     return None
 
 
+def _step_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, step: Step | None) -> dict:
+    """Overshoot, settling time and peak-to-peak e after the step of one output (r, y: (N,))."""
+    out: dict = {"overshoot_percent": None, "settling_time": None, "step_height": None}
+    if step is None or not len(time):
+        return out
+    v0, v1, ts = step
+    height = v1 - v0
+    out["step_height"] = float(height)
+    after = time >= ts - 1e-12 * max(1.0, abs(ts))
+    if height == 0 or not np.any(after):
+        return out
+    yy, e = y[after], (r - y)[after]
+    out["overshoot_percent"] = float(max(0.0, np.max((yy - v1) / height) * 100.0))
+    out["peak_to_peak_e_after_step"] = float(np.ptp(e))
+    outside_band = np.abs(yy - v1) > SETTLING_BAND * abs(height)
+    if not outside_band[-1]:                   # else not settled by the end of the run
+        idx = np.nonzero(outside_band)[0]
+        t_after = time[after]
+        out["settling_time"] = float((t_after[idx[-1] + 1] if len(idx) else t_after[0]) - ts)
+    return out
+
+
 def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray,
-                        rho: np.ndarray, *, lower, upper, step: tuple[float, float, float] | None,
-                        window: float = WINDOW) -> dict:
+                        rho: np.ndarray, *, lower, upper,
+                        step: Step | Sequence[Step | None] | None,
+                        window: float = WINDOW, output_names: Sequence[str] | None = None) -> dict:
     """The experiment's metrics; r, y: (N, ny), u: (N, nu), rho: (N, n_rho) raw values.
-    With several outputs/inputs every number is the worst over them."""
+
+    `step`: the reference step of every output, or one per output (None: not a step). With
+    several outputs every number is the worst over them (the largest overshoot, settling time,
+    error; a settling time of None if one output does not settle) and "per_output" holds each
+    output's own (keyed by `output_names`). "reference_span": max r - min r over the run, the
+    scale of the tracking verdicts (the step height for a step)."""
     time = np.asarray(time, float)
     r, y, u, rho = (np.atleast_2d(np.asarray(a, float).T).T for a in (r, y, u, rho))
+    ny = y.shape[1]
+    steps = list(step) if isinstance(step, (list, tuple)) and (
+        not step or not isinstance(step[0], (int, float))) else [step] * ny
     e = r - y
+    per = []
+    for i in range(ny):
+        m = _step_metrics(time, r[:, i], y[:, i], steps[i])
+        if len(time):
+            last = time >= time[-1] - window - 1e-12
+            m["max_abs_e_last"] = float(np.max(np.abs(e[last, i])))
+            m["peak_to_peak_e_last"] = float(np.ptp(e[last, i]))
+            m["reference_span"] = float(np.ptp(r[:, i]))
+            m["final_y"] = float(y[-1, i])
+        per.append(m)
+
+    def worst(key):
+        vals = [m.get(key) for m in per if key in m]
+        return max(vals) if vals and all(v is not None for v in vals) else None
+
     out: dict = {}
-    if step is not None and len(time):
-        v0, v1, ts = step
-        height = v1 - v0
-        after = time >= ts - 1e-12 * max(1.0, abs(ts))
-        if height != 0 and np.any(after):
-            yy = y[after]
-            over = np.max((yy - v1) / height) * 100.0
-            out["overshoot_percent"] = float(max(0.0, over))
-            out["peak_to_peak_e_after_step"] = float(np.max(np.ptp(e[after], axis=0)))
-            outside_band = np.any(np.abs(yy - v1) > SETTLING_BAND * abs(height), axis=1)
-            if outside_band[-1]:
-                out["settling_time"] = None          # not settled by the end of the run
-            else:
-                idx = np.nonzero(outside_band)[0]
-                t_after = time[after]
-                out["settling_time"] = float((t_after[idx[-1] + 1] if len(idx) else t_after[0]) - ts)
-        else:
-            out["overshoot_percent"] = out["settling_time"] = None
-        out["step_height"] = float(height)
-    else:
-        out["overshoot_percent"] = out["settling_time"] = out["step_height"] = None
+    for key in ("overshoot_percent", "settling_time", "peak_to_peak_e_after_step"):
+        if any(key in m for m in per):
+            vals = [m[key] for m in per if m.get("step_height")]
+            out[key] = (None if not vals or any(v is None for v in vals) else max(vals)) \
+                if key == "settling_time" else worst(key)
+    heights = [m["step_height"] for m in per if m["step_height"] is not None]
+    out["step_height"] = heights[0] if ny == 1 else (max(heights, key=abs) if heights else None)
     if len(time):
         last = time >= time[-1] - window - 1e-12
-        ew = e[last]
         out["window"] = [float(time[last][0]), float(time[-1])]
-        out["max_abs_e_last"] = float(np.max(np.abs(ew)))
-        out["peak_to_peak_e_last"] = float(np.max(np.ptp(ew, axis=0)))
+        out["max_abs_e_last"] = worst("max_abs_e_last")
+        out["peak_to_peak_e_last"] = worst("peak_to_peak_e_last")
+        out["reference_span"] = worst("reference_span")
         out["max_rho"] = float(np.max(rho)) if rho.size else None
         out["min_rho"] = float(np.min(rho)) if rho.size else None
         outside = np.any((rho < np.asarray(lower)) | (rho > np.asarray(upper)), axis=1)
@@ -60,4 +96,7 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
         out["time_rho_outside"] = float(np.sum(dt[outside[:-1]])) if len(dt) else 0.0
         out["u_min"], out["u_max"] = float(np.min(u)), float(np.max(u))
         out["final_y"] = [float(v) for v in y[-1]]
+    if ny > 1:
+        names = list(output_names) if output_names is not None else [str(i) for i in range(ny)]
+        out["per_output"] = dict(zip(names, per))
     return out

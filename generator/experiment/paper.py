@@ -1,9 +1,10 @@
-"""The paper's experiment through fmpy, its metrics and figures, and the `simulate` command.
+"""The paper's experiment through fmpy, its checks, figures and claim.
 
-Experiment (paper, section "Simulation Results"): reference step 0 -> 0.3 at t = 5 s, horizon
-20 s, physical input disturbance d_in = 0 and a constant 6 N from t = 0, for the L2 and the Li2
-controller. Each run is co-simulated from the generated FMUs (cosim.py) and compared with the
-two reference simulations of reference.py. Output under `<out>/experiment/`:
+Experiment (paper, section "Simulation Results", declared in the built-in Duffing's
+[experiment]): reference step 0 -> 0.3 at t = 5 s, horizon 20 s, physical input disturbance
+d_in = 0 and a constant 6 N from t = 0, for the L2 and the Li2 controller. Each run is
+co-simulated from the generated FMUs (runner.py, runs.py) and compared with the two reference
+simulations of reference.py. Output under `<out>/experiment/`:
 
     <design>_d<0|6>/trajectory.csv   time, r, d_in, y, u, rho, x1, x2 (the model's names)
     <design>_d<0|6>/report.json      metrics, deviations from both references, FMI versions, ...
@@ -24,11 +25,12 @@ from typing import Mapping
 import numpy as np
 
 from ..designs import design_of
-from ..errors import SimulationError
+from ..model.loader import builtin_model
 from ..model.plant import Plant
-from ..sim.results import CoSimResult
+from .cases import ExperimentPlan, experiment_plan
 from .plots import plot_sensitivity, plot_time
-from .runs import run_closed_loop, write_json
+from .runner import run_cases
+from .runs import write_json
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
     OSCILLATION_P2P,
@@ -40,45 +42,55 @@ from .scenario import (
 from .sensitivity import process_sensitivity
 
 
+def is_paper_experiment(plant: Plant) -> bool:
+    """Whether `plant` is the paper's Duffing with the paper's experiment: the built-in model,
+    or a file that says the same (examples/duffing.toml); its runs are then judged by the
+    paper's claim."""
+    return plant.experiment is not None and plant.to_dict() == builtin_model().to_dict()
+
+
 def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: Path, *,
-                         step_size: float = PAPER.step_size, stop_time: float = PAPER.stop_time,
+                         step_size: float | None = None, stop_time: float | None = None,
                          mode: str = "gauss-seidel", progress: bool | None = None,
-                         continuous: bool = True) -> dict:
+                         continuous: bool = True, workers: int | None = None,
+                         plan: ExperimentPlan | None = None) -> dict:
     """The paper's experiment through fmpy: for each design in `controllers` ('l2', 'li2') and
-    each disturbance (0 and 6 N), co-simulate fmus['plant'] with fmus[design], compare with
-    the references, write trajectories, reports, figures and summary.json under
-    out_dir/experiment/; returns the summary (see `format_summary_table`)."""
+    each case of the built-in Duffing's [experiment] (0 and 6 N), co-simulate fmus['plant']
+    with fmus[design], compare with the references, write trajectories, reports, figures and
+    summary.json under out_dir/experiment/; returns the summary (see `format_summary_table`).
+    `step_size` / `stop_time` override the experiment's; `workers`: see `runner.run_cases`."""
     exp_dir = Path(out_dir) / "experiment"
+    if plan is None:
+        plan = experiment_plan(plant if plant.experiment is not None else builtin_model(),
+                               stop_time=stop_time, step_size=step_size, mode=mode)
+    dist_of = {c.name: float(c.disturbance[0](0.0)) for c in plan.cases}
+    outcomes = run_cases(plant, fmus, controllers, exp_dir, plan, mode=mode, progress=progress,
+                         continuous=continuous, workers=workers, window=WINDOW,
+                         extra=lambda design, case: {"design": design,
+                                                     "disturbance_N": dist_of[case.name]})
     runs: dict[tuple[str, float], dict] = {}
-    results: dict[tuple[str, float], CoSimResult] = {}
+    results = {}
     errors = []
-    for design, controller in controllers.items():
-        for dist in PAPER.disturbances:
-            name = f"{design}_d{dist:g}"
-            try:
-                rep, result = run_closed_loop(
-                    Path(fmus["plant"]), Path(fmus[design]), exp_dir / name,
-                    reference=PAPER.reference, disturbance=dist, stop_time=stop_time,
-                    step_size=step_size, mode=mode, plant=plant, controller=controller,
-                    progress=progress, continuous=continuous,
-                    extra={"design": design, "disturbance_N": dist})
-            except SimulationError as exc:
-                errors.append(f"{name}: {exc}")
-                runs[(design, dist)] = {"design": design, "disturbance_N": dist,
-                                        "complete": False, "error": str(exc)}
-                continue
-            results[(design, dist)] = result
-            _add_checks(rep, design, dist, step_size)
-            write_json(exp_dir / name / "report.json", rep)
-            runs[(design, dist)] = rep
+    for o in outcomes:
+        design, dist = o.task.design, dist_of[o.task.case]
+        if o.report is None:
+            errors.append(f"{design}_{o.task.case}: {o.error}")
+            runs[(design, dist)] = {"design": design, "disturbance_N": dist,
+                                    "complete": False, "error": o.error}
+            continue
+        results[(design, dist)] = o.result
+        _add_checks(o.report, design, dist, plan.step_size)
+        write_json(o.task.out_dir / "report.json", o.report)
+        runs[(design, dist)] = o.report
 
     figures = _figures(plant, controllers, results, exp_dir)
     claim = assess_claim(runs)
     passed = all(r.get("complete") for r in runs.values()) and all(
         c is not False for r in runs.values() for c in r.get("checks", {}).values())
-    summary = {"runs": list(runs.values()), "claim": claim, "figures": [str(f) for f in figures],
-               "passed": bool(passed), "errors": errors, "step_size": step_size,
-               "stop_time": stop_time, "mode": mode, "reference_signal": PAPER.reference,
+    summary = {"kind": "paper", "runs": list(runs.values()), "claim": claim, "figures": [str(f) for f in figures],
+               "passed": bool(passed), "errors": errors, "step_size": plan.step_size,
+               "stop_time": plan.stop_time, "mode": mode, "reference_signal": PAPER.reference,
+               "gamma": {d: float(c.incremental.gamma) for d, c in controllers.items()},
                "out_dir": str(exp_dir)}
     write_json(exp_dir / "summary.json", summary)
     return summary

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -50,6 +50,46 @@ def plot_time(runs: Mapping[str, CoSimResult], key: str, path: Path, *, title: s
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_case(runs: Mapping[str, CoSimResult], outputs: Sequence[tuple[str, str, str]],
+              inputs: Sequence[tuple[str, str]], path: Path, *, title: str) -> Path:
+    """One case of an experiment for every design: a panel per measured output (with its
+    reference, dashed) and a panel per control input, sharing the time axis.
+
+    outputs: (recorded key, axis label, recorded key of its reference); inputs: (key, label)."""
+    from matplotlib.figure import Figure
+
+    panels = len(outputs) + len(inputs)
+    fig = Figure(figsize=(7.5, 1.9 + 1.7 * panels))
+    axes = fig.subplots(panels, 1, sharex=True, squeeze=False)[:, 0]
+    any_run = next(iter(runs.values()))
+    for ax, (key, label, ref) in zip(axes, outputs):
+        for design, res in runs.items():
+            _plot_design(ax, res, key, design)
+        if ref in any_run.values:
+            ax.plot(any_run.time, any_run[ref], "--", color=COLORS["reference"], lw=1.3,
+                    label="reference")
+        ax.set_ylabel(label)
+    for ax, (key, label) in zip(axes[len(outputs):], inputs):
+        for design, res in runs.items():
+            _plot_design(ax, res, key, design)
+        ax.set_ylabel(label)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[0].set_title(title, fontsize=9)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _plot_design(ax, res: CoSimResult, key: str, design: str) -> None:
+    known = DESIGNS.get(design)
+    # the incremental design dashed: where both designs agree it lies on top of the other one
+    style = "--" if known and known.incremental else "-"
+    ax.plot(res.time, res[key], style, color=known.color if known else None, lw=1.2,
+            label=known.label if known else design)
 
 
 def plot_sensitivity(sens: dict, path: Path) -> Path:

@@ -8,20 +8,21 @@ import json
 import math
 import time as _time
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from ..errors import SimulationError
 from ..files import atomic_output
 from ..model.plant import Plant
-from ..sim.closed_loop import closed_loop_connections, simulate_closed_loop
-from ..sim.master import check_run_options
+from ..sim.closed_loop import closed_loop_connections
+from ..sim.master import check_run_options, cosimulate
 from ..sim.results import CoSimResult, IncompleteSimulation
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of
 from .reference import compare, continuous_reference, sampled_data_reference
+from .scenario import WINDOW
 
 
 def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
@@ -64,38 +65,51 @@ def _finite(o):
 
 
 def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
-                    reference: Signal | str | float, disturbance: Signal | str | float,
-                    stop_time: float, step_size: float, mode: str = "gauss-seidel",
-                    plant: Plant | None = None, controller: RealizedController | None = None,
+                    reference, disturbance, stop_time: float, step_size: float,
+                    mode: str = "gauss-seidel", plant: Plant | None = None,
+                    controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
-                    extra: Mapping | None = None, deviation_note: str | None = None
-                    ) -> tuple[dict, CoSimResult]:
+                    extra: Mapping | None = None, deviation_note: str | None = None,
+                    window: float = WINDOW) -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
-    SimulationError is raised."""
+    SimulationError is raised.
+
+    `reference`: one signal (Signal, description or number) for every reference input of the
+    controller, or a sequence of them, one per measured output of `plant` (in its order; the
+    controller's inputs are `r` for one output, `r_<output>` for several); `disturbance`: one
+    signal for every disturbance input of the plant FMU, or one per `plant.disturbances`.
+    `window`: the last seconds over which max |e| and peak-to-peak e are measured."""
     out_dir = Path(out_dir)
     # argument errors before anything is written
     check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
-    ref_sig = parse_signal(reference, name="reference")
-    dist_sig = parse_signal(disturbance, name="disturbance")
+    for given, what in ((reference, "reference"), (disturbance, "disturbance")):
+        if not isinstance(given, (list, tuple)):
+            parse_signal(given, name=what)
     if out_dir.exists() and not out_dir.is_dir():
         raise SimulationError(f"{out_dir}: is a file, expected an output folder")
+    conns, ref_names, dist_names = closed_loop_connections(plant_fmu, controller_fmu)
+    ref_sigs = _signals_by_input(reference, ref_names, _reference_inputs(plant), "reference")
+    dist_sigs = _signals_by_input(disturbance, dist_names,
+                                  [d.name for d in plant.disturbances] if plant else None,
+                                  "disturbance")
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
         "controller_fmu": str(controller_fmu), "mode": mode, "step_size": step_size,
-        "stop_time": stop_time, "reference_signal": ref_sig.description,
-        "disturbance_signal": dist_sig.description, **dict(extra or {})}
-    conns, ref_names, dist_names = closed_loop_connections(plant_fmu, controller_fmu)
+        "stop_time": stop_time, "reference_signal": _descriptions(reference, ref_sigs, "reference"),
+        "disturbance_signal": _descriptions(disturbance, dist_sigs, "disturbance"), **dict(extra or {})}
     refs = [f"controller.{n}" for n in ref_names]
     ys = [src for src, dst in conns if src.startswith("plant.")]
     us = [src for src, dst in conns if src.startswith("controller.")]
     signal_keys = refs + [f"plant.{n}" for n in dist_names]
+    signals = {f"controller.{n}": ref_sigs[n] for n in ref_names}
+    signals.update({f"plant.{n}": dist_sigs[n] for n in dist_names})
     t0 = _time.perf_counter()
     try:
-        result = simulate_closed_loop(plant_fmu, controller_fmu, reference=ref_sig,
-                                      disturbance=dist_sig, stop_time=stop_time,
-                                      step_size=step_size, mode=mode, progress=progress)
+        result = cosimulate({"plant": plant_fmu, "controller": controller_fmu}, conns,
+                            stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
+                            progress=progress)
     except IncompleteSimulation as exc:
         _write_run(out_dir, exc.partial, report, signal_keys, error=str(exc))
         raise
@@ -114,18 +128,27 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     lower = upper = None
     if controller is not None:
         lower, upper = controller.incremental.lower, controller.incremental.upper
-    report["metrics"] = _metrics_of(result, refs, ys, us, rhos, ref_sig, lower, upper)
+    # each measured output with its reference, in the order the controller reads them
+    y_names = [k.split(".", 1)[1] for k in ys]
+    r_names = [reference_input_name(y_names, y) for y in y_names]
+    if not set(r_names) <= set(ref_names):
+        raise SimulationError(f"the controller's reference inputs {', '.join(ref_names)} are "
+                              f"not {', '.join(r_names)} (one per measured output)")
+    report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names], ys, us, rhos,
+                                    [ref_sigs[r] for r in r_names], lower, upper, window)
     if plant is not None and controller is not None:
+        ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
+        dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
-        sampled = sampled_data_reference(plant, controller, reference=ref_sig,
-                                         disturbance=dist_sig, stop_time=stop_time,
+        sampled = sampled_data_reference(plant, controller, reference=ref_list,
+                                         disturbance=dist_list, stop_time=stop_time,
                                          step_size=step_size, timing=mode)
         report["wall_time"]["sampled_data_reference"] = _time.perf_counter() - t1
         report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
         if continuous:
             t2 = _time.perf_counter()
-            cont = continuous_reference(plant, controller, reference=ref_sig,
-                                        disturbance=dist_sig, stop_time=stop_time,
+            cont = continuous_reference(plant, controller, reference=ref_list,
+                                        disturbance=dist_list, stop_time=stop_time,
                                         t_eval=result.time)
             report["wall_time"]["continuous_reference"] = _time.perf_counter() - t2
             report["deviation"]["continuous"] = compare(result, cont).to_dict()
@@ -138,13 +161,57 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     return report, result
 
 
-def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sig: Signal, lower, upper) -> dict:
+def reference_input_name(outputs: Sequence[str], output: str) -> str:
+    """The controller FMU's reference input for measured output `output` (fmu/codegen.py):
+    `r` when the plant has one measured output, `r_<output>` otherwise."""
+    return "r" if len(outputs) == 1 else f"r_{output}"
+
+
+def _reference_inputs(plant: Plant | None) -> list[str] | None:
+    if plant is None:
+        return None
+    names = [o.name for o in plant.outputs]
+    return [reference_input_name(names, y) for y in names]
+
+
+def _signals_by_input(given, fmu_inputs: Sequence[str], model_inputs: Sequence[str] | None,
+                      what: str) -> dict[str, Signal]:
+    """FMU input -> Signal: one signal for all, or a sequence in the model's order."""
+    if not isinstance(given, (list, tuple)):
+        sig = parse_signal(given, name=what)
+        return {n: sig for n in fmu_inputs}
+    if model_inputs is None:
+        raise SimulationError(f"{what}: one signal per input needs the model (give plant=)")
+    if len(given) != len(model_inputs):
+        raise SimulationError(f"{what}: {len(given)} signals given, the model has "
+                              f"{len(model_inputs)} ({', '.join(model_inputs) or 'none'})")
+    if sorted(model_inputs) != sorted(fmu_inputs):
+        raise SimulationError(f"{what}: the FMUs' inputs {', '.join(fmu_inputs) or '-'} are not "
+                              f"the model's {', '.join(model_inputs) or '-'}")
+    return {n: parse_signal(s, name=f"{what} {n}") for n, s in zip(model_inputs, given)}
+
+
+def _descriptions(given, sigs: Mapping[str, Signal], what: str) -> str | list[str]:
+    """The report's signal description: one string for one input or one signal for all,
+    else one per input."""
+    if isinstance(given, (list, tuple)) and len(sigs) != 1:
+        return [s.description for s in sigs.values()]
+    if isinstance(given, (list, tuple)):
+        return next(iter(sigs.values())).description
+    return parse_signal(given, name=what).description
+
+
+def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sigs: Sequence[Signal], lower,
+                upper, window: float) -> dict:
     col = (lambda keys: np.column_stack([result[k] for k in keys]) if keys
            else np.zeros((len(result.time), 0)))
     if lower is None:
         lower, upper = np.full(len(rhos), -np.inf), np.full(len(rhos), np.inf)
+    steps = [step_of(s) for s in ref_sigs]
     m = closed_loop_metrics(result.time, col(refs), col(ys), col(us), col(rhos),
-                            lower=lower, upper=upper, step=step_of(ref_sig))
+                            lower=lower, upper=upper,
+                            step=steps[0] if len(steps) == 1 else steps, window=window,
+                            output_names=[k.split(".", 1)[1] for k in ys])
     clipped = {k: v for k, v in result.final.items() if k.endswith("rho_clipped")}
     if clipped:
         m["rho_clipped_steps"] = int(max(clipped.values()))

@@ -23,6 +23,14 @@ import sympy as sp
 
 from ..designs import DESIGN_NAMES
 from ..errors import ModelError
+from .experiment import (
+    DEFAULT_STEP_SIZE,
+    NOMINAL_CASE,
+    Experiment,
+    ExperimentCase,
+    SignalSpec,
+    case_name_problem,
+)
 from .expressions import parse_expression
 from .names import reserved_name_problem
 from .plant import (
@@ -55,7 +63,7 @@ EMBEDDING_MATRICES = {
 
 # Allowed keys of each table, in the order the reference page documents them.
 _TOP_KEYS = ("model", "parameters", "states", "inputs", "disturbances", "outputs",
-             "generalized_plant", "designs")
+             "generalized_plant", "designs", "experiment")
 
 
 _MODEL_KEYS = ("name", "description")
@@ -83,6 +91,12 @@ _DESIGN_KEYS = ("scheduling", "embedding")
 
 
 _SCHEDULING_KEYS = ("map", "range")
+
+
+_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases")
+
+
+_CASE_KEYS = ("reference", "disturbance")
 
 
 _KIND_LABEL = {"parameters": "a parameter", "states": "a state", "inputs": "a control input",
@@ -299,11 +313,13 @@ class _Loader:
         counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs)}
         wiring = self.wiring(data.get("generalized_plant"), counts)
         designs = self.designs(data.get("designs"), namespace, counts)
+        experiment = self.experiment(data.get("experiment"), [o.name for o in outputs],
+                                     [d.name for d in disturbances])
         return Plant(name=name, description=description, source=self.source,
                      parameters=parameters, states=tuple(v for v, _ in states),
                      inputs=tuple(v for v, _ in inputs), disturbances=tuple(disturbances),
                      derivatives=tuple(derivatives), outputs=tuple(outputs), wiring=wiring,
-                     designs=designs)
+                     designs=designs, experiment=experiment)
 
     def variables(self, data: Mapping, kind: str, keys: tuple[str, ...], *,
                   required_key: str | None = None, at_least_one: bool = True):
@@ -496,6 +512,86 @@ class _Loader:
             raise self.error(field, f"embedding entry '{key}' is out of range: {matrix} is "
                                     f"{rows}x{cols} (indices start at 0)")
         return f"{matrix}[{i},{j}]"
+
+    # -- experiment -----------------------------------------------------------------------
+    def experiment(self, value, outputs: list[str], disturbances: list[str]) -> Experiment | None:
+        """The `[experiment]` table (None without one). Signals are checked for their form
+        here (a string or number each, one per output / disturbance input); their syntax is
+        parsed by the experiment stage, which names the field and line kept in each SignalSpec."""
+        if value is None:
+            return None
+        table = self.table(value, "experiment")
+        self.check_keys(table, _EXPERIMENT_KEYS, "experiment")
+        for key in ("stop_time", "reference"):
+            if key not in table:
+                raise self.error(f"experiment.{key}", "missing required field")
+        stop_time = self.positive(table["stop_time"], "experiment.stop_time")
+        step_size = self.positive(table.get("step_size", DEFAULT_STEP_SIZE),
+                                  "experiment.step_size")
+        if step_size > stop_time:
+            raise self.error("experiment.step_size", f"step size {step_size:g} s is longer than "
+                                                     f"the stop time {stop_time:g} s")
+        reference = self.signals(table["reference"], "experiment.reference", outputs,
+                                 "measured output")
+        disturbance = self.signals(table.get("disturbance", 0.0), "experiment.disturbance",
+                                   disturbances, "disturbance input", default="disturbance" not in table)
+        if "cases" not in table:
+            return Experiment(stop_time, step_size,
+                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),))
+        cases_table = self.table(table["cases"], "experiment.cases")
+        if not cases_table:
+            raise self.error("experiment.cases", "at least one case is required (or leave out "
+                                                 "[experiment.cases] for a single run)")
+        cases, folded = [], {}
+        for name, entry in cases_table.items():
+            field = f"experiment.cases.{name}"
+            problem = case_name_problem(name)
+            if problem:
+                raise self.error(field, problem)
+            if name.lower() in folded:  # the run folders must differ on any file system
+                raise self.error(field, f"case '{name}' differs from case '{folded[name.lower()]}' "
+                                        f"only in letter case (their folders would clash)")
+            folded[name.lower()] = name
+            entry = self.table(entry, field)
+            self.check_keys(entry, _CASE_KEYS, field)
+            ref = (self.signals(entry["reference"], f"{field}.reference", outputs,
+                                "measured output") if "reference" in entry else reference)
+            dist = (self.signals(entry["disturbance"], f"{field}.disturbance", disturbances,
+                                 "disturbance input") if "disturbance" in entry else disturbance)
+            cases.append(ExperimentCase(name, ref, dist))
+        return Experiment(stop_time, step_size, tuple(cases))
+
+    def positive(self, value, field: str) -> float:
+        number = self.number(value, field)
+        if number <= 0.0:
+            raise self.error(field, f"expected a positive number, got {number:g}")
+        return number
+
+    def signals(self, value, field: str, names: list[str], per: str, *,
+                default: bool = False) -> tuple[SignalSpec, ...]:
+        """One SignalSpec per entry of `names`: from a list of that length, or one signal for
+        all of them."""
+        if isinstance(value, (list, tuple)):
+            if len(value) != len(names):
+                listed = f" ({', '.join(names)})" if names else ""
+                raise self.error(field, f"wrong number of signals: {len(value)} given, expected "
+                                        f"one per {per}{listed}, or a single signal for all")
+            return tuple(self.signal(v, f"{field}[{i}]") for i, v in enumerate(value))
+        if not names and not default:
+            raise self.error(field, f"the model has no {per}s: give an empty list or leave "
+                                    f"the field out")
+        spec = self.signal(value, field)
+        return (spec,) * len(names)
+
+    def signal(self, value, field: str) -> SignalSpec:
+        if _is_number(value):
+            text = str(int(value)) if isinstance(value, int) else repr(self.number(value, field))
+        elif isinstance(value, str) and value.strip():
+            text = value.strip()
+        else:
+            raise self.error(field, f"expected a signal (a number or a string such as "
+                                    f"'step:0:1:5' or 'constant:0'), got {_describe(value)}")
+        return SignalSpec(text, field, self.line_of(field))
 
 
 def _split_field(field: str) -> list[str]:

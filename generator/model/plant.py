@@ -14,6 +14,7 @@ from typing import Mapping
 
 import sympy as sp
 
+from .experiment import Experiment
 from .expressions import expression_to_text
 
 
@@ -102,6 +103,7 @@ class Plant:
     outputs: tuple[Output, ...]
     wiring: Wiring
     designs: Mapping[str, DesignSpec]
+    experiment: Experiment | None = None   # the [experiment] table, if the file has one
 
     # -- symbols ---------------------------------------------------------------------------
     @staticmethod
@@ -168,6 +170,7 @@ class Plant:
                                            for s in spec.scheduling},
                             "embedding": {k: text(e) for k, e in spec.embedding.items()}}
                         for d, spec in self.designs.items()},
+            **({"experiment": self.experiment.to_dict()} if self.experiment is not None else {}),
         }
 
     def scheduling_in_states(self, design: str) -> sp.Matrix:

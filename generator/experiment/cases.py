@@ -1,0 +1,179 @@
+"""The runs of a model's experiment: its `[experiment]` table (or the default one) as signals.
+
+`experiment_plan(plant)` parses every signal of the table (a text that does not parse is a
+ModelError naming the field and line) and, for a model without the table, builds the default
+experiment: a step of `DEFAULT_STEP_FRACTION` of the range of each measured output inside which
+every scheduling variable of every design stays in its range P, no disturbance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from ..errors import LpvFmuError, ModelError
+from ..model.experiment import DEFAULT_STEP_SIZE, NOMINAL_CASE, SignalSpec
+from ..model.plant import Plant
+from ..sim.master import check_run_options
+from ..sim.signals import Signal, parse_signal
+from .scenario import DEFAULT_STEP_AT, DEFAULT_STEP_FRACTION, DEFAULT_STOP_TIME
+
+
+@dataclass(frozen=True, eq=False)
+class RunCase:
+    """One case: a reference per measured output, a disturbance per disturbance input (in the
+    model's order)."""
+
+    name: str
+    reference: tuple[Signal, ...]
+    disturbance: tuple[Signal, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class ExperimentPlan:
+    """What `generate` runs for every design: the cases over `stop_time` with step `step_size`.
+    `declared`: from the model's [experiment] (else the default); `note`: how the default was
+    chosen (printed by the CLI)."""
+
+    stop_time: float
+    step_size: float
+    cases: tuple[RunCase, ...]
+    declared: bool
+    note: str | None = None
+
+
+def experiment_plan(plant: Plant, *, stop_time: float | None = None,
+                    step_size: float | None = None,
+                    mode: str = "gauss-seidel") -> ExperimentPlan:
+    """The experiment of `plant`, its signals parsed; `stop_time` / `step_size` override the
+    model's. Raises ModelError (a signal that does not parse, naming its field and line) or
+    SimulationError (bad overrides), both before anything runs."""
+    exp = plant.experiment
+    if exp is None:
+        stop = DEFAULT_STOP_TIME if stop_time is None else stop_time
+        step = DEFAULT_STEP_SIZE if step_size is None else step_size
+        check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
+        case, note = default_case(plant, stop)
+        return ExperimentPlan(stop, step, (case,), declared=False, note=note)
+    stop = exp.stop_time if stop_time is None else stop_time
+    step = exp.step_size if step_size is None else step_size
+    check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
+    base = _model_folder(plant)
+    cases = tuple(RunCase(c.name, tuple(_parse(plant, s, base) for s in c.reference),
+                          tuple(_parse(plant, s, base) for s in c.disturbance))
+                  for c in exp.cases)
+    return ExperimentPlan(stop, step, cases, declared=True)
+
+
+def _model_folder(plant: Plant) -> Path | None:
+    source = Path(plant.source)
+    return source.parent if plant.source and source.is_file() else None
+
+
+def _parse(plant: Plant, spec: SignalSpec, base: Path | None) -> Signal:
+    label = "<signal>"
+    try:
+        return parse_signal(_csv_relative_to(spec.text, base), name=label)
+    except LpvFmuError as exc:
+        message = str(exc).removeprefix(f"{label}: ")
+        raise ModelError(message, source=plant.source, field=spec.field, line=spec.line) from None
+
+
+def _csv_relative_to(text: str, base: Path | None) -> str:
+    """A CSV signal's relative path made relative to the model file's folder (the forms
+    `csv:PATH[:linear|:hold]` and `PATH.csv[:linear|:hold]` of `parse_signal`)."""
+    if base is None:
+        return text
+    body, suffix = text.strip(), ""
+    for option in (":linear", ":hold"):
+        if body.endswith(option):
+            body, suffix = body[: -len(option)], option
+    prefix = "csv:" if body.startswith("csv:") else ""
+    if not prefix and not body.lower().endswith(".csv"):
+        return text
+    path = Path(body[len(prefix):])
+    return text if path.is_absolute() else f"{prefix}{base / path}{suffix}"
+
+
+# ------------------------------------------------------------------------------------------
+# the default experiment
+# ------------------------------------------------------------------------------------------
+
+#: how far (in the output's units) the search for the edge of an output's range looks
+_SEARCH_LIMIT = 1e6
+
+
+def output_ranges(plant: Plant) -> list[tuple[float, float] | None]:
+    """Per measured output, the interval around its start value y0 (the other outputs at
+    theirs) in which every scheduling variable of every design lies in its range: the largest
+    step the controllers are scheduled for. None: y0 itself is outside, or the maps do not
+    bound the output (e.g. rho = y^2 on [0, inf) does, rho = sin(y) on [-1, 1] does not)."""
+    y_syms = list(plant.y)
+    subs_x = {plant.symbol(s.name): s.start for s in plant.states}
+    y0 = np.array([float(plant.h2[i].subs(subs_x)) for i in range(len(y_syms))])
+    checks = []
+    for spec in plant.designs.values():
+        for s in spec.scheduling:
+            fun = sp.lambdify(y_syms, plant.numeric(s.map), modules="numpy")
+            checks.append((fun, s.lower, s.upper))
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        ok = np.ones(len(points), bool)
+        with np.errstate(all="ignore"):
+            for fun, lo, hi in checks:
+                v = np.broadcast_to(np.asarray(fun(*points.T), float), (len(points),))
+                ok &= np.isfinite(v) & (v >= lo) & (v <= hi)
+        return ok
+
+    ranges: list[tuple[float, float] | None] = []
+    for i in range(len(y_syms)):
+        if not inside(y0[None, :])[0]:
+            ranges.append(None)
+            continue
+        ends = []
+        for direction in (-1.0, 1.0):
+            def point(t, i=i, direction=direction):
+                p = np.tile(y0, (len(np.atleast_1d(t)), 1))
+                p[:, i] += direction * np.atleast_1d(t)
+                return p
+            ts = np.concatenate([[0.0], np.geomspace(1e-9, _SEARCH_LIMIT, 4000)])
+            ok = inside(point(ts))
+            first_out = int(np.argmin(ok)) if not ok.all() else None
+            if first_out is None:
+                ends.append(None)
+                continue
+            lo, hi = ts[first_out - 1], ts[first_out]
+            for _ in range(60):       # bisection: the edge to about 1e-18 relative
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if inside(point(mid))[0] else (lo, mid)
+            ends.append(y0[i] + direction * lo)
+        ranges.append(None if None in ends else (float(ends[0]), float(ends[1])))
+    return ranges
+
+
+def default_case(plant: Plant, stop_time: float) -> tuple[RunCase, str]:
+    """The default case of a model without [experiment] and the note that says what it is."""
+    subs_x = {plant.symbol(s.name): s.start for s in plant.states}
+    step_at = DEFAULT_STEP_AT * stop_time
+    refs, parts = [], []
+    for out, expr, rng in zip(plant.outputs, plant.h2, output_ranges(plant)):
+        y0 = float(expr.subs(subs_x))
+        if rng is None:
+            height, why = 1.0, "its range is not bounded by the scheduling ranges: a unit step"
+        else:
+            width = rng[1] - rng[0]
+            height = float(f"{DEFAULT_STEP_FRACTION * width:.3g}")
+            if y0 + height > rng[1]:     # towards the side with room
+                height = -height
+            why = (f"{DEFAULT_STEP_FRACTION:.0%} of [{rng[0]:.4g}, {rng[1]:.4g}], the range "
+                   f"that keeps every scheduling variable in P")
+        text = f"step:{y0:.10g}:{y0 + height:.10g}:{step_at:g}"
+        refs.append(parse_signal(text, name=f"reference {out.name}"))
+        parts.append(f"{out.name}: {text} ({why})")
+    dists = tuple(parse_signal(0.0) for _ in plant.disturbances)
+    note = (f"{plant.source}: no [experiment] table, so the default experiment runs: "
+            + "; ".join(parts) + f"; no disturbance; {stop_time:g} s")
+    return RunCase(NOMINAL_CASE, tuple(refs), dists), note
