@@ -6,6 +6,7 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sympy as sp
 
@@ -103,13 +104,16 @@ def test_cubic_pendulum_example_has_two_scheduling_variables():
 def test_every_example_loads_and_ranges_cover_the_maps(path):
     plant = load_model(path)
     assert plant.source == str(path)
+    # every map stays inside its range on the output interval the comments state (|y| <= bound
+    # for every measured output)
+    bound = 1.5 if plant.name in ("pendulum", "inverted_pendulum") else math.sqrt(2)
+    axis = bound * np.linspace(-1.0, 1.0, 401 if len(plant.y) == 1 else 41)
+    grid = [g.ravel() for g in np.meshgrid(*[axis] * len(plant.y))]
     for design, spec in plant.designs.items():
-        # every map stays inside its range on the output interval the comments state
-        bound = 1.5 if plant.name == "pendulum" else math.sqrt(2)
         for s in spec.scheduling:
-            f = sp.lambdify(plant.y, plant.numeric(s.map))
-            values = [float(f(bound * (i / 200.0 - 1.0))) for i in range(401)]
-            assert min(values) >= s.lower - 1e-12 and max(values) <= s.upper + 1e-12, (design, s)
+            f = sp.lambdify(plant.y, plant.numeric(s.map), modules="numpy")
+            values = np.broadcast_to(f(*grid), grid[0].shape)
+            assert values.min() >= s.lower - 1e-12 and values.max() <= s.upper + 1e-12, (design, s)
 
 
 def test_model_from_dict_builds_the_same_plant_as_the_toml():
@@ -129,6 +133,9 @@ def test_model_from_dict_builds_the_same_plant_as_the_toml():
                               "W2": {"num": [10.0, 800.0], "den": [1.0, 8.0e4]}, "W3": 1.5},
         "designs": {"l2": {"scheduling": {"rho": {"map": "y**2", "range": [0.0, 2.0]}}},
                     "li2": {"scheduling": {"rho": {"map": "y**2", "range": (0, 2)}}}},
+        "experiment": {"stop_time": 20, "step_size": 1e-3, "reference": "step:0:0.3:5",
+                       "cases": {"d0": {"disturbance": "constant:0"},
+                                 "d6": {"disturbance": ["constant:6"]}}},
     }
     plant = model_from_dict(data, source="api")
     assert plant.source == "api"
@@ -431,3 +438,123 @@ def test_python_api_accepts_numpy_values():
     data["generalized_plant"]["W2"] = {"num": np.array([10.0, 800.0]), "den": np.array([1.0, 8.0e4])}
     data["designs"]["l2"]["scheduling"]["rho"]["range"] = np.array([0.0, 2.0])
     assert dataclasses.replace(model_from_dict(data), source=builtin_model().source) == builtin_model()
+
+
+# -------------------------------------------------------------------------- [experiment]
+def test_the_builtin_declares_the_papers_experiment():
+    exp = builtin_model().experiment
+    assert (exp.stop_time, exp.step_size) == (20.0, 1e-3)
+    assert [c.name for c in exp.cases] == ["d0", "d6"]
+    assert all([s.text for s in c.reference] == ["step:0:0.3:5"] for c in exp.cases)
+    assert [[s.text for s in c.disturbance] for c in exp.cases] == [["constant:0"], ["constant:6"]]
+    # each signal knows where it was written (for the experiment stage's errors)
+    lines = DUFFING_TEXT.splitlines()
+    d6 = exp.cases[1].disturbance[0]
+    assert d6.field == "experiment.cases.d6.disturbance"
+    assert lines[d6.line - 1] == 'disturbance = "constant:6"'
+    assert lines[lines.index("[experiment.cases.d6]") + 1] == lines[d6.line - 1]
+
+
+def test_experiment_defaults_and_forms():
+    data = duffing_dict()
+    data["experiment"] = {"stop_time": 5, "reference": 0.1}       # no cases, no step size
+    exp = model_from_dict(data).experiment
+    assert (exp.stop_time, exp.step_size) == (5.0, 1e-3)
+    ((case),) = exp.cases
+    assert case.name == "nominal" and [s.text for s in case.reference] == ["0.1"]
+    assert [s.text for s in case.disturbance] == ["0.0"]          # no disturbance by default
+    # a case inherits what it does not set; the table-wide disturbance is the default
+    data["experiment"] = {"stop_time": 5, "reference": "step:0:1:1", "disturbance": 2,
+                          "cases": {"a": {}, "b-2": {"reference": ["sine:1:0.5"]}}}
+    a, b = model_from_dict(data).experiment.cases
+    assert [s.text for s in a.disturbance] == ["2"] and [s.text for s in a.reference] == ["step:0:1:1"]
+    assert [s.text for s in b.reference] == ["sine:1:0.5"] and b.disturbance == a.disturbance
+    # a model without disturbances: no disturbance field, or an empty list
+    del data["disturbances"]
+    data["experiment"] = {"stop_time": 5, "reference": 1.0, "cases": {"x": {"disturbance": []}}}
+    assert model_from_dict(data).experiment.cases[0].disturbance == ()
+    # without the table: None (the experiment stage then builds the default)
+    del data["experiment"]
+    assert model_from_dict(data).experiment is None
+
+
+def _two_outputs(data):
+    data["outputs"]["v"] = {"expression": "x2"}
+
+
+BAD_EXPERIMENT = {
+    "not a table": (_set(("experiment",), 5), "experiment", "expected a table"),
+    "unknown key": (_set(("experiment", "stop"), 1.0), "experiment.stop",
+                    "unknown key 'stop' (did you mean 'stop_time'?)"),
+    "unknown case key": (_set(("experiment", "cases", "d0", "disturbence"), "0"),
+                         "experiment.cases.d0.disturbence", "(did you mean 'disturbance'?)"),
+    "missing stop time": (_delete("experiment", "stop_time"), "experiment.stop_time",
+                          "missing required field"),
+    "missing reference": (_delete("experiment", "reference"), "experiment.reference",
+                          "missing required field"),
+    "negative stop time": (_set(("experiment", "stop_time"), -1.0), "experiment.stop_time",
+                           "expected a positive number, got -1"),
+    "step size a string": (_set(("experiment", "step_size"), "1ms"), "experiment.step_size",
+                           "expected a number, got the string '1ms'"),
+    "step longer than the run": (_set(("experiment", "step_size"), 30.0), "experiment.step_size",
+                                 "step size 30 s is longer than the stop time 20 s"),
+    "reference list too long": (_set(("experiment", "reference"), ["step:0:0.3:5", "constant:0"]),
+                                "experiment.reference", "wrong number of signals: 2 given, "
+                                "expected one per measured output (y), or a single signal"),
+    "reference list too short, two outputs": (
+        lambda data: (_two_outputs(data), _set(("experiment", "reference"), ["constant:1"])(data)),
+        "experiment.reference", "1 given, expected one per measured output (y, v)"),
+    "case disturbance list empty": (_set(("experiment", "cases", "d6", "disturbance"), []),
+                                    "experiment.cases.d6.disturbance",
+                                    "wrong number of signals: 0 given, expected one per "
+                                    "disturbance input (d_in)"),
+    "signal a bool": (_set(("experiment", "reference"), True), "experiment.reference",
+                      "expected a signal (a number or a string"),
+    "signal empty": (_set(("experiment", "cases", "d0", "disturbance"), "  "),
+                     "experiment.cases.d0.disturbance", "expected a signal"),
+    "signal in a list a table": (_set(("experiment", "reference"), [{"step": 1}]),
+                                 "experiment.reference[0]", "expected a signal"),
+    "signal not finite": (_set(("experiment", "reference"), math.inf), "experiment.reference",
+                          "expected a finite number"),
+    "case name with a space": (_rename(("experiment", "cases"), "d6", "d 6"), "experiment.cases.d 6",
+                               "case name 'd 6' is not a safe file name"),
+    "case name a path": (_rename(("experiment", "cases"), "d6", "../d6"), "experiment.cases.../d6",
+                         "not a safe file name"),
+    "case name too long": (_rename(("experiment", "cases"), "d6", "d" * 41), "experiment.cases." + "d" * 41,
+                           "longer than 40 characters"),
+    "case names differ in case only": (_rename(("experiment", "cases"), "d6", "D0"),
+                                       "experiment.cases.D0", "differs from case 'd0' only in letter case"),
+    "no cases": (_set(("experiment", "cases"), {}), "experiment.cases", "at least one case"),
+    "case not a table": (_set(("experiment", "cases", "d0"), "constant:0"), "experiment.cases.d0",
+                         "expected a table"),
+    "disturbance for a model without": (
+        lambda data: data.pop("disturbances"), "experiment.cases.d0.disturbance",
+        "the model has no disturbance inputs"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_EXPERIMENT))
+def test_bad_experiment_is_one_clear_error_naming_the_field(case):
+    mutate, field, message = BAD_EXPERIMENT[case]
+    data = duffing_dict()
+    mutate(data)
+    with pytest.raises(ModelError) as info:
+        model_from_dict(data, source="bad.toml")
+    assert info.value.field == field
+    assert message in info.value.detail
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("old, new, field, line_of", [
+    ('reference = "step:0:0.3:5"', 'referense = "step:0:0.3:5"', "experiment.referense", "referense"),
+    ('[experiment.cases.d6]\ndisturbance = "constant:6"', '[experiment.cases.d6]\ndisturbance = [1, 2]',
+     "experiment.cases.d6.disturbance", "disturbance = [1, 2]"),
+    ("[experiment.cases.d6]", '[experiment.cases."d/6"]', "experiment.cases.d/6", '[experiment.cases."d/6"]'),
+])
+def test_experiment_errors_in_files_name_the_line(tmp_path, old, new, field, line_of):
+    assert old in DUFFING_TEXT
+    text = DUFFING_TEXT.replace(old, new, 1)
+    with pytest.raises(ModelError) as info:
+        load_text(tmp_path, text)
+    line = next(i for i, t in enumerate(text.splitlines(), 1) if line_of in t)
+    assert (info.value.field, info.value.line) == (field, line)

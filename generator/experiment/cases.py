@@ -106,11 +106,12 @@ def _csv_relative_to(text: str, base: Path | None) -> str:
 _SEARCH_LIMIT = 1e6
 
 
-def output_ranges(plant: Plant) -> list[tuple[float, float] | None]:
+def output_ranges(plant: Plant) -> list[tuple[float | None, float | None] | None]:
     """Per measured output, the interval around its start value y0 (the other outputs at
-    theirs) in which every scheduling variable of every design lies in its range: the largest
-    step the controllers are scheduled for. None: y0 itself is outside, or the maps do not
-    bound the output (e.g. rho = y^2 on [0, inf) does, rho = sin(y) on [-1, 1] does not)."""
+    theirs) in which every scheduling variable of every design lies in its range P: the
+    outputs the controllers are scheduled for. An end is None where the maps do not bound the
+    output on that side (e.g. rho = sin(y) on [-1, 1]); the entry is None when y0 itself is
+    outside."""
     y_syms = list(plant.y)
     subs_x = {plant.symbol(s.name): s.start for s in plant.states}
     y0 = np.array([float(plant.h2[i].subs(subs_x)) for i in range(len(y_syms))])
@@ -128,29 +129,29 @@ def output_ranges(plant: Plant) -> list[tuple[float, float] | None]:
                 ok &= np.isfinite(v) & (v >= lo) & (v <= hi)
         return ok
 
-    ranges: list[tuple[float, float] | None] = []
+    if not inside(y0[None, :])[0]:
+        return [None] * len(y_syms)
+    ts = np.concatenate([[0.0], np.geomspace(1e-9, _SEARCH_LIMIT, 4000)])
+    ranges: list[tuple[float | None, float | None] | None] = []
     for i in range(len(y_syms)):
-        if not inside(y0[None, :])[0]:
-            ranges.append(None)
-            continue
-        ends = []
+        ends: list[float | None] = []
         for direction in (-1.0, 1.0):
             def point(t, i=i, direction=direction):
-                p = np.tile(y0, (len(np.atleast_1d(t)), 1))
-                p[:, i] += direction * np.atleast_1d(t)
+                t = np.atleast_1d(t)
+                p = np.tile(y0, (len(t), 1))
+                p[:, i] += direction * t
                 return p
-            ts = np.concatenate([[0.0], np.geomspace(1e-9, _SEARCH_LIMIT, 4000)])
             ok = inside(point(ts))
-            first_out = int(np.argmin(ok)) if not ok.all() else None
-            if first_out is None:
+            if ok.all():
                 ends.append(None)
                 continue
+            first_out = int(np.argmin(ok))
             lo, hi = ts[first_out - 1], ts[first_out]
             for _ in range(60):       # bisection: the edge to about 1e-18 relative
                 mid = 0.5 * (lo + hi)
                 lo, hi = (mid, hi) if inside(point(mid))[0] else (lo, mid)
-            ends.append(y0[i] + direction * lo)
-        ranges.append(None if None in ends else (float(ends[0]), float(ends[1])))
+            ends.append(float(y0[i] + direction * lo))
+        ranges.append((ends[0], ends[1]))
     return ranges
 
 
@@ -162,14 +163,16 @@ def default_case(plant: Plant, stop_time: float) -> tuple[RunCase, str]:
     for out, expr, rng in zip(plant.outputs, plant.h2, output_ranges(plant)):
         y0 = float(expr.subs(subs_x))
         if rng is None:
-            height, why = 1.0, "its range is not bounded by the scheduling ranges: a unit step"
+            height, why = 1.0, "a unit step: the start values put a scheduling variable outside P"
+        elif None in rng:
+            height, why = 1.0, "a unit step: the scheduling ranges do not bound this output"
         else:
             width = rng[1] - rng[0]
             height = float(f"{DEFAULT_STEP_FRACTION * width:.3g}")
             if y0 + height > rng[1]:     # towards the side with room
                 height = -height
-            why = (f"{DEFAULT_STEP_FRACTION:.0%} of [{rng[0]:.4g}, {rng[1]:.4g}], the range "
-                   f"that keeps every scheduling variable in P")
+            why = (f"{DEFAULT_STEP_FRACTION * 100:g} % of [{rng[0]:.4g}, {rng[1]:.4g}], the "
+                   f"range that keeps every scheduling variable in P")
         text = f"step:{y0:.10g}:{y0 + height:.10g}:{step_at:g}"
         refs.append(parse_signal(text, name=f"reference {out.name}"))
         parts.append(f"{out.name}: {text} ({why})")

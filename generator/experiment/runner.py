@@ -270,7 +270,7 @@ def format_experiment_table(summary: dict) -> str:
             f"{m['time_rho_outside']:6.2f}s {u_range:>17} {_fmt(db, '9.1e'):>9} {_fmt(da, '9.1e'):>9}")
     lines.append("ok: the co-simulation agrees with the references (info: rho left P, deviations "
                  "only reported); tracks: max|e| over the last quarter <= "
-                 f"{TRACK_TOL:.0%} of the reference's span")
+                 f"{TRACK_TOL * 100:g} % of the reference's span")
     lines.append(f"figures: {summary.get('out_dir')}")
     lines.append("comparisons: " + ("passed" if summary.get("passed") else "FAILED"))
     return "\n".join(lines)

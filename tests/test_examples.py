@@ -1,0 +1,87 @@
+"""Every example model runs its own [experiment] (examples/*.toml; results in examples/README.md):
+synthesis, both FMUs, every case for every design, the co-simulations checked against the
+reference simulations, and the verdicts the README states."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import pytest
+
+from generator.errors import SynthesisError
+from generator.experiment.cases import experiment_plan
+from generator.experiment.job import format_experiment_summary, run_model_experiment
+from generator.model import load_model
+from generator.synthesis.design import design_controller
+from generator.workflow import build_fmus
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def run_example(name: str, out: Path, *, stop_time: float | None = None, **overrides) -> dict:
+    """`lpvfmu generate examples/<name>.toml` through the library, the designs verified."""
+    plant = load_model(EXAMPLES / f"{name}.toml")
+    plan = experiment_plan(plant, stop_time=stop_time)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # 'optimal_inaccurate': verify decides
+        designed = {d: design_controller(plant, d, **overrides) for d in plant.designs}
+    for design, (_, _, report) in designed.items():
+        assert report.verification.passed, (design, [c for c in report.verification.checks()
+                                                     if c.state == "fail"])
+    built = build_fmus(plant, designed, out)
+    summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, out,
+                                   progress=False)
+    assert summary["passed"], format_experiment_summary(summary)
+    return summary
+
+
+def verdicts(summary: dict) -> dict[str, dict]:
+    return {f"{r['design']}_{r['case']}": r["verdicts"] for r in summary["runs"]}
+
+
+def test_pendulum(tmp_path):
+    summary = run_example("pendulum", tmp_path)
+    assert set(verdicts(summary)) == {"l2_d0", "l2_d2", "li2_d0", "li2_d2"}
+    assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
+
+
+def test_cubic_pendulum(tmp_path):
+    summary = run_example("cubic_pendulum", tmp_path)
+    assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
+
+
+def test_inverted_pendulum_open_loop_unstable(tmp_path):
+    plant = load_model(EXAMPLES / "inverted_pendulum.toml")
+    # unstable about the upright position: x2' = (g/l) x1 + ... has a pole at +sqrt(g/l)
+    assert plant.parameters["g"] / plant.parameters["l"] > 0
+    summary = run_example("inverted_pendulum", tmp_path)
+    assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
+    for run in summary["runs"]:
+        assert run["deviation"]["sampled_data"]["max_abs_dy"] <= 1e-9
+
+
+@pytest.mark.slow
+def test_coupled_duffing_mimo(tmp_path):
+    # the LMIs on the 4 vertices of P (affine in rho, so they hold on all of P); the default
+    # 5x5 grid takes about 80 s of clarabel time per design on this machine
+    summary = run_example("coupled_duffing", tmp_path, points="vertices")
+    assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
+    run = summary["runs"][0]
+    assert set(run["metrics"]["per_output"]) == {"y1", "y2"}
+    assert run["reference_signal"] == ["step:0:0.3:2", "step:0:-0.2:8"]
+    header = (tmp_path / "experiment" / "l2_loaded" / "trajectory.csv").read_text().split("\n")[0]
+    assert header.split(",") == ["time", "r_y1", "r_y2", "d1", "d2", "y1", "y2", "p1", "v1", "p2",
+                                 "v2", "u1", "u2", "rho1", "rho2"]
+
+
+@pytest.mark.xfail(raises=SynthesisError, strict=False,
+                   reason="10 plant states (12 in the generalized plant): clarabel fails today "
+                          "('LMI solver failed: Solver CLARABEL failed', measured in about 4 s, "
+                          "both designs); synthesis scaling is issue 10 scope 2")
+def test_mass_chain_ten_states(tmp_path):
+    plant = load_model(EXAMPLES / "mass_chain.toml")
+    assert len(plant.states) == 10
+    # a fast variant: the first 20 s of the 40 s experiment
+    summary = run_example("mass_chain", tmp_path, stop_time=20.0)
+    assert all(v["rho_inside_P"] for v in verdicts(summary).values())
