@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -37,6 +38,13 @@ def trajectories(exp_dir: Path) -> dict[str, bytes]:
     return {p.parent.name: p.read_bytes() for p in sorted(exp_dir.glob("*/trajectory.csv"))}
 
 
+def _cpu_seconds() -> float:
+    """User + system time of this process and of its finished child processes (the workers)."""
+    own, children = (resource.getrusage(who) for who in (resource.RUSAGE_SELF,
+                                                          resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -52,14 +60,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         built = build_fmus(plant, designed, Path(tmp) / "fmus")
         times: dict[int, list[float]] = {w: [] for w in args.workers}
+        cpu: dict[int, list[float]] = {w: [] for w in args.workers}
         outputs: dict[int, dict[str, bytes]] = {}
         for _ in range(args.repeats):
             for w in args.workers:
                 out = Path(tmp) / f"w{w}"
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), _cpu_seconds()
                 summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, out,
                                                progress=False, workers=w)
                 times[w].append(time.perf_counter() - t0)
+                cpu[w].append(_cpu_seconds() - c0)
                 outputs[w] = trajectories(out / "experiment")
                 if not summary["passed"]:
                     print(f"workers={w}: comparisons FAILED", flush=True)
@@ -69,8 +79,9 @@ def main(argv=None) -> int:
         base = args.workers[0]
         for w in args.workers:
             same = outputs[w] == outputs[base]
-            print(f"  workers={w}: {statistics.median(times[w]):7.2f} s  "
-                  f"(all: {', '.join(f'{t:.2f}' for t in times[w])})  "
+            print(f"  workers={w}: {statistics.median(times[w]):7.2f} s wall, "
+                  f"{statistics.median(cpu[w]):6.2f} s CPU  "
+                  f"(wall of each: {', '.join(f'{t:.2f}' for t in times[w])})  "
                   f"trajectories {'identical to' if same else 'DIFFER from'} workers={base}")
     return 0
 

@@ -5,6 +5,7 @@ a model's own [experiment] (its cases, the default one, the checks and verdicts,
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -366,7 +367,7 @@ def test_default_experiment_steps_10_percent_of_the_scheduled_range(tmp_path):
     # the step sits at a quarter of the horizon
     assert experiment_plan(duffing, stop_time=8.0).cases[0].reference[0].params == (0.0, 0.283, 2.0)
     # the pendulum: cos(y) >= cos(1.5) and sinc(y) >= sinc(1.5), both needed: |y| <= 1.5
-    pendulum = load_model(EXAMPLES / "pendulum.toml")
+    pendulum = dataclasses.replace(load_model(EXAMPLES / "pendulum.toml"), experiment=None)
     assert output_ranges(pendulum)[0] == pytest.approx((-1.5, 1.5), rel=1e-9)
     assert experiment_plan(pendulum).cases[0].reference[0].params == (0.0, 0.3, 5.0)
 

@@ -11,13 +11,13 @@ from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan
 from .paper import format_summary_table, is_paper_experiment, run_paper_experiment
-from .runner import format_experiment_table, run_experiment
+from .runner import DEFAULT_WORKERS, format_experiment_table, run_experiment
 
 
 def run_model_experiment(plant: Plant, plan: ExperimentPlan, fmus: Mapping[str, Path],
                          controllers: Mapping[str, RealizedController], out_dir: Path, *,
                          mode: str = "gauss-seidel", progress: bool | None = None,
-                         workers: int | None = None) -> dict:
+                         workers: int | None = DEFAULT_WORKERS) -> dict:
     """Run `plan` (`cases.experiment_plan(plant)`) for every design under out_dir/experiment/
     and return the summary; summary["kind"] is 'paper' (judged by the paper's claim as well)
     or 'model'."""

@@ -29,7 +29,7 @@ from ..model.loader import builtin_model
 from ..model.plant import Plant
 from .cases import ExperimentPlan, experiment_plan
 from .plots import plot_sensitivity, plot_time
-from .runner import run_cases
+from .runner import DEFAULT_WORKERS, run_cases
 from .runs import write_json
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
@@ -52,7 +52,7 @@ def is_paper_experiment(plant: Plant) -> bool:
 def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: Path, *,
                          step_size: float | None = None, stop_time: float | None = None,
                          mode: str = "gauss-seidel", progress: bool | None = None,
-                         continuous: bool = True, workers: int | None = None,
+                         continuous: bool = True, workers: int | None = DEFAULT_WORKERS,
                          plan: ExperimentPlan | None = None) -> dict:
     """The paper's experiment through fmpy: for each design in `controllers` ('l2', 'li2') and
     each case of the built-in Duffing's [experiment] (0 and 6 N), co-simulate fmus['plant']

@@ -1,5 +1,5 @@
-"""A model's experiment: every case for every design, the runs in parallel processes, their
-checks and verdicts, the figures and summary.json.
+"""A model's experiment: every case for every design (in one process, or in worker processes
+with `workers`), the checks and verdicts of each run, the figures and summary.json.
 
 Output under `<out>/experiment/`:
 
@@ -44,6 +44,10 @@ from .scenario import (
 
 #: the reference simulations are single-threaded: more processes than cores only add overhead
 MAX_WORKERS = 8
+#: runs in one process unless asked: on the 2-core project machine (shared with other jobs, load
+#: 4 to 8) two worker processes did not help, bench/bench_experiment.py measured the Duffing's
+#: four runs at 30.9 s serial vs 35.5 s with 2 workers (medians of 3; 24.7 vs 27.6 s CPU)
+DEFAULT_WORKERS = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,13 +101,14 @@ def _run_task(task: RunTask, plant: Plant, controller: RealizedController,
 
 def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, RealizedController],
               exp_dir: Path, plan: ExperimentPlan, *, mode: str = "gauss-seidel",
-              progress: bool | None = None, continuous: bool = True, workers: int | None = None,
-              window: float | None = None, extra=None) -> list[RunOutcome]:
+              progress: bool | None = None, continuous: bool = True,
+              workers: int | None = DEFAULT_WORKERS, window: float | None = None,
+              extra=None) -> list[RunOutcome]:
     """Every case of `plan` for every design of `controllers` into exp_dir/<design>_<case>/.
 
-    The runs are independent: with `workers` > 1 (default: one per available core, at most
-    one per run) they run in that many processes; each run's numbers do not depend on where it
-    ran. `extra(design, case)`: fields added to each report. Returns the outcomes in the order
+    The runs are independent: with `workers` > 1 (None: one per available core, at most one
+    per run) they run in that many processes; each run's numbers do not depend on where it
+    ran (tests/test_experiment.py compares the trajectories byte for byte). `extra(design, case)`: fields added to each report. Returns the outcomes in the order
     designs x cases."""
     window = plan.stop_time * WINDOW_FRACTION if window is None else window
     tasks = [RunTask(design, case.name, Path(fmus["plant"]), Path(fmus[design]),
@@ -128,7 +133,7 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
                    controllers: Mapping[str, RealizedController], out_dir: Path,
                    plan: ExperimentPlan, *, mode: str = "gauss-seidel",
                    progress: bool | None = None, continuous: bool = True,
-                   workers: int | None = None) -> dict:
+                   workers: int | None = DEFAULT_WORKERS) -> dict:
     """Run `plan` (see `generator.experiment.cases.experiment_plan`) for every design, check
     and judge each run, draw one figure per case, write out_dir/experiment/summary.json and
     return the summary (`format_experiment_table` prints it)."""
