@@ -40,11 +40,11 @@ from sympy.printing.precedence import PRECEDENCE
 
 from .. import __version__
 from ..errors import BuildError
+from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 from ..model.names import controller_state_start_name, reference_input_name, state_start_name
 from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
 
-DEFAULT_EXPERIMENT = {"start": 0.0, "stop": 20.0, "step": 1e-3}
 DEFAULT_PLANT_RTOL = 1e-12
 DEFAULT_PLANT_ATOL = 1e-14
 
@@ -432,8 +432,10 @@ def _header_lines(what: str, model_source: str | None, extra: Sequence[str] = ()
 
 
 def _experiment_of(plant: Plant) -> dict:
-    del plant                 # the model file has no experiment (yet): the paper's defaults
-    return dict(DEFAULT_EXPERIMENT)
+    """The FMU's default experiment: the model's [experiment] horizon and step, else the defaults."""
+    exp = plant.experiment
+    return {"start": 0.0, "stop": exp.stop_time if exp else DEFAULT_STOP_TIME,
+            "step": exp.step_size if exp else DEFAULT_STEP_SIZE}
 
 
 # ---- plant ---------------------------------------------------------------------------------
@@ -725,5 +727,5 @@ def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSource
               description="output k u")
     component = dict(title=f"{name} (trivial)", model_identifier=model_identifier(name),
                      header_lines=_header_lines("Component: trivial gain y = k u (benchmark baseline)", None),
-                     description="trivial gain y = k u, the benchmark's baseline", experiment=dict(DEFAULT_EXPERIMENT))
+                     description="trivial gain y = k u, the benchmark's baseline", experiment={"start": 0.0, "stop": DEFAULT_STOP_TIME, "step": DEFAULT_STEP_SIZE})
     return _render("gain", component, table, fmi_version)
