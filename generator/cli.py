@@ -71,10 +71,12 @@ def cmd_synthesize(args) -> int:
 
 def cmd_generate(args) -> int:
     from .pipeline import generate
+    from .platforms import check_platforms
+    platforms = check_platforms(args.platforms, args.fmi)     # before the synthesis
     return generate(model=args.model, designs=("l2", "li2") if args.design == "both" else (args.design,),
                     preset=args.preset, fmi_version=args.fmi, out_dir=Path(args.out),
                     run_experiment=not args.no_check, overrides=_overrides(args),
-                    step_size=args.step_size, stop_time=args.stop_time)
+                    step_size=args.step_size, stop_time=args.stop_time, platforms=platforms)
 
 
 def cmd_simulate(args) -> int:
@@ -111,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
     p.add_argument("--design", choices=("l2", "li2", "both"), default="both", help="default: both")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
+    p.add_argument("--platforms", default="native", metavar="native|all|LIST",
+                   help="binaries to build: native (default), all (FMI 2: linux64,win64,darwin64; "
+                        "FMI 3: x86_64-linux,aarch64-linux,x86_64-windows,x86_64-darwin,aarch64-darwin) "
+                        "or a comma-separated list; other than native needs zig (pip install ziglang)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     p.add_argument("--no-check", action="store_true", help="skip the experiment and the comparisons")
     p.add_argument("--step-size", type=float, default=1e-3, help="experiment communication step (s)")

@@ -1,21 +1,26 @@
 """Stage 9: compile the generated C, package the FMU, validate it, write it atomically.
 
-The binary is compiled directly with the system C compiler (`$CC`, else `cc`) with warnings as
-errors; the FMI headers come from the installed fmpy package at build time (never copied into
-the repository). The FMU carries its `sources/` so that `fmpy compile` (CMake) rebuilds it.
-An FMU is validated with fmpy's validation before it is moved to its final path with
-os.replace, so a failed build never leaves a partial file.
+The binaries are compiled with warnings as errors for every platform the FMU carries
+(generator.platforms: the host's own with the system C compiler, `$CC` else `cc`; the others
+with zig cc); the FMI headers come from the installed fmpy package at build time (never copied
+into the repository). Every binary is stripped and checked (architecture, FMI-only exports,
+glibc <= 2.17 on Linux) before it is packed. The FMU carries its `sources/` so that
+`fmpy compile` (CMake) rebuilds it. An FMU is validated with fmpy's validation before it is
+moved to its final path with os.replace, so a failed build never leaves a partial file; the
+same inputs (and compilers) give the same bytes.
 
     >>> build_plant_fmu(builtin_model(), Path("fmus/duffing_plant.fmu"))   # doctest: +SKIP
+    >>> build_plant_fmu(builtin_model(), Path("all.fmu"), platforms="all")  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import os
 import re
-import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
 import zipfile
@@ -25,12 +30,19 @@ from .codegen import (FmuSources, generate_controller_sources, generate_gain_sou
                       generate_plant_sources)
 from .errors import BuildError
 from .model import Plant
+from .platforms import (Target, Toolchain, check_binary, describe_binaries, folder_targets, host_target,
+                        native_folder, resolve_platforms, system_compiler, toolchain)
 from .realization import RealizedController
+from .shared_library import normalize_macho_image, universal_macho
 
 # -fvisibility=hidden: only the FMI functions (FMI2_Export / FMI3_Export) are exported, so the
-# internal symbols (model_*, fmu_*, zoh_*) of two FMUs in one process never bind to each other
-C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-Werror", "-shared")
+# internal symbols (model_*, fmu_*, zoh_*) of two FMUs in one process never bind to each other.
+# -ffp-contract=off: no fused multiply-add where the C has a * b + c (clang fuses by default on
+# aarch64), so every platform rounds the same operations the same way
+C_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
+           "-Werror", "-shared")
 _ZIP_DATE = (2024, 1, 1, 0, 0, 0)        # fixed timestamps: identical inputs give identical FMUs
+NATIVE = "native"
 
 
 def fmi_headers_dir() -> Path:
@@ -43,20 +55,16 @@ def fmi_headers_dir() -> Path:
 
 
 def c_compiler() -> list[str]:
-    """The C compiler command: $CC if set, else `cc`; BuildError if it is not on PATH."""
-    command = shlex.split(os.environ.get("CC", "").strip() or "cc")
-    if shutil.which(command[0]) is None:
-        raise BuildError(f"no C compiler: '{command[0]}' is not on PATH (install cc/gcc or set CC)")
-    return command
+    """The system C compiler command ($CC, else `cc`); BuildError if it is not on PATH."""
+    return system_compiler()
 
 
 def binary_folder(fmi_version: int) -> str:
-    import fmpy
-    return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
+    """The binary folder of this machine (FMI 2 `linux64`, FMI 3 `x86_64-linux`, ...)."""
+    return native_folder(fmi_version)
 
 
 CACHE_ENV = "LPVFMU_CACHE_DIR"
-_LINK_ERROR = re.compile(r"undefined reference|collect2|\bld: ")
 
 
 def object_cache_dir() -> Path | None:
@@ -68,18 +76,6 @@ def object_cache_dir() -> Path | None:
         return Path(override) if override.strip() else None
     base = os.environ.get("XDG_CACHE_HOME", "").strip()
     return (Path(base) if base else Path.home() / ".cache") / "lpvfmu" / "objects"
-
-
-def _compiler_identity(cc: list[str]) -> str:
-    """The compiler command and the file it runs (path, size, mtime): a new compiler, or a
-    new version of it, gets new cache entries without running it."""
-    exe = shutil.which(cc[0])
-    try:
-        st = os.stat(os.path.realpath(exe))
-        stamp = f"{os.path.realpath(exe)}:{st.st_size}:{st.st_mtime_ns}"
-    except (OSError, TypeError):
-        stamp = "?"
-    return "\0".join(cc + [stamp])
 
 
 _QUOTE_INCLUDE = re.compile(r'^\s*#\s*include\s*"([^"]+)"', re.MULTILINE)
@@ -102,25 +98,26 @@ def _included_files(path: Path, search: list[Path]) -> list[Path]:
     return found
 
 
-def _shared_object_key(cc: list[str], flags, sources_dir: Path, name: str) -> str:
-    """Hash of what the object of `name` depends on: the compiler, the flags, the source and
-    the headers it includes (the FMI headers among them)."""
+def _shared_object_key(chain: Toolchain, flags, sources_dir: Path, name: str) -> str:
+    """Hash of what the object of `name` depends on: the compiler and its target, the flags
+    (the glibc pins among them, by content), the source and the headers it includes."""
     digest = hashlib.sha256()
-    for part in (_compiler_identity(cc), " ".join(flags), name):
+    for part in (chain.identity, " ".join(flags), name):
         digest.update(part.encode() + b"\0")
     for path in _included_files(sources_dir / name, [sources_dir, fmi_headers_dir()]):
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()[:40]
 
 
-def _run_compiler(jobs) -> list[tuple[str, int, str]]:
-    """Run the (name, command) jobs in parallel: [(name, returncode, output)]."""
-    running = [(name, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+def _run_compiler(jobs, cwd: Path | None = None) -> list[tuple[str, int, str]]:
+    """Run the (name, command) jobs in parallel in `cwd`: [(name, returncode, output)]."""
+    running = [(name, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                       cwd=cwd))
                for name, cmd in jobs]
     results = []
     try:
         for name, proc in running:
-            out, _ = proc.communicate(timeout=300)
+            out, _ = proc.communicate(timeout=600)
             results.append((name, proc.returncode, out))
     finally:
         for _, proc in running:
@@ -130,15 +127,41 @@ def _run_compiler(jobs) -> list[tuple[str, int, str]]:
     return results
 
 
-def _shared_object(cc, compile_flags, include, sources_dir: Path, name: str,
-                   scratch: Path) -> tuple[Path, list | None]:
+class _Compilation:
+    """One binary for one target: the tool chain, its flags and a private work folder. The
+    compiler runs there on a copy of the sources, and every file it is given is named relative
+    to it (the FMI headers aside): no temporary path reaches the binary (zig's Mach-O linker
+    hashes its inputs' paths into the dylib's UUID, a dylib's install name is its output name),
+    and zig's side files (a DLL's import library) stay out of the FMU."""
+
+    SOURCES = "src"          # the copy of the FMU's sources/, relative to the work folder
+
+    def __init__(self, target: Target | None, work: Path, sources_dir: Path):
+        self.target, self.work = target, work
+        shutil.copytree(sources_dir, work / self.SOURCES)
+        self.chain = toolchain(target)
+        self.key_flags = [f for f in C_FLAGS if f != "-shared"] + list(self.chain.compile_flags)
+        self.compile_flags = list(self.key_flags)
+        if self.chain.glibc_pins:
+            (work / "lpvfmu_glibc_floor.h").write_text(self.chain.glibc_pins, encoding="utf-8")
+            self.compile_flags += ["-include", "lpvfmu_glibc_floor.h"]
+        native = target is None or target == host_target()
+        self.label = "" if native else f" for {target.name}"
+        self.cache_tag = "native" if target is None else target.name
+
+    def command(self, *args) -> list[str]:
+        return list(self.chain.command) + list(args)
+
+
+def _shared_object(comp: _Compilation, include, sources_dir: Path, name: str) -> tuple[Path, list | None]:
     """The object of the component-independent source `name`: (path, None) when the cache
     holds it, else (path to write, the command that compiles it). Cache entries are written to
     a temporary file and os.replace'd, so concurrent builds never see a partial object."""
     cache = object_cache_dir()
+    source = f"{comp.SOURCES}/{name}"
     if cache is not None:
-        key = _shared_object_key(cc, compile_flags, sources_dir, name)
-        cached = cache / f"{Path(name).stem}-{key}.o"
+        key = _shared_object_key(comp.chain, comp.key_flags, sources_dir, name)
+        cached = cache / f"{Path(name).stem}-{comp.cache_tag}-{key}.o"
         if cached.is_file():
             return cached, None
         try:
@@ -146,78 +169,82 @@ def _shared_object(cc, compile_flags, include, sources_dir: Path, name: str,
             fd, tmp = tempfile.mkstemp(prefix=f".{cached.name}.", suffix=".tmp", dir=cache)
             os.close(fd)
         except OSError:
-            cache = None                 # not writable: compile into the build folder
+            cache = None                 # not writable: compile into the work folder
         else:
-            return cached, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", tmp]
-    obj = scratch / (Path(name).stem + ".o")
-    return obj, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)]
+            return cached, comp.command(*comp.compile_flags, *include, "-c", source, "-o", tmp)
+    obj = comp.work / (Path(name).stem + ".shared.o")
+    return obj, comp.command(*comp.compile_flags, *include, "-c", source, "-o", str(obj))
 
 
-def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources=()) -> None:
-    """Compile the listed sources into the shared library `target`.
+def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources=(), *,
+                   platform: Target | None | str = NATIVE) -> None:
+    """Compile the listed sources into the shared library `target` for `platform` (a Target
+    of generator.platforms, or "native": this machine).
 
     Sources listed in `shared_sources` do not depend on the component (the FMI wrapper, a
     controller's zoh.c): their object comes from the user cache (object_cache_dir) when it holds
-    one for this compiler, these flags and these exact sources and included headers. The
-    component's own sources are then compiled and linked in one compiler call; on a cache miss
-    the missing objects are compiled at the same time, into the cache. A cached object that
-    does not link is dropped from the cache and compiled again."""
-    cc = c_compiler()
-    try:
-        cached = _compile_binary(cc, sources_dir, source_files, target, shared_sources)
-        if cached:      # a cached object did not link (e.g. damaged): compile everything afresh
-            for obj in cached:
-                obj.unlink(missing_ok=True)
-            _compile_binary(cc, sources_dir, source_files, target, shared_sources, retry=False)
-    except OSError as exc:
-        raise BuildError(f"cannot run the C compiler '{cc[0]}': {exc}") from None
-    except subprocess.TimeoutExpired:
-        raise BuildError(f"compiling {target.stem} timed out") from None
+    one for this compiler and target, these flags and these exact sources and included headers.
+    The component's own sources are then compiled and linked in one compiler call; on a cache
+    miss the missing objects are compiled at the same time, into the cache. A cached object that
+    does not link is dropped from the cache and compiled again. The library is stripped."""
+    platform = host_target() if platform == NATIVE else platform
+    target = Path(target)
+    with tempfile.TemporaryDirectory(prefix="lpvfmu-cc-") as work:
+        comp = _Compilation(platform, Path(work), Path(sources_dir))
+        try:
+            cached = _compile_binary(comp, Path(sources_dir), source_files, target, shared_sources)
+            if cached:      # a cached object did not link (e.g. damaged): compile everything afresh
+                for obj in cached:
+                    obj.unlink(missing_ok=True)
+                _compile_binary(comp, Path(sources_dir), source_files, target, shared_sources, retry=False)
+        except OSError as exc:
+            raise BuildError(f"cannot run the C compiler '{comp.chain.command[0]}': {exc}") from None
+        except subprocess.TimeoutExpired:
+            raise BuildError(f"compiling {target.stem}{comp.label} timed out") from None
+        shutil.move(str(comp.work / target.name), str(target))
 
 
-def _compile_binary(cc, sources_dir: Path, source_files, target: Path, shared_sources,
+def _compile_binary(comp: _Compilation, sources_dir: Path, source_files, target: Path, shared_sources,
                     retry=True) -> list[Path]:
     """One attempt of compile_binary; returns the cached objects to drop when linking them
-    failed and `retry` is set (else raises BuildError)."""
-    include = ["-I", str(sources_dir), "-I", str(fmi_headers_dir())]
-    compile_flags = [f for f in C_FLAGS if f != "-shared"]
+    failed and `retry` is set (else raises BuildError). Links to comp.work / target.name.
+
+    Every translation unit not in the cache is compiled to an object (in parallel), then the
+    objects are linked under fixed relative names: the same link whether an object came from
+    the cache or not, so the bytes of the binary depend on neither the cache nor the folders."""
+    include = ["-I", comp.SOURCES, "-I", str(fmi_headers_dir())]
     own = [name for name in source_files if name not in shared_sources]
+    shared = [name for name in source_files if name in shared_sources]
     objects, jobs, pending = [], [], []          # pending: (cache path, temporary file written)
-    for name in (name for name in source_files if name in shared_sources):
-        obj, command = _shared_object(cc, compile_flags, include, sources_dir, name, target.parent)
+    for name in shared:
+        obj, command = _shared_object(comp, include, sources_dir, name)
         objects.append(obj)
         if command is not None:
             jobs.append((name, command))
             pending.append((obj, Path(command[-1])))
+    hits = [obj for obj in objects if obj not in {final for final, _ in pending}]
+    own_objects = [f"{Path(name).stem}.o" for name in own]
+    jobs += [(name, comp.command(*comp.compile_flags, *include, "-c", f"{comp.SOURCES}/{name}", "-o", obj))
+             for name, obj in zip(own, own_objects)]
     try:
-        if jobs:        # cache miss: every translation unit in parallel, then one link step
-            own_objects = [target.parent / (Path(name).stem + ".o") for name in own]
-            results = _run_compiler(jobs + [
-                (name, cc + compile_flags + include + ["-c", str(sources_dir / name), "-o", str(obj)])
-                for name, obj in zip(own, own_objects)])
-            for (_, code, _), (final, written) in zip(results, pending):
-                if code == 0 and written != final:
-                    os.replace(written, final)      # atomic: concurrent builds see whole objects
-            for name, code, out in results:
-                if code != 0:
-                    raise BuildError(f"compiling {name} of {target.stem} failed: {_first_error(out)}")
-            link = cc + list(C_FLAGS) + [str(o) for o in own_objects + objects] + ["-o", str(target), "-lm"]
-            (_, code, out), = _run_compiler([("link", link)])
+        results = _run_compiler(jobs, cwd=comp.work)
+        for (_, code, _), (final, written) in zip(results, pending):
+            if code == 0 and written != final:
+                os.replace(written, final)          # atomic: concurrent builds see whole objects
+        for name, code, out in results:
             if code != 0:
-                raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
-            for obj in own_objects:
-                obj.unlink()
-            return []
-        # the common case: one compiler call for the component's sources
-        command = (cc + list(C_FLAGS) + include + [str(sources_dir / name) for name in own]
-                   + [str(o) for o in objects] + ["-o", str(target), "-lm"])
-        (_, code, out), = _run_compiler([("build", command)])
-        if code != 0 and _LINK_ERROR.search(out):
-            if retry and objects:
-                return objects
-            raise BuildError(f"linking {target.name} failed: {_first_error(out)}")
+                raise BuildError(f"compiling {name} of {target.stem}{comp.label} failed: {_first_error(out)}")
+        linked = []
+        for obj, name in zip(objects, shared):
+            linked.append(f"{Path(name).stem}.shared.o")
+            if obj != comp.work / linked[-1]:
+                shutil.copyfile(obj, comp.work / linked[-1])
+        link = comp.command(*C_FLAGS, *comp.chain.link_flags, *own_objects, *linked, "-o", target.name, "-lm")
+        (_, code, out), = _run_compiler([("link", link)], cwd=comp.work)
         if code != 0:
-            raise BuildError(f"compiling {', '.join(own)} of {target.stem} failed: {_first_error(out)}")
+            if retry and hits:
+                return hits
+            raise BuildError(f"linking {target.name}{comp.label} failed: {_first_error(out)}")
         return []
     finally:
         for final, written in pending:
@@ -230,12 +257,57 @@ def _first_error(text: str) -> str:
     return next((ln for ln in lines if "error" in ln.lower()), lines[0] if lines else "no compiler output")
 
 
-def build_fmu(sources: FmuSources, out_path: Path) -> Path:
-    """Compile, zip and validate `sources` into the FMU `out_path` (written atomically)."""
+def build_binaries(sources_dir: Path, source_files, shared_sources, model_identifier: str,
+                   fmi_version: int, binaries_dir: Path, platforms=(NATIVE,)) -> dict[str, Path]:
+    """Compile the sources for every folder of `platforms` (see platforms.resolve_platforms)
+    into `binaries_dir`/<folder>/<model_identifier><ext>, checked by platforms.check_binary.
+    The targets are compiled in parallel; FMI 2 `darwin64` is one universal x86_64 + arm64
+    dylib. Returns {folder: path}."""
+    folders = resolve_platforms(platforms, fmi_version)
+    jobs = [(folder, t) for folder in folders for t in folder_targets(folder, fmi_version)]
+    for _, t in jobs:
+        toolchain(t)                 # a missing compiler fails before anything is compiled
+    with tempfile.TemporaryDirectory(prefix="lpvfmu-slices-") as tmp:
+        def compile_one(job):
+            folder, t = job
+            ext = t.extension if t is not None else _native_extension()
+            out = Path(tmp) / (t.name if t is not None else NATIVE) / (model_identifier + ext)
+            out.parent.mkdir()
+            compile_binary(sources_dir, source_files, out, shared_sources, platform=t)
+            if t is not None and t.os == "darwin":      # zig's nondeterministic bytes, see there
+                out.write_bytes(normalize_macho_image(out.read_bytes()))
+            return out
+        workers = max(1, min(len(jobs), os.cpu_count() or 1))
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            slices = list(pool.map(compile_one, jobs))
+        written = {}
+        for folder in folders:
+            parts = [path for (f, _), path in zip(jobs, slices) if f == folder]
+            binary = binaries_dir / folder / parts[0].name
+            binary.parent.mkdir(parents=True, exist_ok=True)
+            if len(parts) == 1:
+                shutil.move(str(parts[0]), str(binary))
+            else:
+                binary.write_bytes(universal_macho([p.read_bytes() for p in parts]))
+            check_binary(binary, folder, fmi_version, fmi_headers_dir())
+            written[folder] = binary
+    return written
+
+
+def _native_extension() -> str:
     import fmpy
+    return fmpy.sharedLibraryExtension
+
+
+def build_fmu(sources: FmuSources, out_path: Path, *, platforms=(NATIVE,)) -> Path:
+    """Compile, zip and validate `sources` into the FMU `out_path` (written atomically), with
+    binaries for `platforms`: "native" (default), "all", or binary folder names (FMI 2
+    linux64, win64, darwin64; FMI 3 x86_64-linux, aarch64-linux, x86_64-windows,
+    x86_64-darwin, aarch64-darwin), as a comma-separated string or a sequence."""
     from fmpy.validation import validate_fmu
 
     out_path = Path(out_path)
+    folders = resolve_platforms(platforms, sources.fmi_version)     # bad names: before any work
     out_dir = out_path.parent if str(out_path.parent) else Path(".")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -250,10 +322,11 @@ def build_fmu(sources: FmuSources, out_path: Path) -> Path:
             path = root / rel
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(text, encoding="utf-8")
-        binary = (root / "binaries" / binary_folder(sources.fmi_version) /
-                  (sources.model_identifier + fmpy.sharedLibraryExtension))
-        binary.parent.mkdir(parents=True)
-        compile_binary(root / "sources", sources.source_files, binary, sources.shared_sources)
+        build_binaries(root / "sources", sources.source_files, sources.shared_sources,
+                       sources.model_identifier, sources.fmi_version, root / "binaries", folders)
+        notes = root / "documentation" / "binaries.txt"
+        notes.parent.mkdir(exist_ok=True)
+        notes.write_text(describe_binaries(folders, sources.fmi_version), encoding="utf-8")
 
         fd, tmp_name = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_dir)
         os.close(fd)
@@ -264,6 +337,7 @@ def build_fmu(sources: FmuSources, out_path: Path) -> Path:
             if problems:
                 raise BuildError(f"{out_path.name} fails fmpy's validation: {problems[0].strip().splitlines()[0]}"
                                  + (f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""))
+            os.chmod(tmp_fmu, 0o666 & ~_umask())         # mkstemp made it 0600
             os.replace(tmp_fmu, out_path)
         finally:
             if tmp_fmu.exists():
@@ -271,27 +345,47 @@ def build_fmu(sources: FmuSources, out_path: Path) -> Path:
     return out_path
 
 
+def _umask() -> int:
+    """The process umask, read without changing it where the OS shows it (Linux): setting it
+    to read it back would race with other threads creating files."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            return next(int(line.split()[1], 8) for line in f if line.startswith("Umask:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return mask
+
+
 def _zip_folder(root: Path, target: Path) -> None:
+    """Every file under `root`, sorted, with fixed timestamps and Unix mode -rw-r--r-- (regular
+    file type bits included, so unzip/zipinfo see files, not unknown entries)."""
     with zipfile.ZipFile(target, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for path in sorted(p for p in root.rglob("*") if p.is_file()):
             info = zipfile.ZipInfo(path.relative_to(root).as_posix(), date_time=_ZIP_DATE)
             info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
+            info.create_system = 3                      # Unix: external_attr holds st_mode
+            info.external_attr = (stat.S_IFREG | 0o644) << 16
             zf.writestr(info, path.read_bytes())
 
 
 def build_plant_fmu(plant: Plant, out_path: Path, *, fmi_version: int = 2,
-                    model_source: str | None = None) -> Path:
-    """The plant FMU: inputs u and d_in, outputs y and the states, parameters from the model."""
-    return build_fmu(generate_plant_sources(plant, fmi_version, model_source), out_path)
+                    model_source: str | None = None, platforms=(NATIVE,)) -> Path:
+    """The plant FMU: inputs u and d_in, outputs y and the states, parameters from the model.
+    `platforms` as in build_fmu."""
+    return build_fmu(generate_plant_sources(plant, fmi_version, model_source), out_path,
+                     platforms=platforms)
 
 
 def build_controller_fmu(controller: RealizedController, plant: Plant, out_path: Path, *,
-                         fmi_version: int = 2, model_source: str | None = None) -> Path:
-    """The controller FMU: inputs r and y, outputs u, rho and rho_clipped."""
-    return build_fmu(generate_controller_sources(controller, plant, fmi_version, model_source), out_path)
+                         fmi_version: int = 2, model_source: str | None = None,
+                         platforms=(NATIVE,)) -> Path:
+    """The controller FMU: inputs r and y, outputs u, rho and rho_clipped. `platforms` as in
+    build_fmu."""
+    return build_fmu(generate_controller_sources(controller, plant, fmi_version, model_source), out_path,
+                     platforms=platforms)
 
 
-def build_gain_fmu(out_path: Path, *, fmi_version: int = 2) -> Path:
+def build_gain_fmu(out_path: Path, *, fmi_version: int = 2, platforms=(NATIVE,)) -> Path:
     """A trivial FMU (y = k u) built the same way: the baseline of the doStep benchmark."""
-    return build_fmu(generate_gain_sources(fmi_version), out_path)
+    return build_fmu(generate_gain_sources(fmi_version), out_path, platforms=platforms)

@@ -53,9 +53,10 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
 
 def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi_version: int = 2,
              out_dir: Path, run_experiment: bool = True, overrides: dict | None = None,
-             step_size: float = 1e-3, stop_time: float = 20.0, out=None) -> int:
+             step_size: float = 1e-3, stop_time: float = 20.0, out=None, platforms=("native",)) -> int:
     """The `generate` command: synthesize + verify each design, write its JSON and controller FMU,
-    the plant FMU, and (run_experiment) the paper's experiment through fmpy. Returns the exit code:
+    the plant FMU (binaries for `platforms`, see fmu.build_fmu), and (run_experiment) the paper's
+    experiment through fmpy. Returns the exit code:
     0 when every verification and comparison passed, 1 otherwise."""
     import sys
 
@@ -80,13 +81,14 @@ def generate(*, model: str | None, designs=DESIGNS, preset: str = "default", fmi
     controllers, fmus = {}, {}
     # the plant first: its C comes from the user's equations, the likelier one to fail to build
     fmus["plant"] = build_plant_fmu(plant, out_dir / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
-                                    model_source=source)
+                                    model_source=source, platforms=platforms)
     print(f"wrote {fmus['plant']}", file=out)
     for design, (inc, realized, report) in designed.items():
         stem = f"{plant.name}_{design}_controller"
         t = time.perf_counter()
         fmus[design] = build_controller_fmu(realized, plant, out_dir / f"{stem}.fmu",
-                                            fmi_version=fmi_version, model_source=source)
+                                            fmi_version=fmi_version, model_source=source,
+                                            platforms=platforms)
         write_controller_json(out_dir / f"{stem}.json", inc, plant, report.generalized_plant,
                               report.verification)
         print(f"wrote {fmus[design]} and {stem}.json ({time.perf_counter() - t:.2f} s to build)",
