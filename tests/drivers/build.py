@@ -1,0 +1,98 @@
+"""Building and running the C test drivers of this folder (fmi_run.c, fmi_fuzz.c).
+
+A driver is compiled for the host with the system C compiler, or for another platform with
+zig cc (generator.platforms.TARGETS), with warnings as errors. `fmu_run_arguments` reads an
+FMU's model description and gives fmi_run its fixed call sequence: every Float64 input driven by
+its own triangle wave, every Float64 output read.
+"""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from generator.fmu import fmi_headers_dir
+from generator.platforms import Target, system_compiler, zig_executable
+
+DRIVERS = Path(__file__).resolve().parent
+WARNINGS = ("-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror")
+#: (offset, amplitude, period in steps) of the triangle wave of the k-th input: different
+#: periods, so every input moves on its own; amplitudes that keep the Duffing loop in range
+INPUT_WAVES = ((1.0, 3.0, 200), (0.0, 6.0, 350), (0.3, 0.3, 500), (0.1, 1.0, 170))
+
+
+def compile_driver(name: str, out_dir: Path, target: Target | None = None, extra_flags=()) -> Path:
+    """tests/drivers/<name>.c compiled into out_dir for `target` (None: this machine)."""
+    if target is None:
+        command, suffix, os_name = system_compiler(), "", "linux" if sys.platform.startswith("linux") else "other"
+    else:
+        command = [zig_executable(), "cc", "-target", target.zig_target]
+        suffix, os_name = (".exe" if target.os == "windows" else ""), target.os
+    exe = Path(out_dir) / f"{name}-{target.name if target else 'native'}{suffix}"
+    libs = ["-ldl", "-lm"] if os_name == "linux" else ["-lm"]
+    subprocess.run(command + list(WARNINGS) + list(extra_flags) + ["-I", str(DRIVERS), "-I", str(fmi_headers_dir()),
+                   str(DRIVERS / f"{name}.c"), "-o", exe.name] + libs,
+                   check=True, cwd=out_dir, capture_output=True, text=True)
+    return exe
+
+
+@dataclass(frozen=True)
+class RunArguments:
+    """The FMU-specific arguments of fmi_run: token, inputs, outputs (and their names)."""
+
+    fmi_version: int
+    token: str
+    inputs: str
+    outputs: str
+    output_names: tuple[str, ...]
+
+    def argv(self, library: str, steps: int = 1000, h: float = 1e-3) -> list[str]:
+        return [str(self.fmi_version), library, self.token, str(steps), repr(h), self.inputs, self.outputs]
+
+
+def fmu_run_arguments(fmu: Path) -> RunArguments:
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu))
+    real = ("Real", "Float64")
+    ins = [v for v in md.modelVariables if v.causality == "input" and v.type in real]
+    outs = [v for v in md.modelVariables if v.causality == "output" and v.type in real]
+    waves = [INPUT_WAVES[k % len(INPUT_WAVES)] for k in range(len(ins))]
+    inputs = ",".join(f"{v.valueReference}:{o!r}:{a!r}:{p}" for v, (o, a, p) in zip(ins, waves)) or "-"
+    return RunArguments(int(md.fmiVersion[0]), md.guid if md.fmiVersion == "2.0" else md.instantiationToken,
+                        inputs, ",".join(str(v.valueReference) for v in outs), tuple(v.name for v in outs))
+
+
+def parse_rows(text: str) -> np.ndarray:
+    """fmi_run's output: (reads, outputs) doubles, exactly as printed (IEEE bits in hex)."""
+    rows = []
+    for k, line in enumerate(text.splitlines()):
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "status":
+            raise AssertionError(f"fmi_run: {line}")
+        assert int(words[0]) == len(rows), line
+        rows.append([struct.unpack(">d", bytes.fromhex(w))[0] for w in words[1:]])
+    return np.array(rows)
+
+
+def input_values(arguments: RunArguments, steps: int = 1000) -> np.ndarray:
+    """The inputs fmi_run sets before step k (k = 0 .. steps-1; row 0 also before initialization),
+    computed as the C does (the same IEEE operations)."""
+    if arguments.inputs == "-":
+        return np.zeros((steps, 0))
+    cols = []
+    for item in arguments.inputs.split(","):
+        _, offset, amplitude, period = item.split(":")
+        period = int(period)
+        col = []
+        for k in range(steps):
+            x = (k % period) / period
+            col.append(float(offset) + float(amplitude) * (4.0 * x - 1.0 if x < 0.5 else 3.0 - 4.0 * x))
+        cols.append(col)
+    return np.array(cols).T
