@@ -96,3 +96,73 @@ def input_values(arguments: RunArguments, steps: int = 1000) -> np.ndarray:
             col.append(float(offset) + float(amplitude) * (4.0 * x - 1.0 if x < 0.5 else 3.0 - 4.0 * x))
         cols.append(col)
     return np.array(cols).T
+
+
+SANITIZE = ("-fsanitize=address,undefined,float-cast-overflow", "-fno-sanitize-recover=all", "-g", "-O1")
+#: ASan/UBSan settings of every fuzz run: stop at the first report, leaks included
+SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1:abort_on_error=0:exitcode=70",
+                 "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1:exitcode=71"}
+
+
+def instrumented_library(fmu: Path, out_dir: Path) -> Path:
+    """The FMU's own sources/ compiled with the build's flags plus ASan/UBSan into a shared
+    library (the C that is shipped, instrumented)."""
+    import zipfile
+    from fmpy import read_model_description
+    from generator.fmu import C_FLAGS
+    md = read_model_description(str(fmu))
+    ident = md.coSimulation.modelIdentifier
+    src = Path(out_dir) / f"{ident}-fmi{md.fmiVersion[0]}-sources"
+    with zipfile.ZipFile(fmu) as zf:
+        for name in zf.namelist():
+            if name.startswith("sources/"):
+                zf.extract(name, src)
+    files = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
+    lib = Path(out_dir) / f"{ident}-fmi{md.fmiVersion[0]}-asan.so"
+    subprocess.run(system_compiler() + list(C_FLAGS) + list(SANITIZE) + ["-I", str(src / "sources"),
+                   "-I", str(fmi_headers_dir())] + [str(src / "sources" / f) for f in files] + ["-o", str(lib), "-lm"],
+                   check=True, capture_output=True, text=True)
+    return lib
+
+
+_TYPE_CODES = {"Real": "r", "Float64": "r", "Integer": "i", "Int32": "i", "Boolean": "b", "String": "s"}
+_CAUSALITY_CODES = {"parameter": "p", "input": "i", "output": "o", "independent": "x"}
+
+
+def fuzz_arguments(fmu: Path) -> tuple[int, str, str]:
+    """(FMI version, token, VARIABLES) of fmi_fuzz for the FMU: every variable as vr:TC."""
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu))
+    spec = ",".join(f"{v.valueReference}:{_TYPE_CODES.get(v.type, 'z')}{_CAUSALITY_CODES.get(v.causality, 'l')}"
+                    for v in md.modelVariables)
+    return int(md.fmiVersion[0]), (md.guid if md.fmiVersion == "2.0" else md.instantiationToken), spec
+
+
+@dataclass(frozen=True)
+class FuzzRun:
+    """One run of fmi_fuzz: its exit code, the summary counters and what it printed."""
+
+    returncode: int
+    summary: dict
+    stdout: str
+    stderr: str
+
+    @property
+    def sanitizer_reports(self) -> int:
+        return sum(self.stderr.count(tag) for tag in ("ERROR: AddressSanitizer", "ERROR: LeakSanitizer",
+                                                      "runtime error:"))
+
+
+def run_fuzzer(fuzzer: Path, library: Path, arguments: tuple[int, str, str], seed: int, calls: int,
+               *extra: str, timeout: float = 600) -> FuzzRun:
+    """fmi_fuzz on `library` with `arguments` = fuzz_arguments(fmu), under SANITIZER_ENV."""
+    import os
+    version, token, spec = arguments
+    run = subprocess.run([str(fuzzer), str(version), str(library), token, str(seed), str(calls), spec, *extra],
+                         capture_output=True, text=True, timeout=timeout, env=dict(os.environ, **SANITIZER_ENV))
+    last = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else ""
+    words = last.split()
+    summary = {}
+    if words[:1] == ["seed"]:
+        summary = {k: (int(v, 16) if k == "checksum" else int(v)) for k, v in zip(words[0::2], words[1::2])}
+    return FuzzRun(run.returncode, summary, run.stdout, run.stderr)

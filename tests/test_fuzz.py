@@ -1,0 +1,147 @@
+"""The FMI call-sequence fuzzer (tests/drivers/fmi_fuzz.c) on the generated FMUs.
+
+The plant and both controllers, FMI 2 and 3: the FMU's own sources/ compiled with ASan +
+UBSan, 10 seeds x 10^4 random (valid and invalid) calls each: no sanitizer report, no crash;
+every Float64 output returned with status OK finite; no getter/setter OK for a value reference
+the model description does not list. The shipped (stripped, -O2) binaries get the same calls.
+A FreeInstance with FMU states still allocated must free them (LeakSanitizer). The fuzzer
+itself: reproducible from its seed, and it finds each kind of planted bug in a small FMU of its
+own (tests/drivers/planted_bugs_fmu.c). Longer runs: `python bench/fuzz_fmus.py`.
+"""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import tempfile
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from generator.fmu import fmi_headers_dir
+from generator.platforms import system_compiler
+
+from drivers.build import (DRIVERS, SANITIZE, WARNINGS, compile_driver, fuzz_arguments, instrumented_library,
+                           run_fuzzer)
+from test_codegen import _WORK, built_fmu
+
+SEEDS = tuple(range(1, 11))
+CALLS = 10_000                 # per seed: 10^5 calls per FMU
+FMUS = [(kind, v) for v in (2, 3) for kind in ("plant", "l2", "li2")]
+
+# today's FMUs (before the hardening of issue 9, scope 6) return status OK with non-finite
+# outputs; the first reproducer of each, from this test's runs:
+NON_FINITE_TODAY = {
+    ("plant", 2): "seed 3, call 6384: fmi2DeSerializeFMUstate of a bit-flipped 162-byte state returns OK, "
+                  "fmi2SetFMUstate OK, then fmi2GetReal OK with x2 (vr 13) = -nan",
+    ("l2", 2): "seed 1, call 4873: fmi2DeSerializeFMUstate (586 bytes, corrupted) + fmi2SetFMUstate OK, then "
+               "fmi2GetReal OK with u (vr 3) = -nan; seed 4: u non-finite after fmi2DoStep",
+    ("li2", 2): "seed 3, call 5474: fmi2DeSerializeFMUstate (778 bytes, corrupted) + fmi2SetFMUstate OK, then "
+                "fmi2GetReal OK with u (vr 3) = -nan",
+    ("plant", 3): "seed 10, call 9970: fmi3DeserializeFMUState (162 bytes, corrupted) + fmi3SetFMUState OK, then "
+                  "fmi3GetFloat64 OK with y (vr 11) = -nan",
+    ("l2", 3): "seed 10, call 8630: fmi3SetFMUState of a state deserialized from corrupted bytes returns OK, "
+               "then fmi3GetFloat64 OK with u (vr 3) = nan",
+    ("li2", 3): "seed 6, call 9808: fmi3DeserializeFMUState (778 bytes, corrupted) + fmi3SetFMUState OK, then "
+                "fmi3GetFloat64 OK with u (vr 3) = nan",
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _work() -> Path:
+    return Path(tempfile.mkdtemp(prefix="lpvfmu-fuzz-", dir=_WORK))
+
+
+@functools.lru_cache(maxsize=None)
+def fuzzer() -> Path:
+    """fmi_fuzz built with ASan + UBSan (skips the module when the compiler has no sanitizers)."""
+    try:
+        return compile_driver("fmi_fuzz", _work(), extra_flags=SANITIZE)
+    except subprocess.CalledProcessError as exc:
+        pytest.skip(f"the C compiler cannot build with -fsanitize=address,undefined: {exc.stderr.strip()[:200]}")
+
+
+@functools.lru_cache(maxsize=None)
+def fuzz_runs(kind: str, fmi_version: int, *extra: str, instrumented: bool = True):
+    fmu = built_fmu(kind, fmi_version)
+    if instrumented:
+        library = instrumented_library(fmu, _work())
+    else:                              # the binary as shipped in the FMU
+        with zipfile.ZipFile(fmu) as zf:
+            name, = [n for n in zf.namelist() if n.startswith("binaries/")]
+            library = _work() / f"shipped-{kind}-{fmi_version}{Path(name).suffix}"
+            library.write_bytes(zf.read(name))
+    seeds = SEEDS if instrumented and not extra else SEEDS[:1]
+    return [run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), seed, CALLS, *extra) for seed in seeds]
+
+
+def _no_sanitizer_report(runs):
+    for run in runs:
+        assert run.sanitizer_reports == 0, run.stderr[:4000]
+        assert run.returncode in (0, 3), (run.returncode, run.stderr[-2000:])   # 3: findings, reported apart
+        assert run.summary["calls"] >= CALLS
+
+
+@pytest.mark.parametrize("kind, fmi_version", FMUS)
+def test_fuzzed_calls_cause_no_sanitizer_report_or_crash(kind, fmi_version):
+    runs = fuzz_runs(kind, fmi_version)
+    _no_sanitizer_report(runs)
+    assert sum(r.summary["calls"] for r in runs) >= 10 ** 5
+    # the sequences reach every stage: instances, steps that succeed, refused calls, logging
+    total = {key: sum(r.summary[key] for r in runs) for key in ("ok", "error", "log_messages")}
+    assert total["ok"] > 10 ** 4 and total["error"] > 10 ** 4 and total["log_messages"] > 0, total
+
+
+@pytest.mark.parametrize("kind, fmi_version", [
+    pytest.param(kind, v, marks=pytest.mark.xfail(strict=True, reason=f"today's FMU: {NON_FINITE_TODAY[(kind, v)]}"))
+    if (kind, v) in NON_FINITE_TODAY else (kind, v) for kind, v in FMUS])
+def test_every_output_returned_with_status_ok_is_finite(kind, fmi_version):
+    runs = fuzz_runs(kind, fmi_version)
+    found = [r.stdout[r.stdout.index("FINDING"):][:3000] for r in runs if r.summary.get("findings")]
+    assert not found, found[0]
+
+
+@pytest.mark.parametrize("kind, fmi_version", [
+    pytest.param(kind, v, marks=pytest.mark.xfail(strict=True, reason="today's FMUs leak the FMU states still "
+                                                  "allocated at FreeInstance (fmi2GetFMUstate / "
+                                                  "DeSerializeFMUstate allocations; issue 9 scope 6)"))
+    for kind, v in FMUS])
+def test_fmu_states_still_allocated_at_free_instance_are_freed(kind, fmi_version):
+    run, = fuzz_runs(kind, fmi_version, "-keepstates")
+    assert "LeakSanitizer" not in run.stderr, run.stderr[:3000]
+    assert run.sanitizer_reports == 0, run.stderr[:3000]
+
+
+@pytest.mark.parametrize("kind, fmi_version", FMUS)
+def test_shipped_binaries_survive_the_fuzzer(kind, fmi_version):
+    _no_sanitizer_report(fuzz_runs(kind, fmi_version, instrumented=False))
+
+
+def test_fuzzer_is_reproducible_from_its_seed():
+    fmu = built_fmu("li2", 3)
+    library = instrumented_library(fmu, _work())
+    a, b = (run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), 5, 3000) for _ in range(2))
+    c = run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), 6, 3000)
+    assert a.stdout == b.stdout and a.summary["checksum"] == b.summary["checksum"]
+    assert c.summary["checksum"] != a.summary["checksum"]
+
+
+# what fmi_fuzz must report for each planted bug of planted_bugs_fmu.c: (exit code, text)
+PLANTED = {0: (0, None), 1: (70, "AddressSanitizer: heap-buffer-overflow"),
+           2: (3, "returned OK with output vr 2 = nan"), 3: (70, "LeakSanitizer: detected memory leaks"),
+           4: (71, "runtime error: signed integer overflow"),
+           5: (3, "returned OK for value reference")}
+
+
+@pytest.mark.parametrize("bug", sorted(PLANTED))
+def test_fuzzer_finds_each_kind_of_planted_bug(bug, tmp_path):
+    library = tmp_path / f"planted{bug}.so"
+    subprocess.run(system_compiler() + list(WARNINGS) + list(SANITIZE) + [
+        "-fPIC", "-shared", f"-DPLANTED_BUG={bug}", "-I", str(fmi_headers_dir()),
+        str(DRIVERS / "planted_bugs_fmu.c"), "-o", str(library), "-lm"], check=True)
+    run = run_fuzzer(fuzzer(), library, (2, "{planted}", "1:ri,2:ro"), 1, CALLS)   # u input, y output
+    code, text = PLANTED[bug]
+    assert run.returncode == code, (run.stdout[-1500:], run.stderr[:1500])
+    if text:
+        assert text in run.stdout + run.stderr
