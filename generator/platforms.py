@@ -261,7 +261,7 @@ def describe_binaries(folders, fmi_version: int) -> str:
                 lines.append(f"{folder}: this build machine's platform; {compiler_version(tuple(system_compiler()))}")
                 continue
             chain = toolchain(target)
-            what = {"linux": f"ELF shared object, glibc >= %d.%d" % GLIBC_FLOOR,
+            what = {"linux": "ELF shared object, glibc >= %d.%d" % GLIBC_FLOOR,
                     "windows": "DLL (Universal C Runtime)",
                     "darwin": f"dylib, macOS >= {MACOS_MIN[target.machine]}"}[target.os]
             part = " (one slice of a universal binary)" if len(FOLDERS[fmi_version].get(folder, ())) > 1 else ""

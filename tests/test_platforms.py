@@ -33,7 +33,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from generator.errors import BuildError
-from generator.fmu import CACHE_ENV, build_controller_fmu, build_fmu, build_plant_fmu, fmi_headers_dir
+from generator.fmu import CACHE_ENV, build_controller_fmu, build_plant_fmu, fmi_headers_dir
 from generator.platforms import (FOLDERS, GLIBC_FLOOR, MACHO_LINKER_SYMBOLS, TARGETS, check_binary,
                                  fmi_function_names, glibc_pin_header, resolve_platforms, zig_executable)
 from generator.shared_library import glibc_version, parse_library, read_library, universal_macho
@@ -74,8 +74,9 @@ def binaries(kind: str, fmi_version: int) -> dict[str, Path]:
 # ---- platform names -------------------------------------------------------------------------
 
 def test_platform_names_resolve_per_fmi_version():
-    native2, native3 = resolve_platforms("native", 2), resolve_platforms("native", 3)
-    assert native2 == ("linux64",) and native3 == ("x86_64-linux",)        # the CI host
+    import fmpy
+    assert resolve_platforms("native", 2) == (fmpy.platform,)
+    assert resolve_platforms("native", 3) == (fmpy.platform_tuple,)
     assert resolve_platforms("all", 2) == ("linux64", "win64", "darwin64")
     assert resolve_platforms(["all"], 3) == tuple(TARGETS)
     # either version's names, in either version; aarch64-darwin is a slice of darwin64
