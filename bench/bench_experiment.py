@@ -27,11 +27,11 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from bench_synthesis import machine  # noqa: E402
 
-from generator.experiment.cases import experiment_plan  # noqa: E402
-from generator.experiment.job import run_model_experiment  # noqa: E402
+from generator.experiment.cases import experiment_plan
+from generator.experiment.job import run_model_experiment
 from generator.model import builtin_model, load_model  # noqa: E402
-from generator.synthesis.design import design_controller  # noqa: E402
-from generator.workflow import build_fmus  # noqa: E402
+from generator.synthesis.design import design_controller
+from generator.workflow import build_fmus
 
 
 def trajectories(exp_dir: Path) -> dict[str, bytes]:

@@ -117,8 +117,8 @@ def print_design(report, inc, file=None) -> None:
 # ---- the checks of the options, before any work ---------------------------------------------
 
 def _check_run(args, mode: str = "gauss-seidel") -> None:
-    from .sim.master import check_run_options
     from .model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
+    from .sim.master import check_run_options
     if args.step_size is None and args.stop_time is None:
         return          # generate: the model's [experiment] decides, checked by its plan
     # generate with one of the two given: checked with the default of the other here (and
@@ -184,9 +184,11 @@ def cmd_synthesize(args) -> int:
 def cmd_generate(args) -> int:
     from .experiment.cases import experiment_plan
     from .experiment.job import format_experiment_summary, run_model_experiment
+    from .fmu.platforms import check_platforms
     from .synthesis.design import design_controller
     from .workflow import build_fmus
 
+    platforms = check_platforms(args.platforms, args.fmi)     # before the synthesis
     plant = _load_plant(args.model)
     # the experiment's signals and options checked before any synthesis
     plan = experiment_plan(plant, stop_time=args.stop_time, step_size=args.step_size)
@@ -209,7 +211,8 @@ def cmd_generate(args) -> int:
         print(f"lpvfmu: warning: --force: writing the unverified {', '.join(failed)} controller "
               f"FMU(s), labelled so in their description and JSON", file=sys.stderr)
     t = time.perf_counter()
-    built = build_fmus(plant, designed, Path(args.out), fmi_version=args.fmi)
+    built = build_fmus(plant, designed, Path(args.out), fmi_version=args.fmi,
+                       platforms=platforms)
     for path in built.files():
         print(f"wrote {path}")
     print(f"({time.perf_counter() - t:.2f} s to build)")
@@ -276,6 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
     p.add_argument("--design", choices=DESIGN_NAMES + ("both",), default="both", help="default: both")
     p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
+    p.add_argument("--platforms", default="native", metavar="native|all|LIST",
+                   help="binaries to build: native (default), all (FMI 2: linux64,win64,darwin64; "
+                        "FMI 3: x86_64-linux,aarch64-linux,x86_64-windows,x86_64-darwin,aarch64-darwin) "
+                        "or a comma-separated list; other than native needs zig (pip install ziglang)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     p.add_argument("--no-check", action="store_true", help="skip the experiment and the comparisons")
     p.add_argument("--force", action="store_true",

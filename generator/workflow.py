@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 from .files import staged_folder
 from .fmu.build import build_controller_fmu, build_plant_fmu
@@ -39,7 +39,8 @@ class GeneratedSet:
 
 def build_fmus(plant: Plant,
                designed: Mapping[str, tuple[IncrementalController, RealizedController, DesignReport]],
-               out_dir: str | Path, *, fmi_version: int = 2) -> GeneratedSet:
+               out_dir: str | Path, *, fmi_version: int = 2,
+               platforms: Sequence[str] | str = ("native",)) -> GeneratedSet:
     """Build the plant FMU and every designed controller's FMU and JSON into `out_dir`.
 
     Parameters
@@ -51,6 +52,9 @@ def build_fmus(plant: Plant,
     out_dir : path
         Output folder (created if needed); all files appear together or none does.
     fmi_version : {2, 3}
+    platforms : 'native', 'all', or a sequence / comma-separated list of platform names
+        The binaries every FMU carries (`generator.fmu.platforms`; other than the host's need
+        zig, `pip install lpvfmu[cross]`).
 
     Returns
     -------
@@ -61,10 +65,11 @@ def build_fmus(plant: Plant,
     with staged_folder(out_dir) as stage:
         # the plant first: its C comes from the user's equations, the likelier one to fail
         build_plant_fmu(plant, stage / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
-                        model_source=plant.source)
+                        model_source=plant.source, platforms=platforms)
         for design, (inc, realized, report) in designed.items():
             build_controller_fmu(realized, plant, stage / f"{stems[design]}.fmu",
-                                 fmi_version=fmi_version, model_source=plant.source)
+                                 fmi_version=fmi_version, model_source=plant.source,
+                                 platforms=platforms)
             write_controller_json(stage / f"{stems[design]}.json", inc, plant,
                                   report.generalized_plant, report.verification)
     return GeneratedSet(plant_fmu=out_dir / f"{plant.name}_plant.fmu",
