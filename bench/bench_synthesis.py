@@ -4,11 +4,14 @@ Prints medians of the wall time of
   1. each Duffing synthesis (l2 / li2 x paper / default): embedding + generalized plant + LMIs +
      reconstruction, i.e. design_controller(check=False), split into cvxpy setup and solver time;
      target (issue 2): <= 1.0 s with the default preset;
-  2. the growth with plant order (4 to 16): chains of 1 to 7 Duffing-like masses, the cubic
-     spring on the measured first mass (generalized plant order = 2 masses + W1 + W2);
+  2. the growth with plant order: chains of 1 to 8 Duffing-like masses (2 to 16 plant states), the
+     cubic spring on the measured first mass (generalized plant order = 2 masses + W1 + W2);
+     target (issue 10): every chain succeeds and verifies, <= 10 s at 16 plant states;
   3. the growth with the number of scheduling variables (1 to 3): the Duffing with further
-     nonlinear springs of the measured position, li2 maps y^2, cos(y), 1/(1 + y^2).
-and the machine it ran on.
+     nonlinear springs of the measured position, li2 maps y^2, cos(y), 1/(1 + y^2); target
+     (issue 10): <= 30 s with 3 scheduling variables;
+each with its gamma and whether verify(gp, realized) passed (its time is not in the medians), and
+the machine it ran on.
 
     PYTHONPATH=. python bench/bench_synthesis.py [--repeats 5] [--growth-repeats 3] [--quick]
 """
@@ -22,6 +25,7 @@ import statistics
 import sys
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -35,6 +39,7 @@ from generator.errors import SynthesisError  # noqa: E402
 from generator.genplant import generalized_plant  # noqa: E402
 from generator.model import builtin_model, model_from_dict  # noqa: E402
 from generator.pipeline import design_controller  # noqa: E402
+from generator.verify import verify as verify_controller  # noqa: E402
 
 WEIGHTS = {"wiring": "tracking", "W1": {"num": [0.5012, 2.506], "den": [1.0, 2.506e-4]},
            "W2": {"num": [10.0, 800.0], "den": [1.0, 8.0e4]}, "W3": 1.5}
@@ -94,8 +99,9 @@ def scheduled_model(n_rho: int) -> dict:
             "designs": {"li2": {"scheduling": {n: {"map": m, "range": r} for n, m, r in maps}}}}
 
 
-def time_synthesis(plant, design: str, preset: str, repeats: int):
-    """Medians of (wall, cvxpy setup, solver) seconds and the last gamma / solver status.
+def time_synthesis(plant, design: str, preset: str, repeats: int, *, verify: bool = False):
+    """Medians of (wall, cvxpy setup, solver) seconds, the last gamma / solver status and report,
+    and (verify=True) whether verify(gp, realized) passed on the last run (not timed in the wall).
     A failed synthesis is reported (wall time of the failed attempt, status = the error)."""
     walls, setups, solves = [], [], []
     for _ in range(repeats):
@@ -103,22 +109,40 @@ def time_synthesis(plant, design: str, preset: str, repeats: int):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
-                inc, _, report = design_controller(plant, design, preset, check=False)
+                inc, realized, report = design_controller(plant, design, preset, check=False)
         except SynthesisError as exc:
-            return time.perf_counter() - t0, float("nan"), float("nan"), float("nan"), \
-                f"FAILED: {exc}", None
+            return Timing(time.perf_counter() - t0, float("nan"), float("nan"), float("nan"),
+                          f"FAILED: {exc}", None, None)
         walls.append(time.perf_counter() - t0)
         setups.append(report.synthesis.setup_time)
         solves.append(report.synthesis.solve_time)
-    return (statistics.median(walls), statistics.median(setups), statistics.median(solves),
-            inc.gamma, report.synthesis.status, report)
+    verified = None
+    if verify:
+        ver = verify_controller(report.generalized_plant, realized)
+        verified = "yes" if ver.passed else "NO: " + "; ".join(
+            f"{name} {measured}" for name, measured, ok in ver.checks() if not ok)
+    return Timing(statistics.median(walls), statistics.median(setups), statistics.median(solves),
+                  inc.gamma, report.synthesis.status, report, verified)
+
+
+@dataclass
+class Timing:
+    wall: float
+    setup: float
+    solve: float
+    gamma: float
+    status: str
+    report: object
+    verified: str | None
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs per Duffing synthesis (default 5)")
     ap.add_argument("--growth-repeats", type=int, default=3, help="runs per growth point (default 3)")
-    ap.add_argument("--quick", action="store_true", help="orders 4 to 8 only and 1 repeat")
+    ap.add_argument("--quick", action="store_true", help="chains of 1 to 3 masses only and 1 repeat")
+    ap.add_argument("--masses", type=int, nargs="*", help="chain lengths to run (default 1 to 8)")
+    ap.add_argument("--no-verify", action="store_true", help="skip the verification of the growth points")
     args = ap.parse_args(argv)
     if args.quick:
         args.repeats = args.growth_repeats = 1
@@ -131,36 +155,43 @@ def main(argv=None) -> int:
     duffing = builtin_model()
     for design in ("l2", "li2"):
         for preset in ("paper", "default"):
-            wall, setup, solve, gamma, status, _ = time_synthesis(duffing, design, preset, args.repeats)
-            flag = "  (target <= 1.0 s: " + ("met)" if wall <= 1.0 else "NOT met)") \
+            t = time_synthesis(duffing, design, preset, args.repeats)
+            flag = "  (target <= 1.0 s: " + ("met)" if t.wall <= 1.0 else "NOT met)") \
                 if preset == "default" else ""
-            print(f"   {design:6} {preset:8} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  "
-                  f"{status}{flag}", flush=True)
+            print(f"   {design:6} {preset:8} {t.wall:8.3f} {t.setup:8.3f} {t.solve:8.3f} {t.gamma:8.4f}  "
+                  f"{t.status}{flag}", flush=True)
     print()
 
-    masses = (1, 2, 3) if args.quick else range(1, 8)
+    masses = args.masses or ((1, 2, 3) if args.quick else range(1, 9))
+    header = (f"   {'states':>6} {'order':>5} {'n_rho':>5} {'points':>6} {'wall s':>8} {'setup s':>8} "
+              f"{'solve s':>8} {'gamma':>8}  {'verified':8}  status")
+
+    def row(plant_states, order, n_rho, t: Timing, target: float) -> str:
+        points = len(t.report.synthesis.points) if t.report else 0
+        verified = "-" if t.verified is None else t.verified
+        met = t.report is not None and t.verified in (None, "yes") and t.wall <= target
+        flag = f"  (target <= {target:g} s and verified: " + ("met)" if met else "NOT met)")
+        return (f"   {plant_states:6d} {order:5d} {n_rho:5d} {points:6d} {t.wall:8.3f} {t.setup:8.3f} "
+                f"{t.solve:8.3f} {t.gamma:8.4f}  {verified:8}  {t.status}{flag}")
+
     print(f"2. growth with plant order (chain of Duffing-like masses, li2, default preset, 11-point "
           f"grid), median of {args.growth_repeats}")
-    print(f"   {'order':>5} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
+    print(header)
     for k in masses:
         plant = model_from_dict(chain_model(k), source=f"<chain of {k}>")
-        wall, setup, solve, gamma, status, report = time_synthesis(plant, "li2", "default",
-                                                                   args.growth_repeats)
+        t = time_synthesis(plant, "li2", "default", args.growth_repeats, verify=not args.no_verify)
         order = generalized_plant(plant, "li2").order
-        print(f"   {order:5d} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  {status}",
-              flush=True)
+        print(row(len(plant.states), order, 1, t, 10.0), flush=True)
     print()
 
     print(f"3. growth with the number of scheduling variables (li2, default preset, default grid "
           f"11 / 5x5 / 3x3x3), median of {args.growth_repeats}")
-    print(f"   {'n_rho':>5} {'points':>6} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
+    print(header)
     for n_rho in (1, 2, 3):
         plant = model_from_dict(scheduled_model(n_rho), source=f"<{n_rho} scheduling variables>")
-        wall, setup, solve, gamma, status, report = time_synthesis(plant, "li2", "default",
-                                                                   args.growth_repeats)
-        points = len(report.synthesis.points) if report else 0
-        print(f"   {n_rho:5d} {points:6d} {wall:8.3f} {setup:8.3f} {solve:8.3f} {gamma:8.4f}  {status}",
-              flush=True)
+        t = time_synthesis(plant, "li2", "default", args.growth_repeats, verify=not args.no_verify)
+        order = generalized_plant(plant, "li2").order
+        print(row(len(plant.states), order, n_rho, t, 30.0), flush=True)
     return 0
 
 

@@ -17,16 +17,43 @@ of rho (paper's footnote) because either Y is constant or Y_i B2 = 0 is imposed.
 and Y, N constant, the term Y dX + N dM' vanishes, so A_k needs no rhodot; with Y affine that term
 is dY X, which is why Y affine is offered for nu = 0 (frozen rho) only.
 
-Numerics: near the optimum the decision variables grow without bound (mainly Y on the weights'
-states, which the controller knows exactly, and I - X Y singular for beta = 1), so the optimum is
-an infimum and the gamma clarabel returns is where its tolerances stop it: round-off-level
-changes of the problem data move it by up to about 0.5 %, a tighter tolerance lowers it (by about
-1 % per decade of tolerance).
+Formulation (issue 10): A^ appears only in the (2,1) block, with identity coefficient, so by the
+projection lemma the LMI holds for some A^ at rho if and only if its two principal sub-matrices
+without that block hold,
+
+  L_X = rows/columns (1, 3, 4) < 0   (X, C^, D^)      L_Y = rows/columns (2, 3, 4) < 0   (Y, B^, D^),
+
+and one A^ that works is explicit: with Psi the LMI at A^ = 0 and the blocks 1, 2, 3 = (1), (2),
+(3, 4), the choice A^ = Psi23 Psi33^-1 Psi31 - Psi21 makes the Schur complement of the -gamma
+blocks block-diagonal, [S11 0; 0 S22] < 0, which is L_X < 0 and L_Y < 0 again. That A^ is affine
+in rho when one of Psi23 (Y, B1, C1, C2 terms) and Psi31 (X, C^, B1, B2 D^ terms) is constant:
+with Y affine this needs C^ constant (measured: gamma changes by < 0.5 % on the Duffing), with X
+affine it holds as is. Other cases (rho-dependent B1, C1, D11, D12, D21) keep the full LMI. The
+eliminated problem has no A^ variables (2 n^2 of ~3 n^2 for n = 18) and LMIs of size n + nw + nz
+instead of 2 n + nw + nz; a sub-LMI that is affine in rho (L_X with X and C^ constant, L_Y with Y
+constant) is imposed on the vertices of P, which covers all of P.
+
+Numerics (measured, bench/bench_synthesis.py): the LMI entries span many decades inside one
+matrix -- the weights' poles (2.5e-4 and 8e4 rad/s) multiply X and Y, whose entries range from
+~1 to ~1e4 at the optimum -- and clarabel equilibrates a PSD cone with one scale only, so its
+stopping tests, relative to the largest entries, were met far from the optimum: gamma 3-4 %
+high on the Duffing, 80-200 iterations, NumericalError at the first iteration for chains of 4 to
+7 masses. Each LMI is therefore solved as the congruent D L D < 0 (the same condition: nothing
+to undo in the controller) with D = diag(L_ii)^-1/2 of a cheap pilot solution (LMIs on the
+vertices only, tolerance 1e-2): the final solve sees matrices with a unit diagonal near its
+optimum. With that, the optimum is reached in 30-40 iterations, and gamma is 2.5-4.5 % lower
+than the unscaled solves gave (every controller verified). Near the optimum I - X Y is close to
+singular for beta = 1 (an infimum), which is why the default preset keeps beta = 1.1. The cost of
+an iteration is that of clarabel's KKT factorization, ~(LMI rows) x (variables it touches)^2:
+the affine Lyapunov block is therefore parametrized by its values at the vertices of a simplex
+of P (_Layout), so that an LMI at a vertex touches one of them only.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
+import numbers
 import time
 import warnings
 from dataclasses import asdict, dataclass, replace
@@ -40,13 +67,34 @@ from .affine import Affine
 from .errors import InfeasibleError, SynthesisError
 from .genplant import GeneralizedPlant
 from .realization import Decision, IncrementalController
+from .solvability import check_generalized_plant, time_scales
 
 LYAPUNOV_CHOICES = ("constant", "affine_x", "affine_y")
 POINT_CHOICES = ("grid", "vertices")
 
 # one thread: the KKT systems are small, a second thread only adds overhead (on a loaded 2-core
-# machine clarabel took 0.65 s instead of 1.2 s for the Duffing, same iterations and result)
-CLARABEL_SETTINGS = {"max_threads": 1}
+# machine clarabel took 0.65 s instead of 1.2 s for the Duffing, same iterations and result).
+# Tolerances 1e-6 (gap) and 1e-7 (feasibility) instead of clarabel's 1e-8 save ~25 % of the
+# iterations at 16 plant states and move gamma by < 0.05 % (bench: chains of 1, 5 and 8 masses).
+CLARABEL_SETTINGS = {"max_threads": 1, "tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7}
+#: the pilot solve that measures the scale of each LMI's rows (module docstring, Numerics)
+PILOT_SETTINGS = {**CLARABEL_SETTINGS, "tol_gap_abs": 1e-2, "tol_gap_rel": 1e-2, "tol_feas": 1e-2,
+                  "max_iter": 60}
+PILOT_ATTEMPTS = (PILOT_SETTINGS, {**PILOT_SETTINGS, "static_regularization_constant": 1e-7},
+                  {**PILOT_SETTINGS, "static_regularization_constant": 1e-6})
+#: the final solve, and what is tried when clarabel stops with a numerical error: its KKT
+#: factorization fails at the first iteration for some well-posed problems (chains of 3 and 4
+#: masses) unless its static regularization is raised (measured: gamma within 0.05 %)
+SOLVER_ATTEMPTS = (CLARABEL_SETTINGS, {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-7},
+                   {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-6})
+#: bounds of the work of one synthesis: LMI points (grid points x rate vertices) and the bytes of
+#: the LMI coefficient data (about 8 (variables) (LMI size)^2 per LMI)
+MAX_LMI_POINTS = 1000
+MAX_LMI_BYTES = 2e9
+#: ranges of the numeric options (beyond them the problem data are meaningless or unsolvable)
+MAX_RATE_BOUND = 1e6
+MAX_COUPLING = 100.0
+MAX_STRICTNESS = 1e-3
 
 
 @dataclass(frozen=True)
@@ -61,20 +109,43 @@ class SynthesisOptions:
     strictness: float = 1e-10    # LMI < -strictness * I (relative to the plant's scale)
 
     def validate(self, n_rho: int) -> None:
+        """Raise SynthesisError for an option of the wrong type, out of range or not finite."""
         if self.lyapunov not in LYAPUNOV_CHOICES:
             raise SynthesisError(f"unknown lyapunov '{self.lyapunov}' (choose from {LYAPUNOV_CHOICES})")
         if self.points not in POINT_CHOICES:
             raise SynthesisError(f"unknown points '{self.points}' (choose from {POINT_CHOICES})")
+        _check_real("rate bound nu", self.rate_bound)
         if self.rate_bound < 0:
             raise SynthesisError(f"rate bound nu must be >= 0, got {self.rate_bound}")
+        if self.rate_bound > MAX_RATE_BOUND:
+            raise SynthesisError(f"rate bound nu must be <= {MAX_RATE_BOUND:g}, got {self.rate_bound:g}")
         if self.lyapunov == "affine_y" and self.rate_bound > 0:
             raise SynthesisError(
                 "lyapunov 'affine_y' supports nu = 0 only (with Y affine the controller would need "
                 "rho_dot); use lyapunov 'affine_x' for a rate-bounded design")
+        _check_real("coupling beta", self.coupling)
         if self.coupling < 1.0:
             raise SynthesisError(f"coupling beta must be >= 1, got {self.coupling}")
-        if self.points == "grid" and self.grid_points is not None and self.grid_points < 2:
-            raise SynthesisError(f"grid_points must be >= 2, got {self.grid_points}")
+        if self.coupling > MAX_COUPLING:
+            raise SynthesisError(f"coupling beta must be <= {MAX_COUPLING:g}, got {self.coupling:g}")
+        _check_real("strictness", self.strictness)
+        if not 0.0 <= self.strictness <= MAX_STRICTNESS:
+            raise SynthesisError(f"strictness must be in [0, {MAX_STRICTNESS:g}], got {self.strictness:g}")
+        if self.grid_points is not None:
+            if isinstance(self.grid_points, bool) or not isinstance(self.grid_points, numbers.Integral):
+                raise SynthesisError(f"grid_points must be an integer, got {self.grid_points!r}")
+            if self.points == "grid" and self.grid_points < 2:
+                raise SynthesisError(f"grid_points must be >= 2, got {self.grid_points}")
+        if self.points == "grid":
+            per_axis = self.grid_points or default_grid_points(n_rho)
+            rates = 2 ** n_rho if self.rate_bound > 0 and self.lyapunov != "constant" else 1
+            if per_axis ** n_rho * rates > MAX_LMI_POINTS:
+                largest = int(math.floor((MAX_LMI_POINTS / rates) ** (1.0 / max(n_rho, 1)) + 1e-9))
+                raise SynthesisError(
+                    f"grid_points {per_axis} gives {per_axis}^{n_rho} x {rates} = "
+                    f"{per_axis ** n_rho * rates} LMI points, more than the limit of "
+                    f"{MAX_LMI_POINTS}: use grid_points <= {largest} for {n_rho} scheduling "
+                    f"variable(s)")
 
     def guarantee(self, design: str, n_rho: int = 1) -> str:
         if self.lyapunov == "constant":
@@ -94,6 +165,13 @@ class SynthesisOptions:
         return f"{what} <= gamma {rate}; {where}"
 
 
+def _check_real(what: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SynthesisError(f"{what} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise SynthesisError(f"{what} must be finite, got {value}")
+
+
 PRESETS = {
     # the paper's numbers (0.91 / 0.98): Y affine, X constant, frozen rho, 11-point grid
     "paper": SynthesisOptions(lyapunov="affine_y", rate_bound=0.0, points="grid", coupling=1.0),
@@ -103,9 +181,15 @@ PRESETS = {
 
 
 def preset_options(preset: str, **overrides) -> SynthesisOptions:
+    """The options of `preset` with the fields in `overrides` replaced (None keeps the preset's);
+    synthesize() validates the values."""
     if preset not in PRESETS:
         raise SynthesisError(f"unknown preset '{preset}' (choose from {', '.join(PRESETS)})")
     overrides = {k: v for k, v in overrides.items() if v is not None}
+    unknown = sorted(set(overrides) - set(asdict(PRESETS[preset])))
+    if unknown:
+        raise SynthesisError(f"unknown synthesis option(s) {', '.join(unknown)} (choose from "
+                             f"{', '.join(asdict(PRESETS[preset]))})")
     return replace(PRESETS[preset], **overrides)
 
 
@@ -118,6 +202,8 @@ class SynthesisResult:
     status: str
     solve_time: float
     setup_time: float
+    iterations: int = 0         # of the final solve (the pilot's are not counted)
+    formulation: str = "full"   # 'eliminated' (A^ by the projection lemma) or 'full'
 
 
 def _t(M):
@@ -175,23 +261,45 @@ def _sym_basis(n: int) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class _Block:
     name: str            # decision matrix: gamma, X, Y, Ahat, Bhat, Chat, Dhat
-    term: int            # 0: its constant term; i >= 1: its coefficient of rho_i
+    term: int            # 0: its constant term; i >= 1: its coefficient of rho_i; -1: a vertex block
     basis: np.ndarray    # (k, p, q): the term is sum_j z[offset + j] basis[j]
     offset: int
+    vertex: int = -1     # >= 0: the matrix's value at vertex `vertex` of the simplex of P, weighted
+    #                      by that vertex's barycentric coordinate lambda_v(rho) (affine in rho)
 
 
 class _Layout:
     """The decision variables as one vector z: each term of each decision matrix is a linear
-    combination of basis matrices with coefficients taken from z."""
+    combination of basis matrices with coefficients taken from z.
 
-    def __init__(self, shapes: dict):
+    An affine matrix M(rho) may be given by its terms (M0, M_i) or by its values M_v at the 1 +
+    n_rho vertices v_0 = lower, v_i = lower + (upper_i - lower_i) e_i of a simplex of P:
+    M(rho) = sum_v lambda_v(rho) M_v. The second form makes an LMI at a vertex of P depend on one
+    M_v only, which keeps the solver's Schur complement of that LMI small (issue 10)."""
+
+    def __init__(self, shapes: dict, lower, upper):
         self.shapes = shapes
         self.blocks: list[_Block] = []
         self.size = 0
+        self.lower = np.asarray(lower, dtype=float)
+        self.width = np.asarray(upper, dtype=float) - self.lower
 
-    def add(self, name: str, term: int, basis: np.ndarray) -> None:
-        self.blocks.append(_Block(name, term, basis, self.size))
+    def add(self, name: str, term: int, basis: np.ndarray, vertex: int = -1) -> None:
+        self.blocks.append(_Block(name, term, basis, self.size, vertex))
         self.size += len(basis)
+
+    def _lambdas(self, rho) -> np.ndarray:
+        t = (np.asarray(rho, dtype=float) - self.lower) / self.width
+        return np.concatenate([[1.0 - t.sum()], t])
+
+    def _weight(self, b: _Block, rho, rate) -> tuple[float, float]:
+        """(multiplier of the block's matrix at rho, multiplier in d/dt at rho_dot)."""
+        if b.vertex >= 0:
+            dt = np.asarray(rate, dtype=float) / self.width
+            return self._lambdas(rho)[b.vertex], (np.concatenate([[-dt.sum()], dt])[b.vertex])
+        if b.term == 0:
+            return 1.0, 0.0
+        return rho[b.term - 1], rate[b.term - 1]
 
     def stacks(self, rho, rate) -> dict:
         """Every decision matrix (and dX, dY) at (rho, rho_dot) for z = e_0 ... e_{size-1}: one
@@ -201,9 +309,11 @@ class _Layout:
         out["dX"], out["dY"] = np.zeros_like(out["X"]), np.zeros_like(out["Y"])
         for b in self.blocks:
             rows = slice(b.offset, b.offset + len(b.basis))
-            out[b.name][rows] += (1.0 if b.term == 0 else rho[b.term - 1]) * b.basis
-            if b.term and b.name in ("X", "Y"):
-                out["d" + b.name][rows] += rate[b.term - 1] * b.basis
+            weight, rate_weight = self._weight(b, rho, rate)
+            if weight:
+                out[b.name][rows] += weight * b.basis
+            if rate_weight and b.name in ("X", "Y"):
+                out["d" + b.name][rows] += rate_weight * b.basis
         return out
 
     def values(self, z: np.ndarray, n_rho: int) -> dict:
@@ -211,125 +321,335 @@ class _Layout:
         out = {name: [np.zeros(shape) for _ in range(1 + n_rho)]
                for name, shape in self.shapes.items()}
         for b in self.blocks:
-            out[b.name][b.term] = out[b.name][b.term] + np.tensordot(
-                z[b.offset:b.offset + len(b.basis)], b.basis, axes=1)
+            M = np.tensordot(z[b.offset:b.offset + len(b.basis)], b.basis, axes=1)
+            if b.vertex < 0:
+                out[b.name][b.term] = out[b.name][b.term] + M
+                continue
+            # lambda_v(rho) = c0 + sum_i c_i rho_i
+            c = np.zeros(1 + n_rho)
+            if b.vertex == 0:
+                c[0] = 1.0 + np.sum(self.lower / self.width)
+                c[1:] = -1.0 / self.width
+            else:
+                i = b.vertex - 1
+                c[0] = -self.lower[i] / self.width[i]
+                c[b.vertex] = 1.0 / self.width[i]
+            for k in range(1 + n_rho):
+                out[b.name][k] = out[b.name][k] + c[k] * M
         return out
 
 
 def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResult:
-    """Minimize gamma subject to the LMIs; raises InfeasibleError / SynthesisError.
+    """Minimize gamma subject to the LMIs; raises InfeasibleError / SynthesisError naming the cause.
 
-    Every LMI is affine in the decision variables. They are collected in one vector z (gamma, the
-    free entries of the terms of X, Y, A^, C^ and of B^, D^), and each LMI is imposed as
-    F0 + sum_j z_j F_j with the F_j obtained from bounded_real_lmi itself, evaluated once on stacks
-    of basis matrices: cvxpy then compiles one small affine expression per LMI instead of thousands
-    of atoms. Y_i B2 = 0 is imposed by the parametrization Y_i = N S_i N' (columns of N: an
-    orthonormal basis of the null space of B2'), which gives exactly the symmetric Y_i with
-    Y_i B2 = 0."""
+    Before solving, the options are validated and the generalized plant checked
+    (solvability.py: finite and representable data, stabilizable and detectable at every LMI
+    point, enough control inputs for tracking). The LMIs are those of the module docstring, with
+    A^ eliminated where that is exact; a pilot solve on the vertices of P scales every LMI by a
+    congruence, and the final solve minimizes gamma. Solver statuses other than 'optimal' and
+    'optimal_inaccurate' (a warning: the verification decides) raise SynthesisError."""
     t0 = time.perf_counter()
-    n_rho = gp.n_rho
-    options.validate(n_rho)
-    n = gp.order
-    nu, ny = gp.B2.shape[1], gp.C2.shape[0]
-    b2_constant = gp.B2.is_constant
-    x_var = options.lyapunov == "affine_x"
-    y_var = options.lyapunov == "affine_y"
+    options.validate(gp.n_rho)
+    problem = _LmiProblem(gp, options)
+    check_generalized_plant(gp, problem.points)
+    problem.check_size()
+    cones = problem.cones(problem.points)
+    scalings = problem.pilot_scalings(cones)
+    t1 = time.perf_counter()
+    for settings in SOLVER_ATTEMPTS:
+        prob = problem.solve(cones, scalings, settings)
+        if prob is not None:
+            break
+    t2 = time.perf_counter()
+    if prob is None:
+        raise problem.numerical_trouble("stopped with a numerical error")
+    status = prob.status
+    iterations = int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        raise InfeasibleError(
+            f"design '{gp.design}': the LMI problem is infeasible (solver status '{status}'): no "
+            f"controller achieves the LMIs with options {asdict(options)} (the generalized plant "
+            f"is stabilizable and detectable: the weights ask for more than the plant can do, or "
+            f"the LMIs' conditions on P are too strict -- try lyapunov 'affine_y' or a smaller "
+            f"scheduling range)")
+    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
+        raise SynthesisError(f"design '{gp.design}': LMI solver status '{status}' (gamma unbounded "
+                             f"below): the LMIs are ill-posed for these options")
+    if status == cp.USER_LIMIT:
+        raise problem.numerical_trouble(
+            f"stopped at its iteration limit ({iterations} iterations) before its tolerances were met")
+    if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        raise problem.numerical_trouble(f"returned status '{status}'")
+    z = problem.z.value
+    if z is None or not np.all(np.isfinite(z)) or not z[0] > 0:
+        raise problem.numerical_trouble(f"returned status '{status}' without a finite solution")
+    if status == cp.OPTIMAL_INACCURATE:
+        warnings.warn("LMI solver status 'optimal_inaccurate': the verification decides whether the "
+                      "controller is acceptable", RuntimeWarning, stacklevel=2)
+    decision = problem.decision(np.asarray(z, dtype=float))
+    return SynthesisResult(float(z[0]), options, decision, problem.points, status, t2 - t1, t1 - t0,
+                           iterations=iterations,
+                           formulation="eliminated" if problem.eliminate else "full")
 
-    layout = _Layout({"gamma": (1, 1), "X": (n, n), "Y": (n, n), "Ahat": (n, n), "Bhat": (n, ny),
-                      "Chat": (nu, n), "Dhat": (nu, ny)})
-    layout.add("gamma", 0, np.ones((1, 1, 1)))
-    sym = _sym_basis(n)
-    null_b2 = scipy.linalg.null_space(gp.B2.terms[0].T)       # Y_i B2 = 0 (paper's footnote)
-    y_term_basis = null_b2 @ _sym_basis(null_b2.shape[1]) @ null_b2.T
-    for term in range(1 + n_rho):
-        if term == 0 or x_var:
-            layout.add("X", term, sym)
-        if term == 0 or y_var:
-            layout.add("Y", term, sym if term == 0 else y_term_basis)
-        layout.add("Ahat", term, np.eye(n * n).reshape(-1, n, n))
-        layout.add("Chat", term, np.eye(nu * n).reshape(-1, nu, n))
-    layout.add("Bhat", 0, np.eye(n * ny).reshape(-1, n, ny))
-    if b2_constant:                     # else D^ = 0: B_k = B^ - Y B2(rho) D^ constant needs it
-        layout.add("Dhat", 0, np.eye(nu * ny).reshape(-1, nu, ny))
-    z = cp.Variable(layout.size, name="z")
 
-    def psd(F0, F):
-        """The constraint F0 + sum_j z_j F[j] >= 0 (F0 and every F[j] symmetric m x m)."""
-        m = F0.shape[0]
-        coeffs = scipy.sparse.csr_matrix(F.reshape(layout.size, m * m).T)
-        return cp.reshape(coeffs @ z, (m, m), order="C") + F0 >> 0
+class _LmiProblem:
+    """The LMIs of one synthesis as cones F0 + sum_j z_j F_j >= 0 over the decision vector z."""
 
-    def lmi_at(rho, rate):
-        """(F0, F): the LMI matrix at (rho, rho_dot) is F0 + sum_j z_j F[j]."""
-        P = gp.at(rho)
-        zero = {name: np.zeros(shape) for name, shape in layout.shapes.items()}
+    def __init__(self, gp: GeneralizedPlant, options: SynthesisOptions):
+        self.gp, self.options = gp, options
+        n_rho = gp.n_rho
+        self.n = n = gp.order
+        nu, ny = gp.B2.shape[1], gp.C2.shape[0]
+        self.x_var = x_var = options.lyapunov == "affine_x"
+        self.y_var = y_var = options.lyapunov == "affine_y"
+        b2_constant = gp.B2.is_constant
+        self.eliminate, self.chat_constant = _elimination(gp, options)
+
+        sched = gp.lpv.scheduling
+        self.layout = layout = _Layout({"gamma": (1, 1), "X": (n, n), "Y": (n, n), "Ahat": (n, n),
+                                        "Bhat": (n, ny), "Chat": (nu, n), "Dhat": (nu, ny)},
+                                       sched.lower, sched.upper)
+        layout.add("gamma", 0, np.ones((1, 1, 1)))
+        sym = _sym_basis(n)
+        vertices = range(1 + n_rho)
+        # the Lyapunov block that is affine in rho by its values at the simplex's vertices
+        if x_var:
+            for v in vertices:
+                layout.add("X", -1, sym, vertex=v)
+        else:
+            layout.add("X", 0, sym)
+        if y_var:
+            # Y_i B2 = 0 (paper's footnote): with the columns of N an orthonormal basis of the null
+            # space of B2' and those of R one of its range, Y = [N R] [S Q; Q' T] [N R]' with
+            # only S depending on rho (Y_v = N S_v N' + the shared part)
+            B2 = gp.B2.terms[0]
+            N = scipy.linalg.null_space(B2.T)
+            R = scipy.linalg.orth(B2)
+            mixed = np.array([np.outer(N[:, i], R[:, j]) + np.outer(R[:, j], N[:, i])
+                              for i in range(N.shape[1]) for j in range(R.shape[1])])
+            shared = np.concatenate([mixed.reshape(-1, n, n), R @ _sym_basis(R.shape[1]) @ R.T])
+            layout.add("Y", 0, shared)
+            for v in vertices:
+                layout.add("Y", -1, N @ _sym_basis(N.shape[1]) @ N.T, vertex=v)
+        else:
+            layout.add("Y", 0, sym)
+        for term in range(1 + n_rho):
+            if not self.eliminate:
+                layout.add("Ahat", term, np.eye(n * n).reshape(-1, n, n))
+            if term == 0 or not self.chat_constant:
+                layout.add("Chat", term, np.eye(nu * n).reshape(-1, nu, n))
+        layout.add("Bhat", 0, np.eye(n * ny).reshape(-1, n, ny))
+        if b2_constant:                     # else D^ = 0: B_k = B^ - Y B2(rho) D^ constant needs it
+            layout.add("Dhat", 0, np.eye(nu * ny).reshape(-1, nu, ny))
+        self.z = cp.Variable(layout.size, name="z")
+
+        self.points = lmi_points(gp, options)
+        nu_ = options.rate_bound if (x_var or y_var) else 0.0
+        self.rate_vertices = (list(itertools.product(*[(-nu_, nu_)] * n_rho)) if nu_ > 0
+                              else [(0.0,) * n_rho])
+        self.size = 2 * n + gp.B1.shape[1] + gp.C1.shape[0]
+        scale = max(1.0, max(np.abs(T).max() for T in gp.A.terms))
+        self.eps = options.strictness * scale
+
+    # ------------------------------------------------------------------ the LMIs
+    def lmi_at(self, rho, rate):
+        """(F0, F): the full LMI matrix at (rho, rho_dot) is F0 + sum_j z_j F[j]."""
+        P = self.gp.at(rho)
+        zero = {name: np.zeros(shape) for name, shape in self.layout.shapes.items()}
         F0 = bounded_real_lmi(P, zero["X"], zero["Y"], zero["Ahat"], zero["Bhat"], zero["Chat"],
                               zero["Dhat"], 0.0, zero["X"], zero["Y"], bmat=np.block)
-        s = layout.stacks(rho, rate)
+        s = self.layout.stacks(rho, rate)
         F = bounded_real_lmi(P, s["X"], s["Y"], s["Ahat"], s["Bhat"], s["Chat"], s["Dhat"],
                              s["gamma"], s["dX"], s["dY"], bmat=np.block, plant_terms=False)
         return F0, F
 
-    scale = max(1.0, max(np.abs(T).max() for T in gp.A.terms))
-    eps = options.strictness * scale
-    points = lmi_points(gp, options)
-    nu_ = options.rate_bound if (x_var or y_var) else 0.0
-    rate_vertices = list(itertools.product(*[(-nu_, nu_)] * n_rho)) if nu_ > 0 else [(0.0,) * n_rho]
-    size = 2 * n + gp.B1.shape[1] + gp.C1.shape[0]
-    beta = options.coupling
+    def _blocks(self):
+        """(rows of the LMI, affine in rho?, depends on rho_dot?) of each LMI imposed: the full
+        LMI, or L_X and L_Y (module docstring)."""
+        n, size = self.n, self.size
+        if not self.eliminate:
+            return [(np.arange(size), False, True)]
+        lx_affine = not self.x_var and (self.chat_constant or self.gp.B2.is_constant)
+        ly_affine = not self.y_var
+        return [(np.r_[0:n, 2 * n:size], lx_affine, self.x_var),
+                (np.r_[n:size], ly_affine, self.y_var)]
 
-    cons = []
-    for rho in points:
-        for rate in rate_vertices:
-            F0, F = lmi_at(rho, rate)
-            cons.append(psd(-F0 - eps * np.eye(size), -F))        # LMI < -eps I
-    # the coupling condition [X beta I; beta I Y] >= 0 is affine in rho: its vertices cover all of P
-    coupling0 = np.kron([[0.0, beta], [beta, 0.0]], np.eye(n))
-    for rho in gp.lpv.scheduling.vertices():
-        s = layout.stacks(rho, rate_vertices[0])
-        zn = np.zeros((layout.size, n, n))
-        cons.append(psd(coupling0, np.block([[s["X"], zn], [zn, s["Y"]]])))
-    if options.points == "vertices" and (x_var or y_var):
-        # multi-convexity: the LMI is quadratic in each rho_i; a PSD curvature along every axis
-        # makes negativity on the vertices sufficient on all of P
+    def cones(self, points) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(F0, F) of every cone F0 + sum_j z_j F[j] >= 0: -LMI - eps I on `points` (affine
+        sub-LMIs on the vertices of P), the coupling on the vertices, and for points = 'vertices'
+        the multi-convexity of every LMI that is not affine in rho."""
+        sched = self.gp.lpv.scheduling
+        vertices = sched.vertices()
+        out = []
+        for rows, affine, rate_dependent in self._blocks():
+            where = vertices if affine else points
+            rates = self.rate_vertices if rate_dependent else self.rate_vertices[:1]
+            ix = np.ix_(rows, rows)
+            for rho in where:
+                for rate in rates:
+                    F0, F = self.lmi_at(rho, rate)
+                    out.append((-F0[ix] - self.eps * np.eye(len(rows)), -F[:, rows][:, :, rows]))
+            if self.options.points == "vertices" and not affine:
+                # multi-convexity: the LMI is quadratic in each rho_i; a PSD curvature along every
+                # axis makes negativity on the vertices sufficient on all of P
+                center = 0.5 * (sched.lower + sched.upper)
+                for i in range(self.gp.n_rho):
+                    e = np.zeros(self.gp.n_rho)
+                    e[i] = 1.0
+                    (Fp0, Fp), (Fm0, Fm), (Fc0, Fc) = (self.lmi_at(center + sign * e, rates[0])
+                                                       for sign in (1.0, -1.0, 0.0))
+                    out.append(((0.5 * (Fp0 + Fm0) - Fc0)[ix],
+                                (0.5 * (Fp + Fm) - Fc)[:, rows][:, :, rows]))
+        # the coupling condition [X beta I; beta I Y] >= 0 is affine in rho: its vertices cover P
+        n = self.n
+        coupling0 = np.kron([[0.0, self.options.coupling], [self.options.coupling, 0.0]], np.eye(n))
+        for rho in vertices:
+            s = self.layout.stacks(rho, self.rate_vertices[0])
+            zn = np.zeros((self.layout.size, n, n))
+            out.append((coupling0, np.block([[s["X"], zn], [zn, s["Y"]]])))
+        return out
+
+    def check_size(self) -> None:
+        """Bound the memory of the LMI data before building it."""
+        blocks = self._blocks()
+        n_vertices = 2 ** self.gp.n_rho
+        total = 0.0
+        for rows, affine, rate_dependent in blocks:
+            count = (n_vertices if affine else len(self.points)) * (
+                len(self.rate_vertices) if rate_dependent else 1)
+            total += count * len(rows) ** 2
+        total += n_vertices * (2 * self.n) ** 2
+        nbytes = 8.0 * self.layout.size * total
+        if nbytes > MAX_LMI_BYTES:
+            raise SynthesisError(
+                f"design '{self.gp.design}': the LMI problem is too large ({self.layout.size} "
+                f"variables, about {nbytes / 1e9:.1f} GB of LMI data, limit "
+                f"{MAX_LMI_BYTES / 1e9:g} GB): use fewer grid points or the 'constant' lyapunov")
+
+    # ------------------------------------------------------------------ solving
+    def solve(self, cones, scalings, settings):
+        """Minimize gamma over the cones (each congruence-scaled by its d: D F D, D = diag(d));
+        the cvxpy problem, or None when clarabel fails."""
+        z, size = self.z, self.layout.size
+        constraints = []
+        for k, (F0, F) in enumerate(cones):
+            if scalings is not None:
+                d = scalings[k]
+                F0 = F0 * np.outer(d, d)
+                F = F * np.outer(d, d)[None]
+            m = F0.shape[0]
+            coeffs = scipy.sparse.csr_matrix(F.reshape(size, m * m).T)
+            constraints.append(cp.reshape(coeffs @ z, (m, m), order="C") + F0 >> 0)
+        prob = cp.Problem(cp.Minimize(z[0]), constraints)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                prob.solve(solver=cp.CLARABEL, **settings)
+        except cp.error.SolverError:
+            return None
+        return prob
+
+    def pilot_scalings(self, cones):
+        """d = diag(M)^-1/2 per cone, M the cone's matrix at a rough solution of the LMIs on the
+        vertices of P only; None when that pilot fails (the final solve then runs unscaled)."""
+        pilot_cones = self.cones(self.gp.lpv.scheduling.vertices())
+        for settings in PILOT_ATTEMPTS:
+            prob = self.solve(pilot_cones, None, settings)
+            if prob is not None:
+                break
+        if prob is None or prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.USER_LIMIT):
+            return None
+        z = self.z.value
+        if z is None or not np.all(np.isfinite(z)):
+            return None
+        out = []
+        for F0, F in cones:
+            diag = np.abs(np.diagonal(F0) + np.tensordot(z, np.diagonal(F, axis1=1, axis2=2), axes=1))
+            top = diag.max()
+            if not top > 0:
+                return None
+            out.append(1.0 / np.sqrt(np.maximum(diag, 1e-10 * top)))
+        return out
+
+    def numerical_trouble(self, what: str) -> SynthesisError:
+        """The error for a solver that did not reach a solution, with what to try."""
+        gp, options = self.gp, self.options
         center = 0.5 * (gp.lpv.scheduling.lower + gp.lpv.scheduling.upper)
-        for i in range(n_rho):
-            e = np.zeros(n_rho)
-            e[i] = 1.0
-            (Fp0, Fp), (Fm0, Fm), (Fc0, Fc) = (lmi_at(center + sign * e, rate_vertices[0])
-                                               for sign in (1.0, -1.0, 0.0))
-            cons.append(psd(0.5 * (Fp0 + Fm0) - Fc0, 0.5 * (Fp + Fm) - Fc))
-    prob = cp.Problem(cp.Minimize(z[0]), cons)
-    t1 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
-    except cp.error.SolverError as exc:
-        raise SynthesisError(f"LMI solver failed: {exc}") from None
-    t2 = time.perf_counter()
-    status = prob.status
-    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        raise InfeasibleError(f"design '{gp.design}': the LMI problem is infeasible (solver status '{status}'): no "
-                              f"controller achieves the LMIs with options {asdict(options)}")
-    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE) or z.value is None:
-        raise SynthesisError(f"LMI solver returned status '{status}' without a solution")
-    if status == cp.OPTIMAL_INACCURATE:
-        warnings.warn("LMI solver status 'optimal_inaccurate': the verification decides whether the "
-                      "controller is acceptable", RuntimeWarning, stacklevel=2)
+        slow, fast = time_scales(gp, center)
+        hints = []
+        if options.coupling < 1.5:
+            hints.append("a larger coupling margin (--coupling 1.5)")
+        if options.points == "grid" and len(self.points) > 2 ** gp.n_rho:
+            fewer = max(2, (options.grid_points or default_grid_points(gp.n_rho)) // 2)
+            hints.append(f"fewer grid points (--grid-points {fewer})")
+        hints.append("weights with poles closer to the plant's time scales")
+        return SynthesisError(
+            f"design '{gp.design}': the LMI solver (clarabel) {what}: the problem is badly "
+            f"conditioned (the generalized plant's time scales span {slow:.2g} to {fast:.2g} "
+            f"rad/s, {self.layout.size} decision variables); try " + ", or ".join(hints))
 
-    v = layout.values(np.asarray(z.value, dtype=float), n_rho)
-    X = Affine(tuple(0.5 * (T + T.T) for T in v["X"]))
-    Y = Affine(tuple(0.5 * (T + T.T) for T in v["Y"]))
-    if y_var:
-        # Y_i B2 = 0 holds to round-off; project it exactly so that B_k is constant to round-off
-        # (the verification checks B_k on every grid point)
-        B2 = gp.B2.terms[0]
-        Pn = np.eye(n) - B2 @ np.linalg.pinv(B2)
-        Y = Affine((Y.terms[0],) + tuple(Pn @ T @ Pn for T in Y.terms[1:]))
-    decision = Decision(X=X, Y=Y, Ahat=Affine(tuple(v["Ahat"])), Bhat=v["Bhat"][0],
-                        Chat=Affine(tuple(v["Chat"])), Dhat=v["Dhat"][0])
-    return SynthesisResult(float(z.value[0]), options, decision, points, status, t2 - t1, t1 - t0)
+    # ------------------------------------------------------------------ the solution
+    def decision(self, z: np.ndarray) -> Decision:
+        gp, n = self.gp, self.n
+        v = self.layout.values(z, gp.n_rho)
+        X = Affine(tuple(0.5 * (T + T.T) for T in v["X"]))
+        Y = Affine(tuple(0.5 * (T + T.T) for T in v["Y"]))
+        if self.y_var:
+            # Y_i B2 = 0 holds to round-off; project it exactly so that B_k is constant to
+            # round-off (the verification checks B_k on every grid point)
+            B2 = gp.B2.terms[0]
+            Pn = np.eye(n) - B2 @ np.linalg.pinv(B2)
+            Y = Affine((Y.terms[0],) + tuple(Pn @ T @ Pn for T in Y.terms[1:]))
+        Bhat, Chat, Dhat, gamma = v["Bhat"][0], Affine(tuple(v["Chat"])), v["Dhat"][0], z[0]
+        Ahat = (_central_ahat(gp, X, Y, Bhat, Chat, Dhat, gamma, self.points) if self.eliminate
+                else Affine(tuple(v["Ahat"])))
+        return Decision(X=X, Y=Y, Ahat=Ahat, Bhat=Bhat, Chat=Chat, Dhat=Dhat)
+
+
+def _elimination(gp: GeneralizedPlant, options: SynthesisOptions) -> tuple[bool, bool]:
+    """(eliminate A^, C^ constant): A^ = Psi23 Psi33^-1 Psi31 - Psi21 (module docstring) is affine
+    in rho when Psi33 is constant and Psi23 or Psi31 is."""
+    def constant(*names):
+        return all(getattr(gp, name).is_constant for name in names)
+    if not constant("B1", "C1", "D11", "D12", "D21"):
+        return False, False
+    # Psi23 = [Y B1 + B^ D21, (C1 + D12 D^ C2)']: constant with Y constant and D^ C2 constant
+    # (D^ = 0 when B2 depends on rho)
+    if options.lyapunov != "affine_y" and (constant("C2") or not gp.B2.is_constant):
+        return True, False
+    # Psi31 = [(B1 + B2 D^ D21)'; C1 X + D12 C^]: constant with X and C^ constant
+    if options.lyapunov != "affine_x":
+        return True, True
+    return False, False
+
+
+def _central_ahat(gp: GeneralizedPlant, X: Affine, Y: Affine, Bhat, Chat: Affine, Dhat,
+                  gamma: float, points) -> Affine:
+    """A^(rho) = Psi23 Psi33^-1 Psi31 - Psi21 (module docstring), affine in rho by the choice of
+    the formulation: its terms from 1 + n_rho evaluations, checked on every LMI point."""
+    n = gp.order
+    zero = np.zeros((n, n))
+
+    def at(rho):
+        Psi = bounded_real_lmi(gp.at(rho), X(rho), Y(rho), zero, Bhat, Chat(rho), Dhat, gamma,
+                               zero, zero, bmat=np.block)
+        return (Psi[n:2 * n, 2 * n:] @ np.linalg.solve(Psi[2 * n:, 2 * n:], Psi[2 * n:, :n])
+                - Psi[n:2 * n, :n])
+
+    rho0 = np.zeros(gp.n_rho)
+    A0 = at(rho0)
+    terms = []
+    for i in range(gp.n_rho):
+        e = np.zeros(gp.n_rho)
+        e[i] = 1.0
+        terms.append(at(e) - A0)
+    Ahat = Affine((A0,) + tuple(terms))
+    scale = max(np.abs(A0).max(), max((np.abs(T).max() for T in terms), default=0.0), 1e-300)
+    for rho in points:
+        if np.abs(Ahat(rho) - at(rho)).max() > 1e-8 * scale * (1 + np.abs(rho).max()):
+            raise SynthesisError(f"design '{gp.design}': internal error: the eliminated A^ is not "
+                                 f"affine in rho at rho = {list(rho)}")
+    return Ahat
 
 
 def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, design: str, preset: str,
