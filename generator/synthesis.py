@@ -82,11 +82,17 @@ PILOT_SETTINGS = {**CLARABEL_SETTINGS, "tol_gap_abs": 1e-2, "tol_gap_rel": 1e-2,
                   "max_iter": 60}
 PILOT_ATTEMPTS = (PILOT_SETTINGS, {**PILOT_SETTINGS, "static_regularization_constant": 1e-7},
                   {**PILOT_SETTINGS, "static_regularization_constant": 1e-6})
-#: the final solve, and what is tried when clarabel stops with a numerical error: its KKT
+#: the final solve, in order until one ends with a solution that satisfies its LMIs: first
+#: without iterative refinement (a quarter of clarabel's time at 16 plant states, gamma within
+#: 0.15 %), then clarabel's defaults, then a raised static regularization -- clarabel's KKT
 #: factorization fails at the first iteration for some well-posed problems (chains of 3 and 4
-#: masses) unless its static regularization is raised (measured: gamma within 0.05 %)
-SOLVER_ATTEMPTS = (CLARABEL_SETTINGS, {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-7},
+#: masses) unless it is raised (measured: gamma within 0.05 %)
+SOLVER_ATTEMPTS = ({**CLARABEL_SETTINGS, "iterative_refinement_enable": False}, CLARABEL_SETTINGS,
+                   {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-7},
                    {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-6})
+#: a solution whose scaled LMIs have an eigenvalue below -LMI_VIOLATION x their largest one is
+#: not accepted (the next attempt runs)
+LMI_VIOLATION = 1e-6
 #: bounds of the work of one synthesis: LMI points (grid points x rate vertices) and the bytes of
 #: the LMI coefficient data (about 8 (variables) (LMI size)^2 per LMI)
 MAX_LMI_POINTS = 1000
@@ -358,7 +364,8 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     t1 = time.perf_counter()
     for settings in SOLVER_ATTEMPTS:
         prob = problem.solve(cones, scalings, settings)
-        if prob is not None:
+        if prob is not None and (prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+                                 or problem.satisfied(cones, scalings)):
             break
     t2 = time.perf_counter()
     if prob is None:
@@ -548,6 +555,20 @@ class _LmiProblem:
         except cp.error.SolverError:
             return None
         return prob
+
+    def satisfied(self, cones, scalings) -> bool:
+        """Whether the solution z satisfies every (scaled) cone to LMI_VIOLATION relative."""
+        z = self.z.value
+        if z is None or not np.all(np.isfinite(z)):
+            return False
+        for k, (F0, F) in enumerate(cones):
+            M = F0 + np.tensordot(z, F, axes=1)
+            if scalings is not None:
+                M = M * np.outer(scalings[k], scalings[k])
+            ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+            if ev[0] < -LMI_VIOLATION * max(1.0, abs(ev[-1])):
+                return False
+        return True
 
     def pilot_scalings(self, cones):
         """d = diag(M)^-1/2 per cone, M the cone's matrix at a rough solution of the LMIs on the

@@ -1,4 +1,4 @@
-"""LMI synthesis: gamma against the frozen lower bounds and the issue's reference figures, the
+"""LMI synthesis: gamma against the frozen LTI optima and the issue's reference figures, the
 options and their guarantees, infeasible and inaccurate solver outcomes, the other examples."""
 
 import dataclasses
@@ -18,11 +18,15 @@ from generator.model import model_from_dict
 from generator.synthesis import (PRESETS, SynthesisOptions, build_controller, default_grid_points,
                                  preset_options, synthesize)
 
-# the issue's reference figures (cvxpy 1.9 + clarabel, same generalized plant)
-PAPER_GAMMA = {"l2": 0.906, "li2": 0.982}
-FROZEN_LOWER_BOUND = {"l2": {0.0: 0.848, 2.0: 0.766}, "li2": {0.0: 0.848, 2.0: 0.755}}
+# the issue's reference figures (cvxpy 1.9 + clarabel on the unscaled full LMIs, same generalized
+# plant): each was where clarabel's tolerances stopped it, 1-5 % above the optimum (issue 10: the
+# scaled, eliminated LMIs reach lower values, every controller verified); they are upper bounds
+PAPER_GAMMA = {"l2": 0.906, "li2": 0.982}              # the paper: 0.91, 0.98
+FROZEN_FIGURES = {"l2": {0.0: 0.848, 2.0: 0.766}, "li2": {0.0: 0.848, 2.0: 0.755}}
 RATE_BOUNDED_GAMMA = {"l2": 1.05, "li2": 1.35}        # X affine, nu = 1, grid
 CONSTANT_VERTICES_GAMMA = {"l2": 1.06, "li2": 1.41}   # both blocks constant, vertices
+#: how far below an old figure the accurate optimum may lie (measured: 2.5 % to 5.5 %)
+BELOW_FIGURE = 0.92
 RATE_BOUNDED = dict(lyapunov="affine_x", rate_bound=1.0)
 CONSTANT_VERTICES = dict(lyapunov="constant", points="vertices")
 SOLVER_RTOL = 1e-5       # relative accuracy of gamma from clarabel (for inequalities between optima)
@@ -60,13 +64,15 @@ def lti_optimum(duffing):
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_frozen_lower_bounds_are_the_lti_optima(lti_optimum, design):
-    for rho, expected in FROZEN_LOWER_BOUND[design].items():
+def test_frozen_lmi_optima_are_achieved_by_their_lti_controllers(lti_optimum, design):
+    for rho, figure in FROZEN_FIGURES[design].items():
         gamma, achieved, _ = lti_optimum[design][rho]
-        # the LTI controller achieves its LMI bound (Hamiltonian H-inf norm) ...
+        # the LTI controller achieves its LMI bound (Hamiltonian H-inf norm), and the bound is
+        # tight: the LMI optimum is the LTI H-inf optimum (exact for constant Lyapunov matrices)
         assert achieved <= gamma * (1 + 1e-3)
-        # ... and the issue's figure for gamma* lies within 1 % of [achieved, LMI gamma]
-        assert achieved * 0.99 <= expected <= gamma * 1.01, (design, rho, achieved, gamma)
+        assert gamma <= achieved * (1 + 2e-3), (design, rho, achieved, gamma)
+        # the issue's figure was an upper bound of gamma*: a controller achieves less
+        assert BELOW_FIGURE * figure <= achieved <= figure, (design, rho, achieved, figure)
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
@@ -78,16 +84,19 @@ def test_lpv_gamma_is_above_the_frozen_lower_bounds(designs, lti_optimum, design
     for rho, (gamma_lti, achieved, P) in lti_optimum[design].items():
         assert inc.gamma >= gamma_lti * (1 - SOLVER_RTOL)
         h, _ = hinf_norm(*closed_loop(P, *inc.matrices([rho])))
-        # gamma* is within ~1 % below the achieved LTI norm (issue's figures): 2 % margin
-        assert 0.98 * achieved <= h <= inc.gamma * (1 + 1e-3)
+        # the LTI optimum (= its controller's achieved norm, previous test) bounds the frozen
+        # LPV controller's norm from below
+        assert achieved * (1 - 2e-3) <= h <= inc.gamma * (1 + 1e-3)
     assert report.verification.worst_hinf <= inc.gamma * (1 + 1e-3)
     assert report.verification.all_stable
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_paper_preset_reproduces_the_paper(designs, design):
+def test_paper_preset_is_at_least_as_good_as_the_paper(designs, design):
+    """The paper's 0.91 / 0.98 are upper bounds: the accurate optimum of the same LMIs is lower
+    (measured 0.881 / 0.940)."""
     inc, _, report = designs.get(design, "paper")
-    assert inc.gamma == pytest.approx(PAPER_GAMMA[design], rel=0.01)
+    assert BELOW_FIGURE * PAPER_GAMMA[design] <= inc.gamma <= PAPER_GAMMA[design]
     assert report.verification.passed, report.verification.checks()
     assert report.synthesis.points.shape == (11, 1)       # the issue's 11-point grid
     assert "frozen or slowly varying rho only" in inc.guarantee
@@ -111,7 +120,7 @@ def test_default_preset_is_close_to_the_paper_and_well_conditioned(designs, desi
 @pytest.mark.parametrize("design", ["l2", "li2"])
 def test_rate_bounded_design_synthesizes_and_verifies(designs, design):
     inc, _, report = designs.get(design, "paper", **RATE_BOUNDED)
-    assert inc.gamma == pytest.approx(RATE_BOUNDED_GAMMA[design], rel=0.02)
+    assert BELOW_FIGURE * RATE_BOUNDED_GAMMA[design] <= inc.gamma <= RATE_BOUNDED_GAMMA[design]
     ver = report.verification
     assert ver.passed, ver.checks()
     assert "|d rho_i/dt| <= 1" in inc.guarantee
@@ -126,7 +135,8 @@ def test_rate_bounded_design_synthesizes_and_verifies(designs, design):
 @pytest.mark.parametrize("design", ["l2", "li2"])
 def test_constant_lyapunov_on_vertices(designs, design):
     inc, _, _ = designs.get(design, "paper", check=False, **CONSTANT_VERTICES)
-    assert inc.gamma == pytest.approx(CONSTANT_VERTICES_GAMMA[design], rel=0.02)
+    assert (BELOW_FIGURE * CONSTANT_VERTICES_GAMMA[design] <= inc.gamma
+            <= CONSTANT_VERTICES_GAMMA[design])
     assert "quadratic stability" in inc.guarantee and "vertices" in inc.guarantee
     frozen = designs.get(design, "paper")[0].gamma
     assert inc.gamma >= frozen * (1 - SOLVER_RTOL)
@@ -192,14 +202,13 @@ def test_overrides_of_none_keep_the_preset():
 
 
 def test_uncontrollable_unstable_mode_is_infeasible():
-    """An unstable state that neither u nor y sees: no controller stabilizes it."""
+    """An unstable state that neither u nor y sees: no controller stabilizes it; found before
+    solving, and the message names the state."""
     data = tomllib.loads((EXAMPLES / "duffing.toml").read_text())
     data["states"]["x3"] = {"derivative": "x3"}
     gp = generalized_plant(model_from_dict(data), "l2")
-    # clarabel's certificate may be exact or 'inaccurate' (it depends on round-off): both are
-    # infeasibility, and the message names the status
-    with pytest.raises(InfeasibleError,
-                       match=r"infeasible \(solver status 'infeasible(_inaccurate)?'\)") as info:
+    with pytest.raises(InfeasibleError, match=r"not stabilizable .* mode at s = 1 \(mostly state "
+                                              r"'x3'\)") as info:
         synthesize(gp, preset_options("default"))
     assert "\n" not in str(info.value)
 
