@@ -2,7 +2,9 @@
 
 Prints medians of the wall time of
   1. each Duffing synthesis (l2 / li2 x paper / default): embedding + generalized plant + LMIs +
-     reconstruction, i.e. design_controller(check=False), split into cvxpy setup and solver time;
+     reconstruction, i.e. design_controller(check=False), split into setup (checks, LMI data, the
+     pilot solve that scales the LMIs) and the final solve; wall and process (cpu) time -- on a
+     shared machine the cpu time is what the wall time would be on an idle core;
      target (issue 2): <= 1.0 s with the default preset;
   2. the growth with plant order: chains of 1 to 8 Duffing-like masses (2 to 16 plant states), the
      cubic spring on the measured first mass (generalized plant order = 2 masses + W1 + W2);
@@ -103,17 +105,18 @@ def time_synthesis(plant, design: str, preset: str, repeats: int, *, verify: boo
     """Medians of (wall, cvxpy setup, solver) seconds, the last gamma / solver status and report,
     and (verify=True) whether verify(gp, realized) passed on the last run (not timed in the wall).
     A failed synthesis is reported (wall time of the failed attempt, status = the error)."""
-    walls, setups, solves = [], [], []
+    walls, cpus, setups, solves = [], [], [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 inc, realized, report = design_controller(plant, design, preset, check=False)
         except SynthesisError as exc:
-            return Timing(time.perf_counter() - t0, float("nan"), float("nan"), float("nan"),
-                          f"FAILED: {exc}", None, None)
+            return Timing(time.perf_counter() - t0, time.process_time() - c0, float("nan"),
+                          float("nan"), float("nan"), f"FAILED: {exc}", None, None)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         setups.append(report.synthesis.setup_time)
         solves.append(report.synthesis.solve_time)
     verified = None
@@ -121,13 +124,14 @@ def time_synthesis(plant, design: str, preset: str, repeats: int, *, verify: boo
         ver = verify_controller(report.generalized_plant, realized)
         verified = "yes" if ver.passed else "NO: " + "; ".join(
             f"{name} {measured}" for name, measured, ok in ver.checks() if not ok)
-    return Timing(statistics.median(walls), statistics.median(setups), statistics.median(solves),
-                  inc.gamma, report.synthesis.status, report, verified)
+    return Timing(statistics.median(walls), statistics.median(cpus), statistics.median(setups),
+                  statistics.median(solves), inc.gamma, report.synthesis.status, report, verified)
 
 
 @dataclass
 class Timing:
     wall: float
+    cpu: float          # process time: what the wall time would be on an idle core
     setup: float
     solve: float
     gamma: float
@@ -151,28 +155,30 @@ def main(argv=None) -> int:
 
     print(f"1. Duffing synthesis (embedding + generalized plant + LMIs + reconstruction), median "
           f"of {args.repeats}")
-    print(f"   {'design':6} {'preset':8} {'wall s':>8} {'setup s':>8} {'solve s':>8} {'gamma':>8}  status")
+    print(f"   {'design':6} {'preset':8} {'wall s':>8} {'cpu s':>8} {'setup s':>8} {'solve s':>8} "
+          f"{'gamma':>8}  status")
     duffing = builtin_model()
     for design in ("l2", "li2"):
         for preset in ("paper", "default"):
             t = time_synthesis(duffing, design, preset, args.repeats)
             flag = "  (target <= 1.0 s: " + ("met)" if t.wall <= 1.0 else "NOT met)") \
                 if preset == "default" else ""
-            print(f"   {design:6} {preset:8} {t.wall:8.3f} {t.setup:8.3f} {t.solve:8.3f} {t.gamma:8.4f}  "
-                  f"{t.status}{flag}", flush=True)
+            print(f"   {design:6} {preset:8} {t.wall:8.3f} {t.cpu:8.3f} {t.setup:8.3f} {t.solve:8.3f} "
+                  f"{t.gamma:8.4f}  {t.status}{flag}", flush=True)
     print()
 
     masses = args.masses or ((1, 2, 3) if args.quick else range(1, 9))
-    header = (f"   {'states':>6} {'order':>5} {'n_rho':>5} {'points':>6} {'wall s':>8} {'setup s':>8} "
-              f"{'solve s':>8} {'gamma':>8}  {'verified':8}  status")
+    header = (f"   {'states':>6} {'order':>5} {'n_rho':>5} {'points':>6} {'wall s':>8} {'cpu s':>8} "
+              f"{'setup s':>8} {'solve s':>8} {'gamma':>8}  {'verified':8}  status")
 
     def row(plant_states, order, n_rho, t: Timing, target: float) -> str:
         points = len(t.report.synthesis.points) if t.report else 0
         verified = "-" if t.verified is None else t.verified
         met = t.report is not None and t.verified in (None, "yes") and t.wall <= target
-        flag = f"  (target <= {target:g} s and verified: " + ("met)" if met else "NOT met)")
-        return (f"   {plant_states:6d} {order:5d} {n_rho:5d} {points:6d} {t.wall:8.3f} {t.setup:8.3f} "
-                f"{t.solve:8.3f} {t.gamma:8.4f}  {verified:8}  {t.status}{flag}")
+        what = f"<= {target:g} s" + ("" if t.verified is None else " and verified")
+        flag = f"  (target {what}: " + ("met)" if met else "NOT met)")
+        return (f"   {plant_states:6d} {order:5d} {n_rho:5d} {points:6d} {t.wall:8.3f} {t.cpu:8.3f} "
+                f"{t.setup:8.3f} {t.solve:8.3f} {t.gamma:8.4f}  {verified:8}  {t.status}{flag}")
 
     print(f"2. growth with plant order (chain of Duffing-like masses, li2, default preset, 11-point "
           f"grid), median of {args.growth_repeats}")
@@ -192,6 +198,8 @@ def main(argv=None) -> int:
         t = time_synthesis(plant, "li2", "default", args.growth_repeats, verify=not args.no_verify)
         order = generalized_plant(plant, "li2").order
         print(row(len(plant.states), order, n_rho, t, 30.0), flush=True)
+    if hasattr(os, "getloadavg"):
+        print(f"\nload average (1 min) at the end: {os.getloadavg()[0]:.2f}")
     return 0
 
 
