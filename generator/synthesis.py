@@ -90,8 +90,8 @@ PILOT_ATTEMPTS = (PILOT_SETTINGS, {**PILOT_SETTINGS, "static_regularization_cons
 SOLVER_ATTEMPTS = ({**CLARABEL_SETTINGS, "iterative_refinement_enable": False}, CLARABEL_SETTINGS,
                    {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-7},
                    {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-6})
-#: a solution whose scaled LMIs have an eigenvalue below -LMI_VIOLATION x their largest one is
-#: not accepted (the next attempt runs)
+#: a solution whose scaled LMIs have an eigenvalue below -LMI_VIOLATION x their largest one
+#: makes the next attempt run (after the last one: a warning, the verification decides)
 LMI_VIOLATION = 1e-6
 #: bounds of the work of one synthesis: LMI points (grid points x rate vertices) and the bytes of
 #: the LMI coefficient data (about 8 (variables) (LMI size)^2 per LMI)
@@ -362,10 +362,19 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     cones = problem.cones(problem.points)
     scalings = problem.pilot_scalings(cones)
     t1 = time.perf_counter()
+    prob, violated = None, 0.0
     for settings in SOLVER_ATTEMPTS:
-        prob = problem.solve(cones, scalings, settings)
-        if prob is not None and (prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-                                 or problem.satisfied(cones, scalings)):
+        # an outcome that ends the attempts: a solution that satisfies its LMIs, or a certificate;
+        # otherwise the last outcome stands (clarabel leaves z at its last solution)
+        attempt = problem.solve(cones, scalings, settings)
+        if attempt is None:
+            continue
+        prob, violated = attempt, 0.0
+        if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            violated = problem.violation(cones, scalings)
+            if violated <= LMI_VIOLATION:
+                break
+        elif prob.status in (cp.INFEASIBLE, cp.UNBOUNDED):
             break
     t2 = time.perf_counter()
     if prob is None:
@@ -390,8 +399,11 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     z = problem.z.value
     if z is None or not np.all(np.isfinite(z)) or not z[0] > 0:
         raise problem.numerical_trouble(f"returned status '{status}' without a finite solution")
-    if status == cp.OPTIMAL_INACCURATE:
-        warnings.warn("LMI solver status 'optimal_inaccurate': the verification decides whether the "
+    if status == cp.OPTIMAL_INACCURATE or violated > LMI_VIOLATION:
+        # every attempt ended so: keep the last solution, the verification decides
+        worse = (f", its solution violates the LMIs by up to {violated:.2g} (relative)"
+                 if violated > LMI_VIOLATION else "")
+        warnings.warn(f"LMI solver status '{status}'{worse}: the verification decides whether the "
                       "controller is acceptable", RuntimeWarning, stacklevel=2)
     decision = problem.decision(np.asarray(z, dtype=float))
     return SynthesisResult(float(z[0]), options, decision, problem.points, status, t2 - t1, t1 - t0,
@@ -556,19 +568,20 @@ class _LmiProblem:
             return None
         return prob
 
-    def satisfied(self, cones, scalings) -> bool:
-        """Whether the solution z satisfies every (scaled) cone to LMI_VIOLATION relative."""
+    def violation(self, cones, scalings) -> float:
+        """The largest violation of a (scaled) cone at the solution z, relative to the cone's
+        largest eigenvalue (0 when z satisfies them all; inf without a finite z)."""
         z = self.z.value
         if z is None or not np.all(np.isfinite(z)):
-            return False
+            return math.inf
+        worst = 0.0
         for k, (F0, F) in enumerate(cones):
             M = F0 + np.tensordot(z, F, axes=1)
             if scalings is not None:
                 M = M * np.outer(scalings[k], scalings[k])
             ev = np.linalg.eigvalsh(0.5 * (M + M.T))
-            if ev[0] < -LMI_VIOLATION * max(1.0, abs(ev[-1])):
-                return False
-        return True
+            worst = max(worst, -ev[0] / max(1.0, abs(ev[-1])))
+        return float(worst)
 
     def pilot_scalings(self, cones):
         """d = diag(M)^-1/2 per cone, M the cone's matrix at a rough solution of the LMIs on the

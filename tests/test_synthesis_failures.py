@@ -275,3 +275,25 @@ def test_chain_of_four_masses_synthesizes_and_verifies():
     assert report.synthesis.status in ("optimal", "optimal_inaccurate")
     assert report.verification.passed, report.verification.checks()
     assert 0.85 < inc.gamma < 1.0
+
+
+def test_solution_that_violates_its_lmis_is_kept_with_a_warning(monkeypatch, duffing_plant):
+    """A solver that reports 'optimal' for a point violating its LMIs (here gamma lowered by 10 %
+    after the solve): every attempt is made, then the solution is returned with one warning --
+    the verification decides (it rejects this one: tests/test_cli_synthesize.py)."""
+    original = cp.Problem.solve
+    calls = []
+
+    def solve(self, *args, **kwargs):
+        value = original(self, *args, **kwargs)
+        calls.append(kwargs)
+        for v in self.variables():
+            v.value = v.value * np.where(np.arange(v.size) == 0, 0.9, 1.0)
+        return value
+    monkeypatch.setattr(cp.Problem, "solve", solve)
+    gp = generalized_plant(duffing_plant, "l2")
+    with pytest.warns(RuntimeWarning, match=r"status 'optimal', its solution violates the LMIs by "
+                                            r"up to [0-9.e-]+ \(relative\): the verification"):
+        result = synthesize(gp, preset_options("default", grid_points=3))
+    assert len(calls) == 1 + len(synthesis.SOLVER_ATTEMPTS)      # the pilot, then every attempt
+    assert result.status == "optimal"
