@@ -90,7 +90,8 @@ def _check_tracking_inputs(gp: GeneralizedPlant) -> None:
             continue                  # a pole of W1 on the axis at w: the detectability check says so
         bound = max(bound, float(np.linalg.svd(W1, compute_uv=False)[nu]))
     if bound > TRACKING_GAMMA_LIMIT:
-        raise InfeasibleError(
+        # feasible, but only with a gamma that makes the design meaningless
+        raise SynthesisError(
             f"design '{gp.design}': {ny} measured outputs but only {nu} control input(s): the "
             f"tracking errors of all outputs cannot be made small together, every controller has "
             f"gamma >= {bound:.3g} with these W1 weights; use as many control inputs as measured "

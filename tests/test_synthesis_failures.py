@@ -90,7 +90,7 @@ def test_weight_with_an_integrator_names_the_weight(no_solver, duffing_plant):
 def test_two_outputs_with_one_input(no_solver):
     data = edited(outputs={"y2": {"expression": "x2"}})
     gp = generalized_plant(model_from_dict(data), "l2")
-    with pytest.raises(InfeasibleError) as info:
+    with pytest.raises(SynthesisError) as info:
         synthesize(gp, preset_options("default"))
     text = one_line(info)
     # W1's gain at 0 rad/s is 2.506 / 2.506e-4 = 1e4: the bound sigma_2(diag(W1, W1)) = 1e4
