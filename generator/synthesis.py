@@ -36,17 +36,18 @@ constant) is imposed on the vertices of P, which covers all of P.
 Numerics (measured, bench/bench_synthesis.py): the LMI entries span many decades inside one
 matrix -- the weights' poles (2.5e-4 and 8e4 rad/s) multiply X and Y, whose entries range from
 ~1 to ~1e4 at the optimum -- and clarabel equilibrates a PSD cone with one scale only, so its
-stopping tests, relative to the largest entries, were met far from the optimum: gamma 3-4 %
+stopping tests, relative to the largest entries, were met far from the optimum: gamma 2.5-4.5 %
 high on the Duffing, 80-200 iterations, NumericalError at the first iteration for chains of 4 to
 7 masses. Each LMI is therefore solved as the congruent D L D < 0 (the same condition: nothing
 to undo in the controller) with D = diag(L_ii)^-1/2 of a cheap pilot solution (LMIs on the
 vertices only, tolerance 1e-2): the final solve sees matrices with a unit diagonal near its
-optimum. With that, the optimum is reached in 30-40 iterations, and gamma is 2.5-4.5 % lower
-than the unscaled solves gave (every controller verified). Near the optimum I - X Y is close to
-singular for beta = 1 (an infimum), which is why the default preset keeps beta = 1.1. The cost of
-an iteration is that of clarabel's KKT factorization, ~(LMI rows) x (variables it touches)^2:
-the affine Lyapunov block is therefore parametrized by its values at the vertices of a simplex
-of P (_Layout), so that an LMI at a vertex touches one of them only.
+optimum. With that, every chain of 1 to 8 masses is solved in 25-35 iterations (every controller
+verified) and the Duffing's gamma is the lower, accurate one. Near the optimum I - X Y is close
+to singular for beta = 1 (an infimum), which is why the default preset keeps beta = 1.1. The
+cost of an iteration is that of clarabel's KKT factorization, ~(LMI rows) x (variables the LMI
+touches)^2: the affine Lyapunov block is therefore parametrized by its values at the vertices of
+a simplex of P (_Layout), so that an LMI at a vertex touches one of them only (-7 % per
+iteration at 16 plant states).
 """
 
 from __future__ import annotations
