@@ -56,7 +56,9 @@ def test_paper_preset_on_the_builtin_model(capsys, tmp_path, design):
     assert rc == 0, out + err
     assert err == ""
     gamma = float(re.search(r"gamma = ([0-9.]+)", out).group(1))
-    assert gamma == pytest.approx(PAPER_GAMMA[design], rel=0.01)
+    # the eliminated, scaled LMIs reach a lower gamma than the paper's (feasible for the full LMIs,
+    # verified): at most the paper's figure, and not more than 8 % below it
+    assert 0.92 * PAPER_GAMMA[design] <= gamma <= PAPER_GAMMA[design]
     assert "guarantee: " in out and "verification on 41 scheduling points" in out
     assert "FAIL" not in out and re.search(r"info fastest frozen controller pole +-[0-9.e+]+ rad/s", out)
     # the printout is honest: every check line is pass, FAIL or info, none reads 'ok'
@@ -125,7 +127,7 @@ BAD_MODELS = {
     "unschedulable Jacobian": (_edit("- d*x2 + u", "- d*x2 - x2**3 + u"),
                                r"entry A\[1,1\] .*not reproduced"),
     "infeasible": (_edit('[inputs.u]', '[states.x3]\nderivative = "x3"\n\n[inputs.u]'),
-                   r"infeasible \(solver status 'infeasible(_inaccurate)?'\)"),
+                   r"not stabilizable at rho = \[0\]: its mode at s = 1 \(mostly state 'x3'\)"),
 }
 
 
