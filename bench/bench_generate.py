@@ -1,0 +1,128 @@
+"""Benchmark of `lpvfmu generate` (no arguments: built-in Duffing, both designs, default preset,
+FMI 2, the paper's experiment with its 4 co-simulated runs and their reference simulations).
+
+Prints, as medians over repeats (each repeat a fresh Python process, as a user runs it):
+  * the wall time of `python -m generator generate --out DIR` and its exit code;
+  * with --phases: where that time goes (imports, synthesis, verification, FMU builds, the
+    co-simulations, each reference simulation, figures, the rest), measured in a child process
+    that wraps the pipeline's stage functions with timers and runs the same `generate`.
+Target: <= 8 s wall on the 2-core machine, every check of today (exit code 0).
+
+    PYTHONPATH=. python bench/bench_generate.py [--repeats 3] [--phases]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# (module, attribute, phase): the stage functions `generate` calls, looked up at call time
+PHASES = (
+    ("generator.pipeline", "generalized_plant", "synthesis"),
+    ("generator.pipeline", "synthesize", "synthesis"),
+    ("generator.pipeline", "build_controller", "synthesis"),
+    ("generator.pipeline", "verify", "verification"),
+    ("generator.fmu", "build_plant_fmu", "fmu builds"),
+    ("generator.fmu", "build_controller_fmu", "fmu builds"),
+    ("generator.controller_json", "write_controller_json", "controller json"),
+    ("generator.experiment", "simulate_closed_loop", "co-simulation"),
+    ("generator.experiment", "sampled_data_reference", "sampled-data reference"),
+    ("generator.experiment", "continuous_reference", "continuous reference"),
+    ("generator.experiment", "_figures", "figures"),
+)
+
+
+def child(out_dir: str) -> None:
+    """Run `generate` once with timers around the stage functions; print the phases as JSON."""
+    t_start = time.perf_counter()
+    import importlib
+
+    from generator import cli
+    for mod in {m for m, _, _ in PHASES}:
+        importlib.import_module(mod)
+    t_imported = time.perf_counter()
+    totals: dict[str, float] = {}
+    active = [0]      # nesting depth: a stage called inside another counts once
+
+    def timed(fun, phase):
+        def wrapper(*args, **kwargs):
+            if active[0]:
+                return fun(*args, **kwargs)
+            active[0] += 1
+            t0 = time.perf_counter()
+            try:
+                return fun(*args, **kwargs)
+            finally:
+                totals[phase] = totals.get(phase, 0.0) + time.perf_counter() - t0
+                active[0] -= 1
+        return wrapper
+
+    for mod, attr, phase in PHASES:
+        m = sys.modules[mod]
+        setattr(m, attr, timed(getattr(m, attr), phase))
+    import io
+    import contextlib
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = cli.main(["generate", "--out", out_dir])
+    t_end = time.perf_counter()
+    totals["imports"] = t_imported - t_start
+    totals["rest"] = (t_end - t_start) - sum(totals.values())
+    totals["total (in process)"] = t_end - t_start
+    print(json.dumps({"exit_code": code, "phases": totals}))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--phases", action="store_true", help="also the per-phase breakdown")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        child(args.child)
+        return 0
+
+    print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, Python {platform.python_version()}")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    walls, codes, phases = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.repeats):
+            load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+            out = Path(tmp) / f"run{i}"
+            t0 = time.perf_counter()
+            proc = subprocess.run([sys.executable, "-m", "generator", "generate", "--out", str(out)],
+                                  cwd=ROOT, env=env, capture_output=True, text=True)
+            walls.append(time.perf_counter() - t0)
+            codes.append(proc.returncode)
+            print(f"  run {i + 1}: {walls[-1]:.2f} s wall, exit code {proc.returncode} "
+                  f"(load average before: {load})")
+            if proc.returncode not in (0, 1):
+                print(proc.stderr[-2000:])
+            if args.phases:
+                proc = subprocess.run([sys.executable, __file__, "--child", str(out) + "_p"],
+                                      cwd=ROOT, env=env, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    print(proc.stderr[-2000:])
+                    return 1
+                phases.append(json.loads(proc.stdout.strip().splitlines()[-1])["phases"])
+    print(f"lpvfmu generate: median {statistics.median(walls):.2f} s wall over {len(walls)} runs "
+          f"({', '.join(f'{w:.2f}' for w in walls)}), exit codes {codes} (target <= 8 s, exit 0)")
+    if phases:
+        print("phases (median over the runs, seconds, in one process):")
+        for name in phases[0]:
+            print(f"  {name:<26} {statistics.median(p.get(name, 0.0) for p in phases):7.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
