@@ -4,15 +4,21 @@ built from the model and the synthesis result, not from the FMUs.
 (a) `continuous_reference`: the continuous-time closed loop, nonlinear plant and controller
     x_c' = A(rho) x_c + B(rho) e, u = C(rho) x_c + D(rho) e with e = r - y and
     rho = clip(psi(y), P) evaluated continuously (for the li2 primal form K the matrices follow
-    rho(t)); solved with `scipy.integrate.solve_ivp` (stiff method, rtol 1e-10, atol 1e-12),
-    split at the signals' discontinuities.
+    rho(t)); solved by LSODA (ODEPACK through `scipy.integrate.odeint`, rtol 1e-10, atol 1e-12;
+    or solve_ivp's Radau / BDF), split at the signals' discontinuities.
 (b) `sampled_data_reference`: the loop with the co-simulation master's timing and zero-order
     hold. Gauss-Seidel: at t_k read y_k, rho_k = clip(psi(y_k)), u_k = C(rho_k) x_k + D(rho_k) e_k;
-    over [t_k, t_k+1] the plant with u_k + d_k held (solve_ivp DOP853, rtol 1e-12) and the
-    controller by its exact ZOH discretization at rho_k (scipy.linalg.expm of the augmented
-    matrix). Jacobi: the controller output read at t_k still reflects the inputs of t_{k-1}:
-    u_k = C(rho_{k-1}) x_k + D(rho_{k-1}) e_{k-1}, with e_{-1} = 0 and rho_{-1} = clip(psi(0))
-    (the FMUs' zero start values of their inputs).
+    over [t_k, t_k+1] the plant with u_k + d_k held (error-controlled, rtol 1e-12, atol 1e-14)
+    and the controller by its exact ZOH discretization at rho_k (the exponential of the
+    augmented matrix). Jacobi: the controller output read at t_k still reflects the inputs of
+    t_{k-1}: u_k = C(rho_{k-1}) x_k + D(rho_{k-1}) e_{k-1}, with e_{-1} = 0 and
+    rho_{-1} = clip(psi(0)) (the FMUs' zero start values of their inputs).
+
+Both run on one of two engines (ENGINES), with the same equations, solvers' tolerances and
+results to round-off: 'compiled' evaluates the loop in the C kernel of reference_kernel.py
+(plant between samples by Gragg-Bulirsch-Stoer extrapolation; ~0.05 s for a 20 s run at 1 ms),
+'python' in lambdified sympy and numpy (plant between samples by scipy's DOP853, controller ZOH
+by scipy.linalg.expm; ~5 s). The kernel shares no code with the FMUs it checks.
 
 `compare` gives the largest deviations of a co-simulation from a reference on the same grid.
 """
@@ -30,7 +36,7 @@ import scipy.linalg
 import sympy as sp
 
 from .cosim import CoSimResult, Signal, parse_signal, time_grid
-from .errors import SimulationError
+from .errors import BuildError, SimulationError
 from .model import Plant
 from .realization import RealizedController
 
@@ -38,6 +44,9 @@ CONTINUOUS_RTOL = 1e-10
 CONTINUOUS_ATOL = 1e-12
 PLANT_RTOL = 1e-12
 PLANT_ATOL = 1e-14
+#: 'compiled': the C kernel of reference_kernel.py; 'python': scipy and lambdified sympy (the
+#: first implementation, ~50x slower); 'auto': compiled, or python when no kernel can be built
+ENGINES = ("auto", "compiled", "python")
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,6 +161,66 @@ def _lambdify(args, expr):
         return sp.lambdify(args, expr, modules="numpy")
 
 
+def _compiled_loop(plant: Plant, controller: RealizedController, engine: str):
+    """(CompiledLoop or None, engine description for the stats)."""
+    if engine not in ENGINES:
+        raise SimulationError(f"unknown reference engine '{engine}' (one of {', '.join(ENGINES)})")
+    if engine == "python":
+        return None, "python"
+    from .reference_kernel import compiled_loop
+    try:
+        return compiled_loop(plant, controller), "compiled"
+    except BuildError as exc:
+        if engine == "compiled":
+            raise SimulationError(f"reference kernel: {exc}") from None
+        return None, f"python (no compiled kernel: {exc})"
+
+
+class _PythonLoop:
+    """The continuous loop's right-hand side and Jacobian from _LoopFunctions."""
+
+    def __init__(self, fn: _LoopFunctions):
+        self.fn = fn
+
+    def rhs(self, z, r, d):
+        fn = self.fn
+        x, xc = z[:fn.nx], z[fn.nx:]
+        y = fn.h(x)
+        A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
+        e = r - y
+        u = C @ xc + D @ e
+        return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
+
+    def jac(self, z, r, d):
+        # frozen rho: exact apart from the controller matrices' dependence on rho
+        fn = self.fn
+        x, xc = z[:fn.nx], z[fn.nx:]
+        y = fn.h(x)
+        A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
+        u = C @ xc + D @ (r - y)
+        fx, fu = fn.jac(x, u + fn.Bd @ d)
+        hx = fn.hx(x)
+        return np.block([[fx - fu @ D @ hx, fu @ C], [-B @ hx, A]])
+
+
+def _segment_values(signals: tuple[Signal, ...], a: float, b: float):
+    """The signals on the segment [a, b) (no breakpoint inside) as a function of t: the value
+    for t in [a, b), the left limit at b for t >= b (the solver must not see the jump that
+    starts the next segment). Piecewise-constant signals are evaluated once."""
+    if all(s.kind == "constant" or s.kind == "step" or
+           (s.kind == "table" and s.interpolation == "hold") for s in signals):
+        value = np.array([float(s(a)) for s in signals])
+        return lambda t: value
+    left = np.array([float(s.left_limit(b)) for s in signals])
+
+    def at(t):
+        if t >= b:
+            return left
+        t = max(t, a)
+        return np.array([float(s(t)) for s in signals])
+    return at
+
+
 def _signals(sig, n: int, what: str) -> tuple[Signal, ...]:
     if isinstance(sig, (list, tuple)):
         if len(sig) != n:
@@ -176,24 +245,27 @@ def _names(plant: Plant, controller: RealizedController) -> dict[str, tuple[str,
 def continuous_reference(plant: Plant, controller: RealizedController, *, reference,
                          disturbance=0.0, stop_time: float, t_eval=None, start_time: float = 0.0,
                          x0=None, method: str = "LSODA", rtol: float = CONTINUOUS_RTOL,
-                         atol: float = CONTINUOUS_ATOL) -> ReferenceResult:
+                         atol: float = CONTINUOUS_ATOL, engine: str = "auto") -> ReferenceResult:
     """Reference (a): the continuous-time closed loop with rho(t) = clip(psi(y(t))).
 
     reference: one Signal (or description) for every measured output, or a sequence of them;
     disturbance: likewise for the plant's disturbance inputs. t_eval: output times (default:
     1 ms grid). method: LSODA by default (stiff-switching BDF/Adams in Fortran: about 10x fewer
     right-hand-side evaluations than Radau here, agreeing with Radau to 2e-10 m on the Li2 6 N
-    run); 'Radau' and 'BDF' work too. The Jacobian given to the solver freezes rho (exact apart
+    run; driven through odeint, which steps in Fortran); 'Radau' and 'BDF' (solve_ivp) work too. The Jacobian given to the solver freezes rho (exact apart
     from the controller matrices' dependence on rho, which only slows Newton's convergence).
+    engine: where the right-hand side, the Jacobian and the outputs are evaluated (ENGINES);
+    the solver and its tolerances are the same for every engine.
     """
     fn = _LoopFunctions(plant, controller)
+    compiled, engine_used = _compiled_loop(plant, controller, engine)
+    loop = compiled if compiled is not None else _PythonLoop(fn)
     refs = _signals(reference, fn.ny, "reference")
     dists = _signals(disturbance, fn.nd, "disturbance")
     t_eval = np.asarray(t_eval if t_eval is not None else
                         time_grid(start_time, stop_time, 1e-3), dtype=float)
     x_start = _initial_plant_state(plant, x0)
     z = np.concatenate([x_start, np.zeros(fn.nc)])
-    nx = fn.nx
     breaks = sorted({b for s in refs + dists for b in s.breakpoints(start_time, stop_time)})
     edges = [float(start_time)] + breaks + [float(stop_time)]
     wall0 = _time.perf_counter()
@@ -204,66 +276,81 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
 
     for seg, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         last = seg == len(edges) - 2
+        r_at, d_at = _segment_values(refs, a, b), _segment_values(dists, a, b)
 
-        def sig_at(t, a=a, b=b):
-            # right-continuous inside [a, b), the left limit at b: the solver must not see the
-            # jump that starts the next segment
-            if t >= b:
-                return (np.array([s.left_limit(b) for s in refs]),
-                        np.array([s.left_limit(b) for s in dists]))
-            t = max(t, a)
-            return np.array([s(t) for s in refs]), np.array([s(t) for s in dists])
+        def rhs(t, z, r_at=r_at, d_at=d_at):
+            return loop.rhs(z, r_at(t), d_at(t))
 
-        def rhs(t, z, sig_at=sig_at):
-            x, xc = z[:nx], z[nx:]
-            y = fn.h(x)
-            r, d = sig_at(t)
-            A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
-            e = r - y
-            u = C @ xc + D @ e
-            return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
-
-        def jac(t, z, sig_at=sig_at):
-            x, xc = z[:nx], z[nx:]
-            y = fn.h(x)
-            r, d = sig_at(t)
-            A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
-            u = C @ xc + D @ (r - y)
-            fx, fu = fn.jac(x, u + fn.Bd @ d)
-            hx = fn.hx(x)
-            return np.block([[fx - fu @ D @ hx, fu @ C], [-B @ hx, A]])
+        def jac(t, z, r_at=r_at, d_at=d_at):
+            return loop.jac(z, r_at(t), d_at(t))
 
         mask = (t_eval >= a) & ((t_eval < b) | (last & (t_eval <= b)))
-        sol = scipy.integrate.solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol,
-                                        jac=jac if method in ("Radau", "BDF", "LSODA") else None,
-                                        dense_output=True)
-        if sol.status < 0:
-            raise SimulationError(f"continuous reference: solve_ivp ({method}) failed on "
-                                  f"[{a:g}, {b:g}] s: {sol.message}")
-        nfev += sol.nfev
-        njev += sol.njev
-        nsteps += len(sol.t) - 1
+        ts = t_eval[mask]
+        if method == "LSODA":
+            seg_states, z, seg_stats = _lsoda(rhs, jac, z, a, b, ts, rtol=rtol, atol=atol)
+        else:
+            seg_states, z, seg_stats = _solve_ivp(rhs, jac, z, a, b, ts, method=method, rtol=rtol,
+                                                  atol=atol)
+        nfev += seg_stats[0]
+        njev += seg_stats[1]
+        nsteps += seg_stats[2]
         if np.any(mask):
-            ts = t_eval[mask]
-            states[mask] = sol.sol(ts).T
+            states[mask] = seg_states
             # outputs at the grid points: right-continuous signals (a point on a jump belongs
             # to the segment that starts there)
             sig_r[mask] = np.column_stack([s(ts) for s in refs]) if refs else 0.0
             sig_d[mask] = np.column_stack([s(ts) for s in dists]) if dists else 0.0
-        z = sol.y[:, -1]
 
+    stats = {"method": method, "rtol": rtol, "atol": atol, "nfev": int(nfev), "njev": int(njev),
+             "steps": int(nsteps), "segments": len(edges) - 1, "engine": engine_used}
+    if compiled is not None:
+        y, rho_raw, u = compiled.outputs(states, sig_r)
+        stats["wall_time"] = _time.perf_counter() - wall0
+        return _assemble("continuous", fn, t_eval, states, sig_r, sig_d,
+                         names=_names(plant, controller), stats=stats, y=y, u=u, rho_raw=rho_raw)
+    stats["wall_time"] = _time.perf_counter() - wall0
     return _assemble("continuous", fn, t_eval, states, sig_r, sig_d, names=_names(plant, controller),
-                     stats={"method": method, "rtol": rtol, "atol": atol, "nfev": int(nfev),
-                            "njev": int(njev), "steps": int(nsteps),
-                            "segments": len(edges) - 1,
-                            "wall_time": _time.perf_counter() - wall0})
+                     stats=stats)
 
 
-def _assemble(kind, fn: _LoopFunctions, t, states, r, d, *, names, stats, u=None, rho_raw=None):
-    """Outputs, controller output and scheduling recomputed from the states on the grid."""
+def _lsoda(rhs, jac, z, a: float, b: float, ts, *, rtol: float, atol: float):
+    """LSODA (ODEPACK, through scipy's odeint: the same Fortran solver as solve_ivp's 'LSODA'
+    without its per-step Python driver) on [a, b], never stepping past b (tcrit); the states
+    at ts by the solver's own interpolation. (states at ts, z(b), (nfev, njev, steps))."""
+    inner = ts[(ts > a) & (ts < b)]
+    tt = np.concatenate([[a], inner, [b]])
+    sol, info = scipy.integrate.odeint(rhs, z, tt, Dfun=jac, tfirst=True, rtol=rtol, atol=atol,
+                                       tcrit=[b], mxstep=10**7, full_output=True,
+                                       printmessg=False)
+    if info["message"] != "Integration successful." or not np.all(np.isfinite(sol)):
+        raise SimulationError(f"continuous reference: LSODA failed on [{a:g}, {b:g}] s: "
+                              f"{info['message']}")
+    at = {t: k for k, t in enumerate(tt.tolist())}
+    states = sol[[at[t] for t in ts.tolist()]] if len(ts) else np.zeros((0, len(z)))
+    stats = (int(info["nfe"][-1]), int(info["nje"][-1]), int(info["nst"][-1]))
+    return states, sol[-1], stats
+
+
+def _solve_ivp(rhs, jac, z, a: float, b: float, ts, *, method: str, rtol: float, atol: float):
+    """scipy's solve_ivp with `method` on [a, b], dense output at ts; as _lsoda."""
+    sol = scipy.integrate.solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol,
+                                    jac=jac if method in ("Radau", "BDF") else None,
+                                    dense_output=True)
+    if sol.status < 0:
+        raise SimulationError(f"continuous reference: solve_ivp ({method}) failed on "
+                              f"[{a:g}, {b:g}] s: {sol.message}")
+    states = sol.sol(ts).T if len(ts) else np.zeros((0, len(z)))
+    return states, sol.y[:, -1], (int(sol.nfev), int(sol.njev), len(sol.t) - 1)
+
+
+def _assemble(kind, fn: _LoopFunctions, t, states, r, d, *, names, stats, y=None, u=None,
+              rho_raw=None):
+    """Outputs, controller output and scheduling recomputed from the states on the grid
+    (those not given)."""
     nx = fn.nx
     x, xc = states[:, :nx], states[:, nx:]
-    y = np.array([fn.h(xi) for xi in x]).reshape(len(t), fn.ny)
+    if y is None:
+        y = np.array([fn.h(xi) for xi in x]).reshape(len(t), fn.ny)
     if rho_raw is None:
         rho_raw = np.array([fn.psi(yi) for yi in y]).reshape(len(t), -1)
     rho = np.clip(rho_raw, fn.lower, fn.upper)
@@ -289,8 +376,14 @@ def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]
 def sampled_data_reference(plant: Plant, controller: RealizedController, *, reference,
                            disturbance=0.0, stop_time: float, step_size: float,
                            start_time: float = 0.0, x0=None, timing: str = "gauss-seidel",
-                           rtol: float = PLANT_RTOL, atol: float = PLANT_ATOL) -> ReferenceResult:
-    """Reference (b): the sampled-data loop on the master's grid (see the module docstring)."""
+                           rtol: float = PLANT_RTOL, atol: float = PLANT_ATOL,
+                           engine: str = "auto") -> ReferenceResult:
+    """Reference (b): the sampled-data loop on the master's grid (see the module docstring).
+
+    engine (ENGINES): 'compiled' integrates the plant between samples by Gragg-Bulirsch-Stoer
+    extrapolation in C, 'python' by scipy's DOP853, both with the error control of rtol, atol
+    (per component: |err| <= atol + rtol |x|); the controller by its exact zero-order hold in
+    both."""
     if timing not in ("gauss-seidel", "jacobi"):
         raise SimulationError(f"unknown timing '{timing}'")
     fn = _LoopFunctions(plant, controller)
@@ -301,6 +394,17 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
     r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
     d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
     x = _initial_plant_state(plant, x0)
+    compiled, engine_used = _compiled_loop(plant, controller, engine)
+    if compiled is not None:
+        wall0 = _time.perf_counter()
+        states, y, u_rec, rho_rec, kstats = compiled.sampled_data(
+            grid, r_all, d_all, x, jacobi=timing == "jacobi", rtol=rtol, atol=atol)
+        stats = {"timing": timing, "step_size": step_size, "engine": engine_used,
+                 "plant_method": "Gragg-Bulirsch-Stoer", "rtol": rtol, "atol": atol, **kstats,
+                 "wall_time": _time.perf_counter() - wall0}
+        return _assemble("sampled-data", fn, grid, states, r_all, d_all,
+                         names=_names(plant, controller), stats=stats, y=y, u=u_rec,
+                         rho_raw=rho_rec)
     xc = np.zeros(fn.nc)
     states = np.zeros((n, fn.nx + fn.nc))
     u_rec = np.zeros((n, fn.nu))
@@ -348,7 +452,7 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
         Phi, Gamma = zoh_cache[key]
         xc = Phi @ xc + Gamma @ e
         e_prev, rho_prev = e, rho
-    stats = {"timing": timing, "step_size": step_size, "plant_method": "DOP853",
+    stats = {"timing": timing, "step_size": step_size, "engine": engine_used, "plant_method": "DOP853",
              "rtol": rtol, "atol": atol, "nfev": int(nfev),
              "wall_time": _time.perf_counter() - wall0}
     return _assemble("sampled-data", fn, grid, states, r_all, d_all,
