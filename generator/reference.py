@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time as _time
+import warnings
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -286,11 +287,17 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
 
         mask = (t_eval >= a) & ((t_eval < b) | (last & (t_eval <= b)))
         ts = t_eval[mask]
-        if method == "LSODA":
-            seg_states, z, seg_stats = _lsoda(rhs, jac, z, a, b, ts, rtol=rtol, atol=atol)
-        else:
-            seg_states, z, seg_stats = _solve_ivp(rhs, jac, z, a, b, ts, method=method, rtol=rtol,
-                                                  atol=atol)
+        try:
+            if method == "LSODA":
+                seg_states, z, seg_stats = _lsoda(rhs, jac, z, a, b, ts, rtol=rtol, atol=atol)
+            else:
+                seg_states, z, seg_stats = _solve_ivp(rhs, jac, z, a, b, ts, method=method,
+                                                      rtol=rtol, atol=atol)
+        except (SimulationError, OverflowError, ZeroDivisionError, ValueError) as exc:
+            # raised by the right-hand side (the kernel's, or math in the lambdified plant)
+            if str(exc).startswith("continuous reference"):
+                raise
+            raise SimulationError(f"continuous reference on [{a:g}, {b:g}] s: {exc}") from None
         nfev += seg_stats[0]
         njev += seg_stats[1]
         nsteps += seg_stats[2]
@@ -319,9 +326,14 @@ def _lsoda(rhs, jac, z, a: float, b: float, ts, *, rtol: float, atol: float):
     at ts by the solver's own interpolation. (states at ts, z(b), (nfev, njev, steps))."""
     inner = ts[(ts > a) & (ts < b)]
     tt = np.concatenate([[a], inner, [b]])
-    sol, info = scipy.integrate.odeint(rhs, z, tt, Dfun=jac, tfirst=True, rtol=rtol, atol=atol,
-                                       tcrit=[b], mxstep=10**7, full_output=True,
-                                       printmessg=False)
+    # hmin a few units of the last place of t: a loop that escapes to infinity in finite time
+    # fails at once instead of shrinking its steps without end
+    hmin = 64 * np.spacing(max(1.0, abs(a), abs(b)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", scipy.integrate.ODEintWarning)    # reported below
+        sol, info = scipy.integrate.odeint(rhs, z, tt, Dfun=jac, tfirst=True, rtol=rtol,
+                                           atol=atol, tcrit=[b], hmin=hmin, mxstep=10**6,
+                                           full_output=True, printmessg=False)
     if info["message"] != "Integration successful." or not np.all(np.isfinite(sol)):
         raise SimulationError(f"continuous reference: LSODA failed on [{a:g}, {b:g}] s: "
                               f"{info['message']}")

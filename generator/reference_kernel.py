@@ -245,8 +245,11 @@ class CompiledLoop:
         self._r[:] = r
         self._d[:len(d)] = d
         pz, pr, pd, pdz, _ = self._addr
-        if not self._lib.ref_rhs(self._ctx, pz, pr, pd, pdz):
-            raise SimulationError(self._controller_failure(z))
+        status = self._lib.ref_rhs(self._ctx, pz, pr, pd, pdz)
+        if status != 1:
+            raise SimulationError(self._controller_failure(z) if status == 0 else
+                                  f"the closed loop diverges: its derivatives are not finite at "
+                                  f"the plant state {np.asarray(z)[:self.nx].tolist()}")
         return self._dz.copy()
 
     def jac(self, z, r, d) -> np.ndarray:

@@ -1,9 +1,11 @@
-"""The reference simulations (generator/reference.py) against exact solutions.
+"""The reference simulations (generator/reference.py) against exact solutions, and the compiled
+kernel (generator/reference_kernel.py) against the Python engine and scipy.
 
 With a linear plant (the Duffing with k2 = 0) and an LTI controller (a PI controller written as
 decision data with X = I, Y = 0, so that Ak = A^ and Ck = C^), the closed loop is linear with
 piecewise-constant inputs: the continuous loop and the sampled-data loop both have exact
-solutions by matrix exponentials.
+solutions by matrix exponentials. Both engines must reproduce them; on nonlinear loops (the
+Duffing, the pendulum's sinc and cos, a 2x2 plant) the engines must agree to round-off.
 """
 
 from __future__ import annotations
@@ -17,9 +19,13 @@ import sympy as sp
 from generator.affine import Affine
 from generator.cosim import CoSimResult
 from generator.errors import SimulationError
-from generator.model import builtin_model
+from generator.model import builtin_model, load_model
 from generator.realization import Decision, IncrementalController, realize
-from generator.reference import (compare, continuous_reference, sampled_data_reference, zoh)
+from generator.reference import (_LoopFunctions, compare, continuous_reference,
+                                 sampled_data_reference, zoh)
+from generator.reference_kernel import compiled_loop
+
+ENGINES = ["compiled", "python"]
 
 KP, KI = 10.0, 1.0          # PI gains: s^3 + 0.2 s^2 + 10.5 s + 1 is Hurwitz
 R_STEP = (0.0, 0.3, 0.5)    # reference step 0 -> 0.3 at 0.5 s
@@ -87,10 +93,12 @@ def test_zoh_is_exact_for_a_scalar_system():
     assert Gam[0, 0] == pytest.approx((np.exp(a * h) - 1) / a * b, rel=1e-14)
 
 
-def test_continuous_reference_is_exact_on_a_linear_loop():
+@pytest.mark.parametrize("engine", ENGINES)
+def test_continuous_reference_is_exact_on_a_linear_loop(engine):
     t = np.linspace(0, 3, 301)
     ref = continuous_reference(linear_plant(), pi_controller(), reference="step:0:0.3:0.5",
-                               disturbance=D_IN, stop_time=3.0, t_eval=t)
+                               disturbance=D_IN, stop_time=3.0, t_eval=t, engine=engine)
+    assert ref.stats["engine"] == engine
     z = exact_continuous(t)
     np.testing.assert_allclose(ref.x, z[:, :2], rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.xc[:, 0], z[:, 2], rtol=0, atol=1e-9)
@@ -101,11 +109,13 @@ def test_continuous_reference_is_exact_on_a_linear_loop():
     assert ref.r[50, 0] == 0.3 and ref.r[49, 0] == 0.0
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("method", ["Radau", "BDF"])
-def test_continuous_reference_other_stiff_methods(method):
+def test_continuous_reference_other_stiff_methods(method, engine):
     t = np.linspace(0, 2, 201)
     ref = continuous_reference(linear_plant(), pi_controller(), reference="step:0:0.3:0.5",
-                               disturbance=D_IN, stop_time=2.0, t_eval=t, method=method)
+                               disturbance=D_IN, stop_time=2.0, t_eval=t, method=method,
+                               engine=engine)
     np.testing.assert_allclose(ref.x, exact_continuous(t)[:, :2], rtol=0, atol=1e-8)
 
 
@@ -129,18 +139,22 @@ def exact_sampled(h, n, timing):
     return np.array(ys), np.array(us)
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
-def test_sampled_data_reference_is_exact_on_a_linear_loop(timing):
+def test_sampled_data_reference_is_exact_on_a_linear_loop(timing, engine):
     h, stop = 1e-2, 2.0
     ref = sampled_data_reference(linear_plant(), pi_controller(), reference="step:0:0.3:0.5",
-                                 disturbance=D_IN, stop_time=stop, step_size=h, timing=timing)
+                                 disturbance=D_IN, stop_time=stop, step_size=h, timing=timing,
+                                 engine=engine)
+    assert ref.stats["engine"] == engine
     y, u = exact_sampled(h, 200, timing)
     assert ref.time.shape == (201,)
     np.testing.assert_allclose(ref.y[:, 0], y, rtol=0, atol=1e-11)
     np.testing.assert_allclose(ref.u[:, 0], u, rtol=0, atol=1e-9)
 
 
-def test_scheduling_is_clipped_to_P():
+@pytest.mark.parametrize("engine", ENGINES)
+def test_scheduling_is_clipped_to_P(engine):
     # Ak(rho) = -1 - rho: the clipped range [0, 0.01] against an unclipped one must differ
     # exactly when y^2 leaves [0, 0.01]
     y = sp.Symbol("y", real=True)
@@ -149,7 +163,8 @@ def test_scheduling_is_clipped_to_P():
     narrow = realize(dataclasses.replace(base, decision=dec, upper=np.array([0.01])))
     wide = realize(dataclasses.replace(base, decision=dec, upper=np.array([1e9])))
     assert narrow.incremental.scheduling_maps == (y ** 2,)
-    kw = dict(reference="step:0:0.3:0.5", disturbance=0.0, stop_time=1.5, step_size=1e-2)
+    kw = dict(reference="step:0:0.3:0.5", disturbance=0.0, stop_time=1.5, step_size=1e-2,
+              engine=engine)
     a = sampled_data_reference(linear_plant(), narrow, **kw)
     b = sampled_data_reference(linear_plant(), wide, **kw)
     first_out = int(np.argmax(a.rho_raw[:, 0] > 0.01))
@@ -191,3 +206,255 @@ def test_lsoda_agrees_with_radau_on_the_li2_loop():
     b = continuous_reference(plant, controllers["li2"], method="Radau", **kw)
     assert np.max(np.abs(a.y - b.y)) <= 1e-8
     assert np.max(np.abs(a.u - b.u)) <= 1e-6 * np.max(np.abs(b.u))
+
+
+def test_unknown_engine():
+    with pytest.raises(SimulationError, match="unknown reference engine 'fortran'"):
+        sampled_data_reference(linear_plant(), pi_controller(), reference=0.1, stop_time=0.1,
+                               step_size=0.01, engine="fortran")
+
+
+# ------------------------------------------------------------------------------------------
+# the compiled kernel, piece by piece
+# ------------------------------------------------------------------------------------------
+
+def pendulum():
+    from pathlib import Path
+    return load_model(Path(__file__).resolve().parent.parent / "examples" / "pendulum.toml")
+
+
+@pytest.mark.parametrize("which", ["duffing", "pendulum l2 (sinc)", "pendulum li2 (cos)"])
+def test_kernel_plant_functions_equal_sympy(which):
+    plant = builtin_model() if which == "duffing" else pendulum()
+    y = sp.Symbol("y", real=True)
+    maps = {"duffing": y ** 2, "pendulum l2 (sinc)": sp.sinc(y), "pendulum li2 (cos)": sp.cos(y)}
+    base = pi_controller().incremental
+    ctrl = realize(dataclasses.replace(base, scheduling_maps=(maps[which],)))
+    loop, fn = compiled_loop(plant, ctrl), _LoopFunctions(plant, ctrl)
+    rng = np.random.default_rng(3)
+    pts = [np.zeros(3)] + [rng.uniform(-2, 2, size=3) for _ in range(20)]
+    for p in pts:
+        x, u = p[:2], p[2:]
+        f, fx, fu, h, hx, rho = loop.plant_functions(x, u)
+        np.testing.assert_allclose(f, fn.f(x, u), rtol=1e-14, atol=1e-14)
+        fx_ref, fu_ref = fn.jac(x, u)
+        if which == "pendulum l2 (sinc)" or not np.all(x == 0):
+            np.testing.assert_allclose(fx, fx_ref, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(fu, fu_ref, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(h, fn.h(x), rtol=1e-15)
+        np.testing.assert_allclose(hx, fn.hx(x), rtol=1e-15)
+        np.testing.assert_allclose(rho, fn.psi(fn.h(x)), rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("design", ["l2", "li2"])
+def test_kernel_controller_equals_the_realization(design):
+    from test_cosim import artifacts
+    plant, controllers, _ = artifacts()
+    ctrl = controllers[design]
+    loop = compiled_loop(plant, ctrl)
+    inc = ctrl.incremental
+    for rho in np.linspace(inc.lower[0] - 0.5, inc.upper[0] + 0.5, 13):    # inside and outside P
+        got = loop.state_space([rho])
+        want = ctrl.state_space(np.array([rho]))
+        for g, w in zip(got, want):
+            assert g.shape == w.shape
+            # (I - Y X)^-1 with cond ~1e2..1e3: round-off of the two solves
+            assert np.max(np.abs(g - w)) <= 1e-12 * max(np.max(np.abs(w)), 1e-300), (rho, g, w)
+
+
+def _random_stable(rng, n, scale):
+    T = rng.normal(size=(n, n)) + 2 * np.eye(n)
+    lam = -np.abs(rng.normal(size=n)) * scale
+    return T @ np.diag(lam) @ np.linalg.inv(T)
+
+
+@pytest.mark.parametrize("case", ["slow", "moderate", "stiff (|A h| = 100)", "integrator"])
+def test_kernel_zoh_equals_expm(case):
+    import scipy.linalg
+    rng = np.random.default_rng(7)
+    ctrl = pi_controller()
+    loop = compiled_loop(linear_plant(), ctrl)          # nc = 1, ny = 1: sizes of the context
+    # a context of the size to test: a dK of order 4 (l2: nc = 4)
+    n = 4
+    big = lti_controller(np.diag([-1.0, -2.0, -3.0, -4.0]), np.ones((n, 1)), np.ones((1, n)),
+                         [[1.0]])
+    loop = compiled_loop(linear_plant(), big)
+    A = {"slow": _random_stable(rng, n, 0.01), "moderate": _random_stable(rng, n, 10.0),
+         "stiff (|A h| = 100)": _random_stable(rng, n, 1e5),
+         "integrator": np.diag([0.0, -1.0, -2.0, -3.0])}[case]
+    B = rng.normal(size=(n, 1))
+    for h in (1e-3, 0.1):
+        Phi, Gamma = loop.zoh(A, B, h)
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n], M[:n, n:] = A * h, B * h
+        E = scipy.linalg.expm(M)
+        scale = max(1.0, np.linalg.norm(M, 1))
+        np.testing.assert_allclose(Phi, E[:n, :n], rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(Gamma, E[:n, n:], rtol=0,
+                                   atol=1e-13 * scale * np.max(np.abs(E[:n, n:])))
+    del ctrl
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-9, 1e-12])
+def test_kernel_plant_integrator_meets_its_tolerance(rtol):
+    """The plant with its input held over H: linear (exact by expm) and the Duffing against
+    DOP853 at 1e-14; the error stays within the tolerance and the work grows as it shrinks."""
+    import scipy.integrate
+    lin = compiled_loop(linear_plant(), pi_controller())
+    Ap, Bp, _ = plant_matrices()
+    x0, u = np.array([0.3, -1.0]), np.array([2.5])
+    for H in (1e-3, 0.1, 2.0):
+        x1, stats = lin.plant_advance(x0, u, H, rtol=rtol, atol=rtol * 1e-2)
+        Phi, Gam = zoh(Ap, Bp, H)
+        exact = Phi @ x0 + Gam @ u
+        assert np.max(np.abs(x1 - exact) / (1 + np.abs(exact))) <= 10 * rtol, (H, x1, exact)
+    duff = compiled_loop(builtin_model(), pi_controller())
+    fn = _LoopFunctions(builtin_model(), pi_controller())
+    x0, u, H = np.array([1.5, 0.0]), np.array([40.0]), 1.0     # fast, strongly nonlinear
+    x1, stats = duff.plant_advance(x0, u, H, rtol=rtol, atol=rtol * 1e-2)
+    sol = scipy.integrate.solve_ivp(lambda t, x: fn.f(x, u), (0, H), x0, method="DOP853",
+                                    rtol=1e-13, atol=1e-15)
+    assert np.max(np.abs(x1 - sol.y[:, -1]) / (1 + np.abs(sol.y[:, -1]))) <= 10 * rtol
+    assert stats["substeps"] > 1                # the step control is exercised
+    test_kernel_plant_integrator_meets_its_tolerance.work[rtol] = stats["nfev"]
+    if len(test_kernel_plant_integrator_meets_its_tolerance.work) == 3:
+        w = test_kernel_plant_integrator_meets_its_tolerance.work
+        assert w[1e-6] < w[1e-9] < w[1e-12], w
+
+
+test_kernel_plant_integrator_meets_its_tolerance.work = {}
+
+
+# ------------------------------------------------------------------------------------------
+# the engines agree on nonlinear loops
+# ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("design, dist, timing", [("l2", 0.0, "gauss-seidel"),
+                                                  ("li2", 6.0, "gauss-seidel"),
+                                                  ("li2", 6.0, "jacobi")])
+def test_engines_agree_on_the_duffing_loops(design, dist, timing):
+    from test_cosim import artifacts
+    plant, controllers, _ = artifacts()
+    kw = dict(reference="step:0:0.3:1", disturbance=dist, stop_time=3.0)
+    a = sampled_data_reference(plant, controllers[design], step_size=1e-3, timing=timing,
+                               engine="compiled", **kw)
+    b = sampled_data_reference(plant, controllers[design], step_size=1e-3, timing=timing,
+                               engine="python", **kw)
+    assert a.stats["plant_method"] == "Gragg-Bulirsch-Stoer" and b.stats["plant_method"] == "DOP853"
+    assert np.max(np.abs(a.y - b.y)) <= 1e-12
+    assert np.max(np.abs(a.u - b.u)) <= 1e-10 * np.max(np.abs(b.u))
+    np.testing.assert_allclose(a.rho_raw, b.rho_raw, rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(a.xc, b.xc, rtol=0, atol=1e-10 * np.max(np.abs(b.xc)))
+    if timing == "gauss-seidel":
+        c = continuous_reference(plant, controllers[design], engine="compiled", **kw)
+        d = continuous_reference(plant, controllers[design], engine="python", **kw)
+        assert c.stats["engine"] == "compiled" and d.stats["engine"] == "python"
+        assert np.max(np.abs(c.y - d.y)) <= 1e-9       # the solver's tolerances, not the engine
+        assert np.max(np.abs(c.u - d.u)) <= 1e-7 * np.max(np.abs(d.u))
+
+
+def test_engines_agree_on_the_pendulum():
+    from generator.pipeline import design_controller
+    plant = pendulum()
+    for design in ("l2", "li2"):
+        _, ctrl, _ = design_controller(plant, design, check=False)
+        kw = dict(reference="step:0:0.5:0.5", disturbance=0.5, stop_time=2.0)
+        a = sampled_data_reference(plant, ctrl, step_size=1e-3, engine="compiled", **kw)
+        b = sampled_data_reference(plant, ctrl, step_size=1e-3, engine="python", **kw)
+        assert np.max(np.abs(a.y - b.y)) <= 1e-12, design
+        c = continuous_reference(plant, ctrl, engine="compiled", t_eval=a.time, **kw)
+        d = continuous_reference(plant, ctrl, engine="python", t_eval=a.time, **kw)
+        assert np.max(np.abs(c.y - d.y)) <= 1e-9, design
+        assert abs(a.y[-1, 0] - 0.5) < 0.1              # the loop moved
+
+
+TWO_BY_TWO = """
+[model]
+name = "coupled"
+[parameters]
+k = 0.8
+[states.x1]
+derivative = "x2"
+[states.x2]
+derivative = "-x1 - 0.5*x1**3 - 0.3*x2 + k*(x3 - x1) + u1"
+[states.x3]
+derivative = "x4"
+[states.x4]
+derivative = "-2*x3 - 0.2*x4 + k*(x1 - x3) + sin(x3)*0.1 + u2"
+[inputs.u1]
+[inputs.u2]
+{disturbances}
+[outputs.y1]
+expression = "x1"
+[outputs.y2]
+expression = "x3 + 0.1*x1"
+[generalized_plant]
+wiring = "tracking"
+W1 = {{ num = [0.5, 2.5], den = [1.0, 2.5e-4] }}
+W2 = {{ num = [10.0, 800.0], den = [1.0, 8.0e4] }}
+[designs.li2.scheduling.rho1]
+map = "y1**2"
+range = [0.0, 2.0]
+[designs.li2.scheduling.rho2]
+map = "y2**2"
+range = [0.0, 0.02]
+"""
+
+
+def two_by_two_controller():
+    """K of an LTI-plus-scheduled dK (X = I, Y = 0): two PI loops, A^ depending on rho."""
+    n = 2
+    y1, y2 = sp.Symbol("y1", real=True), sp.Symbol("y2", real=True)
+    Ahat = Affine((np.array([[-0.5, 0.1], [0.0, -0.3]]), np.array([[-0.4, 0.0], [0.0, 0.0]]),
+                   np.array([[0.0, 0.0], [0.2, -2.0]])))
+    c = lambda M: Affine.constant(M, 2)
+    dec = Decision(X=c(np.eye(n)), Y=c(np.zeros((n, n))), Ahat=Ahat, Bhat=np.eye(2),
+                   Chat=c(np.array([[1.0, 0.0], [0.2, 0.8]])), Dhat=np.array([[8.0, 0.0], [0.0, 6.0]]))
+    inc = IncrementalController(
+        design="li2", preset="test", gamma=1.0, guarantee="test", options={},
+        scheduling_names=("rho1", "rho2"), scheduling_maps=(y1 ** 2, y2 ** 2),
+        lower=np.array([0.0, 0.0]), upper=np.array([2.0, 0.02]), input_names=("y1", "y2"),
+        output_names=("u1", "u2"), decision=dec, A=c(np.zeros((n, n))),
+        B2=c(np.zeros((n, 2))), C2=c(np.zeros((2, n))), Bk=np.eye(2), Dk=dec.Dhat)
+    return realize(inc)
+
+
+@pytest.mark.parametrize("disturbances", ["one", "none"])
+def test_engines_agree_on_a_two_by_two_plant(tmp_path, disturbances):
+    text = TWO_BY_TWO.format(disturbances='[disturbances.d1]\nadds_to = "u2"'
+                             if disturbances == "one" else "")
+    (tmp_path / "coupled.toml").write_text(text)
+    plant = load_model(tmp_path / "coupled.toml")
+    ctrl = two_by_two_controller()
+    assert ctrl.n_states == 4 and len(plant.disturbances) == (1 if disturbances == "one" else 0)
+    kw = dict(reference=["step:0:0.4:0.2", "step:0:-0.2:0.6"],
+              disturbance=["constant:0.7"] if disturbances == "one" else 0.0, stop_time=2.0)
+    for timing in ("gauss-seidel", "jacobi"):
+        a = sampled_data_reference(plant, ctrl, step_size=2e-3, timing=timing, engine="compiled", **kw)
+        b = sampled_data_reference(plant, ctrl, step_size=2e-3, timing=timing, engine="python", **kw)
+        assert a.y.shape == (1001, 2) and a.u.shape == (1001, 2) and a.rho_raw.shape == (1001, 2)
+        assert np.max(np.abs(a.y - b.y)) <= 1e-12, timing
+        assert np.max(np.abs(a.u - b.u)) <= 1e-11 * np.max(np.abs(b.u)), timing
+        assert np.any(a.rho[:, 1] == 0.02) and np.any(a.rho_raw[:, 1] > 0.02)   # clipped
+    c = continuous_reference(plant, ctrl, engine="compiled", **kw)
+    d = continuous_reference(plant, ctrl, engine="python", **kw)
+    assert np.max(np.abs(c.y - d.y)) <= 1e-9
+    # both loops moved towards their references (a toy controller: not a tracking claim)
+    assert c.y[-1, 0] > 0.05 and c.y[-1, 1] < -0.02, c.y[-1]
+
+
+def test_a_diverging_loop_is_a_clear_error():
+    """A softening spring (k2 < 0) driven hard escapes to infinity in finite time: both
+    references stop there with a SimulationError naming the time, quickly."""
+    import time
+    plant = builtin_model()
+    soft = dataclasses.replace(plant, parameters={**plant.parameters, "k2": -5.0})
+    ctrl = pi_controller()
+    kw = dict(reference="step:0:0.3:0.5", disturbance=200.0, stop_time=3.0, engine="compiled")
+    t0 = time.perf_counter()
+    with pytest.raises(SimulationError, match=r"plant integration failed on \[0\.\d+, 0\.\d+\] s"):
+        sampled_data_reference(soft, ctrl, step_size=1e-3, **kw)
+    with pytest.raises(SimulationError, match=r"continuous reference on \[0, 0\.5\] s: the closed "
+                                              r"loop diverges"):
+        continuous_reference(soft, ctrl, **kw)
+    assert time.perf_counter() - t0 < 30
