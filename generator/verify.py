@@ -13,10 +13,11 @@
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import ODEintWarning, odeint
 
 from .genplant import GeneralizedPlant
 from .hinf import closed_loop, hinf_norm
@@ -103,15 +104,16 @@ def lmi_residual(gp: GeneralizedPlant, ctrl: IncrementalController, rho, rate) -
 
 def _frequency_check(ctrl: IncrementalController, grid) -> float:
     worst = 0.0
-    ws = np.logspace(-2, 4, 61)
+    s = 1j * np.logspace(-2, 4, 61)[:, None, None]
     for rho in grid[:: max(1, len(grid) // 11)]:
         Ak, Bk, Ck, Dk = ctrl.matrices(rho)
         AK, BK, CK, DK = primal_state_space(Ak, Bk, Ck, Dk)
-        for w in ws:
-            s = 1j * w
-            g_inc = Ck @ np.linalg.solve(s * np.eye(len(Ak)) - Ak, Bk) + Dk
-            g_k = CK @ np.linalg.solve(s * np.eye(len(AK)) - AK, BK) + DK
-            worst = max(worst, np.abs(g_k - g_inc).max() / max(np.abs(g_inc).max(), 1e-300))
+        # every frequency in one batched solve: (s I - A)^-1 B for the stack of s
+        g_inc = Ck @ np.linalg.solve(s * np.eye(len(Ak)) - Ak, Bk) + Dk
+        g_k = CK @ np.linalg.solve(s * np.eye(len(AK)) - AK, BK) + DK
+        rel = (np.abs(g_k - g_inc).max(axis=(1, 2))
+               / np.maximum(np.abs(g_inc).max(axis=(1, 2)), 1e-300))
+        worst = max(worst, float(rel.max()))
     return float(worst)
 
 
@@ -134,15 +136,23 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
     nK = realized.n_states if realized.primal_form else inc.order + len(inc.output_names)
     nk = inc.order
 
+    last = [None, None]        # (t, matrices at rho(t)): the solver asks for the Jacobian at
+    #                            the time of its last right-hand side
+
+    def matrices_at(t):
+        if last[0] != t:
+            last[0], last[1] = t, inc.matrices(rho(t))
+        return last[1]
+
     def rhs(t, z):
         # K (paper's eq. for K: x~' = Ak (x~ + Bk e), x^' = Ck (x~ + Bk e)) and dK driven by
         # de/dt, integrated together on one time grid
-        Ak, Bk, Ck, _ = inc.matrices(rho(t))
+        Ak, Bk, Ck, _ = matrices_at(t)
         v = z[:nk] + Bk @ e(t)
         return np.concatenate([Ak @ v, Ck @ v, Ak @ z[nK:] + Bk @ edot(t)])
 
     def jac(t, z):
-        Ak, _, Ck, _ = inc.matrices(rho(t))
+        Ak, _, Ck, _ = matrices_at(t)
         J = np.zeros((nK + nk, nK + nk))
         J[:nk, :nk], J[nk:nK, :nk], J[nK:, nK:] = Ak, Ck, Ak
         return J
@@ -152,10 +162,17 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
     h = 1e-3
     ts = np.linspace(0.5, t_end, 100)
     t_eval = np.sort(np.concatenate([ts - h, ts, ts + h]))
-    # LSODA switches to BDF on the stiff (fast-pole) stretches: 10x cheaper than Radau here
-    sol = solve_ivp(rhs, (0.0, t_end + 2 * h), z0, method="LSODA", jac=jac, t_eval=t_eval,
-                    rtol=1e-10, atol=1e-12)
-    Z = sol.y.T.reshape(len(ts), 3, -1)
+    # LSODA switches to BDF on the stiff (fast-pole) stretches: 10x cheaper than Radau here.
+    # Through odeint, which steps in Fortran (solve_ivp's 'LSODA' is the same solver driven
+    # step by step from Python); the values at t_eval by the solver's interpolation in both.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ODEintWarning)          # reported below
+        Z, info = odeint(rhs, z0, np.concatenate([[0.0], t_eval]), Dfun=jac, tfirst=True,
+                         rtol=1e-10, atol=1e-12, mxstep=10**6, full_output=True,
+                         printmessg=False)
+    if info["message"] != "Integration successful." or not np.all(np.isfinite(Z)):
+        return float("inf")          # fails the check: K and dK could not be compared
+    Z = Z[1:].reshape(len(ts), 3, -1)
 
     def u_K(t, z):
         return z[nk:nK] + inc.Dk @ e(t)            # y_k = x^_k + Dk u_k

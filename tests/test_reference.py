@@ -272,9 +272,7 @@ def _random_stable(rng, n, scale):
 def test_kernel_zoh_equals_expm(case):
     import scipy.linalg
     rng = np.random.default_rng(7)
-    ctrl = pi_controller()
-    loop = compiled_loop(linear_plant(), ctrl)          # nc = 1, ny = 1: sizes of the context
-    # a context of the size to test: a dK of order 4 (l2: nc = 4)
+    # a kernel context of the size to test: an LTI dK of order 4 (l2: 4 states, 1 input)
     n = 4
     big = lti_controller(np.diag([-1.0, -2.0, -3.0, -4.0]), np.ones((n, 1)), np.ones((1, n)),
                          [[1.0]])
@@ -292,7 +290,6 @@ def test_kernel_zoh_equals_expm(case):
         np.testing.assert_allclose(Phi, E[:n, :n], rtol=0, atol=1e-13 * scale)
         np.testing.assert_allclose(Gamma, E[:n, n:], rtol=0,
                                    atol=1e-13 * scale * np.max(np.abs(E[:n, n:])))
-    del ctrl
 
 
 @pytest.mark.parametrize("rtol", [1e-6, 1e-9, 1e-12])
@@ -316,13 +313,13 @@ def test_kernel_plant_integrator_meets_its_tolerance(rtol):
                                     rtol=1e-13, atol=1e-15)
     assert np.max(np.abs(x1 - sol.y[:, -1]) / (1 + np.abs(sol.y[:, -1]))) <= 10 * rtol
     assert stats["substeps"] > 1                # the step control is exercised
-    test_kernel_plant_integrator_meets_its_tolerance.work[rtol] = stats["nfev"]
-    if len(test_kernel_plant_integrator_meets_its_tolerance.work) == 3:
-        w = test_kernel_plant_integrator_meets_its_tolerance.work
-        assert w[1e-6] < w[1e-9] < w[1e-12], w
 
 
-test_kernel_plant_integrator_meets_its_tolerance.work = {}
+def test_kernel_plant_integrator_works_harder_for_a_tighter_tolerance():
+    duff = compiled_loop(builtin_model(), pi_controller())
+    work = [duff.plant_advance(np.array([1.5, 0.0]), np.array([40.0]), 1.0, rtol=rtol,
+                               atol=rtol * 1e-2)[1]["nfev"] for rtol in (1e-6, 1e-9, 1e-12)]
+    assert work[0] < work[1] < work[2], work
 
 
 # ------------------------------------------------------------------------------------------
