@@ -205,15 +205,18 @@ def _check_primal(plant: Plant, lpv: LPVModel, pts: np.ndarray, basis: np.ndarra
     """f(x, u) - f(0, 0) = A(rho) x + B2(rho) u and h2(x) = C2(rho) x on the samples."""
     nx = len(plant.x)
     x, u = pts[:, :nx], pts[:, nx:]
-    rho = basis[:, 1:]
+    # A(rho) x + B2(rho) u and C2(rho) x at every sample at once: basis = [1, rho] weighs the
+    # affine terms, (samples x rows) = sum_j basis_j (T_j x)
+    def at_samples(M, v):
+        return np.einsum("sj,jrc,sc->sr", basis, np.asarray(M.terms, dtype=float), v)
+
+    f_rows = at_samples(lpv.A, x) + at_samples(lpv.B2, u)
+    h_rows = at_samples(lpv.C2, x)
     for k, (fi, label) in enumerate(zip(list(plant.f) + list(plant.h2),
                                         [f"der({s.name})" for s in plant.states]
                                         + [o.name for o in plant.outputs])):
         target = _evaluate(_lambdify(plant, fi), pts)
-        if k < nx:
-            row = np.array([lpv.A(r)[k] @ xi + lpv.B2(r)[k] @ ui for r, xi, ui in zip(rho, x, u)])
-        else:
-            row = np.array([lpv.C2(r)[k - nx] @ xi for r, xi in zip(rho, x)])
+        row = f_rows[:, k] if k < nx else h_rows[:, k - nx]
         dev = np.max(np.abs(row - target))
         if dev > REL_TOL * (1.0 + np.max(np.abs(target))):
             mats = ("A", "B2") if k < nx else ("C2",)
