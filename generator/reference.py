@@ -25,9 +25,11 @@ by scipy.linalg.expm; ~5 s). The kernel shares no code with the FMUs it checks.
 
 from __future__ import annotations
 
+import functools
 import math
 import time as _time
 import warnings
+import weakref
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -40,6 +42,7 @@ from .cosim import CoSimResult, Signal, parse_signal, time_grid
 from .errors import BuildError, SimulationError
 from .model import Plant
 from .realization import RealizedController
+from .reference_kernel import compiled_loop, scheduling_maps_in_outputs
 
 CONTINUOUS_RTOL = 1e-10
 CONTINUOUS_ATOL = 1e-12
@@ -103,28 +106,38 @@ class _LoopFunctions:
         unames = [v.name for v in plant.inputs]
         for j, dist in enumerate(plant.disturbances):
             self.Bd[unames.index(dist.adds_to), j] = 1.0
-        xu = list(plant.x) + list(plant.u)
-        f = plant.f
-        self._f = _lambdify(xu, list(f))
-        self._fx = _lambdify(xu, f.jacobian(sp.Matrix(plant.x)).tolist())
-        self._fu = _lambdify(xu, f.jacobian(sp.Matrix(plant.u)).tolist())
-        h2 = plant.h2
-        self._h = _lambdify(list(plant.x), list(h2))
-        self._hx = _lambdify(list(plant.x), h2.jacobian(sp.Matrix(plant.x)).tolist())
         # scheduling maps are written in the measured outputs; match their symbols by name
-        ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
-        maps = []
-        for m in inc.scheduling_maps:
-            m = sp.sympify(m)
-            m = m.subs({s: ysyms[s.name] for s in m.free_symbols if s.name in ysyms})
-            unknown = [s.name for s in m.free_symbols if s.name not in ysyms]
-            if unknown:
-                raise SimulationError(f"scheduling map {m} uses {unknown}, not measured outputs")
-            maps.append(plant.numeric(m))
-        self._psi = _lambdify(list(ysyms.values()), maps)
+        self._ysyms, self._maps = scheduling_maps_in_outputs(plant, controller)
         self.lower = np.asarray(inc.lower, float)
         self.upper = np.asarray(inc.upper, float)
         self._ss_cache: tuple | None = None
+
+    # lambdified on first use: the compiled engine needs none of them
+    @functools.cached_property
+    def _f(self):
+        return _lambdify(list(self.x_syms) + list(self.u_syms), list(self.plant.f))
+
+    @functools.cached_property
+    def _fx(self):
+        return _lambdify(list(self.x_syms) + list(self.u_syms),
+                         self.plant.f.jacobian(sp.Matrix(self.x_syms)).tolist())
+
+    @functools.cached_property
+    def _fu(self):
+        return _lambdify(list(self.x_syms) + list(self.u_syms),
+                         self.plant.f.jacobian(sp.Matrix(self.u_syms)).tolist())
+
+    @functools.cached_property
+    def _h(self):
+        return _lambdify(list(self.x_syms), list(self.plant.h2))
+
+    @functools.cached_property
+    def _hx(self):
+        return _lambdify(list(self.x_syms), self.plant.h2.jacobian(sp.Matrix(self.x_syms)).tolist())
+
+    @functools.cached_property
+    def _psi(self):
+        return _lambdify(self._ysyms, self._maps)
 
     # (plain floats into the lambdified code: numpy scalars make its arithmetic slow)
     def f(self, x, u_eff) -> np.ndarray:
@@ -162,15 +175,23 @@ def _lambdify(args, expr):
         return sp.lambdify(args, expr, modules="numpy")
 
 
+#: the kernel's loop of a controller (with its plant), reused by the next reference of the pair
+_LOOPS: "weakref.WeakKeyDictionary[RealizedController, tuple]" = weakref.WeakKeyDictionary()
+
+
 def _compiled_loop(plant: Plant, controller: RealizedController, engine: str):
     """(CompiledLoop or None, engine description for the stats)."""
     if engine not in ENGINES:
         raise SimulationError(f"unknown reference engine '{engine}' (one of {', '.join(ENGINES)})")
     if engine == "python":
         return None, "python"
-    from .reference_kernel import compiled_loop
+    cached = _LOOPS.get(controller)
+    if cached is not None and cached[0] is plant:
+        return cached[1], "compiled"
     try:
-        return compiled_loop(plant, controller), "compiled"
+        loop = compiled_loop(plant, controller)
+        _LOOPS[controller] = (plant, loop)
+        return loop, "compiled"
     except BuildError as exc:
         if engine == "compiled":
             raise SimulationError(f"reference kernel: {exc}") from None

@@ -75,8 +75,9 @@ def _c(printer, expr) -> str:
     return " ".join(line.strip() for line in printer.doprint(sp.sympify(expr)).splitlines())
 
 
-def _scheduling_maps(plant: Plant, controller: RealizedController):
-    """psi in the measured outputs' symbols (matched by name, as reference._LoopFunctions)."""
+def scheduling_maps_in_outputs(plant: Plant, controller: RealizedController):
+    """(output symbols, psi with numeric parameters): the controller's scheduling maps, written
+    in the measured outputs, matched to the plant's outputs by name."""
     inc = controller.incremental
     ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
     maps = []
@@ -96,7 +97,7 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
 
     x, u = list(plant.x), list(plant.u)
     nx, nu, ny = len(x), len(u), len(plant.outputs)
-    ysyms, maps = _scheduling_maps(plant, controller)
+    ysyms, maps = scheduling_maps_in_outputs(plant, controller)
     f = plant.f
     h2 = plant.h2
     xu_names = {s: f"x_[{i}]" for i, s in enumerate(x)} | {s: f"u_[{i}]" for i, s in enumerate(u)}
