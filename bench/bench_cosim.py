@@ -7,8 +7,10 @@ Prints, as medians over repeats:
     fmi2SetReal, two fmi2DoStep) on the same FMUs with the same ctypes arrays and nothing else;
   * the same two loops on trivial FMUs (two generated gain FMUs y = k u in a chain, same calls):
     here the FMUs cost almost nothing, so the ratio is the master's own overhead;
-  * the wall time of the continuous reference (a) of that run on the same 1 ms output grid.
-Target: master <= 1.25 x the bare loop.
+  * the wall time of the sampled-data reference (b) and of the continuous reference (a) of that
+    run on the same 1 ms grid, with the compiled kernel (reference_kernel.py; bench_reference.py
+    compares it with the Python engine on all 4 runs of the experiment).
+Target: master <= 1.25 x the bare loop; each reference well under a second.
 
     PYTHONPATH=. python bench/bench_cosim.py [--repeats 5] [--stop-time 20]
 """
@@ -98,7 +100,7 @@ def main(argv=None) -> int:
     from generator.fmu import build_controller_fmu, build_gain_fmu, build_plant_fmu
     from generator.model import builtin_model
     from generator.pipeline import design_controller
-    from generator.reference import continuous_reference
+    from generator.reference import continuous_reference, sampled_data_reference
 
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}, fmpy {fmpy.__version__}")
@@ -141,9 +143,13 @@ def main(argv=None) -> int:
                                     feeds={("ctrl", 1): [1.0] * (n + 1), ("plant", 0): r},
                                     n_steps=n, h=h,
                                     pass_through=[("p", 0, "c", 0), ("c", 0, "p", 0)]))
-        ref_times = []
+        ref_times, sd_times = [], []
         grid = res.time
-        for _ in range(max(1, args.repeats // 2)):
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            sampled_data_reference(plant, li2, reference="step:0:0.3:5", disturbance=6.0,
+                                   stop_time=T, step_size=h)
+            sd_times.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             continuous_reference(plant, li2, reference="step:0:0.3:5", disturbance=6.0,
                                  stop_time=T, t_eval=grid)
@@ -159,8 +165,9 @@ def main(argv=None) -> int:
     print(f"  master (cosim.py)            {med(master_g) * us:7.2f} us/step")
     print(f"  bare loop, same fmpy calls   {med(bare_g) * us:7.2f} us/step   "
           f"ratio {med(master_g) / med(bare_g):.3f} (target <= 1.25)")
-    print(f"continuous reference (a), LSODA, same {len(grid)}-point grid: "
-          f"{med(ref_times):.2f} s")
+    print(f"sampled-data reference (b), compiled kernel, same grid: {med(sd_times):.3f} s")
+    print(f"continuous reference (a), LSODA, compiled kernel, same {len(grid)}-point grid: "
+          f"{med(ref_times):.3f} s")
     return 0
 
 
