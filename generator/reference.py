@@ -274,8 +274,9 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     disturbance: likewise for the plant's disturbance inputs. t_eval: output times (default:
     1 ms grid). method: LSODA by default (stiff-switching BDF/Adams in Fortran: about 10x fewer
     right-hand-side evaluations than Radau here, agreeing with Radau to 2e-10 m on the Li2 6 N
-    run; driven through odeint, which steps in Fortran); 'Radau' and 'BDF' (solve_ivp) work too. The Jacobian given to the solver freezes rho (exact apart
-    from the controller matrices' dependence on rho, which only slows Newton's convergence).
+    run; driven through odeint, which steps in Fortran); 'Radau' and 'BDF' (solve_ivp) work
+    too. The Jacobian given to the solver freezes rho (exact apart from the controller
+    matrices' dependence on rho, which only slows Newton's convergence).
     engine: where the right-hand side, the Jacobian and the outputs are evaluated (ENGINES);
     the solver and its tolerances are the same for every engine.
     """

@@ -455,3 +455,15 @@ def test_a_diverging_loop_is_a_clear_error():
                                               r"loop diverges"):
         continuous_reference(soft, ctrl, **kw)
     assert time.perf_counter() - t0 < 30
+
+
+def test_without_a_c_compiler_auto_falls_back_to_python(monkeypatch):
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    plant = builtin_model()
+    # parameters no kernel of this process was built for (a built one is reused without cc)
+    plant = dataclasses.replace(plant, parameters={**plant.parameters, "k1": 0.6123})
+    kw = dict(reference="step:0:0.3:0.5", disturbance=0.0, stop_time=0.2, step_size=1e-2)
+    ref = sampled_data_reference(plant, pi_controller(), **kw)
+    assert ref.stats["engine"].startswith("python (no compiled kernel: no C compiler")
+    with pytest.raises(SimulationError, match="reference kernel: no C compiler"):
+        sampled_data_reference(plant, pi_controller(), engine="compiled", **kw)
