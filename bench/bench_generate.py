@@ -2,7 +2,9 @@
 FMI 2, the paper's experiment with its 4 co-simulated runs and their reference simulations).
 
 Prints, as medians over repeats (each repeat a fresh Python process, as a user runs it):
-  * the wall time of `python -m generator generate --out DIR` and its exit code;
+  * the wall time of `python -m generator generate --out DIR`, its CPU time (user + system: on a
+    machine shared with other jobs the wall time follows the load, the CPU time much less) and
+    its exit code;
   * with --phases: where that time goes (imports, synthesis, verification, FMU builds, the
     co-simulations, each reference simulation, figures, the rest), measured in a child process
     that wraps the pipeline's stage functions with timers and runs the same `generate`.
@@ -17,6 +19,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -94,18 +97,21 @@ def main(argv=None) -> int:
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, Python {platform.python_version()}")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    walls, codes, phases = [], [], []
+    walls, cpus, codes, phases = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
             load = " ".join(f"{x:.2f}" for x in os.getloadavg())
             out = Path(tmp) / f"run{i}"
             t0 = time.perf_counter()
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             proc = subprocess.run([sys.executable, "-m", "generator", "generate", "--out", str(out)],
                                   cwd=ROOT, env=env, capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
             codes.append(proc.returncode)
-            print(f"  run {i + 1}: {walls[-1]:.2f} s wall, exit code {proc.returncode} "
-                  f"(load average before: {load})")
+            print(f"  run {i + 1}: {walls[-1]:.2f} s wall, {cpus[-1]:.2f} s CPU, exit code "
+                  f"{proc.returncode} (load average before: {load})")
             if proc.returncode not in (0, 1):
                 print(proc.stderr[-2000:])
             if args.phases:
@@ -116,7 +122,8 @@ def main(argv=None) -> int:
                     return 1
                 phases.append(json.loads(proc.stdout.strip().splitlines()[-1])["phases"])
     print(f"lpvfmu generate: median {statistics.median(walls):.2f} s wall over {len(walls)} runs "
-          f"({', '.join(f'{w:.2f}' for w in walls)}), exit codes {codes} (target <= 8 s, exit 0)")
+          f"({', '.join(f'{w:.2f}' for w in walls)}), median {statistics.median(cpus):.2f} s CPU, "
+          f"exit codes {codes} (target <= 8 s wall, exit 0)")
     if phases:
         print("phases (median over the runs, seconds, in one process):")
         for name in phases[0]:
