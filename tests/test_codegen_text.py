@@ -101,6 +101,12 @@ def test_c_templates_refuse_text_that_bypassed_its_rule():
 # ---- a hostile description and model path --------------------------------------------------------
 
 @needs_cc
+def _token(model_description: bytes) -> bytes:
+    """FMI 2 guid / FMI 3 instantiationToken."""
+    attrib = ET.fromstring(model_description).attrib
+    return (attrib.get("guid") or attrib["instantiationToken"]).encode()
+
+
 @pytest.mark.parametrize("fmi_version", [2, 3])
 def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tmp_path):
     hostile = dataclasses.replace(duffing(), description=HOSTILE)
@@ -116,11 +122,19 @@ def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tm
 
     path = build_plant_fmu(hostile, tmp_path / "hostile.fmu", fmi_version=fmi_version, model_source=HOSTILE_PATH)
     assert validate_fmu(str(path)) == []
-    with zipfile.ZipFile(path) as zf:
+    plain_path = build_plant_fmu(duffing(), tmp_path / "plain.fmu", fmi_version=fmi_version,
+                                 model_source="models/duffing.toml")
+    with zipfile.ZipFile(path) as zf, zipfile.ZipFile(plain_path) as zp:
         binary = next(n for n in zf.namelist() if n.startswith("binaries/"))
+        # the text lives in comments only: the compiled (stripped) code is the same, byte for byte,
+        # but for the GUID string (a hash of the model description, which holds the description)
+        guids = [_token(z.read("modelDescription.xml")) for z in (zf, zp)]
+        assert guids[0] != guids[1] and guids[0] in zf.read(binary)
+        assert zf.read(binary).replace(guids[0], guids[1]) == zp.read(binary)
         (tmp_path / "plant.so").write_bytes(zf.read(binary))
-    symbols = subprocess.run(["nm", str(tmp_path / "plant.so")], capture_output=True, text=True, check=True).stdout
-    assert "lpvfmu_" not in symbols and "fmu_model_identifier" in symbols
+    symbols = subprocess.run(["nm", "-D", "--defined-only", str(tmp_path / "plant.so")], capture_output=True,
+                             text=True, check=True).stdout
+    assert "lpvfmu_" not in symbols and "fmi" in symbols
     assert fmpy.read_model_description(str(path)).description == f"duffing plant: {HOSTILE}"
     a = fmpy.simulate_fmu(str(path), stop_time=1.0, start_values={"x1_start": 0.4})
     b = fmpy.simulate_fmu(str(built_fmu("plant", fmi_version)), stop_time=1.0, start_values={"x1_start": 0.4})

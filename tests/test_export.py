@@ -83,7 +83,7 @@ def signal_fmu(tmp_path_factory, loop: ex.LoopFmus, disturbance, version: int,
 
 def master(tmp_path_factory, loop, disturbance, mode, *, stop_time=20.0, version=None,
            reference=PAPER.reference):
-    """Our master (generator.cosim) on the loop driven by the generated signal source."""
+    """Our master (generator.sim.master) on the loop driven by the generated signal source."""
     version = version or loop.controller_fmi
     sig = signal_fmu(tmp_path_factory, loop, disturbance, version, reference)
     conns = ex.loop_connections(loop, ex.signal_channels(loop, reference, disturbance))
@@ -117,7 +117,7 @@ def run_export(args: dict) -> int:
 @pytest.mark.parametrize("version", [2, 3])
 def test_signal_source_outputs_equal_the_masters_signals(tmp_path, version):
     """Every kind of signal, evaluated by the FMU at the communication points, equals
-    generator.cosim.Signal there (tables: a jump, off-grid samples, extrapolation)."""
+    generator.sim.signals.Signal there (tables: a jump, off-grid samples, extrapolation)."""
     csv = tmp_path / "d.csv"
     csv.write_text("time,d\n0,0\n0.5,2\n1.0,2\n1.0,6\n1.234,5\n2,-1\n")
     specs = {"s_step": "step:0:0.3:0.25", "s_const": "6", "s_ramp": "ramp:1:-2:0.3:1.7",

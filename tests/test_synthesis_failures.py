@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT
 
-from generator.synthesis import lmi as synthesis
 from generator.errors import InfeasibleError, SynthesisError
 from generator.lpv.affine import Affine
 from generator.lpv.genplant import generalized_plant
 from generator.model import model_from_dict
+from generator.synthesis import lmi as synthesis
 from generator.synthesis.design import design_controller
 from generator.synthesis.lmi import build_controller, preset_options, synthesize
 from generator.synthesis.realization import realize

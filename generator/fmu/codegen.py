@@ -330,7 +330,7 @@ def _environments() -> dict[str, jinja2.Environment]:
     return {"c": c_env, "xml": xml_env}
 
 
-def _template(name: str) -> jinja2.Template:
+def template(name: str) -> jinja2.Template:
     return _environments()["xml" if name.endswith(".xml.j2") else "c"].get_template(name)
 
 
@@ -367,26 +367,26 @@ def render_component(core_template: str, component: dict, table: "VariableTable"
                      experiment=_experiment_xml(component["experiment"]), instantiation_token="")
     component.setdefault("model_exchange", False)
     component.update(_description_context(variables, fmi_version))
-    core = _template(core_template).render(component=component)
+    core = template(core_template).render(component=component)
     digest = hashlib.sha256("\0".join([core_template, component["model_identifier"], core,
                                        repr([(v.name, v.vr, v.type, v.causality, v.variability)
                                              for v in variables])]).encode()).hexdigest()
     token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "lpvfmu:" + digest)) + "}"
     component["instantiation_token"] = token
-    core += _template("common/identity.c.j2").render(component=component)
+    core += template("common/identity.c.j2").render(component=component)
     shared = dict(generator_version=__version__)
     files = {
-        "modelDescription.xml": _template(f"fmi{fmi_version}/modelDescription.xml.j2").render(component=component),
-        f"sources/{adapter}": _template(f"fmi{fmi_version}/{adapter}.j2").render(**shared),
-        "sources/fmi_common.c": _template("common/fmi_common.c.j2").render(**shared),
-        "sources/fmi_common.h": _template("common/fmi_common.h.j2").render(**shared),
-        "sources/model_interface.h": _template("common/model_interface.h.j2").render(**shared),
-        "sources/model.h": _template("common/model.h.j2").render(component=component),
+        "modelDescription.xml": template(f"fmi{fmi_version}/modelDescription.xml.j2").render(component=component),
+        f"sources/{adapter}": template(f"fmi{fmi_version}/{adapter}.j2").render(**shared),
+        "sources/fmi_common.c": template("common/fmi_common.c.j2").render(**shared),
+        "sources/fmi_common.h": template("common/fmi_common.h.j2").render(**shared),
+        "sources/model_interface.h": template("common/model_interface.h.j2").render(**shared),
+        "sources/model.h": template("common/model.h.j2").render(component=component),
         "sources/model.c": core,
     }
     files.update({f"sources/{name}": text for name, text in shared_files.items()})
     if fmi_version == 3:
-        files["sources/buildDescription.xml"] = _template("fmi3/buildDescription.xml.j2").render(component=component)
+        files["sources/buildDescription.xml"] = template("fmi3/buildDescription.xml.j2").render(component=component)
     return FmuSources(component["model_identifier"], fmi_version, token, files, source_files, variables,
                       shared_sources=(adapter, "fmi_common.c") + kernels)
 
@@ -713,7 +713,7 @@ def zoh_kernel_files(n_x: int, n_e: int) -> dict[str, str]:
     """zoh.c and zoh.h: the exact zero-order-hold discretization for n_x states and n_e inputs
     (the same for every controller of this size)."""
     context = dict(n_x=int(n_x), n_e=int(n_e), generator_version=__version__)
-    return {name: _template(f"cores/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
+    return {name: template(f"cores/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
 
 
 # ---- trivial gain (benchmark baseline) -----------------------------------------------------
