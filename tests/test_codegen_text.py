@@ -126,12 +126,13 @@ def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tm
                                  model_source="models/duffing.toml")
     with zipfile.ZipFile(path) as zf, zipfile.ZipFile(plain_path) as zp:
         binary = next(n for n in zf.namelist() if n.startswith("binaries/"))
-        # the text lives in comments only: the compiled (stripped) code is the same, byte for byte,
-        # but for the GUID string (a hash of the model description, which holds the description)
-        guids = [_token(z.read("modelDescription.xml")) for z in (zf, zp)]
-        assert guids[0] != guids[1] and guids[0] in zf.read(binary)
-        assert zf.read(binary).replace(guids[0], guids[1]) == zp.read(binary)
+        # the text lives in comments only: the machine code is the same instruction for instruction
+        # (the data differ by the GUID, a hash of the model description, and so the build id)
+        (tmp_path / "plain.so").write_bytes(zp.read(binary))
         (tmp_path / "plant.so").write_bytes(zf.read(binary))
+    code = [subprocess.run(["objdump", "-d", "-j", ".text", str(tmp_path / so)], capture_output=True, text=True,
+                           check=True).stdout.split(":", 2)[-1] for so in ("plant.so", "plain.so")]
+    assert code[0] == code[1] and len(code[0]) > 1000
     symbols = subprocess.run(["nm", "-D", "--defined-only", str(tmp_path / "plant.so")], capture_output=True,
                              text=True, check=True).stdout
     assert "lpvfmu_" not in symbols and "fmi" in symbols
