@@ -152,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
                                  "_controller.mat in the current folder)")
     p.set_defaults(func=cmd_export)
+
+    from .campaign.cli import add_campaign_parser
+    add_campaign_parser(sub)
     return parser
 
 

@@ -1,0 +1,106 @@
+"""`lpvfmu campaign`: argparse and printing only; the work is `run_campaign`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+
+from .options import (DEFAULT_PAIRS, DEFAULT_SAMPLES, DEFAULT_SEARCH_BUDGET, DEFAULT_STEP_SIZE,
+                      DEFAULT_STOP_TIME)
+
+
+def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the `campaign` sub-command to an argparse sub-parsers object."""
+    p = subparsers.add_parser(
+        "campaign", help="measure the closed loop's L2 and incremental gains through the FMUs",
+        description="Co-simulate the plant and controller FMUs for many exogenous signals and "
+        "pairs of them (on Dask), compute ||z||/||w|| and ||z_a - z_b||/||w_a - w_b|| with the "
+        "model's weights and compare with gamma; optional worst-case search and parameter Monte "
+        "Carlo. Writes DIR/campaign.csv, DIR/summary.json and figures (docs/campaign.md).")
+    p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing "
+                   "oscillator (the FMUs in --fmus must come from it)")
+    p.add_argument("--fmus", default="fmus", help="folder with the generated FMUs and "
+                   "controller JSON (default fmus/)")
+    p.add_argument("--design", choices=("l2", "li2"), default="li2", help="default: li2")
+    p.add_argument("--pairs", type=int, default=DEFAULT_PAIRS,
+                   help=f"random signal pairs (default {DEFAULT_PAIRS})")
+    p.add_argument("--workers", type=int, help="local worker processes (default: CPU count); "
+                   "with --scheduler: wait for this many workers")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="an existing Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
+    p.add_argument("--search", action="store_true",
+                   help="worst-case search (differential evolution on the workers)")
+    p.add_argument("--search-budget", type=int, default=DEFAULT_SEARCH_BUDGET, metavar="N",
+                   help=f"evaluations of the search (default {DEFAULT_SEARCH_BUDGET})")
+    p.add_argument("--parameters", metavar="RANGES",
+                   help="parameter Monte Carlo, e.g. 'm=±20%%,k2=4:6' (NAME=±P%%, NAME=±V or "
+                        "NAME=LOW:HIGH)")
+    p.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+                   help=f"Monte Carlo samples (default {DEFAULT_SAMPLES})")
+    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    p.add_argument("--stop-time", type=float, default=DEFAULT_STOP_TIME,
+                   help=f"horizon T of a run (default {DEFAULT_STOP_TIME:g} s)")
+    p.add_argument("--step-size", type=float, default=DEFAULT_STEP_SIZE,
+                   help=f"communication step h (default {DEFAULT_STEP_SIZE:g} s)")
+    p.add_argument("--reference-max", type=float, metavar="R",
+                   help="bound of |r| (default: half the output range keeping rho in P)")
+    p.add_argument("--disturbance-max", type=float, metavar="D",
+                   help="bound of |d_in| (default 5 |W3|)")
+    p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=campaign_command)
+    return p
+
+
+def campaign_command(args) -> int:
+    """Run the campaign of `args`; print the verdict. Exit code 1 when the measured gain
+    exceeds gamma where the guarantee applies, else 0."""
+    from .run import run_campaign
+
+    # a lost worker is part of the plan: dask's own warnings would drown the verdict
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    res = run_campaign(model=args.model, fmus_dir=args.fmus, design=args.design,
+                       pairs=args.pairs, workers=args.workers, scheduler=args.scheduler,
+                       search=args.search, search_budget=args.search_budget,
+                       parameters=args.parameters, samples=args.samples, seed=args.seed,
+                       stop_time=args.stop_time, step_size=args.step_size,
+                       reference_max=args.reference_max, disturbance_max=args.disturbance_max,
+                       out_dir=args.out, progress=not args.no_progress)
+    print(format_summary(res.summary))
+    print(f"wrote {', '.join(str(p) for p in res.files)}")
+    return 1 if res.passed is False else 0
+
+
+def _f(v, spec=".4g") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"campaign {s['model']} {s['design']} (preset {s['preset']}, lyapunov "
+             f"{s['options'].get('lyapunov')}, points {s['options'].get('points')}): gamma = "
+             f"{s['gamma']:.4g}, {s['pairs']} pairs, T = {s['horizon']:g} s, h = {s['step_size']:g} s",
+             f"{'kind':<12} {'count':>6} {'rho in P':>8} {'max in P':>9} {'/gamma':>7} "
+             f"{'max all':>9} {'> gamma in P':>12}"]
+    for kind, k in s["kinds"].items():
+        lines.append(f"{kind:<12} {k['count']:>6} {k['count_rho_in_P']:>8} "
+                     f"{_f(k['max_ratio_rho_in_P']):>9} {_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
+                     f"{_f(k['max_ratio_all']):>9} {k['count_rho_in_P_above_gamma']:>12}")
+    sr = s.get("search")
+    if sr:
+        lines.append(f"search ({sr['kind']}, {sr['evaluations']} evaluations): best "
+                     f"{_f(sr['best_ratio'])} = {_f(sr['best_over_gamma'], '.3f')} gamma with rho "
+                     f"in P ({sr['note']})")
+    mc = s.get("montecarlo")
+    if mc:
+        fr = mc["fractions"]
+        lines.append(f"monte carlo ({mc['samples']} samples): meets the experiment's verdicts "
+                     f"{fr['meets_all']:.0%} (tracks {fr['tracks_without_disturbance']:.0%}, "
+                     f"settles with disturbance {fr['settles_with_disturbance']:.0%}, rho in P "
+                     f"{fr['rho_inside_P']:.0%})")
+    e = s["engine"]
+    lines.append(f"engine: {e['kind']} ({e['workers']} workers), {e['tasks_computed']} tasks "
+                 f"computed, {e['tasks_cached']} from the cache, {e['tasks_resubmitted']} "
+                 f"resubmitted; {s['wall_time']['total']:.1f} s")
+    lines.append(s["verdict"]["text"])
+    return "\n".join(lines)

@@ -1,0 +1,284 @@
+"""The campaign's inputs: the model, the FMUs and the controller JSON generated from it, checked
+against each other, and the `RunConfig` the workers get.
+
+Refused as a mismatch (one line naming the file and what differs): FMUs or JSON of another
+model or design; a controller JSON whose generalized plant (plant, weights, W3) differs from the
+model's (the model file changed since `generate`); a plant FMU whose parameter start values
+differ from the model's; a controller FMU whose gamma (in its description) is not the JSON's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import sympy as sp
+
+from ..controller_json import load_controller_json
+from ..cosim import closed_loop_connections, inspect_fmu
+from ..genplant import MATRIX_NAMES, generalized_plant, realize_weight
+from ..model import Plant, builtin_model, load_model
+from .errors import CampaignError
+from .norms import PerformanceNorms
+from .signals import SignalClass
+from .tasks import RunConfig, fmu_digest
+
+DESIGNS = ("l2", "li2")
+#: relative tolerance of the generalized-plant comparison (the JSON stores full precision)
+MATRIX_RTOL = 1e-9
+#: default disturbance bound: 5 |W3| (offset and step levels reach 4 |W3|, d_i = 4)
+DISTURBANCE_W3_MULTIPLE = 5.0
+#: default reference bound: this share of the largest |y_i| keeping the scheduling map in P
+REFERENCE_SHARE_OF_RANGE = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class CampaignInputs:
+    """What the client knows about the campaign (the workers get `config` and `files`)."""
+
+    plant: Plant
+    design: str
+    gamma: float
+    guarantee: str
+    preset: str
+    options: Mapping
+    scheduling_names: tuple[str, ...]
+    plant_fmu: Path
+    controller_fmu: Path
+    controller_json: Path
+    config: RunConfig
+    files: Mapping[str, tuple[str, bytes]]     # sha -> (file name, bytes) for the workers
+
+    @property
+    def guarantee_kinds(self) -> tuple[str, ...]:
+        """Which ratios the controller's gamma bounds: Li2 bounds the incremental gain (and so
+        the gain: w_b = 0 from rest gives z_b = 0); L2 only the gain."""
+        return ("incremental", "gain") if self.design == "li2" else ("gain",)
+
+    @property
+    def rate_scope(self) -> tuple[str, float | None]:
+        """('any', None): quadratic stability, any rate of rho; ('bounded', nu): |rho'| <= nu;
+        ('frozen', None): the LMIs dropped the rate term (frozen or slowly varying rho only)."""
+        lyap = self.options.get("lyapunov")
+        nu = float(self.options.get("rate_bound") or 0.0)
+        if lyap == "constant":
+            return "any", None
+        if lyap == "affine_x" and nu > 0:
+            return "bounded", nu
+        return "frozen", None
+
+
+def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
+                stop_time: float, step_size: float, reference_max=None,
+                disturbance_max=None) -> CampaignInputs:
+    """Read and cross-check everything; nothing is written."""
+    if design not in DESIGNS:
+        raise CampaignError(f"--design: unknown design '{design}' (use l2 or li2)")
+    plant = builtin_model() if model is None else load_model(model)
+    folder = Path(fmus_dir)
+    if not folder.is_dir():
+        raise CampaignError(f"--fmus: '{folder}' is not a folder (generate the FMUs with "
+                            f"`lpvfmu generate --out {folder}`)")
+    plant_fmu = folder / f"{plant.name}_plant.fmu"
+    ctrl_fmu = folder / f"{plant.name}_{design}_controller.fmu"
+    ctrl_json = ctrl_fmu.with_suffix(".json")
+    for path in (plant_fmu, ctrl_fmu, ctrl_json):
+        if not path.is_file():
+            found = sorted(p.name for p in folder.glob("*_controller.json"))
+            raise CampaignError(
+                f"--fmus: no {path.name} in '{folder}' for model '{plant.name}', design "
+                f"'{design}' (controller JSONs there: {', '.join(found) or 'none'})")
+    raw = _read_json(ctrl_json)
+    if raw.get("model") != plant.name:
+        raise CampaignError(f"{ctrl_json}: the controller was generated for model "
+                            f"'{raw.get('model')}', not '{plant.name}' ({plant.source})")
+    if raw.get("design") != design:
+        raise CampaignError(f"{ctrl_json}: design '{raw.get('design')}', not '{design}'")
+    inc, _ = load_controller_json(ctrl_json)
+    _check_generalized_plant(plant, design, raw, ctrl_json)
+    plant_comp = inspect_fmu(plant_fmu, "plant")
+    ctrl_comp = inspect_fmu(ctrl_fmu, "controller")
+    _check_plant_fmu(plant, plant_comp, plant_fmu)
+    _check_controller_fmu(plant, design, inc.gamma, ctrl_comp, ctrl_fmu, ctrl_json)
+
+    conns, refs, dists = closed_loop_connections(plant_fmu, ctrl_fmu)
+    outputs = tuple(f"plant.{n}" for n in inc.input_names)
+    controls = tuple(f"controller.{n}" for n in inc.output_names)
+    scheduling = tuple(f"controller.{n}" for n in inc.scheduling_names)
+    sources = {s for s, _ in conns}
+    for key in outputs + controls:
+        if key not in sources:
+            raise CampaignError(f"{ctrl_fmu}: '{key}' is not connected in the closed loop")
+    for n in inc.scheduling_names:
+        if n not in ctrl_comp.variables or ctrl_comp.variables[n].causality != "output":
+            raise CampaignError(f"{ctrl_fmu}: no scheduling output '{n}'")
+    if len(refs) != len(plant.outputs):
+        raise CampaignError(f"{ctrl_fmu}: {len(refs)} reference inputs for "
+                            f"{len(plant.outputs)} measured outputs")
+
+    dmap, d_bounds = _disturbance_map(plant, dists, disturbance_max)
+    r_bounds = _reference_bounds(plant, design, inc.lower, inc.upper, reference_max)
+    _check_grid(stop_time, step_size)
+    signals = SignalClass(stop_time=float(stop_time), step_size=float(step_size),
+                          reference_names=tuple(refs), reference_max=r_bounds,
+                          disturbance_names=tuple(dists), disturbance_max=d_bounds)
+    norms = PerformanceNorms.of([realize_weight(tf) for tf in plant.wiring.W1],
+                                [realize_weight(tf) for tf in plant.wiring.W2], dmap, step_size)
+    plant_bytes, ctrl_bytes = plant_fmu.read_bytes(), ctrl_fmu.read_bytes()
+    plant_sha, ctrl_sha = fmu_digest(plant_bytes), fmu_digest(ctrl_bytes)
+    files = {plant_sha: (plant_fmu.name, plant_bytes), ctrl_sha: (ctrl_fmu.name, ctrl_bytes)}
+    config = RunConfig(plant_fmu=plant_sha, controller_fmu=ctrl_sha, connections=tuple(conns),
+                       reference_inputs=tuple(f"controller.{n}" for n in refs),
+                       disturbance_inputs=tuple(f"plant.{n}" for n in dists),
+                       outputs=outputs, controls=controls, scheduling=scheduling,
+                       rho_lower=tuple(map(float, inc.lower)),
+                       rho_upper=tuple(map(float, inc.upper)), signals=signals, norms=norms,
+                       parameters=dict(plant.parameters))
+    return CampaignInputs(plant=plant, design=design, gamma=float(inc.gamma),
+                          guarantee=inc.guarantee, preset=inc.preset, options=dict(inc.options),
+                          scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
+                          controller_fmu=ctrl_fmu, controller_json=ctrl_json, config=config,
+                          files=files)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise CampaignError(f"{path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise CampaignError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
+
+
+def _check_generalized_plant(plant: Plant, design: str, raw: dict, path: Path) -> None:
+    """The JSON's frozen generalized plants equal the model's at every stored rho."""
+    gp = generalized_plant(plant, design)
+    for sample in raw.get("samples") or []:
+        rho = np.asarray(sample["rho"], float)
+        mine = gp.at(rho)
+        for name in MATRIX_NAMES:
+            theirs = np.asarray(sample["plant"][name], float).reshape(mine[name].shape) \
+                if np.size(sample["plant"][name]) == mine[name].size else None
+            if theirs is None:
+                raise CampaignError(f"{path}: generalized plant matrix {name} has another size "
+                                    f"than the model's ({plant.source}): regenerate the FMUs")
+            scale = max(1.0, float(np.max(np.abs(mine[name]), initial=0.0)))
+            diff = float(np.max(np.abs(theirs - mine[name]), initial=0.0))
+            if diff > MATRIX_RTOL * scale:
+                raise CampaignError(
+                    f"{path}: the controller was synthesized for another '{plant.name}' model "
+                    f"than {plant.source} (generalized plant {name} differs by {diff:.3g} at "
+                    f"rho = {rho.tolist()}): regenerate the FMUs from this model")
+
+
+def _check_plant_fmu(plant: Plant, comp, path: Path) -> None:
+    md = comp.model_description
+    if md.modelName != f"{plant.name}_plant":
+        raise CampaignError(f"{path}: FMU of '{md.modelName}', not of {plant.name}_plant")
+    for name, value in plant.parameters.items():
+        var = comp.variables.get(name)
+        if var is None:
+            raise CampaignError(f"{path}: no parameter '{name}' of model '{plant.name}'")
+        mdv = next(v for v in md.modelVariables if v.name == name)
+        start = float(mdv.start) if mdv.start is not None else math.nan
+        if not math.isclose(start, float(value), rel_tol=1e-12, abs_tol=1e-300):
+            raise CampaignError(f"{path}: parameter {name} = {start:g} in the plant FMU but "
+                                f"{float(value):g} in {plant.source}: regenerate the FMUs")
+
+
+def _check_controller_fmu(plant: Plant, design: str, gamma: float, comp, path: Path,
+                          json_path: Path) -> None:
+    md = comp.model_description
+    expected = f"{plant.name}_{design}_controller"
+    if md.modelName != expected:
+        raise CampaignError(f"{path}: FMU of '{md.modelName}', not of {expected}")
+    m = re.search(r"gamma = ([-+0-9.eE]+)", md.description or "")
+    if m and not math.isclose(float(m.group(1)), gamma, rel_tol=1e-5):
+        raise CampaignError(f"{path}: gamma = {m.group(1)} in the FMU but {gamma:.6g} in "
+                            f"{json_path.name}: the FMU and the JSON come from different runs")
+
+
+def _disturbance_map(plant: Plant, dists, disturbance_max) -> tuple[np.ndarray, tuple[float, ...]]:
+    """d_i = M d_in (the physical disturbance divided by the static W3 of its input) and the
+    default bound D = 5 |W3| per disturbance input."""
+    unames = [v.name for v in plant.inputs]
+    by_name = {d.name: d for d in plant.disturbances}
+    M = np.zeros((len(unames), len(dists)))
+    default = []
+    for k, name in enumerate(dists):
+        dist = by_name.get(name)
+        if dist is None or dist.adds_to not in unames:
+            raise CampaignError(f"plant FMU input '{name}' is not a disturbance of model "
+                                f"'{plant.name}' that adds to a control input")
+        j = unames.index(dist.adds_to)
+        w3 = plant.wiring.W3[j]
+        if not w3.is_static:
+            raise CampaignError(f"{plant.source}: field 'generalized_plant.W3': the campaign "
+                                f"needs a static W3 (d_i = d_in / W3); W3 of '{dist.adds_to}' "
+                                f"is a filter")
+        gain = w3.num[-1] / w3.den[0]
+        if gain == 0:
+            raise CampaignError(f"{plant.source}: field 'generalized_plant.W3': W3 = 0")
+        M[j, k] = 1.0 / gain
+        default.append(DISTURBANCE_W3_MULTIPLE * abs(gain))
+    return M, _bounds("--disturbance-max", disturbance_max, default)
+
+
+def output_half_range(plant: Plant, design: str, lower, upper) -> tuple[float, ...]:
+    """Per measured output: the largest c with psi(y) in P for every y = t e_i, |t| <= c
+    (inf when psi does not depend on y_i); on a geometric grid 1e-4..1e4 (1 % steps)."""
+    maps = [plant.numeric(s.map) for s in plant.designs[design].scheduling]
+    fun = sp.lambdify(plant.y, maps, "numpy")
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    ts = np.geomspace(1e-4, 1e4, 1851)
+    out = []
+    for i in range(len(plant.outputs)):
+        reach = math.inf
+        for sign in (1.0, -1.0):
+            ys = np.zeros((len(plant.outputs), len(ts)))
+            ys[i] = sign * ts
+            rho = np.array([np.broadcast_to(np.asarray(v, float), ts.shape) for v in fun(*ys)])
+            inside = np.all((rho >= lo[:, None] - 1e-12) & (rho <= hi[:, None] + 1e-12), axis=0)
+            if not inside.all():
+                first_out = int(np.argmin(inside))
+                reach = min(reach, float(ts[first_out - 1]) if first_out > 0 else 0.0)
+        out.append(reach)
+    return tuple(out)
+
+
+def _reference_bounds(plant: Plant, design: str, lower, upper, given) -> tuple[float, ...]:
+    half = output_half_range(plant, design, lower, upper)
+    default = []
+    for name, c in zip((o.name for o in plant.outputs), half):
+        if c == 0.0:
+            raise CampaignError(f"{plant.source}: the scheduling map of design '{design}' leaves "
+                                f"P already at {name} = 0: no signal keeps rho in P")
+        default.append(REFERENCE_SHARE_OF_RANGE * c if math.isfinite(c) else 1.0)
+    return _bounds("--reference-max", given, default)
+
+
+def _bounds(option: str, given, default) -> tuple[float, ...]:
+    if given is None:
+        return tuple(float(v) for v in default)
+    values = [float(given)] * len(default) if np.isscalar(given) else [float(v) for v in given]
+    if len(values) != len(default):
+        raise CampaignError(f"{option}: {len(values)} values for {len(default)} channels")
+    for v in values:
+        if not (math.isfinite(v) and v > 0):
+            raise CampaignError(f"{option}: must be a positive number, got {v:g}")
+    return tuple(values)
+
+
+def _check_grid(stop_time: float, step_size: float) -> None:
+    for option, v in (("--stop-time", stop_time), ("--step-size", step_size)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise CampaignError(f"{option}: must be a positive number, got {v!r}")
+    n = stop_time / step_size
+    if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 10:
+        raise CampaignError(f"--stop-time {stop_time:g} must be a multiple (>= 10) of "
+                            f"--step-size {step_size:g}")

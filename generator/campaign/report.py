@@ -1,0 +1,271 @@
+"""The campaign's outputs: campaign.csv, summary.json (with the verdict), search.csv,
+montecarlo.csv and the figures (ratio distribution against gamma, the worst case's y, u, rho
+with P shaded). Every file is written atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..atomic import atomic_output
+
+KINDS = ("gain", "incremental")
+#: the verdict's tolerance on gamma: the FMUs run a sampled-data controller (ZOH at h) and the
+#: norms interpolate y between samples; both differ from the continuous design by O(h)
+GAMMA_RTOL = 0.01
+
+METRIC_COLUMNS = ("ratio", "rho_in_P", "guarantee_applies", "norm_z", "norm_w", "rho_excess",
+                  "max_rho", "min_rho", "max_rho_rate", "max_abs_y", "max_abs_u", "max_abs_e",
+                  "rho_clipped_steps", "complete", "error", "sim_time")
+
+
+def write_text(path: Path, text: str) -> Path:
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(text)
+    return path
+
+
+def write_json(path: Path, data) -> Path:
+    return write_text(path, json.dumps(_finite(data), indent=1, default=_default) + "\n")
+
+
+def _default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def _finite(o):
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
+
+
+def write_csv(path: Path, columns: Sequence[str], rows: Sequence[Mapping]) -> Path:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: _cell(row.get(k)) for k in columns})
+    return write_text(path, buf.getvalue())
+
+
+def _cell(v):
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    return v
+
+
+# ------------------------------------------------------------------------------------------
+# Rows and summaries
+# ------------------------------------------------------------------------------------------
+
+def applies(kind: str, metrics: Mapping, guarantee_kinds, scope) -> bool:
+    """Does the controller's guarantee cover this run or pair? rho in P, a guaranteed kind and
+    the rate of rho within the guarantee's (frozen-rho guarantees cover no time-varying run)."""
+    if kind not in guarantee_kinds or not metrics.get("rho_in_P"):
+        return False
+    what, nu = scope
+    if what == "any":
+        return True
+    if what == "bounded":
+        return float(metrics.get("max_rho_rate", math.inf)) <= nu
+    return False
+
+
+def summarize_kind(rows: Sequence[Mapping], kind: str, gamma: float) -> dict:
+    rows = [r for r in rows if r["kind"] == kind]
+    ok = [r for r in rows if r.get("complete") and _finite_number(r.get("ratio"))]
+    inside = [r for r in ok if r["rho_in_P"]]
+    applying = [r for r in ok if r.get("guarantee_applies")]
+
+    def worst(rs):
+        if not rs:
+            return None
+        w = max(rs, key=lambda r: r["ratio"])
+        return {k: w.get(k) for k in ("pair", "member", "mode", "eps", "key", "ratio", "max_rho",
+                                      "min_rho", "max_rho_rate", "norm_z", "norm_w")} | \
+            {"parameters": w.get("parameters")}
+
+    m_in = max((r["ratio"] for r in inside), default=None)
+    return {"count": len(rows), "complete": len(ok), "count_rho_in_P": len(inside),
+            "count_guarantee_applies": len(applying),
+            "max_ratio_rho_in_P": m_in,
+            "max_ratio_all": max((r["ratio"] for r in ok), default=None),
+            "max_ratio_guarantee_applies": max((r["ratio"] for r in applying), default=None),
+            "max_ratio_rho_in_P_over_gamma": m_in / gamma if m_in is not None else None,
+            "count_rho_in_P_above_gamma": sum(1 for r in inside if r["ratio"] > gamma),
+            "worst_rho_in_P": worst(inside), "worst_all": worst(ok)}
+
+
+def _finite_number(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict | None,
+            guarantee_kinds, scope) -> dict:
+    """Does the measured gain respect gamma where the guarantee applies? One line and a flag."""
+    what, nu = scope
+    parts, respects = [], True
+    for kind in guarantee_kinds:
+        s = kinds.get(kind) or {}
+        m = s.get("max_ratio_rho_in_P")
+        found = [m] if m is not None else []
+        text = (f"{kind}: campaign max {_fmt(m)} over {s.get('count_rho_in_P', 0)} "
+                f"{'pairs' if kind == 'incremental' else 'runs'} with rho in P")
+        if search and search.get("kind") == kind and search.get("best_ratio") is not None:
+            found.append(search["best_ratio"])
+            text += f", search {_fmt(search['best_ratio'])} (a lower bound)"
+        if found:
+            top = max(found)
+            respects &= top <= gamma * (1 + GAMMA_RTOL)
+            text += f" -> {top / gamma:.3f} gamma"
+        parts.append(text)
+    covered = ("for any rate of rho in P" if what == "any" else
+               f"for |d rho/dt| <= {nu:g}" if what == "bounded" else "for frozen rho only")
+    ok_word = "respects" if respects else "EXCEEDS"
+    if what == "frozen":
+        head = (f"{design} (gamma = {gamma:.4g}, guarantee {covered}; these runs have "
+                f"time-varying rho, so the comparison is informative, not a test): "
+                f"the measured gain {ok_word} gamma")
+        applies_flag = None
+    else:
+        head = (f"{design} (gamma = {gamma:.4g}, guarantee {covered}): the measured gain "
+                f"{ok_word} gamma where the guarantee applies (tolerance {GAMMA_RTOL:.0%})")
+        applies_flag = respects
+    return {"respects_gamma": respects, "guarantee_tested": what != "frozen",
+            "passed": applies_flag, "text": head + "; " + "; ".join(parts)}
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+# ------------------------------------------------------------------------------------------
+# Figures
+# ------------------------------------------------------------------------------------------
+
+COLORS = {"inside": "#0072BD", "outside": "#D95319", "gamma": "k", "search": "#77AC30",
+          "a": "#0072BD", "b": "#D95319"}
+
+
+def _save(fig, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    with atomic_output(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120)
+    return path
+
+
+def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *,
+                            title: str, search: dict | None = None) -> Path:
+    """Histograms of the ratios per kind, rho in P vs outside, with gamma and the search's best."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 5.6))
+    axes = fig.subplots(2, 1)
+    for ax, kind in zip(axes, KINDS):
+        vals = [(r["ratio"], r["rho_in_P"]) for r in rows
+                if r["kind"] == kind and r.get("complete") and _finite_number(r.get("ratio"))
+                and r["ratio"] > 0]
+        inside = np.array([v for v, i in vals if i])
+        outside = np.array([v for v, i in vals if not i])
+        allv = np.array([v for v, _ in vals] + [gamma])
+        lo, hi = float(allv.min()), float(allv.max())
+        log = hi / lo > 20
+        edges = np.geomspace(lo * 0.95, hi * 1.05, 50) if log else np.linspace(lo * 0.95, hi * 1.05, 50)
+        if inside.size:
+            ax.hist(inside, bins=edges, color=COLORS["inside"], alpha=0.8,
+                    label=rf"$\rho$ in P ({inside.size})")
+        if outside.size:
+            ax.hist(outside, bins=edges, histtype="step", color=COLORS["outside"], lw=1.5,
+                    label=rf"$\rho$ leaves P ({outside.size})")
+        ax.axvline(gamma, color=COLORS["gamma"], lw=1.5, label=rf"$\gamma$ = {gamma:.4g}")
+        if search and search.get("kind") == kind and search.get("best_ratio"):
+            ax.axvline(search["best_ratio"], color=COLORS["search"], lw=1.5, ls="--",
+                       label=f"search best {search['best_ratio']:.4g} (lower bound)")
+        if log:
+            ax.set_xscale("log")
+        label = (r"$\|z_a - z_b\|_2 / \|w_a - w_b\|_2$ (pairs)" if kind == "incremental"
+                 else r"$\|z\|_2 / \|w\|_2$ (runs)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("count")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    axes[0].set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
+                    output_names, control_names, scheduling_names) -> Path:
+    """y (with r), u and rho (P shaded) of the worst case's runs a (and b)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 7.2))
+    axes = fig.subplots(3, 1, sharex=True)
+    t = traj["time"]
+    members = [m for m in ("a", "b") if m in traj]
+    for m in members:
+        run = traj[m]
+        for i, name in enumerate(output_names):
+            axes[0].plot(t, run["y"][:, i], color=COLORS[m], lw=1.2, label=f"{name}, run {m}")
+            axes[0].plot(t, run["r"][:, i], color=COLORS[m], lw=0.9, ls="--",
+                         label=f"reference, run {m}")
+        for j, name in enumerate(control_names):
+            axes[1].plot(t, run["u"][:, j], color=COLORS[m], lw=1.0, label=f"{name}, run {m}")
+        for k, name in enumerate(scheduling_names):
+            axes[2].plot(t, run["rho"][:, k], color=COLORS[m], lw=1.2,
+                         label=rf"{name} (raw), run {m}")
+    for k in range(len(scheduling_names)):
+        axes[2].axhspan(lower[k], upper[k], color="0.85", zorder=0,
+                        label="P" if k == 0 else None)
+    axes[0].set_ylabel("output")
+    axes[1].set_ylabel("control input")
+    axes[2].set_ylabel(r"scheduling $\rho$")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right", ncol=2)
+    axes[0].set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def trajectory_table(traj: Mapping, output_names, control_names, scheduling_names,
+                     reference_names, disturbance_names) -> tuple[list[str], np.ndarray]:
+    cols, data = ["time"], [traj["time"]]
+    for m in ("a", "b"):
+        if m not in traj:
+            continue
+        run = traj[m]
+        for key, names in (("r", reference_names), ("d", disturbance_names), ("y", output_names),
+                           ("u", control_names), ("rho", scheduling_names)):
+            for i, n in enumerate(names):
+                cols.append(f"{n}_{m}")
+                data.append(run[key][:, i])
+    return cols, np.column_stack(data)
+
+
+def write_table(path: Path, columns: Sequence[str], data: np.ndarray) -> Path:
+    buf = io.StringIO()
+    buf.write(",".join(columns) + "\n")
+    np.savetxt(buf, data, delimiter=",", fmt="%.12g")
+    return write_text(path, buf.getvalue())

@@ -1,0 +1,129 @@
+"""Worst-case search: scipy's differential evolution over the signal parameters, every
+generation's evaluations mapped onto the Dask workers (DE's `workers=` accepts a map).
+
+Maximized: the ratio of the kind the guarantee is about (Li2: the incremental ratio of a near
+pair w_b = w_a + eps w_p, parameters [w_a; w_p; log10 eps]; L2: the gain of one signal),
+subject to rho in P: a point whose rho leaves P scores 1 + (its largest excursion), worse than
+every point inside P (which score -ratio). The noise seeds are those of the worst campaign
+member, which also seeds the initial population with the campaign's best points (the rest a
+Latin hypercube). The result is the largest ratio found, a lower bound on the true gain (the
+supremum over all signals), not the gain itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize
+from scipy.stats import qmc
+
+from .engine import Engine, ResultCache, Task, task_key
+from .signals import PairSpec
+from .tasks import RunConfig, evaluate_pair, evaluate_single
+
+EPS_LOG10 = (-2.0, 0.0)              # near-pair scale in the search: 0.01..1
+OUTSIDE_P_SCORE = 1.0                # + the excursion of rho beyond P
+FAILED_SCORE = 1e6
+SEEDED_SHARE = 1 / 3                 # at most this share of the population from the campaign
+
+
+@dataclass
+class SearchResult:
+    kind: str
+    budget: int
+    population: int
+    generations: int
+    evaluations: list = field(default_factory=list)    # (vector, result) in evaluation order
+    best_vector: np.ndarray | None = None
+    best: dict | None = None
+    noise_seeds: tuple[int, int] = (0, 0)
+    seeded: int = 0
+
+    def spec(self, cfg: RunConfig, v) -> PairSpec | None:
+        return _pair(cfg, v, self.noise_seeds) if self.kind == "incremental" else None
+
+    @property
+    def n_inside(self) -> int:
+        return sum(1 for _, r in self.evaluations if r["rho_in_P"])
+
+
+def _pair(cfg: RunConfig, v, seeds) -> PairSpec:
+    n = cfg.signals.size
+    v = np.asarray(v, float)
+    return PairSpec(index=-1, mode="near", base=tuple(map(float, v[:n])),
+                    pert=tuple(map(float, v[n:2 * n])), eps=float(10 ** v[2 * n]),
+                    base_seed=int(seeds[0]), pert_seed=int(seeds[1]))
+
+
+def search_bounds(cfg: RunConfig, kind: str) -> list[tuple[float, float]]:
+    b = cfg.signals.bounds()
+    return b + b + [EPS_LOG10] if kind == "incremental" else b
+
+
+def score(result: dict) -> float:
+    """What DE minimizes: -ratio inside P; 1 + excursion outside; FAILED_SCORE if incomplete."""
+    ratio = result.get("ratio")
+    if not result.get("complete") or ratio is None or not np.isfinite(ratio):
+        return FAILED_SCORE
+    if result["rho_in_P"]:
+        return -float(ratio)
+    return OUTSIDE_P_SCORE + float(max(0.0, result.get("rho_excess", 0.0)))
+
+
+def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: str, *,
+                      budget: int, seed: int, seeds: list[tuple[np.ndarray, int, int]],
+                      cache: ResultCache | None, progress: bool) -> SearchResult:
+    """Run DE with at most `budget` evaluations. `seeds`: campaign points (vector, noise seeds)
+    of this kind, best first (inside P)."""
+    bounds = search_bounds(cfg, kind)
+    dim = len(bounds)
+    population = int(min(max(10, budget // 6), 15 * dim, budget))
+    generations = max(0, budget // population - 1)
+    noise = (int(seeds[0][1]), int(seeds[0][2])) if seeds else (int(seed), int(seed) + 1)
+    res = SearchResult(kind=kind, budget=budget, population=population,
+                       generations=generations, noise_seeds=noise)
+    lo, hi = np.array(bounds).T
+    sampler = qmc.LatinHypercube(d=dim, seed=np.random.default_rng([int(seed), 7]))
+    init = qmc.scale(sampler.random(population), lo, hi)
+    n_seeded = min(len(seeds), int(SEEDED_SHARE * population))
+    for i in range(n_seeded):
+        init[i] = np.clip(seeds[i][0], lo, hi)
+    res.seeded = n_seeded
+    generation = [0]
+
+    def evaluate(_func, vectors):
+        vectors = [np.asarray(v, float) for v in vectors]
+        tasks = []
+        for v in vectors:
+            if kind == "incremental":
+                spec = _pair(cfg, v, noise)
+                tasks.append(Task(task_key("search-pair", fingerprint, spec.to_json()),
+                                  evaluate_pair, (cfg, spec)))
+            else:
+                tasks.append(Task(task_key("search-run", fingerprint, v, noise[0]),
+                                  evaluate_single, (cfg, v, noise[0])))
+        label = f"search {generation[0]}/{generations}"
+        generation[0] += 1
+        out = engine.run(tasks, cache, progress=progress, label=label)
+        scores = []
+        for v, t in zip(vectors, tasks):
+            r = out[t.key]["pair" if kind == "incremental" else "a"]
+            res.evaluations.append((v, r))
+            scores.append(score(r))
+        return scores
+
+    def unused(_v):   # DE evaluates through `evaluate` only
+        raise AssertionError("differential evolution must evaluate through the engine map")
+
+    opt = scipy.optimize.differential_evolution(
+        unused, bounds, init=init, maxiter=generations, workers=evaluate,
+        updating="deferred", polish=False, tol=0.0, atol=0.0, seed=int(seed),
+        mutation=(0.5, 1.0), recombination=0.7)
+    inside = [(v, r) for v, r in res.evaluations if r["rho_in_P"] and np.isfinite(r["ratio"])]
+    if inside:
+        v, r = max(inside, key=lambda vr: vr[1]["ratio"])
+        res.best_vector, res.best = v, r
+    else:
+        res.best_vector, res.best = np.asarray(opt.x), None
+    return res

@@ -1,0 +1,239 @@
+"""What runs on a worker: co-simulations of the FMUs and their small results.
+
+A task gets a `RunConfig` (the FMUs by content hash, the wiring, the weights, P) and a small
+spec (a pair of signals, a search point, a Monte Carlo sample); it returns a dict of numbers.
+The FMUs reach every worker once, through a worker plugin (engine.FmuFiles) that writes them
+into the worker's local directory (`install_fmus`): a cluster need not share a file system with
+the client. One
+co-simulation runs at a time per worker process (the FMI 2 logger of the master is
+process-global), so workers should have one thread each and parallelism comes from processes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from ..cosim import Signal, cosimulate
+from ..errors import SimulationError
+from .norms import PerformanceNorms
+from .signals import PairSpec, SignalClass
+
+_RUN_LOCK = threading.Lock()
+#: sha256 -> local path of an FMU on this process (filled by the plugin or `install_fmus`)
+_LOCAL_FMUS: dict[str, Path] = {}
+
+
+def fmu_digest(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def install_fmus(files: Mapping[str, tuple[str, bytes]], root: str | Path | None = None) -> None:
+    """Write FMUs (sha -> (file name, bytes)) below `root` once per process and register them."""
+    root = Path(root or tempfile.gettempdir()) / "lpvfmu-campaign-fmus"
+    for sha, (name, data) in files.items():
+        if sha in _LOCAL_FMUS and _LOCAL_FMUS[sha].is_file():
+            continue
+        folder = root / sha[:32]
+        path = folder / name
+        if not (path.is_file() and fmu_digest(path.read_bytes()) == sha):
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{name}.{os.getpid()}.tmp"
+            tmp.write_bytes(data)
+            os.replace(tmp, path)
+        _LOCAL_FMUS[sha] = path
+
+
+def local_fmu(sha: str) -> Path:
+    try:
+        return _LOCAL_FMUS[sha]
+    except KeyError:
+        raise SimulationError(f"FMU {sha[:12]} is not installed on this worker "
+                              f"(the campaign's worker plugin did not run here)") from None
+
+
+@dataclass(frozen=True, eq=False)
+class RunConfig:
+    """Everything a task needs besides its spec (pickled once per task; small)."""
+
+    plant_fmu: str                      # sha256 of the plant FMU
+    controller_fmu: str                 # sha256 of the controller FMU
+    connections: tuple[tuple[str, str], ...]
+    reference_inputs: tuple[str, ...]   # "controller.r", one per reference channel
+    disturbance_inputs: tuple[str, ...] # "plant.d_in", one per disturbance channel
+    outputs: tuple[str, ...]            # "plant.y" (measured outputs, in the order of W1)
+    controls: tuple[str, ...]           # "controller.u" (control inputs, in the order of W2)
+    scheduling: tuple[str, ...]         # "controller.rho" (raw scheduling outputs)
+    rho_lower: tuple[float, ...]
+    rho_upper: tuple[float, ...]
+    signals: SignalClass
+    norms: PerformanceNorms
+    parameters: Mapping[str, float] = field(default_factory=dict)   # nominal plant parameters
+
+
+@dataclass
+class Run:
+    """One recorded closed-loop run (arrays at t_0..t_N)."""
+
+    r: np.ndarray
+    d: np.ndarray
+    y: np.ndarray | None = None
+    u: np.ndarray | None = None
+    rho: np.ndarray | None = None
+    complete: bool = False
+    error: str | None = None
+    clipped: float | None = None
+    sim_time: float = 0.0
+
+
+def _table(t: np.ndarray, values: np.ndarray, what: str) -> Signal:
+    # samples on the communication grid, held over each step: exactly what the master feeds
+    return Signal("table", (), np.asarray(t, float), np.asarray(values, float), "hold",
+                  description=f"campaign {what}")
+
+
+def simulate(cfg: RunConfig, r: np.ndarray, d: np.ndarray,
+             parameters: Mapping[str, float] | None = None, stop_time: float | None = None) -> Run:
+    """Co-simulate the loop for held samples r (N+1, n_r), d (N+1, n_d); never raises for an
+    FMU failure mid-run (the run is marked incomplete)."""
+    t = cfg.signals.step_size * np.arange(len(r))
+    stop_time = float(t[-1]) if stop_time is None else stop_time
+    signals = {k: _table(t, r[:, i], k) for i, k in enumerate(cfg.reference_inputs)}
+    signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
+    fmus = {"plant": str(local_fmu(cfg.plant_fmu)), "controller": str(local_fmu(cfg.controller_fmu))}
+    record = list(cfg.outputs + cfg.controls + cfg.scheduling)
+    run = Run(r=r, d=d)
+    t0 = time.perf_counter()
+    with _RUN_LOCK:
+        try:
+            res = cosimulate(fmus, list(cfg.connections), stop_time=stop_time,
+                             step_size=cfg.signals.step_size, signals=signals,
+                             parameters={f"plant.{k}": v for k, v in (parameters or {}).items()},
+                             record=record, progress=False)
+            run.complete = True
+        except SimulationError as exc:
+            partial = getattr(exc, "partial", None)
+            if partial is None:
+                raise                     # bad wiring or FMU: not a property of this signal
+            res, run.error = partial, str(exc)
+    run.sim_time = time.perf_counter() - t0
+    col = (lambda keys: np.column_stack([res[k] for k in keys]) if keys
+           else np.zeros((len(res.time), 0)))
+    run.y, run.u, run.rho = col(cfg.outputs), col(cfg.controls), col(cfg.scheduling)
+    clipped = [v for k, v in res.final.items() if k.endswith("rho_clipped")]
+    run.clipped = float(max(clipped)) if clipped else None
+    return run
+
+
+def run_metrics(cfg: RunConfig, run: Run) -> dict:
+    """Norms, ratio and rho-in-P of one run (from the raw scheduling output)."""
+    lo, hi = np.asarray(cfg.rho_lower), np.asarray(cfg.rho_upper)
+    out = {"complete": run.complete, "error": run.error, "sim_time": run.sim_time,
+           "rho_clipped_steps": run.clipped}
+    if not run.complete:
+        out.update(ratio=float("nan"), norm_z=float("nan"), norm_w=float("nan"), rho_in_P=False,
+                   rho_excess=float("inf"), max_rho=float("nan"), min_rho=float("nan"),
+                   max_rho_rate=float("nan"), max_abs_y=float("nan"), max_abs_u=float("nan"),
+                   max_abs_e=float("nan"))
+        return out
+    nz = np.sqrt(cfg.norms.z_squared(run.r, run.y, run.u))
+    nw = np.sqrt(cfg.norms.w_squared(run.r, run.d))
+    excess = float(np.max(np.maximum(run.rho - hi, lo - run.rho))) if run.rho.size else -np.inf
+    rate = np.abs(np.diff(run.rho, axis=0)) / cfg.signals.step_size
+    out.update(ratio=float(nz / nw) if nw > 0 else float("nan"), norm_z=float(nz),
+               norm_w=float(nw), rho_in_P=bool(excess <= 0.0), rho_excess=excess,
+               max_rho=float(np.max(run.rho)), min_rho=float(np.min(run.rho)),
+               max_rho_rate=float(np.max(rate)) if rate.size else 0.0,
+               max_abs_y=float(np.max(np.abs(run.y))), max_abs_u=float(np.max(np.abs(run.u))),
+               max_abs_e=float(np.max(np.abs(run.r - run.y))))
+    return out
+
+
+def pair_metrics(cfg: RunConfig, a: Run, b: Run) -> dict:
+    """||z_a - z_b|| / ||w_a - w_b|| (the weights are linear: z_a - z_b = W(e_a - e_b) etc.)."""
+    ok = a.complete and b.complete
+    out = {"complete": ok}
+    if not ok:
+        out.update(ratio=float("nan"), norm_dz=float("nan"), norm_dw=float("nan"))
+        return out
+    ndz = np.sqrt(cfg.norms.z_squared(a.r - b.r, a.y - b.y, a.u - b.u))
+    ndw = np.sqrt(cfg.norms.w_squared(a.r - b.r, a.d - b.d))
+    out.update(ratio=float(ndz / ndw) if ndw > 0 else float("nan"), norm_dz=float(ndz),
+               norm_dw=float(ndw))
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Tasks (module-level functions: what dask ships to the workers)
+# ------------------------------------------------------------------------------------------
+
+def evaluate_pair(cfg: RunConfig, pair: PairSpec) -> dict:
+    """Both runs of a pair: their gain ratios and the pair's incremental ratio."""
+    t0 = time.perf_counter()
+    (ra, da), (rb, db) = pair.signals(cfg.signals)
+    a, b = simulate(cfg, ra, da), simulate(cfg, rb, db)
+    ma, mb = run_metrics(cfg, a), run_metrics(cfg, b)
+    inc = pair_metrics(cfg, a, b)
+    inc["rho_in_P"] = bool(ma["rho_in_P"] and mb["rho_in_P"])
+    inc["rho_excess"] = max(ma["rho_excess"], mb["rho_excess"])
+    return {"a": ma, "b": mb, "pair": inc, "task_time": time.perf_counter() - t0,
+            "worker": _worker_name()}
+
+
+def evaluate_single(cfg: RunConfig, x, noise_seed: int) -> dict:
+    """One run of the signal with parameters x (the gain search)."""
+    t0 = time.perf_counter()
+    r, d = cfg.signals.samples(x, noise_seed)
+    m = run_metrics(cfg, simulate(cfg, r, d))
+    return {"a": m, "task_time": time.perf_counter() - t0, "worker": _worker_name()}
+
+
+def evaluate_sample(cfg: RunConfig, scenarios, parameters: Mapping[str, float]) -> dict:
+    """A Monte Carlo sample: the scenarios (name -> (reference step (v0, v1, t), disturbance
+    level, stop time)) with the plant parameters `parameters`; tracking metrics per scenario."""
+    from .montecarlo import scenario_metrics
+
+    t0 = time.perf_counter()
+    out = {}
+    for name, (step, dist, stop) in scenarios.items():
+        h = cfg.signals.step_size
+        t = h * np.arange(int(round(stop / h)) + 1)
+        r = np.where(t >= step[2] - 1e-9 * h, step[1], step[0])[:, None] * \
+            np.ones((1, len(cfg.reference_inputs)))
+        d = np.full((len(t), len(cfg.disturbance_inputs)), float(dist))
+        run = simulate(cfg, r, d, parameters=parameters, stop_time=float(t[-1]))
+        out[name] = scenario_metrics(cfg, t, run, step)
+    return {"scenarios": out, "task_time": time.perf_counter() - t0, "worker": _worker_name()}
+
+
+def trajectories(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int = 0,
+                 max_points: int = 4000) -> dict:
+    """The recorded signals of a pair (or of one signal x) for the figures, decimated."""
+    if pair is not None:
+        (ra, da), (rb, db) = pair.signals(cfg.signals)
+        runs = {"a": simulate(cfg, ra, da), "b": simulate(cfg, rb, db)}
+    else:
+        r, d = cfg.signals.samples(x, noise_seed)
+        runs = {"a": simulate(cfg, r, d)}
+    n = min(len(run.y) for run in runs.values())          # an incomplete run is shorter
+    stride = max(1, int(np.ceil(n / max_points)))
+    idx = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    t = cfg.signals.step_size * idx
+    return {"time": t, **{m: {k: getattr(run, k)[idx] for k in ("r", "d", "y", "u", "rho")}
+                          for m, run in runs.items()}}
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return "local"
