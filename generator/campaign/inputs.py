@@ -53,6 +53,7 @@ class CampaignInputs:
     controller_json: Path
     config: RunConfig
     files: Mapping[str, tuple[str, bytes]]     # sha -> (file name, bytes) for the workers
+    frozen: Mapping                            # frozen-rho closed loops: see `frozen_peaks`
 
     @property
     def guarantee_kinds(self) -> tuple[str, ...]:
@@ -143,7 +144,47 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                           guarantee=inc.guarantee, preset=inc.preset, options=dict(inc.options),
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
                           controller_fmu=ctrl_fmu, controller_json=ctrl_json, config=config,
-                          files=files)
+                          files=files, frozen=frozen_peaks(raw, len(refs)))
+
+
+def frozen_peaks(raw: dict, n_ref: int) -> dict:
+    """sigma_max of the frozen closed loops w -> z at the JSON's verification points: the peak
+    over all frequencies (1e-4..1e4 rad/s) and the peak of r -> z within the signal class's
+    chirp frequencies, with its frequency (where a sine makes the ratio largest)."""
+    from .signals import FREQ_LIMITS
+
+    wide = np.geomspace(1e-4, 1e4, 401)
+    chirp = 2 * np.pi * np.geomspace(*FREQ_LIMITS, 201)
+    points = []
+    for sample in raw.get("samples") or []:
+        P = {k: np.atleast_2d(np.asarray(v, float)) for k, v in sample["plant"].items()}
+        K = {k: np.atleast_2d(np.asarray(v, float)) for k, v in sample["controller"].items()}
+        A, B, C, D = _lower_lft(P, K)
+        s_wide = _sigma(A, B, C, D, wide)
+        s_r = _sigma(A, B[:, :n_ref], C, D[:, :n_ref], chirp)
+        i = int(np.argmax(s_r))
+        points.append({"rho": sample["rho"], "stable": bool(np.all(np.linalg.eigvals(A).real < 0)),
+                       "peak": float(np.max(s_wide)), "peak_rad_s": float(wide[np.argmax(s_wide)]),
+                       "peak_r_in_class": float(s_r[i]), "peak_r_hz": float(chirp[i] / (2 * np.pi))})
+    top = max(points, key=lambda p: p["peak"]) if points else None
+    return {"points": points, "max_peak": top["peak"] if top else None,
+            "max_peak_rho": top["rho"] if top else None,
+            "max_peak_rad_s": top["peak_rad_s"] if top else None}
+
+
+def _lower_lft(P, K):
+    """The frozen closed loop of the generalized plant (D22 = 0) and dK."""
+    A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21"))
+    Ak, Bk, Ck, Dk = K["Ak"], K["Bk"], K["Ck"], K["Dk"]
+    return (np.block([[A + B2 @ Dk @ C2, B2 @ Ck], [Bk @ C2, Ak]]),
+            np.vstack([B1 + B2 @ Dk @ D21, Bk @ D21]),
+            np.hstack([C1 + D12 @ Dk @ C2, D12 @ Ck]), D11 + D12 @ Dk @ D21)
+
+
+def _sigma(A, B, C, D, omegas) -> np.ndarray:
+    n = A.shape[0]
+    return np.array([np.linalg.svd(C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D,
+                                   compute_uv=False)[0] for w in omegas])
 
 
 def _read_json(path: Path) -> dict:

@@ -14,6 +14,12 @@ Only the linear interpolation of y between samples is an approximation (error O(
 so a weight with a fast pole (W2 of the paper: pole at -8e4 rad/s, far beyond the 1 ms sampling)
 is integrated exactly, spikes included, where a sum over samples would miss them.
 Filters start at rest (x(0) = 0), as the generalized plant's weights do in the guarantee.
+
+The held u is what the plant gets, but its steps are not in a continuous-time loop: a high-pass
+W2 (the paper's: gain 10 above 8e4 rad/s) turns each step of the staircase into a spike, whose
+energy grows with h (for the paper's W2 about 25 % of ||W2 u||^2 for a 1.6 Hz sine at h = 1 ms,
+0.5 % at h = 0.1 ms). `z_squared(..., u_interpolated=True)` weighs u interpolated linearly
+instead: the smooth signal the samples come from.
 """
 
 from __future__ import annotations
@@ -99,16 +105,28 @@ class PerformanceNorms:
     W2: tuple[ExactFilterNorm, ...]
     disturbance_map: np.ndarray       # (n_u, n_d_in)
     h: float
+    realizations: tuple = ()          # (W1, W2) as given to `of`
 
     @classmethod
     def of(cls, W1, W2, disturbance_map, h: float) -> "PerformanceNorms":
         """W1, W2: sequences of (a, b, c, d) realizations (e.g. genplant.realize_weight)."""
         return cls(tuple(ExactFilterNorm.of(*w, h) for w in W1),
                    tuple(ExactFilterNorm.of(*w, h) for w in W2),
-                   np.atleast_2d(np.asarray(disturbance_map, float)), float(h))
+                   np.atleast_2d(np.asarray(disturbance_map, float)), float(h),
+                   (tuple(W1), tuple(W2)))
 
-    def z_squared(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> float:
-        """||z||^2 over the horizon; r, y, u: (N + 1, channels) samples at t_0..t_N."""
+    def with_step(self, h: float) -> "PerformanceNorms":
+        """The same norms on another sampling step."""
+        return PerformanceNorms.of(*self.realizations, self.disturbance_map, h)
+
+    def z_squared(self, r: np.ndarray, y: np.ndarray, u: np.ndarray, *,
+                  u_interpolated: bool = False) -> float:
+        """||z||^2 over the horizon; r, y, u: (N + 1, channels) samples at t_0..t_N.
+
+        u_interpolated=False: W2 weighs the held u the plant receives (the ZOH staircase, whose
+        steps a high-pass W2 amplifies); True: u interpolated linearly between samples, the
+        smooth signal a continuous-time controller would produce (the staircase's share of
+        ||z|| vanishes as h -> 0)."""
         r, y, u = (np.atleast_2d(np.asarray(a, float).T).T for a in (r, y, u))
         total = 0.0
         for i, w in enumerate(self.W1):
@@ -116,7 +134,8 @@ class PerformanceNorms:
             s = -(y[1:, i] - y[:-1, i]) / self.h
             total += w.squared_norm(v, s)
         for j, w in enumerate(self.W2):
-            total += w.squared_norm(u[:-1, j])
+            s = np.diff(u[:, j]) / self.h if u_interpolated else None
+            total += w.squared_norm(u[:-1, j], s)
         return total
 
     def w_squared(self, r: np.ndarray, d_in: np.ndarray) -> float:

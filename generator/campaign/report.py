@@ -20,7 +20,7 @@ KINDS = ("gain", "incremental")
 #: norms interpolate y between samples; both differ from the continuous design by O(h)
 GAMMA_RTOL = 0.01
 
-METRIC_COLUMNS = ("ratio", "rho_in_P", "guarantee_applies", "norm_z", "norm_w", "rho_excess",
+METRIC_COLUMNS = ("ratio", "ratio_u_interpolated", "rho_in_P", "guarantee_applies", "norm_z", "norm_w", "rho_excess",
                   "max_rho", "min_rho", "max_rho_rate", "max_abs_y", "max_abs_u", "max_abs_e",
                   "rho_clipped_steps", "complete", "error", "sim_time")
 
@@ -99,17 +99,21 @@ def summarize_kind(rows: Sequence[Mapping], kind: str, gamma: float) -> dict:
         if not rs:
             return None
         w = max(rs, key=lambda r: r["ratio"])
-        return {k: w.get(k) for k in ("pair", "member", "mode", "eps", "key", "ratio", "max_rho",
+        return {k: w.get(k) for k in ("pair", "member", "mode", "eps", "key", "ratio",
+                                      "ratio_u_interpolated", "max_rho",
                                       "min_rho", "max_rho_rate", "norm_z", "norm_w")} | \
             {"parameters": w.get("parameters")}
 
     m_in = max((r["ratio"] for r in inside), default=None)
+    smooth = [r["ratio_u_interpolated"] for r in inside
+              if _finite_number(r.get("ratio_u_interpolated"))]
     return {"count": len(rows), "complete": len(ok), "count_rho_in_P": len(inside),
             "count_guarantee_applies": len(applying),
             "max_ratio_rho_in_P": m_in,
             "max_ratio_all": max((r["ratio"] for r in ok), default=None),
             "max_ratio_guarantee_applies": max((r["ratio"] for r in applying), default=None),
             "max_ratio_rho_in_P_over_gamma": m_in / gamma if m_in is not None else None,
+            "max_ratio_u_interpolated_rho_in_P": max(smooth, default=None),
             "count_rho_in_P_above_gamma": sum(1 for r in inside if r["ratio"] > gamma),
             "worst_rho_in_P": worst(inside), "worst_all": worst(ok)}
 
@@ -119,23 +123,34 @@ def _finite_number(v) -> bool:
 
 
 def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict | None,
-            guarantee_kinds, scope) -> dict:
-    """Does the measured gain respect gamma where the guarantee applies? One line and a flag."""
+            guarantee_kinds, scope, finer: dict | None = None) -> dict:
+    """Does the measured gain respect gamma where the guarantee applies? One line and flags.
+
+    Judged on `ratio` (W2 weighs the held u the plant receives); `ratio_u_interpolated` (u
+    between samples interpolated, no ZOH staircase) is given beside it: when only the first
+    exceeds gamma, the excess is the sampled-data implementation, not the design."""
     what, nu = scope
-    parts, respects = [], True
+    parts, respects, smooth_respects = [], True, True
     for kind in guarantee_kinds:
         s = kinds.get(kind) or {}
         m = s.get("max_ratio_rho_in_P")
         found = [m] if m is not None else []
+        smooth = [s.get("max_ratio_u_interpolated_rho_in_P")]
         text = (f"{kind}: campaign max {_fmt(m)} over {s.get('count_rho_in_P', 0)} "
                 f"{'pairs' if kind == 'incremental' else 'runs'} with rho in P")
         if search and search.get("kind") == kind and search.get("best_ratio") is not None:
             found.append(search["best_ratio"])
+            smooth.append(search.get("best_ratio_u_interpolated"))
             text += f", search {_fmt(search['best_ratio'])} (a lower bound)"
+        smooth = [v for v in smooth if v is not None]
         if found:
             top = max(found)
             respects &= top <= gamma * (1 + GAMMA_RTOL)
             text += f" -> {top / gamma:.3f} gamma"
+        if smooth:
+            top_s = max(smooth)
+            smooth_respects &= top_s <= gamma * (1 + GAMMA_RTOL)
+            text += f" (u interpolated between samples: {top_s / gamma:.3f} gamma)"
         parts.append(text)
     covered = ("for any rate of rho in P" if what == "any" else
                f"for |d rho/dt| <= {nu:g}" if what == "bounded" else "for frozen rho only")
@@ -144,13 +159,21 @@ def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict |
         head = (f"{design} (gamma = {gamma:.4g}, guarantee {covered}; these runs have "
                 f"time-varying rho, so the comparison is informative, not a test): "
                 f"the measured gain {ok_word} gamma")
-        applies_flag = None
+        passed = None
     else:
         head = (f"{design} (gamma = {gamma:.4g}, guarantee {covered}): the measured gain "
                 f"{ok_word} gamma where the guarantee applies (tolerance {GAMMA_RTOL:.0%})")
-        applies_flag = respects
-    return {"respects_gamma": respects, "guarantee_tested": what != "frozen",
-            "passed": applies_flag, "text": head + "; " + "; ".join(parts)}
+        passed = respects
+    sampling = not respects and smooth_respects
+    if sampling:
+        head += (" - only through the ZOH staircase of u weighted by W2 (sampling): with u "
+                 "interpolated between samples it respects gamma")
+    if finer and finer.get("ratio") is not None:
+        parts.append(f"the worst case at h = {finer['step_size']:g}: {finer['ratio_over_gamma']:.3f} "
+                     f"gamma (at the campaign's step {finer['ratio_at_step_size'] / gamma:.3f})")
+    return {"respects_gamma": respects, "respects_gamma_u_interpolated": smooth_respects,
+            "excess_from_sampling": sampling, "guarantee_tested": what != "frozen",
+            "passed": passed, "text": head + "; " + "; ".join(parts)}
 
 
 def _fmt(v) -> str:
@@ -175,8 +198,10 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *,
-                            title: str, search: dict | None = None) -> Path:
-    """Histograms of the ratios per kind, rho in P vs outside, with gamma and the search's best."""
+                            title: str, search: dict | None = None,
+                            frozen_max: float | None = None) -> Path:
+    """Histograms of the ratios per kind, rho in P vs outside, with gamma, the search's best and
+    the largest frozen-rho H-infinity norm of the closed loop."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(8.0, 5.6))
@@ -187,7 +212,7 @@ def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *
                 and r["ratio"] > 0]
         inside = np.array([v for v, i in vals if i])
         outside = np.array([v for v, i in vals if not i])
-        allv = np.array([v for v, _ in vals] + [gamma])
+        allv = np.array([v for v, _ in vals] + [gamma] + ([frozen_max] if frozen_max else []))
         lo, hi = float(allv.min()), float(allv.max())
         log = hi / lo > 20
         edges = np.geomspace(lo * 0.95, hi * 1.05, 50) if log else np.linspace(lo * 0.95, hi * 1.05, 50)
@@ -198,6 +223,9 @@ def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *
             ax.hist(outside, bins=edges, histtype="step", color=COLORS["outside"], lw=1.5,
                     label=rf"$\rho$ leaves P ({outside.size})")
         ax.axvline(gamma, color=COLORS["gamma"], lw=1.5, label=rf"$\gamma$ = {gamma:.4g}")
+        if frozen_max:
+            ax.axvline(frozen_max, color="0.5", lw=1.2, ls=":",
+                       label=rf"max frozen-$\rho$ $H_\infty$ = {frozen_max:.4g}")
         if search and search.get("kind") == kind and search.get("best_ratio"):
             ax.axvline(search["best_ratio"], color=COLORS["search"], lw=1.5, ls="--",
                        label=f"search best {search['best_ratio']:.4g} (lower bound)")
@@ -219,10 +247,10 @@ def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
     """y (with r), u and rho (P shaded) of the worst case's runs a (and b)."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8.0, 7.2))
-    axes = fig.subplots(3, 1, sharex=True)
     t = traj["time"]
     members = [m for m in ("a", "b") if m in traj]
+    fig = Figure(figsize=(8.0, 7.2 if len(members) == 1 else 9.0))
+    axes = fig.subplots(3 if len(members) == 1 else 4, 1, sharex=True)
     for m in members:
         run = traj[m]
         for i, name in enumerate(output_names):
@@ -237,10 +265,20 @@ def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
     for k in range(len(scheduling_names)):
         axes[2].axhspan(lower[k], upper[k], color="0.85", zorder=0,
                         label="P" if k == 0 else None)
+    if len(members) == 2:
+        # a near pair's runs overlap: what the incremental ratio measures is their difference
+        a, b = traj["a"], traj["b"]
+        for i, name in enumerate(output_names):
+            axes[3].plot(t, a["y"][:, i] - b["y"][:, i], color="k", lw=1.2,
+                         label=f"{name}_a - {name}_b")
+            axes[3].plot(t, a["r"][:, i] - b["r"][:, i], color="k", lw=0.9, ls="--",
+                         label="r_a - r_b")
+        axes[3].set_ylabel("difference a - b")
+        axes[2].set_xlabel("")
     axes[0].set_ylabel("output")
     axes[1].set_ylabel("control input")
     axes[2].set_ylabel(r"scheduling $\rho$")
-    axes[2].set_xlabel("time [s]")
+    axes[-1].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper right", ncol=2)

@@ -9,6 +9,7 @@ DIR/tasks/ holds one result per task key so that a rerun resumes).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -26,9 +27,9 @@ from .montecarlo import (ParameterRange, parse_parameter_ranges, sample_paramete
                          verdicts)
 from .report import (KINDS, METRIC_COLUMNS, applies, plot_ratio_distribution, plot_worst_case,
                      summarize_kind, trajectory_table, verdict, write_csv, write_json, write_table)
-from .search import SearchResult, search_bounds, worst_case_search
+from .search import SearchResult, probe_vectors, search_bounds, worst_case_search
 from .signals import PairSpec, random_pair
-from .tasks import evaluate_pair, evaluate_sample, trajectories
+from .tasks import evaluate_pair, evaluate_sample, evaluate_single, trajectories
 
 
 
@@ -154,6 +155,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         t1 = time.perf_counter()
         search_res = worst_case_search(engine, cfg, fingerprint, kind, budget=search_budget,
                                        seed=seed, seeds=search_seeds(cfg, rows, specs, kind),
+                                       probes=probe_vectors(cfg, kind, inputs.frozen),
                                        cache=cache, progress=progress)
         search_summary = summarize_search(inputs, search_res, time.perf_counter() - t1)
         files.append(write_csv(out / "search.csv", *search_rows(inputs, search_res)))
@@ -166,9 +168,13 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         mc_summary["wall_time"] = time.perf_counter() - t2
         files.append(write_csv(out / "montecarlo.csv", _mc_columns(mc_rows), mc_rows))
 
-    decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
-                       inputs.guarantee_kinds, inputs.rate_scope)
     worst = worst_case(inputs, rows, specs, kinds, search_res, search_summary)
+    finer = None
+    if worst is not None and worst["rho_in_P"]:
+        finer = finer_step_check(engine, inputs, fingerprint, worst, cache, progress)
+        worst["summary"]["finer_step"] = finer
+    decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
+                       inputs.guarantee_kinds, inputs.rate_scope, finer)
     files += figures(engine, inputs, rows, worst, search_summary, decision, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
@@ -186,6 +192,11 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
                   "d_i = d_in / W3; exact L2 norms of the held samples over [0, T], y "
                   "interpolated linearly between samples (campaign/norms.py)"),
         "gain_tolerance": "verdict: ratio <= gamma (1 + 0.01)",
+        "frozen_rho": {"max_hinf": inputs.frozen["max_peak"],
+                       "at_rho": inputs.frozen["max_peak_rho"],
+                       "at_rad_s": inputs.frozen["max_peak_rad_s"],
+                       "note": "sigma_max of the frozen closed loops w -> z on the controller "
+                               "JSON's verification points (1e-4..1e4 rad/s)"},
         "kinds": kinds,
         "worst_case": worst["summary"] if worst else None,
         "search": search_summary,
@@ -236,7 +247,8 @@ def campaign_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequ
             rows.append(row)
         a, b, p = res["a"], res["b"], res["pair"]
         row = {"kind": "incremental", "member": "", **common, **base, **pert,
-               "ratio": p["ratio"], "norm_z": p["norm_dz"], "norm_w": p["norm_dw"],
+               "ratio": p["ratio"], "ratio_u_interpolated": p["ratio_u_interpolated"],
+               "norm_z": p["norm_dz"], "norm_w": p["norm_dw"],
                "rho_in_P": p["rho_in_P"], "rho_excess": p["rho_excess"],
                "complete": p["complete"], "error": a.get("error") or b.get("error"),
                "parameters": described}
@@ -302,8 +314,10 @@ def summarize_search(inputs: CampaignInputs, res: SearchResult, wall: float) -> 
             "updating), evaluations mapped onto the Dask workers",
             "budget": res.budget, "population": res.population, "generations": res.generations,
             "evaluations": len(res.evaluations), "evaluations_rho_in_P": res.n_inside,
-            "seeded_from_campaign": res.seeded,
+            "seeded_population": res.seeded,
+            "seeded_from": "sines at the frozen r -> z peak frequencies, then the campaign's worst",
             "best_ratio": best["ratio"] if best else None,
+            "best_ratio_u_interpolated": best.get("ratio_u_interpolated") if best else None,
             "best_over_gamma": best["ratio"] / inputs.gamma if best else None,
             "best_rho_in_P": bool(best) and best["rho_in_P"],
             "best_max_rho": best.get("max_rho") if best else None,
@@ -398,6 +412,32 @@ def worst_case(inputs: CampaignInputs, rows, specs, kinds, search_res, search_su
     return cand
 
 
+FINER_STEP_FACTOR = 10
+
+
+def finer_step_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: dict,
+                     cache, progress: bool) -> dict:
+    """The worst case again with the communication step h / 10 (the same continuous-time
+    signals sampled finer): how much of its ratio is the sampled-data implementation."""
+    cfg = inputs.config
+    h = cfg.signals.step_size / FINER_STEP_FACTOR
+    fine = dataclasses.replace(cfg, signals=dataclasses.replace(cfg.signals, step_size=h),
+                               norms=cfg.norms.with_step(h))
+    if worst["pair"] is not None:
+        task = Task(task_key("finer-pair", fingerprint, h, worst["pair"].to_json()),
+                    evaluate_pair, (fine, worst["pair"]))
+        member = "pair" if worst["kind"] == "incremental" else worst["member"]
+    else:
+        task = Task(task_key("finer-run", fingerprint, h, worst["vector"], worst["noise_seed"]),
+                    evaluate_single, (fine, worst["vector"], worst["noise_seed"]))
+        member = "a"
+    r = engine.run([task], cache, progress=progress, label=f"worst case at h = {h:g}")[task.key]
+    m = r[member]
+    return {"step_size": h, "ratio": m["ratio"], "ratio_over_gamma": m["ratio"] / inputs.gamma,
+            "ratio_u_interpolated": m["ratio_u_interpolated"], "rho_in_P": m["rho_in_P"],
+            "ratio_at_step_size": worst["ratio"]}
+
+
 def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary, decision,
             out: Path) -> list[Path]:
     cfg = inputs.config
@@ -405,7 +445,8 @@ def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
              f"{inputs.options.get('lyapunov')}, points {inputs.options.get('points')}): "
              f"{sum(1 for r in rows if r['kind'] == 'incremental')} pairs")
     files = [plot_ratio_distribution(rows, inputs.gamma, out / "ratio_distribution.png",
-                                     title=title, search=search_summary)]
+                                     title=title, search=search_summary,
+                                     frozen_max=inputs.frozen.get("max_peak"))]
     if worst is None:
         return files
     if worst["pair"] is not None:

@@ -5,8 +5,9 @@ Maximized: the ratio of the kind the guarantee is about (Li2: the incremental ra
 pair w_b = w_a + eps w_p, parameters [w_a; w_p; log10 eps]; L2: the gain of one signal),
 subject to rho in P: a point whose rho leaves P scores 1 + (its largest excursion), worse than
 every point inside P (which score -ratio). The noise seeds are those of the worst campaign
-member, which also seeds the initial population with the campaign's best points (the rest a
-Latin hypercube). The result is the largest ratio found, a lower bound on the true gain (the
+member, which also seeds the initial population with the campaign's best points and with
+probes: sines at the frequencies where the frozen-rho closed loops' r -> z gain peaks (from the
+controller JSON's verification points); the rest is a Latin hypercube. The result is the largest ratio found, a lower bound on the true gain (the
 supremum over all signals), not the gain itself.
 """
 
@@ -71,11 +72,46 @@ def score(result: dict) -> float:
     return OUTSIDE_P_SCORE + float(max(0.0, result.get("rho_excess", 0.0)))
 
 
+def probe_vectors(cfg: RunConfig, kind: str, frozen: dict, count: int = 3) -> list[np.ndarray]:
+    """Sines of the largest amplitude (and of half of it) on the reference at the frozen closed
+    loops' r -> z peak frequencies, nothing else; for pairs: w_a = 0 and w_p = the sine
+    (eps = 1), or w_a = the sine and a small sine w_p (eps = 0.1)."""
+    from .signals import REF_FIELDS
+
+    bounds = np.array(cfg.signals.bounds())
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    quiet = np.clip(np.zeros(cfg.signals.size), lo, hi)          # no steps, noise, chirp
+    freqs = []
+    for p in sorted(frozen.get("points", []), key=lambda p: -p["peak_r_in_class"]):
+        f = p["peak_r_hz"]
+        if all(abs(np.log(f / g)) > 0.05 for g in freqs):
+            freqs.append(f)
+        if len(freqs) == count:
+            break
+    sines = []
+    for f in freqs:
+        for share in (1.0, 0.5):
+            v = quiet.copy()
+            for c in range(len(cfg.signals.reference_names)):
+                i = c * len(REF_FIELDS)
+                v[i + 6] = share * hi[i + 6]          # chirp amplitude
+                v[i + 7] = v[i + 8] = f               # f0 = f1: a sine
+            sines.append(v)
+    if kind != "incremental":
+        return sines
+    out = []
+    for v in sines[::2]:
+        out.append(np.r_[quiet, v, 0.0])
+        out.append(np.r_[v, v, -1.0])
+    return out
+
+
 def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: str, *,
                       budget: int, seed: int, seeds: list[tuple[np.ndarray, int, int]],
-                      cache: ResultCache | None, progress: bool) -> SearchResult:
+                      probes: list[np.ndarray] = (), cache: ResultCache | None,
+                      progress: bool) -> SearchResult:
     """Run DE with at most `budget` evaluations. `seeds`: campaign points (vector, noise seeds)
-    of this kind, best first (inside P)."""
+    of this kind, best first (inside P); `probes`: vectors put into the initial population."""
     bounds = search_bounds(cfg, kind)
     dim = len(bounds)
     population = int(min(max(10, budget // 6), 15 * dim, budget))
@@ -86,9 +122,10 @@ def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: st
     lo, hi = np.array(bounds).T
     sampler = qmc.LatinHypercube(d=dim, seed=np.random.default_rng([int(seed), 7]))
     init = qmc.scale(sampler.random(population), lo, hi)
-    n_seeded = min(len(seeds), int(SEEDED_SHARE * population))
+    start = [np.asarray(p, float) for p in probes] + [s[0] for s in seeds]
+    n_seeded = min(len(start), int(SEEDED_SHARE * population))
     for i in range(n_seeded):
-        init[i] = np.clip(seeds[i][0], lo, hi)
+        init[i] = np.clip(start[i], lo, hi)
     res.seeded = n_seeded
     generation = [0]
 

@@ -139,16 +139,19 @@ def run_metrics(cfg: RunConfig, run: Run) -> dict:
     out = {"complete": run.complete, "error": run.error, "sim_time": run.sim_time,
            "rho_clipped_steps": run.clipped}
     if not run.complete:
-        out.update(ratio=float("nan"), norm_z=float("nan"), norm_w=float("nan"), rho_in_P=False,
+        out.update(ratio=float("nan"), ratio_u_interpolated=float("nan"), norm_z=float("nan"),
+                   norm_w=float("nan"), rho_in_P=False,
                    rho_excess=float("inf"), max_rho=float("nan"), min_rho=float("nan"),
                    max_rho_rate=float("nan"), max_abs_y=float("nan"), max_abs_u=float("nan"),
                    max_abs_e=float("nan"))
         return out
     nz = np.sqrt(cfg.norms.z_squared(run.r, run.y, run.u))
+    nz_smooth = np.sqrt(cfg.norms.z_squared(run.r, run.y, run.u, u_interpolated=True))
     nw = np.sqrt(cfg.norms.w_squared(run.r, run.d))
     excess = float(np.max(np.maximum(run.rho - hi, lo - run.rho))) if run.rho.size else -np.inf
     rate = np.abs(np.diff(run.rho, axis=0)) / cfg.signals.step_size
     out.update(ratio=float(nz / nw) if nw > 0 else float("nan"), norm_z=float(nz),
+               ratio_u_interpolated=float(nz_smooth / nw) if nw > 0 else float("nan"),
                norm_w=float(nw), rho_in_P=bool(excess <= 0.0), rho_excess=excess,
                max_rho=float(np.max(run.rho)), min_rho=float(np.min(run.rho)),
                max_rho_rate=float(np.max(rate)) if rate.size else 0.0,
@@ -162,12 +165,16 @@ def pair_metrics(cfg: RunConfig, a: Run, b: Run) -> dict:
     ok = a.complete and b.complete
     out = {"complete": ok}
     if not ok:
-        out.update(ratio=float("nan"), norm_dz=float("nan"), norm_dw=float("nan"))
+        out.update(ratio=float("nan"), ratio_u_interpolated=float("nan"), norm_dz=float("nan"),
+                   norm_dw=float("nan"))
         return out
-    ndz = np.sqrt(cfg.norms.z_squared(a.r - b.r, a.y - b.y, a.u - b.u))
-    ndw = np.sqrt(cfg.norms.w_squared(a.r - b.r, a.d - b.d))
-    out.update(ratio=float(ndz / ndw) if ndw > 0 else float("nan"), norm_dz=float(ndz),
-               norm_dw=float(ndw))
+    dr, dy, du = a.r - b.r, a.y - b.y, a.u - b.u
+    ndz = np.sqrt(cfg.norms.z_squared(dr, dy, du))
+    ndz_smooth = np.sqrt(cfg.norms.z_squared(dr, dy, du, u_interpolated=True))
+    ndw = np.sqrt(cfg.norms.w_squared(dr, a.d - b.d))
+    out.update(ratio=float(ndz / ndw) if ndw > 0 else float("nan"),
+               ratio_u_interpolated=float(ndz_smooth / ndw) if ndw > 0 else float("nan"),
+               norm_dz=float(ndz), norm_dw=float(ndw))
     return out
 
 
