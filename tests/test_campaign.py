@@ -1,0 +1,448 @@
+"""Verification campaigns (generator/campaign/): the norms, the signal class, the inputs' checks,
+and whole campaigns on a real Dask cluster (a `dask scheduler` and two `dask worker` processes
+on 127.0.0.1), including a worker killed mid-campaign and every kind of bad input.
+
+The FMUs are generated once per module by the CLI (Duffing, both designs, `--lyapunov constant
+--points vertices`: the guarantee for any rate of rho)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.signal
+
+from generator.campaign.errors import CampaignError
+from generator.campaign.montecarlo import parse_parameter_ranges
+from generator.campaign.norms import ExactFilterNorm, PerformanceNorms
+from generator.campaign.signals import SignalClass, random_pair
+from generator.cli import main
+from generator.genplant import realize_weight
+from generator.model import builtin_model
+
+ROOT = Path(__file__).resolve().parents[1]
+DASK = Path(sys.executable).with_name("dask")
+ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+       "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+
+
+# ------------------------------------------------------------------------------------------
+# fixtures: the FMUs, a Dask cluster of processes
+# ------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("campaign_fmus")
+    subprocess.run([sys.executable, "-m", "generator", "generate", "--lyapunov", "constant",
+                    "--points", "vertices", "--no-check", "--out", str(out)],
+                   check=True, env=ENV, cwd=out, stdout=subprocess.DEVNULL, timeout=600)
+    return out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port: int, timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"nothing listens on port {port} after {timeout} s")
+
+
+class Cluster:
+    """`dask scheduler` and `dask worker` processes (no nanny: killing a worker's process
+    loses the worker, nothing restarts it)."""
+
+    def __init__(self, tmp: Path, n_workers: int = 2):
+        self.port = _free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        self.tmp = tmp
+        self.logs = []
+        self.scheduler = self._spawn("scheduler", [str(DASK), "scheduler", "--host", "127.0.0.1",
+                                                   "--port", str(self.port), "--no-dashboard"])
+        _wait_port(self.port)
+        self.workers = [self._spawn(f"worker{i}", [
+            str(DASK), "worker", self.address, "--nthreads", "1", "--nworkers", "1",
+            "--no-nanny", "--no-dashboard", "--name", f"w{i}",
+            "--local-directory", str(tmp / f"w{i}")]) for i in range(n_workers)]
+
+    def _spawn(self, name, cmd):
+        log = open(self.tmp / f"{name}.log", "w")
+        self.logs.append(log)
+        return subprocess.Popen(cmd, env=ENV, stdout=log, stderr=subprocess.STDOUT,
+                                cwd=self.tmp, start_new_session=True)
+
+    def close(self):
+        for p in self.workers + [self.scheduler]:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self.workers + [self.scheduler]:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        for log in self.logs:
+            log.close()
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    c = Cluster(tmp_path)
+    yield c
+    c.close()
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ------------------------------------------------------------------------------------------
+# norms
+# ------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def weights():
+    p = builtin_model()
+    return realize_weight(p.wiring.W1[0]), realize_weight(p.wiring.W2[0])
+
+
+def test_exact_norm_of_piecewise_affine_input_matches_fine_simulation(weights):
+    """W1 (near-integrator) on a piecewise-affine e: against lsim on a 400x finer grid."""
+    h, n = 1e-3, 3000
+    t = h * np.arange(n + 1)
+    v = np.sin(3 * t) + (t > 1.0)
+    exact = ExactFilterNorm.of(*weights[0], h).squared_norm(v[:-1], np.diff(v) / h)
+    tf = np.linspace(0, n * h, 400 * n + 1)
+    _, z, _ = scipy.signal.lsim(scipy.signal.StateSpace(*weights[0]), np.interp(tf, t, v), tf)
+    assert exact == pytest.approx(np.trapezoid(z ** 2, tf), rel=1e-8)
+
+
+def test_exact_norm_of_held_input_through_a_fast_weight(weights):
+    """W2 (pole at -8e4 rad/s, 80 / h): the spikes after every step of a held input are
+    integrated exactly (against quad on each interval of the closed-form solution)."""
+    a, b, c, d = (np.atleast_2d(m) for m in weights[1])
+    h = 1e-3
+    v = np.array([1.0, -0.5, 2.0, 2.0, 0.0])
+    exact = ExactFilterNorm.of(a, b, c, d, h).squared_norm(v)
+    x, total = 0.0, 0.0
+    al, bl, cl, dl = a[0, 0], b[0, 0], c[0, 0], d[0, 0]
+    for vk in v:
+        xs = lambda tau: np.exp(al * tau) * x + (np.exp(al * tau) - 1) / al * bl * vk  # noqa: E731
+        total += scipy.integrate.quad(lambda tau: (cl * xs(tau) + dl * vk) ** 2, 0, h,
+                                      points=[1e-5, 1e-4], limit=200, epsabs=0, epsrel=1e-12)[0]
+        x = xs(h)
+    assert exact == pytest.approx(total, rel=1e-9)
+    # the settled values (DC gain 0.01) miss the spikes, which are nearly all of it
+    dc = dl + cl * bl / -al
+    assert exact > 100 * h * np.sum((dc * v) ** 2)
+
+
+def test_performance_norms_of_the_generalized_plant_wiring(weights):
+    """||w|| sums r and d_i = d_in / W3 over the held steps; ||z|| adds W1 e and W2 u."""
+    h = 1e-2
+    norms = PerformanceNorms.of([weights[0]], [weights[1]], [[1 / 1.5]], h)
+    r = np.full((101, 1), 0.3)
+    d = np.full((101, 1), 6.0)
+    assert norms.w_squared(r, d) == pytest.approx(1.0 * (0.3 ** 2 + 4.0 ** 2), rel=1e-12)
+    y = np.zeros((101, 1))
+    u = np.zeros((101, 1))
+    w1 = ExactFilterNorm.of(*weights[0], h).squared_norm(np.full(100, 0.3), np.zeros(100))
+    assert norms.z_squared(r, y, u) == pytest.approx(w1, rel=1e-12)
+    assert norms.with_step(h / 2).h == h / 2
+
+
+# ------------------------------------------------------------------------------------------
+# the signal class
+# ------------------------------------------------------------------------------------------
+
+def _signal_class(T=10.0, h=1e-3) -> SignalClass:
+    return SignalClass(stop_time=T, step_size=h, reference_names=("r",), reference_max=(0.7,),
+                       disturbance_names=("d_in",), disturbance_max=(7.5,))
+
+
+def test_signals_stay_within_their_bounds_and_pairs_are_reproducible():
+    cls = _signal_class()
+    for i in range(40):
+        p = random_pair(cls, seed=3, index=i)
+        (ra, da), (rb, db) = p.signals(cls)
+        assert np.max(np.abs(ra)) <= 0.7 + 1e-12 and np.max(np.abs(da)) <= 7.5 + 1e-12
+        if p.mode == "near":
+            rp, dp = cls.samples(p.pert, p.pert_seed)
+            np.testing.assert_allclose(rb - ra, p.eps * rp, atol=1e-15)
+            np.testing.assert_allclose(db - da, p.eps * dp, atol=1e-14)
+            assert 0.01 <= p.eps <= 0.3
+        else:
+            assert p.eps == 1.0
+    # pair i does not depend on how many are drawn, and differs between seeds
+    assert random_pair(cls, 3, 7) == random_pair(cls, 3, 7)
+    assert random_pair(cls, 3, 7) != random_pair(cls, 4, 7)
+    modes = {random_pair(cls, 0, i).mode for i in range(30)}
+    assert modes == {"near", "independent"}
+
+
+def test_steps_switch_on_the_grid_and_hold():
+    cls = _signal_class(T=10.0, h=0.01)
+    x = np.zeros(cls.size)
+    lo = np.array(cls.bounds())[:, 0]
+    x = np.maximum(x, lo)
+    x[0], x[1], x[2], x[3] = 2.0, 0.3, 5.0, -0.2          # r: 0.3 at 2 s, -0.2 at 5 s
+    r, d = cls.samples(x, 0)
+    t = cls.grid
+    assert r[t < 2.0 - 1e-9, 0].max() == 0.0 and r[200, 0] == 0.3 and r[499, 0] == 0.3
+    assert r[500, 0] == -0.2 and np.all(d == 0)
+
+
+def test_default_reference_bound_keeps_rho_in_P(fmus):
+    """rho = y^2 in P = [0, 2]: |y| <= sqrt(2); the default bound is half of it."""
+    from generator.campaign.inputs import load_inputs, output_half_range
+
+    (c,) = output_half_range(builtin_model(), "li2", [0.0], [2.0])
+    assert c == pytest.approx(math.sqrt(2), rel=0.011) and c <= math.sqrt(2)
+    inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
+    assert inp.config.signals.reference_max[0] == pytest.approx(c / 2)
+    assert inp.config.signals.disturbance_max[0] == pytest.approx(7.5)       # 5 |W3|
+    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("incremental", "gain")
+
+
+# ------------------------------------------------------------------------------------------
+# parameter ranges
+# ------------------------------------------------------------------------------------------
+
+NOMINAL = {"m": 1.0, "k1": 0.5, "k2": 5.0, "d": 0.2}
+
+
+def test_parameter_ranges():
+    rs = parse_parameter_ranges("m=±20%, k2=4:6 ,d=+-0.05, k1=+/-10%", NOMINAL)
+    got = {r.name: (r.low, r.high) for r in rs}
+    assert got["m"] == pytest.approx((0.8, 1.2)) and got["k2"] == (4.0, 6.0)
+    assert got["d"] == pytest.approx((0.15, 0.25)) and got["k1"] == pytest.approx((0.45, 0.55))
+    assert parse_parameter_ranges(None, NOMINAL) == () and parse_parameter_ranges(" ", NOMINAL) == ()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("mass=±20%", "unknown parameter 'mass' (the plant's parameters: m, k1, k2, d)"),
+    ("m=20%", "'m=20%' is not a range"),
+    ("m=1.2:0.8", "'m=1.2:0.8' is not a range"),
+    ("m=±0%", "'m=±0%' is not a range"),
+    ("m=±abc", "'m=±abc' is not a range"),
+    ("m=1:inf", "'m=1:inf' is not a range"),
+    ("m", "'m' is not NAME=RANGE"),
+    ("m=±1%,m=±2%", "parameter 'm' given twice"),
+])
+def test_parameter_ranges_refused(text, message):
+    with pytest.raises(CampaignError, match="^--parameters: ") as err:
+        parse_parameter_ranges(text, NOMINAL)
+    assert message in str(err.value)
+
+
+# ------------------------------------------------------------------------------------------
+# model / FMU mismatch
+# ------------------------------------------------------------------------------------------
+
+def test_model_with_other_numbers_is_refused(fmus, tmp_path):
+    text = (ROOT / "generator" / "models" / "duffing.toml").read_text()
+    assert "k2 = 5.0" in text
+    changed = tmp_path / "duffing_k2.toml"
+    changed.write_text(text.replace("k2 = 5.0", "k2 = 6.0"))
+    from generator.campaign.inputs import load_inputs
+    with pytest.raises(CampaignError, match="synthesized for another 'duffing' model.*regenerate"):
+        load_inputs(model=changed, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
+    renamed = tmp_path / "other.toml"
+    renamed.write_text(text.replace('name = "duffing"', 'name = "other"'))
+    with pytest.raises(CampaignError, match="no other_plant.fmu .* for model 'other'"):
+        load_inputs(model=renamed, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
+
+
+def test_swapped_files_are_refused(fmus, tmp_path):
+    from generator.campaign.inputs import load_inputs
+    mixed = tmp_path / "mixed"
+    shutil.copytree(fmus, mixed)
+    shutil.copy(fmus / "duffing_l2_controller.json", mixed / "duffing_li2_controller.json")
+    with pytest.raises(CampaignError, match="design 'l2', not 'li2'"):
+        load_inputs(model=None, fmus_dir=mixed, design="li2", stop_time=4.0, step_size=1e-3)
+    shutil.copy(fmus / "duffing_li2_controller.json", mixed / "duffing_li2_controller.json")
+    shutil.copy(fmus / "duffing_l2_controller.fmu", mixed / "duffing_li2_controller.fmu")
+    with pytest.raises(CampaignError, match="FMU of 'duffing_l2_controller', not of "
+                                            "duffing_li2_controller"):
+        load_inputs(model=None, fmus_dir=mixed, design="li2", stop_time=4.0, step_size=1e-3)
+
+
+# ------------------------------------------------------------------------------------------
+# campaigns on a real cluster
+# ------------------------------------------------------------------------------------------
+
+def _campaign_args(fmus, out, *extra):
+    return ["campaign", "--fmus", str(fmus), "--design", "li2", "--stop-time", "4",
+            "--no-progress", "--out", str(out), *extra]
+
+
+def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys):
+    """A small campaign through --scheduler: the files with the named fields, ratios that
+    respect gamma (with u interpolated between samples: no ZOH staircase in W2 u), and a rerun
+    that reads every result back from the cache."""
+    out = tmp_path / "camp"
+    code = main(_campaign_args(fmus, out, "--pairs", "6", "--scheduler", cluster.address,
+                               "--workers", "2"))
+    printed = capsys.readouterr().out
+    assert code in (0, 1), printed
+    rows = _read_csv(out / "campaign.csv")
+    assert [r["kind"] for r in rows].count("gain") == 12
+    assert [r["kind"] for r in rows].count("incremental") == 6
+    for col in ("kind", "ratio", "rho_in_P", "seed", "noise_seed", "r_step1_time", "d_in_offset",
+                "norm_z", "norm_w", "max_rho"):
+        assert col in rows[0]
+    s = json.loads((out / "summary.json").read_text())
+    gamma = s["gamma"]
+    assert s["guarantee"].startswith("L2 gain of the incremental LPV closed loop")
+    for kind in ("gain", "incremental"):
+        k = s["kinds"][kind]
+        assert {"max_ratio_rho_in_P", "max_ratio_all", "count", "count_rho_in_P",
+                "worst_rho_in_P"} <= set(k)
+    assert s["engine"]["kind"] == "cluster" and s["engine"]["workers"] == 2
+    assert s["engine"]["tasks_computed"] >= 6 and s["wall_time"]["total"] > 0
+    assert s["verdict"]["text"] in printed
+    inside = [r for r in rows if r["rho_in_P"] == "true"]
+    assert inside, "the signal class must let rho stay in P"
+    # the guarantee (any rate of rho): the smooth-u ratio of every run and pair inside P
+    for r in inside:
+        assert float(r["ratio_u_interpolated"]) <= gamma * 1.01, r
+    for png in ("ratio_distribution.png", "worst_case.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # the rerun resumes: every task from DIR/tasks, the same numbers
+    before = (out / "campaign.csv").read_text()
+    assert main(_campaign_args(fmus, out, "--pairs", "6", "--scheduler", cluster.address)) == code
+    s2 = json.loads((out / "summary.json").read_text())
+    assert s2["engine"]["tasks_computed"] == 0 and s2["engine"]["tasks_cached"] == 7
+    assert (out / "campaign.csv").read_text() == before
+
+
+def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
+    """SIGKILL one of the two workers while the campaign runs: its tasks rerun on the other,
+    every pair's result is there exactly once and equals a run without any failure."""
+    out = tmp_path / "camp"
+    pairs = 16
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "generator", *_campaign_args(fmus, out, "--pairs", str(pairs),
+                                                             "--scheduler", cluster.address,
+                                                             "--workers", "2")],
+        env=ENV, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    tasks = out / "tasks"
+    t0 = time.monotonic()
+    while len(list(tasks.glob("pair-*.json"))) < 3:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 300
+        time.sleep(0.05)
+    done_at_kill = len(list(tasks.glob("pair-*.json")))
+    victim = cluster.workers[0]
+    os.killpg(victim.pid, signal.SIGKILL)
+    victim.wait()
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode in (0, 1), stderr
+    assert done_at_kill < pairs, "the campaign ended before the kill: make the runs longer"
+    rows = _read_csv(out / "campaign.csv")
+    inc = [r for r in rows if r["kind"] == "incremental"]
+    assert sorted(int(r["pair"]) for r in inc) == list(range(pairs))        # each once
+    assert len({r["key"] for r in inc}) == pairs
+    gain = sorted((int(r["pair"]), r["member"]) for r in rows if r["kind"] == "gain")
+    assert gain == [(i, m) for i in range(pairs) for m in ("a", "b")]
+    results = [json.loads(f.read_text()) for f in tasks.glob("pair-*.json")]
+    assert len(results) == pairs
+    # both workers delivered results: the victim before its death, the survivor the rest
+    assert len({r["worker"] for r in results}) == 2
+    assert all(r["complete"] == "true" for r in rows)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["engine"]["workers"] == 2 and s["engine"]["tasks_computed"] >= pairs
+
+    # the results are those of an undisturbed evaluation (deterministic co-simulation)
+    from generator.campaign.inputs import load_inputs
+    from generator.campaign.signals import random_pair as rp
+    from generator.campaign.tasks import evaluate_pair, install_fmus
+    inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
+    install_fmus(inp.files, tmp_path)
+    for i in (0, pairs - 1):
+        res = evaluate_pair(inp.config, rp(inp.config.signals, 0, i))
+        row = next(r for r in inc if int(r["pair"]) == i)
+        assert float(row["ratio"]) == res["pair"]["ratio"]
+
+
+def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
+    """The default engine (a LocalCluster), the worst-case search within its budget and a
+    parameter Monte Carlo whose samples equal a direct evaluation."""
+    out = tmp_path / "camp"
+    code = main(_campaign_args(fmus, out, "--pairs", "3", "--workers", "1", "--search",
+                               "--search-budget", "12", "--parameters", "m=±10%",
+                               "--samples", "3"))
+    assert code in (0, 1)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["engine"]["kind"] == "local" and s["engine"]["workers"] == 1
+    sr = s["search"]
+    assert sr["kind"] == "incremental" and sr["evaluations"] <= 12
+    assert "lower bound" in sr["note"]
+    ev = _read_csv(out / "search.csv")
+    assert len(ev) == sr["evaluations"]
+    inside = [float(r["ratio"]) for r in ev if r["rho_in_P"] == "true" and r["ratio"]]
+    assert sr["best_ratio"] == pytest.approx(max(inside), rel=1e-12)
+    mc = _read_csv(out / "montecarlo.csv")
+    assert len(mc) == 3 and all(0.9 <= float(r["m"]) <= 1.1 for r in mc)
+    # integral action: every sample tracks the step without disturbance
+    assert all(r["tracks_without_disturbance"] == "true" for r in mc)
+    assert s["montecarlo"]["fraction_meets_verdicts"] == \
+        sum(r["meets_all"] == "true" for r in mc) / 3
+
+    from generator.campaign.inputs import load_inputs
+    from generator.campaign.montecarlo import scenarios
+    from generator.campaign.tasks import evaluate_sample, install_fmus
+    inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
+    install_fmus(inp.files, tmp_path)
+    direct = evaluate_sample(inp.config, scenarios(), {"m": float(mc[1]["m"])})
+    assert float(mc[1]["d6_max_abs_e_last"]) == direct["scenarios"]["d6"]["max_abs_e_last"]
+
+
+# ------------------------------------------------------------------------------------------
+# bad input: one line, exit code 2, nothing written
+# ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("extra, message", [
+    (["--pairs", "0"], "--pairs: must be an integer >= 1, got 0"),
+    (["--pairs", "2", "--parameters", "mass=±20%"], "--parameters: unknown parameter 'mass'"),
+    (["--pairs", "2", "--parameters", "m=20"], "--parameters: 'm=20' is not a range"),
+    (["--pairs", "2", "--scheduler", "tcp://127.0.0.1:{port}"],
+     "--scheduler tcp://127.0.0.1:{port}: cannot connect to a Dask scheduler"),
+    (["--pairs", "2", "--stop-time", "1.0005"], "must be a multiple"),
+])
+def test_bad_input_exit_2_nothing_written(fmus, tmp_path, capsys, extra, message):
+    port = _free_port()                      # nothing listens there
+    extra = [e.format(port=port) for e in extra]
+    out = tmp_path / "never"
+    t0 = time.monotonic()
+    code = main(_campaign_args(fmus, out, *extra))
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("lpvfmu: error: ")
+    assert message.format(port=port) in lines[0]
+    assert "Traceback" not in err
+    assert not out.exists()
+    assert time.monotonic() - t0 < 30
