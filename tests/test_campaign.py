@@ -135,7 +135,7 @@ def test_exact_norm_of_piecewise_affine_input_matches_fine_simulation(weights):
     exact = ExactFilterNorm.of(*weights[0], h).squared_norm(v[:-1], np.diff(v) / h)
     tf = np.linspace(0, n * h, 400 * n + 1)
     _, z, _ = scipy.signal.lsim(scipy.signal.StateSpace(*weights[0]), np.interp(tf, t, v), tf)
-    assert exact == pytest.approx(np.trapezoid(z ** 2, tf), rel=1e-8)
+    assert exact == pytest.approx(scipy.integrate.trapezoid(z ** 2, tf), rel=1e-8)
 
 
 def test_exact_norm_of_held_input_through_a_fast_weight(weights):
@@ -147,11 +147,15 @@ def test_exact_norm_of_held_input_through_a_fast_weight(weights):
     exact = ExactFilterNorm.of(a, b, c, d, h).squared_norm(v)
     x, total = 0.0, 0.0
     al, bl, cl, dl = a[0, 0], b[0, 0], c[0, 0], d[0, 0]
+    def state(tau, x0, vk):
+        return np.exp(al * tau) * x0 + (np.exp(al * tau) - 1) / al * bl * vk
+
     for vk in v:
-        xs = lambda tau: np.exp(al * tau) * x + (np.exp(al * tau) - 1) / al * bl * vk  # noqa: E731
-        total += scipy.integrate.quad(lambda tau: (cl * xs(tau) + dl * vk) ** 2, 0, h,
-                                      points=[1e-5, 1e-4], limit=200, epsabs=0, epsrel=1e-12)[0]
-        x = xs(h)
+        total += scipy.integrate.quad(lambda tau, x0=x, vk=vk: (cl * state(tau, x0, vk)
+                                                                 + dl * vk) ** 2,
+                                      0, h, points=[1e-5, 1e-4], limit=200, epsabs=0,
+                                      epsrel=1e-12)[0]
+        x = state(h, x, vk)
     assert exact == pytest.approx(total, rel=1e-9)
     # the settled values (DC gain 0.01) miss the spikes, which are nearly all of it
     dc = dl + cl * bl / -al
@@ -237,7 +241,8 @@ def test_parameter_ranges():
     got = {r.name: (r.low, r.high) for r in rs}
     assert got["m"] == pytest.approx((0.8, 1.2)) and got["k2"] == (4.0, 6.0)
     assert got["d"] == pytest.approx((0.15, 0.25)) and got["k1"] == pytest.approx((0.45, 0.55))
-    assert parse_parameter_ranges(None, NOMINAL) == () and parse_parameter_ranges(" ", NOMINAL) == ()
+    assert parse_parameter_ranges(None, NOMINAL) == ()
+    assert parse_parameter_ranges(" ", NOMINAL) == ()
 
 
 @pytest.mark.parametrize("text, message", [
@@ -358,7 +363,7 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
     victim = cluster.workers[0]
     os.killpg(victim.pid, signal.SIGKILL)
     victim.wait()
-    stdout, stderr = proc.communicate(timeout=600)
+    _, stderr = proc.communicate(timeout=600)
     assert proc.returncode in (0, 1), stderr
     assert done_at_kill < pairs, "the campaign ended before the kill: make the runs longer"
     rows = _read_csv(out / "campaign.csv")

@@ -73,18 +73,21 @@ def campaign_command(args) -> int:
 
 
 def _f(v, spec=".4g") -> str:
-    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+    missing = v is None or (isinstance(v, float) and not math.isfinite(v))
+    return "n/a" if missing else format(v, spec)
 
 
 def format_summary(s: dict) -> str:
     lines = [f"campaign {s['model']} {s['design']} (preset {s['preset']}, lyapunov "
              f"{s['options'].get('lyapunov')}, points {s['options'].get('points')}): gamma = "
-             f"{s['gamma']:.4g}, {s['pairs']} pairs, T = {s['horizon']:g} s, h = {s['step_size']:g} s",
+             f"{s['gamma']:.4g}, {s['pairs']} pairs, T = {s['horizon']:g} s, "
+             f"h = {s['step_size']:g} s",
              f"{'kind':<12} {'count':>6} {'rho in P':>8} {'max in P':>9} {'/gamma':>7} "
              f"{'max all':>9} {'> gamma in P':>12}"]
     for kind, k in s["kinds"].items():
         lines.append(f"{kind:<12} {k['count']:>6} {k['count_rho_in_P']:>8} "
-                     f"{_f(k['max_ratio_rho_in_P']):>9} {_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
+                     f"{_f(k['max_ratio_rho_in_P']):>9} "
+                     f"{_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
                      f"{_f(k['max_ratio_all']):>9} {k['count_rho_in_P_above_gamma']:>12}")
     sr = s.get("search")
     if sr:

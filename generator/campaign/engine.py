@@ -45,7 +45,8 @@ class FmuFiles(WorkerPlugin):
 
     def __init__(self, files: Mapping[str, tuple[str, bytes]]):
         self.files = dict(files)
-        self.name = "lpvfmu-fmus-" + hashlib.sha256("".join(sorted(files)).encode()).hexdigest()[:16]
+        digest = hashlib.sha256("".join(sorted(files)).encode()).hexdigest()
+        self.name = f"lpvfmu-fmus-{digest[:16]}"
 
     def setup(self, worker) -> None:
         install_fmus(self.files, getattr(worker, "local_directory", None))
@@ -298,8 +299,8 @@ def _check_reachable(address: str) -> str:
 
 
 def environment_note() -> dict:
-    return {"cpu_count": os.cpu_count(),
-            "load_average_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None}
+    load = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+    return {"cpu_count": os.cpu_count(), "load_average_1min": load}
 
 
 def finite_or_none(v):

@@ -165,7 +165,8 @@ def frozen_peaks(raw: dict, n_ref: int) -> dict:
         i = int(np.argmax(s_r))
         points.append({"rho": sample["rho"], "stable": bool(np.all(np.linalg.eigvals(A).real < 0)),
                        "peak": float(np.max(s_wide)), "peak_rad_s": float(wide[np.argmax(s_wide)]),
-                       "peak_r_in_class": float(s_r[i]), "peak_r_hz": float(chirp[i] / (2 * np.pi))})
+                       "peak_r_in_class": float(s_r[i]),
+                       "peak_r_hz": float(chirp[i] / (2 * np.pi))})
     top = max(points, key=lambda p: p["peak"]) if points else None
     return {"points": points, "max_peak": top["peak"] if top else None,
             "max_peak_rho": top["rho"] if top else None,
@@ -174,7 +175,8 @@ def frozen_peaks(raw: dict, n_ref: int) -> dict:
 
 def _lower_lft(P, K):
     """The frozen closed loop of the generalized plant (D22 = 0) and dK."""
-    A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21"))
+    A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11",
+                                                        "D12", "D21"))
     Ak, Bk, Ck, Dk = K["Ak"], K["Bk"], K["Ck"], K["Dk"]
     return (np.block([[A + B2 @ Dk @ C2, B2 @ Ck], [Bk @ C2, Ak]]),
             np.vstack([B1 + B2 @ Dk @ D21, Bk @ D21]),

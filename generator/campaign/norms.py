@@ -17,9 +17,9 @@ Filters start at rest (x(0) = 0), as the generalized plant's weights do in the g
 
 The held u is what the plant gets, but its steps are not in a continuous-time loop: a high-pass
 W2 (the paper's: gain 10 above 8e4 rad/s) turns each step of the staircase into a spike, whose
-energy grows with h (for the paper's W2 about 25 % of ||W2 u||^2 for a 1.6 Hz sine at h = 1 ms,
-0.5 % at h = 0.1 ms). `z_squared(..., u_interpolated=True)` weighs u interpolated linearly
-instead: the smooth signal the samples come from.
+energy grows with h (for the paper's W2 and the Li2 loop driven by a 1.6 Hz sine: +60 % on
+||W2 u||^2 at h = 1 ms, +5 % at h = 0.1 ms). `z_squared(..., u_interpolated=True)` weighs u
+interpolated linearly instead: the smooth signal the samples come from.
 """
 
 from __future__ import annotations

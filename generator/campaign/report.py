@@ -20,9 +20,9 @@ KINDS = ("gain", "incremental")
 #: norms interpolate y between samples; both differ from the continuous design by O(h)
 GAMMA_RTOL = 0.01
 
-METRIC_COLUMNS = ("ratio", "ratio_u_interpolated", "rho_in_P", "guarantee_applies", "norm_z", "norm_w", "rho_excess",
-                  "max_rho", "min_rho", "max_rho_rate", "max_abs_y", "max_abs_u", "max_abs_e",
-                  "rho_clipped_steps", "complete", "error", "sim_time")
+METRIC_COLUMNS = ("ratio", "ratio_u_interpolated", "rho_in_P", "guarantee_applies", "norm_z",
+                  "norm_w", "rho_excess", "max_rho", "min_rho", "max_rho_rate", "max_abs_y",
+                  "max_abs_u", "max_abs_e", "rho_clipped_steps", "complete", "error", "sim_time")
 
 
 def write_text(path: Path, text: str) -> Path:
@@ -123,7 +123,7 @@ def _finite_number(v) -> bool:
 
 
 def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict | None,
-            guarantee_kinds, scope, finer: dict | None = None) -> dict:
+            guarantee_kinds, scope, finer: dict | None = None, path: dict | None = None) -> dict:
     """Does the measured gain respect gamma where the guarantee applies? One line and flags.
 
     Judged on `ratio` (W2 weighs the held u the plant receives); `ratio_u_interpolated` (u
@@ -169,8 +169,14 @@ def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict |
         head += (" - only through the ZOH staircase of u weighted by W2 (sampling): with u "
                  "interpolated between samples it respects gamma")
     if finer and finer.get("ratio") is not None:
-        parts.append(f"the worst case at h = {finer['step_size']:g}: {finer['ratio_over_gamma']:.3f} "
-                     f"gamma (at the campaign's step {finer['ratio_at_step_size'] / gamma:.3f})")
+        parts.append(f"the worst case at h = {finer['step_size']:g}: "
+                     f"{finer['ratio_over_gamma']:.3f} gamma (at the campaign's step "
+                     f"{finer['ratio_at_step_size'] / gamma:.3f})")
+    if path and path.get("max_local_gain") is not None:
+        where = "stays in" if path["rho_in_P_along_path"] else "LEAVES"
+        parts.append(f"along the worst pair's segment rho {where} P (max "
+                     f"{path['max_rho_along_path']:.3g}) and the deployed loop's local "
+                     f"incremental gain reaches {path['max_local_gain_over_gamma']:.3f} gamma")
     return {"respects_gamma": respects, "respects_gamma_u_interpolated": smooth_respects,
             "excess_from_sampling": sampling, "guarantee_tested": what != "frozen",
             "passed": passed, "text": head + "; " + "; ".join(parts)}
@@ -215,7 +221,7 @@ def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *
         allv = np.array([v for v, _ in vals] + [gamma] + ([frozen_max] if frozen_max else []))
         lo, hi = float(allv.min()), float(allv.max())
         log = hi / lo > 20
-        edges = np.geomspace(lo * 0.95, hi * 1.05, 50) if log else np.linspace(lo * 0.95, hi * 1.05, 50)
+        edges = (np.geomspace if log else np.linspace)(lo * 0.95, hi * 1.05, 50)
         if inside.size:
             ax.hist(inside, bins=edges, color=COLORS["inside"], alpha=0.8,
                     label=rf"$\rho$ in P ({inside.size})")

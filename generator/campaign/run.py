@@ -29,7 +29,8 @@ from .report import (KINDS, METRIC_COLUMNS, applies, plot_ratio_distribution, pl
                      summarize_kind, trajectory_table, verdict, write_csv, write_json, write_table)
 from .search import SearchResult, probe_vectors, search_bounds, worst_case_search
 from .signals import PairSpec, random_pair
-from .tasks import evaluate_pair, evaluate_sample, evaluate_single, trajectories
+from .tasks import (evaluate_pair, evaluate_path_point, evaluate_sample, evaluate_single,
+                    trajectories)
 
 
 
@@ -173,8 +174,12 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None and worst["rho_in_P"]:
         finer = finer_step_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["finer_step"] = finer
+    path = None
+    if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
+        path = path_check(engine, inputs, fingerprint, worst, cache, progress)
+        worst["summary"]["path"] = path
     decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
-                       inputs.guarantee_kinds, inputs.rate_scope, finer)
+                       inputs.guarantee_kinds, inputs.rate_scope, finer, path)
     files += figures(engine, inputs, rows, worst, search_summary, decision, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
@@ -204,10 +209,12 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         "verdict": decision,
         "engine": engine.describe() | environment_note(),
         "wall_time": {"total": time.perf_counter() - t_start, "campaign": campaign_time,
-                      "median_cosimulation_per_run": float(np.median(per_run)) if per_run else None},
+                      "median_cosimulation_per_run":
+                          float(np.median(per_run)) if per_run else None},
     }
     files.append(write_csv(out / "campaign.csv", campaign_columns(inputs), rows))
-    files.append(write_json(out / "summary.json", summary | {"files": [p.name for p in files] + ["summary.json"]}))
+    names = [p.name for p in files] + ["summary.json"]
+    files.append(write_json(out / "summary.json", summary | {"files": names}))
     return CampaignResult(out_dir=out, summary=summary, rows=rows, files=tuple(files))
 
 
@@ -389,7 +396,8 @@ def _mc_columns(rows: list[dict]) -> list[str]:
 # the worst case and the figures
 # ------------------------------------------------------------------------------------------
 
-def worst_case(inputs: CampaignInputs, rows, specs, kinds, search_res, search_summary) -> dict | None:
+def worst_case(inputs: CampaignInputs, rows, specs, kinds, search_res,
+               search_summary) -> dict | None:
     """The worst case of the guarantee's kind with rho in P (campaign or search); without any
     run inside P, the worst over all runs."""
     kind = inputs.guarantee_kinds[0]
@@ -438,6 +446,31 @@ def finer_step_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, w
             "ratio_at_step_size": worst["ratio"]}
 
 
+PATH_LAMBDAS = (0.0, 0.25, 0.5, 0.75, 1.0)
+PATH_DELTA = 1e-3
+
+
+def path_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: dict, cache,
+               progress: bool) -> dict:
+    """Along the worst pair's segment w_a -> w_b: is rho in P at every lambda (the incremental
+    bound needs it between the two ends too), and the deployed loop's local incremental gain
+    (its Gateaux derivative in the pair's direction), which the LPV analysis bounds by gamma."""
+    cfg = inputs.config
+    pair = worst["pair"]
+    tasks = [Task(task_key("path", fingerprint, pair.to_json(), lam, PATH_DELTA),
+                  evaluate_path_point, (cfg, pair, lam, PATH_DELTA)) for lam in PATH_LAMBDAS]
+    res = engine.run(tasks, cache, progress=progress, label="worst pair's path")
+    points = [res[t.key] for t in tasks]
+    gains = [p["local_gain"] for p in points if p["complete"]]
+    return {"lambdas": list(PATH_LAMBDAS), "delta": PATH_DELTA,
+            "rho_in_P_along_path": all(p["rho_in_P"] for p in points),
+            "max_rho_along_path": max(p["max_rho"] for p in points),
+            "max_local_gain": max(gains) if gains else None,
+            "max_local_gain_over_gamma": max(gains) / inputs.gamma if gains else None,
+            "points": [{k: p[k] for k in ("lambda", "local_gain", "local_gain_u_interpolated",
+                                          "rho_in_P", "max_rho")} for p in points]}
+
+
 def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary, decision,
             out: Path) -> list[Path]:
     cfg = inputs.config
@@ -453,8 +486,9 @@ def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
         traj = engine.compute(trajectories, cfg, worst["pair"])
     else:
         traj = engine.compute(trajectories, cfg, None, worst["vector"], worst["noise_seed"])
-    what = (f"worst {worst['kind']} ratio {worst['ratio']:.4g} = {worst['ratio'] / inputs.gamma:.3f}"
-            f" gamma ({worst['source']}{', run ' + worst['member'] if worst['member'] else ''}"
+    what = (f"worst {worst['kind']} ratio {worst['ratio']:.4g} = "
+            f"{worst['ratio'] / inputs.gamma:.3f} gamma ({worst['source']}"
+            f"{', run ' + worst['member'] if worst['member'] else ''}"
             f"{'' if worst['rho_in_P'] else ', rho leaves P'})")
     onames = [k.split(".", 1)[1] for k in cfg.outputs]
     unames = [k.split(".", 1)[1] for k in cfg.controls]

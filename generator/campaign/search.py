@@ -7,8 +7,9 @@ subject to rho in P: a point whose rho leaves P scores 1 + (its largest excursio
 every point inside P (which score -ratio). The noise seeds are those of the worst campaign
 member, which also seeds the initial population with the campaign's best points and with
 probes: sines at the frequencies where the frozen-rho closed loops' r -> z gain peaks (from the
-controller JSON's verification points); the rest is a Latin hypercube. The result is the largest ratio found, a lower bound on the true gain (the
-supremum over all signals), not the gain itself.
+controller JSON's verification points); the rest is a Latin hypercube. The result is the
+largest ratio found, a lower bound on the true gain (the supremum over all signals), not the
+gain itself.
 """
 
 from __future__ import annotations

@@ -125,7 +125,8 @@ class SignalClass:
             t1, l1, t2, l2, na, nf, ca, f0, f1 = x[i:i + len(REF_FIELDS)]
             r[:, c] = (_two_steps(t, 0.0, t1, l1, t2, l2, self.step_size)
                        + na * _noise(t, nf, (noise_seed, 0, c))
-                       + ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2 / (2 * self.stop_time))))
+                       + ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2
+                                                  / (2 * self.stop_time))))
             i += len(REF_FIELDS)
         for c in range(len(self.disturbance_names)):
             off, ts, lv, na, nf = x[i:i + len(DIST_FIELDS)]
@@ -137,7 +138,8 @@ class SignalClass:
     def describe(self) -> dict:
         return {"stop_time": self.stop_time, "step_size": self.step_size,
                 "reference": {n: {"max": m, "step_levels": REF_SHARES[0] * m,
-                                  "noise_peak": REF_SHARES[1] * m, "chirp_amplitude": REF_SHARES[2] * m}
+                                  "noise_peak": REF_SHARES[1] * m,
+                                  "chirp_amplitude": REF_SHARES[2] * m}
                               for n, m in zip(self.reference_names, self.reference_max)},
                 "disturbance": {n: {"max": m, "levels": DIST_SHARES[0] * m,
                                     "noise_peak": DIST_SHARES[1] * m}

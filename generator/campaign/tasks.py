@@ -108,7 +108,8 @@ def simulate(cfg: RunConfig, r: np.ndarray, d: np.ndarray,
     stop_time = float(t[-1]) if stop_time is None else stop_time
     signals = {k: _table(t, r[:, i], k) for i, k in enumerate(cfg.reference_inputs)}
     signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
-    fmus = {"plant": str(local_fmu(cfg.plant_fmu)), "controller": str(local_fmu(cfg.controller_fmu))}
+    fmus = {"plant": str(local_fmu(cfg.plant_fmu)),
+            "controller": str(local_fmu(cfg.controller_fmu))}
     record = list(cfg.outputs + cfg.controls + cfg.scheduling)
     run = Run(r=r, d=d)
     t0 = time.perf_counter()
@@ -125,8 +126,10 @@ def simulate(cfg: RunConfig, r: np.ndarray, d: np.ndarray,
                 raise                     # bad wiring or FMU: not a property of this signal
             res, run.error = partial, str(exc)
     run.sim_time = time.perf_counter() - t0
-    col = (lambda keys: np.column_stack([res[k] for k in keys]) if keys
-           else np.zeros((len(res.time), 0)))
+    def col(keys):
+        return (np.column_stack([res[k] for k in keys]) if keys
+                else np.zeros((len(res.time), 0)))
+
     run.y, run.u, run.rho = col(cfg.outputs), col(cfg.controls), col(cfg.scheduling)
     clipped = [v for k, v in res.final.items() if k.endswith("rho_clipped")]
     run.clipped = float(max(clipped)) if clipped else None
@@ -193,6 +196,24 @@ def evaluate_pair(cfg: RunConfig, pair: PairSpec) -> dict:
     inc["rho_excess"] = max(ma["rho_excess"], mb["rho_excess"])
     return {"a": ma, "b": mb, "pair": inc, "task_time": time.perf_counter() - t0,
             "worker": _worker_name()}
+
+
+def evaluate_path_point(cfg: RunConfig, pair: PairSpec, lam: float, delta: float) -> dict:
+    """On the segment w_lam = w_a + lam (w_b - w_a) of a pair: rho of w_lam and the local
+    incremental gain of the deployed loop there, ||z(w_lam + delta dw) - z(w_lam)|| / ||delta dw||
+    with dw = w_b - w_a (a finite-difference Gateaux derivative in the pair's direction)."""
+    t0 = time.perf_counter()
+    (ra, da), (rb, db) = pair.signals(cfg.signals)
+    r, d = ra + lam * (rb - ra), da + lam * (db - da)
+    base = simulate(cfg, r, d)
+    moved = simulate(cfg, r + delta * (rb - ra), d + delta * (db - da))
+    m = run_metrics(cfg, base)
+    local = pair_metrics(cfg, base, moved)
+    return {"lambda": lam, "delta": delta, "local_gain": local["ratio"],
+            "local_gain_u_interpolated": local["ratio_u_interpolated"],
+            "rho_in_P": m["rho_in_P"], "max_rho": m["max_rho"], "min_rho": m["min_rho"],
+            "complete": bool(m["complete"] and local["complete"]),
+            "task_time": time.perf_counter() - t0, "worker": _worker_name()}
 
 
 def evaluate_single(cfg: RunConfig, x, noise_seed: int) -> dict:
