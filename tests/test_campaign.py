@@ -33,7 +33,8 @@ from generator.genplant import realize_weight
 from generator.model import builtin_model
 
 ROOT = Path(__file__).resolve().parents[1]
-DASK = Path(sys.executable).with_name("dask")
+DASK = Path(sys.executable).with_name("dask") if Path(sys.executable).with_name("dask").is_file() \
+    else Path(shutil.which("dask") or "dask")
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
        "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
@@ -409,6 +410,11 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     assert len(ev) == sr["evaluations"]
     inside = [float(r["ratio"]) for r in ev if r["rho_in_P"] == "true" and r["ratio"]]
     assert sr["best_ratio"] == pytest.approx(max(inside), rel=1e-12)
+    # the worst case again at h / 10, and along its segment w_a -> w_b
+    wc = s["worst_case"]
+    assert wc["finer_step"]["step_size"] == pytest.approx(1e-4)
+    assert len(wc["path"]["points"]) == 5 and wc["path"]["points"][0]["lambda"] == 0.0
+    assert isinstance(wc["path"]["rho_in_P_along_path"], bool)
     mc = _read_csv(out / "montecarlo.csv")
     assert len(mc) == 3 and all(0.9 <= float(r["m"]) <= 1.1 for r in mc)
     # integral action: every sample tracks the step without disturbance

@@ -39,6 +39,7 @@ class ExactFilterNorm:
     Q: np.ndarray         # (n + 2, n + 2): int over one step of z^2 = xi_k^T Q xi_k
     order: int
     h: float
+    filters: tuple = ()   # per input g_j of x_k+1 = A x_k + g_k: (num (n, n + 1), den)
 
     @classmethod
     def of(cls, a, b, c, d, h: float) -> "ExactFilterNorm":
@@ -66,7 +67,11 @@ class ExactFilterNorm:
         for _ in range(doublings):
             Q = Q + E22.T @ Q @ E22
             E22 = E22 @ E22
-        return cls(phi=E22[:n], Q=0.5 * (Q + Q.T), order=n, h=float(h))
+        A = E22[:n, :n]
+        # transfer functions from each entry of g to every state (strictly proper: a delay)
+        filters = tuple(scipy.signal.ss2tf(A, np.eye(n)[:, j:j + 1], np.eye(n), np.zeros((n, 1)))
+                        for j in range(n))
+        return cls(phi=E22[:n], Q=0.5 * (Q + Q.T), order=n, h=float(h), filters=filters)
 
     def squared_norm(self, v: np.ndarray, s: np.ndarray | None = None) -> float:
         """int_0^{N h} z^2 dt for v_k, s_k on the N steps (s = None: v held constant)."""
@@ -77,17 +82,14 @@ class ExactFilterNorm:
         xi[:, n], xi[:, n + 1] = v, s
         if n:
             xi[:, :n] = self._states(v, s)
-        return float(np.einsum("ki,ij,kj->", xi, self.Q, xi))
+        return float(np.sum((xi @ self.Q) * xi))
 
     def _states(self, v: np.ndarray, s: np.ndarray) -> np.ndarray:
         """x_k, k = 0..N-1 from x_0 = 0: x_k+1 = A x_k + g_k, as IIR filters (no Python loop)."""
         n = self.order
-        A = self.phi[:, :n]
         g = self.phi[:, n:n + 1] * v + self.phi[:, n + 1:n + 2] * s          # (n, N)
         x = np.zeros((len(v), n))
-        for j in range(n):
-            # transfer function from g_j to every state; a strictly proper one delays by a step
-            num, den = scipy.signal.ss2tf(A, np.eye(n)[:, j:j + 1], np.eye(n), np.zeros((n, 1)))
+        for j, (num, den) in enumerate(self.filters):
             for i in range(n):
                 x[:, i] += scipy.signal.lfilter(num[i], den, g[j])
         return x

@@ -123,15 +123,18 @@ class SignalClass:
         i = 0
         for c in range(len(self.reference_names)):
             t1, l1, t2, l2, na, nf, ca, f0, f1 = x[i:i + len(REF_FIELDS)]
-            r[:, c] = (_two_steps(t, 0.0, t1, l1, t2, l2, self.step_size)
-                       + na * _noise(t, nf, (noise_seed, 0, c))
-                       + ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2
-                                                  / (2 * self.stop_time))))
+            r[:, c] = _two_steps(t, 0.0, t1, l1, t2, l2, self.step_size)
+            if na:                         # components switched off cost nothing
+                r[:, c] += na * _noise(t, nf, (noise_seed, 0, c))
+            if ca:
+                r[:, c] += ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2
+                                                    / (2 * self.stop_time)))
             i += len(REF_FIELDS)
         for c in range(len(self.disturbance_names)):
             off, ts, lv, na, nf = x[i:i + len(DIST_FIELDS)]
-            d[:, c] = (np.where(_reached(t, ts, self.step_size), lv, off)
-                       + na * _noise(t, nf, (noise_seed, 1, c)))
+            d[:, c] = np.where(_reached(t, ts, self.step_size), lv, off)
+            if na:
+                d[:, c] += na * _noise(t, nf, (noise_seed, 1, c))
             i += len(DIST_FIELDS)
         return r, d
 
