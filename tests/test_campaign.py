@@ -340,7 +340,8 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     before = (out / "campaign.csv").read_text()
     assert main(_campaign_args(fmus, out, "--pairs", "6", "--scheduler", cluster.address)) == code
     s2 = json.loads((out / "summary.json").read_text())
-    assert s2["engine"]["tasks_computed"] == 0 and s2["engine"]["tasks_cached"] == 7
+    first = s["engine"]["tasks_computed"] + s["engine"]["tasks_cached"]
+    assert s2["engine"]["tasks_computed"] == 0 and s2["engine"]["tasks_cached"] == first
     assert (out / "campaign.csv").read_text() == before
 
 
