@@ -116,7 +116,7 @@ def main() -> None:
         runs = 2 * len(specs)
         load0 = os.getloadavg()[0]
         engines = {k: start_engine(inputs, specs, k) for k in (1, 2)}
-        bare, setup, one, one_sim, two = [], [], [], [], []
+        bare, setup, one, one_sim, two, two_sim = [], [], [], [], [], []
         try:
             # interleaved, so that a change of the machine's load hits every variant alike
             for rep in range(args.repeats):
@@ -126,7 +126,9 @@ def main() -> None:
                 w1, sim1 = campaign_round(engines[1], inputs, specs, rep)
                 one.append(w1)
                 one_sim.append(sim1)
-                two.append(campaign_round(engines[2], inputs, specs, rep)[0])
+                w2, sim2 = campaign_round(engines[2], inputs, specs, rep)
+                two.append(w2)
+                two_sim.append(sim2)
         finally:
             for e in engines.values():
                 e.close()
@@ -146,8 +148,14 @@ def main() -> None:
           f"{runs / t1:6.2f} runs/s   overhead over bare {100 * (t1 / b - 1):+.1f} % "
           f"(target <= 20 %); over the co-simulations inside its tasks "
           f"{100 * (t1 / sim1 - 1):+.1f} %")
+    sim2 = statistics.median(two_sim)
     print(f"campaign, 2 workers:                {t2 / runs * 1e3:8.1f} ms/run  "
           f"{runs / t2:6.2f} runs/s   speed-up {t1 / t2:.2f}x (target >= 1.6x)")
+    # with two free cores a co-simulation takes as long on 2 workers as on 1; longer means the
+    # workers wait for a core (other processes on the machine)
+    print(f"co-simulation inside the tasks: {sim1 / runs * 1e3:.1f} ms/run on 1 worker, "
+          f"{sim2 / runs * 1e3:.1f} ms/run on 2 workers ({sim2 / sim1:.2f}x: "
+          f"{'cores shared with other load' if sim2 > 1.3 * sim1 else 'two cores free'})")
 
 
 if __name__ == "__main__":
