@@ -458,3 +458,36 @@ def test_bad_input_exit_2_nothing_written(fmus, tmp_path, capsys, extra, message
     assert "Traceback" not in err
     assert not out.exists()
     assert time.monotonic() - t0 < 30
+
+
+# ------------------------------------------------------------------------------------------
+# the verdict
+# ------------------------------------------------------------------------------------------
+
+def _kind(m, m_smooth, count=3):
+    return {"max_ratio_rho_in_P": m, "max_ratio_guarantee_applies": m, "count_rho_in_P": count,
+            "count_guarantee_applies": count, "max_ratio_u_interpolated_rho_in_P": m_smooth,
+            "max_ratio_u_interpolated_guarantee_applies": m_smooth}
+
+
+def test_verdict_names_the_sampling_and_the_scope():
+    from generator.campaign.report import verdict
+
+    ok = verdict("l2", 1.0, {"gain": _kind(1.005, 0.9)}, None, ("gain",), ("any", None))
+    assert ok["passed"] is True and "respects gamma" in ok["text"]
+    zoh = verdict("l2", 1.0, {"gain": _kind(1.2, 0.9)}, None, ("gain",), ("any", None))
+    assert zoh["passed"] is False and zoh["excess_from_sampling"]
+    assert "only through the ZOH staircase" in zoh["text"]
+    real = verdict("li2", 1.0, {"incremental": _kind(0.9, 0.9), "gain": _kind(0.5, 0.5)},
+                   {"kind": "incremental", "best_ratio": 1.3, "best_ratio_u_interpolated": 1.25},
+                   ("incremental", "gain"), ("any", None))
+    assert real["passed"] is False and not real["excess_from_sampling"]
+    assert "search 1.3 (a lower bound) -> 1.300 gamma" in real["text"]
+    frozen = verdict("li2", 1.0, {"incremental": _kind(5.0, 5.0), "gain": _kind(4.0, 4.0)}, None,
+                     ("incremental", "gain"), ("frozen", None))
+    assert frozen["passed"] is None and "informative, not a test" in frozen["text"]
+    # a rate-bounded guarantee does not count a search point whose rho moved too fast
+    fast = verdict("l2", 1.0, {"gain": _kind(0.9, 0.9)},
+                   {"kind": "gain", "best_ratio": 1.5, "best_max_rho_rate": 3.0},
+                   ("gain",), ("bounded", 1.0))
+    assert fast["passed"] is True

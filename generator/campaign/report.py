@@ -107,6 +107,8 @@ def summarize_kind(rows: Sequence[Mapping], kind: str, gamma: float) -> dict:
     m_in = max((r["ratio"] for r in inside), default=None)
     smooth = [r["ratio_u_interpolated"] for r in inside
               if _finite_number(r.get("ratio_u_interpolated"))]
+    smooth_applying = [r["ratio_u_interpolated"] for r in applying
+                       if _finite_number(r.get("ratio_u_interpolated"))]
     return {"count": len(rows), "complete": len(ok), "count_rho_in_P": len(inside),
             "count_guarantee_applies": len(applying),
             "max_ratio_rho_in_P": m_in,
@@ -114,6 +116,7 @@ def summarize_kind(rows: Sequence[Mapping], kind: str, gamma: float) -> dict:
             "max_ratio_guarantee_applies": max((r["ratio"] for r in applying), default=None),
             "max_ratio_rho_in_P_over_gamma": m_in / gamma if m_in is not None else None,
             "max_ratio_u_interpolated_rho_in_P": max(smooth, default=None),
+            "max_ratio_u_interpolated_guarantee_applies": max(smooth_applying, default=None),
             "count_rho_in_P_above_gamma": sum(1 for r in inside if r["ratio"] > gamma),
             "worst_rho_in_P": worst(inside), "worst_all": worst(ok)}
 
@@ -130,19 +133,28 @@ def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict |
     between samples interpolated, no ZOH staircase) is given beside it: when only the first
     exceeds gamma, the excess is the sampled-data implementation, not the design."""
     what, nu = scope
-    parts, respects, smooth_respects = [], True, True
+    parts, respects, smooth_respects, smooth_checked = [], True, True, True
     for kind in guarantee_kinds:
         s = kinds.get(kind) or {}
-        m = s.get("max_ratio_rho_in_P")
+        # a rate-bounded guarantee covers the runs whose rho moved slowly enough only
+        bounded = what == "bounded"
+        m = s.get("max_ratio_guarantee_applies" if bounded else "max_ratio_rho_in_P")
         found = [m] if m is not None else []
-        smooth = [s.get("max_ratio_u_interpolated_rho_in_P")]
-        text = (f"{kind}: campaign max {_fmt(m)} over {s.get('count_rho_in_P', 0)} "
-                f"{'pairs' if kind == 'incremental' else 'runs'} with rho in P")
-        if search and search.get("kind") == kind and search.get("best_ratio") is not None:
+        smooth = [s.get("max_ratio_u_interpolated_guarantee_applies" if bounded
+                        else "max_ratio_u_interpolated_rho_in_P")]
+        count = s.get("count_guarantee_applies" if bounded else "count_rho_in_P", 0)
+        text = (f"{kind}: campaign max {_fmt(m)} over {count} "
+                f"{'pairs' if kind == 'incremental' else 'runs'} with rho in P"
+                f"{f' and |d rho/dt| <= {nu:g}' if bounded else ''}")
+        search_counts = (search and search.get("kind") == kind
+                         and search.get("best_ratio") is not None
+                         and (not bounded or (search.get("best_max_rho_rate") or 0.0) <= nu))
+        if search_counts:
             found.append(search["best_ratio"])
             smooth.append(search.get("best_ratio_u_interpolated"))
             text += f", search {_fmt(search['best_ratio'])} (a lower bound)"
         smooth = [v for v in smooth if v is not None]
+        smooth_checked &= bool(smooth) or not found
         if found:
             top = max(found)
             respects &= top <= gamma * (1 + GAMMA_RTOL)
@@ -164,7 +176,7 @@ def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict |
         head = (f"{design} (gamma = {gamma:.4g}, guarantee {covered}): the measured gain "
                 f"{ok_word} gamma where the guarantee applies (tolerance {GAMMA_RTOL:.0%})")
         passed = respects
-    sampling = not respects and smooth_respects
+    sampling = not respects and smooth_respects and smooth_checked
     if sampling:
         head += (" - only through the ZOH staircase of u weighted by W2 (sampling): with u "
                  "interpolated between samples it respects gamma")

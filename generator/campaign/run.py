@@ -325,6 +325,7 @@ def summarize_search(inputs: CampaignInputs, res: SearchResult, wall: float) -> 
             "seeded_from": "sines at the frozen r -> z peak frequencies, then the campaign's worst",
             "best_ratio": best["ratio"] if best else None,
             "best_ratio_u_interpolated": best.get("ratio_u_interpolated") if best else None,
+            "best_max_rho_rate": best.get("max_rho_rate") if best else None,
             "best_over_gamma": best["ratio"] / inputs.gamma if best else None,
             "best_rho_in_P": bool(best) and best["rho_in_P"],
             "best_max_rho": best.get("max_rho") if best else None,

@@ -194,6 +194,7 @@ def evaluate_pair(cfg: RunConfig, pair: PairSpec) -> dict:
     inc = pair_metrics(cfg, a, b)
     inc["rho_in_P"] = bool(ma["rho_in_P"] and mb["rho_in_P"])
     inc["rho_excess"] = max(ma["rho_excess"], mb["rho_excess"])
+    inc["max_rho_rate"] = max(ma["max_rho_rate"], mb["max_rho_rate"])
     return {"a": ma, "b": mb, "pair": inc, "task_time": time.perf_counter() - t0,
             "worker": _worker_name()}
 
