@@ -162,9 +162,9 @@ class Engine:
         else:
             # one thread per worker process: the co-simulation master runs one run at a time;
             # the scheduler's HTTP server starts anyway: on a free loopback port, not on 8787
-            cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                   silence_logs=logging.ERROR)
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
             client = Client(cluster)
             engine = cls(client, cluster, "local", cluster.scheduler_address)
         try:
