@@ -71,8 +71,8 @@ def bare_cosimulations(inputs, specs, root: Path) -> tuple[float, float]:
     """Wall time of the same runs as bare co-simulations in this process, and the part of it
     outside the stepping loop (unpack, instantiate, free: cosimulate does it every run)."""
     from generator.campaign.tasks import install_fmus, local_fmu
-    from generator.sim.signals import Signal
     from generator.sim.master import cosimulate
+    from generator.sim.signals import Signal
 
     cfg = inputs.config
     install_fmus(inputs.files, root)

@@ -41,7 +41,7 @@ def bare_loop(plant_path: Path, ctrl_path: Path, *, plant_get, plant_set, ctrl_g
     import fmpy
     from fmpy.fmi2 import FMU2Slave
 
-    fmus, arrays = {}, {}
+    fmus = {}
     for tag, path in (("plant", plant_path), ("ctrl", ctrl_path)):
         md = fmpy.read_model_description(str(path))
         udir = fmpy.extract(str(path))
@@ -82,7 +82,7 @@ def bare_loop(plant_path: Path, ctrl_path: Path, *, plant_get, plant_set, ctrl_g
         p.fmi2DoStep(pc, t, hk, 1)
         c.fmi2DoStep(cc, t, hk, 1)
     elapsed = time.perf_counter() - t0
-    for f, _, udir in fmus.values():
+    for f, _, _udir in fmus.values():
         f.terminate()
         f.freeInstance()
     return elapsed / n_steps

@@ -40,7 +40,8 @@ from generator.fmu.build import (
     c_compiler,
     object_cache_dir,
 )
-from generator.fmu.codegen import generate_controller_sources, generate_gain_sources, generate_plant_sources
+from generator.fmu.controller_sources import generate_controller_sources, generate_gain_sources
+from generator.fmu.plant_sources import generate_plant_sources
 from generator.model import builtin_model  # noqa: E402
 from generator.synthesis.design import design_controller
 
@@ -83,7 +84,7 @@ def do_step_cost(path: Path, kind: str, steps: int, h: float = 1e-3, blocks: int
     medians over `steps` steps each."""
     fmu, setter, vr, unzipdir = open_instance(path)
     clock = time.perf_counter_ns
-    medians = []
+    medians, samples = [], []
     try:
         for k in range(steps * blocks):
             if k % steps == 0:
@@ -220,14 +221,14 @@ def main() -> None:
                 path = out / f"{name.split()[0]}_fmi{v}.fmu"
                 build(path, v)                   # the compiled wrapper is in the cache from now on
                 times = []
-                for i in range(args.repeats):
+                for _i in range(args.repeats):
                     t0 = time.perf_counter()
                     build(path, v)
                     times.append(time.perf_counter() - t0)
                 paths[(name, v)] = path
                 print(f"  FMI {v}  {name:16s} {statistics.median(times):6.3f} s   (min {min(times):.3f} s)")
             cold = []
-            for i in range(args.repeats):
+            for _i in range(args.repeats):
                 with tempfile.TemporaryDirectory(prefix="lpvfmu-bench-cache-") as cache:
                     os.environ[CACHE_ENV] = cache
                     try:

@@ -30,7 +30,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from generator.fmu.build import CACHE_ENV, build_fmu, c_compiler
-from generator.fmu.codegen import generate_controller_sources, generate_plant_sources
+from generator.fmu.controller_sources import generate_controller_sources
+from generator.fmu.plant_sources import generate_plant_sources
 from generator.fmu.platforms import compiler_version, zig_executable
 from generator.model import builtin_model  # noqa: E402
 from generator.synthesis.design import design_controller
@@ -84,15 +85,15 @@ def main() -> None:
             for name, src in sources.items():
                 path = out / f"{name.split()[0]}_{v}.fmu"
                 build_fmu(src, path, platforms="all")            # wrappers into the object cache
-                native = [timed(lambda k=k: build_fmu(with_new_model_c(src, k), path))
+                native = [timed(lambda k=k: build_fmu(with_new_model_c(src, k), path))  # noqa: B023
                           for k in range(args.repeats)]
-                every = [timed(lambda k=k: build_fmu(with_new_model_c(src, 100 + k), path, platforms="all"))
+                every = [timed(lambda k=k: build_fmu(with_new_model_c(src, 100 + k), path, platforms="all"))  # noqa: B023
                          for k in range(args.repeats)]
                 cold = []
                 for k in range(args.repeats):
                     with tempfile.TemporaryDirectory(prefix="lpvfmu-bench-cache-") as cache:
                         os.environ[CACHE_ENV] = cache
-                        cold.append(timed(lambda k=k: build_fmu(with_new_model_c(src, 200 + k), path,
+                        cold.append(timed(lambda k=k: build_fmu(with_new_model_c(src, 200 + k), path,  # noqa: B023
                                                                 platforms="all")))
                     if saved is None:
                         del os.environ[CACHE_ENV]
@@ -105,7 +106,7 @@ def main() -> None:
                     tempfile.TemporaryDirectory(prefix="lpvfmu-bench-cache-") as cache:
                 os.environ["ZIG_GLOBAL_CACHE_DIR"], os.environ[CACHE_ENV] = zig_cache, cache
                 for v in (2, 3):
-                    t = timed(lambda: build_fmu(generate_plant_sources(plant, v), out / "cold.fmu",
+                    t = timed(lambda: build_fmu(generate_plant_sources(plant, v), out / "cold.fmu",  # noqa: B023
                                                 platforms="all"))
                     print(f"\nfirst cross build with a fresh zig cache, FMI {v} plant, all platforms: {t:.1f} s")
                 del os.environ["ZIG_GLOBAL_CACHE_DIR"]

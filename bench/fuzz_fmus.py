@@ -84,7 +84,7 @@ def main() -> None:
             arguments = fuzz_arguments(fmu)
             def one(seed):
                 start = time.perf_counter()
-                run = run_fuzzer(fuzzer, library, arguments, seed, args.calls_per_seed, *extra)
+                run = run_fuzzer(fuzzer, library, arguments, seed, args.calls_per_seed, *extra)  # noqa: B023
                 return seed, run, time.perf_counter() - start
 
             t0 = time.perf_counter()

@@ -602,7 +602,7 @@ def test_integer_literals_beyond_int64_become_doubles():
     with a double literal), not printed as an integer constant."""
     import sympy as sp
 
-    from generator.fmu.codegen import c_expression
+    from generator.fmu.text import c_expression
     from generator.model.expressions import parse_expression
     x = sp.Symbol("x", real=True)
     for text, value in (("9223372036854775808*x", 2.0**63), ("1e20*x", 1e20),

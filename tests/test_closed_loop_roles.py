@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import pytest
 
 from generator.errors import SimulationError
+from generator.sim import closed_loop
 from generator.sim.fmi import FmuInfo, FmuVariableInfo
-from generator.synthesis.hinf import closed_loop
 
 
 def fmu(ident: str, inputs=(), outputs=(), tool="lpvfmu 0.1") -> FmuInfo:

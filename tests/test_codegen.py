@@ -24,16 +24,9 @@ import sympy as sp
 from generator import __version__
 from generator.errors import BuildError
 from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
-from generator.fmu.codegen import (
-    c_double,
-    c_expression,
-    c_local,
-    c_string,
-    c_value_reference,
-    generate_controller_sources,
-    generate_gain_sources,
-    generate_plant_sources,
-)
+from generator.fmu.controller_sources import generate_controller_sources, generate_gain_sources
+from generator.fmu.plant_sources import generate_plant_sources
+from generator.fmu.text import c_double, c_expression, c_local, c_string, c_value_reference
 from generator.lpv.affine import Affine
 from generator.synthesis.realization import Decision, IncrementalController, realize
 

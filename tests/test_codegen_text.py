@@ -26,17 +26,10 @@ from test_codegen import built_fmu, duffing, hand_controller
 
 from generator.errors import BuildError
 from generator.fmu.build import build_plant_fmu
-from generator.fmu.codegen import (
-    _c_checked,
-    _environments,
-    c_comment,
-    c_expression,
-    c_string,
-    generate_controller_sources,
-    generate_plant_sources,
-    xml_comment,
-    xml_text,
-)
+from generator.fmu.codegen import _environments
+from generator.fmu.controller_sources import generate_controller_sources
+from generator.fmu.plant_sources import generate_plant_sources
+from generator.fmu.text import c_checked, c_comment, c_expression, c_string, xml_comment, xml_text
 from generator.model import Plant
 from generator.synthesis.realization import realize
 
@@ -95,7 +88,7 @@ def test_c_templates_refuse_text_that_bypassed_its_rule():
         with pytest.raises(BuildError, match="without its escaping rule"):
             env.from_string("/* {{ text }} */").render(text=raw)
     assert env.from_string("/* {{ text | c_comment }} */").render(text="a */ b") == "/* a * / b */"
-    assert _c_checked("(v_x1*v_x1)") == "(v_x1*v_x1)"
+    assert c_checked("(v_x1*v_x1)") == "(v_x1*v_x1)"
 
 
 # ---- a hostile description and model path --------------------------------------------------------

@@ -329,9 +329,9 @@ def test_stiff_controller_matches_a_high_precision_zoh(design):
         def discretize(A, B, h_step):
             # y takes few distinct values: one 40-digit expm per frozen rho
             key = (A.tobytes(), B.tobytes(), h_step)
-            if key not in cache:
-                cache[key] = zoh_high_precision(A, B, h_step)
-            return cache[key]
+            if key not in cache:  # noqa: B023
+                cache[key] = zoh_high_precision(A, B, h_step)  # noqa: B023
+            return cache[key]  # noqa: B023
         times = np.arange(61) * h            # exact multiples: the same h at every step
         err = stiff_run_error(realized, built_fmu(design, 2), times, discretize)
         assert err <= 1e-11, (h, err)
@@ -351,7 +351,7 @@ def plant_reference(times, u_total, x0):
         while j < len(times) - 1 and u_total[j + 1] == u_total[k + 1]:
             j += 1
         uk = u_total[k + 1]
-        sol = solve_ivp(lambda t, x: f(x, [uk]), (times[k], times[j]), xs[k], method="DOP853",
+        sol = solve_ivp(lambda t, x: f(x, [uk]), (times[k], times[j]), xs[k], method="DOP853",  # noqa: B023
                         rtol=1e-12, atol=1e-14, t_eval=times[k:j + 1])
         xs[k:j + 1] = sol.y.T
         k = j

@@ -19,7 +19,7 @@ from test_codegen import built_fmu, controller_of, duffing
 
 from generator.errors import BuildError
 from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_fmu, build_gain_fmu, build_plant_fmu
-from generator.fmu.codegen import generate_plant_sources
+from generator.fmu.plant_sources import generate_plant_sources
 
 KINDS = ["plant", "l2", "li2", "gain"]
 

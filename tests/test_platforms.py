@@ -368,7 +368,7 @@ def test_darwin_signature_and_indirect_symbols_are_consistent(fmi_version):
     bind information binds (llvm-objdump), LOCAL for the rest."""
     from generator.fmu.shared_library import _fix_indirect_symbols, macho_page_hashes
     llvm_objdump = _tool("llvm-objdump")
-    for folder, path in binaries("li2", fmi_version).items():
+    for _folder, path in binaries("li2", fmi_version).items():
         data = path.read_bytes()
         if read_library(path)[0].format != "macho":
             continue

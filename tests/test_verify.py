@@ -62,7 +62,7 @@ def test_hinf_of_unstable_system_is_infinite():
 def _random_stable(rng, n, m, p):
     """Random system with a few lightly damped modes (sharp peaks) and a feedthrough."""
     blocks = []
-    for k in range(n // 2):
+    for _ in range(n // 2):
         sigma, omega = -rng.uniform(0.01, 1.0) * (10 ** rng.uniform(-1, 2)), 10 ** rng.uniform(-1, 2)
         blocks.append(np.array([[sigma, omega], [-omega, sigma]]))
     Lam = np.zeros((n, n))

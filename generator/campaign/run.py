@@ -182,7 +182,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         mc_summary["wall_time"] = time.perf_counter() - t2
         files.append(write_csv(out / "montecarlo.csv", _mc_columns(mc_rows), mc_rows))
 
-    worst = worst_case(inputs, rows, specs, kinds, search_res, search_summary)
+    worst = worst_case(inputs, specs, kinds, search_res, search_summary)
     finer = None
     if worst is not None and worst["rho_in_P"]:
         finer = finer_step_check(engine, inputs, fingerprint, worst, cache, progress)
@@ -193,7 +193,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         worst["summary"]["path"] = path
     decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                        inputs.guarantee_kinds, inputs.rate_scope, finer, path)
-    files += figures(engine, inputs, rows, worst, search_summary, decision, out)
+    files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
         "model": inputs.plant.name, "model_source": inputs.plant.source,
@@ -410,7 +410,7 @@ def _mc_columns(rows: list[dict]) -> list[str]:
 # the worst case and the figures
 # ------------------------------------------------------------------------------------------
 
-def worst_case(inputs: CampaignInputs, rows, specs, kinds, search_res,
+def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
                search_summary) -> dict | None:
     """The worst case of the guarantee's kind with rho in P (campaign or search); without any
     run inside P, the worst over all runs."""
@@ -485,7 +485,7 @@ def path_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: 
                                           "rho_in_P", "max_rho")} for p in points]}
 
 
-def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary, decision,
+def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
             out: Path) -> list[Path]:
     cfg = inputs.config
     title = (f"{inputs.plant.name} {inputs.design} ({inputs.preset}, lyapunov "

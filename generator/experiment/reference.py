@@ -470,7 +470,7 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
         u_eff = u + fn.Bd @ d_all[k]
         # first_step = the whole interval: DOP853's error control shrinks it if needed, and the
         # default initial-step heuristic would cost 3-4 steps per interval
-        sol = scipy.integrate.solve_ivp(lambda t, x: fn.f(x, u_eff), (t0, t1), x,
+        sol = scipy.integrate.solve_ivp(lambda t, x: fn.f(x, u_eff), (t0, t1), x,  # noqa: B023
                                         method="DOP853", rtol=rtol, atol=atol,
                                         first_step=t1 - t0)
         if sol.status < 0:

@@ -47,10 +47,10 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 class _Printer(C99CodePrinter):
     """sympy's C99 printer with pi and e as literals (strict C99 has no M_PI)."""
 
-    def _print_Pi(self, expr):
+    def _print_Pi(self, expr):  # noqa: ARG002
         return repr(float(sp.pi))
 
-    def _print_Exp1(self, expr):
+    def _print_Exp1(self, expr):  # noqa: ARG002
         return repr(float(sp.E))
 
 

@@ -29,7 +29,9 @@ from pathlib import Path
 from ..errors import BuildError
 from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
-from .codegen import FmuSources, generate_controller_sources, generate_gain_sources, generate_plant_sources
+from .codegen import FmuSources
+from .controller_sources import generate_controller_sources, generate_gain_sources
+from .plant_sources import generate_plant_sources
 from .platforms import (
     Target,
     Toolchain,

@@ -184,7 +184,7 @@ def elf_symbol_definitions(data: bytes) -> dict[str, list[tuple[str, bool]]]:
     dynsym = next(s for s in sections if s.type == _SHT_DYNSYM)
     versym = next((s for s in sections if s.type == _SHT_VERSYM), None)
     found: dict[str, list[tuple[str, bool]]] = {}
-    for k, (name, info, _, shndx) in enumerate(_elf_symbols(data, sections, dynsym)):
+    for k, (name, _info, _, shndx) in enumerate(_elf_symbols(data, sections, dynsym)):
         if not name or shndx == 0 or versym is None:
             continue
         index, = struct.unpack_from("<H", data, versym.offset + 2 * k)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import LpvFmuError
 from ..sim.closed_loop import closed_loop_connections
-from ..sim.signals import Signal, parse_signal
+from ..sim.signals import TIME_TOL, Signal, parse_signal
 from .loop import ExportError, LoopFmus
 
 #: parameter names per signal kind, suffixed to the output's name (e.g. r_before, r_after, r_time)
@@ -94,7 +94,8 @@ def signal_source_context(channels: Sequence[SignalChannel]):
     time, one output per channel, the channels' parameters (start = the signal's values);
     per channel its kind, the indices of its parameters and, for a table, the samples as C
     literals."""
-    from ..fmu.codegen import VariableTable, c_double
+    from ..fmu.codegen import VariableTable
+    from ..fmu.text import c_double
 
     if not channels:
         raise ExportError("the signal source needs at least one output")
@@ -129,21 +130,22 @@ def signal_source_context(channels: Sequence[SignalChannel]):
                         values_literal="{ " + ", ".join(c_double(float(v)) for v in ch.signal.samples) + " }",
                         interpolation=ch.signal.interpolation)
         chans.append(chan)
-    return dict(channels=chans, parameters=parameters), table
+    return dict(channels=chans, parameters=parameters, time_tol=c_double(TIME_TOL)), table
 
 
 def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Experiment,
                           fmi_version: int = 2, model_identifier: str = "signals"):
     """The rendered files of the signal-source FMU (codegen.FmuSources)."""
     from ..fmu import codegen
+    from ..fmu.text import model_identifier as c_model_identifier
 
     context, table = signal_source_context(channels)
-    ident = codegen.model_identifier(model_identifier)
+    ident = c_model_identifier(model_identifier)
     description = "signal source: " + "; ".join(
         f"{c.name} = {c.signal.description or c.signal.kind}" for c in channels)
     component = dict(
         context, title=f"{ident} (signal source)", model_identifier=ident,
-        header_lines=codegen._header_lines(
+        header_lines=codegen.header_lines(
             "Component: signal source (reference and disturbance of the exported loop)", None,
             [f"{c.name}: {c.signal.description or c.signal.kind}" for c in channels]),
         description=description,

@@ -15,9 +15,11 @@ import numpy as np
 
 from ..errors import SimulationError
 
-#: a time within this (relative) distance of a signal's switching time counts as reached, so a
-#: step placed on a grid point switches at that point whatever the rounding of t0 + k h
-TIME_TOL = 1e-12
+#: a time within this distance (relative, at least 1 s) of a signal's switching time counts as
+#: reached, so a step placed on a grid point switches at that point whatever the rounding of
+#: t0 + k h, and an importer that accumulates t += h (1e-10 s of drift over 2e4 steps) switches
+#: at the same point; the generated signal-source FMU uses the same value
+TIME_TOL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)

@@ -258,7 +258,7 @@ def default_grid_points(n_rho: int) -> int:
 def _sym_basis(n: int) -> np.ndarray:
     """E_ii and E_ij + E_ji (i < j): a basis of the symmetric n x n matrices, (n(n+1)/2, n, n)."""
     out = np.zeros((n * (n + 1) // 2, n, n))
-    for k, (i, j) in enumerate((i, j) for i in range(n) for j in range(i, n)):
+    for k, (i, j) in enumerate((a, b) for a in range(n) for b in range(a, n)):
         out[k, i, j] = out[k, j, i] = 1.0
     return out
 

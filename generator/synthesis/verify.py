@@ -172,7 +172,7 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
         v = z[:nk] + Bk @ e(t)
         return np.concatenate([Ak @ v, Ck @ v, Ak @ z[nK:] + Bk @ edot(t)])
 
-    def jac(t, z):
+    def jac(t, z):  # noqa: ARG001
         Ak, _, Ck, _ = matrices_at(t)
         J = np.zeros((nK + nk, nK + nk))
         J[:nk, :nk], J[nk:nK, :nk], J[nK:, nK:] = Ak, Ck, Ak

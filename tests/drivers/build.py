@@ -70,7 +70,7 @@ def fmu_run_arguments(fmu: Path) -> RunArguments:
 def parse_rows(text: str) -> np.ndarray:
     """fmi_run's output: (reads, outputs) doubles, exactly as printed (IEEE bits in hex)."""
     rows = []
-    for k, line in enumerate(text.splitlines()):
+    for _k, line in enumerate(text.splitlines()):
         words = line.split()
         if not words:
             continue
