@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 
-from generator.errors import SynthesisError
 from generator.experiment.cases import experiment_plan
 from generator.experiment.job import format_experiment_summary, run_model_experiment
 from generator.model import load_model
@@ -75,13 +74,12 @@ def test_coupled_duffing_mimo(tmp_path):
                                  "v2", "u1", "u2", "rho1", "rho2"]
 
 
-@pytest.mark.xfail(raises=SynthesisError, strict=False,
-                   reason="10 plant states (12 in the generalized plant): clarabel fails today "
-                          "('LMI solver failed: Solver CLARABEL failed', measured in about 4 s, "
-                          "both designs); synthesis scaling is issue 10 scope 2")
 def test_mass_chain_ten_states(tmp_path):
     plant = load_model(EXAMPLES / "mass_chain.toml")
     assert len(plant.states) == 10
     # a fast variant: the first 20 s of the 40 s experiment
     summary = run_example("mass_chain", tmp_path, stop_time=20.0)
+    assert set(verdicts(summary)) == {"l2_d0", "l2_d2", "li2_d0", "li2_d2"}
     assert all(v["rho_inside_P"] for v in verdicts(summary).values())
+    # 12 states in the generalized plant; gamma measured 0.861 (l2) and 0.917 (li2)
+    assert all(0.0 < g < 1.5 for g in summary["gamma"].values()), summary["gamma"]
