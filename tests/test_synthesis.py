@@ -15,14 +15,8 @@ from generator.lpv.affine import Affine
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant
 from generator.model import model_from_dict
 from generator.synthesis.hinf import closed_loop, hinf_norm
-from generator.synthesis.lmi import (
-    PRESETS,
-    SynthesisOptions,
-    build_controller,
-    default_grid_points,
-    preset_options,
-    synthesize,
-)
+from generator.synthesis.lmi import build_controller, synthesize
+from generator.synthesis.options import PRESETS, SynthesisOptions, default_grid_points, preset_options
 
 # the issue's reference figures (cvxpy 1.9 + clarabel on the unscaled full LMIs, same generalized
 # plant): each was where clarabel's tolerances stopped it, 1-5 % above the optimum (issue 10: the

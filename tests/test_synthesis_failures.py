@@ -23,7 +23,8 @@ from generator.lpv.genplant import generalized_plant
 from generator.model import model_from_dict
 from generator.synthesis import lmi as synthesis
 from generator.synthesis.design import design_controller
-from generator.synthesis.lmi import build_controller, preset_options, synthesize
+from generator.synthesis.lmi import build_controller, synthesize
+from generator.synthesis.options import preset_options
 from generator.synthesis.realization import realize
 from generator.synthesis.solvability import check_generalized_plant
 from generator.synthesis.verify import lmi_residual, verify

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 from ..errors import SynthesisError
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.plant import Plant
-from .lmi import SynthesisResult, build_controller, preset_options, synthesize
+from .lmi import SynthesisResult, build_controller, synthesize
+from .options import preset_options
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
 
