@@ -205,7 +205,7 @@ def _fmt(v, spec: str) -> str:
 
 def format_summary_table(summary: dict) -> str:
     """One line per run (the `generate` command prints it)."""
-    head = (f"{'run':<9} {'ok':<4} {'overshoot':>9} {'t_settle':>8} {'max|e|5s':>9} "
+    head = (f"{'run':<9} {'checks':<6} {'overshoot':>9} {'t_settle':>8} {'max|e|5s':>9} "
             f"{'p2p e 5s':>9} {'max rho':>8} {'t out P':>7} {'u range [N]':>17} "
             f"{'|dy| (b)':>9} {'|dy| (a)':>9}")
     lines = [f"paper's experiment: reference {summary.get('reference_signal')}, "
@@ -220,9 +220,11 @@ def format_summary_table(summary: dict) -> str:
         dev = r.get("deviation") or {}
         db = (dev.get("sampled_data") or {}).get("max_abs_dy")
         da = (dev.get("continuous") or {}).get("max_abs_dy")
-        ok = "yes" if all(r.get("checks", {}).values()) else "NO"
+        checks = r.get("checks", {})
+        # a run whose deviations are only reported (no check applies) reads info, not pass
+        ok = "info" if not checks else "pass" if all(checks.values()) else "FAIL"
         lines.append(
-            f"{name:<9} {ok:<4} {_fmt(m['overshoot_percent'], '8.1f') + '%':>9} "
+            f"{name:<9} {ok:<6} {_fmt(m['overshoot_percent'], '8.1f') + '%':>9} "
             f"{_fmt(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
             f"{m['max_abs_e_last']:9.2e} {m['peak_to_peak_e_last']:9.2e} {m['max_rho']:8.3g} "
             f"{m['time_rho_outside']:6.2f}s {'[' + format(m['u_min'], '.3g') + ', ' + format(m['u_max'], '.3g') + ']':>17} "

@@ -247,7 +247,7 @@ _VERDICT = {True: "yes", False: "NO", None: "n/a"}
 def format_experiment_table(summary: dict) -> str:
     """One line per run, then the verdicts (the `generate` command prints it)."""
     exp = summary["experiment"]
-    head = (f"{'run':<{_run_width(summary)}} {'ok':<4} {'tracks':<6} {'rho in P':<8} "
+    head = (f"{'run':<{_run_width(summary)}} {'checks':<6} {'tracks':<6} {'rho in P':<8} "
             f"{'overshoot':>9} {'t_settle':>8} {'max|e| q4':>9} {'max rho':>8} {'t out P':>7} "
             f"{'u range':>17} {'|dy| (b)':>9} {'|dy| (a)':>9}")
     gammas = ", ".join(f"{d} {g:.4g}" for d, g in summary.get("gamma", {}).items())
@@ -264,11 +264,11 @@ def format_experiment_table(summary: dict) -> str:
         db = (dev.get("sampled_data") or {}).get("max_abs_dy")
         da = (dev.get("continuous") or {}).get("max_abs_dy")
         checks = r.get("checks", {})
-        ok = ("yes" if checks else "info") if all(checks.values()) else "NO"
+        ok = ("pass" if checks else "info") if all(checks.values()) else "FAIL"
         v = r.get("verdicts", {})
         u_range = f"[{m['u_min']:.3g}, {m['u_max']:.3g}]"
         lines.append(
-            f"{name:<{_run_width(summary)}} {ok:<4} {_VERDICT[v.get('tracks')]:<6} "
+            f"{name:<{_run_width(summary)}} {ok:<6} {_VERDICT[v.get('tracks')]:<6} "
             f"{_VERDICT[v.get('rho_inside_P')]:<8} "
             f"{_fmt(m['overshoot_percent'], '8.1f') + '%':>9} "
             f"{_fmt(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
