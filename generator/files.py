@@ -6,6 +6,8 @@ renamed into place on success) and every archive (FMU, SSP) through `write_zip`.
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import shutil
 import tempfile
@@ -161,3 +163,30 @@ def _remove_empty(folders: list[Path]) -> None:
             folder.rmdir()
         except OSError:
             return
+
+
+def _json_default(o):
+    import numpy as np
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def _finite(o):
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
+
+
+def write_json(path: str | Path, data) -> Path:
+    """JSON written atomically; NaN and inf become null (strict JSON), numpy values plain."""
+    with atomic_output(path) as tmp, open(tmp, "w") as fh:
+        json.dump(_finite(data), fh, indent=1, default=_json_default)
+        fh.write("\n")
+    return Path(path)

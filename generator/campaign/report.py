@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -29,28 +28,6 @@ def write_text(path: Path, text: str) -> Path:
     with atomic_output(path) as tmp:
         Path(tmp).write_text(text)
     return path
-
-
-def write_json(path: Path, data) -> Path:
-    return write_text(path, json.dumps(_finite(data), indent=1, default=_default) + "\n")
-
-
-def _default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")
-
-
-def _finite(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
 
 
 def write_csv(path: Path, columns: Sequence[str], rows: Sequence[Mapping]) -> Path:

@@ -18,6 +18,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..files import write_json
 from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
 from .errors import CampaignError
 from .inputs import CampaignInputs, load_inputs
@@ -39,7 +40,6 @@ from .report import (
     trajectory_table,
     verdict,
     write_csv,
-    write_json,
     write_table,
 )
 from .search import SearchResult, probe_vectors, search_bounds, worst_case_search

@@ -25,12 +25,12 @@ from typing import Mapping
 import numpy as np
 
 from ..designs import design_of
+from ..files import write_json
 from ..model.loader import builtin_model
 from ..model.plant import Plant
 from .cases import ExperimentPlan, experiment_plan
 from .plots import plot_sensitivity, plot_time
 from .runner import DEFAULT_WORKERS, run_cases
-from .runs import write_json
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
     OSCILLATION_P2P,

@@ -28,6 +28,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..errors import SimulationError
+from ..files import write_json
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.results import CoSimResult
@@ -35,7 +36,7 @@ from ..sim.signals import Signal
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase
 from .plots import plot_case
-from .runs import run_closed_loop, write_json
+from .runs import run_closed_loop
 from .scenario import (
     CONTINUOUS_RTOL_AT_1E4,
     SAMPLED_DATA_RTOL,

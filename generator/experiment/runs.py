@@ -5,8 +5,6 @@ and trajectory.csv + report.json of the run.
 from __future__ import annotations
 
 import hashlib
-import json
-import math
 import time as _time
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -14,7 +12,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..errors import SimulationError
-from ..files import atomic_output, check_output_folder, staged_folder
+from ..files import check_output_folder, staged_folder, write_json
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections
@@ -39,31 +37,6 @@ def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
         name = k.split(".", 1)[1]
         cols[name if name not in cols else k.replace(".", "_")] = k
     return cols
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")
-
-
-def write_json(path: Path, data: dict) -> None:
-    """JSON written atomically (temp file + os.replace); NaN/inf become null."""
-    with atomic_output(path) as tmp, open(tmp, "w") as fh:
-        json.dump(_finite(data), fh, indent=1, default=_json_default)
-        fh.write("\n")
-
-
-def _finite(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
 
 
 def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
