@@ -19,6 +19,7 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
+from ..designs import DESIGNS, design_of
 from ..interop.controller_json import load_controller_json
 from ..lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from ..model import Plant, builtin_model, load_model
@@ -29,7 +30,6 @@ from .norms import PerformanceNorms
 from .signals import SignalClass
 from .tasks import RunConfig, fmu_digest
 
-DESIGNS = ("l2", "li2")
 #: relative tolerance of the generalized-plant comparison (the JSON stores full precision)
 MATRIX_RTOL = 1e-9
 #: default disturbance bound: 5 |W3| (offset and step levels reach 4 |W3|, d_i = 4)
@@ -60,7 +60,7 @@ class CampaignInputs:
     def guarantee_kinds(self) -> tuple[str, ...]:
         """Which ratios the controller's gamma bounds: Li2 bounds the incremental gain (and so
         the gain: w_b = 0 from rest gives z_b = 0); L2 only the gain."""
-        return ("incremental", "gain") if self.design == "li2" else ("gain",)
+        return ("incremental", "gain") if design_of(self.design).incremental else ("gain",)
 
     @property
     def rate_scope(self) -> tuple[str, float | None]:
@@ -80,7 +80,7 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                 disturbance_max=None) -> CampaignInputs:
     """Read and cross-check everything; nothing is written."""
     if design not in DESIGNS:
-        raise CampaignError(f"--design: unknown design '{design}' (use l2 or li2)")
+        raise CampaignError(f"--design: unknown design '{design}' (use {' or '.join(DESIGNS)})")
     plant = builtin_model() if model is None else load_model(model)
     folder = Path(fmus_dir)
     if not folder.is_dir():

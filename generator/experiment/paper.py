@@ -30,7 +30,7 @@ from ..model.loader import builtin_model
 from ..model.plant import Plant
 from .cases import ExperimentPlan, experiment_plan
 from .plots import plot_sensitivity, plot_time
-from .runner import DEFAULT_WORKERS, run_cases
+from .runner import DEFAULT_WORKERS, checks_state, deviations, fmt_optional, run_cases
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
     OSCILLATION_P2P,
@@ -160,8 +160,8 @@ def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
         verdicts[f"{design}_tracks_without_disturbance"] = ok
         parts.append(f"{design}, 0 N: max|e| over the last {WINDOW:g} s = "
                      f"{mm['max_abs_e_last']:.3g} m ({'<=' if ok else '>'} {tol:.3g} m), "
-                     f"overshoot {_fmt(mm['overshoot_percent'], '.1f')} %, settling time "
-                     f"{_fmt(mm['settling_time'], '.2f')} s")
+                     f"overshoot {fmt_optional(mm['overshoot_percent'], '.1f')} %, settling time "
+                     f"{fmt_optional(mm['settling_time'], '.2f')} s")
     mm = m("l2", 6.0)
     if mm is not None:
         p2p_tol = OSCILLATION_P2P * abs(mm["step_height"] or 1.0)
@@ -181,7 +181,7 @@ def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
         inside = mm["time_rho_outside"] == 0
         verdicts["li2_settles_with_6N"] = settles
         verdicts["li2_rho_inside_P_with_6N"] = inside
-        parts.append(f"li2, 6 N: settling time {_fmt(mm['settling_time'], '.2f')} s, max|e| over "
+        parts.append(f"li2, 6 N: settling time {fmt_optional(mm['settling_time'], '.2f')} s, max|e| over "
                      f"the last {WINDOW:g} s = {mm['max_abs_e_last']:.3g} m, max rho = "
                      f"{mm['max_rho']:.3g} ({'inside' if inside else 'outside'} P), u in "
                      f"[{mm['u_min']:.3g}, {mm['u_max']:.3g}] N")
@@ -199,10 +199,6 @@ def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
             "evidence": parts}
 
 
-def _fmt(v, spec: str) -> str:
-    return "n/a" if v is None else format(v, spec)
-
-
 def format_summary_table(summary: dict) -> str:
     """One line per run (the `generate` command prints it)."""
     head = (f"{'run':<9} {'checks':<6} {'overshoot':>9} {'t_settle':>8} {'max|e|5s':>9} "
@@ -217,18 +213,14 @@ def format_summary_table(summary: dict) -> str:
             lines.append(f"{name:<9} FAIL {r.get('error')}")
             continue
         m = r["metrics"]
-        dev = r.get("deviation") or {}
-        db = (dev.get("sampled_data") or {}).get("max_abs_dy")
-        da = (dev.get("continuous") or {}).get("max_abs_dy")
-        checks = r.get("checks", {})
-        # a run whose deviations are only reported (no check applies) reads info, not pass
-        ok = "info" if not checks else "pass" if all(checks.values()) else "FAIL"
+        db, da = deviations(r)
+        ok = checks_state(r)
         lines.append(
-            f"{name:<9} {ok:<6} {_fmt(m['overshoot_percent'], '8.1f') + '%':>9} "
-            f"{_fmt(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
+            f"{name:<9} {ok:<6} {fmt_optional(m['overshoot_percent'], '8.1f') + '%':>9} "
+            f"{fmt_optional(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
             f"{m['max_abs_e_last']:9.2e} {m['peak_to_peak_e_last']:9.2e} {m['max_rho']:8.3g} "
             f"{m['time_rho_outside']:6.2f}s {'[' + format(m['u_min'], '.3g') + ', ' + format(m['u_max'], '.3g') + ']':>17} "
-            f"{_fmt(db, '9.1e'):>9} {_fmt(da, '9.1e'):>9}")
+            f"{fmt_optional(db, '9.1e'):>9} {fmt_optional(da, '9.1e'):>9}")
     claim = summary.get("claim") or {}
     if claim:
         lines.append(claim["statement"])

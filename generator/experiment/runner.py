@@ -238,8 +238,21 @@ def _case_title(plant: Plant, case: RunCase) -> str:
     return f"{plant.name}, case {case.name}: reference {refs}; disturbance {dists}"
 
 
-def _fmt(v, spec: str) -> str:
+def fmt_optional(v, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
+
+
+def checks_state(report: dict) -> str:
+    """'pass' / 'FAIL' for a run's checks; 'info' when no check applies (deviations reported only)."""
+    checks = report.get("checks", {})
+    return "info" if not checks else "pass" if all(checks.values()) else "FAIL"
+
+
+def deviations(report: dict) -> tuple[float | None, float | None]:
+    """max |dy| of a run against the sampled-data and the continuous reference (None if absent)."""
+    dev = report.get("deviation") or {}
+    return ((dev.get("sampled_data") or {}).get("max_abs_dy"),
+            (dev.get("continuous") or {}).get("max_abs_dy"))
 
 
 _VERDICT = {True: "yes", False: "NO", None: "n/a"}
@@ -261,20 +274,17 @@ def format_experiment_table(summary: dict) -> str:
             lines.append(f"{name:<{_run_width(summary)}} FAIL {r.get('error')}")
             continue
         m = r["metrics"]
-        dev = r.get("deviation") or {}
-        db = (dev.get("sampled_data") or {}).get("max_abs_dy")
-        da = (dev.get("continuous") or {}).get("max_abs_dy")
-        checks = r.get("checks", {})
-        ok = ("pass" if checks else "info") if all(checks.values()) else "FAIL"
+        db, da = deviations(r)
+        ok = checks_state(r)
         v = r.get("verdicts", {})
         u_range = f"[{m['u_min']:.3g}, {m['u_max']:.3g}]"
         lines.append(
             f"{name:<{_run_width(summary)}} {ok:<6} {_VERDICT[v.get('tracks')]:<6} "
             f"{_VERDICT[v.get('rho_inside_P')]:<8} "
-            f"{_fmt(m['overshoot_percent'], '8.1f') + '%':>9} "
-            f"{_fmt(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
-            f"{m['max_abs_e_last']:9.2e} {_fmt(m['max_rho'], '8.3g'):>8} "
-            f"{m['time_rho_outside']:6.2f}s {u_range:>17} {_fmt(db, '9.1e'):>9} {_fmt(da, '9.1e'):>9}")
+            f"{fmt_optional(m['overshoot_percent'], '8.1f') + '%':>9} "
+            f"{fmt_optional(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
+            f"{m['max_abs_e_last']:9.2e} {fmt_optional(m['max_rho'], '8.3g'):>8} "
+            f"{m['time_rho_outside']:6.2f}s {u_range:>17} {fmt_optional(db, '9.1e'):>9} {fmt_optional(da, '9.1e'):>9}")
     lines.append("ok: the co-simulation agrees with the references (info: rho left P, deviations "
                  "only reported); tracks: max|e| over the last quarter <= "
                  f"{TRACK_TOL * 100:g} % of the reference's span")
