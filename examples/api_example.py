@@ -20,11 +20,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("model", nargs="?")
     parser.add_argument("--out", default="api_example_out")
-    parser.add_argument("--stop-time", type=float, default=20.0)
+    parser.add_argument("--stop-time", type=float, help="default: the model's [experiment]")
     parser.add_argument("--disturbance", type=float, default=6.0)
     args = parser.parse_args(argv)
 
     plant = lpv.load_model(args.model) if args.model else lpv.builtin_model()
+    # the model's own experiment (the built-in Duffing's is the paper's), its first reference
+    plan = lpv.experiment_plan(plant, stop_time=args.stop_time)
+    reference = plan.cases[0].reference
     designed = {}
     for design in lpv.DESIGNS:
         incremental, realized, report = lpv.design_controller(plant, design, preset="default")
@@ -35,8 +38,8 @@ def main(argv=None) -> int:
     built = lpv.build_fmus(plant, designed, args.out, fmi_version=2)
     for design, fmu in built.controller_fmus.items():
         report = lpv.simulate(built.plant_fmu, fmu, Path(args.out) / f"run_{design}",
-                              reference="step:0:0.3:5", disturbance=args.disturbance,
-                              stop_time=args.stop_time, step_size=1e-3, progress=False)
+                              reference=reference, disturbance=args.disturbance,
+                              stop_time=plan.stop_time, step_size=plan.step_size, progress=False)
         m, dev = report["metrics"], report["deviation"]["sampled_data"]
         print(f"{design}, d_in = {args.disturbance:g}: max |e| over the last 5 s = "
               f"{m['max_abs_e_last']:.3g}, max rho = {m['max_rho']:.3g}, "

@@ -35,6 +35,7 @@ _API = {
     "cosimulate": "generator.sim.master",
     "parse_signal": "generator.sim.signals",
     "simulate": "generator.experiment.runs",
+    "experiment_plan": "generator.experiment.cases",
     "run_paper_experiment": "generator.experiment.paper",
     "export_loop": "generator.interop.exports",
     "write_ssp": "generator.interop.ssp",
