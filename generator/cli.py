@@ -22,6 +22,7 @@ from . import __version__
 from .designs import DESIGN_NAMES
 from .errors import LpvFmuError
 from .experiment.scenario import PAPER, WINDOW
+from .interop.engine_c import ENGINES
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
@@ -231,7 +232,7 @@ def cmd_simulate(args) -> int:
     report = simulate(args.plant, args.controller, out, reference=args.reference,
                             disturbance=args.disturbance, stop_time=args.stop_time,
                             step_size=args.step_size, mode=args.mode, model=args.model,
-                            progress=False if args.no_progress else None)
+                            progress=False if args.no_progress else None, engine=args.engine)
     m = report["metrics"]
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
     print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
@@ -308,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", default="constant:0",
                    help="physical input disturbance d_in, same syntax (default constant:0)")
     p.add_argument("--mode", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--engine", choices=ENGINES, default="fmpy",
+                   help="co-simulation engine: fmpy (the reference master, default) or c (the "
+                        "compiled engine, the same trajectory)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)

@@ -7,6 +7,7 @@ import logging
 import math
 
 from ..designs import DESIGN_NAMES
+from ..interop.engine_c import ENGINES
 from .options import (
     DEFAULT_PAIRS,
     DEFAULT_SAMPLES,
@@ -54,6 +55,9 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--disturbance-max", type=float, metavar="D",
                    help="bound of |d_in| (default 5 |W3|)")
     p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--engine", choices=ENGINES, default="c",
+                   help="co-simulation engine of the runs: c (compiled, default) or fmpy (the "
+                        "reference master); the worst case is re-run through both")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=campaign_command)
     return p
@@ -72,7 +76,7 @@ def campaign_command(args) -> int:
                        parameters=args.parameters, samples=args.samples, seed=args.seed,
                        stop_time=args.stop_time, step_size=args.step_size,
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
-                       out_dir=args.out, progress=not args.no_progress)
+                       out_dir=args.out, progress=not args.no_progress, engine=args.engine)
     print(format_summary(res.summary))
     print(f"wrote {', '.join(str(p) for p in res.files)}")
     return 1 if res.passed is False else 0
@@ -111,5 +115,14 @@ def format_summary(s: dict) -> str:
     lines.append(f"engine: {e['kind']} ({e['workers']} workers), {e['tasks_computed']} tasks "
                  f"computed, {e['tasks_cached']} from the cache, {e['tasks_resubmitted']} "
                  f"resubmitted; {s['wall_time']['total']:.1f} s")
+    check = e.get("engine_check")
+    if check and "identical" in check:
+        lines.append(f"co-simulation engine {e.get('cosimulation')}; the worst case re-run "
+                     f"through both engines: " + ("identical trajectories" if check["identical"]
+                     else f"max |difference| {check['max_abs_difference']:.3g} (relative "
+                          f"{check['max_rel_difference']:.3g})"))
+    elif check:
+        lines.append(f"co-simulation engine {e.get('cosimulation')}; engine check skipped: "
+                     f"{check['skipped']}")
     lines.append(s["verdict"]["text"])
     return "\n".join(lines)

@@ -212,7 +212,14 @@ class Engine:
                 key = futures.pop(fut)
                 if fut.status == "error":
                     exc = fut.exception()
-                    if _worker_died(exc) and attempts[key] < MAX_RESUBMISSIONS:
+                    if _worker_died(exc) and attempts[key] >= MAX_RESUBMISSIONS:
+                        # the same task keeps killing its worker (an FMU crash the compiled
+                        # engine could not catch, memory): stop instead of resubmitting forever
+                        raise CampaignError(
+                            f"{label}: task {key} killed its worker {attempts[key] + 1} times "
+                            f"(each after the scheduler's own retries): an FMU crash or memory "
+                            f"exhaustion in that run; see the workers' logs") from None
+                    if _worker_died(exc):
                         attempts[key] += 1
                         self.resubmitted += 1
                         t = todo[key]
@@ -269,6 +276,9 @@ def _worker_died(exc) -> bool:
 def _user_error(exc: BaseException) -> BaseException:
     if isinstance(exc, LpvFmuError):
         return exc
+    if _worker_died(exc):
+        return CampaignError(f"a task killed its worker ({type(exc).__name__}): an FMU crash or "
+                             f"memory exhaustion; see the workers' logs")
     if isinstance(exc, ModuleNotFoundError):
         return CampaignError(f"a worker cannot import {exc.name!r}: install lpvfmu on every "
                              f"worker of the cluster")

@@ -18,7 +18,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..errors import BuildError
 from ..files import write_json
+from ..interop.engine_c import ENGINES
 from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
 from .errors import CampaignError
 from .inputs import CampaignInputs, load_inputs
@@ -44,7 +46,14 @@ from .report import (
 )
 from .search import SearchResult, probe_vectors, search_bounds, worst_case_search
 from .signals import PairSpec, random_pair
-from .tasks import evaluate_pair, evaluate_path_point, evaluate_sample, evaluate_single, trajectories
+from .tasks import (
+    compare_engines,
+    evaluate_pair,
+    evaluate_path_point,
+    evaluate_sample,
+    evaluate_single,
+    trajectories,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,7 +83,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
                  reference_max: float | Sequence[float] | None = None,
                  disturbance_max: float | Sequence[float] | None = None,
-                 out_dir: str | Path, progress: bool = True) -> CampaignResult:
+                 out_dir: str | Path, progress: bool = True, engine: str = "c") -> CampaignResult:
     """Measure the closed loop's gains through the FMUs in `fmus_dir`.
 
     Parameters
@@ -96,6 +105,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     reference_max, disturbance_max : bounds of the signal class (default: see signals.py).
     out_dir : output folder DIR.
     progress : a progress bar on stderr.
+    engine : 'c' (the compiled co-simulation engine, interop/engine_c.py) or 'fmpy' (the
+        master of sim/master.py); the worst case is re-run through both and their difference
+        recorded (summary.json "engine_check").
 
     Returns
     -------
@@ -110,9 +122,12 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     t_start = time.perf_counter()
     _check_counts(pairs=pairs, workers=workers, search_budget=search_budget, samples=samples,
                   seed=seed)
+    if engine not in ENGINES:
+        raise CampaignError(f"--engine: unknown engine '{engine}' (use {' or '.join(ENGINES)})")
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
+    inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -191,6 +206,10 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
+    engine_check = None
+    if worst is not None:
+        engine_check = engine_difference(engine, cfg, worst)
+        worst["summary"]["engine_check"] = engine_check
     decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                        inputs.guarantee_kinds, inputs.rate_scope, finer, path)
     files += figures(engine, inputs, rows, worst, search_summary, out)
@@ -220,7 +239,8 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         "search": search_summary,
         "montecarlo": mc_summary,
         "verdict": decision,
-        "engine": engine.describe() | environment_note(),
+        "engine": engine.describe() | environment_note() | {"cosimulation": cfg.engine,
+                                                             "engine_check": engine_check},
         "wall_time": {"total": time.perf_counter() - t_start, "campaign": campaign_time,
                       "median_cosimulation_per_run":
                           float(np.median(per_run)) if per_run else None},
@@ -432,6 +452,17 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
                 "summary": {"source": "search", "kind": kind, "ratio": search_summary["best_ratio"],
                             "parameters": search_summary["best_parameters"]}}
     return cand
+
+
+def engine_difference(engine: Engine, cfg, worst: dict) -> dict:
+    """The worst case's runs again through the compiled engine and the fmpy master (whichever
+    ran the campaign): identical bits, else their largest difference."""
+    try:
+        if worst["pair"] is not None:
+            return engine.compute(compare_engines, cfg, worst["pair"])
+        return engine.compute(compare_engines, cfg, None, worst["vector"], worst["noise_seed"])
+    except BuildError as exc:          # no C compiler on the workers: the fmpy campaign stands
+        return {"skipped": str(exc)}
 
 
 FINER_STEP_FACTOR = 10

@@ -18,11 +18,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from ..errors import SimulationError
+from ..interop.engine_c import check_engine, cosimulate_batch
 from ..sim.master import cosimulate
 from ..sim.signals import Signal
 from .norms import PerformanceNorms
@@ -78,6 +79,7 @@ class RunConfig:
     signals: SignalClass
     norms: PerformanceNorms
     parameters: Mapping[str, float] = field(default_factory=dict)   # nominal plant parameters
+    engine: str = "c"                   # "c": the compiled engine (batches); "fmpy": the master
 
 
 @dataclass
@@ -105,36 +107,92 @@ def simulate(cfg: RunConfig, r: np.ndarray, d: np.ndarray,
              parameters: Mapping[str, float] | None = None, stop_time: float | None = None) -> Run:
     """Co-simulate the loop for held samples r (N+1, n_r), d (N+1, n_d); never raises for an
     FMU failure mid-run (the run is marked incomplete)."""
-    t = cfg.signals.step_size * np.arange(len(r))
-    stop_time = float(t[-1]) if stop_time is None else stop_time
-    signals = {k: _table(t, r[:, i], k) for i, k in enumerate(cfg.reference_inputs)}
-    signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
+    return simulate_runs(cfg, [(r, d)], parameters, stop_time)[0]
+
+
+def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray]],
+                  parameters: Mapping[str, float] | None = None, stop_time: float | None = None,
+                  engine: str | None = None) -> list[Run]:
+    """`simulate` for several (r, d) of the same length: one batch of the compiled engine (one
+    instance per FMU, reset between runs) or one fmpy master run each (`engine`, default the
+    config's). sim_time of a run is the batch's time divided by its runs."""
+    engine = check_engine(engine or cfg.engine)
+    h = cfg.signals.step_size
     fmus = {"plant": str(local_fmu(cfg.plant_fmu)),
             "controller": str(local_fmu(cfg.controller_fmu))}
     record = list(cfg.outputs + cfg.controls + cfg.scheduling)
-    run = Run(r=r, d=d)
+    params = {f"plant.{k}": v for k, v in (parameters or {}).items()}
+    if len({len(r) for r, _ in samples}) > 1:
+        raise ValueError("simulate_runs: the runs of a batch have the same length")
+    t = h * np.arange(len(samples[0][0]))
+    stop = float(t[-1]) if stop_time is None else stop_time
+    inputs = []
+    for r, d in samples:
+        signals = {k: _table(t, r[:, i], k) for i, k in enumerate(cfg.reference_inputs)}
+        signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
+        inputs.append(signals)
     t0 = time.perf_counter()
     with _RUN_LOCK:
-        try:
-            res = cosimulate(fmus, list(cfg.connections), stop_time=stop_time,
-                             step_size=cfg.signals.step_size, signals=signals,
-                             parameters={f"plant.{k}": v for k, v in (parameters or {}).items()},
-                             record=record, progress=False)
-            run.complete = True
-        except SimulationError as exc:
-            partial = getattr(exc, "partial", None)
+        if engine == "c":
+            results = cosimulate_batch(fmus, list(cfg.connections), [(s, params) for s in inputs],
+                                       stop_time=stop, step_size=h, record=record)
+        else:
+            results = []
+            for signals in inputs:
+                try:
+                    results.append(cosimulate(fmus, list(cfg.connections), stop_time=stop,
+                                              step_size=h, signals=signals, parameters=params,
+                                              record=record, progress=False))
+                except SimulationError as exc:
+                    results.append(exc)
+    elapsed = (time.perf_counter() - t0) / len(samples)
+    runs = []
+    for (r, d), res in zip(samples, results):
+        run = Run(r=r, d=d, sim_time=elapsed)
+        if isinstance(res, Exception):
+            partial = getattr(res, "partial", None)
             if partial is None:
-                raise                     # bad wiring or FMU: not a property of this signal
-            res, run.error = partial, str(exc)
-    run.sim_time = time.perf_counter() - t0
-    def col(keys):
-        return (np.column_stack([res[k] for k in keys]) if keys
-                else np.zeros((len(res.time), 0)))
+                raise res                 # bad wiring or FMU: not a property of this signal
+            res, run.error = partial, str(res)
+        else:
+            run.complete = True
 
-    run.y, run.u, run.rho = col(cfg.outputs), col(cfg.controls), col(cfg.scheduling)
-    clipped = [v for k, v in res.final.items() if k.endswith("rho_clipped")]
-    run.clipped = float(max(clipped)) if clipped else None
-    return run
+        def col(keys, res=res):
+            return (np.column_stack([res[k] for k in keys]) if keys
+                    else np.zeros((len(res.time), 0)))
+
+        run.y, run.u, run.rho = col(cfg.outputs), col(cfg.controls), col(cfg.scheduling)
+        clipped = [v for k, v in res.final.items() if k.endswith("rho_clipped")]
+        run.clipped = float(max(clipped)) if clipped else None
+        runs.append(run)
+    return runs
+
+
+def compare_engines(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int = 0) -> dict:
+    """The runs of a pair (or of one signal x) through the compiled engine and the fmpy master:
+    whether the recorded y, u and rho are the same bits, and their largest difference."""
+    if pair is not None:
+        samples = list(pair.signals(cfg.signals))
+    else:
+        samples = [cfg.signals.samples(x, noise_seed)]
+    fast = simulate_runs(cfg, samples, engine="c")
+    ref = simulate_runs(cfg, samples, engine="fmpy")
+    identical, max_abs, scale = True, 0.0, 0.0
+    for a, b in zip(fast, ref):
+        for k in ("y", "u", "rho"):
+            va, vb = getattr(a, k), getattr(b, k)
+            if va.shape != vb.shape:
+                identical, max_abs = False, float("inf")
+                continue
+            identical = identical and bool(np.array_equal(va, vb))
+            if va.size:
+                max_abs = max(max_abs, float(np.max(np.abs(va - vb))))
+                scale = max(scale, float(np.max(np.abs(vb))))
+    return {"runs": len(samples), "identical": identical, "max_abs_difference": max_abs,
+            "max_rel_difference": max_abs / scale if scale > 0 else max_abs,
+            "complete": all(r.complete for r in fast + ref),
+            "sim_time_c": sum(r.sim_time for r in fast),
+            "sim_time_fmpy": sum(r.sim_time for r in ref)}
 
 
 def run_metrics(cfg: RunConfig, run: Run) -> dict:
@@ -190,7 +248,7 @@ def evaluate_pair(cfg: RunConfig, pair: PairSpec) -> dict:
     """Both runs of a pair: their gain ratios and the pair's incremental ratio."""
     t0 = time.perf_counter()
     (ra, da), (rb, db) = pair.signals(cfg.signals)
-    a, b = simulate(cfg, ra, da), simulate(cfg, rb, db)
+    a, b = simulate_runs(cfg, [(ra, da), (rb, db)])
     ma, mb = run_metrics(cfg, a), run_metrics(cfg, b)
     inc = pair_metrics(cfg, a, b)
     inc["rho_in_P"] = bool(ma["rho_in_P"] and mb["rho_in_P"])
@@ -207,8 +265,7 @@ def evaluate_path_point(cfg: RunConfig, pair: PairSpec, lam: float, delta: float
     t0 = time.perf_counter()
     (ra, da), (rb, db) = pair.signals(cfg.signals)
     r, d = ra + lam * (rb - ra), da + lam * (db - da)
-    base = simulate(cfg, r, d)
-    moved = simulate(cfg, r + delta * (rb - ra), d + delta * (db - da))
+    base, moved = simulate_runs(cfg, [(r, d), (r + delta * (rb - ra), d + delta * (db - da))])
     m = run_metrics(cfg, base)
     local = pair_metrics(cfg, base, moved)
     return {"lambda": lam, "delta": delta, "local_gain": local["ratio"],
@@ -249,7 +306,7 @@ def trajectories(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int 
     """The recorded signals of a pair (or of one signal x) for the figures, decimated."""
     if pair is not None:
         (ra, da), (rb, db) = pair.signals(cfg.signals)
-        runs = {"a": simulate(cfg, ra, da), "b": simulate(cfg, rb, db)}
+        runs = dict(zip("ab", simulate_runs(cfg, [(ra, da), (rb, db)])))
     else:
         r, d = cfg.signals.samples(x, noise_seed)
         runs = {"a": simulate(cfg, r, d)}

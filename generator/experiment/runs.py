@@ -13,10 +13,11 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..files import check_output_folder, staged_folder, write_json
+from ..interop.engine_c import check_engine, cosimulator
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections
-from ..sim.master import check_run_options, cosimulate
+from ..sim.master import check_run_options
 from ..sim.results import CoSimResult, IncompleteSimulation
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
@@ -45,7 +46,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                     controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
                     extra: Mapping | None = None, deviation_note: str | None = None,
-                    window: float = WINDOW) -> tuple[dict, CoSimResult]:
+                    window: float = WINDOW, engine: str = "fmpy") -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
@@ -56,6 +57,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     controller's inputs are `r` for one output, `r_<output>` for several); `disturbance`: one
     signal for every disturbance input of the plant FMU, or one per `plant.disturbances`.
     `window`: the last seconds over which max |e| and peak-to-peak e are measured.
+    `engine`: 'fmpy' (the master of sim/master.py, the reference) or 'c' (the compiled engine,
+    interop/engine_c.py: the same trajectory, bit for bit).
 
     The two files are written together, when everything is computed (`_write_run`): an error
     before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
@@ -63,6 +66,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     out_dir = Path(out_dir)
     # argument errors before anything is written
     check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
+    cosimulate = cosimulator(check_engine(engine))
     for given, what in ((reference, "reference"), (disturbance, "disturbance")):
         if not isinstance(given, (list, tuple)):
             parse_signal(given, name=what)
@@ -74,7 +78,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                                   "disturbance")
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
-        "controller_fmu": str(controller_fmu), "mode": mode, "step_size": step_size,
+        "controller_fmu": str(controller_fmu), "mode": mode, "engine": engine,
+        "step_size": step_size,
         "stop_time": stop_time, "reference_signal": _descriptions(reference, ref_sigs, "reference"),
         "disturbance_signal": _descriptions(disturbance, dist_sigs, "disturbance"), **dict(extra or {})}
     refs = [f"controller.{n}" for n in ref_names]
@@ -242,7 +247,8 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
                    reference: Signal | str | float, disturbance: Signal | str | float,
                    stop_time: float, step_size: float, mode: str = "gauss-seidel",
-                   model: str | Path | None = None, progress: bool | None = None) -> dict:
+                   model: str | Path | None = None, progress: bool | None = None,
+                   engine: str = "fmpy") -> dict:
     """Co-simulate a plant FMU and a controller FMU in closed loop; write
     out_dir/trajectory.csv and out_dir/report.json and return the report.
 
@@ -263,6 +269,8 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
         Exchange mode of the master.
     model : path, optional
         The model file of the controller (must be the one its JSON names).
+    engine : {'fmpy', 'c'}
+        The co-simulation engine: the fmpy master (the reference) or the compiled one.
 
     Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
     fails mid-run (the partial trajectory and a report saying so are written).
@@ -295,6 +303,6 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     report, _ = run_closed_loop(
         plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
         stop_time=stop_time, step_size=step_size, mode=mode, plant=plant,
-        controller=controller, progress=progress,
+        controller=controller, progress=progress, engine=engine,
         extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
     return report

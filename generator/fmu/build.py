@@ -310,6 +310,49 @@ def _native_extension() -> str:
     return fmpy.sharedLibraryExtension
 
 
+def host_library(source: Path, name: str, libs=()) -> Path:
+    """A self-contained C file (e.g. the compiled co-simulation runner) as a shared library for
+    this machine, with the FMUs' compiler, flags (warnings as errors) and FMI headers, kept in
+    the object cache (object_cache_dir(); key: the compiler, the flags, the source and the
+    headers it includes) and written there atomically; without a usable cache, in a temporary
+    folder of this process. BuildError when it does not compile."""
+    chain = toolchain(None)
+    flags = list(C_FLAGS)
+    include = ["-I", str(fmi_headers_dir())]
+    digest = hashlib.sha256()
+    for part in (chain.identity, " ".join(flags + list(libs)), name):
+        digest.update(part.encode() + b"\0")
+    for path in _included_files(source, [fmi_headers_dir()]):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    lib_name = f"{name}-{digest.hexdigest()[:40]}{_native_extension()}"
+    cache = object_cache_dir()
+    for folder in ([cache] if cache is not None else []) + [None]:
+        if folder is None:
+            folder = Path(tempfile.mkdtemp(prefix="lpvfmu-host-library-"))
+        target = folder / lib_name
+        if target.is_file():
+            return target
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{lib_name}.", suffix=".tmp", dir=folder)
+            os.close(fd)
+        except OSError:
+            continue                     # not writable: the next folder
+        try:
+            proc = subprocess.run(list(chain.command) + flags + include + [str(source), "-o", tmp,
+                                  *libs], capture_output=True, text=True, timeout=600)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            Path(tmp).unlink(missing_ok=True)
+            raise BuildError(f"cannot compile {source.name}: {exc}") from None
+        if proc.returncode != 0:
+            Path(tmp).unlink(missing_ok=True)
+            raise BuildError(f"{source.name} does not compile: "
+                             f"{_first_error(proc.stdout + proc.stderr)}")
+        os.replace(tmp, target)          # atomic: a concurrent process sees a whole library
+        return target
+    raise BuildError(f"no writable folder for the compiled {name}")  # pragma: no cover
+
+
 def build_fmu(sources: FmuSources, out_path: Path, *, platforms=(NATIVE,)) -> Path:
     """Compile, zip and validate `sources` into the FMU `out_path` (written atomically), with
     binaries for `platforms`: "native" (default), "all", or binary folder names (FMI 2

@@ -100,6 +100,11 @@ def _templates_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "templates"
 
 
+def template_path(name: str) -> Path:
+    """A file of templates/ used as it is (e.g. runner/cosim_runner.c, plain C)."""
+    return _templates_dir() / name
+
+
 @functools.lru_cache(maxsize=None)
 def _environments() -> dict[str, jinja2.Environment]:
     """One jinja2 environment per output language (jinja2 then compiles each template once per

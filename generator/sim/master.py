@@ -84,7 +84,7 @@ def check_run_options(*, mode: str, step_size: float, start_time: float, stop_ti
     return record_every
 
 
-def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
+def check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
     record_every = check_run_options(mode=mode, step_size=step_size, start_time=start_time,
                                      stop_time=stop_time, record_interval=record_interval)
     if not fmus:
@@ -95,7 +95,7 @@ def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval
     return record_every
 
 
-def _wire(comps, connections, signals, parameters, record, read_at_end):
+def wire(comps, connections, signals, parameters, record, read_at_end):
     """Resolve every name: (sources: input -> output, feeds: input -> Signal, start values per
     instance, recorded variables, variables read at the end)."""
     def resolve(key: str, what: str) -> FmuVariableInfo:
@@ -149,6 +149,24 @@ def _wire(comps, connections, signals, parameters, record, read_at_end):
     return sources, feeds, starts, rec_vars, end_vars
 
 
+def exchange_layout(comps, sources, feeds, rec_vars, mode) -> tuple[list, dict[str, int]]:
+    """The exchange plan and the slots of the shared value array (every read output, every
+    driven input, recorded inputs); one stage's values have consecutive slots. Shared with the
+    compiled engine (interop/engine_c.py), which replays the same plan on the same slots."""
+    # outputs read every exchange: connection sources and recorded outputs, in vr order
+    read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
+    outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
+                   if v.key in read_keys] for n, c in comps.items()}
+    plan = exchange_plan(comps, sources, outputs, mode, fed=list(feeds))
+    slot: dict[str, int] = {}
+    for op in plan:
+        for name in op.names:
+            slot.setdefault(f"{op.instance}.{name}", len(slot))
+    for key in list(feeds) + [v.key for v in rec_vars]:
+        slot.setdefault(key, len(slot))
+    return plan, slot
+
+
 def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]], *,
                stop_time: float, step_size: float, start_time: float = 0.0,
                signals: Mapping[str, Signal | str | float] | None = None,
@@ -171,24 +189,12 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     fails mid-run. Every instance is terminated and freed in any case.
     """
     wall0 = _time.perf_counter()
-    record_every = _check_options(fmus, mode, step_size, start_time, stop_time, record_interval)
+    record_every = check_options(fmus, mode, step_size, start_time, stop_time, record_interval)
     comps = {name: inspect_fmu(path, name) for name, path in fmus.items()}
-    sources, feeds, starts, rec_vars, end_vars = _wire(comps, connections, signals, parameters,
+    sources, feeds, starts, rec_vars, end_vars = wire(comps, connections, signals, parameters,
                                                        record, read_at_end)
 
-    # outputs read every exchange: connection sources and recorded outputs, in vr order
-    read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
-    outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
-                   if v.key in read_keys] for n, c in comps.items()}
-    plan = exchange_plan(comps, sources, outputs, mode, fed=list(feeds))
-
-    # slots in the shared value array: every read output, every driven input, recorded inputs
-    slot: dict[str, int] = {}
-    for op in plan:
-        for name in op.names:
-            slot.setdefault(f"{op.instance}.{name}", len(slot))
-    for key in list(feeds) + [v.key for v in rec_vars]:
-        slot.setdefault(key, len(slot))
+    plan, slot = exchange_layout(comps, sources, feeds, rec_vars, mode)
     values = (ctypes.c_double * max(1, len(slot)))()
 
     n_estimate = int(math.ceil((stop_time - start_time) / step_size))
@@ -240,7 +246,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
             except Exception as exc:
                 inst.failed = True
                 raise SimulationError(f"{name}: initialization failed: {exc}"
-                                      f"{_last_log(inst)}") from None
+                                      f"{last_log(inst.log)}") from None
 
         stages, dosteps, term_flags = _bind_plan(plan, instances, comps, sources, slot, values)
         run = _stepping_loop(stages, dosteps, term_flags, feed_samples, values=values,
@@ -280,7 +286,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         if inst is not None:
             inst.failed = True
         error = (f"{who or 'FMU'} failed at t = {grid[k_done]:.10g} s: {exc}"
-                 f"{_last_log(inst) if inst else ''}")
+                 f"{last_log(inst.log) if inst else ''}")
     finally:
         for inst in instances.values():
             inst.close()
@@ -310,11 +316,13 @@ class _TerminateRequested(Exception):
         self.who = who
 
 
-def _last_log(inst: FmuInstance | None) -> str:
-    if inst is None or not inst.log:
+def last_log(log: Sequence[str]) -> str:
+    """The last error (else the last message) of an instance's log, as the master appends it
+    to a failure's message."""
+    if not log:
         return ""
-    errors = [m for m in inst.log if not m.startswith(("[OK]", "[WARNING]"))]
-    return f" (FMU log: {(errors or inst.log)[-1]})"
+    errors = [m for m in log if not m.startswith(("[OK]", "[WARNING]"))]
+    return f" (FMU log: {(errors or log)[-1]})"
 
 
 def _failing_instance(exc: BaseException, instances: Mapping[str, FmuInstance]) -> str | None:

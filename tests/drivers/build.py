@@ -168,3 +168,37 @@ def run_fuzzer(fuzzer: Path, library: Path, arguments: tuple[int, str, str], see
     if words[:1] == ["seed"]:
         summary = {k: (int(v, 16) if k == "checksum" else int(v)) for k, v in zip(words[0::2], words[1::2])}
     return FuzzRun(run.returncode, summary, run.stdout, run.stderr)
+
+
+_FAULTY_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{{faulty-{fault}}}"
+    generationTool="tests/drivers/faulty_fmu.c" variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+    <ScalarVariable name="u" valueReference="1" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="2" causality="output" variability="continuous" initial="calculated"><Real/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="2" dependencies=""/></Outputs><InitialUnknowns><Unknown index="2"/></InitialUnknowns></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def faulty_fmu(out_dir: Path, fault: int, name: str = "faulty") -> Path:
+    """The FMI 2 FMU of faulty_fmu.c (y = u) built for this machine with FAULT=fault: 0 never
+    fails, 1 returns fmi2Error from t = 0.5 s on (with a log message), 2 crashes from 0.5 s on."""
+    import zipfile
+
+    from generator.fmu.build import binary_folder
+
+    out_dir = Path(out_dir)
+    work = out_dir / f"{name}_build"
+    (work / "binaries" / binary_folder(2)).mkdir(parents=True, exist_ok=True)
+    lib = work / "binaries" / binary_folder(2) / f"{name}.so"
+    subprocess.run(system_compiler() + list(WARNINGS) + ["-fPIC", "-shared", f"-DFAULT={fault}",
+                   "-I", str(fmi_headers_dir()), str(DRIVERS / "faulty_fmu.c"), "-o", str(lib)],
+                   check=True, capture_output=True, text=True)
+    fmu = out_dir / f"{name}.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", _FAULTY_DESCRIPTION.format(name=name, fault=fault))
+        zf.write(lib, f"binaries/{binary_folder(2)}/{name}.so")
+    return fmu

@@ -1,0 +1,224 @@
+"""The compiled co-simulation engine (generator/interop/engine_c.py, templates/runner/cosim_runner.c)
+against the fmpy master (generator/sim/master.py): the same trajectories bit for bit, a reset
+instance that runs as a fresh one, FMU errors and crashes reported as failed runs (in the
+process and on a Dask worker), and `--engine` checked.
+
+The Duffing FMUs are generated once per module for FMI 2 and FMI 3 (both designs); the failing
+FMUs are tests/drivers/faulty_fmu.c."""
+
+from __future__ import annotations
+
+import signal
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+from drivers.build import faulty_fmu
+
+from generator.campaign.engine import Engine, Task
+from generator.campaign.inputs import load_inputs
+from generator.campaign.signals import random_pair
+from generator.campaign.tasks import (
+    RunConfig,
+    compare_engines,
+    fmu_digest,
+    install_fmus,
+    simulate_runs,
+)
+from generator.cli import main
+from generator.errors import SimulationError
+from generator.experiment.scenario import PAPER
+from generator.interop import engine_c
+from generator.sim.closed_loop import closed_loop_connections
+from generator.sim.master import cosimulate as fmpy_cosimulate
+from generator.sim.results import IncompleteSimulation
+
+
+@pytest.fixture(scope="module")
+def loops(tmp_path_factory) -> dict[int, Path]:
+    """FMI version -> a folder with the Duffing plant and both controllers."""
+    out = {}
+    for fmi in (2, 3):
+        folder = tmp_path_factory.mktemp(f"engine_fmi{fmi}")
+        assert main(["generate", "--no-check", "--fmi", str(fmi), "--out", str(folder)]) == 0
+        out[fmi] = folder
+    return out
+
+
+def _loop(folder: Path, design: str):
+    plant, ctrl = folder / "duffing_plant.fmu", folder / f"duffing_{design}_controller.fmu"
+    conns, refs, dists = closed_loop_connections(plant, ctrl)
+    return {"plant": plant, "controller": ctrl}, conns, refs, dists
+
+
+def assert_same_result(a, b) -> None:
+    """Every recorded value, the time, the end readout and the step count: the same bits."""
+    assert list(a.values) == list(b.values)
+    np.testing.assert_array_equal(a.time, b.time)
+    for key in a.values:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert a.final == b.final
+    assert a.steps_done == b.steps_done and a.complete == b.complete
+
+
+EXPERIMENT = [pytest.param(2, "gauss-seidel", id="fmi2-gauss-seidel"),
+              pytest.param(2, "jacobi", id="fmi2-jacobi", marks=pytest.mark.slow),
+              pytest.param(3, "gauss-seidel", id="fmi3-gauss-seidel", marks=pytest.mark.slow),
+              pytest.param(3, "jacobi", id="fmi3-jacobi")]
+
+
+@pytest.mark.parametrize("fmi, mode", EXPERIMENT)
+def test_engines_agree_bit_for_bit_on_the_experiment(loops, fmi, mode):
+    """The Duffing experiment's four runs (l2 and li2, d_in = 0 and 6 N)."""
+    for design in ("l2", "li2"):
+        fmus, conns, refs, dists = _loop(loops[fmi], design)
+        for d in PAPER.disturbances:
+            signals = {f"controller.{n}": PAPER.reference for n in refs}
+            signals.update({f"plant.{n}": f"constant:{d:g}" for n in dists})
+            kw = dict(stop_time=PAPER.stop_time, step_size=PAPER.step_size, signals=signals,
+                      mode=mode, progress=False)
+            ref = fmpy_cosimulate(fmus, conns, **kw)
+            fast = engine_c.cosimulate(fmus, conns, **kw)
+            assert_same_result(ref, fast)
+            assert fast.final["controller.rho_clipped"] == ref.final["controller.rho_clipped"]
+
+
+def _campaign_config(folder: Path, tmp: Path):
+    inputs = load_inputs(model=None, fmus_dir=folder, design="li2", stop_time=20.0,
+                         step_size=1e-3)
+    install_fmus(inputs.files, tmp)
+    return inputs.config
+
+
+@pytest.mark.slow
+def test_engines_agree_on_twenty_random_campaign_runs(loops, tmp_path):
+    cfg = _campaign_config(loops[2], tmp_path)
+    for i in range(10):
+        samples = list(random_pair(cfg.signals, 11, i).signals(cfg.signals))
+        fast = simulate_runs(cfg, samples, engine="c")
+        ref = simulate_runs(cfg, samples, engine="fmpy")
+        for a, b in zip(fast, ref):
+            assert a.complete and b.complete
+            for k in ("y", "u", "rho"):
+                np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+            assert a.clipped == b.clipped
+
+
+def test_compare_engines_task_on_a_campaign_pair(loops, tmp_path):
+    """The check every campaign runs on its worst case (FMI 3 here: the campaign tests use 2)."""
+    cfg = _campaign_config(loops[3], tmp_path)
+    out = compare_engines(cfg, random_pair(cfg.signals, 3, 0))
+    assert out["runs"] == 2 and out["complete"]
+    assert out["identical"] and out["max_abs_difference"] == 0.0
+
+
+def test_reset_restores_the_initial_state(loops):
+    """A run on a reset instance equals the run of a fresh instance, bit for bit; the reset
+    was used (and its serialized state checked), not silently replaced by an instantiation."""
+    fmus, conns, refs, dists = _loop(loops[2], "li2")
+    r = {f"controller.{n}": "step:0:0.3:5" for n in refs}
+    other = {f"controller.{n}": "sine:0.2:0.5" for n in refs}
+    for sig in (r, other):
+        sig.update({f"plant.{n}": "step:0:6:10" for n in dists})
+    kw = dict(stop_time=12.0, step_size=1e-3)
+    engine_c.close_sessions()
+    fresh = engine_c.cosimulate(fmus, conns, signals=r, **kw)          # a fresh instance
+    batch = engine_c.cosimulate_batch(fmus, conns, [(other, {}), (r, {}), (other, {})], **kw)
+    assert_same_result(fresh, batch[1])                                # after one reset
+    assert_same_result(batch[0], batch[2])
+    assert not np.array_equal(batch[0]["plant.y"], fresh["plant.y"])   # the runs do differ
+    (session,) = engine_c._SESSIONS.values()
+    for name, c in session.counts().items():
+        assert c == {"resets": 3, "instantiations": 1, "reset_mismatches": 0,
+                     "resets_used": True}, name
+
+
+def _pair(tmp_path: Path, fault: int):
+    return {"a": faulty_fmu(tmp_path, fault, f"faulty{fault}"),
+            "b": faulty_fmu(tmp_path, 0, "follower")}
+
+
+KW = dict(stop_time=1.0, step_size=0.1, signals={"a.u": "ramp:0:1:0:1"})
+
+
+def test_an_fmu_without_serialization_gets_a_fresh_instance_per_run(tmp_path):
+    fmus = _pair(tmp_path, 0)
+    runs = engine_c.cosimulate_batch(fmus, [("a.y", "b.u")], [(KW["signals"], {})] * 3,
+                                     stop_time=1.0, step_size=0.1)
+    for res in runs:
+        assert_same_result(runs[0], res)
+    session = next(s for s in engine_c._SESSIONS.values() if "a" in s.layout.comps)
+    assert session.counts()["a"] == {"resets": 0, "instantiations": 3, "reset_mismatches": 0,
+                                     "resets_used": False}
+
+
+def test_error_status_mid_run_reads_as_through_fmpy(tmp_path):
+    fmus = _pair(tmp_path, 1)
+    errors = {}
+    for name, run in (("fmpy", fmpy_cosimulate), ("c", engine_c.cosimulate)):
+        with pytest.raises(IncompleteSimulation) as info:
+            run(fmus, [("a.y", "b.u")], **KW)
+        errors[name] = info.value
+    assert str(errors["c"]) == str(errors["fmpy"])
+    assert "fmi2DoStep failed with status 3 (error)" in str(errors["c"])
+    assert "planted failure at t = 0.5 s" in str(errors["c"])
+    assert_same_result(errors["fmpy"].partial, errors["c"].partial)
+    assert errors["c"].partial.time[-1] == pytest.approx(0.5)
+
+
+def test_crash_inside_an_fmu_is_a_failed_run_and_the_process_goes_on(tmp_path):
+    fmus = _pair(tmp_path, 2)
+    with pytest.raises(IncompleteSimulation) as info:
+        engine_c.cosimulate(fmus, [("a.y", "b.u")], **KW)
+    assert info.value.crash_signal == signal.SIGSEGV
+    assert "a crashed at t = 0.5 s" in str(info.value) and "SIGSEGV" in str(info.value)
+    assert info.value.partial.time[-1] == pytest.approx(0.5)
+    # the next run of the same FMUs instantiates afresh and fails the same way, not worse
+    with pytest.raises(IncompleteSimulation):
+        engine_c.cosimulate(fmus, [("a.y", "b.u")], **KW)
+    good = engine_c.cosimulate(_pair(tmp_path, 0), [("a.y", "b.u")], **KW)
+    assert good.complete
+
+
+def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
+    """Through the campaign's task function and engine: an FMU error and an FMU crash on a
+    worker give finished tasks with failed runs (the FMU's message, the signal); the worker
+    survives (nothing resubmitted) and runs the next task."""
+    names = {fault: faulty_fmu(tmp_path, fault, f"faulty{fault}") for fault in (0, 1, 2)}
+    files = {fmu_digest(p.read_bytes()): (p.name, p.read_bytes()) for p in names.values()}
+    sha = {fault: fmu_digest(p.read_bytes()) for fault, p in names.items()}
+
+    def config(fault):
+        return RunConfig(plant_fmu=sha[fault], controller_fmu=sha[0],
+                         connections=(("plant.y", "controller.u"),), reference_inputs=(),
+                         disturbance_inputs=("plant.u",), outputs=("plant.y",),
+                         controls=("controller.y",), scheduling=(), rho_lower=(), rho_upper=(),
+                         signals=types.SimpleNamespace(step_size=0.1), norms=None)
+
+    samples = [(np.zeros((11, 0)), np.linspace(0.0, 1.0, 11)[:, None])]
+    engine = Engine.start(workers=1, scheduler=None, files=files)
+    try:
+        tasks = [Task(f"engine-c-test-{fault}", simulate_runs, (config(fault), samples))
+                 for fault in (1, 2, 0)]
+        out = engine.run(tasks, None, progress=False, label="faults")
+        assert engine.resubmitted == 0
+    finally:
+        engine.close()
+    error, crash, good = (out[t.key][0] for t in tasks)
+    assert not error.complete and "planted failure at t = 0.5 s" in error.error
+    assert not crash.complete and "SIGSEGV" in crash.error and "fmi2DoStep" in crash.error
+    assert good.complete and good.error is None
+
+
+def test_unknown_engine_is_one_clear_error(capsys, tmp_path):
+    with pytest.raises(SimulationError, match="unknown engine 'gpu' .use c or fmpy."):
+        engine_c.check_engine("gpu")
+    for argv in (["simulate", "--plant", "p.fmu", "--controller", "c.fmu"],
+                 ["campaign", "--fmus", str(tmp_path)]):
+        out_dir = tmp_path / argv[0]
+        assert main(argv + ["--engine", "gpu", "--out", str(out_dir)]) == 2
+        out, err = capsys.readouterr()
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "--engine" in lines[0] and "'gpu'" in lines[0], err
+        assert not out_dir.exists()
