@@ -102,7 +102,7 @@ def print_design(report, inc, file=None) -> None:
     """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
     print(f"design {inc.design}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
-    print(f"guarantee: {inc.guarantee}", file=file)
+    print(f"guarantee: {inc.guarantee.text(with_sampled=False)}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",
           file=file)
     ver = report.verification
@@ -197,7 +197,8 @@ def cmd_generate(args) -> int:
     # every design synthesized and verified before anything is written
     designed = {}
     for design in designs:
-        inc, realized, report = design_controller(plant, design, args.preset, **_overrides(args))
+        inc, realized, report = design_controller(plant, design, args.preset,
+                                                  step_size=plan.step_size, **_overrides(args))
         print_design(report, inc)
         print()
         ok &= report.verification.passed

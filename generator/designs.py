@@ -19,28 +19,30 @@ class Design:
     name: the key in model files, file names and the CLI; embedding: 'primal' (the plant
     itself, factorized) or 'incremental' (its Jacobians); primal_realization: the controller that
     runs is the primal form K of dK (paper eq. for K, states x~_k, x^_k, integral action)
-    instead of dK itself; guarantee: what an L2 gain gamma of the LPV closed loop means for the
-    nonlinear closed loop; incremental: whether that guarantee is incremental (it then also
-    holds around any reachable operating point, e.g. under a constant input disturbance).
+    instead of dK itself; guarantee_kind: what an L2 gain gamma of the LPV closed loop means for
+    the loop that runs ('l2_gain', 'velocity_gain' or 'incremental_gain'; every guarantee text is
+    generated from it by `synthesis/guarantee.py`, never from the design's name); incremental:
+    the design works on the incremental form (its controller integrates: constant disturbances
+    are rejected -- an experimental property of the realization, not a guarantee).
     """
 
     name: str
     label: str
     embedding: str
     primal_realization: bool
-    guarantee: str
+    guarantee_kind: str
     incremental: bool
     color: str
 
 
 DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("l2", r"$\mathcal{L}_2$ controller", embedding="primal", primal_realization=False,
-           guarantee="L2 gain of the LPV closed loop (primal embedding)", incremental=False,
+           guarantee_kind="l2_gain", incremental=False,
            color="#0072BD"),
     Design("li2", r"$\mathcal{L}_{i2}$ controller", embedding="incremental", primal_realization=True,
-           guarantee="L2 gain of the incremental LPV closed loop, hence (paper Thm 1) incremental L2 "
-                     "gain of the nonlinear closed loop while rho stays in P",
-           incremental=True, color="#D95319"),
+           # the paper's primal realization K: its Gateaux derivative is not dK, so gamma bounds
+           # the velocity gain, not the incremental one (synthesis/guarantee.py)
+           guarantee_kind="velocity_gain", incremental=True, color="#D95319"),
 )}
 
 DESIGN_NAMES: tuple[str, ...] = tuple(DESIGNS)

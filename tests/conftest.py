@@ -55,7 +55,7 @@ class DesignCache:
 
     def get(self, design: str, preset: str = "default", *, model: str = "duffing",
             check: bool = True, **overrides):
-        from generator.synthesis.design import design_controller
+        from generator.synthesis.design import design_controller, with_verification
         from generator.synthesis.verify import verify
 
         key = (model, design, preset, tuple(sorted(overrides.items())))
@@ -71,6 +71,7 @@ class DesignCache:
             import dataclasses
             report = dataclasses.replace(report, verification=verify(report.generalized_plant,
                                                                      realized))
+            inc, realized = with_verification(inc, report.verification)   # the record's figure
             self._designs[key] = (inc, realized, report)
         return inc, realized, report
 

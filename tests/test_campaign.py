@@ -320,7 +320,7 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
         assert col in rows[0]
     s = json.loads((out / "summary.json").read_text())
     gamma = s["gamma"]
-    assert s["guarantee"].startswith("L2 gain of the incremental LPV closed loop")
+    assert s["guarantee"].startswith("velocity gain <= gamma")
     for kind in ("gain", "incremental"):
         k = s["kinds"][kind]
         assert {"max_ratio_rho_in_P", "max_ratio_all", "count", "count_rho_in_P",

@@ -28,6 +28,7 @@ from generator.fmu.controller_sources import generate_controller_sources, genera
 from generator.fmu.plant_sources import generate_plant_sources
 from generator.fmu.text import c_double, c_expression, c_local, c_string, c_value_reference
 from generator.lpv.affine import Affine
+from generator.synthesis.guarantee import guarantee_of
 from generator.synthesis.realization import Decision, IncrementalController, realize
 
 # ---- shared fixtures (imported by the other FMU test files) ---------------------------------
@@ -80,7 +81,7 @@ def hand_controller(design: str, Ak0, Ak1, Bk, Ck0, Ck1, Dk, *, seed: int | None
     decision = Decision(X=Affine.constant(X, 1), Y=Affine.constant(Y, 1), Ahat=Affine(tuple(Ahat)),
                         Bhat=Bk + Y @ B2 @ Dk, Chat=Affine(tuple(Chat)), Dhat=Dk)
     inc = IncrementalController(
-        design=design, preset=preset, gamma=1.5, guarantee="hand-made test controller (no guarantee)",
+        design=design, preset=preset, gamma=1.5, guarantee=guarantee_of(design, {}),
         options={}, scheduling_names=("rho",), scheduling_maps=(y ** 2,), lower=np.array([lower]),
         upper=np.array([upper]), input_names=("y",), output_names=("u",), decision=decision,
         A=Affine((A0, A1)), B2=Affine.constant(B2, 1), C2=Affine.constant(C2, 1), Bk=Bk, Dk=Dk)

@@ -47,7 +47,8 @@ def test_required_fields_and_samples(written):
     data = json.loads(path.read_text())
     assert REQUIRED <= set(data)
     assert data["design"] == inc.design and data["preset"] == "default"
-    assert data["gamma"] == inc.gamma and data["guarantee"] == inc.guarantee
+    assert data["gamma"] == inc.gamma and data["guarantee"] == inc.guarantee.text()
+    assert data["guarantee_record"] == inc.guarantee.to_json()
     sch = data["scheduling"]
     assert sch["names"] == ["rho"] and sch["maps"] == ["y**2"]
     assert sch["lower"] == [0.0] and sch["upper"] == [2.0]

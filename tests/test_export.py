@@ -25,6 +25,7 @@ from generator.interop import matexport
 from generator.lpv.affine import Affine
 from generator.sim.master import cosimulate
 from generator.sim.signals import parse_signal
+from generator.synthesis.guarantee import guarantee_of
 from generator.synthesis.realization import Decision, IncrementalController, realize
 
 PAPER_EXPERIMENT = ex.Experiment(stop_time=PAPER.stop_time, step_size=PAPER.step_size)
@@ -413,7 +414,7 @@ def test_mat_export_loads_back_and_matches_the_python_controller(tmp_path, fmu_d
                                          out=str(out))) == 0
     c = scipy.io.loadmat(out)["controller"][0, 0]
     assert c["format"][0] == "lpvfmu-controller-mat" and c["design"][0] == design
-    assert float(c["gamma"][0, 0]) == inc.gamma and c["guarantee"][0] == inc.guarantee
+    assert float(c["gamma"][0, 0]) == inc.gamma and c["guarantee"][0] == inc.guarantee.text()
     sch = c["scheduling"][0, 0]
     assert [str(n[0]) for n in sch["names"][0]] == ["rho"]
     assert [str(m[0]) for m in sch["maps_matlab"][0]] == ["y.^2"]
@@ -462,7 +463,7 @@ def _hand_made(n_rho: int, seed: int = 3) -> IncrementalController:
     y = sp.Symbol("y", real=True)
     B2 = aff(n, 1)
     return IncrementalController(
-        design="li2", preset="default", gamma=1.5, guarantee="hand-made", options={"k": [1, 2]},
+        design="li2", preset="default", gamma=1.5, guarantee=guarantee_of("li2", {}), options={"k": [1, 2]},
         scheduling_names=tuple(f"rho{i}" for i in range(n_rho)),
         scheduling_maps=tuple(y ** (i + 1) for i in range(n_rho)),
         lower=np.zeros(n_rho), upper=np.arange(1, n_rho + 1, dtype=float),

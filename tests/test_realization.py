@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from generator.lpv.affine import Affine
+from generator.synthesis.guarantee import guarantee_of
 from generator.synthesis.realization import (
     Decision,
     IncrementalController,
@@ -27,7 +28,7 @@ def hand_made(seed=0, n=3, n_rho=1, X=None, Y=None):
     dec = Decision(X=X, Y=Y, Ahat=aff((n, n)), Bhat=Bhat, Chat=aff((1, n)), Dhat=Dhat)
     B2 = Affine.constant(rng.normal(size=(n, 1)), n_rho)
     return IncrementalController(
-        design="li2", preset="test", gamma=1.0, guarantee="", options={},
+        design="li2", preset="test", gamma=1.0, guarantee=guarantee_of("li2", {}), options={},
         scheduling_names=("rho",) * n_rho, scheduling_maps=(), lower=np.zeros(n_rho),
         upper=np.ones(n_rho), input_names=("y",), output_names=("u",), decision=dec,
         A=aff((n, n)), B2=B2, C2=aff((1, n)), Bk=Bhat - Y(np.zeros(n_rho)) @ B2.terms[0] @ Dhat,

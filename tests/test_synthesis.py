@@ -99,7 +99,8 @@ def test_paper_preset_is_at_least_as_good_as_the_paper(designs, design):
     assert BELOW_FIGURE * PAPER_GAMMA[design] <= inc.gamma <= PAPER_GAMMA[design]
     assert report.verification.passed, report.verification.checks()
     assert report.synthesis.points.shape == (11, 1)       # the 11-point grid
-    assert "frozen or slowly varying rho only" in inc.guarantee
+    assert inc.guarantee.rate_scope == "frozen" and "frozen rho only" in inc.guarantee.text()
+    assert "slowly" not in inc.guarantee.text()
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
@@ -123,7 +124,7 @@ def test_rate_bounded_design_synthesizes_and_verifies(designs, design):
     assert BELOW_FIGURE * RATE_BOUNDED_GAMMA[design] <= inc.gamma <= RATE_BOUNDED_GAMMA[design]
     ver = report.verification
     assert ver.passed, ver.checks()
-    assert "|d rho_i/dt| <= 1" in inc.guarantee
+    assert inc.guarantee.rate_scope == "bounded" and "|d rho_i/dt| <= 1" in inc.guarantee.text()
     # the rate terms enter the LMIs checked on the fine grid (both rate vertices)
     assert ver.lmi_max_eig_rel <= 1e-6
     # a constant X is the special case X1 = 0: the rate-bounded gamma cannot be worse than the
@@ -137,7 +138,8 @@ def test_constant_lyapunov_on_vertices(designs, design):
     inc, _, _ = designs.get(design, "paper", check=False, **CONSTANT_VERTICES)
     assert (BELOW_FIGURE * CONSTANT_VERTICES_GAMMA[design] <= inc.gamma
             <= CONSTANT_VERTICES_GAMMA[design])
-    assert "quadratic stability" in inc.guarantee and "vertices" in inc.guarantee
+    assert inc.guarantee.rate_scope == "any"
+    assert "quadratic stability" in inc.guarantee.text() and "vertices" in inc.guarantee.text()
     frozen = designs.get(design, "paper")[0].gamma
     assert inc.gamma >= frozen * (1 - SOLVER_RTOL)
     # verification with the default preset's coupling margin (the paper's coupling gives a

@@ -142,7 +142,7 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                        rho_upper=tuple(map(float, inc.upper)), signals=signals, norms=norms,
                        parameters=dict(plant.parameters))
     return CampaignInputs(plant=plant, design=design, gamma=float(inc.gamma),
-                          guarantee=inc.guarantee, preset=inc.preset, options=dict(inc.options),
+                          guarantee=inc.guarantee.text(), preset=inc.preset, options=dict(inc.options),
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
                           controller_fmu=ctrl_fmu, controller_json=ctrl_json, config=config,
                           files=files, frozen=frozen_peaks(raw, len(refs)))

@@ -133,14 +133,14 @@ def controller_context(controller: RealizedController, plant: Plant,
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
     description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
-                   f"guarantee: {inc.guarantee}")
+                   f"guarantee: {inc.guarantee.text()}")
     component = dict(
         title=f"{plant.name} {inc.design} controller",
         model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
         header_lines=header_lines(
             f"Component: {form} for the plant '{plant.name}'", model_source or plant.source,
             [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
-             f"Guarantee: {inc.guarantee}",
+             f"Guarantee: {inc.guarantee.text()}",
              "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
                                         zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))]),
         description=description, experiment=experiment_of(plant),

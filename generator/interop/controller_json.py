@@ -1,7 +1,9 @@
 """`<model>_<design>_controller.json`: the synthesized controller, exact and self-contained.
 
 Fields (format version 1):
-  format, generator, model, source, design, preset, gamma, guarantee, options, solver,
+  format, generator, model, source, design, preset, gamma, guarantee (its text),
+  guarantee_record (synthesis/guarantee.py: kind, signal_class, rate_scope, rate_bound, region,
+  time_domain, lmi_points, sampled_data {h, norm, advice, ...}, text), options, solver,
   scheduling: {names, maps (expressions of the measured outputs), lower, upper},
   inputs (measured outputs y; the controller input is e = r - y), outputs (control inputs u),
   decision: {formula, X, Y, Ahat, Chat (affine: [M0, M1, ...] with M(rho) = M0 + sum rho_i M_i),
@@ -28,6 +30,8 @@ from ..lpv.affine import Affine
 from ..lpv.genplant import MATRIX_NAMES, GeneralizedPlant
 from ..model.expressions import expression_to_text, parse_expression
 from ..model.plant import Plant
+from ..synthesis.guarantee import Guarantee
+from ..synthesis.options import guarantee_for
 from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
 from ..synthesis.verify import Verification, verification_grid
 
@@ -60,7 +64,8 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "design": inc.design,
         "preset": inc.preset,
         "gamma": inc.gamma,
-        "guarantee": inc.guarantee,
+        "guarantee": inc.guarantee.text(),
+        "guarantee_record": inc.guarantee.to_json(),
         "options": inc.options,
         "solver": inc.solver,
         "scheduling": {"names": list(inc.scheduling_names),
@@ -77,6 +82,14 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "verification": verification.to_json() if verification else None,
         "samples": samples,
     }
+
+
+def guarantee_from_json(data: dict) -> Guarantee:
+    """The structured record (`guarantee_record`); a file without one (written before the record
+    existed) gets the record its design and options imply."""
+    if data.get("guarantee_record") is not None:
+        return Guarantee.from_json(data["guarantee_record"])
+    return guarantee_for(data["design"], data["options"], len(data["scheduling"]["names"]))
 
 
 def write_json_atomic(path: Path, data: dict) -> Path:
@@ -115,7 +128,7 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
                             Chat=_affine(dec["Chat"], (nu, n)), Dhat=np.array(dec["Dhat"]).reshape(nu, ny))
         inc = IncrementalController(
             design=data["design"], preset=data["preset"], gamma=float(data["gamma"]),
-            guarantee=data["guarantee"], options=data["options"],
+            guarantee=guarantee_from_json(data), options=data["options"],
             scheduling_names=tuple(sch["names"]), scheduling_maps=maps,
             lower=np.array(sch["lower"], float), upper=np.array(sch["upper"], float),
             input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),

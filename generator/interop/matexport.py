@@ -7,7 +7,9 @@ The file holds one struct, `controller`, with
   an affine matrix M(rho) = M0 + sum_i rho_i M_i is stored as a 3-D array M(:, :, 1 + i);
 * dK(rho) = (Ak, Bk, Ck, Dk) and, for li2, the realized primal form K = (A, B, C, D) sampled on the
   verification grid, laid out for LPVTools' `pmat` (rows x cols x N1 x ... x Nm);
-* gamma, the guarantee, the scheduling names, maps (in the model-file grammar, which sympy
+* gamma, the guarantee (its text, `guarantee_record` a struct of the record of
+  synthesis/guarantee.py, `guarantee_record_json` the same as JSON), the scheduling names, maps
+  (in the model-file grammar, which sympy
   also reads, and in MATLAB syntax) and ranges.
 
 docs/toolchains.md documents every field. `load_incremental_controller` reads the file back into an
@@ -31,6 +33,8 @@ from ..files import atomic_output
 from ..lpv.affine import Affine
 from ..model.expressions import expression_to_text, parse_expression
 from ..model.names import reserved_name_problem
+from ..synthesis.guarantee import Guarantee
+from ..synthesis.options import guarantee_for
 from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
 
 FORMAT_NAME = "lpvfmu-controller-mat"
@@ -127,7 +131,9 @@ def controller_mat_struct(controller: IncrementalController, *, model: str,
         "design": controller.design,
         "preset": controller.preset,
         "gamma": float(controller.gamma),
-        "guarantee": controller.guarantee,
+        "guarantee": controller.guarantee.text(),
+        "guarantee_record": _guarantee_struct(controller.guarantee),
+        "guarantee_record_json": json.dumps(controller.guarantee.to_json()),
         "order": float(controller.order),
         "inputs": _cell(y_names),                      # measured outputs y; controller input e = r - y
         "outputs": _cell(controller.output_names),     # control inputs u
@@ -223,6 +229,26 @@ def _from_matlab(value):
     return value
 
 
+def _guarantee_struct(g: Guarantee) -> dict:
+    """The guarantee record as a MATLAB struct (no empty values: NaN where a number is absent)."""
+    nan = float("nan")
+    s = g.sampled
+    return {"kind": g.kind, "signal_class": g.signal_class, "rate_scope": g.rate_scope,
+            "rate_bound": nan if g.rate_bound is None else float(g.rate_bound),
+            "region": g.region, "time_domain": g.time_domain, "lmi_points": g.lmi_points,
+            "sampled_data_h": nan if s is None else s.h,
+            "sampled_data_norm": nan if s is None else s.norm,
+            "advised_step": nan if s is None or s.advised_step is None else s.advised_step,
+            "text": g.text()}
+
+
+def _guarantee_of_struct(s: dict) -> Guarantee:
+    if "guarantee_record_json" in s:
+        return Guarantee.from_json(json.loads(str(s["guarantee_record_json"])))
+    return guarantee_for(str(s["design"]), json.loads(s["options_json"]),
+                        len(_strings(s["scheduling"]["names"])))
+
+
 def _scalar(value) -> float:
     return float(np.asarray(value, dtype=float).ravel()[0])
 
@@ -264,7 +290,7 @@ def _controller_of_struct(s: dict, path: str) -> IncrementalController:
         Chat=_affine_from_3d(dec["Chat"]), Dhat=mat2d(dec["Dhat"]).reshape(n_u, n_y))
     return IncrementalController(
         design=str(s["design"]), preset=str(s["preset"]), gamma=_scalar(s["gamma"]),
-        guarantee=str(s["guarantee"]), options=json.loads(s["options_json"]),
+        guarantee=_guarantee_of_struct(s), options=json.loads(s["options_json"]),
         scheduling_names=_strings(sch["names"]), scheduling_maps=maps,
         lower=np.atleast_1d(np.asarray(sch["lower"], dtype=float)),
         upper=np.atleast_1d(np.asarray(sch["upper"], dtype=float)),

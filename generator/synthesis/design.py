@@ -4,10 +4,11 @@ realized controller -> verification."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..errors import SynthesisError
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
+from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
 from .lmi import SynthesisResult, build_controller, synthesize
 from .options import preset_options
@@ -28,8 +29,17 @@ class DesignReport:
     verification_time: float
 
 
+def with_verification(inc: IncrementalController, verification: Verification
+                      ) -> tuple[IncrementalController, RealizedController]:
+    """The controller whose guarantee record carries the verification's sampled-data figure."""
+    if verification.sampled is None:
+        return inc, realize(inc)
+    inc = replace(inc, guarantee=inc.guarantee.with_sampled(verification.sampled))
+    return inc, realize(inc)
+
+
 def design_controller(plant: Plant, design: str, preset: str = "default", *, check: bool = True,
-                      **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
+                      step_size: float | None = None, **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.
 
     Parameters
@@ -42,6 +52,9 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
         'default' or 'paper' (`generator.synthesis.lmi.PRESETS`).
     check : bool
         Verify the controller on a fine grid (`generator.synthesis.verify.verify`).
+    step_size : float
+        The FMU's communication step h of the sampled-data figure (default: the model
+        experiment's default, 1 ms); the figure joins the guarantee record.
     **overrides
         Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
         grid_points, coupling); None leaves a field as the preset has it.
@@ -69,6 +82,9 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
                            output_names=[v.name for v in plant.inputs])
     realized = realize(inc)
     t1 = time.perf_counter()
-    ver = verify(gp, realized) if check else None
+    ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size) \
+        if check else None
+    if ver is not None:
+        inc, realized = with_verification(inc, ver)
     t2 = time.perf_counter()
     return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)

@@ -1,6 +1,6 @@
 """The options of the LMI synthesis: which Lyapunov block depends on rho, the rate bound, where the
 LMIs are imposed, the coupling margin; their ranges (validated before any LMI work), the presets
-and the guarantee each combination gives.
+and the guarantee record (guarantee.py) each combination gives.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import math
 import numbers
 from dataclasses import asdict, dataclass, replace
 
-from ..designs import design_of
 from ..errors import SynthesisError
+from .guarantee import Guarantee, guarantee_of
 
 LYAPUNOV_CHOICES = ("constant", "affine_x", "affine_y")
 
@@ -86,19 +86,15 @@ class SynthesisOptions:
                     f"{MAX_LMI_POINTS}: use grid_points <= {largest} for {n_rho} scheduling "
                     f"variable(s)")
 
-    def guarantee(self, design: str, n_rho: int = 1) -> str:
-        if self.lyapunov == "constant":
-            rate = "for arbitrarily fast variation of rho(t) in P (quadratic stability)"
-        elif self.rate_bound > 0:
-            rate = f"for rho(t) in P with |d rho_i/dt| <= {self.rate_bound:g}"
+    def guarantee(self, design: str, n_rho: int = 1) -> Guarantee:
+        """The record of what `design` synthesized with these options guarantees."""
+        if self.points == "grid":
+            where = (f"LMIs imposed on a {self.grid_points or default_grid_points(n_rho)}-point-"
+                     f"per-axis grid of P (between grid points see the verification)")
         else:
-            rate = ("for frozen or slowly varying rho only (nu = 0: the rate term is dropped, no "
-                    "guarantee for fast variation of rho)")
-        where = (f"LMIs imposed on a {self.grid_points or default_grid_points(n_rho)}-point-per-axis grid of P (between grid points "
-                 "see the verification)" if self.points == "grid" else
-                 "LMIs imposed on the vertices of P" + (" with multi-convexity"
-                                                         if self.lyapunov != "constant" else ""))
-        return f"{design_of(design).guarantee} <= gamma {rate}; {where}"
+            where = "LMIs imposed on the vertices of P" + (
+                " with multi-convexity" if self.lyapunov != "constant" else "")
+        return guarantee_of(design, asdict(self), where)
 
 
 def _check_real(what: str, value) -> None:
@@ -127,6 +123,13 @@ def preset_options(preset: str, **overrides) -> SynthesisOptions:
         raise SynthesisError(f"unknown synthesis option(s) {', '.join(unknown)} (choose from "
                              f"{', '.join(asdict(PRESETS[preset]))})")
     return replace(PRESETS[preset], **overrides)
+
+
+def guarantee_for(design: str, options: dict, n_rho: int) -> Guarantee:
+    """The record of a design whose options were stored as a dict (a file written before the
+    record existed)."""
+    known = {k: v for k, v in options.items() if k in SynthesisOptions.__dataclass_fields__}
+    return SynthesisOptions(**known).guarantee(design, n_rho)
 
 
 def default_grid_points(n_rho: int) -> int:

@@ -22,6 +22,7 @@ import sympy as sp
 
 from ..designs import design_of
 from ..lpv.affine import Affine
+from .guarantee import Guarantee
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +47,7 @@ class IncrementalController:
     design: str                       # 'l2' or 'li2'
     preset: str
     gamma: float
-    guarantee: str
+    guarantee: Guarantee              # what gamma bounds (guarantee.py): every text comes from it
     options: dict
     scheduling_names: tuple[str, ...]
     scheduling_maps: tuple[sp.Expr, ...]   # in the measured outputs' symbols

@@ -5,6 +5,8 @@
   may violate them slightly between its points: reported, never hidden);
 * B_k and D_k identical at every grid point (<= 1e-12 relative);
 * the realized K's frozen transfer function equal to dK's over 1e-2 ... 1e4 rad/s;
+* the sampled-data L2-induced norm at frozen rho of the loop as the FMU runs it at step h
+  (lifting.py; an info line beside gamma, it does not fail a design) and the step-size advice;
 * the realization along a time-varying rho(t): K's response to a time-shifted input (the
   Gateaux derivative along the trajectory's own velocity, the direction the paper's realization is
   built on: delta u_k = d/dt u_k) equals dK's response to d e/dt (paper Thm 1 / eq. for K).
@@ -20,7 +22,10 @@ import numpy as np
 from scipy.integrate import ODEintWarning, odeint
 
 from ..lpv.genplant import GeneralizedPlant
+from ..model.experiment import DEFAULT_STEP_SIZE
+from .guarantee import SampledDataFigure
 from .hinf import closed_loop, hinf_norm
+from .lifting import sampled_data_figure
 from .lmi import bounded_real_lmi
 from .realization import IncrementalController, RealizedController, primal_state_space
 
@@ -61,6 +66,7 @@ class Verification:
     fastest_pole_rho: list
     slowest_closed_loop_pole: float
     rows: list = field(default_factory=list)    # per grid point: rho, hinf, max Re(pole cl), fastest Ak pole
+    sampled: SampledDataFigure | None = None    # the loop as the FMU runs it at step h (lifting.py)
 
     @property
     def passed(self) -> bool:
@@ -87,10 +93,13 @@ class Verification:
                      None if self.gateaux_max_rel is None else self.gateaux_max_rel <= GATEAUX_TOL),
             Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
                   f"{_fmt(self.fastest_pole_rho)}", "info"),
-        ]
+        ] + ([] if self.sampled is None else [
+            Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
+            Check("step size", self.sampled.advice_text(), "info")])
 
     def to_json(self) -> dict:
-        d = {k: v for k, v in self.__dict__.items() if k != "rows"}
+        d = {k: v for k, v in self.__dict__.items() if k not in ("rows", "sampled")}
+        d["sampled"] = None if self.sampled is None else self.sampled.to_json()
         d["passed"] = self.passed
         d["checks"] = [{"check": c.name, "measured": c.measured, "state": c.state}
                        for c in self.checks()]
@@ -209,7 +218,14 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
     return float(np.max(np.abs(du_fd - du_inc)) / np.max(np.abs(du_inc)))
 
 
-def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
+#: the sampled-data figure's step-size advice is evaluated on every ADVICE_STRIDE-th grid point
+ADVICE_STRIDE = 4
+
+
+def verify(gp: GeneralizedPlant, realized: RealizedController,
+           step_size: float = DEFAULT_STEP_SIZE) -> Verification:
+    """The checks of the module docstring; `step_size`: the FMU's communication step h of the
+    sampled-data figure."""
     ctrl = realized.incremental
     grid = verification_grid(gp)
     nu = ctrl.options.get("rate_bound", 0.0)
@@ -251,4 +267,6 @@ def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
                         lmi_max_eig_rel=float(lmi_worst), lmi_max_eig_rho=list(map(float, lmi_rho)),
                         bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
-                        slowest_closed_loop_pole=slowest_cl, rows=rows)
+                        slowest_closed_loop_pole=slowest_cl, rows=rows,
+                        sampled=sampled_data_figure(gp, realized, step_size, grid=grid,
+                                                    advice_grid=grid[::ADVICE_STRIDE]))
