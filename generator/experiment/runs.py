@@ -13,11 +13,12 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..files import check_output_folder, staged_folder, write_json
-from ..interop.engine_c import check_engine, cosimulator
+from ..interop.engine_c import check_engine
+from ..interop.engine_c import cosimulate as compiled_cosimulate
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections
-from ..sim.master import check_run_options
+from ..sim.master import check_run_options, cosimulate
 from ..sim.results import CoSimResult, IncompleteSimulation
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
@@ -66,7 +67,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     out_dir = Path(out_dir)
     # argument errors before anything is written
     check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
-    cosimulate = cosimulator(check_engine(engine))
+    run = cosimulate if check_engine(engine) == "fmpy" else compiled_cosimulate
     for given, what in ((reference, "reference"), (disturbance, "disturbance")):
         if not isinstance(given, (list, tuple)):
             parse_signal(given, name=what)
@@ -90,9 +91,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     signals.update({f"plant.{n}": dist_sigs[n] for n in dist_names})
     t0 = _time.perf_counter()
     try:
-        result = cosimulate({"plant": plant_fmu, "controller": controller_fmu}, conns,
-                            stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
-                            progress=progress)
+        result = run({"plant": plant_fmu, "controller": controller_fmu}, conns,
+                     stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
+                     progress=progress)
     except IncompleteSimulation as exc:
         report.update(_run_info(exc.partial, error=str(exc)))
         _write_run(out_dir, exc.partial, report, signal_keys)
