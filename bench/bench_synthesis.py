@@ -38,6 +38,7 @@ import numpy  # noqa: E402
 
 import generator  # noqa: E402,F401  (sets single-threaded BLAS before numpy loads)
 from generator.errors import SynthesisError  # noqa: E402
+from generator.lpv.embedding import resolve_design
 from generator.lpv.genplant import generalized_plant
 from generator.model import builtin_model, model_from_dict  # noqa: E402
 from generator.synthesis.design import design_controller
@@ -186,7 +187,7 @@ def main(argv=None) -> int:
     for k in masses:
         plant = model_from_dict(chain_model(k), source=f"<chain of {k}>")
         t = time_synthesis(plant, "li2", "default", args.growth_repeats, verify=not args.no_verify)
-        order = generalized_plant(plant, "li2").order
+        order = generalized_plant(plant, *resolve_design(plant, "li2")).order
         print(row(len(plant.states), order, 1, t, 10.0), flush=True)
     print()
 
@@ -196,7 +197,7 @@ def main(argv=None) -> int:
     for n_rho in (1, 2, 3):
         plant = model_from_dict(scheduled_model(n_rho), source=f"<{n_rho} scheduling variables>")
         t = time_synthesis(plant, "li2", "default", args.growth_repeats, verify=not args.no_verify)
-        order = generalized_plant(plant, "li2").order
+        order = generalized_plant(plant, *resolve_design(plant, "li2")).order
         print(row(len(plant.states), order, n_rho, t, 30.0), flush=True)
     if hasattr(os, "getloadavg"):
         print(f"\nload average (1 min) at the end: {os.getloadavg()[0]:.2f}")

@@ -19,16 +19,12 @@ import warnings
 from pathlib import Path
 
 from . import __version__
-from .designs import DESIGN_NAMES
-from .errors import LpvFmuError
+from .designs import DEFAULT_DESIGN, DESIGN_NAMES
+from .errors import LpvFmuError, UsageError
 from .experiment.scenario import PAPER, WINDOW
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
-
-
-class UsageError(LpvFmuError):
-    """A bad command line: argparse's message or an option that fails its check."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,7 +97,7 @@ _MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
 def print_design(report, inc, file=None) -> None:
     """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
-    print(f"design {inc.design}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
+    print(f"design {inc.design.name}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
     print(f"guarantee: {inc.guarantee}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",
           file=file)
@@ -266,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Synthesize the L2 (primal) or Li2 (incremental) LPV controller of a "
                        "model, verify it on a fine grid and write <out>/<model>_<design>_controller.json.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2", help="default: li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_synthesize)
@@ -316,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Export generated FMUs and controllers to other tool chains.")
     p.add_argument("kind", choices=("ssp", "container", "mat"))
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN)
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
     p.add_argument("--reference", default=PAPER.reference,
                    help=f"reference signal of the exported loop (default {PAPER.reference})")

@@ -32,6 +32,10 @@ class Design:
     incremental: bool
     color: str
 
+    def __str__(self) -> str:
+        # a design reads as its name wherever it is printed (file names, messages, C comments)
+        return self.name
+
 
 DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("l2", r"$\mathcal{L}_2$ controller", embedding="primal", primal_realization=False,
@@ -45,10 +49,16 @@ DESIGNS: dict[str, Design] = {d.name: d for d in (
 
 DESIGN_NAMES: tuple[str, ...] = tuple(DESIGNS)
 
+#: the design the CLI and the API build when none is named
+DEFAULT_DESIGN = "li2"
 
-def design_of(name: str) -> Design:
-    """The registered design called `name` (LpvFmuError naming the known ones otherwise)."""
+
+def design_of(name: str, where: str | None = None) -> Design:
+    """The registered design called `name`: a name is resolved once, where it enters (the API,
+    a controller file), and the `Design` is passed on. LpvFmuError naming the known ones
+    otherwise, prefixed by `where` (the file and field it was read from)."""
     try:
         return DESIGNS[name]
-    except KeyError:
-        raise LpvFmuError(f"unknown design '{name}' (designs are {', '.join(DESIGN_NAMES)})") from None
+    except (KeyError, TypeError):
+        prefix = f"{where}: " if where else ""
+        raise LpvFmuError(f"{prefix}unknown design {name!r} (designs are {', '.join(DESIGN_NAMES)})") from None

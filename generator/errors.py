@@ -1,4 +1,5 @@
-"""User-facing errors: caught once in the CLI and printed as one line (exit code 2)."""
+"""Every error class: the user-facing ones (LpvFmuError, caught once in the CLI and printed as one
+line, exit code 2) and the one internal control-flow signal of the co-simulation master."""
 
 from __future__ import annotations
 
@@ -41,3 +42,37 @@ class BuildError(LpvFmuError):
 
 class SimulationError(LpvFmuError):
     """Co-simulation failed (bad FMU, bad connection, FMU error mid-run)."""
+
+
+class IncompleteSimulation(SimulationError):
+    """The run stopped early (an FMU error mid-run); `partial` holds what was recorded
+    (a `generator.sim.results.CoSimResult`)."""
+
+    def __init__(self, message: str, partial):
+        super().__init__(message)
+        self.partial = partial
+
+
+class UsageError(LpvFmuError):
+    """A bad command line: the parser's message or an option that fails its check."""
+
+
+class ExportError(LpvFmuError):
+    """An export that cannot be made from the given FMUs or into the given target."""
+
+
+class CampaignError(LpvFmuError):
+    """Bad campaign input: options, a model/FMU mismatch, an unreachable scheduler."""
+
+
+class LibraryFormatError(BuildError):
+    """The bytes are not a 64-bit little-endian ELF, PE or Mach-O shared library."""
+
+
+class TerminateRequested(Exception):
+    """Control flow inside the co-simulation master, never seen by a user: an FMU asked to
+    terminate (fmi3 `terminateSimulation`); the master records where and stops the run."""
+
+    def __init__(self, who: str):
+        super().__init__(who)
+        self.who = who

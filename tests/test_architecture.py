@@ -147,3 +147,26 @@ def test_no_argparse_below_the_cli():
              if m not in TOP and ("argparse" in p.read_text() or "Namespace" in p.read_text())]
     campaign_cli = {m for m in users if m == "generator.campaign.cli"}
     assert set(users) - campaign_cli == set(), f"argparse below cli.py: {users}"
+
+
+def _error_base(name: str, errors: set[str]) -> bool:
+    import builtins
+    known = getattr(builtins, name, None)
+    return name in errors or (isinstance(known, type) and issubclass(known, BaseException))
+
+
+def test_every_error_class_lives_in_errors_py():
+    """docs/architecture.md: errors.py holds every error class (no exception defined elsewhere)."""
+    tree = ast.parse((PACKAGE / "errors.py").read_text())
+    errors = {n.name for n in tree.body if isinstance(n, ast.ClassDef)}
+    assert {"LpvFmuError", "CampaignError", "ExportError", "UsageError"} <= errors
+    elsewhere = []
+    for module, path in _FILES.items():
+        if module == "generator.errors":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef):
+                bases = {b.attr if isinstance(b, ast.Attribute) else getattr(b, "id", "") for b in node.bases}
+                if any(_error_base(b, errors) for b in bases):
+                    elsewhere.append(f"{module}.{node.name}")
+    assert not elsewhere, f"exception classes outside errors.py: {elsewhere}"

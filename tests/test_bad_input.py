@@ -25,6 +25,7 @@ from conftest import EXAMPLES
 
 from generator import cli
 from generator.cli import main
+from generator.designs import DESIGNS
 
 DUFFING = (EXAMPLES / "duffing.toml").read_text()
 CHEAP = ["--design", "l2", "--lyapunov", "constant", "--points", "vertices"]
@@ -507,7 +508,7 @@ def _interrupt_after_the_plant(monkeypatch):
         generalized_plant = None
 
     class Inc:
-        design = "li2"
+        design = DESIGNS["li2"]
         preset = "default"
         gamma = 1.0
         guarantee = "-"

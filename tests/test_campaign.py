@@ -24,11 +24,11 @@ import pytest
 import scipy.integrate
 import scipy.signal
 
-from generator.campaign.errors import CampaignError
 from generator.campaign.montecarlo import parse_parameter_ranges
 from generator.campaign.norms import ExactFilterNorm, PerformanceNorms
 from generator.campaign.signals import SignalClass, random_pair
 from generator.cli import main
+from generator.errors import CampaignError
 from generator.lpv.genplant import realize_weight
 from generator.model import builtin_model
 
@@ -222,7 +222,7 @@ def test_default_reference_bound_keeps_rho_in_P(fmus):
     """rho = y^2 in P = [0, 2]: |y| <= sqrt(2); the default bound is half of it."""
     from generator.campaign.inputs import load_inputs, output_half_range
 
-    (c,) = output_half_range(builtin_model(), "li2", [0.0], [2.0])
+    (c,) = output_half_range(builtin_model(), builtin_model().designs["li2"], [0.0], [2.0])
     assert c == pytest.approx(math.sqrt(2), rel=0.011) and c <= math.sqrt(2)
     inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
     assert inp.config.signals.reference_max[0] == pytest.approx(c / 2)

@@ -22,6 +22,7 @@ import pytest
 import sympy as sp
 
 from generator import __version__
+from generator.designs import DESIGNS
 from generator.errors import BuildError
 from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
 from generator.fmu.controller_sources import generate_controller_sources, generate_gain_sources
@@ -80,7 +81,7 @@ def hand_controller(design: str, Ak0, Ak1, Bk, Ck0, Ck1, Dk, *, seed: int | None
     decision = Decision(X=Affine.constant(X, 1), Y=Affine.constant(Y, 1), Ahat=Affine(tuple(Ahat)),
                         Bhat=Bk + Y @ B2 @ Dk, Chat=Affine(tuple(Chat)), Dhat=Dk)
     inc = IncrementalController(
-        design=design, preset=preset, gamma=1.5, guarantee="hand-made test controller (no guarantee)",
+        design=DESIGNS[design], preset=preset, gamma=1.5, guarantee="hand-made test controller (no guarantee)",
         options={}, scheduling_names=("rho",), scheduling_maps=(y ** 2,), lower=np.array([lower]),
         upper=np.array([upper]), input_names=("y",), output_names=("u",), decision=decision,
         A=Affine((A0, A1)), B2=Affine.constant(B2, 1), C2=Affine.constant(C2, 1), Bk=Bk, Dk=Dk)

@@ -46,7 +46,7 @@ def test_required_fields_and_samples(written):
     path, inc, _, report = written
     data = json.loads(path.read_text())
     assert REQUIRED <= set(data)
-    assert data["design"] == inc.design and data["preset"] == "default"
+    assert data["design"] == inc.design.name and data["preset"] == "default"
     assert data["gamma"] == inc.gamma and data["guarantee"] == inc.guarantee
     sch = data["scheduling"]
     assert sch["names"] == ["rho"] and sch["maps"] == ["y**2"]
@@ -73,7 +73,7 @@ def test_required_fields_and_samples(written):
 def test_realization_form_is_documented(written):
     path, inc, _, _ = written
     data = json.loads(path.read_text())
-    assert data["realization"]["form"] == ("primal" if inc.design == "li2" else "incremental")
+    assert data["realization"]["form"] == ("primal" if inc.design.name == "li2" else "incremental")
 
 
 def test_writing_is_atomic(written, designs, tmp_path, monkeypatch):

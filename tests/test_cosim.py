@@ -18,13 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator.errors import SimulationError
+from generator.errors import IncompleteSimulation, SimulationError
 from generator.experiment.reference import compare, continuous_reference, sampled_data_reference
 from generator.sim.closed_loop import closed_loop_connections, simulate_closed_loop
 from generator.sim.fmi import inspect_fmu
 from generator.sim.master import cosimulate
 from generator.sim.plan import exchange_plan
-from generator.sim.results import IncompleteSimulation
 from generator.sim.signals import Signal, parse_signal, time_grid
 
 STEP = "step:0:0.3:5"

@@ -9,7 +9,7 @@ import sympy as sp
 from conftest import EXAMPLE_MODELS, EXAMPLES, load_example
 
 from generator.errors import EmbeddingError, ModelError
-from generator.lpv.embedding import embed
+from generator.lpv.embedding import embed, resolve_design
 from generator.model import model_from_dict
 
 RTOL = 1e-9
@@ -30,7 +30,7 @@ def _functions(plant, design):
         return lambda z: np.array(g(*z), dtype=float).reshape(m.shape)
     return {"f": fun(plant.f), "h2": fun(plant.h2), "Abar": fun(plant.f.jacobian(x)),
             "Bbar2": fun(plant.f.jacobian(u)), "Cbar2": fun(plant.h2.jacobian(x)),
-            "rho": fun(plant.scheduling_in_states(design))}
+            "rho": fun(plant.scheduling_in_states(plant.designs[design]))}
 
 
 @pytest.mark.parametrize("model", EXAMPLE_MODELS)
@@ -39,7 +39,7 @@ def test_every_example_embeds_and_reproduces_the_plant(model, design):
     """Independent of embed()'s own check: incremental, A(rho(x)) = df/dx etc.; primal,
     A(rho(x)) x + B2(rho(x)) u = f(x, u) - f(0, 0) and C2(rho(x)) x = h2(x)."""
     plant = load_example(model)
-    lpv = embed(plant, design)
+    lpv = embed(plant, *resolve_design(plant, design))
     nx, nu = len(plant.x), len(plant.u)
     assert lpv.form == ("incremental" if design == "li2" else "primal")
     assert lpv.A.shape == (nx, nx) and lpv.B2.shape == (nx, nu) and lpv.C2.shape == (len(plant.y), nx)
@@ -63,7 +63,7 @@ def test_duffing_embeddings_are_the_papers():
     """Primal: x2' = -(k1 + k2 rho) x1 - d x2 + u; incremental: -(k1 + 3 k2 rho) (m = 1)."""
     plant = load_example("duffing")
     for design, k2_term in (("l2", -5.0), ("li2", -15.0)):
-        lpv = embed(plant, design)
+        lpv = embed(plant, *resolve_design(plant, design))
         A0, A1 = lpv.A.terms
         np.testing.assert_allclose(A0, [[0.0, 1.0], [-0.5, -0.2]], rtol=0, atol=1e-12)
         np.testing.assert_allclose(A1, [[0.0, 0.0], [k2_term, 0.0]], rtol=0, atol=1e-12)
@@ -77,11 +77,11 @@ def test_other_examples_embed_with_the_expected_coefficients():
     g = 9.81
     pend = load_example("pendulum")
     for design in ("l2", "li2"):     # -g/l sinc(y) x1 (primal) and -g/l cos(y) (incremental)
-        A0, A1 = embed(pend, design).A.terms
+        A0, A1 = embed(pend, *resolve_design(pend, design)).A.terms
         assert abs(A0[1, 0]) <= 1e-12 and A1[1, 0] == pytest.approx(-g, rel=1e-10)
     cubic = load_example("cubic_pendulum")
     for design, k3_term in (("l2", -2.0), ("li2", -6.0)):
-        A0, A1, A2 = embed(cubic, design).A.terms
+        A0, A1, A2 = embed(cubic, *resolve_design(cubic, design)).A.terms
         assert A0[1, 0] == pytest.approx(-0.5, rel=1e-10)
         assert A1[1, 0] == pytest.approx(k3_term, rel=1e-10)
         assert A2[1, 0] == pytest.approx(-2.0, rel=1e-10)
@@ -90,7 +90,8 @@ def test_other_examples_embed_with_the_expected_coefficients():
 def test_correct_user_entry_is_accepted():
     data = duffing_dict()
     data["designs"]["li2"]["embedding"] = {"A[1,0]": "-k1/m - 3*k2/m*rho"}
-    lpv = embed(model_from_dict(data), "li2")
+    loaded = model_from_dict(data)
+    lpv = embed(loaded, *resolve_design(loaded, "li2"))
     assert lpv.A.terms[1][1, 0] == pytest.approx(-15.0, rel=1e-12)
 
 
@@ -102,7 +103,8 @@ def test_wrong_user_entry_is_rejected_naming_the_entry(design, wrong):
     data = duffing_dict()
     data["designs"][design]["embedding"] = {"A[1,0]": wrong}
     with pytest.raises(EmbeddingError, match=r"A\[1,0\]") as info:
-        embed(model_from_dict(data), design)
+        loaded = model_from_dict(data)
+        embed(loaded, *resolve_design(loaded, design))
     message = str(info.value)
     assert f"design '{design}'" in message and "given in the model" in message
     assert "\n" not in message
@@ -114,7 +116,8 @@ def test_entry_on_an_unmeasured_state_cannot_be_scheduled(design):
     data = duffing_dict()
     data["states"]["x2"]["derivative"] = "(-k1*x1 - d*x2 - x2**3 + u)/m"
     with pytest.raises(EmbeddingError, match=r"entry A\[1,1\] .*no affine function of rho") as info:
-        embed(model_from_dict(data), design)
+        loaded = model_from_dict(data)
+        embed(loaded, *resolve_design(loaded, design))
     assert "\n" not in str(info.value)
 
 
@@ -123,29 +126,34 @@ def test_entry_not_affine_in_the_map_is_rejected():
     data = duffing_dict()
     data["states"]["x2"]["derivative"] = "-x1**2 - d*x2 + u"
     with pytest.raises(EmbeddingError, match=r"A\[1,0\]"):
-        embed(model_from_dict(data), "li2")
+        loaded = model_from_dict(data)
+        embed(loaded, *resolve_design(loaded, "li2"))
 
 
 def test_primal_embedding_needs_an_equilibrium_at_the_origin():
     data = duffing_dict()
     data["states"]["x2"]["derivative"] = "(-k1*x1 - k2*x1**3 - d*x2 + u + 1)/m"
     with pytest.raises(EmbeddingError, match=r"der\(x2\).*equilibrium|equilibrium.*der\(x2\)"):
-        embed(model_from_dict(data), "l2")
-    embed(model_from_dict(data), "li2")     # the incremental form does not need one
+        loaded = model_from_dict(data)
+        embed(loaded, *resolve_design(loaded, "l2"))
+    loaded = model_from_dict(data)
+    embed(loaded, *resolve_design(loaded, "li2"))     # the incremental form does not need one
 
 
 def test_user_entry_must_be_affine_in_rho():
     data = duffing_dict()
     data["designs"]["li2"]["embedding"] = {"A[1,0]": "-k1 - 3*k2*rho**2"}
     with pytest.raises(ModelError, match=r"designs\.li2\.embedding\.A\[1,0\].*not affine"):
-        embed(model_from_dict(data), "li2")
+        loaded = model_from_dict(data)
+        embed(loaded, *resolve_design(loaded, "li2"))
 
 
 def test_unknown_design_is_a_model_error():
     data = duffing_dict()
     del data["designs"]["l2"]
     with pytest.raises(ModelError, match="no design 'l2'"):
-        embed(model_from_dict(data), "l2")
+        loaded = model_from_dict(data)
+        embed(loaded, *resolve_design(loaded, "l2"))
 
 
 def test_user_primal_factorization_other_than_the_integral_one_is_accepted():
@@ -155,5 +163,6 @@ def test_user_primal_factorization_other_than_the_integral_one_is_accepted():
     data["states"]["x2"]["derivative"] = "(-k1*x1 - d*x2 - x1*x2 + u)/m"
     data["designs"] = {"l2": {"scheduling": {"rho": {"map": "y", "range": [-1.0, 1.0]}},
                               "embedding": {"A[1,0]": "-k1/m", "A[1,1]": "(-d - rho)/m"}}}
-    lpv = embed(model_from_dict(data), "l2")
+    loaded = model_from_dict(data)
+    lpv = embed(loaded, *resolve_design(loaded, "l2"))
     assert lpv.A.terms[1][1, 1] == pytest.approx(-1.0)

@@ -153,13 +153,14 @@ def fmus_with_json(built, tmp_path_factory):
     import shutil
 
     from generator.interop.controller_json import write_controller_json
+    from generator.lpv.embedding import resolve_design
     from generator.lpv.genplant import generalized_plant
     plant, controllers, fmus = built
     d = tmp_path_factory.mktemp("with_json")
     ctrl = d / "duffing_li2_controller.fmu"
     shutil.copy(fmus["li2_3"], ctrl)
     write_controller_json(d / "duffing_li2_controller.json", controllers["li2"].incremental, plant,
-                          generalized_plant(plant, "li2"), None)
+                          generalized_plant(plant, *resolve_design(plant, "li2")), None)
     return {**fmus, "li2_3": ctrl}
 
 
@@ -224,7 +225,7 @@ def test_cli_exits_2_and_writes_nothing_for_a_bad_option(built, tmp_path, capsys
 
 def test_partial_trajectory_of_a_failing_run(built, tmp_path, monkeypatch):
     import generator.experiment.runs as exp
-    from generator.sim.results import IncompleteSimulation
+    from generator.errors import IncompleteSimulation
     fmus = built[2]
     out = tmp_path / "run"
     real = exp.cosimulate

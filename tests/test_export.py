@@ -19,6 +19,7 @@ import scipy.io
 import sympy as sp
 
 from generator import interop as ex
+from generator.designs import DESIGNS
 from generator.errors import LpvFmuError
 from generator.experiment.scenario import PAPER
 from generator.interop import matexport
@@ -462,7 +463,7 @@ def _hand_made(n_rho: int, seed: int = 3) -> IncrementalController:
     y = sp.Symbol("y", real=True)
     B2 = aff(n, 1)
     return IncrementalController(
-        design="li2", preset="default", gamma=1.5, guarantee="hand-made", options={"k": [1, 2]},
+        design=DESIGNS["li2"], preset="default", gamma=1.5, guarantee="hand-made", options={"k": [1, 2]},
         scheduling_names=tuple(f"rho{i}" for i in range(n_rho)),
         scheduling_maps=tuple(y ** (i + 1) for i in range(n_rho)),
         lower=np.zeros(n_rho), upper=np.arange(1, n_rho + 1, dtype=float),

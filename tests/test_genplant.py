@@ -5,6 +5,7 @@ import pytest
 from conftest import EXAMPLE_MODELS, load_example, reference_generalized_plant
 
 from generator.errors import ModelError
+from generator.lpv.embedding import resolve_design
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from generator.model import TransferFunction
 
@@ -37,7 +38,7 @@ def test_duffing_matches_the_independent_generalized_plant(duffing, design):
     """All channels w, u -> z, e at frozen rho; the weight states' coordinates may differ, so the
     transfer functions are compared (relative 1e-9 per channel)."""
     ref = reference_generalized_plant()
-    gp = generalized_plant(duffing, design)
+    gp = generalized_plant(duffing, *resolve_design(duffing, design))
     assert gp.order == 4 == len(ref["states"])
     for rho in RHO_POINTS:
         ours, theirs = _full(gp.at([rho])), _full(_reference_at(ref[design], rho))
@@ -51,7 +52,7 @@ def test_duffing_matches_the_independent_generalized_plant(duffing, design):
 
 
 def test_duffing_structure_and_names(duffing):
-    gp = generalized_plant(duffing, "li2")
+    gp = generalized_plant(duffing, *resolve_design(duffing, "li2"))
     assert gp.n_rho == 1
     assert gp.state_names[:2] == ("x1", "x2") and len(gp.state_names) == 4
     assert len(gp.w_names) == 2 and len(gp.z_names) == 2
@@ -72,7 +73,7 @@ def test_duffing_structure_and_names(duffing):
 def test_generalized_plant_of_every_example_is_affine_with_the_embedding(model):
     plant = load_example(model)
     for design in plant.designs:
-        gp = generalized_plant(plant, design)
+        gp = generalized_plant(plant, *resolve_design(plant, design))
         n_rho = len(plant.designs[design].scheduling)
         assert gp.n_rho == n_rho and gp.order == len(plant.states) + 2
         rho = 0.5 * (gp.lpv.scheduling.lower + gp.lpv.scheduling.upper)

@@ -64,7 +64,7 @@ def test_builtin_weights_wiring_and_designs():
         assert spec.name == name
         (rho,) = spec.scheduling
         assert (rho.name, rho.map, rho.lower, rho.upper) == ("rho", S("y") ** 2, 0.0, 2.0)
-        assert plant.scheduling_in_states(name) == sp.Matrix([S("x1") ** 2])
+        assert plant.scheduling_in_states(spec) == sp.Matrix([S("x1") ** 2])
         assert dict(spec.embedding) == {}
 
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from generator.designs import DESIGNS
 from generator.lpv.affine import Affine
 from generator.synthesis.realization import (
     Decision,
@@ -27,7 +28,7 @@ def hand_made(seed=0, n=3, n_rho=1, X=None, Y=None):
     dec = Decision(X=X, Y=Y, Ahat=aff((n, n)), Bhat=Bhat, Chat=aff((1, n)), Dhat=Dhat)
     B2 = Affine.constant(rng.normal(size=(n, 1)), n_rho)
     return IncrementalController(
-        design="li2", preset="test", gamma=1.0, guarantee="", options={},
+        design=DESIGNS["li2"], preset="test", gamma=1.0, guarantee="", options={},
         scheduling_names=("rho",) * n_rho, scheduling_maps=(), lower=np.zeros(n_rho),
         upper=np.ones(n_rho), input_names=("y",), output_names=("u",), decision=dec,
         A=aff((n, n)), B2=B2, C2=aff((1, n)), Bk=Bhat - Y(np.zeros(n_rho)) @ B2.terms[0] @ Dhat,
@@ -127,7 +128,7 @@ def test_primal_state_space_structure():
 @pytest.mark.parametrize("design", ["l2", "li2"])
 def test_realize_chooses_the_form_of_the_design(designs, design):
     inc, realized, _ = designs.get(design, "default", check=False)
-    assert isinstance(realized, RealizedController) and realized.design == design
+    assert isinstance(realized, RealizedController) and realized.design.name == design
     again = realize(inc)
     assert again.primal_form == (design == "li2")
     A, B, C, D = again.state_space([1.3])

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
+from generator.designs import DESIGNS
 from generator.errors import SimulationError
 from generator.experiment.reference import (
     _LoopFunctions,
@@ -51,7 +52,7 @@ def lti_controller(Ak, Bk, Ck, Dk, *, lower=0.0, upper=2.0):
     dec = Decision(X=c(np.eye(n)), Y=c(np.zeros((n, n))), Ahat=c(Ak), Bhat=Bk, Chat=c(Ck),
                    Dhat=Dk)
     inc = IncrementalController(
-        design="l2", preset="test", gamma=1.0, guarantee="test", options={},
+        design=DESIGNS["l2"], preset="test", gamma=1.0, guarantee="test", options={},
         scheduling_names=("rho",), scheduling_maps=(y ** 2,), lower=np.array([lower]),
         upper=np.array([upper]), input_names=("y",), output_names=("u",), decision=dec,
         A=c(np.zeros((n, n))), B2=c(np.zeros((n, 1))), C2=c(np.zeros((1, n))), Bk=Bk, Dk=Dk)
@@ -414,7 +415,7 @@ def two_by_two_controller():
     dec = Decision(X=c(np.eye(n)), Y=c(np.zeros((n, n))), Ahat=Ahat, Bhat=np.eye(2),
                    Chat=c(np.array([[1.0, 0.0], [0.2, 0.8]])), Dhat=np.array([[8.0, 0.0], [0.0, 6.0]]))
     inc = IncrementalController(
-        design="li2", preset="test", gamma=1.0, guarantee="test", options={},
+        design=DESIGNS["li2"], preset="test", gamma=1.0, guarantee="test", options={},
         scheduling_names=("rho1", "rho2"), scheduling_maps=(y1 ** 2, y2 ** 2),
         lower=np.array([0.0, 0.0]), upper=np.array([2.0, 0.02]), input_names=("y1", "y2"),
         output_names=("u1", "u2"), decision=dec, A=c(np.zeros((n, n))),

@@ -12,6 +12,7 @@ from conftest import EXAMPLES
 
 from generator.errors import InfeasibleError, SynthesisError
 from generator.lpv.affine import Affine
+from generator.lpv.embedding import resolve_design
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant
 from generator.model import model_from_dict
 from generator.synthesis.hinf import closed_loop, hinf_norm
@@ -49,13 +50,13 @@ def lti_optimum(duffing):
     opts = SynthesisOptions(lyapunov="constant", points="vertices", coupling=1.0)
     out = {}
     for design in ("l2", "li2"):
-        gp = generalized_plant(duffing, design)
+        gp = generalized_plant(duffing, *resolve_design(duffing, design))
         for rho in (0.0, 2.0):
             gpf = frozen_plant(gp, [rho])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 res = synthesize(gpf, opts)
-            inc = build_controller(gpf, res, design=design, preset="lti", input_names=["y"],
+            inc = build_controller(gpf, res, preset="lti", input_names=["y"],
                                    output_names=["u"])
             P = gp.at([rho])
             achieved, _ = hinf_norm(*closed_loop(P, *inc.matrices([rho])))
@@ -187,7 +188,7 @@ def test_other_examples_synthesize_and_verify(designs, model, design):
     (dict(grid_points=1), "grid_points must be >= 2"),
 ])
 def test_invalid_options_are_rejected_before_solving(duffing, options, message):
-    gp = generalized_plant(duffing, "l2")
+    gp = generalized_plant(duffing, *resolve_design(duffing, "l2"))
     with pytest.raises(SynthesisError, match=message.replace("(", r"\(").replace("|", r"\|")):
         synthesize(gp, preset_options("default", **options))
 
@@ -206,7 +207,8 @@ def test_uncontrollable_unstable_mode_is_infeasible():
     solving, and the message names the state."""
     data = tomllib.loads((EXAMPLES / "duffing.toml").read_text())
     data["states"]["x3"] = {"derivative": "x3"}
-    gp = generalized_plant(model_from_dict(data), "l2")
+    loaded = model_from_dict(data)
+    gp = generalized_plant(loaded, *resolve_design(loaded, "l2"))
     with pytest.raises(InfeasibleError, match=r"not stabilizable .* mode at s = 1 \(mostly state "
                                               r"'x3'\)") as info:
         synthesize(gp, preset_options("default"))
@@ -221,7 +223,7 @@ def test_inaccurate_status_warns_and_returns_the_solution(duffing, monkeypatch):
         self._status = cp.OPTIMAL_INACCURATE
         return value
     monkeypatch.setattr(cp.Problem, "solve", inaccurate_solve)
-    gp = generalized_plant(duffing, "l2")
+    gp = generalized_plant(duffing, *resolve_design(duffing, "l2"))
     opts = preset_options("default", grid_points=3)
     with pytest.warns(RuntimeWarning, match="optimal_inaccurate.*verification decides"):
         res = synthesize(gp, opts)

@@ -19,6 +19,7 @@ from conftest import EXAMPLES, ROOT
 
 from generator.errors import InfeasibleError, SynthesisError
 from generator.lpv.affine import Affine
+from generator.lpv.embedding import resolve_design
 from generator.lpv.genplant import generalized_plant
 from generator.model import model_from_dict
 from generator.synthesis import lmi as synthesis
@@ -66,8 +67,8 @@ def no_solver(monkeypatch):
 # ------------------------------------------------------------ plants without a controller
 @pytest.mark.parametrize("design", ["l2", "li2"])
 def test_unstable_mode_the_output_does_not_see_is_not_detectable(no_solver, design):
-    gp = generalized_plant(model_from_dict(edited(states={"x3": {"derivative": "x3 + u"}})),
-                           design)
+    plant = model_from_dict(edited(states={"x3": {"derivative": "x3 + u"}}))
+    gp = generalized_plant(plant, *resolve_design(plant, design))
     with pytest.raises(InfeasibleError) as info:
         synthesize(gp, preset_options("default"))
     assert re.search(r"not detectable at rho = \[0\]: its mode at s = 1 \(mostly state 'x3'\) is "
@@ -77,7 +78,7 @@ def test_unstable_mode_the_output_does_not_see_is_not_detectable(no_solver, desi
 def test_weight_with_an_integrator_names_the_weight(no_solver, duffing_plant):
     """The model check refuses a weight pole at 0; a generalized plant built otherwise (API) is
     refused by the detectability test, which names the weight."""
-    gp = generalized_plant(duffing_plant, "l2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "l2"))
     i = gp.state_names.index("x_W1_0")
     A0 = gp.A.terms[0].copy()
     A0[i, i] = 0.0                       # W1 = c / s: an exact integrator
@@ -90,7 +91,8 @@ def test_weight_with_an_integrator_names_the_weight(no_solver, duffing_plant):
 
 def test_two_outputs_with_one_input(no_solver):
     data = edited(outputs={"y2": {"expression": "x2"}})
-    gp = generalized_plant(model_from_dict(data), "l2")
+    loaded = model_from_dict(data)
+    gp = generalized_plant(loaded, *resolve_design(loaded, "l2"))
     with pytest.raises(SynthesisError) as info:
         synthesize(gp, preset_options("default"))
     text = one_line(info)
@@ -104,7 +106,8 @@ def test_two_outputs_with_one_input_and_a_low_tracking_weight_is_not_refused():
     to refuse."""
     data = edited(outputs={"y2": {"expression": "x2"}},
                    generalized_plant={"W1": 0.1})
-    check_generalized_plant(generalized_plant(model_from_dict(data), "l2"), np.array([[0.0]]))
+    loaded = model_from_dict(data)
+    check_generalized_plant(generalized_plant(loaded, *resolve_design(loaded, "l2")), np.array([[0.0]]))
 
 
 # ------------------------------------------------------------ data the solver cannot carry
@@ -118,7 +121,7 @@ def test_tiny_mass_gives_entries_out_of_range(no_solver):
 
 
 def test_non_finite_entry_is_named(no_solver, duffing_plant):
-    gp = generalized_plant(duffing_plant, "li2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "li2"))
     A1 = gp.A.terms[1].copy()
     A1[1, 0] = -np.inf
     gp = dataclasses.replace(gp, A=Affine((gp.A.terms[0], A1)))
@@ -147,7 +150,7 @@ def test_non_finite_entry_is_named(no_solver, duffing_plant):
 ])
 def test_numeric_options_are_validated_before_any_lmi(no_solver, duffing_plant, overrides,
                                                       message):
-    gp = generalized_plant(duffing_plant, "l2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "l2"))
     t = time.perf_counter()
     with pytest.raises(SynthesisError) as info:
         synthesize(gp, preset_options("default", **overrides))
@@ -157,7 +160,7 @@ def test_numeric_options_are_validated_before_any_lmi(no_solver, duffing_plant, 
 
 def test_grid_bound_names_the_largest_grid_for_two_axes(no_solver):
     plant = model_from_dict(tomllib.loads((EXAMPLES / "cubic_pendulum.toml").read_text()))
-    gp = generalized_plant(plant, "l2")
+    gp = generalized_plant(plant, *resolve_design(plant, "l2"))
     assert gp.n_rho == 2
     with pytest.raises(SynthesisError, match=r"use grid_points <= 31 for 2 scheduling"):
         synthesize(gp, preset_options("default", grid_points=40))
@@ -189,7 +192,7 @@ def _solver_returning(monkeypatch, status=None, error=False):
 
 def test_numerical_error_says_what_to_try(monkeypatch, duffing_plant):
     calls = _solver_returning(monkeypatch, error=True)
-    gp = generalized_plant(duffing_plant, "l2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "l2"))
     with pytest.raises(SynthesisError) as info:
         synthesize(gp, preset_options("default"))
     text = one_line(info)
@@ -211,7 +214,7 @@ def test_numerical_error_says_what_to_try(monkeypatch, duffing_plant):
 def test_solver_statuses_other_than_optimal_are_errors(monkeypatch, duffing_plant, status, error,
                                                        message):
     _solver_returning(monkeypatch, status=status)
-    gp = generalized_plant(duffing_plant, "l2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "l2"))
     with pytest.raises(error) as info:
         synthesize(gp, preset_options("default", grid_points=3))
     assert re.search(message, one_line(info))
@@ -231,7 +234,7 @@ def test_eliminated_a_hat_satisfies_the_full_lmi_at_every_lmi_point(designs, des
 def test_scaling_reaches_a_lower_gamma_than_the_unscaled_solve(monkeypatch, duffing_plant):
     """The congruence scaling changes only the numbers the solver sees: unscaled, clarabel's
     tolerances stop it higher (the old figures) -- both controllers are valid."""
-    gp = generalized_plant(duffing_plant, "li2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "li2"))
     scaled = synthesize(gp, preset_options("default"))
     monkeypatch.setattr(synthesis._LmiProblem, "pilot_scalings", lambda self, cones: None)
     with warnings.catch_warnings():
@@ -244,7 +247,7 @@ def test_scaling_reaches_a_lower_gamma_than_the_unscaled_solve(monkeypatch, duff
 def test_full_lmi_when_the_output_gain_depends_on_rho(duffing_plant):
     """A sensor gain 1 + rho / 20 makes C1 and C2 depend on rho: A^ stays a decision variable
     (its eliminated form would be quadratic in rho), and the controller still verifies."""
-    gp = generalized_plant(duffing_plant, "l2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "l2"))
     C1_1, C2_1 = np.zeros_like(gp.C1.terms[0]), np.zeros_like(gp.C2.terms[0])
     C1_1[0, 0] = gp.C1.terms[0][0, 0] / 20
     C2_1[0, 0] = gp.C2.terms[0][0, 0] / 20
@@ -252,7 +255,7 @@ def test_full_lmi_when_the_output_gain_depends_on_rho(duffing_plant):
                              C2=Affine((gp.C2.terms[0], C2_1)))
     result = synthesize(gp, preset_options("default"))
     assert result.formulation == "full"
-    inc = build_controller(gp, result, design="l2", preset="default", input_names=["y"],
+    inc = build_controller(gp, result, preset="default", input_names=["y"],
                            output_names=["u"])
     ver = verify(gp, realize(inc))
     assert ver.passed, ver.checks()
@@ -292,7 +295,7 @@ def test_solution_that_violates_its_lmis_is_kept_with_a_warning(monkeypatch, duf
             v.value = v.value * np.where(np.arange(v.size) == 0, 0.9, 1.0)
         return value
     monkeypatch.setattr(cp.Problem, "solve", solve)
-    gp = generalized_plant(duffing_plant, "l2")
+    gp = generalized_plant(duffing_plant, *resolve_design(duffing_plant, "l2"))
     with pytest.warns(RuntimeWarning, match=r"status 'optimal', its solution violates the LMIs by "
                                             r"up to [0-9.e-]+ \(relative\): the verification"):
         result = synthesize(gp, preset_options("default", grid_points=3))

@@ -123,9 +123,12 @@ def test_verification_of_the_duffing_designs(designs, design, preset):
 
 
 def test_verification_grid_sizes(designs):
+    from generator.lpv.embedding import resolve_design
     from generator.lpv.genplant import generalized_plant
-    assert len(verification_grid(generalized_plant(designs.plant("duffing"), "li2"))) == 41
-    grid = verification_grid(generalized_plant(designs.plant("cubic_pendulum"), "li2"))
+    loaded = designs.plant("duffing")
+    assert len(verification_grid(generalized_plant(loaded, *resolve_design(loaded, "li2")))) == 41
+    loaded = designs.plant("cubic_pendulum")
+    grid = verification_grid(generalized_plant(loaded, *resolve_design(loaded, "li2")))
     assert grid.shape == (121, 2)
 
 

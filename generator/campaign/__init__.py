@@ -12,7 +12,7 @@ montecarlo (parameter ranges, verdicts), report (CSV, JSON, figures), run (`run_
 cli (`lpvfmu campaign`).
 """
 
-from .errors import CampaignError
+from ..errors import CampaignError
 
 __all__ = ["CampaignError", "CampaignResult", "run_campaign"]
 

@@ -6,7 +6,7 @@ import argparse
 import logging
 import math
 
-from ..designs import DESIGN_NAMES
+from ..designs import DEFAULT_DESIGN, DESIGN_NAMES
 from .options import (
     DEFAULT_PAIRS,
     DEFAULT_SAMPLES,
@@ -28,7 +28,7 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
                    "oscillator (the FMUs in --fmus must come from it)")
     p.add_argument("--fmus", default="fmus", help="folder with the generated FMUs and "
                    "controller JSON (default fmus/)")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2", help="default: li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--pairs", type=int, default=DEFAULT_PAIRS,
                    help=f"random signal pairs (default {DEFAULT_PAIRS})")
     p.add_argument("--workers", type=int, help="local worker processes (default: CPU count); "

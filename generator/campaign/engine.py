@@ -29,9 +29,8 @@ from typing import Callable, Mapping, Sequence
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from ..errors import LpvFmuError
+from ..errors import CampaignError, LpvFmuError
 from ..files import atomic_output
-from .errors import CampaignError
 from .tasks import install_fmus
 
 SCHEDULER_TIMEOUT = 10.0       # s to connect to an existing scheduler

@@ -19,13 +19,15 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from ..designs import DESIGNS, design_of
+from ..designs import Design, design_of
+from ..errors import CampaignError
 from ..interop.controller_json import load_controller_json
+from ..lpv.embedding import resolve_design
 from ..lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from ..model import Plant, builtin_model, load_model
+from ..model.plant import DesignSpec
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.fmi import inspect_fmu
-from .errors import CampaignError
 from .norms import PerformanceNorms
 from .signals import SignalClass
 from .tasks import RunConfig, fmu_digest
@@ -43,7 +45,7 @@ class CampaignInputs:
     """What the client knows about the campaign (the workers get `config` and `files`)."""
 
     plant: Plant
-    design: str
+    design: Design
     gamma: float
     guarantee: str
     preset: str
@@ -60,7 +62,7 @@ class CampaignInputs:
     def guarantee_kinds(self) -> tuple[str, ...]:
         """Which ratios the controller's gamma bounds: Li2 bounds the incremental gain (and so
         the gain: w_b = 0 from rest gives z_b = 0); L2 only the gain."""
-        return ("incremental", "gain") if design_of(self.design).incremental else ("gain",)
+        return ("incremental", "gain") if self.design.incremental else ("gain",)
 
     @property
     def rate_scope(self) -> tuple[str, float | None]:
@@ -75,19 +77,20 @@ class CampaignInputs:
         return "frozen", None
 
 
-def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
+def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str | Design,
                 stop_time: float, step_size: float, reference_max=None,
                 disturbance_max=None) -> CampaignInputs:
     """Read and cross-check everything; nothing is written."""
-    if design not in DESIGNS:
-        raise CampaignError(f"--design: unknown design '{design}' (use {' or '.join(DESIGNS)})")
+    if not isinstance(design, Design):
+        design = design_of(design, "design")
     plant = builtin_model() if model is None else load_model(model)
+    design, declaration = resolve_design(plant, design)
     folder = Path(fmus_dir)
     if not folder.is_dir():
         raise CampaignError(f"--fmus: '{folder}' is not a folder (generate the FMUs with "
                             f"`lpvfmu generate --out {folder}`)")
     plant_fmu = folder / f"{plant.name}_plant.fmu"
-    ctrl_fmu = folder / f"{plant.name}_{design}_controller.fmu"
+    ctrl_fmu = folder / f"{plant.name}_{design.name}_controller.fmu"
     ctrl_json = ctrl_fmu.with_suffix(".json")
     for path in (plant_fmu, ctrl_fmu, ctrl_json):
         if not path.is_file():
@@ -99,10 +102,10 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
     if raw.get("model") != plant.name:
         raise CampaignError(f"{ctrl_json}: the controller was generated for model "
                             f"'{raw.get('model')}', not '{plant.name}' ({plant.source})")
-    if raw.get("design") != design:
+    if raw.get("design") != design.name:
         raise CampaignError(f"{ctrl_json}: design '{raw.get('design')}', not '{design}'")
     inc, _ = load_controller_json(ctrl_json)
-    _check_generalized_plant(plant, design, raw, ctrl_json)
+    _check_generalized_plant(plant, design, declaration, raw, ctrl_json)
     plant_comp = inspect_fmu(plant_fmu, "plant")
     ctrl_comp = inspect_fmu(ctrl_fmu, "controller")
     _check_plant_fmu(plant, plant_comp, plant_fmu)
@@ -124,7 +127,7 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                             f"{len(plant.outputs)} measured outputs")
 
     dmap, d_bounds = _disturbance_map(plant, dists, disturbance_max)
-    r_bounds = _reference_bounds(plant, design, inc.lower, inc.upper, reference_max)
+    r_bounds = _reference_bounds(plant, declaration, inc.lower, inc.upper, reference_max)
     _check_grid(stop_time, step_size)
     signals = SignalClass(stop_time=float(stop_time), step_size=float(step_size),
                           reference_names=tuple(refs), reference_max=r_bounds,
@@ -199,9 +202,10 @@ def _read_json(path: Path) -> dict:
         raise CampaignError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
 
 
-def _check_generalized_plant(plant: Plant, design: str, raw: dict, path: Path) -> None:
+def _check_generalized_plant(plant: Plant, design: Design, declaration: DesignSpec, raw: dict,
+                             path: Path) -> None:
     """The JSON's frozen generalized plants equal the model's at every stored rho."""
-    gp = generalized_plant(plant, design)
+    gp = generalized_plant(plant, design, declaration)
     for sample in raw.get("samples") or []:
         rho = np.asarray(sample["rho"], float)
         mine = gp.at(rho)
@@ -235,10 +239,10 @@ def _check_plant_fmu(plant: Plant, comp, path: Path) -> None:
                                 f"{float(value):g} in {plant.source}: regenerate the FMUs")
 
 
-def _check_controller_fmu(plant: Plant, design: str, gamma: float, comp, path: Path,
+def _check_controller_fmu(plant: Plant, design: Design, gamma: float, comp, path: Path,
                           json_path: Path) -> None:
     md = comp.model_description
-    expected = f"{plant.name}_{design}_controller"
+    expected = f"{plant.name}_{design.name}_controller"
     if md.modelName != expected:
         raise CampaignError(f"{path}: FMU of '{md.modelName}', not of {expected}")
     m = re.search(r"gamma = ([-+0-9.eE]+)", md.description or "")
@@ -273,10 +277,11 @@ def _disturbance_map(plant: Plant, dists, disturbance_max) -> tuple[np.ndarray, 
     return M, _bounds("--disturbance-max", disturbance_max, default)
 
 
-def output_half_range(plant: Plant, design: str, lower, upper) -> tuple[float, ...]:
+def output_half_range(plant: Plant, declaration: DesignSpec, lower, upper) -> tuple[float, ...]:
     """Per measured output: the largest c with psi(y) in P for every y = t e_i, |t| <= c
-    (inf when psi does not depend on y_i); on a geometric grid 1e-4..1e4 (1 % steps)."""
-    maps = [plant.numeric(s.map) for s in plant.designs[design].scheduling]
+    (inf when psi does not depend on y_i), psi the scheduling map of the design `declaration`
+    declares; on a geometric grid 1e-4..1e4 (1 % steps)."""
+    maps = [plant.numeric(s.map) for s in declaration.scheduling]
     fun = sp.lambdify(plant.y, maps, "numpy")
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     ts = np.geomspace(1e-4, 1e4, 1851)
@@ -295,12 +300,12 @@ def output_half_range(plant: Plant, design: str, lower, upper) -> tuple[float, .
     return tuple(out)
 
 
-def _reference_bounds(plant: Plant, design: str, lower, upper, given) -> tuple[float, ...]:
-    half = output_half_range(plant, design, lower, upper)
+def _reference_bounds(plant: Plant, declaration: DesignSpec, lower, upper, given) -> tuple[float, ...]:
+    half = output_half_range(plant, declaration, lower, upper)
     default = []
     for name, c in zip((o.name for o in plant.outputs), half):
         if c == 0.0:
-            raise CampaignError(f"{plant.source}: the scheduling map of design '{design}' leaves "
+            raise CampaignError(f"{plant.source}: the scheduling map of design '{declaration.name}' leaves "
                                 f"P already at {name} = 0: no signal keeps rho in P")
         default.append(REFERENCE_SHARE_OF_RANGE * c if math.isfinite(c) else 1.0)
     return _bounds("--reference-max", given, default)

@@ -22,10 +22,10 @@ from typing import Mapping
 
 import numpy as np
 
+from ..errors import CampaignError
 from ..experiment.metrics import step_of
 from ..experiment.scenario import PAPER, SETTLING_BAND, TRACK_TOL, WINDOW
 from ..sim.signals import parse_signal
-from .errors import CampaignError
 
 # the scenario and criteria of the paper's experiment, from their one definition
 STEP = step_of(parse_signal(PAPER.reference, name="reference"))

@@ -18,9 +18,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..designs import DEFAULT_DESIGN, Design
+from ..errors import CampaignError
 from ..files import write_json
 from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
-from .errors import CampaignError
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, parse_parameter_ranges, sample_parameters, scenarios, verdicts
 from .options import (
@@ -67,7 +68,7 @@ class CampaignResult:
 
 
 def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmus",
-                 design: str = "li2", pairs: int, workers: int | None = None,
+                 design: str | Design = DEFAULT_DESIGN, pairs: int, workers: int | None = None,
                  scheduler: str | None = None, search: bool = False,
                  search_budget: int = DEFAULT_SEARCH_BUDGET, parameters: str | None = None,
                  samples: int = DEFAULT_SAMPLES, seed: int = 0,
@@ -197,7 +198,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
         "model": inputs.plant.name, "model_source": inputs.plant.source,
-        "design": inputs.design, "preset": inputs.preset, "options": dict(inputs.options),
+        "design": inputs.design.name, "preset": inputs.preset, "options": dict(inputs.options),
         "gamma": inputs.gamma, "guarantee": inputs.guarantee,
         "guarantee_kinds": list(inputs.guarantee_kinds),
         "guarantee_rate_scope": inputs.rate_scope[0], "rate_bound": inputs.rate_scope[1],
@@ -488,7 +489,7 @@ def path_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: 
 def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
             out: Path) -> list[Path]:
     cfg = inputs.config
-    title = (f"{inputs.plant.name} {inputs.design} ({inputs.preset}, lyapunov "
+    title = (f"{inputs.plant.name} {inputs.design.name} ({inputs.preset}, lyapunov "
              f"{inputs.options.get('lyapunov')}, points {inputs.options.get('points')}): "
              f"{sum(1 for r in rows if r['kind'] == 'incremental')} pairs")
     files = [plot_ratio_distribution(rows, inputs.gamma, out / "ratio_distribution.png",

@@ -24,7 +24,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ..designs import design_of
+from ..designs import Design
 from ..files import write_json
 from ..model.loader import builtin_model
 from ..model.plant import Plant
@@ -79,7 +79,7 @@ def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: P
                                     "complete": False, "error": o.error}
             continue
         results[(design, dist)] = o.result
-        _add_checks(o.report, design, dist, plan.step_size)
+        _add_checks(o.report, controllers[design].design, dist, plan.step_size)
         write_json(o.task.out_dir / "report.json", o.report)
         runs[(design, dist)] = o.report
 
@@ -96,14 +96,14 @@ def run_paper_experiment(plant: Plant, fmus: dict, controllers: dict, out_dir: P
     return summary
 
 
-def _add_checks(rep: dict, design: str, dist: float, step_size: float) -> None:
+def _add_checks(rep: dict, design: Design, dist: float, step_size: float) -> None:
     """The acceptance checks of a run (True/False), or absent where only reported."""
     checks = {}
     dev = rep.get("deviation") or {}
     sd = dev.get("sampled_data")
     # a non-incremental design under a disturbance offset (the L2 run with 6 N oscillates with
     # rho far outside P) is sensitive to the last bits: its deviations are reported only
-    sensitive = not design_of(design).incremental and dist != 0
+    sensitive = not design.incremental and dist != 0
     if sd is not None and not sensitive:
         checks[f"sampled_data_max_dy<={SAMPLED_DATA_TOL:g}"] = bool(sd["max_abs_dy"] <= SAMPLED_DATA_TOL)
     ct = dev.get("continuous")

@@ -11,13 +11,13 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import SimulationError
+from ..errors import IncompleteSimulation, SimulationError
 from ..files import check_output_folder, staged_folder, write_json
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.master import check_run_options, cosimulate
-from ..sim.results import CoSimResult, IncompleteSimulation
+from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of

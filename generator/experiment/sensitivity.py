@@ -19,13 +19,14 @@ def process_sensitivity(plant: Plant, controller: RealizedController, rho_values
     the generalized plant's LPV model with the controller, and the inverse weights
     W1^-1 W3^-1 (the L2 bound divided by gamma). The generalized plant's disturbance d_i enters
     as W3 d_i, so d_in -> e = (d_i -> e) / W3. Output 0 / input 0 (SISO plots)."""
+    from ..lpv.embedding import resolve_design
     from ..lpv.genplant import generalized_plant
     from ..synthesis.hinf import closed_loop
 
     if controller.primal_form:
         raise SimulationError("process sensitivity: frozen-rho analysis of the l2 controller "
                               "(dK itself) only")
-    gp = generalized_plant(plant, controller.design)
+    gp = generalized_plant(plant, *resolve_design(plant, controller.design))
     ny = len(plant.outputs)
     s = 1j * np.asarray(omega, float)
     w3 = _tf_at(plant.wiring.W3[0], s)

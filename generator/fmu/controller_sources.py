@@ -61,7 +61,7 @@ def controller_context(controller: RealizedController, plant: Plant,
                        model_source: str | None = None) -> tuple[dict, VariableTable]:
     """Template context and variables of the controller FMU."""
     inc = controller.incremental
-    where = f"controller {inc.design}"
+    where = f"controller {inc.design.name}"
     n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
     n_x = controller.n_states
     if inc.Bk.shape != (n_k, n_e) or inc.Dk.shape != (n_u, n_e):
@@ -132,14 +132,14 @@ def controller_context(controller: RealizedController, plant: Plant,
     upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
-    description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
+    description = (f"{plant.name} {inc.design.name} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
                    f"guarantee: {inc.guarantee}")
     component = dict(
-        title=f"{plant.name} {inc.design} controller",
-        model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
+        title=f"{plant.name} {inc.design.name} controller",
+        model_identifier=model_identifier(f"{plant.name}_{inc.design.name}_controller"),
         header_lines=header_lines(
             f"Component: {form} for the plant '{plant.name}'", model_source or plant.source,
-            [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
+            [f"Design: {inc.design.name}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
              f"Guarantee: {inc.guarantee}",
              "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
                                         zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))]),

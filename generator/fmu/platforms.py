@@ -28,8 +28,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import BuildError
-from .shared_library import LibraryFormatError, elf_symbol_definitions, glibc_version, read_library
+from ..errors import BuildError, LibraryFormatError
+from .shared_library import elf_symbol_definitions, glibc_version, read_library
 
 GLIBC_FLOOR = (2, 17)           # RHEL/CentOS 7; also the first glibc for aarch64
 MACOS_MIN = {"x86_64": "10.15", "aarch64": "11.0"}     # 11.0: the first macOS on Apple silicon

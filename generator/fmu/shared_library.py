@@ -17,9 +17,7 @@ import struct
 from dataclasses import dataclass
 from pathlib import Path
 
-
-class LibraryFormatError(ValueError):
-    """The bytes are not a 64-bit little-endian ELF, PE or Mach-O shared library."""
+from ..errors import LibraryFormatError
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """Other tool chains: controller JSON and .mat, signal-source FMU, SSP, container FMU, libcosim."""
 
+from ..errors import ExportError
 from .container import build_container_fmu
 from .exports import EXPORT_KINDS, export_loop, export_mat
 from .libcosim import simulate_libcosim, simulate_libcosim_ssp
-from .loop import ExportError, LoopFmus, find_loop_fmus
+from .loop import LoopFmus, find_loop_fmus
 from .signal_source import Experiment, SignalChannel, build_signal_source_fmu, signal_channels
 from .ssp import read_ssp_default_experiment, write_ssp
 from .wiring import loop_connections

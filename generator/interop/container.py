@@ -11,12 +11,12 @@ import uuid
 from pathlib import Path
 
 from .. import __version__
+from ..errors import ExportError
 from ..sim.signals import Signal
 from .loop import (
     CONTROLLER_INSTANCE,
     PLANT_INSTANCE,
     SIGNALS_INSTANCE,
-    ExportError,
     LoopFmus,
     atomic_target,
     check_target,
@@ -113,7 +113,7 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
             [md_.instantiationToken or "" for md_ in mds.values()]
             + [signals_text, repr(experiment), str(fmi_version)]))) + "}"
         md = ModelDescription(
-            fmiVersion=f"{fmi_version}.0", modelName=f"{loop.model}_{loop.design}_loop",
+            fmiVersion=f"{fmi_version}.0", modelName=f"{loop.model}_{loop.design.name}_loop",
             instantiationToken=token,
             description=(f"closed loop of {loop.plant.name} and {loop.controller.name} with a "
                          f"signal source ({signals_text}); Gauss-Seidel exchange every "

@@ -43,7 +43,7 @@ PRIMAL_FORMULA = ("x~' = Ak x~ + Ak Bk e; x^' = Ck x~ + Ck Bk e; u = x^ + Dk e  
 def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
                        verification: Verification | None) -> dict:
     d = inc.decision
-    primal = design_of(inc.design).primal_realization
+    primal = inc.design.primal_realization
     samples = []
     for rho in verification_grid(gp):
         P = gp.at(rho)
@@ -57,7 +57,7 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "generator": f"lpvfmu {__version__}",
         "model": plant.name,
         "source": plant.source,
-        "design": inc.design,
+        "design": inc.design.name,
         "preset": inc.preset,
         "gamma": inc.gamma,
         "guarantee": inc.guarantee,
@@ -114,7 +114,7 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
                             Ahat=_affine(dec["Ahat"], (n, n)), Bhat=_mat(dec["Bhat"]).reshape(n, ny),
                             Chat=_affine(dec["Chat"], (nu, n)), Dhat=np.array(dec["Dhat"]).reshape(nu, ny))
         inc = IncrementalController(
-            design=data["design"], preset=data["preset"], gamma=float(data["gamma"]),
+            design=design_of(data["design"], f"{source}: field 'design'"), preset=data["preset"], gamma=float(data["gamma"]),
             guarantee=data["guarantee"], options=data["options"],
             scheduling_names=tuple(sch["names"]), scheduling_maps=maps,
             lower=np.array(sch["lower"], float), upper=np.array(sch["upper"], float),

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..errors import ExportError
 from ..sim.signals import Signal
 from .container import build_container_fmu
-from .loop import ExportError, LoopFmus, check_target, find_loop_fmus
+from .loop import LoopFmus, check_target, find_loop_fmus
 from .signal_source import Experiment
 from .ssp import write_ssp
 

@@ -11,9 +11,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..errors import ExportError
 from ..sim.fmi import inspect_fmu
 from ..sim.results import RecordedValues
-from .loop import ExportError
 from .ssp import read_ssp_default_experiment
 from .wiring import Connection
 

@@ -9,8 +9,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..designs import DESIGNS
-from ..errors import LpvFmuError
+from ..designs import Design, design_of
+from ..errors import ExportError, LpvFmuError
 from ..files import atomic_output
 from ..sim.fmi import inspect_fmu
 
@@ -20,16 +20,12 @@ PLANT_INSTANCE = "plant"
 CONTROLLER_INSTANCE = "controller"
 
 
-class ExportError(LpvFmuError):
-    """An export that cannot be made from the given FMUs or into the given target."""
-
-
 @dataclass(frozen=True)
 class LoopFmus:
     """`<model>_plant.fmu`, `<model>_<design>_controller.fmu` and the controller's JSON."""
 
     model: str
-    design: str
+    design: Design
     plant: Path
     controller: Path
     controller_json: Path
@@ -41,16 +37,16 @@ class LoopFmus:
         return self.plant_fmi, self.controller_fmi
 
 
-def find_loop_fmus(folder: str | Path, model: str, design: str) -> LoopFmus:
+def find_loop_fmus(folder: str | Path, model: str, design: str | Design) -> LoopFmus:
     """Locate and check the generated FMUs of `model` / `design` in `folder`."""
     folder = Path(folder)
-    if design not in DESIGNS:
-        raise ExportError(f"unknown design '{design}' (use {' or '.join(DESIGNS)})")
+    if not isinstance(design, Design):
+        design = design_of(design, "design")
     if not folder.is_dir():
         raise ExportError(f"{folder}: no such folder; generate the FMUs first "
                           f"(lpvfmu generate --out {folder})")
     plant = folder / f"{model}_plant.fmu"
-    controller = folder / f"{model}_{design}_controller.fmu"
+    controller = folder / f"{model}_{design.name}_controller.fmu"
     for path in (plant, controller):
         if not path.is_file():
             raise ExportError(f"{path}: not found; generate the FMUs first "
@@ -62,7 +58,7 @@ def find_loop_fmus(folder: str | Path, model: str, design: str) -> LoopFmus:
         except LpvFmuError as exc:
             raise ExportError(str(exc)) from None
     return LoopFmus(model, design, plant, controller,
-                    folder / f"{model}_{design}_controller.json", versions[0], versions[1])
+                    folder / f"{model}_{design.name}_controller.json", versions[0], versions[1])
 
 
 def check_target(path: str | Path) -> Path:

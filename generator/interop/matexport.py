@@ -26,6 +26,7 @@ import scipy.io
 import sympy as sp
 
 from .. import __version__
+from ..designs import design_of
 from ..errors import LpvFmuError
 from ..files import atomic_output
 from ..lpv.affine import Affine
@@ -124,7 +125,7 @@ def controller_mat_struct(controller: IncrementalController, *, model: str,
         "format_version": float(FORMAT_VERSION),
         "generator_version": __version__,
         "model": model,
-        "design": controller.design,
+        "design": controller.design.name,
         "preset": controller.preset,
         "gamma": float(controller.gamma),
         "guarantee": controller.guarantee,
@@ -263,7 +264,7 @@ def _controller_of_struct(s: dict, path: str) -> IncrementalController:
         Ahat=_affine_from_3d(dec["Ahat"]), Bhat=mat2d(dec["Bhat"]).reshape(-1, n_y),
         Chat=_affine_from_3d(dec["Chat"]), Dhat=mat2d(dec["Dhat"]).reshape(n_u, n_y))
     return IncrementalController(
-        design=str(s["design"]), preset=str(s["preset"]), gamma=_scalar(s["gamma"]),
+        design=design_of(str(s["design"]), f"{path}: field 'design'"), preset=str(s["preset"]), gamma=_scalar(s["gamma"]),
         guarantee=str(s["guarantee"]), options=json.loads(s["options_json"]),
         scheduling_names=_strings(sch["names"]), scheduling_maps=maps,
         lower=np.atleast_1d(np.asarray(sch["lower"], dtype=float)),

@@ -11,10 +11,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ..errors import LpvFmuError
+from ..errors import ExportError, LpvFmuError
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.signals import TIME_TOL, Signal, parse_signal
-from .loop import ExportError, LoopFmus
+from .loop import LoopFmus
 
 #: parameter names per signal kind, suffixed to the output's name (e.g. r_before, r_after, r_time)
 SIGNAL_PARAMETERS = {

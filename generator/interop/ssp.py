@@ -13,13 +13,13 @@ from typing import Mapping, Sequence
 from xml.sax.saxutils import quoteattr
 
 from .. import __version__
+from ..errors import ExportError
 from ..files import write_zip
 from ..sim.signals import Signal
 from .loop import (
     CONTROLLER_INSTANCE,
     PLANT_INSTANCE,
     SIGNALS_INSTANCE,
-    ExportError,
     LoopFmus,
     atomic_target,
     check_target,
@@ -138,7 +138,7 @@ def write_ssp(out_path: str | Path, loop: LoopFmus, *,
             PLANT_INSTANCE: (f"resources/{loop.plant.name}", loop.plant),
             CONTROLLER_INSTANCE: (f"resources/{loop.controller.name}", loop.controller),
         }
-        ssd = system_structure_xml(f"{loop.model}_{loop.design}_loop", components, connections,
+        ssd = system_structure_xml(f"{loop.model}_{loop.design.name}_loop", components, connections,
                                    experiment)
         (root / "SystemStructure.ssd").write_text(ssd, encoding="utf-8")
         with atomic_target(out_path) as tmp_archive:

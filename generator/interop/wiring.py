@@ -6,10 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
-from ..errors import LpvFmuError
+from ..errors import ExportError, LpvFmuError
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.fmi import inspect_fmu
-from .loop import CONTROLLER_INSTANCE, PLANT_INSTANCE, SIGNALS_INSTANCE, ExportError, LoopFmus
+from .loop import CONTROLLER_INSTANCE, PLANT_INSTANCE, SIGNALS_INSTANCE, LoopFmus
 from .signal_source import SignalChannel
 
 

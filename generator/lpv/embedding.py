@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from ..designs import design_of
+from ..designs import Design, design_of
 from ..errors import EmbeddingError, ModelError
 from ..model.loader import field_error
-from ..model.plant import Plant
+from ..model.plant import DesignSpec, Plant
 from .affine import Affine
 from .incremental import incremental_form
 
@@ -63,7 +63,8 @@ class Scheduling:
 class LPVModel:
     """The embedded plant x' = A(rho) x + B2(rho) u, y = C2(rho) x (primal or incremental)."""
 
-    design: str
+    design: Design
+    declaration: DesignSpec            # the model's [designs.<name>] table
     form: str                          # 'primal' or 'incremental'
     scheduling: Scheduling
     A: Affine
@@ -120,15 +121,26 @@ def _gauss_legendre_factor(plant: Plant, expr: sp.Expr):
     return factor
 
 
-def _scheduling(plant: Plant, design: str) -> Scheduling:
-    spec = plant.designs[design]
+def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSpec]:
+    """The registered design and the model's declaration of it: the one place a design name
+    becomes the pair every stage takes (LpvFmuError for an unknown design, ModelError when the
+    model does not declare it)."""
+    resolved = design if isinstance(design, Design) else design_of(design)
+    try:
+        return resolved, plant.designs[resolved.name]
+    except KeyError:
+        raise ModelError(f"the model has no design '{resolved.name}' (has: {', '.join(plant.designs)})",
+                         source=plant.source, field="designs") from None
+
+
+def _scheduling(plant: Plant, spec: DesignSpec) -> Scheduling:
     return Scheduling(tuple(s.name for s in spec.scheduling),
                       tuple(plant.numeric(s.map) for s in spec.scheduling),
                       np.array([s.lower for s in spec.scheduling], dtype=float),
                       np.array([s.upper for s in spec.scheduling], dtype=float))
 
 
-def _user_entry(plant: Plant, design: str, key: str, expr: sp.Expr, rho: tuple) -> np.ndarray:
+def _user_entry(plant: Plant, design: Design, key: str, expr: sp.Expr, rho: tuple) -> np.ndarray:
     """Coefficients [c0, c1, ...] of a user entry written as an affine expression of rho."""
     e = sp.expand(plant.numeric(expr))
     coeffs = [float(e.subs({r: 0 for r in rho}))]
@@ -136,7 +148,7 @@ def _user_entry(plant: Plant, design: str, key: str, expr: sp.Expr, rho: tuple) 
         c = sp.diff(e, r)
         if c.free_symbols:
             raise ModelError(f"embedding entry is not affine in the scheduling variables: {expr}",
-                             source=plant.source, field=f"designs.{design}.embedding.{key}")
+                             source=plant.source, field=f"designs.{design.name}.embedding.{key}")
         coeffs.append(float(c))
     return np.array(coeffs)
 
@@ -144,19 +156,17 @@ def _user_entry(plant: Plant, design: str, key: str, expr: sp.Expr, rho: tuple) 
 _PAPER_NAMES = {"Abar": "A", "Bbar2": "B2", "Cbar2": "C2"}
 
 
-def embed(plant: Plant, design: str) -> LPVModel:
-    """The LPV embedding of `design` ('l2' primal, 'li2' incremental), checked against the plant."""
-    if design not in plant.designs:
-        raise ModelError(f"the model has no design '{design}' (has: {', '.join(plant.designs)})",
-                         source=plant.source, field="designs")
-    form = design_of(design).embedding
-    sched = _scheduling(plant, design)
+def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
+    """The LPV embedding of `design` (its `embedding` form: 'primal' for l2, 'incremental' for
+    li2) as the model declares it (`resolve_design`), checked against the plant."""
+    form = design.embedding
+    sched = _scheduling(plant, declaration)
     rho_syms = tuple(plant.symbol(n) for n in sched.names)
     inc = incremental_form(plant)
     nx, nu = len(plant.x), len(plant.u)
 
     # psi(h2(x)) as numeric functions of the samples
-    psi_x = plant.scheduling_in_states(design)
+    psi_x = plant.scheduling_in_states(declaration)
     psi_funs = [_lambdify(plant, p) for p in psi_x]
 
     if form == "primal":
@@ -183,13 +193,13 @@ def embed(plant: Plant, design: str) -> LPVModel:
             fun = _lambdify(plant, expr)
             return lambda pts: _evaluate(fun, pts)
 
-    user = plant.designs[design].embedding
+    user = declaration.embedding
     fit_pts = _samples(plant, FIT_SAMPLES, seed=1)
     check_pts = _samples(plant, CHECK_SAMPLES, seed=2)
     basis_fit = np.column_stack([np.ones(FIT_SAMPLES)] + [_evaluate(f, fit_pts) for f in psi_funs])
     basis_check = np.column_stack([np.ones(CHECK_SAMPLES)] + [_evaluate(f, check_pts) for f in psi_funs])
-    for k, s in enumerate(plant.designs[design].scheduling):
-        field = f"designs.{design}.scheduling.{s.name}.map"
+    for k, s in enumerate(declaration.scheduling):
+        field = f"designs.{design.name}.scheduling.{s.name}.map"
         for basis, pts in ((basis_fit, fit_pts), (basis_check, check_pts)):
             _require_finite(plant, basis[:, 1 + k], pts, field,
                             f"scheduling variable {s.name} = {psi_x[k]}")
@@ -217,7 +227,7 @@ def embed(plant: Plant, design: str) -> LPVModel:
             with np.errstate(all="ignore"):
                 coeffs, *_ = np.linalg.lstsq(basis_fit, target_fit, rcond=None)
         if not np.all(np.isfinite(coeffs)):
-            raise field_error(plant, f"designs.{design}.embedding.{key}" if key in user else field,
+            raise field_error(plant, f"designs.{design.name}.embedding.{key}" if key in user else field,
                               f"the embedding of {label} has non-finite coefficients "
                               f"({', '.join(f'{c:.3g}' for c in coeffs)}): values too large?")
         with np.errstate(all="ignore"):
@@ -235,7 +245,7 @@ def embed(plant: Plant, design: str) -> LPVModel:
             what = "the entry given in the model" if key in user else "no affine function of " + \
                 ", ".join(sched.names) + " reproduces it"
             raise EmbeddingError(
-                f"{plant.source}: design '{design}' ({form} embedding): entry {key} = "
+                f"{plant.source}: design '{design.name}' ({form} embedding): entry {key} = "
                 f"{sp.sstr(expr if form == 'incremental' else sp.Integral(expr.subs(scale), (lam, 0, 1)))}"
                 f" is not reproduced: {what} (max deviation {dev:.3g} on {CHECK_SAMPLES} samples)")
         shape = {"Abar": (nx, nx), "Bbar2": (nx, nu), "Cbar2": (len(plant.y), nx)}[name]
@@ -244,7 +254,8 @@ def embed(plant: Plant, design: str) -> LPVModel:
             mats[k][i, j] = 0.0 if abs(c) < 1e-13 * scale_ else c
         check_entries[key] = float(dev)
 
-    lpv = LPVModel(design, form, sched, Affine(tuple(matrices["A"])), Affine(tuple(matrices["B2"])),
+    lpv = LPVModel(design, declaration, form, sched, Affine(tuple(matrices["A"])),
+                   Affine(tuple(matrices["B2"])),
                    Affine(tuple(matrices["C2"])),
                    {"samples": CHECK_SAMPLES, "max_relative_deviation": float(worst)})
     if form == "primal":
@@ -274,10 +285,10 @@ def _check_primal(plant: Plant, lpv: LPVModel, pts: np.ndarray, basis: np.ndarra
         if dev > REL_TOL * (1.0 + np.max(np.abs(target))):
             mats = ("A", "B2") if k < nx else ("C2",)
             row_k = k if k < nx else k - nx
-            given = [key for key in plant.designs[lpv.design].embedding
+            given = [key for key in lpv.declaration.embedding
                      if key.startswith(mats) and key.split("[")[1].split(",")[0] == str(row_k)]
             what = (f"the entries given in the model ({', '.join(sorted(given))})" if given
                     else "the factorization")
-            raise EmbeddingError(f"{plant.source}: design '{lpv.design}' (primal embedding): row of "
+            raise EmbeddingError(f"{plant.source}: design '{lpv.design.name}' (primal embedding): row of "
                                  f"{label} is not reproduced by {what}: A(rho) x + B2(rho) u differs "
                                  f"from the plant by up to {dev:.3g} on {len(pts)} samples")

@@ -14,8 +14,9 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from ..designs import Design
 from ..errors import ModelError
-from ..model.plant import Plant, TransferFunction
+from ..model.plant import DesignSpec, Plant, TransferFunction
 from .affine import Affine
 from .embedding import LPVModel, embed
 
@@ -26,7 +27,7 @@ MATRIX_NAMES = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
 class GeneralizedPlant:
     """x' = A x + B1 w + B2 u,  z = C1 x + D11 w + D12 u,  e = C2 x + D21 w + D22 u."""
 
-    design: str
+    design: Design
     lpv: LPVModel
     A: Affine
     B1: Affine
@@ -90,12 +91,14 @@ def _blockdiag(parts):
     return a, b, c, d
 
 
-def generalized_plant(plant: Plant, design: str, lpv: LPVModel | None = None) -> GeneralizedPlant:
-    """The generalized plant of `design` with the model's weights (tracking wiring)."""
+def generalized_plant(plant: Plant, design: Design, declaration: DesignSpec,
+                      lpv: LPVModel | None = None) -> GeneralizedPlant:
+    """The generalized plant of `design` (as the model declares it, `resolve_design`) with the
+    model's weights (tracking wiring)."""
     if plant.wiring.kind != "tracking":
         raise ModelError(f"unsupported wiring '{plant.wiring.kind}'", source=plant.source,
                          field="generalized_plant.wiring")
-    lpv = lpv or embed(plant, design)
+    lpv = lpv or embed(plant, design, declaration)
     ny, nu, nx = len(plant.outputs), len(plant.inputs), len(plant.states)
     A1, B1w, C1w, D1w = _blockdiag([realize_weight(t) for t in plant.wiring.W1])
     A2, B2w, C2w, D2w = _blockdiag([realize_weight(t) for t in plant.wiring.W2])

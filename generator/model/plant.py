@@ -168,7 +168,7 @@ class Plant:
             **({"experiment": self.experiment.to_dict()} if self.experiment is not None else {}),
         }
 
-    def scheduling_in_states(self, design: str) -> sp.Matrix:
-        """psi(h2(x)): the scheduling map of `design` written in the states."""
+    def scheduling_in_states(self, declaration: DesignSpec) -> sp.Matrix:
+        """psi(h2(x)): the scheduling map of a design (its declaration in this model) in the states."""
         sub = dict(zip(self.y, self.h2))
-        return sp.Matrix([self.numeric(s.map).subs(sub) for s in self.designs[design].scheduling])
+        return sp.Matrix([self.numeric(s.map).subs(sub) for s in declaration.scheduling])

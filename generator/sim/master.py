@@ -39,10 +39,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import SimulationError
+from ..errors import IncompleteSimulation, SimulationError, TerminateRequested
 from .fmi import FmuInstance, FmuVariableInfo, inspect_fmu
 from .plan import EXCHANGE_MODES, GetOutputs, exchange_plan, split_key
-from .results import CoSimResult, IncompleteSimulation
+from .results import CoSimResult
 from .signals import Signal, parse_signal, time_grid
 
 #: the most communication steps of one run: the master records into memory (a 20 s run at 1 ms
@@ -267,7 +267,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         finally:
             if bar:
                 bar.close()
-    except _TerminateRequested as exc:
+    except TerminateRequested as exc:
         n_rec, k_done = where
         error = f"{exc.who} requested termination at t = {grid[k_done + 1]:.10g} s"
         k_done += 1
@@ -302,12 +302,6 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
 
 def _a(word: str) -> str:
     return ("an " if word[:1] in "aeiou" else "a ") + word
-
-
-class _TerminateRequested(Exception):
-    def __init__(self, who: str):
-        super().__init__(who)
-        self.who = who
 
 
 def _last_log(inst: FmuInstance | None) -> str:
@@ -412,7 +406,7 @@ def _stepping_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, re
                     fn(comp, t, h, *extra)
                 for flag, who in term_flags:
                     if flag.value:
-                        raise _TerminateRequested(who)
+                        raise TerminateRequested(who)
             if last:
                 k = k1
                 exchange(k)

@@ -9,8 +9,6 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import SimulationError
-
 
 class RecordedValues:
     """`result["instance.variable"]`: a recorded trajectory, with a clear error for a name that
@@ -62,10 +60,3 @@ def write_csv(path: Path, header: Sequence[str], data: np.ndarray) -> None:
         fh.write(",".join(header) + "\n")
         np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
-
-class IncompleteSimulation(SimulationError):
-    """The run stopped early (an FMU error mid-run); `partial` holds what was recorded."""
-
-    def __init__(self, message: str, partial: CoSimResult):
-        super().__init__(message)
-        self.partial = partial

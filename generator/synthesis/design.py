@@ -6,7 +6,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from ..designs import DEFAULT_DESIGN, Design
 from ..errors import SynthesisError
+from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.plant import Plant
 from .lmi import SynthesisResult, build_controller, synthesize
@@ -19,7 +21,7 @@ from .verify import Verification, verify
 class DesignReport:
     """How a design was obtained: its generalized plant, the LMI solution, the verification, timings."""
 
-    design: str
+    design: Design
     preset: str
     generalized_plant: GeneralizedPlant
     synthesis: SynthesisResult
@@ -28,7 +30,8 @@ class DesignReport:
     verification_time: float
 
 
-def design_controller(plant: Plant, design: str, preset: str = "default", *, check: bool = True,
+def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = "default", *,
+                      check: bool = True,
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.
 
@@ -36,8 +39,9 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     ----------
     plant : Plant
         The model (`generator.load_model`).
-    design : str
-        A registered design (`generator.designs.DESIGNS`): 'l2' or 'li2'.
+    design : str or Design
+        A registered design (`generator.designs.DESIGNS`, e.g. 'l2' or 'li2') that the model
+        declares; resolved here, once, to the `Design` and the model's declaration of it.
     preset : str
         'default' or 'paper' (`generator.synthesis.lmi.PRESETS`).
     check : bool
@@ -58,13 +62,14 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     True
     """
     t0 = time.perf_counter()
+    design, declaration = resolve_design(plant, design)
     options = preset_options(preset, **overrides)
-    gp = generalized_plant(plant, design)
+    gp = generalized_plant(plant, design, declaration)
     try:
         result = synthesize(gp, options)
     except SynthesisError as exc:
         raise type(exc)(f"{plant.source}: {exc}") from None
-    inc = build_controller(gp, result, design=design, preset=preset,
+    inc = build_controller(gp, result, preset=preset,
                            input_names=[o.name for o in plant.outputs],
                            output_names=[v.name for v in plant.inputs])
     realized = realize(inc)

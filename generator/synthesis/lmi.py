@@ -280,13 +280,13 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     iterations = int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         raise InfeasibleError(
-            f"design '{gp.design}': the LMI problem is infeasible (solver status '{status}'): no "
+            f"design '{gp.design.name}': the LMI problem is infeasible (solver status '{status}'): no "
             f"controller achieves the LMIs with options {asdict(options)} (the generalized plant "
             f"is stabilizable and detectable: the weights ask for more than the plant can do, or "
             f"the LMIs' conditions on P are too strict -- try lyapunov 'affine_y' or a smaller "
             f"scheduling range)")
     if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
-        raise SynthesisError(f"design '{gp.design}': LMI solver status '{status}' (gamma unbounded "
+        raise SynthesisError(f"design '{gp.design.name}': LMI solver status '{status}' (gamma unbounded "
                              f"below): the LMIs are ill-posed for these options")
     if status == cp.USER_LIMIT:
         raise problem.numerical_trouble(
@@ -438,7 +438,7 @@ class _LmiProblem:
         nbytes = 8.0 * self.layout.size * total
         if nbytes > MAX_LMI_BYTES:
             raise SynthesisError(
-                f"design '{self.gp.design}': the LMI problem is too large ({self.layout.size} "
+                f"design '{self.gp.design.name}': the LMI problem is too large ({self.layout.size} "
                 f"variables, about {nbytes / 1e9:.1f} GB of LMI data, limit "
                 f"{MAX_LMI_BYTES / 1e9:g} GB): use fewer grid points or the 'constant' lyapunov")
 
@@ -515,7 +515,7 @@ class _LmiProblem:
             hints.append(f"fewer grid points (--grid-points {fewer})")
         hints.append("weights with poles closer to the plant's time scales")
         return SynthesisError(
-            f"design '{gp.design}': the LMI solver (clarabel) {what}: the problem is badly "
+            f"design '{gp.design.name}': the LMI solver (clarabel) {what}: the problem is badly "
             f"conditioned (the generalized plant's time scales span {slow:.2g} to {fast:.2g} "
             f"rad/s, {self.layout.size} decision variables); try " + ", or ".join(hints))
 
@@ -578,12 +578,12 @@ def _central_ahat(gp: GeneralizedPlant, X: Affine, Y: Affine, Bhat, Chat: Affine
     scale = max(np.abs(A0).max(), max((np.abs(T).max() for T in terms), default=0.0), 1e-300)
     for rho in points:
         if np.abs(Ahat(rho) - at(rho)).max() > 1e-8 * scale * (1 + np.abs(rho).max()):
-            raise SynthesisError(f"design '{gp.design}': internal error: the eliminated A^ is not "
+            raise SynthesisError(f"design '{gp.design.name}': internal error: the eliminated A^ is not "
                                  f"affine in rho at rho = {list(rho)}")
     return Ahat
 
 
-def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, design: str, preset: str,
+def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, preset: str,
                      input_names, output_names) -> IncrementalController:
     """dK(rho) from the decision data (realization.py has the reconstruction formula)."""
     d = result.decision
@@ -592,8 +592,8 @@ def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, design: s
     Bk = d.Bhat - d.Y(rho0) @ gp.B2(rho0) @ Dk
     sched = gp.lpv.scheduling
     return IncrementalController(
-        design=design, preset=preset, gamma=result.gamma,
-        guarantee=result.options.guarantee(design, gp.n_rho), options=asdict(result.options),
+        design=gp.design, preset=preset, gamma=result.gamma,
+        guarantee=result.options.guarantee(gp.design, gp.n_rho), options=asdict(result.options),
         scheduling_names=sched.names, scheduling_maps=sched.maps, lower=sched.lower.copy(),
         upper=sched.upper.copy(), input_names=tuple(input_names), output_names=tuple(output_names),
         decision=d, A=gp.A, B2=gp.B2, C2=gp.C2, Bk=Bk, Dk=Dk,

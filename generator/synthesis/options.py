@@ -9,7 +9,7 @@ import math
 import numbers
 from dataclasses import asdict, dataclass, replace
 
-from ..designs import design_of
+from ..designs import Design
 from ..errors import SynthesisError
 
 LYAPUNOV_CHOICES = ("constant", "affine_x", "affine_y")
@@ -86,7 +86,7 @@ class SynthesisOptions:
                     f"{MAX_LMI_POINTS}: use grid_points <= {largest} for {n_rho} scheduling "
                     f"variable(s)")
 
-    def guarantee(self, design: str, n_rho: int = 1) -> str:
+    def guarantee(self, design: Design, n_rho: int = 1) -> str:
         if self.lyapunov == "constant":
             rate = "for arbitrarily fast variation of rho(t) in P (quadratic stability)"
         elif self.rate_bound > 0:
@@ -98,7 +98,7 @@ class SynthesisOptions:
                  "see the verification)" if self.points == "grid" else
                  "LMIs imposed on the vertices of P" + (" with multi-convexity"
                                                          if self.lyapunov != "constant" else ""))
-        return f"{design_of(design).guarantee} <= gamma {rate}; {where}"
+        return f"{design.guarantee} <= gamma {rate}; {where}"
 
 
 def _check_real(what: str, value) -> None:

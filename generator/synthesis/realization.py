@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
-from ..designs import design_of
+from ..designs import Design
 from ..lpv.affine import Affine
 
 
@@ -43,7 +43,7 @@ class IncrementalController:
     Inputs: e = r - y (one per measured output); outputs: u (one per control input).
     """
 
-    design: str                       # 'l2' or 'li2'
+    design: Design                    # the registered design (its name goes into files)
     preset: str
     gamma: float
     guarantee: str
@@ -98,7 +98,7 @@ class RealizedController:
     primal_form: bool                 # True for li2
 
     @property
-    def design(self) -> str:
+    def design(self) -> Design:
         return self.incremental.design
 
     @property
@@ -124,4 +124,4 @@ def primal_state_space(Ak, Bk, Ck, Dk):
 
 def realize(controller: IncrementalController) -> RealizedController:
     """The controller to run: the primal form K for 'li2', dK itself for 'l2'."""
-    return RealizedController(controller, primal_form=design_of(controller.design).primal_realization)
+    return RealizedController(controller, primal_form=controller.design.primal_realization)

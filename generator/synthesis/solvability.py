@@ -71,7 +71,7 @@ def _check_entries(gp: GeneralizedPlant) -> None:
             what = "is not finite" if not np.isfinite(T[i, j]) else \
                 f"has magnitude {abs(T[i, j]):.3g} > {MAX_ENTRY:g}"
             raise SynthesisError(
-                f"design '{gp.design}': entry {where} of the generalized plant {what}: the LMIs "
+                f"design '{gp.design.name}': entry {where} of the generalized plant {what}: the LMIs "
                 f"cannot be solved in double precision (check the parameter values and units)")
 
 
@@ -92,7 +92,7 @@ def _check_tracking_inputs(gp: GeneralizedPlant) -> None:
     if bound > TRACKING_GAMMA_LIMIT:
         # feasible, but only with a gamma that makes the design meaningless
         raise SynthesisError(
-            f"design '{gp.design}': {ny} measured outputs but only {nu} control input(s): the "
+            f"design '{gp.design.name}': {ny} measured outputs but only {nu} control input(s): the "
             f"tracking errors of all outputs cannot be made small together, every controller has "
             f"gamma >= {bound:.3g} with these W1 weights; use as many control inputs as measured "
             f"outputs (or lower W1)")
@@ -122,7 +122,7 @@ def _check_pbh(gp: GeneralizedPlant, rho) -> None:
         if sv[-1] <= RANK_REL * max(1.0, sv[0]):
             state = gp.state_names[int(np.argmax(np.abs(U[:, -1])))]
             raise InfeasibleError(
-                f"design '{gp.design}': the generalized plant is not stabilizable{at}: its mode at "
+                f"design '{gp.design.name}': the generalized plant is not stabilizable{at}: its mode at "
                 f"s = {_fmt(s)} (mostly state '{state}') is not moved by the control input(s), so "
                 f"no controller makes the closed loop stable{_weight_hint(state)}")
         # detectability: a right null vector v of [A - s I; C2]: A v = s v, C2 v = 0
@@ -131,7 +131,7 @@ def _check_pbh(gp: GeneralizedPlant, rho) -> None:
         if sv[-1] <= RANK_REL * max(1.0, sv[0]):
             state = gp.state_names[int(np.argmax(np.abs(Vh[-1])))]
             raise InfeasibleError(
-                f"design '{gp.design}': the generalized plant is not detectable{at}: its mode at "
+                f"design '{gp.design.name}': the generalized plant is not detectable{at}: its mode at "
                 f"s = {_fmt(s)} (mostly state '{state}') is not seen in the measured error(s), so "
                 f"no controller makes the closed loop stable{_weight_hint(state)}")
 
