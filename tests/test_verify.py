@@ -225,8 +225,8 @@ def wrong_realization(designs, monkeypatch):
 
 
 def test_gateaux_check_fails_for_a_wrong_realization(designs, wrong_realization):
-    err = gateaux_check(wrong_realization)
-    assert err > 1e3 * GATEAUX_TOL
+    err, tol = gateaux_check(wrong_realization)
+    assert tol <= GATEAUX_TOL and err > 1e3 * GATEAUX_TOL
     assert independent_gateaux_error(wrong_realization) > 1e-2
     # the frozen comparison cannot see it: only the time-varying check catches this error
     from generator.synthesis.verify import _frequency_check

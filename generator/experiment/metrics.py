@@ -82,7 +82,8 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
             out[key] = (None if not vals or any(v is None for v in vals) else max(vals)) \
                 if key == "settling_time" else worst(key)
     heights = [m["step_height"] for m in per if m["step_height"] is not None]
-    out["step_height"] = heights[0] if ny == 1 else (max(heights, key=abs) if heights else None)
+    # None when no output follows a step (a constant, ramp, sine or table reference)
+    out["step_height"] = max(heights, key=abs) if heights else None
     if len(time):
         last = time >= time[-1] - window - 1e-12
         out["window"] = [float(time[last][0]), float(time[-1])]

@@ -14,6 +14,7 @@ import importlib.resources
 import math
 import numbers
 import re
+import sys
 import tomllib
 from pathlib import Path
 from typing import Mapping
@@ -32,7 +33,7 @@ from .experiment import (
     case_name_problem,
 )
 from .expressions import parse_expression
-from .names import generated_name_clash, reserved_name_problem, text_problem
+from .names import generated_name_clash, model_name_problem, reserved_name_problem, text_problem
 from .plant import (
     DesignSpec,
     Disturbance,
@@ -165,7 +166,18 @@ def _load_text(raw: bytes, source: str) -> Plant:
         else:
             message = message.replace(" (at end of document)", " at the end of the file")
         raise ModelError(f"malformed TOML: {message}", source=source, line=line) from None
+    except ValueError:             # tomllib: an integer literal longer than int's digit limit
+        raise ModelError(f"number out of range (an integer literal of more than "
+                         f"{sys.get_int_max_str_digits()} digits)", source=source) from None
     return _Loader(source, text).plant(data)
+
+
+def _float(value) -> float | None:
+    """float(value); None for an integer beyond the double range (TOML integers are unbounded)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return None
 
 
 def _is_number(value) -> bool:
@@ -246,7 +258,10 @@ class _Loader:
     def number(self, value, field: str) -> float:
         if not _is_number(value):
             raise self.error(field, f"expected a number, got {_describe(value)}")
-        value = float(value)
+        value = _float(value)
+        if value is None:
+            raise self.error(field, "number out of range (beyond the double range, "
+                                    f"|x| > {sys.float_info.max:.4g})")
         if not math.isfinite(value):
             raise self.error(field, "expected a finite number")
         return value
@@ -301,7 +316,7 @@ class _Loader:
 
     def expression(self, value, namespace: Mapping[str, sp.Symbol], field: str) -> sp.Expr:
         if _is_number(value):
-            value = repr(float(value)) if isinstance(value, float) else str(int(value))
+            value = repr(self.number(value, field))
         elif not isinstance(value, str):
             raise self.error(field, f"expected an expression string, got {_describe(value)}")
         try:
@@ -317,7 +332,7 @@ class _Loader:
         if "name" not in model:
             raise self.error("model.name", "missing required field")
         name = model["name"]
-        problem = reserved_name_problem(name)  # the model's name may equal a variable's
+        problem = model_name_problem(name)  # the model's name may equal a variable's
         if problem:
             raise self.error("model.name", problem)
         description = self.printable(model.get("description", ""), "model.description")
@@ -643,7 +658,8 @@ class _Loader:
 
     def signal(self, value, field: str) -> SignalSpec:
         if _is_number(value):
-            text = str(int(value)) if isinstance(value, int) else repr(self.number(value, field))
+            number = self.number(value, field)
+            text = str(int(value)) if isinstance(value, int) else repr(number)
         elif isinstance(value, str) and value.strip():
             text = value.strip()
         else:

@@ -4,8 +4,9 @@ unit may hold.
 
 Two kinds of rule live here:
 
-* names the generated code uses itself (C keywords, macros of the headers it includes,
-  identifiers of the templates, modules of the numeric code): `reserved_name_problem`;
+* names the generated code or the expression grammar uses itself (C keywords, math.h names,
+  modules of the numeric code, Python keywords): `reserved_name_problem`; the model's own
+  name only prefixes identifiers: `model_name_problem`;
 * names of the FMU variables lpvfmu generates beside the model's own (``<state>_start``,
   ``solver_rtol``, the controller's reference inputs ``r`` / ``r_<output>``, ``xk0_<i>``, ...).
   They depend on the model, so `generated_name_clash` takes the model's states and outputs;
@@ -48,50 +49,10 @@ GENERATED_CODE_NAMES = frozenset(
     memset exit""".split()) | frozenset(ALLOWED_FUNCTIONS)
 
 
-#: Macros (and a few typedef names) of the headers the generated C includes (<math.h>,
-#: <stdio.h>, <stdlib.h>, <string.h>, <stddef.h>, <stdarg.h>, the FMI 2 and 3 headers, which
-#: pull in <stdint.h> and <stdbool.h>): every name without a leading underscore that
-#: `gcc -std=c99 -dM -E` and `gcc -std=gnu99 -dM -E` (glibc) define there -- an importer may
-#: recompile the FMU's sources in GNU mode -- plus the standard ones glibc leaves out and the
-#: extras of mingw's <math.h>. A variable named EOF is `double (-1) = ...` to the compiler.
-C_HEADER_MACROS = frozenset("""
-    BIG_ENDIAN BUFSIZ BYTE_ORDER EOF EXIT_FAILURE EXIT_SUCCESS FD_CLR FD_ISSET FD_SET FD_SETSIZE
-    FD_ZERO FILENAME_MAX FOPEN_MAX FP_ILOGB0 FP_ILOGBNAN FP_INFINITE FP_NAN FP_NORMAL
-    FP_SUBNORMAL FP_ZERO FP_FAST_FMA FP_FAST_FMAF FP_FAST_FMAL HUGE_VAL HUGE_VALF HUGE_VALL
-    INFINITY LITTLE_ENDIAN L_ctermid L_tmpnam MATH_ERREXCEPT MATH_ERRNO MB_CUR_MAX M_1_PI M_2_PI
-    M_2_SQRTPI M_E M_LN10 M_LN2 M_LOG10E M_LOG2E M_PI M_PI_2 M_PI_4 M_SQRT1_2 M_SQRT2 NAN
-    NFDBITS NULL PDP_ENDIAN PTRDIFF_MAX PTRDIFF_MIN P_tmpdir RAND_MAX SEEK_CUR SEEK_END SEEK_SET
-    SIG_ATOMIC_MAX SIG_ATOMIC_MIN SIZE_MAX TMP_MAX WCHAR_MAX WCHAR_MIN WCONTINUED WEXITED
-    WEXITSTATUS WIFCONTINUED WIFEXITED WIFSIGNALED WIFSTOPPED WINT_MAX WINT_MIN WNOHANG WNOWAIT
-    WSTOPPED WSTOPSIG WTERMSIG WUNTRACED alloca be16toh be32toh be64toh bool false fpclassify
-    htobe16 htobe32 htobe64 htole16 htole32 htole64 isfinite isgreater isgreaterequal isinf
-    isless islessequal islessgreater isnan isnormal isunordered le16toh le32toh le64toh linux
-    math_errhandling offsetof signbit stderr stdin stdout true unix va_arg va_copy va_end
-    va_start errno EDOM ERANGE EILSEQ DECIMAL_DIG MAXFLOAT HUGE DOMAIN SING OVERFLOW UNDERFLOW
-    TLOSS PLOSS X_TLOSS i386
-    FILE fpos_t size_t ptrdiff_t wchar_t va_list div_t ldiv_t lldiv_t float_t double_t
-    max_align_t""".split())
-
-#: <stdint.h> limit and constant macros (INT8_MAX, UINT_LEAST32_MAX, INTMAX_C, ...) and
-#: C99 7.26's reservation of FP_ followed by an upper-case letter for <math.h>
-_C_MACRO_PATTERNS = (re.compile(r"U?INT(?:_LEAST|_FAST)?(?:8|16|32|64|MAX|PTR)_(?:MAX|MIN|C)\Z"),
-                     re.compile(r"U?INT(?:_LEAST|_FAST)?(?:8|16|32|64)_T\Z|u?int\w*_t\Z"),
-                     re.compile(r"FP_[A-Z]"))
-
-#: Identifiers the templates define: macros (include guards, sizes) and the model interface's
-#: types and enum constants. (The cores' file-scope functions and tables need no entry: a
-#: model name is only ever a local of a function that does not refer to them.)
-TEMPLATE_IDENTIFIERS = frozenset("""
-    LPVFMU_MODEL_H LPVFMU_MODEL_INTERFACE_H LPVFMU_ZOH_H ANY_STATE GET_STATES SET_STATES
-    INSTANCE_OR_ERROR NO_GETTER NO_SETTER SAVED_STATE_SIZE TIME_TOL FMI_VERSION
-    MODEL_IDENTIFIER MODEL_IDENTIFIER_STRING N_VARIABLES N_STATES N_INPUTS N_DISTURBANCES
-    N_PARAMETERS N_PARAMETERS_DIM N_DIST_DIM N_PAR_DIM MAX_INTERNAL_STEPS N_K N_E N_U N_RHO N_X
-    N_AUG N_RHO_DIM PRIMAL_FORM NA NA2 NT ZOH_STATES ZOH_INPUTS
-    ValueReference VariableType VariableInfo Causality Variability ModelStatus ModelLog
-    ModelLogFunction ModelData SavedState Instance
-    TYPE_FLOAT64 TYPE_INT32 CAUSALITY_INDEPENDENT CAUSALITY_PARAMETER CAUSALITY_INPUT
-    CAUSALITY_OUTPUT VARIABILITY_FIXED VARIABILITY_TUNABLE VARIABILITY_DISCRETE
-    VARIABILITY_CONTINUOUS MODEL_OK MODEL_WARNING MODEL_ERROR""".split())
+# Not reserved: the macros of the C headers the FMUs include (EOF, M_SQRT2, linux, ...) and the
+# templates' own identifiers (Instance, ModelData, N_STATES, ...). The generated C never writes
+# a model name bare -- a value reference is vr_<name>, a local v_<name> (fmu/text.py) -- so
+# none of them can clash (tests/test_codegen_text.py compiles a model named with them).
 
 #: Module names that sympy.lambdify's generated Python refers to (a symbol of that name breaks it).
 NUMERIC_CODE_NAMES = frozenset("numpy math mpmath scipy sympy builtins".split())
@@ -102,8 +63,7 @@ NUMERIC_CODE_NAMES = frozenset("numpy math mpmath scipy sympy builtins".split())
 RESERVED_PREFIXES = ("fmi", "FMI", "lpv_", "LPVFMU_", "vr_", "_")
 
 
-RESERVED_NAMES = (C99_KEYWORDS | MATH_H_NAMES | GENERATED_CODE_NAMES | NUMERIC_CODE_NAMES
-                  | C_HEADER_MACROS | TEMPLATE_IDENTIFIERS)
+RESERVED_NAMES = C99_KEYWORDS | MATH_H_NAMES | GENERATED_CODE_NAMES | NUMERIC_CODE_NAMES
 
 
 MAX_NAME_LENGTH = 63  # significant characters of an internal C99 identifier
@@ -123,10 +83,6 @@ def reserved_name_problem(name: object) -> str | None:
         return f"name '{name}' is a C keyword"
     if name in MATH_H_NAMES:
         return f"name '{name}' is reserved (a math.h name)"
-    if name in C_HEADER_MACROS or any(p.match(name) for p in _C_MACRO_PATTERNS):
-        return f"name '{name}' is reserved (a macro or type of the C headers the FMUs include)"
-    if name in TEMPLATE_IDENTIFIERS:
-        return f"name '{name}' is reserved (an identifier of the generated C code)"
     if name in GENERATED_CODE_NAMES:
         return f"name '{name}' is reserved (used by the generated code or the expression grammar)"
     if name in NUMERIC_CODE_NAMES:
@@ -136,6 +92,22 @@ def reserved_name_problem(name: object) -> str | None:
             return f"name '{name}' is reserved (it starts with the reserved prefix '{prefix}')"
     if keyword.iskeyword(name) or keyword.issoftkeyword(name):
         return f"name '{name}' is a Python keyword and cannot be used in expressions"
+    return None
+
+
+def model_name_problem(name: object) -> str | None:
+    """Why `name` cannot name the model (None if it can). The name only ever prefixes C
+    identifiers (<name>_plant, <name>_li2_controller: the model identifiers, the FMI 2 function
+    prefix, the file names), so only what breaks such an identifier is refused: no C identifier,
+    too long, or a prefix reserved for the C implementation or the FMI headers."""
+    if not isinstance(name, str) or not _C_IDENTIFIER.match(name):
+        return (f"name {name!r} is not a valid C identifier (letters, digits and '_', "
+                f"not starting with a digit)")
+    if len(name) > MAX_NAME_LENGTH:
+        return f"name '{name}' is longer than {MAX_NAME_LENGTH} characters"
+    for prefix in RESERVED_PREFIXES:
+        if name.startswith(prefix):
+            return f"name '{name}' is reserved (it starts with the reserved prefix '{prefix}')"
     return None
 
 

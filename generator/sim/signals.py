@@ -21,6 +21,10 @@ from ..errors import SimulationError
 #: at the same point; the generated signal-source FMU uses the same value
 TIME_TOL = 1e-9
 
+#: the largest CSV signal file read (64 MiB: some 2 million samples); a field may hold at most
+#: csv.field_size_limit() characters (131072)
+MAX_SIGNAL_FILE_BYTES = 64 * 2**20
+
 
 @dataclass(frozen=True, eq=False)
 class Signal:
@@ -165,25 +169,39 @@ def parse_signal(text: str | float | Signal, *, name: str = "signal") -> Signal:
 
 
 def _read_signal_csv(path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    if not path.is_file():
+    if not path.exists():
         raise SimulationError(f"{name}: signal file '{path}' not found")
-    rows = []
-    with open(path, newline="") as fh:
-        for lineno, row in enumerate(csv.reader(fh), start=1):
-            if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-                continue
-            try:
-                t, v = float(row[0]), float(row[1])
-            except (ValueError, IndexError):
-                if not rows and lineno == 1:
-                    continue          # header
-                raise SimulationError(f"{path}:{lineno}: expected two numbers 'time,value'") \
-                    from None
-            if not (math.isfinite(t) and math.isfinite(v)):
-                raise SimulationError(f"{path}:{lineno}: non-finite value")
-            if rows and t < rows[-1][0]:
-                raise SimulationError(f"{path}:{lineno}: time {t:g} decreases")
-            rows.append((t, v))
+    if not path.is_file():
+        raise SimulationError(f"{name}: signal file '{path}' is not a regular file (a folder, "
+                              f"device or pipe)")
+    if path.stat().st_size > MAX_SIGNAL_FILE_BYTES:
+        raise SimulationError(f"{path}: signal file larger than {MAX_SIGNAL_FILE_BYTES} bytes "
+                              f"(the limit of a CSV signal)")
+    rows, lineno = [], 0
+    try:
+        # bytes that are not UTF-8 (a Latin-1 degree sign in a spreadsheet's header) are kept
+        # as replacement characters: a header is skipped, a number with them is reported below
+        with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+            for lineno, row in enumerate(csv.reader(fh), start=1):
+                if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+                    continue
+                try:
+                    t, v = float(row[0]), float(row[1])
+                except (ValueError, IndexError):
+                    if not rows and lineno == 1:
+                        continue          # header
+                    raise SimulationError(f"{path}:{lineno}: expected two numbers "
+                                          f"'time,value'") from None
+                if not (math.isfinite(t) and math.isfinite(v)):
+                    raise SimulationError(f"{path}:{lineno}: non-finite value")
+                if rows and t < rows[-1][0]:
+                    raise SimulationError(f"{path}:{lineno}: time {t:g} decreases")
+                rows.append((t, v))
+    except csv.Error as exc:     # a field longer than csv.field_size_limit(), a NUL byte
+        raise SimulationError(f"{path}:{lineno + 1}: not a CSV signal ({exc})") from None
+    except OSError as exc:
+        raise SimulationError(f"{path}: cannot read the signal file ({exc.strerror or exc})") \
+            from None
     if not rows:
         raise SimulationError(f"{path}: no samples (expected lines 'time,value')")
     if len(rows) == 1:

@@ -28,7 +28,10 @@ HINF_RTOL = 1e-7
 GAMMA_TOL = 1e-3
 BK_TOL = 1e-12
 TF_TOL = 1e-8
-GATEAUX_TOL = 1e-5
+GATEAUX_TOL = 1e-5            # the loosest the Gateaux check's derived tolerance may be
+GATEAUX_ODE_RTOL = 1e-10      # the integration of K and dK in the Gateaux check
+GATEAUX_ODE_ATOL = 1e-12
+GATEAUX_SAFETY = 10.0         # global over local error: measured 4e-4..2e-3 x rtol x conditioning
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,7 @@ class Verification:
     fastest_pole: float
     fastest_pole_rho: list
     slowest_closed_loop_pole: float
+    gateaux_tol: float = GATEAUX_TOL  # the tolerance derived for the Gateaux check
     rows: list = field(default_factory=list)    # per grid point: rho, hinf, max Re(pole cl), fastest Ak pole
 
     @property
@@ -83,8 +87,9 @@ class Verification:
                   "by construction, not measured", "info"),
             Check.of("K(jw) = dK(jw), 1e-2..1e4 rad/s", _rel(self.tf_max_rel),
                      None if self.tf_max_rel is None else self.tf_max_rel <= TF_TOL),
-            Check.of("d/dt K(e) = dK(de/dt) along rho(t)", _rel(self.gateaux_max_rel),
-                     None if self.gateaux_max_rel is None else self.gateaux_max_rel <= GATEAUX_TOL),
+            Check.of("d/dt K(e) = dK(de/dt) along rho(t)", _rel(self.gateaux_max_rel) + (
+                     "" if self.gateaux_max_rel is None else f" (tolerance {self.gateaux_tol:.2g})"),
+                     None if self.gateaux_max_rel is None else self.gateaux_max_rel <= self.gateaux_tol),
             Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
                   f"{_fmt(self.fastest_pole_rho)}", "info"),
         ]
@@ -138,8 +143,17 @@ def _frequency_check(ctrl: IncrementalController, grid) -> float:
     return float(worst)
 
 
-def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
-    """max |d/dt u_K - u_dK| / max |u_dK| along a time-varying rho(t) (module docstring)."""
+def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> tuple[float, float]:
+    """(max |d/dt u_K - u_dK| / max |u_dK|, its tolerance) along a time-varying rho(t).
+
+    d/dt u_K is K's own time derivative on its integrated trajectory, d/dt x^_k + D_k de/dt with
+    d/dt x^_k the right-hand side of K (analytic: a finite difference of u_K with a step of 1e-3
+    s had a truncation error of ~1e-5 relative on slow loops, which failed correct controllers).
+    What remains is the integration error of the two state vectors, so the tolerance follows
+    from the solver's tolerances and the conditioning of the comparison: a relative state error
+    eps moves the outputs by up to eps |C_k| max(|x~ + B_k e|, |dx_k|), here relative to
+    max |u_dK|; `GATEAUX_SAFETY` covers the global error of many steps. Never looser than
+    `GATEAUX_TOL`."""
     inc = realized.incremental
     lo, hi = inc.lower, inc.upper
     n_rho = len(lo)
@@ -180,33 +194,29 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
 
     Bk = inc.Bk
     z0 = np.concatenate([np.zeros(nK), Bk @ e(0.0)])      # dx_k(0) = x~_k(0) + B_k u_k(0)
-    h = 1e-3
     ts = np.linspace(0.5, t_end, 100)
-    t_eval = np.sort(np.concatenate([ts - h, ts, ts + h]))
     # LSODA switches to BDF on the stiff (fast-pole) stretches: 10x cheaper than Radau here.
     # Through odeint, which steps in Fortran (solve_ivp's 'LSODA' is the same solver driven
-    # step by step from Python); the values at t_eval by the solver's interpolation in both.
+    # step by step from Python); the values at ts by the solver's interpolation in both.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ODEintWarning)          # reported below
-        Z, info = odeint(rhs, z0, np.concatenate([[0.0], t_eval]), Dfun=jac, tfirst=True,
-                         rtol=1e-10, atol=1e-12, mxstep=10**6, full_output=True,
-                         printmessg=False)
+        Z, info = odeint(rhs, z0, np.concatenate([[0.0], ts]), Dfun=jac, tfirst=True,
+                         rtol=GATEAUX_ODE_RTOL, atol=GATEAUX_ODE_ATOL, mxstep=10**6,
+                         full_output=True, printmessg=False)
     if info["message"] != "Integration successful." or not np.all(np.isfinite(Z)):
-        return float("inf")          # fails the check: K and dK could not be compared
-    Z = Z[1:].reshape(len(ts), 3, -1)
-
-    def u_K(t, z):
-        return z[nk:nK] + inc.Dk @ e(t)            # y_k = x^_k + Dk u_k
-
-    du_fd, du_inc = [], []
-    for k, t in enumerate(ts):
-        # 4th-order accurate central difference needs more points; 2nd order with h = 1e-3 is
-        # accurate to ~1e-7 relative for these smooth signals
-        du_fd.append((u_K(t + h, Z[k, 2]) - u_K(t - h, Z[k, 0])) / (2 * h))
-        Ak, Bk_, Ck, Dk = inc.matrices(rho(t))
-        du_inc.append(Ck @ Z[k, 1, nK:] + Dk @ edot(t))
-    du_fd, du_inc = np.array(du_fd), np.array(du_inc)
-    return float(np.max(np.abs(du_fd - du_inc)) / np.max(np.abs(du_inc)))
+        return float("inf"), GATEAUX_TOL     # fails the check: K and dK could not be compared
+    du_K, du_inc, scale = [], [], 0.0
+    for t, z in zip(ts, Z[1:]):
+        last[0] = None                       # the matrices at this t, not the solver's last
+        Ak, Bk_, Ck, Dk = matrices_at(t)
+        du_K.append(rhs(t, z)[nk:nK] + inc.Dk @ edot(t))   # d/dt (x^_k + D_k e), D_k constant
+        du_inc.append(Ck @ z[nK:] + Dk @ edot(t))
+        v = z[:nk] + Bk_ @ e(t)
+        scale = max(scale, np.abs(Ck).sum(axis=1).max() * max(np.abs(v).max(), np.abs(z[nK:]).max()))
+    du_K, du_inc = np.array(du_K), np.array(du_inc)
+    peak = max(float(np.max(np.abs(du_inc))), 1e-300)
+    tol = min(GATEAUX_TOL, GATEAUX_SAFETY * (GATEAUX_ODE_RTOL * scale + GATEAUX_ODE_ATOL) / peak)
+    return float(np.max(np.abs(du_K - du_inc)) / peak), float(tol)
 
 
 def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
@@ -245,10 +255,10 @@ def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
         rows.append({"rho": rho.tolist(), "hinf": h, "closed_loop_max_re": float(cl_poles.real.max()),
                      "fastest_controller_pole": fast})
     tf = _frequency_check(ctrl, grid) if realized.primal_form else None
-    gat = gateaux_check(realized) if realized.primal_form else None
+    gat, gat_tol = gateaux_check(realized) if realized.primal_form else (None, GATEAUX_TOL)
     return Verification(gamma=ctrl.gamma, points=len(grid), worst_hinf=worst_h,
                         worst_hinf_rho=list(map(float, worst_rho)), all_stable=stable,
                         lmi_max_eig_rel=float(lmi_worst), lmi_max_eig_rho=list(map(float, lmi_rho)),
-                        bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat,
+                        bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat, gateaux_tol=gat_tol,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
                         slowest_closed_loop_pole=slowest_cl, rows=rows)
