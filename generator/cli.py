@@ -163,6 +163,9 @@ def _check_options(args) -> None:
         _check_signal("--disturbance", args.disturbance)
         target = args.out if args.out is not None else default_target(args.kind, args.model,
                                                                       args.design)
+        if args.kind == "c":        # a folder: the library's files
+            _check_out_folder(str(target))
+            return
         try:
             check_target(target)
         except LpvFmuError as exc:
@@ -246,6 +249,8 @@ def cmd_simulate(args) -> int:
 
 def cmd_export(args) -> int:
     from .interop.exports import export_loop
+    if args.step_size is None and args.kind != "c":     # c: the controller FMU's step
+        args.step_size = PAPER.step_size
     path = export_loop(args.kind, fmus_dir=args.fmus, model=args.model, design=args.design,
                        reference=args.reference, disturbance=args.disturbance,
                        stop_time=args.stop_time, step_size=args.step_size, out=args.out,
@@ -312,9 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("export", help="export for other tool chains (SSP, container FMU, MATLAB .mat)",
-                       description="Export generated FMUs and controllers to other tool chains.")
-    p.add_argument("kind", choices=("ssp", "container", "mat"))
+    p = sub.add_parser("export", help="export for other tool chains (SSP, container FMU, MATLAB .mat, C)",
+                       description="Export generated FMUs and controllers to other tool chains; 'c': the "
+                       "controller as a standalone C99 library (no FMI, no allocation, no stdio).")
+    p.add_argument("kind", choices=("ssp", "container", "mat", "c"))
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
     p.add_argument("--design", choices=DESIGN_NAMES, default="li2")
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
@@ -324,9 +330,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="d_in of the exported loop: a constant in N or a signal description (default 0)")
     p.add_argument("--fmi", type=int, choices=(2, 3), help="FMI version of the container FMU")
     p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time)
-    p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size)
+    p.add_argument("--step-size", type=_positive("step size"),
+                   help=f"communication step (s; default {PAPER.step_size:g}; 'c': the fixed step h of the "
+                        f"library, default the controller FMU's default experiment step)")
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
-                                 "_controller.mat in the current folder)")
+                                 "_controller.mat in the current folder); 'c': the library's folder "
+                                 "(default <model>_<design>_c)")
     p.set_defaults(func=cmd_export)
 
     from .campaign.cli import add_campaign_parser

@@ -57,63 +57,21 @@ def controller_generated_names(measured_outputs: Sequence[str], n_states: int) -
     return names
 
 
-def controller_context(controller: RealizedController, plant: Plant,
-                       model_source: str | None = None) -> tuple[dict, VariableTable]:
-    """Template context and variables of the controller FMU."""
+def controller_math_context(controller: RealizedController) -> dict:
+    """What the controller's arithmetic (cores/controller_math.c.j2) needs, for the FMU and the C
+    export alike: sizes, the affine matrices as C literals, P and the scheduling map as C."""
     inc = controller.incremental
     where = f"controller {inc.design}"
     n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
-    n_x = controller.n_states
     if inc.Bk.shape != (n_k, n_e) or inc.Dk.shape != (n_u, n_e):
         raise BuildError(f"{where}: Bk {inc.Bk.shape} / Dk {inc.Dk.shape} do not match the order {n_k}, "
                          f"{n_e} measured outputs and {n_u} control inputs")
-    units = {o.name: o.unit for o in plant.outputs}
-    units.update({u.name: u.unit for u in plant.inputs})
-    starts = {o.name: o.start for o in plant.outputs}
-
-    reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
-                    controller_generated_names(inc.input_names, n_x))
-    table = VariableTable()
-    measured = []
     map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
-    for name in inc.input_names:
-        rname = reference_input_name(name, n_e)
-        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0, unit=units.get(name, ""),
-                         description=f"reference for {name}")
-        measured.append(dict(name=name, r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
-    for entry in measured:
-        name = entry["name"]
-        vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
-                       unit=units.get(name, ""), description=f"measured output {name} of the plant")
-        entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)), c_local=c_local(name, where),
-                     used=name in map_symbols)
-    input_names = [m["r_name"] for m in measured] + [m["name"] for m in measured]
-    controls = []
-    for name in inc.output_names:
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      unit=units.get(name, ""), dependencies=tuple(input_names),
-                      description=f"control input {name} = C x + D (r - y)")
-        controls.append(dict(name=name, c_name=v.c_name))
-    rho = []
+    measured = [dict(name=name, c_local=c_local(name, where), used=name in map_symbols)
+                for name in inc.input_names]
     names = {m["name"]: m["c_local"] for m in measured}
-    for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
-        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      dependencies=deps,
-                      description=f"scheduling variable {name} = {expr} (raw value; the controller uses it "
-                                  f"clipped to [{inc.lower[i]:g}, {inc.upper[i]:g}])")
-        rho.append(dict(name=name, c_name=v.c_name,
-                        expression=c_expression(expr, names, f"{where}: scheduling map of {name}")))
-    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
-              description="number of communication steps with a scheduling value outside its range")
-    state_labels = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(n_u)]
-                    if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)])
-    xk_start = []
-    for i in range(n_x):
-        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed", initial="exact", start=0.0,
-                      description=f"initial controller state {state_labels[i]}")
-        xk_start.append(dict(c_name=v.c_name))
-
+    rho = [dict(name=name, expression=c_expression(expr, names, f"{where}: scheduling map of {name}"))
+           for name, expr in zip(inc.scheduling_names, inc.scheduling_maps)]
     d = inc.decision
     matrices = [
         _affine_terms("X", d.X, n_rho, n_k, n_k),
@@ -130,26 +88,88 @@ def controller_context(controller: RealizedController, plant: Plant,
     ]
     lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
     upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
+    return dict(n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_x=controller.n_states,
+                primal_form=controller.primal_form, measured=measured,
+                measured_used=any(m["used"] for m in measured), rho=rho, matrices=matrices,
+                rho_lower=", ".join(lower), rho_upper=", ".join(upper),
+                rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""')
+
+
+def controller_context(controller: RealizedController, plant: Plant,
+                       model_source: str | None = None) -> tuple[dict, VariableTable]:
+    """Template context and variables of the controller FMU."""
+    inc = controller.incremental
+    where = f"controller {inc.design}"
+    reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
+                    controller_generated_names(inc.input_names, controller.n_states))
+    math = controller_math_context(controller)
+    n_e, n_x = math["n_e"], math["n_x"]
+    units = {o.name: o.unit for o in plant.outputs}
+    units.update({u.name: u.unit for u in plant.inputs})
+    starts = {o.name: o.start for o in plant.outputs}
+    table = VariableTable()
+    measured = [dict(entry) for entry in math["measured"]]
+    for entry in measured:
+        rname = reference_input_name(entry["name"], n_e)
+        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
+                         unit=units.get(entry["name"], ""), description=f"reference for {entry['name']}")
+        entry.update(r_name=rname, r_c_name=vr_r.c_name, r_start="0.0")
+    for entry in measured:
+        name = entry["name"]
+        vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
+                       unit=units.get(name, ""), description=f"measured output {name} of the plant")
+        entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)))
+    input_names = [m["r_name"] for m in measured] + [m["name"] for m in measured]
+    controls = []
+    for name in inc.output_names:
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      unit=units.get(name, ""), dependencies=tuple(input_names),
+                      description=f"control input {name} = C x + D (r - y)")
+        controls.append(dict(name=name, c_name=v.c_name))
+    rho = [dict(entry) for entry in math["rho"]]
+    for i, (entry, expr) in enumerate(zip(rho, inc.scheduling_maps)):
+        name = entry["name"]
+        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      dependencies=deps,
+                      description=f"scheduling variable {name} = {expr} (raw value; the controller uses it "
+                                  f"clipped to [{inc.lower[i]:g}, {inc.upper[i]:g}])")
+        entry.update(c_name=v.c_name)
+    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
+              description="number of communication steps with a scheduling value outside its range")
+    state_labels = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(math["n_u"])]
+                    if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)])
+    xk_start = []
+    for i in range(n_x):
+        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed", initial="exact", start=0.0,
+                      description=f"initial controller state {state_labels[i]}")
+        xk_start.append(dict(c_name=v.c_name))
+
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
     description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
                    f"guarantee: {inc.guarantee}")
     component = dict(
+        math,
         title=f"{plant.name} {inc.design} controller",
         model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
-        header_lines=header_lines(
-            f"Component: {form} for the plant '{plant.name}'", model_source or plant.source,
-            [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
-             f"Guarantee: {inc.guarantee}",
-             "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
-                                        zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))]),
+        header_lines=controller_header_lines(controller, f"Component: {form} for the plant '{plant.name}'",
+                                             model_source or plant.source),
         description=description, experiment=experiment_of(plant),
-        n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_x=n_x, primal_form=controller.primal_form,
-        measured=measured, measured_used=any(m["used"] for m in measured), controls=controls, rho=rho,
-        xk_start=xk_start, matrices=matrices, rho_lower=", ".join(lower), rho_upper=", ".join(upper),
-        rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""',
+        measured=measured, controls=controls, rho=rho, xk_start=xk_start,
     )
     return component, table
+
+
+def controller_header_lines(controller: RealizedController, what: str, model_source: str | None) -> list[str]:
+    """The generated C's header comment: what it is, from which model, design, gamma, guarantee."""
+    inc = controller.incremental
+    return header_lines(
+        what, model_source,
+        [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
+         f"Guarantee: {inc.guarantee}",
+         "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
+                                    zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
 
 
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
@@ -159,11 +179,15 @@ def generate_controller_sources(controller: RealizedController, plant: Plant, fm
                             shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))
 
 
-def zoh_kernel_files(n_x: int, n_e: int) -> dict[str, str]:
+def zoh_kernel_files(n_x: int, n_e: int, *, prefix: str = "", real: str = "double",
+                     real_header: str = "") -> dict[str, str]:
     """zoh.c and zoh.h: the exact zero-order-hold discretization for n_x states and n_e inputs
-    (the same for every controller of this size)."""
-    context = dict(n_x=int(n_x), n_e=int(n_e), generator_version=__version__)
-    return {name: template(f"cores/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
+    (the same for every controller of this size). The C export renames them `<prefix>zoh.c/.h`,
+    prefixes their functions and computes in its own type `real` (declared in `real_header`)."""
+    header = f"{prefix}zoh.h"
+    context = dict(n_x=int(n_x), n_e=int(n_e), generator_version=__version__, zoh_prefix=prefix,
+                   zoh_header=header, real=real, zoh_real_header=real_header)
+    return {f"{prefix}{name}": template(f"cores/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
 
 
 def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSources:

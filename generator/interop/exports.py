@@ -10,12 +10,13 @@ from .loop import ExportError, LoopFmus, check_target, find_loop_fmus
 from .signal_source import Experiment
 from .ssp import write_ssp
 
-EXPORT_KINDS = ("ssp", "container", "mat")
+EXPORT_KINDS = ("ssp", "container", "mat", "c")   # c: interop/c_export.py
 
 
 def default_target(kind: str, model: str, design: str) -> Path:
-    """`<model>_<design>_loop.ssp` / `_loop.fmu` / `_controller.mat` in the current folder."""
-    suffix = {"ssp": "_loop.ssp", "container": "_loop.fmu", "mat": "_controller.mat"}[kind]
+    """`<model>_<design>_loop.ssp` / `_loop.fmu` / `_controller.mat` / the folder `_c` (the C
+    library) in the current folder."""
+    suffix = {"ssp": "_loop.ssp", "container": "_loop.fmu", "mat": "_controller.mat", "c": "_c"}[kind]
     return Path(f"{model}_{design}{suffix}")
 
 
@@ -34,18 +35,20 @@ def export_mat(out_path: str | Path, loop: LoopFmus) -> Path:
 
 def export_loop(kind: str, *, fmus_dir: str | Path, model: str, design: str,
                 reference: Signal | str | float, disturbance: Signal | str | float,
-                stop_time: float, step_size: float, out: str | Path | None = None,
+                stop_time: float, step_size: float | None, out: str | Path | None = None,
                 fmi_version: int | None = None) -> Path:
     """Export the loop of `<fmus_dir>/<model>_plant.fmu` and `<model>_<design>_controller.fmu`.
 
     Parameters
     ----------
-    kind : {'ssp', 'container', 'mat'}
-        An SSP archive, one container FMU of the closed loop, or the controller for MATLAB.
+    kind : {'ssp', 'container', 'mat', 'c'}
+        An SSP archive, one container FMU of the closed loop, the controller for MATLAB, or the
+        controller as a standalone C99 library (a folder; c_export.py).
     reference, disturbance : Signal or str or float
         The exported loop's signals (signal syntax of `lpvfmu simulate`; not used by 'mat').
     stop_time, step_size : float
-        The exported loop's default experiment (not used by 'mat').
+        The exported loop's default experiment (not used by 'mat'); 'c': step_size is the
+        library's fixed step h (None: the controller FMU's default experiment step).
     out : path, optional
         Target file (default: `default_target`).
     fmi_version : int, optional
@@ -53,12 +56,15 @@ def export_loop(kind: str, *, fmus_dir: str | Path, model: str, design: str,
 
     Returns
     -------
-    Path of the written file. Raises ExportError (an LpvFmuError) on bad input.
+    Path of the written file (folder for 'c'). Raises ExportError (an LpvFmuError) on bad input.
     """
     if kind not in EXPORT_KINDS:
         raise ExportError(f"unknown export kind '{kind}' (use {', '.join(EXPORT_KINDS)})")
-    loop = find_loop_fmus(fmus_dir, model, design)
     target = Path(out) if out is not None else default_target(kind, model, design)
+    if kind == "c":
+        from .c_export import export_c
+        return export_c(target, fmus_dir=fmus_dir, model=model, design=design, step_size=step_size)
+    loop = find_loop_fmus(fmus_dir, model, design)
     if kind == "mat":
         return export_mat(target, loop)
     experiment = Experiment(stop_time=stop_time, step_size=step_size)
