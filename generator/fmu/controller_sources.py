@@ -148,7 +148,7 @@ def controller_context(controller: RealizedController, plant: Plant,
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
     description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
-                   f"guarantee: {inc.guarantee}")
+                   f"guarantee: {inc.guarantee.text()}")
     component = dict(
         math,
         title=f"{plant.name} {inc.design} controller",
@@ -167,7 +167,7 @@ def controller_header_lines(controller: RealizedController, what: str, model_sou
     return header_lines(
         what, model_source,
         [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
-         f"Guarantee: {inc.guarantee}",
+         f"Guarantee: {inc.guarantee.text()}",
          "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
                                     zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
 
