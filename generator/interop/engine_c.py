@@ -44,12 +44,12 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..errors import SimulationError
+from ..errors import IncompleteSimulation, SimulationError
 from ..sim.fmi import FmuInfo, inspect_fmu
 from ..sim.master import MAX_RUN_MEMORY, check_options, exchange_layout, last_log, wire
 from ..sim.master import cosimulate as fmpy_cosimulate
 from ..sim.plan import SetInputs
-from ..sim.results import CoSimResult, IncompleteSimulation
+from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal, time_grid
 
 #: the engines of `lpvfmu simulate/campaign --engine`: the compiled one and the fmpy master
@@ -305,9 +305,8 @@ class EngineSession:
             if error is None:
                 out.append(result)
             else:
-                exc = IncompleteSimulation(error, result)
-                exc.crash_signal = code if kind == "crashed" else None
-                out.append(exc)
+                out.append(IncompleteSimulation(error, result,
+                                                crash_signal=code if kind == "crashed" else None))
         return out
 
 

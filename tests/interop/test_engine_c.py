@@ -27,12 +27,11 @@ from generator.campaign.tasks import (
     simulate_runs,
 )
 from generator.cli import main
-from generator.errors import SimulationError
+from generator.errors import IncompleteSimulation, SimulationError
 from generator.experiment.scenario import PAPER
 from generator.interop import engine_c
 from generator.sim.closed_loop import closed_loop_connections
 from generator.sim.master import cosimulate as fmpy_cosimulate
-from generator.sim.results import IncompleteSimulation
 
 
 @pytest.fixture(scope="module")
