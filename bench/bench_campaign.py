@@ -5,8 +5,10 @@ Sections (``--sections``, default all but ``budget``), each printing medians ove
   steps       µs per communication step of one closed-loop run (Duffing li2, a random campaign
               pair's signals: both FMUs and rho change every step), the compiled engine
               (``--engine c``) against the fmpy master, in the same process, interleaved;
-              targets <= 1.5 µs and >= 5x. The stepping loop only (loop_time), and the whole
-              call per run (with the signal sampling and, for fmpy, unpack/instantiate/free).
+              targets <= 1.5 µs and >= 5x. The stepping loop only (loop_time), the whole
+              call per run (with the signal sampling and, for fmpy, unpack/instantiate/free),
+              and the whole call's CPU time (the loop runs in the calling thread; on a shared
+              machine the wall time also holds the waits for a core).
   workers     runs per second of the campaign's pair tasks on a LocalCluster with 1 and with 2
               worker processes (cluster start and a warm-up round excluded), per engine, and
               the 2-worker speed-up.
@@ -74,12 +76,13 @@ def bench_steps(inputs, specs, root: Path, repeats: int) -> None:
     kw = dict(stop_time=stop, step_size=cfg.signals.step_size, signals=signals, record=record,
               progress=False)
     c_cosimulate(fmus, list(cfg.connections), **kw)         # compile/load, first session
-    loop, wall = {"c": [], "fmpy": []}, {"c": [], "fmpy": []}
+    loop, wall, cpu = ({"c": [], "fmpy": []} for _ in range(3))
     for _ in range(repeats):
         for name, run in (("fmpy", fmpy_cosimulate), ("c", c_cosimulate)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             res = run(fmus, list(cfg.connections), **kw)
             wall[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.thread_time() - c0)
             loop[name].append(res.loop_time / res.steps_done)
     rho = res[cfg.scheduling[0]]
     moving = float(np.mean(np.diff(rho[:, None] if rho.ndim == 1 else rho, axis=0) != 0))
@@ -92,6 +95,11 @@ def bench_steps(inputs, specs, root: Path, repeats: int) -> None:
           f"us/step: {lf / lc:5.1f}x (target >= 5x)")
     print(f"  whole call:    c {wc / n * 1e6:6.2f} us/step ({wc * 1e3:.1f} ms/run), fmpy "
           f"{wf / n * 1e6:6.2f} us/step ({wf * 1e3:.1f} ms/run): {wf / wc:5.1f}x")
+    # CPU time of this thread (the C loop runs in it): what the run costs without the waits
+    # for a core of a shared machine
+    cc, cf = statistics.median(cpu["c"]), statistics.median(cpu["fmpy"])
+    print(f"  whole call, CPU time of the thread: c {cc / n * 1e6:6.2f} us/step, fmpy "
+          f"{cf / n * 1e6:6.2f} us/step: {cf / cc:5.1f}x")
 
 
 def start_engine(inputs, specs, workers: int):

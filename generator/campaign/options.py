@@ -3,7 +3,10 @@
 from ..experiment.scenario import PAPER
 
 DEFAULT_PAIRS = 100
-DEFAULT_SEARCH_BUDGET = 300      # evaluations of the worst-case search
+#: evaluations of the worst-case search: 300 on the fmpy master before the compiled engine;
+#: a search evaluation (a pair task) runs 4.5x faster with --engine c on 2 workers
+#: (bench/bench_campaign.py, workers), so 4 x 300 fits in the old search's wall time
+DEFAULT_SEARCH_BUDGET = 1200
 MIN_SEARCH_BUDGET = 10
 DEFAULT_SAMPLES = 50             # Monte Carlo samples
 

@@ -185,7 +185,8 @@ _FAULTY_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 
 def faulty_fmu(out_dir: Path, fault: int, name: str = "faulty") -> Path:
     """The FMI 2 FMU of faulty_fmu.c (y = u) built for this machine with FAULT=fault: 0 never
-    fails, 1 returns fmi2Error from t = 0.5 s on (with a log message), 2 crashes from 0.5 s on."""
+    fails, 1 returns fmi2Error from t = 0.5 s on (with a log message), 2 crashes from 0.5 s on,
+    3 kills its process (SIGKILL) at 0.5 s."""
     import zipfile
 
     from generator.fmu.build import binary_folder

@@ -210,6 +210,35 @@ def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
     assert good.complete and good.error is None
 
 
+@pytest.mark.slow
+def test_a_task_that_keeps_killing_its_worker_stops_the_campaign(tmp_path):
+    """SIGKILL cannot be caught: the worker dies, the task is resubmitted a bounded number of
+    times, then one CampaignError names it (no endless loop)."""
+    import dask
+
+    from generator.campaign.engine import MAX_RESUBMISSIONS
+    from generator.errors import CampaignError
+
+    names = {fault: faulty_fmu(tmp_path, fault, f"faulty{fault}") for fault in (0, 3)}
+    files = {fmu_digest(p.read_bytes()): (p.name, p.read_bytes()) for p in names.values()}
+    sha = {fault: fmu_digest(p.read_bytes()) for fault, p in names.items()}
+    cfg = RunConfig(plant_fmu=sha[3], controller_fmu=sha[0],
+                    connections=(("plant.y", "controller.u"),), reference_inputs=(),
+                    disturbance_inputs=("plant.u",), outputs=("plant.y",),
+                    controls=("controller.y",), scheduling=(), rho_lower=(), rho_upper=(),
+                    signals=types.SimpleNamespace(step_size=0.1), norms=None)
+    samples = [(np.zeros((11, 0)), np.linspace(0.0, 1.0, 11)[:, None])]
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        engine = Engine.start(workers=1, scheduler=None, files=files)
+        try:
+            with pytest.raises(CampaignError, match="task engine-c-kill killed its worker"):
+                engine.run([Task("engine-c-kill", simulate_runs, (cfg, samples))], None,
+                           progress=False, label="kill")
+            assert engine.resubmitted == MAX_RESUBMISSIONS
+        finally:
+            engine.close()
+
+
 def test_unknown_engine_is_one_clear_error(capsys, tmp_path):
     with pytest.raises(SimulationError, match="unknown engine 'gpu' .use c or fmpy."):
         engine_c.check_engine("gpu")
