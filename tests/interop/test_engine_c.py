@@ -239,6 +239,19 @@ def test_a_task_that_keeps_killing_its_worker_stops_the_campaign(tmp_path):
             engine.close()
 
 
+def test_simulate_with_either_engine_writes_the_same_trajectory(loops, tmp_path):
+    folder = loops[2]
+    texts = {}
+    for engine in ("fmpy", "c"):
+        out = tmp_path / engine
+        assert main(["simulate", "--plant", str(folder / "duffing_plant.fmu"), "--controller",
+                     str(folder / "duffing_li2_controller.fmu"), "--stop-time", "6",
+                     "--reference", "step:0:0.3:1", "--disturbance", "constant:6",
+                     "--engine", engine, "--out", str(out), "--no-progress"]) == 0
+        texts[engine] = (out / "trajectory.csv").read_text()
+    assert texts["c"] == texts["fmpy"]
+
+
 def test_unknown_engine_is_one_clear_error(capsys, tmp_path):
     with pytest.raises(SimulationError, match="unknown engine 'gpu' .use c or fmpy."):
         engine_c.check_engine("gpu")
