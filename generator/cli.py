@@ -1,4 +1,4 @@
-"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export.
+"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export, report.
 
 This module owns argparse and every line printed; it calls the library (`generator`'s public
 API) with explicit keyword arguments. User errors (LpvFmuError, a bad command line, an OS error
@@ -222,7 +222,21 @@ def cmd_generate(args) -> int:
         summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, Path(args.out))
         print(format_experiment_summary(summary))
         ok &= bool(summary.get("passed", True))
+    _write_report(args.out)
     return 0 if ok else 1
+
+
+def _write_report(folder) -> None:
+    from .report import write_report
+    t = time.perf_counter()
+    written = write_report(folder)
+    print(f"wrote {written.page} ({time.perf_counter() - t:.2f} s; figures in "
+          f"{written.page.parent / 'design'})")
+
+
+def cmd_report(args) -> int:
+    _write_report(args.folder)
+    return 0
 
 
 def cmd_simulate(args) -> int:
@@ -328,6 +342,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
                                  "_controller.mat in the current folder)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("report", help="(re)build DIR/report.html from a generate or campaign output",
+                       description="Build DIR/report.html, one self-contained page (the model, each "
+                       "design's guarantee, verification and frozen-rho frequency responses, the "
+                       "experiment, the campaign), from the files 'lpvfmu generate' or 'lpvfmu "
+                       "campaign' wrote in DIR; the frozen-rho figures also as DIR/design/*.png.")
+    p.add_argument("folder", metavar="DIR", help="a generate --out or campaign --out folder")
+    p.set_defaults(func=cmd_report)
 
     from .campaign.cli import add_campaign_parser
     add_campaign_parser(sub)

@@ -41,3 +41,7 @@ class BuildError(LpvFmuError):
 
 class SimulationError(LpvFmuError):
     """Co-simulation failed (bad FMU, bad connection, FMU error mid-run)."""
+
+
+class ReportError(LpvFmuError):
+    """A folder `lpvfmu report` cannot build a page from (nothing of ours in it, a damaged file)."""

@@ -23,9 +23,11 @@ ALLOWED = {
     "sim": {"foundation"},
     "interop": {"foundation", "model", "lpv", "synthesis", "fmu", "sim"},
     "experiment": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop"},
-    "campaign": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment"},
+    "report": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment"},
+    "campaign": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
+                 "report"},
     "top": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
-            "campaign"},
+            "report", "campaign"},
 }
 FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs",
               "generator.__init__"}

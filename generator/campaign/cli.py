@@ -74,7 +74,9 @@ def campaign_command(args) -> int:
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
                        out_dir=args.out, progress=not args.no_progress)
     print(format_summary(res.summary))
-    print(f"wrote {', '.join(str(p) for p in res.files)}")
+    from ..report import write_report
+    page = write_report(args.out).page
+    print(f"wrote {', '.join(str(p) for p in res.files)}, {page}")
     return 1 if res.passed is False else 0
 
 

@@ -1,0 +1,384 @@
+"""`report.html`: one self-contained page per `generate` or `campaign` output folder.
+
+`write_report(folder)` reads what is on disk (sources.py), computes the frozen-rho responses of
+every design (frozen.py), draws them (figures.py; also written as PNG under `<folder>/design/`)
+and renders `templates/report/page.html.j2`: figures inline as PNG data URIs, CSS inline, a few
+lines of script for the tabs (without script every section shows), nothing fetched. The
+template receives text and numbers already formatted here; it computes nothing.
+"""
+
+from __future__ import annotations
+
+import base64
+import functools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import __version__
+from ..designs import design_of
+from ..files import atomic_output
+from ..model.expressions import expression_to_text
+from ..model.plant import Plant
+from .figures import bode_figure, poles_figure, sensitivity_figure
+from .frozen import analyse, conditioning
+from .sources import ControllerRecord, ReportSources, read_sources
+
+REPORT_NAME = "report.html"
+DESIGN_FOLDER = "design"
+#: rows of campaign.csv shown on the page (the largest ratios first)
+CAMPAIGN_ROWS = 20
+_MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
+_YES = {True: "yes", False: "NO", None: "n/a"}
+
+
+@dataclass(frozen=True)
+class WrittenReport:
+    page: Path
+    figures: tuple[Path, ...]
+
+    def files(self) -> list[Path]:
+        return [self.page, *self.figures]
+
+
+def num(v, spec: str = ".4g") -> str:
+    """A number for the page; 'n/a' for a missing or non-finite one."""
+    if v is None or isinstance(v, bool):
+        return "n/a" if v is None else _YES[v]
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return format(f, spec) if math.isfinite(f) else "n/a"
+
+
+def _data_uri(png: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def _figure(png: bytes, alt: str, file: str | None = None) -> dict:
+    return {"src": _data_uri(png), "alt": alt, "file": file}
+
+
+def _file_figure(path: Path, alt: str, rel: str) -> dict | None:
+    return _figure(path.read_bytes(), alt, rel) if path.is_file() else None
+
+
+# ---- the model -------------------------------------------------------------------------------
+
+def _tf_text(tf) -> str:
+    def poly(c):
+        n = len(c) - 1
+        terms = [f"{v:g}" + ("" if n - k == 0 else " s" if n - k == 1 else f" s^{n - k}")
+                 for k, v in enumerate(c) if v != 0]
+        return " + ".join(terms) or "0"
+    return poly(tf.num) if tf.is_static else f"({poly(tf.num)}) / ({poly(tf.den)})"
+
+
+def _source_text(source: str) -> str:
+    return source if source.startswith("<") else Path(source).name
+
+
+def model_context(name: str, plant: Plant | str) -> dict:
+    if isinstance(plant, str):
+        return {"name": name, "missing": plant}
+    var = lambda v: {"name": v.name, "unit": v.unit or "-", "description": v.description}  # noqa: E731
+    return {
+        "name": plant.name, "missing": None, "description": plant.description,
+        "source": _source_text(plant.source),
+        "parameters": [{"name": k, "value": f"{v:g}"} for k, v in plant.parameters.items()],
+        "states": [var(v) | {"equation": f"d{v.name}/dt = {expression_to_text(f)}"}
+                   for v, f in zip(plant.states, plant.derivatives)],
+        "inputs": [var(v) for v in plant.inputs],
+        "disturbances": [var(v) | {"adds_to": v.adds_to} for v in plant.disturbances],
+        "outputs": [var(o) | {"equation": f"{o.name} = {expression_to_text(o.expression)}"}
+                    for o in plant.outputs],
+        "weights": [{"name": f"{w}[{i}]", "tf": _tf_text(tf)}
+                    for w in ("W1", "W2", "W3") for i, tf in enumerate(getattr(plant.wiring, w))],
+        "wiring": plant.wiring.kind,
+        "scheduling": [{"design": d, "name": s.name, "map": expression_to_text(s.map),
+                        "lower": f"{s.lower:g}", "upper": f"{s.upper:g}"}
+                       for d, spec in plant.designs.items() for s in spec.scheduling],
+    }
+
+
+# ---- a design --------------------------------------------------------------------------------
+
+def _rows(d: dict, prefix: str = "") -> list[dict]:
+    """A nested JSON object flattened to (field, value) rows for a table."""
+    rows = []
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            rows += _rows(v, key + ".")
+        elif isinstance(v, list) and len(v) > 8:
+            rows.append({"field": key, "value": f"[{len(v)} values]"})
+        else:
+            rows.append({"field": key, "value": num(v, ".6g") if isinstance(v, (int, float))
+                         else str(v)})
+    return rows
+
+
+def _guarantee(value) -> dict:
+    """The guarantee: the JSON's text (format 1) or a structured record (its text and fields)."""
+    if isinstance(value, dict):
+        text = value.get("text") or value.get("statement") or ""
+        return {"text": text, "rows": _rows({k: v for k, v in value.items()
+                                             if k not in ("text", "statement")})}
+    return {"text": str(value or ""), "rows": []}
+
+
+#: fields of a controller JSON with the sampled-data analysis, when the synthesis wrote one
+SAMPLED_DATA_FIELDS = ("sampled_data", "step_size_advice")
+
+
+def _units(plant) -> tuple[str, str]:
+    if isinstance(plant, Plant):
+        units = lambda vs: vs[0].unit if len({v.unit for v in vs}) == 1 else ""  # noqa: E731
+        return units(plant.outputs), units(plant.inputs)
+    return "", ""
+
+
+def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, bytes]]]:
+    data = rec.data
+    design = design_of(rec.design)
+    ver = data.get("verification") or {}
+    checks = [{"state": _MARK.get(c["state"], c["state"]), "name": c["check"],
+               "measured": c["measured"]} for c in ver.get("checks", [])]
+    cond = conditioning(data)
+    a = analyse(data)
+    y_unit, u_unit = _units(plant)
+    stem = f"{rec.model}_{rec.design}"
+    what = f"{rec.model}, design {rec.design} (gamma = {rec.gamma:.4g})"
+    pngs = [(f"{stem}_sensitivities.png", sensitivity_figure(
+                a, f"{what}: closed-loop channels at frozen rho", y_unit=y_unit, u_unit=u_unit)),
+            (f"{stem}_controller_bode.png", bode_figure(
+                a, f"{what}: frozen controller dK(rho)", y_unit=y_unit, u_unit=u_unit)),
+            (f"{stem}_poles.png", poles_figure(
+                a, f"{what}: poles of the frozen loops over P"))]
+    alts = ("singular values of S, KS and T with the inverse weights at frozen rho",
+            "Bode plot of the frozen controller", "poles of the frozen closed loops over P")
+    sampled = [{"name": f, "rows": _rows(data[f]) if isinstance(data[f], dict)
+                else [{"field": f, "value": str(data[f])}]}
+               for f in SAMPLED_DATA_FIELDS if data.get(f) is not None]
+    ctx = {
+        "id": f"design-{rec.model}-{rec.design}", "model": rec.model, "name": rec.design,
+        "file": rec.path.name, "preset": data.get("preset"),
+        "gamma": f"{rec.gamma:.6g}", "gamma_full": repr(rec.gamma),
+        "incremental": design.incremental, "realization": (data.get("realization") or {}).get("form"),
+        "guarantee": _guarantee(data.get("guarantee")),
+        "options": _rows(data.get("options") or {}),
+        "solver": [r for r in _rows(data.get("solver") or {}) if r["field"] != "lmi_points"],
+        "verification": {"points": ver.get("points"), "passed": ver.get("passed"),
+                         "checks": checks},
+        "sampled_data": sampled,
+        "conditioning": [{"matrix": k, "cond": f"{v['cond']:.3g}",
+                          "rho": ", ".join(f"{r:.3g}" for r in v["rho"] or [])}
+                         for k, v in cond.items()],
+        "fastest_pole": num(ver.get("fastest_pole"), ".4g"),
+        "fastest_pole_rho": ", ".join(f"{r:.3g}" for r in ver.get("fastest_pole_rho") or []),
+        "frozen_points": ", ".join("(" + ", ".join(f"{r:.3g}" for r in p.rho) + ")"
+                                   for p in a.points),
+        "figures": [_figure(png, alt, f"{DESIGN_FOLDER}/{name}")
+                    for (name, png), alt in zip(pngs, alts)],
+    }
+    return ctx, pngs
+
+
+# ---- the experiment --------------------------------------------------------------------------
+
+def _case_of(run: dict) -> str:
+    if run.get("case"):
+        return str(run["case"])
+    return f"d{run['disturbance_N']:g}" if run.get("disturbance_N") is not None else "run"
+
+
+def experiment_context(sources: ReportSources, y_unit: str = "", u_unit: str = "") -> dict | None:
+    from ..experiment.runner import checks_state, deviations
+
+    exp = sources.experiment
+    if exp is None:
+        return None
+    s = exp.summary
+    figures, used = [], set()
+    names = [Path(f).name for f in s.get("figures", [])]
+    cases: dict[str, dict] = {}
+    yu, uu = (f" [{y_unit}]" if y_unit else ""), (f" [{u_unit}]" if u_unit else "")
+    for r in s.get("runs", []):
+        case = _case_of(r)
+        c = cases.setdefault(case, {"name": case, "runs": [], "figures": [], "verdict_names": [],
+                                    "metric_names": []})
+        run = {"name": f"{r.get('design')}_{case}", "design": r.get("design"),
+               "complete": bool(r.get("complete")), "error": r.get("error"),
+               "checks_state": "FAIL", "checks": [], "checks_note": None, "verdicts": {},
+               "metrics": {}}
+        if r.get("complete"):
+            m = r.get("metrics", {})
+            db, da = deviations(r)
+            run |= {"checks_state": checks_state(r),
+                    "checks": [{"name": k, "state": "pass" if v else "FAIL"}
+                               for k, v in (r.get("checks") or {}).items()],
+                    "checks_note": r.get("checks_note"),
+                    "verdicts": {k: _YES.get(v, str(v)) for k, v in (r.get("verdicts") or {}).items()},
+                    "metrics": dict([
+                        ("overshoot [%]", num(m.get("overshoot_percent"), ".1f")),
+                        ("settling time [s]", num(m.get("settling_time"), ".2f")),
+                        (f"max |e| over the last window{yu}", num(m.get("max_abs_e_last"), ".3g")),
+                        (f"peak-to-peak e over the last window{yu}",
+                         num(m.get("peak_to_peak_e_last"), ".3g")),
+                        ("max rho", num(m.get("max_rho"), ".3g")),
+                        ("time rho outside P [s]", num(m.get("time_rho_outside"), ".3g")),
+                        (f"u range{uu}", f"[{num(m.get('u_min'), '.3g')}, {num(m.get('u_max'), '.3g')}]"),
+                        (f"max |dy| vs the sampled-data reference{yu}", num(db, ".2g")),
+                        (f"max |dy| vs the continuous reference{yu}", num(da, ".2g"))])}
+        for k in run["verdicts"]:
+            if k not in c["verdict_names"]:
+                c["verdict_names"].append(k)
+        for k in run["metrics"]:
+            if k not in c["metric_names"]:
+                c["metric_names"].append(k)
+        c["runs"].append(run)
+    for case, c in cases.items():
+        for n in names:
+            if Path(n).stem.endswith(f"_{case}"):
+                path = exp.folder / n
+                f = _file_figure(path, f"experiment, case {case}", f"experiment/{n}")
+                if f:
+                    c["figures"].append(f)
+                    used.add(n)
+    for n in names:
+        if n not in used:
+            f = _file_figure(exp.folder / n, f"experiment figure {n}", f"experiment/{n}")
+            if f:
+                figures.append(f)
+    claim = s.get("claim")
+    head = (f"{s.get('kind', 'model')} experiment: {num(s.get('stop_time'), 'g')} s, "
+            f"h = {num(s.get('step_size'), 'g')} s, {s.get('mode')}")
+    if s.get("reference_signal"):
+        head += f", reference {s['reference_signal']}"
+    return {"head": head, "passed": s.get("passed"), "errors": s.get("errors", []),
+            "note": (s.get("experiment") or {}).get("note"),
+            "figures": figures, "cases": list(cases.values()),
+            "claim": None if not claim else {
+                "reproduced": claim.get("reproduced"), "statement": claim.get("statement"),
+                "evidence": claim.get("evidence", []),
+                "verdicts": [{"name": k, "value": _YES.get(v, str(v))}
+                             for k, v in (claim.get("verdicts") or {}).items()]}}
+
+
+# ---- a campaign ------------------------------------------------------------------------------
+
+CAMPAIGN_COLUMNS = ("kind", "pair", "member", "mode", "ratio", "rho_in_P", "guarantee_applies",
+                    "max_rho", "max_rho_rate", "norm_z", "norm_w", "complete")
+
+
+def campaign_context(sources: ReportSources) -> dict | None:
+    c = sources.campaign
+    if c is None:
+        return None
+    s = c.summary
+    gamma = s.get("gamma")
+    kinds = [{"kind": k, "count": v.get("count"), "inside": v.get("count_rho_in_P"),
+              "applies": v.get("count_guarantee_applies"),
+              "max_in": num(v.get("max_ratio_rho_in_P")),
+              "over_gamma": num(v.get("max_ratio_rho_in_P_over_gamma"), ".3f"),
+              "max_all": num(v.get("max_ratio_all")),
+              "above": v.get("count_rho_in_P_above_gamma")}
+             for k, v in (s.get("kinds") or {}).items()]
+
+    def ratio(row):
+        try:
+            return float(row.get("ratio") or "nan")
+        except ValueError:
+            return math.nan
+    ranked = sorted((r for r in c.rows if not math.isnan(ratio(r))), key=ratio, reverse=True)
+    figures = [f for f in (_file_figure(c.folder / n, alt, n) for n, alt in (
+        ("ratio_distribution.png", "distribution of the measured gains against gamma"),
+        ("worst_case.png", "the worst case's signals"))) if f]
+    verdict = s.get("verdict") or {}
+    return {"head": (f"campaign of {s.get('model')} {s.get('design')} (preset {s.get('preset')}): "
+                     f"gamma = {num(gamma)}, {s.get('pairs')} pairs, T = {num(s.get('horizon'), 'g')}"
+                     f" s, h = {num(s.get('step_size'), 'g')} s, seed {s.get('seed')}"),
+            "gamma": num(gamma, ".6g"), "design": s.get("design"),
+            "verdict": verdict.get("text"), "passed": _YES.get(verdict.get("passed"), "n/a"),
+            "guarantee": _guarantee(s.get("guarantee")), "kinds": kinds,
+            "search": _rows(s["search"]) if s.get("search") else [],
+            "worst": _rows(s["worst_case"]) if s.get("worst_case") else [],
+            "montecarlo": _rows(s["montecarlo"].get("fractions") or {}) if s.get("montecarlo") else [],
+            "figures": figures, "columns": CAMPAIGN_COLUMNS,
+            "rows": [[r.get(k, "") for k in CAMPAIGN_COLUMNS] for r in ranked[:CAMPAIGN_ROWS]],
+            "rows_total": len(c.rows), "rows_shown": min(len(ranked), CAMPAIGN_ROWS)}
+
+
+# ---- the page --------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def _template():
+    import jinja2
+
+    # templates/ is installed as the package generator.templates (pyproject.toml)
+    env = jinja2.Environment(loader=jinja2.PackageLoader("generator.templates", "report"),
+                             autoescape=True, undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True)
+    return env.get_template("page.html.j2")
+
+
+def render_page(sources: ReportSources) -> tuple[str, list[tuple[str, bytes]]]:
+    """The page's HTML and the design figures (file name, PNG bytes)."""
+    models = [model_context(name, plant) for name, plant in sources.models.items()]
+    designs, pngs = [], []
+    for rec in sources.controllers:
+        ctx, figs = design_context(rec, sources.models.get(rec.model))
+        designs.append(ctx)
+        pngs += figs
+    first = next(iter(sources.models.values()), None)
+    experiment = experiment_context(sources, *_units(first))
+    campaign = campaign_context(sources)
+    tabs = ([{"id": "model", "label": "Model"}] if models else [])
+    tabs += [{"id": d["id"], "label": f"Design {d['name']}" + (f" ({d['model']})" if len(models) > 1
+                                                                else "")} for d in designs]
+    if experiment:
+        tabs.append({"id": "experiment", "label": "Experiment"})
+    if campaign:
+        tabs.append({"id": "campaign", "label": "Campaign"})
+    title = (f"lpvfmu report: {', '.join(sources.models) or (campaign or {}).get('design', '')}"
+             f" ({sources.kind})")
+    html = _template().render(title=title, generator=f"lpvfmu {__version__}",
+                              folder=sources.folder.name, kind=sources.kind, tabs=tabs,
+                              models=models, designs=designs, experiment=experiment,
+                              campaign=campaign)
+    return html, pngs
+
+
+def write_report(folder: str | Path) -> WrittenReport:
+    """Build `<folder>/report.html` (and the frozen-rho PNGs under `<folder>/design/`) from the
+    output of `lpvfmu generate` or `lpvfmu campaign` in `folder`.
+
+    Parameters
+    ----------
+    folder : path
+        A `generate --out` or `campaign --out` folder.
+
+    Returns
+    -------
+    WrittenReport
+        The page and the figure files. Raises ReportError (an LpvFmuError) for a folder that
+        holds neither output; nothing is written then.
+
+    Examples
+    --------
+    >>> write_report("fmus").page                                  # doctest: +SKIP
+    PosixPath('fmus/report.html')
+    """
+    sources = read_sources(folder)
+    html, pngs = render_page(sources)
+    written = []
+    for name, png in pngs:
+        path = sources.folder / DESIGN_FOLDER / name
+        with atomic_output(path, suffix=".png") as tmp:
+            tmp.write_bytes(png)
+        written.append(path)
+    page = sources.folder / REPORT_NAME
+    with atomic_output(page, suffix=".html") as tmp:
+        tmp.write_text(html, encoding="utf-8")
+    return WrittenReport(page=page, figures=tuple(written))

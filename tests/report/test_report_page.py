@@ -1,0 +1,209 @@
+"""The report page (generator/report/): the frozen-rho responses are the synthesized loop's, the
+page shows what the files hold, is self-contained, and bad folders are one clear error."""
+
+from __future__ import annotations
+
+import json
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from generator.cli import main
+from generator.experiment.runner import checks_state
+from generator.report.frozen import analyse, loop_states
+from generator.report.page import REPORT_NAME
+from generator.synthesis.hinf import closed_loop
+
+MAX_BYTES = 3 * 1024 * 1024
+
+
+def _controllers(folder: Path) -> dict[str, dict]:
+    return {json.loads(p.read_text())["design"]: json.loads(p.read_text())
+            for p in sorted(folder.glob("*_controller.json"))}
+
+
+class _Page(HTMLParser):
+    """Every <img> src, every element with a data-* attribute and its text."""
+
+    def __init__(self):
+        super().__init__()
+        self.images, self.marked, self.links, self._open = [], [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.images.append(a.get("src", ""))
+        for k in ("href", "src"):
+            if k in a and tag != "img":
+                self.links.append(a[k])
+        if tag in ("link", "iframe", "object", "embed") or (tag == "script" and "src" in a):
+            self.links.append(a.get("src") or a.get("href") or a.get("data") or tag)
+        data = {k: v for k, v in a.items() if k.startswith("data-")}
+        if data and tag in ("span", "td", "p"):
+            self._open.append([tag, data, ""])
+
+    def handle_data(self, text):
+        for entry in self._open:
+            entry[2] += text
+
+    def handle_endtag(self, tag):
+        if self._open and self._open[-1][0] == tag:
+            self.marked.append(self._open.pop())
+
+
+def _parse(path: Path) -> _Page:
+    page = _Page()
+    page.feed(path.read_text(encoding="utf-8"))
+    return page
+
+
+def _value(page: _Page, attr: str, value: str | None = None) -> list[str]:
+    return [text.strip() for _, data, text in page.marked
+            if attr in data and (value is None or data[attr] == value)]
+
+
+# ---- the mathematics ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("design", ["l2", "li2"])
+def test_frozen_channels_are_the_synthesized_closed_loop(generated, design):
+    """|W1 S| and |W2 K S| computed from G, K and the weights (python-control) equal the
+    r -> z channels of the generalized plant's lower LFT with dK (hinf.closed_loop) at every
+    plotted frequency, and stay below gamma (the synthesis' bound)."""
+    data = _controllers(generated)[design]
+    a = analyse(data)
+    s = 1j * a.omega[:, None, None]
+    by_rho = {tuple(x["rho"]): x for x in data["samples"]}
+    assert len(a.points) == 5
+    for p in a.points:
+        x = by_rho[p.rho]
+        P = {k: np.atleast_2d(np.array(v)) for k, v in x["plant"].items()}
+        K = [np.atleast_2d(np.array(x["controller"][k])) for k in ("Ak", "Bk", "Ck", "Dk")]
+        A, B, C, D = closed_loop(P, *K)
+        Tzw = C @ np.linalg.solve(s * np.eye(len(A)) - A, B) + D      # (omega, z, w)
+        z1_r, z2_r = np.abs(Tzw[:, 0, 0]), np.abs(Tzw[:, 1, 0])
+        # rtol 1e-5: at 1e-5 rad/s both evaluations solve with sI - A near the weights' slow pole
+        np.testing.assert_allclose(a.W1_mag[0] * p.sv_S[0], z1_r, rtol=1e-5)
+        np.testing.assert_allclose(a.W2_mag[0] * p.sv_KS[0], z2_r, rtol=1e-5)
+        assert np.max(a.W1_mag[0] * p.sv_S[0]) <= a.gamma * (1 + 1e-3)
+        assert np.max(a.W2_mag[0] * p.sv_KS[0]) <= a.gamma * (1 + 1e-3)
+        # S + T = 1 (SISO): |1 - |T|| <= |S| <= 1 + |T|
+        S, T = p.sv_S[0], p.sv_T[0]
+        assert np.all(np.abs(1 - T) <= S + 1e-12)
+        assert np.all(S <= 1 + T + 1e-12)
+        assert np.max(np.abs(1 - T) / S) > 0.5       # not vacuous: tight where |T| << 1
+
+
+def test_loop_states_and_poles(generated, duffing):
+    """The loop's states are the plant's (the weights' are not both reached from u and seen at
+    y); its poles are eigenvalues of the frozen generalized closed loop."""
+    from generator.lpv.genplant import generalized_plant
+
+    data = _controllers(generated)["li2"]
+    gp = generalized_plant(duffing, "li2")
+    states = loop_states(data["samples"])
+    assert [gp.state_names[i] for i in states] == [s.name for s in duffing.states]
+    a = analyse(data)
+    for x, poles in zip(data["samples"], a.poles):
+        P = {k: np.atleast_2d(np.array(v)) for k, v in x["plant"].items()}
+        K = [np.atleast_2d(np.array(x["controller"][k])) for k in ("Ak", "Bk", "Ck", "Dk")]
+        eig = np.linalg.eigvals(closed_loop(P, *K)[0])
+        assert len(poles) == len(states) + len(K[0])
+        for p in poles:
+            assert np.min(np.abs(eig - p)) <= 1e-6 * max(1.0, abs(p))
+        assert np.all(poles.real < 0)
+
+
+# ---- the page --------------------------------------------------------------------------------
+
+def test_generate_writes_a_self_contained_page(generated):
+    page_path = generated / REPORT_NAME
+    assert page_path.stat().st_size <= MAX_BYTES
+    page = _parse(page_path)
+    html = page_path.read_text(encoding="utf-8")
+    # every figure inline, nothing fetched
+    assert len(page.images) >= 6 + 3
+    assert all(src.startswith("data:image/png;base64,") for src in page.images)
+    assert page.links == []
+    assert not re.search(r"https?://", html)
+    assert str(generated) not in html          # no absolute path of this machine
+    # the frozen-rho figures are files too, real PNGs
+    pngs = sorted((generated / "design").glob("*.png"))
+    assert len(pngs) == 3 * len(_controllers(generated))
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+
+
+def test_page_shows_what_the_files_hold(generated):
+    page = _parse(generated / REPORT_NAME)
+    for design, data in _controllers(generated).items():
+        (shown,) = _value(page, "data-gamma", design)
+        assert float(shown) == pytest.approx(data["gamma"], rel=5e-6)
+    summary = json.loads((generated / "experiment" / "summary.json").read_text())
+    for run in summary["runs"]:
+        name = f"{run['design']}_{run.get('case') or 'd%g' % run['disturbance_N']}"
+        (shown,) = _value(page, "data-checks-state", name)
+        assert shown == (checks_state(run) if run.get("complete") else "FAIL")
+    verdicts = (summary.get("claim") or {}).get("verdicts", {})
+    assert verdicts
+    for name, value in verdicts.items():
+        assert _value(page, "data-verdict", name) == [{True: "yes", False: "NO"}[value]]
+    states = [t for t in _value(page, "data-check-state")]
+    expected = [c["state"].replace("fail", "FAIL") for d in _controllers(generated).values()
+                for c in d["verification"]["checks"]]
+    assert states == expected
+
+
+def test_report_command_rebuilds_the_page(generated, tmp_path, capsys):
+    """`lpvfmu report DIR` on a copy of the folder gives the same page."""
+    import shutil
+    copy = tmp_path / "copy"
+    shutil.copytree(generated, copy)
+    (copy / REPORT_NAME).unlink()
+    shutil.rmtree(copy / "design")
+    assert main(["report", str(copy)]) == 0
+    assert "report.html" in capsys.readouterr().out
+    # the same page, but for the folder's name in its header
+    named = f"<code>{generated.name}</code>"
+    assert (copy / REPORT_NAME).read_text() == \
+        (generated / REPORT_NAME).read_text().replace(named, "<code>copy</code>", 1)
+
+
+def test_campaign_writes_its_page(campaigned):
+    page = _parse(campaigned / REPORT_NAME)
+    summary = json.loads((campaigned / "summary.json").read_text())
+    (gamma,) = _value(page, "data-campaign-gamma")
+    assert float(gamma) == pytest.approx(summary["gamma"], rel=5e-6)
+    (verdict,) = _value(page, "data-campaign-verdict")
+    assert verdict == summary["verdict"]["text"]
+    (passed,) = _value(page, "data-campaign-passed")
+    assert passed == {True: "yes", False: "NO", None: "n/a"}[summary["verdict"]["passed"]]
+    assert all(src.startswith("data:image/png;base64,") for src in page.images)
+    assert len(page.images) >= 2 + 3          # histograms, worst case, the design's figures
+
+
+# ---- bad input -------------------------------------------------------------------------------
+
+def _user_error(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lpvfmu: error: ")
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+def test_report_on_a_folder_without_outputs(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("nothing of ours")
+    line = _user_error(capsys, ["report", str(tmp_path)])
+    assert str(tmp_path) in line and "generate" in line and "campaign" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+    line = _user_error(capsys, ["report", str(tmp_path / "missing")])
+    assert "not a folder" in line
+
+
+def test_report_on_a_damaged_controller_json(tmp_path, capsys):
+    (tmp_path / "duffing_li2_controller.json").write_text('{"format": 1,\n "design": ')
+    line = _user_error(capsys, ["report", str(tmp_path)])
+    assert "duffing_li2_controller.json:2: invalid JSON" in line
+    assert not (tmp_path / REPORT_NAME).exists() and not (tmp_path / "design").exists()
