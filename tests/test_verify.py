@@ -123,9 +123,12 @@ def test_verification_of_the_duffing_designs(designs, design, preset):
 
 
 def test_verification_grid_sizes(designs):
+    from generator.lpv.embedding import resolve_design
     from generator.lpv.genplant import generalized_plant
-    assert len(verification_grid(generalized_plant(designs.plant("duffing"), "li2"))) == 41
-    grid = verification_grid(generalized_plant(designs.plant("cubic_pendulum"), "li2"))
+    loaded = designs.plant("duffing")
+    assert len(verification_grid(generalized_plant(loaded, *resolve_design(loaded, "li2")))) == 41
+    loaded = designs.plant("cubic_pendulum")
+    grid = verification_grid(generalized_plant(loaded, *resolve_design(loaded, "li2")))
     assert grid.shape == (121, 2)
 
 
@@ -225,8 +228,8 @@ def wrong_realization(designs, monkeypatch):
 
 
 def test_gateaux_check_fails_for_a_wrong_realization(designs, wrong_realization):
-    err = gateaux_check(wrong_realization)
-    assert err > 1e3 * GATEAUX_TOL
+    err, tol = gateaux_check(wrong_realization)
+    assert tol <= GATEAUX_TOL and err > 1e3 * GATEAUX_TOL
     assert independent_gateaux_error(wrong_realization) > 1e-2
     # the frozen comparison cannot see it: only the time-varying check catches this error
     from generator.synthesis.verify import _frequency_check

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
-from ..designs import design_of
 from ..files import atomic_output
 from ..model.expressions import expression_to_text
 from ..model.plant import Plant
@@ -120,16 +119,31 @@ def _rows(d: dict, prefix: str = "") -> list[dict]:
 
 
 def _guarantee(value) -> dict:
-    """The guarantee: the JSON's text (format 1) or a structured record (its text and fields)."""
-    if isinstance(value, dict):
-        text = value.get("text") or value.get("statement") or ""
-        return {"text": text, "rows": _rows({k: v for k, v in value.items()
-                                             if k not in ("text", "statement")})}
+    """A guarantee given as text only (a campaign's summary)."""
     return {"text": str(value or ""), "rows": []}
 
 
-#: fields of a controller JSON with the sampled-data analysis, when the synthesis wrote one
-SAMPLED_DATA_FIELDS = ("sampled_data", "step_size_advice")
+def _guarantee_record(data: dict) -> tuple[dict, dict | None]:
+    """The controller's guarantee (its structured record: the claim, the rates of rho, where)
+    and the sampled-data figure with the step-size advice, when the JSON holds one."""
+    from ..interop.controller_json import guarantee_from_json
+
+    g = guarantee_from_json(data)
+    rows = [{"field": "kind", "value": g.kind}, {"field": "claim", "value": g.claim()},
+            {"field": "signals", "value": g.signal_class},
+            {"field": "rates of rho", "value": g.rate_text()},
+            {"field": "region", "value": g.region}, {"field": "time domain", "value": g.time_domain}]
+    if g.lmi_points:
+        rows.append({"field": "LMIs imposed", "value": g.lmi_points})
+    guarantee = {"text": g.text(with_sampled=False), "rows": rows, "kind": g.kind}
+    sd = g.sampled
+    if sd is None:
+        return guarantee, None
+    gamma = float(data["gamma"])
+    return guarantee, {
+        "text": sd.text(), "advice": sd.advice_text(),
+        "rows": [{"h": f"{h:g}", "norm": f"{n:.4g}", "over_gamma": f"{n / gamma:.3f}",
+                  "advised": h == sd.advised_step} for h, n in sd.advice]}
 
 
 def _units(plant) -> tuple[str, str]:
@@ -141,7 +155,6 @@ def _units(plant) -> tuple[str, str]:
 
 def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, bytes]]]:
     data = rec.data
-    design = design_of(rec.design)
     ver = data.get("verification") or {}
     checks = [{"state": _MARK.get(c["state"], c["state"]), "name": c["check"],
                "measured": c["measured"]} for c in ver.get("checks", [])]
@@ -158,15 +171,13 @@ def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, 
                 a, f"{what}: poles of the frozen loops over P"))]
     alts = ("singular values of S, KS and T with the inverse weights at frozen rho",
             "Bode plot of the frozen controller", "poles of the frozen closed loops over P")
-    sampled = [{"name": f, "rows": _rows(data[f]) if isinstance(data[f], dict)
-                else [{"field": f, "value": str(data[f])}]}
-               for f in SAMPLED_DATA_FIELDS if data.get(f) is not None]
+    guarantee, sampled = _guarantee_record(data)
     ctx = {
         "id": f"design-{rec.model}-{rec.design}", "model": rec.model, "name": rec.design,
         "file": rec.path.name, "preset": data.get("preset"),
         "gamma": f"{rec.gamma:.6g}", "gamma_full": repr(rec.gamma),
-        "incremental": design.incremental, "realization": (data.get("realization") or {}).get("form"),
-        "guarantee": _guarantee(data.get("guarantee")),
+        "realization": (data.get("realization") or {}).get("form"),
+        "guarantee": guarantee,
         "options": _rows(data.get("options") or {}),
         "solver": [r for r in _rows(data.get("solver") or {}) if r["field"] != "lmi_points"],
         "verification": {"points": ver.get("points"), "passed": ver.get("passed"),

@@ -99,10 +99,11 @@ def test_frozen_channels_are_the_synthesized_closed_loop(generated, design):
 def test_loop_states_and_poles(generated, duffing):
     """The loop's states are the plant's (the weights' are not both reached from u and seen at
     y); its poles are eigenvalues of the frozen generalized closed loop."""
+    from generator.lpv.embedding import resolve_design
     from generator.lpv.genplant import generalized_plant
 
     data = _controllers(generated)["li2"]
-    gp = generalized_plant(duffing, "li2")
+    gp = generalized_plant(duffing, *resolve_design(duffing, "li2"))
     states = loop_states(data["samples"])
     assert [gp.state_names[i] for i in states] == [s.name for s in duffing.states]
     a = analyse(data)
