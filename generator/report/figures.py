@@ -31,12 +31,14 @@ def _signed_decade(v, _pos=None) -> str:
 
 
 def _freq_axis(ax) -> None:
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
     ax.set_xscale("log")
     ax.xaxis.set_major_locator(LogLocator(base=10.0, numticks=8))
     ax.xaxis.set_major_formatter(FuncFormatter(_decade))
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    # no minor ticks: matplotlib builds each tick as four artists, 8 per decade over ~11 decades
+    # was most of a figure's drawing time
+    ax.xaxis.set_minor_locator(NullLocator())
 
 
 def _png(fig) -> bytes:
@@ -97,7 +99,7 @@ def sensitivity_figure(a: FrozenAnalysis, title: str, *, y_unit: str = "", u_uni
         ax.set_title(t, fontsize=10)
         ax.set_xlabel("frequency [rad/s]")
         ax.set_ylabel(f"singular values [dB re 1 {u}]")
-        ax.grid(True, which="both", alpha=0.3)
+        ax.grid(True, alpha=0.3)
     # the last decades of a strictly proper T fall off without limit: show 160 dB below its top
     top = max(float(np.max(_db(p.sv_T))) for p in a.points)
     axes[2].set_ylim(bottom=max(axes[2].get_ylim()[0], top - 160.0))
@@ -131,7 +133,7 @@ def bode_figure(a: FrozenAnalysis, title: str, *, y_unit: str = "", u_unit: str 
     ph_ax.set_xlabel("frequency [rad/s]")
     for ax in (mag_ax, ph_ax):
         _freq_axis(ax)
-        ax.grid(True, which="both", alpha=0.3)
+        ax.grid(True, alpha=0.3)
     mag_ax.legend(fontsize=7, loc="lower left")
     mag_ax.set_title(title, fontsize=10)
     fig.subplots_adjust(left=0.11, right=0.98, bottom=0.1, top=0.93, hspace=0.12)
@@ -143,7 +145,7 @@ def poles_figure(a: FrozenAnalysis, title: str) -> bytes:
     by the first scheduling variable; symlog axes (the poles span decades)."""
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
-    from matplotlib.ticker import FuncFormatter
+    from matplotlib.ticker import FuncFormatter, NullLocator
 
     fig = Figure(figsize=(7.5, 4.6))
     ax = fig.add_subplot()
@@ -164,10 +166,11 @@ def poles_figure(a: FrozenAnalysis, title: str) -> bytes:
     ax.set_yscale("symlog", linthresh=lin)
     for axis in (ax.xaxis, ax.yaxis):
         axis.set_major_formatter(FuncFormatter(_signed_decade))
+        axis.set_minor_locator(NullLocator())
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_xlabel("real part [1/s]")
     ax.set_ylabel("imaginary part [rad/s]")
-    ax.grid(True, which="both", alpha=0.3)
+    ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     ax.set_title(title, fontsize=10)
     fig.subplots_adjust(left=0.11, right=0.99, bottom=0.11, top=0.93)

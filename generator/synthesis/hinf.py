@@ -3,6 +3,13 @@
 gamma is a singular value of G(jw) = C (jw I - A)^-1 B + D for some real w if and only if the
 Hamiltonian H(gamma) has an eigenvalue jw; the iteration raises a lower bound from the midpoints
 of the imaginary-axis crossings until H has none, which converges quadratically.
+
+Kept rather than python-control's `norm(sys, 'inf')` (bench/bench_hinf.py, the 82 frozen Duffing
+closed loops of order 8): without slycot, control's scipy fallback under-estimated these norms by
+up to 3.7 % (a check that passes on an under-estimate is no check); with slycot (SLICOT AB13DD) it
+agrees with this module to 1e-7 and is faster (0.5 ms against 2.3 ms a norm), but that is ~0.15 s
+of a verification and would add a compiled dependency. python-control draws the report's
+frequency responses (generator/report/frozen.py).
 """
 
 from __future__ import annotations
