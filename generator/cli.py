@@ -192,7 +192,9 @@ def cmd_generate(args) -> int:
     plant = _load_plant(args.model)
     # the experiment's signals and options checked before any synthesis
     plan = experiment_plan(plant, stop_time=args.stop_time, step_size=args.step_size)
-    designs = DESIGN_NAMES if args.design == "both" else (args.design,)
+    # "both" (the default): every registered design the model declares
+    designs = (tuple(d for d in DESIGN_NAMES if d in plant.designs) if args.design == "both"
+               else (args.design,))
     ok = True
     # every design synthesized and verified before anything is written
     designed = {}

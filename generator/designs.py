@@ -31,6 +31,9 @@ class Design:
     guarantee: str
     incremental: bool
     color: str
+    #: the controller class: 'lpv' (A_k(rho), ..., the change of variables of lmi.py) or
+    #: 'injection' (A_k, C_k constant, rho only in the gains on y: synthesis/injection.py)
+    structure: str = "lpv"
 
 
 DESIGNS: dict[str, Design] = {d.name: d for d in (
@@ -41,6 +44,14 @@ DESIGNS: dict[str, Design] = {d.name: d for d in (
            guarantee="L2 gain of the incremental LPV closed loop, hence (paper Thm 1) incremental L2 "
                      "gain of the nonlinear closed loop while rho stays in P",
            incremental=True, color="#D95319"),
+    # scheduled output injection (synthesis/injection.py): A_k, C_k constant, rho only in the
+    # gains on y, so the controller that runs has exactly dK as its Gateaux derivative
+    Design("li2x", r"$\mathcal{L}_{i2}$ controller, exact realization", embedding="incremental",
+           primal_realization=False,
+           guarantee="L2 gain of the incremental LPV closed loop with a controller whose Gateaux "
+                     "derivative is exactly dK (scheduled output injection), hence (paper Thm 1) "
+                     "incremental L2 gain of the nonlinear closed loop while rho stays in P",
+           incremental=True, color="#77AC30", structure="injection"),
 )}
 
 DESIGN_NAMES: tuple[str, ...] = tuple(DESIGNS)

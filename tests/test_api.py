@@ -34,9 +34,9 @@ def test_api_example_runs_the_main_job(tmp_path):
                           text=True, timeout=600, cwd=ROOT,
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 0, proc.stderr
-    gammas = dict(re.findall(r"^(l2|li2): gamma = ([0-9.]+), verification passed$", proc.stdout, re.M))
-    assert set(gammas) == {"l2", "li2"}
-    # both runs co-simulated and matched their sampled-data references
+    gammas = dict(re.findall(r"^(l2|li2|li2x): gamma = ([0-9.]+), verification passed$", proc.stdout, re.M))
+    assert set(gammas) == {"l2", "li2", "li2x"}
+    # every run co-simulated and matched its sampled-data reference
     devs = re.findall(r"sampled-data reference ([0-9.e+-]+)$", proc.stdout, re.M)
-    assert len(devs) == 2 and all(float(d) <= 1e-7 for d in devs)
+    assert len(devs) == 3 and all(float(d) <= 1e-7 for d in devs)
     assert (tmp_path / "out" / "duffing_plant.fmu").is_file()

@@ -59,7 +59,7 @@ def test_builtin_weights_wiring_and_designs():
     assert w.W1 == (TransferFunction((0.5012, 2.506), (1.0, 2.506e-4)),)
     assert w.W2 == (TransferFunction((10.0, 800.0), (1.0, 8.0e4)),)
     assert w.W3 == (TransferFunction((1.5,), (1.0,)),) and w.W3[0].is_static
-    assert set(plant.designs) == {"l2", "li2"}
+    assert set(plant.designs) == {"l2", "li2", "li2x"}
     for name, spec in plant.designs.items():
         assert spec.name == name
         (rho,) = spec.scheduling
@@ -132,7 +132,8 @@ def test_model_from_dict_builds_the_same_plant_as_the_toml():
                               "W1": {"num": [0.5012, 2.506], "den": [1.0, 2.506e-4]},
                               "W2": {"num": [10.0, 800.0], "den": [1.0, 8.0e4]}, "W3": 1.5},
         "designs": {"l2": {"scheduling": {"rho": {"map": "y**2", "range": [0.0, 2.0]}}},
-                    "li2": {"scheduling": {"rho": {"map": "y**2", "range": (0, 2)}}}},
+                    "li2": {"scheduling": {"rho": {"map": "y**2", "range": (0, 2)}}},
+                    "li2x": {"scheduling": {"rho": {"map": "y**2", "range": [0.0, 2.0]}}}},
         "experiment": {"stop_time": 20, "step_size": 1e-3, "reference": "step:0:0.3:5",
                        "cases": {"d0": {"disturbance": "constant:0"},
                                  "d6": {"disturbance": ["constant:6"]}}},

@@ -21,7 +21,8 @@ from ..sim.results import CoSimResult, IncompleteSimulation
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of
-from .reference import compare, continuous_reference, sampled_data_reference
+from .reference import compare
+from .reference_injection import references_for
 from .scenario import WINDOW
 
 
@@ -115,6 +116,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
+        sampled_data_reference, continuous_reference = references_for(controller)
         sampled = sampled_data_reference(plant, controller, reference=ref_list,
                                          disturbance=dist_list, stop_time=stop_time,
                                          step_size=step_size, timing=mode)

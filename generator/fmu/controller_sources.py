@@ -57,16 +57,12 @@ def controller_generated_names(measured_outputs: Sequence[str], n_states: int) -
     return names
 
 
-def controller_context(controller: RealizedController, plant: Plant,
-                       model_source: str | None = None) -> tuple[dict, VariableTable]:
-    """Template context and variables of the controller FMU."""
-    inc = controller.incremental
-    where = f"controller {inc.design}"
-    n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
-    n_x = controller.n_states
-    if inc.Bk.shape != (n_k, n_e) or inc.Dk.shape != (n_u, n_e):
-        raise BuildError(f"{where}: Bk {inc.Bk.shape} / Dk {inc.Dk.shape} do not match the order {n_k}, "
-                         f"{n_e} measured outputs and {n_u} control inputs")
+def _controller_variables(inc, plant: Plant, n_x: int, where: str, *, control_text: str,
+                          rho_text: str, state_labels):
+    """The controller FMU's variables (r, y per measured output, u, rho, rho_clipped, the
+    initial states), the same for every controller core: (table, measured, controls, rho,
+    xk_start) as template context."""
+    n_e = len(inc.input_names)
     units = {o.name: o.unit for o in plant.outputs}
     units.update({u.name: u.unit for u in plant.inputs})
     starts = {o.name: o.start for o in plant.outputs}
@@ -92,7 +88,7 @@ def controller_context(controller: RealizedController, plant: Plant,
     for name in inc.output_names:
         v = table.add(name, causality="output", variability="continuous", initial="calculated",
                       unit=units.get(name, ""), dependencies=tuple(input_names),
-                      description=f"control input {name} = C x + D (r - y)")
+                      description=f"control input {name} = {control_text}")
         controls.append(dict(name=name, c_name=v.c_name))
     rho = []
     names = {m["name"]: m["c_local"] for m in measured}
@@ -100,19 +96,36 @@ def controller_context(controller: RealizedController, plant: Plant,
         deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
         v = table.add(name, causality="output", variability="continuous", initial="calculated",
                       dependencies=deps,
-                      description=f"scheduling variable {name} = {expr} (raw value; the controller uses it "
-                                  f"clipped to [{inc.lower[i]:g}, {inc.upper[i]:g}])")
+                      description=f"scheduling variable {name} = {expr} "
+                                  + rho_text.format(lo=inc.lower[i], hi=inc.upper[i]))
         rho.append(dict(name=name, c_name=v.c_name,
                         expression=c_expression(expr, names, f"{where}: scheduling map of {name}")))
     table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
               description="number of communication steps with a scheduling value outside its range")
-    state_labels = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(n_u)]
-                    if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)])
     xk_start = []
     for i in range(n_x):
         v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed", initial="exact", start=0.0,
                       description=f"initial controller state {state_labels[i]}")
         xk_start.append(dict(c_name=v.c_name))
+
+    return table, measured, controls, rho, xk_start
+
+
+def controller_context(controller: RealizedController, plant: Plant,
+                       model_source: str | None = None) -> tuple[dict, VariableTable]:
+    """Template context and variables of the controller FMU."""
+    inc = controller.incremental
+    where = f"controller {inc.design}"
+    n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
+    n_x = controller.n_states
+    if inc.Bk.shape != (n_k, n_e) or inc.Dk.shape != (n_u, n_e):
+        raise BuildError(f"{where}: Bk {inc.Bk.shape} / Dk {inc.Dk.shape} do not match the order {n_k}, "
+                         f"{n_e} measured outputs and {n_u} control inputs")
+    table, measured, controls, rho, xk_start = _controller_variables(
+        inc, plant, n_x, where, control_text="C x + D (r - y)",
+        rho_text="(raw value; the controller uses it clipped to [{lo:g}, {hi:g}])",
+        state_labels=([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(n_u)]
+                      if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)]))
 
     d = inc.decision
     matrices = [
@@ -152,8 +165,58 @@ def controller_context(controller: RealizedController, plant: Plant,
     return component, table
 
 
+def injection_context(controller, plant: Plant, model_source: str | None = None) -> tuple[dict, VariableTable]:
+    """Template context and variables of the li2x controller FMU (synthesis/injection.py)."""
+    inc = controller.incremental
+    where = f"controller {inc.design}"
+    n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
+    Ak, Bv, Ck, Dv = controller.gains()
+    n_v = Bv.shape[1]
+    table, measured, controls, rho, xk_start = _controller_variables(
+        inc, plant, n_k, where, control_text="Ck x + Dv [r; y; G(y)]",
+        rho_text="(raw value; outside [{lo:g}, {hi:g}] the guarantee does not apply)",
+        state_labels=[f"x_k[{i + 1}]" for i in range(n_k)])
+    names = {m["name"]: m["c_local"] for m in measured}
+    channels = []
+    used_g = set()
+    for ch in inc.channels:
+        used_g |= symbol_names(ch.antiderivative)
+        channels.append(dict(expression=c_expression(ch.antiderivative, names,
+                                                     f"{where}: antiderivative of {ch.name}"),
+                             comment=f"G = int_0 {ch.name} d(c'y), c = {ch.direction.tolist()}"))
+    for m in measured:
+        m["used_g"] = m["name"] in used_g
+    lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
+    upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
+    description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
+                   f"guarantee: {inc.guarantee}")
+    component = dict(
+        title=f"{plant.name} {inc.design} controller",
+        model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
+        header_lines=header_lines(
+            f"Component: scheduled output injection controller (li2x) for the plant '{plant.name}'",
+            model_source or plant.source,
+            [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
+             f"Guarantee: {inc.guarantee}",
+             "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
+                                        zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))]),
+        description=description, experiment=experiment_of(plant),
+        n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_v=n_v,
+        measured=measured, measured_used=any(m["used"] for m in measured), controls=controls, rho=rho,
+        channels=channels, xk_start=xk_start,
+        Ak=c_matrix(Ak), Bv=c_matrix(Bv), Ck=c_matrix(Ck), Dv=c_matrix(Dv),
+        rho_lower=", ".join(lower), rho_upper=", ".join(upper),
+        rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""',
+    )
+    return component, table
+
+
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
                                 model_source: str | None = None) -> FmuSources:
+    if getattr(controller, "kind", None) == "injection":
+        component, table = injection_context(controller, plant, model_source)
+        return render_component("controller_injection.c.j2", component, table, fmi_version,
+                                shared_files=zoh_kernel_files(component["n_k"], component["n_v"]))
     component, table = controller_context(controller, plant, model_source)
     return render_component("controller.c.j2", component, table, fmi_version,
                             shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))

@@ -40,8 +40,84 @@ PRIMAL_FORMULA = ("x~' = Ak x~ + Ak Bk e; x^' = Ck x~ + Ck Bk e; u = x^ + Dk e  
                   "(state [x~_k; x^_k], e = r - y)")
 
 
+INJECTION_FORMULA = ("x_k' = Ak x_k + Bv v; u = Ck x_k + Dv v; v = [r; y; G_1(c_1' y); ...] "
+                     "(li2x: dK(rho) = (Ak, [Br, By(rho)], Ck, [Dr, Dy(rho)]) on [dr; dy] is its "
+                     "Gateaux derivative; By(rho) = By0 + sum_l rho_l b_l c_l')")
+
+
+def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
+    """The li2x controller (synthesis/injection.py): constant Ak, Ck, the reference gains, the
+    scheduled gains on y, the channels (c_l, G_l) and the Lyapunov matrices of the synthesis."""
+    samples = []
+    for rho in verification_grid(gp):
+        P = gp.at(rho)
+        Ak, Bk, Ck, Dk = inc.matrices(rho)
+        samples.append({"rho": rho.tolist(),
+                        "plant": {n: P[n].tolist() for n in MATRIX_NAMES},
+                        "controller": {"Ak": Ak.tolist(), "Bk": Bk.tolist(), "Ck": Ck.tolist(),
+                                       "Dk": Dk.tolist(), "inputs": "[r; y]"}})
+    s = inc.synthesis
+    return {
+        "format": FORMAT_VERSION, "generator": f"lpvfmu {__version__}", "model": plant.name,
+        "source": plant.source, "design": inc.design, "preset": inc.preset, "gamma": inc.gamma,
+        "guarantee": inc.guarantee, "options": inc.options, "solver": inc.solver,
+        "scheduling": {"names": list(inc.scheduling_names),
+                       "maps": [expression_to_text(m) for m in inc.scheduling_maps],
+                       "lower": inc.lower.tolist(), "upper": inc.upper.tolist()},
+        "inputs": list(inc.input_names), "outputs": list(inc.output_names),
+        "injection": {"Ak": inc.Ak.tolist(), "Ck": inc.Ck.tolist(), "Br": inc.Br.tolist(),
+                      "Dr": inc.Dr.tolist(), "By": inc.By.to_json(), "Dy": inc.Dy.to_json(),
+                      "channels": [{"name": c.name, "direction": c.direction.tolist(),
+                                    "antiderivative": expression_to_text(c.antiderivative)}
+                                   for c in inc.channels],
+                      "X": s.X.tolist(), "Y": s.Y.tolist(), "gamma_history": list(s.history),
+                      "gamma_lpv_start": s.gamma_lpv},
+        "realization": {"form": "injection", "formula": INJECTION_FORMULA},
+        "verification": verification.to_json() if verification else None,
+        "samples": samples,
+    }
+
+
+def _injection_from_json(data: dict, source: str):
+    from ..synthesis.injection import (
+        Channel,
+        InjectionController,
+        InjectionSynthesis,
+        RealizedInjection,
+    )
+    sch, j = data["scheduling"], data["injection"]
+    allowed = {name: Plant.symbol(name) for name in data["inputs"]}
+    maps = tuple(parse_expression(m, allowed, source=source, field=f"scheduling.maps[{i}]")
+                 for i, m in enumerate(sch["maps"]))
+    n, nu, ny = len(j["Ak"]), len(data["outputs"]), len(data["inputs"])
+    channels = tuple(Channel(c["name"], np.array(c["direction"], float),
+                             parse_expression(c["antiderivative"], allowed, source=source,
+                                              field=f"injection.channels[{i}].antiderivative"))
+                     for i, c in enumerate(j["channels"]))
+    synthesis = InjectionSynthesis(gamma=float(data["gamma"]), gamma_lpv=float(j["gamma_lpv_start"]),
+                                   history=tuple(j["gamma_history"]), iterations=len(j["gamma_history"]),
+                                   solve_time=0.0, X=_mat(j["X"]), Y=_mat(j["Y"]), status="from JSON")
+    inc = InjectionController(
+        design=data["design"], preset=data["preset"], gamma=float(data["gamma"]),
+        guarantee=data["guarantee"], options=data["options"], scheduling_names=tuple(sch["names"]),
+        scheduling_maps=maps, lower=np.array(sch["lower"], float), upper=np.array(sch["upper"], float),
+        input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),
+        Ak=_mat(j["Ak"]).reshape(n, n), Ck=_mat(j["Ck"]).reshape(nu, n),
+        Br=_mat(j["Br"]).reshape(n, ny), Dr=_mat(j["Dr"]).reshape(nu, ny),
+        By=_affine(j["By"], (n, ny)), Dy=_affine(j["Dy"], (nu, ny)), channels=channels,
+        synthesis=synthesis, solver=data.get("solver", {}))
+    arrays = [inc.Ak, inc.Ck, inc.Br, inc.Dr, *inc.By.terms, *inc.Dy.terms, inc.lower, inc.upper]
+    if not all(np.all(np.isfinite(a)) for a in arrays) or not np.isfinite(inc.gamma):
+        raise LpvFmuError(f"{source}: field 'injection': not finite (NaN or infinity)")
+    if inc.lower.shape != inc.upper.shape or not np.all(inc.lower < inc.upper):
+        raise LpvFmuError(f"{source}: field 'scheduling': every range needs lower < upper")
+    return inc, RealizedInjection(inc)
+
+
 def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
                        verification: Verification | None) -> dict:
+    if design_of(inc.design).structure == "injection":
+        return _injection_to_json(inc, plant, gp, verification)
     d = inc.decision
     primal = design_of(inc.design).primal_realization
     samples = []
@@ -104,6 +180,8 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
     try:
         if data.get("format") != FORMAT_VERSION:
             raise LpvFmuError(f"{source}: unsupported controller JSON format {data.get('format')!r}")
+        if (data.get("realization") or {}).get("form") == "injection":
+            return _injection_from_json(data, source)
         dec, sch = data["decision"], data["scheduling"]
         n = len(dec["X"][0])
         nu, ny = len(data["outputs"]), len(data["inputs"])

@@ -6,13 +6,34 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from ..designs import design_of
 from ..errors import SynthesisError
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.plant import Plant
+from .injection import build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller, synthesize
 from .options import preset_options
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
+
+
+def _design_injection(plant, gp, options, design, preset, check, t0, channels):
+    """li2x: scheduled output injection (injection.py)."""
+    try:
+        inc, realized = build_injection_controller(plant, gp, options, channels, design=design,
+                                                   preset=preset)
+    except SynthesisError as exc:
+        raise type(exc)(f"{plant.source}: {exc}") from None
+    t1 = time.perf_counter()
+    ver = verify(gp, realized) if check else None
+    t2 = time.perf_counter()
+    s = inc.synthesis
+    result = SynthesisResult(inc.gamma, options, None, gp.lpv.scheduling.vertices(),
+                             f"optimal after {s.iterations} alternating LMI steps (gamma "
+                             f"{s.gamma_lpv:.4g} -> {s.gamma:.4g})" if s.status == "optimal"
+                             else s.status, s.solve_time, 0.0, iterations=s.iterations,
+                             formulation="alternating")
+    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +80,13 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     """
     t0 = time.perf_counter()
     options = preset_options(preset, **overrides)
+    if design_of(design).structure == "injection":
+        if design not in plant.designs:
+            generalized_plant(plant, design)            # the error naming the missing design
+        # the integrability of the scheduled gains first: it is a property of the model file
+        channels = integrable_channels(plant, design)
+        return _design_injection(plant, generalized_plant(plant, design), options, design,
+                                 preset, check, t0, channels)
     gp = generalized_plant(plant, design)
     try:
         result = synthesize(gp, options)

@@ -21,6 +21,7 @@ from scipy.integrate import ODEintWarning, odeint
 
 from ..lpv.genplant import GeneralizedPlant
 from .hinf import closed_loop, hinf_norm
+from .injection import RealizedInjection, exact_gateaux_check, lmi_decision, measurement
 from .lmi import bounded_real_lmi
 from .realization import IncrementalController, RealizedController, primal_state_space
 
@@ -29,6 +30,8 @@ GAMMA_TOL = 1e-3
 BK_TOL = 1e-12
 TF_TOL = 1e-8
 GATEAUX_TOL = 1e-5
+EXACT_GATEAUX_TOL = 1e-6
+LMI_REL_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,8 @@ class Verification:
     fastest_pole_rho: list
     slowest_closed_loop_pole: float
     rows: list = field(default_factory=list)    # per grid point: rho, hinf, max Re(pole cl), fastest Ak pole
+    structure: str = "lpv"           # 'injection' for li2x (synthesis/injection.py)
+    exact_gateaux_max_rel: float | None = None   # li2x: |dK response - Gateaux derivative of K|
 
     @property
     def passed(self) -> bool:
@@ -69,6 +74,8 @@ class Verification:
     def checks(self) -> list[Check]:
         """Every line of the verification: 'pass' or 'fail' for a check with a threshold,
         'info' for a measured figure that no threshold judges."""
+        if self.structure == "injection":
+            return self._injection_checks()
         return [
             Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
                      f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
@@ -87,6 +94,24 @@ class Verification:
                      None if self.gateaux_max_rel is None else self.gateaux_max_rel <= GATEAUX_TOL),
             Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
                   f"{_fmt(self.fastest_pole_rho)}", "info"),
+        ]
+
+    def _injection_checks(self) -> list[Check]:
+        return [
+            Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
+                     f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
+            Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho="
+                     f"{_fmt(self.worst_hinf_rho)} (gamma {self.gamma:.6f})",
+                     self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
+            Check.of("LMI max eigenvalue / |LMI| <= 1e-6 on fine grid",
+                     f"{self.lmi_max_eig_rel:+.3g} at rho={_fmt(self.lmi_max_eig_rho)} (affine "
+                     f"in rho: the vertices cover P)", self.lmi_max_eig_rel <= LMI_REL_TOL),
+            Check.of("Gateaux derivative of K = dK (perturbation moving rho)",
+                     _rel(self.exact_gateaux_max_rel),
+                     None if self.exact_gateaux_max_rel is None
+                     else self.exact_gateaux_max_rel <= EXACT_GATEAUX_TOL),
+            Check("fastest controller pole", f"{self.fastest_pole:.4g} rad/s (A_k constant)",
+                  "info"),
         ]
 
     def to_json(self) -> dict:
@@ -210,6 +235,8 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> float:
 
 
 def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
+    if getattr(realized, "kind", None) == "injection":
+        return verify_injection(gp, realized)
     ctrl = realized.incremental
     grid = verification_grid(gp)
     nu = ctrl.options.get("rate_bound", 0.0)
@@ -252,3 +279,43 @@ def verify(gp: GeneralizedPlant, realized: RealizedController) -> Verification:
                         bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
                         slowest_closed_loop_pole=slowest_cl, rows=rows)
+
+
+def verify_injection(gp: GeneralizedPlant, realized: RealizedInjection):
+    """The verification of a li2x controller (verify.Verification with structure 'injection')."""
+    inc = realized.incremental
+    grid = verification_grid(gp)
+    Cm, D21m = measurement(gp)
+    rows = []
+    worst_h, worst_rho, stable, slowest = 0.0, grid[0], True, -np.inf
+    lmi_worst, lmi_rho = -np.inf, grid[0]
+    X, Y = inc.synthesis.X, inc.synthesis.Y
+    zero = np.zeros_like(X)
+    for rho in grid:
+        P = dict(gp.at(rho))
+        P["C2"], P["D21"] = Cm, D21m
+        Ak, Bk, Ck, Dk = inc.matrices(rho)
+        cl = closed_loop(P, Ak, Bk, Ck, Dk)
+        poles = np.linalg.eigvals(cl[0])
+        slowest = max(slowest, float(poles.real.max()))
+        stable &= bool(np.all(poles.real < 0))
+        h, _ = hinf_norm(*cl, rtol=HINF_RTOL)
+        h *= 1 + 2 * HINF_RTOL
+        if h > worst_h:
+            worst_h, worst_rho = h, rho
+        L = bounded_real_lmi(P, X, Y, *lmi_decision(gp, inc, rho), inc.gamma, zero, zero,
+                             bmat=np.block)
+        ev = np.linalg.eigvalsh(L)
+        rel = float(ev[-1] / np.max(np.abs(ev)))
+        if rel > lmi_worst:
+            lmi_worst, lmi_rho = rel, rho
+        rows.append({"rho": rho.tolist(), "hinf": h, "closed_loop_max_re": float(poles.real.max()),
+                     "fastest_controller_pole": float(np.linalg.eigvals(inc.Ak).real.min())})
+    fastest = float(np.linalg.eigvals(inc.Ak).real.min())
+    return Verification(gamma=inc.gamma, points=len(grid), worst_hinf=worst_h,
+                        worst_hinf_rho=list(map(float, worst_rho)), all_stable=stable,
+                        lmi_max_eig_rel=lmi_worst, lmi_max_eig_rho=list(map(float, lmi_rho)),
+                        bk_max_rel=0.0, tf_max_rel=None, gateaux_max_rel=None,
+                        fastest_pole=fastest, fastest_pole_rho=list(map(float, grid[0])),
+                        slowest_closed_loop_pole=slowest, rows=rows, structure="injection",
+                        exact_gateaux_max_rel=exact_gateaux_check(realized))

@@ -1,0 +1,208 @@
+"""Reference simulations of the closed loop with a li2x controller (synthesis/injection.py):
+x_k' = Ak x_k + Bv v, u = Ck x_k + Dv v, v = [r; y; G(y)], constant matrices.
+
+The same two references as reference.py, with its solvers and tolerances: (a) continuous, LSODA
+on the loop (plant and controller together); (b) sampled-data, the plant between samples with u
+held (the reference kernel's Gragg-Bulirsch-Stoer integrator through `ref_plant_advance`, or
+scipy's DOP853 without a compiler) and the controller by its exact zero-order hold (scipy's
+expm, once: A_k is constant). The plant's functions come from the reference kernel's
+`ref_plant` (or lambdified sympy); the controller's from the controller object. Nothing is
+shared with the FMU's C.
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+import scipy.integrate
+
+from ..errors import BuildError, SimulationError
+from ..model.plant import Plant
+from ..sim.signals import time_grid
+from . import reference as ref
+from .reference_kernel import _load_library, _ptr, kernel_source
+
+
+class _Plant:
+    """f, its Jacobians, h2, dh2/dx and psi: from the compiled kernel, else lambdified."""
+
+    def __init__(self, plant: Plant, controller, engine: str):
+        self.fn = ref._LoopFunctions(plant, controller)
+        self.nx, self.nu, self.ny = self.fn.nx, self.fn.nu, self.fn.ny
+        self.lib, self.engine = None, "python"
+        if engine != "python":
+            try:
+                self.lib = _load_library(kernel_source(plant, controller))
+                self.engine = "compiled"
+            except BuildError as exc:
+                if engine == "compiled":
+                    raise SimulationError(f"reference kernel: {exc}") from None
+                self.engine = f"python (no compiled kernel: {exc})"
+        n_rho = len(self.fn.lower)
+        # fixed buffers and their pointers (the loops call the kernel once or twice per step)
+        self._x, self._u, self._x1, self._stats = (np.zeros(self.nx), np.zeros(self.nu),
+                                                   np.zeros(self.nx), np.zeros(4))
+        self._buf = [np.zeros(self.nx), np.zeros(self.nx * self.nx), np.zeros(self.nx * self.nu),
+                     np.zeros(self.ny), np.zeros(self.ny * self.nx), np.zeros(max(n_rho, 1))]
+        self._ptrs = [_ptr(a) for a in (self._x, self._u, *self._buf)]
+        self._adv = [_ptr(a) for a in (self._x, self._u, self._x1, self._stats)]
+
+    def evaluate(self, x, u_eff):
+        """(f, fx, fu, y, hx)."""
+        if self.lib is None:
+            fn = self.fn
+            fx, fu = fn.jac(x, u_eff)
+            return fn.f(x, u_eff), fx, fu, fn.h(x), fn.hx(x)
+        dx, fx, fu, y, hx, rho = self._buf
+        self._x[:], self._u[:] = x, u_eff
+        self.lib.ref_plant(*self._ptrs)
+        return (dx.copy(), fx.reshape(self.nx, self.nx).copy(), fu.reshape(self.nx, self.nu).copy(),
+                y.copy(), hx.reshape(self.ny, self.nx).copy())
+
+    def output(self, x):
+        return self.fn.h(x)
+
+    def advance(self, x, u_eff, t0, t1, rtol, atol):
+        """(x(t1), nfev) with u_eff held."""
+        if self.lib is None:
+            sol = scipy.integrate.solve_ivp(lambda t, z: self.fn.f(z, u_eff), (t0, t1), x,
+                                            method="DOP853", rtol=rtol, atol=atol, first_step=t1 - t0)
+            if sol.status < 0:
+                raise SimulationError(f"sampled-data reference: plant integration failed on "
+                                      f"[{t0:g}, {t1:g}] s: {sol.message}")
+            return sol.y[:, -1], int(sol.nfev)
+        self._x[:], self._u[:], self._stats[:] = x, u_eff, 0.0
+        px, pu, px1, pst = self._adv
+        ok = self.lib.ref_plant_advance(px, pu, t1 - t0, rtol, atol, px1, pst)
+        x1, stats = self._x1.copy(), self._stats
+        if not ok:
+            raise SimulationError(f"sampled-data reference: plant integration failed on "
+                                  f"[{t0:g}, {t1:g}] s: the tolerance cannot be met (state {x.tolist()})")
+        return x1, int(stats[0])
+
+
+def _result(kind, pl: _Plant, t, states, r, d, y, u, stats, names):
+    fn = pl.fn
+    rho_raw = np.array([fn.psi(yi) for yi in y]).reshape(len(t), -1)
+    return ref.ReferenceResult(kind, np.asarray(t, float), states[:, :pl.nx], states[:, pl.nx:], y, u,
+                               r, d, r - y, rho_raw, np.clip(rho_raw, fn.lower, fn.upper), names,
+                               dict(stats))
+
+
+def continuous_reference(plant: Plant, controller, *, reference, disturbance=0.0, stop_time: float,
+                         t_eval=None, start_time: float = 0.0, x0=None,
+                         rtol: float = ref.CONTINUOUS_RTOL, atol: float = ref.CONTINUOUS_ATOL,
+                         engine: str = "auto"):
+    """Reference (a) for li2x (see reference.continuous_reference)."""
+    pl = _Plant(plant, controller, engine)
+    Ak, Bv, Ck, Dv = controller.gains()
+    Bd = pl.fn.Bd
+    refs = ref._signals(reference, pl.ny, "reference")
+    dists = ref._signals(disturbance, pl.fn.nd, "disturbance")
+    t_eval = np.asarray(t_eval if t_eval is not None else time_grid(start_time, stop_time, 1e-3), float)
+    nx = pl.nx
+    z = np.concatenate([ref._initial_plant_state(plant, x0), np.zeros(controller.n_states)])
+
+    def rhs_at(z, r, d):
+        x, xc = z[:nx], z[nx:]
+        v = controller.input_map(r, pl.output(x))
+        f = pl.evaluate(x, Ck @ xc + Dv @ v + Bd @ d)[0]
+        return np.concatenate([f, Ak @ xc + Bv @ v])
+
+    def jac_at(z, r, d):
+        x, xc = z[:nx], z[nx:]
+        y = pl.output(x)
+        v = controller.input_map(r, y)
+        _, fx, fu, _, hx = pl.evaluate(x, Ck @ xc + Dv @ v + Bd @ d)
+        dv = controller.input_jacobian(y) @ hx
+        return np.block([[fx + fu @ Dv @ dv, fu @ Ck], [Bv @ dv, Ak]])
+
+    breaks = sorted({b for s in refs + dists for b in s.breakpoints(start_time, stop_time)})
+    edges = [float(start_time)] + breaks + [float(stop_time)]
+    states = np.zeros((len(t_eval), len(z)))
+    sig_r, sig_d = np.zeros((len(t_eval), pl.ny)), np.zeros((len(t_eval), pl.fn.nd))
+    wall0 = _time.perf_counter()
+    nfev = njev = nsteps = 0
+    for seg, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        last = seg == len(edges) - 2
+        r_at, d_at = ref._segment_values(refs, a, b), ref._segment_values(dists, a, b)
+
+        def rhs(t, z, r_at=r_at, d_at=d_at):
+            return rhs_at(z, r_at(t), d_at(t))
+
+        def jac(t, z, r_at=r_at, d_at=d_at):
+            return jac_at(z, r_at(t), d_at(t))
+
+        mask = (t_eval >= a) & ((t_eval < b) | (last & (t_eval <= b)))
+        ts = t_eval[mask]
+        seg_states, z, st = ref._lsoda(rhs, jac, z, a, b, ts, rtol=rtol, atol=atol)
+        nfev, njev, nsteps = nfev + st[0], njev + st[1], nsteps + st[2]
+        if np.any(mask):
+            states[mask] = seg_states
+            sig_r[mask] = np.column_stack([s(ts) for s in refs]) if refs else 0.0
+            sig_d[mask] = np.column_stack([s(ts) for s in dists]) if dists else 0.0
+    y = np.array([pl.output(x) for x in states[:, :nx]]).reshape(len(t_eval), pl.ny)
+    u = np.array([Ck @ xc + Dv @ controller.input_map(r, yi)
+                  for xc, r, yi in zip(states[:, nx:], sig_r, y)]).reshape(len(t_eval), pl.nu)
+    stats = {"method": "LSODA", "rtol": rtol, "atol": atol, "nfev": int(nfev), "njev": int(njev),
+             "steps": int(nsteps), "segments": len(edges) - 1, "engine": pl.engine,
+             "wall_time": _time.perf_counter() - wall0}
+    return _result("continuous", pl, t_eval, states, sig_r, sig_d, y, u, stats,
+                   ref._names(plant, controller))
+
+
+def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0.0,
+                           stop_time: float, step_size: float, start_time: float = 0.0, x0=None,
+                           timing: str = "gauss-seidel", rtol: float = ref.PLANT_RTOL,
+                           atol: float = ref.PLANT_ATOL, engine: str = "auto"):
+    """Reference (b) for li2x (see reference.sampled_data_reference); Jacobi: the controller
+    output read at t_k reflects the inputs of t_{k-1} (v_{-1} = v(0, 0))."""
+    if timing not in ("gauss-seidel", "jacobi"):
+        raise SimulationError(f"unknown timing '{timing}'")
+    pl = _Plant(plant, controller, engine)
+    Ak, Bv, Ck, Dv = controller.gains()
+    Bd = pl.fn.Bd
+    refs = ref._signals(reference, pl.ny, "reference")
+    dists = ref._signals(disturbance, pl.fn.nd, "disturbance")
+    grid = time_grid(start_time, stop_time, step_size)
+    n = len(grid)
+    r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
+    d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
+    x = ref._initial_plant_state(plant, x0)
+    xc = np.zeros(controller.n_states)
+    states = np.zeros((n, pl.nx + len(xc)))
+    y_rec, u_rec = np.zeros((n, pl.ny)), np.zeros((n, pl.nu))
+    zoh_cache: dict = {}
+    v_prev = controller.input_map(np.zeros(pl.ny), np.zeros(pl.ny))
+    wall0 = _time.perf_counter()
+    nfev = 0
+    for k in range(n):
+        y = pl.output(x)
+        v = controller.input_map(r_all[k], y)
+        u = Ck @ xc + Dv @ (v if timing == "gauss-seidel" else v_prev)
+        states[k, :pl.nx], states[k, pl.nx:] = x, xc
+        y_rec[k], u_rec[k] = y, u
+        if k == n - 1:
+            break
+        t0, t1 = grid[k], grid[k + 1]
+        x, fe = pl.advance(x, u + Bd @ d_all[k], t0, t1, rtol, atol)
+        nfev += fe
+        h = t1 - t0
+        if h not in zoh_cache:
+            zoh_cache[h] = ref.zoh(Ak, Bv, h)
+        Phi, Gamma = zoh_cache[h]
+        xc = Phi @ xc + Gamma @ v
+        v_prev = v
+    stats = {"timing": timing, "step_size": step_size, "engine": pl.engine,
+             "plant_method": "Gragg-Bulirsch-Stoer" if pl.lib is not None else "DOP853",
+             "rtol": rtol, "atol": atol, "nfev": int(nfev), "wall_time": _time.perf_counter() - wall0}
+    return _result("sampled-data", pl, grid, states, r_all, d_all, y_rec, u_rec, stats,
+                   ref._names(plant, controller))
+
+
+def references_for(controller):
+    """(sampled_data_reference, continuous_reference) of the controller's class."""
+    if getattr(controller, "kind", None) == "injection":
+        return sampled_data_reference, continuous_reference
+    return ref.sampled_data_reference, ref.continuous_reference

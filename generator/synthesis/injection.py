@@ -1,0 +1,543 @@
+"""Design 'li2x': an incremental controller whose primal form has exactly dK as its Gateaux
+derivative (scheduled output injection).
+
+Class (issue 17, option (a)). A_k and C_k are constant; rho enters only the gains on the
+measured outputs, and the reference channel is constant, so the controller reads r and y:
+
+    dK:  dx_k' = A_k dx_k + B_r dr + B_y(rho) dy,    du = C_k dx_k + D_r dr + D_y(rho) dy
+    K:   x_k'  = A_k x_k  + B_r r  + Phi_B(y),       u  = C_k x_k  + D_r r  + Phi_D(y)
+
+with Phi(y) = int_0^y B_y(psi(s)) ds. Then dK is the Gateaux derivative of K for every
+trajectory, whatever rho(t) does: the map y -> Phi(y) is static and its derivative is B_y(psi(y)).
+This closes the gap of the paper's realization (A_k(rho), C_k(rho) give the "hidden coupling"
+[dA_k/drho drho] v), so the paper's Thm 1 applies as stated: with a constant Lyapunov matrix
+the LMIs give an incremental L2 gain <= gamma of the nonlinear closed loop for any rate of rho,
+while rho stays in P.
+
+Integrability. For several outputs Phi exists only if each row of B_y(psi(y)) dy is exact. With
+B_y(rho) = B_y0 + sum_l rho_l B_l this holds when every psi_l is a function of one linear
+combination of the outputs, psi_l(y) = g_l(c_l' y), and B_l = b_l c_l' (rank one along c_l):
+then rho_l B_l dy = b_l g_l(c_l' y) d(c_l' y) and Phi_l(y) = b_l G_l(c_l' y), G_l = int_0 g_l.
+`integrable_channels` finds c_l and G_l symbolically (sympy) and refuses a map whose gradient
+direction varies (its gain would have a curl) with an error naming the map. (A sum of such terms
+whose curls cancel is integrable too; it is not searched for.)
+
+Synthesis. The measurement is m = [r; y] = [0; -C2] x + [D21; 0] w (tracking wiring: e = r - y,
+so y = -C2 x). In the change of variables of Gahinet-Apkarian / Scherer (lmi.py) with X, Y
+constant and N = I, M' = I - Y X,
+
+    B^(rho) = B_k(rho) + Y B2 D_k(rho),   C^(rho) = C_k M' + D_k(rho) Cm X,
+    A^(rho) = A_k M' + B_k(rho) Cm X + Y B2 C_k M' + Y (A(rho) + B2 D_k(rho) Cm) X,
+
+constant A_k and C_k mean C^_l = d^_l c_l' Cy X and A^_l = b^_l c_l' Cy X + Y A_l X (Cy = -C2, the
+y rows of Cm): bilinear in (X, Y) and the gains. Two convex steps, each feasible at the previous
+solution (so gamma never increases), alternate from the X of the LPV design with a constant
+Lyapunov matrix (the any-rate Li2 LMIs):
+
+    step Y: X fixed;            variables Y, A^_0, B^, C^_0, D^, gamma   (A^_l, C^_l linear)
+    step X: Y, b_l, d_l fixed;  variables X, A^_0, B^_0, C^_0, D^_0, gamma  (b^_l = b_l + Y B2 d_l)
+
+until gamma decreases by less than ALT_RTOL (relative). B2, C2 (and so every term but A) are
+constant for this class (checked); the LMIs are then affine in rho and imposed on the vertices
+of P, which covers all of P.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+import sympy as sp
+
+from ..errors import ModelError, SynthesisError
+from ..lpv.affine import Affine
+from ..lpv.genplant import GeneralizedPlant
+from ..model.plant import Plant
+from .lmi import CLARABEL_SETTINGS, bounded_real_lmi, synthesize
+from .options import SynthesisOptions
+
+#: stop the alternation when gamma decreases by less than this (relative), or after ALT_MAX_ITER
+ALT_RTOL = 2e-3
+ALT_MAX_ITER = 30
+#: the integrability test: relative spread of the gradient directions of psi_l on samples
+CURL_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class Channel:
+    """One scheduled channel: psi_l(y) = g_l(c_l' y); Phi_l(y) = G_l(c_l' y) = int_0^{c' y} g_l."""
+
+    name: str                      # the scheduling variable
+    direction: np.ndarray          # c_l (one entry per measured output)
+    antiderivative: sp.Expr        # G_l(c_l' y), an expression of the measured outputs
+
+
+def integrable_channels(plant: Plant, design: str, samples: int = 64) -> tuple[Channel, ...]:
+    """The direction c_l and the antiderivative G_l(c_l' y) of every scheduling map of `design`;
+    ModelError naming the map when a gain scheduled by it could not be integrated."""
+    spec = plant.designs[design]
+    ysyms = list(plant.y)
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-1.0, 1.0, size=(samples, len(ysyms)))
+    t = sp.Symbol("t_", real=True)
+    out = []
+    for s in spec.scheduling:
+        where = f"designs.{design}.scheduling.{s.name}.map"
+        psi = sp.sympify(plant.numeric(s.map))
+        grad = [sp.diff(psi, y) for y in ysyms]
+        gfun = sp.lambdify(ysyms, grad, modules="numpy")
+        with np.errstate(all="ignore"):
+            G = np.array([np.broadcast_to(np.asarray(gfun(*p), dtype=float), (len(ysyms),))
+                          for p in pts])
+        if not np.all(np.isfinite(G)):
+            raise ModelError(f"li2x: the gradient of {s.name} = {s.map} is not finite on samples "
+                             f"of the outputs in [-1, 1]", source=plant.source, field=where)
+        u_, sv, vt = np.linalg.svd(G, full_matrices=False)
+        if sv[0] == 0.0:
+            raise ModelError(f"li2x: {s.name} = {s.map} does not depend on the outputs",
+                             source=plant.source, field=where)
+        if len(sv) > 1 and sv[1] > CURL_TOL * sv[0]:
+            raise ModelError(
+                f"li2x: the gain scheduled by {s.name} = {s.map} cannot be integrated: the map's "
+                f"gradient changes direction (it is not a function of one linear combination of "
+                f"the outputs), so B_y({s.name}) dy has a curl and no static Phi(y) with "
+                f"dPhi/dy = B_y(psi(y)) exists (use li2, or a map of one output or of one "
+                f"combination c'y)", source=plant.source, field=where)
+        c = vt[0]
+        c = c / c[np.argmax(np.abs(c))]          # largest entry 1: c = e_j for a map of y_j
+        c[np.abs(c) < 1e-12] = 0.0
+        # g(t) = psi(t c / |c|^2) (then c' y = t); check psi(y) = g(c' y) symbolically
+        along = {y: t * float(cj) / float(c @ c) for y, cj in zip(ysyms, c)}
+        g = sp.simplify(psi.subs(along))
+        cy = sum(float(cj) * y for y, cj in zip(ysyms, c) if cj)
+        if sp.simplify(g.subs(t, cy) - psi) != 0:
+            fun = sp.lambdify(ysyms, g.subs(t, cy) - psi, modules="numpy")
+            dev = np.max(np.abs([fun(*p) for p in pts]))
+            if not dev <= 1e-9 * (1 + np.max(np.abs(G))):
+                raise ModelError(f"li2x: {s.name} = {s.map} is not a function of c'y alone "
+                                 f"(c = {c.tolist()}): its gain cannot be integrated",
+                                 source=plant.source, field=where)
+        Gt = sp.integrate(g, (t, 0, t))
+        if Gt.has(sp.Integral) or not Gt.is_finite and Gt.is_finite is not None:
+            raise ModelError(f"li2x: no closed-form antiderivative of {s.name} = {s.map} along "
+                             f"c'y (sympy returns {Gt})", source=plant.source, field=where)
+        out.append(Channel(s.name, c, sp.simplify(Gt.subs(t, cy))))
+    return tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class InjectionSynthesis:
+    """The result of the alternating LMIs."""
+
+    gamma: float
+    gamma_lpv: float               # the start: the LPV design with constant Lyapunov matrix
+    history: tuple[float, ...]     # gamma after each convex step
+    iterations: int                # convex steps
+    solve_time: float
+    X: np.ndarray
+    Y: np.ndarray
+    status: str
+
+
+@dataclass(frozen=True, eq=False)
+class InjectionController:
+    """dK of li2x: A_k, C_k constant; B_k(rho) = [B_r, B_y(rho)], D_k(rho) = [D_r, D_y(rho)],
+    B_y(rho) = B_y0 + sum_l rho_l b_l c_l', D_y likewise (module docstring)."""
+
+    design: str
+    preset: str
+    gamma: float
+    guarantee: str
+    options: dict
+    scheduling_names: tuple[str, ...]
+    scheduling_maps: tuple[sp.Expr, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    input_names: tuple[str, ...]      # measured outputs y (the controller reads r and y)
+    output_names: tuple[str, ...]     # control inputs u
+    Ak: np.ndarray
+    Ck: np.ndarray
+    Br: np.ndarray
+    Dr: np.ndarray
+    By: Affine                        # n_k x n_y, affine in rho
+    Dy: Affine                        # n_u x n_y
+    channels: tuple[Channel, ...]
+    synthesis: InjectionSynthesis
+    solver: dict = field(default_factory=dict)
+
+    @property
+    def n_rho(self) -> int:
+        return len(self.scheduling_names)
+
+    @property
+    def order(self) -> int:
+        return self.Ak.shape[0]
+
+    def matrices(self, rho):
+        """(A_k, [B_r, B_y(rho)], C_k, [D_r, D_y(rho)]): dK at rho, inputs [dr; dy]."""
+        return (self.Ak.copy(), np.hstack([self.Br, self.By(rho)]), self.Ck.copy(),
+                np.hstack([self.Dr, self.Dy(rho)]))
+
+    def injection_gains(self):
+        """(Bv, Dv): K is x' = A_k x + Bv v, u = C_k x + Dv v with v = [r; y; G_1; ...; G_L]
+        (G_l = G_l(c_l' y), the channels' antiderivatives)."""
+        b = [self.By.terms[1 + l] @ np.linalg.pinv(ch.direction[None, :]) for l, ch in enumerate(self.channels)]
+        d = [self.Dy.terms[1 + l] @ np.linalg.pinv(ch.direction[None, :]) for l, ch in enumerate(self.channels)]
+        Bv = np.hstack([self.Br, self.By.terms[0]] + b)
+        Dv = np.hstack([self.Dr, self.Dy.terms[0]] + d)
+        return Bv, Dv
+
+
+def measurement(gp: GeneralizedPlant):
+    """(Cm, D21m): m = [r; y] = [0; -C2] x + [D21; 0] w (tracking wiring, D22 = 0)."""
+    C2, D21 = gp.C2.terms[0], gp.D21.terms[0]
+    ny = C2.shape[0]
+    Cm = np.vstack([np.zeros_like(C2), -C2])
+    D21m = np.vstack([D21, np.zeros((ny, D21.shape[1]))])
+    return Cm, D21m
+
+
+def _check_class(gp: GeneralizedPlant) -> None:
+    for name in ("B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22"):
+        if not getattr(gp, name).is_constant:
+            raise SynthesisError(
+                f"design '{gp.design}': li2x (scheduled output injection) needs a generalized plant "
+                f"whose {name} does not depend on rho (only A may: input matrix and outputs of the "
+                f"incremental form constant); use li2 for this model")
+    if np.any(gp.D22.terms[0]):
+        raise SynthesisError(f"design '{gp.design}': li2x needs D22 = 0")
+
+
+class _Step:
+    """The two convex steps of the alternation (module docstring), each built once as a cvxpy
+    problem with the fixed matrices as parameters (DPP: later solves skip the compilation)."""
+
+    def __init__(self, gp: GeneralizedPlant, channels, coupling: float, eps: float):
+        self.gp, self.channels = gp, channels
+        self.coupling, self.eps = coupling, eps
+        self.Cm, self.D21m = measurement(gp)
+        self.n = n = gp.order
+        self.nu = nu = gp.B2.shape[1]
+        self.ny = ny = gp.C2.shape[0]
+        self.Cy = self.Cm[ny:]
+        self.vertices = gp.lpv.scheduling.vertices()
+        self.B2 = gp.B2.terms[0]
+        L = len(channels)
+        # step Y: X fixed
+        self.pX = cp.Parameter((n, n), symmetric=True)
+        self.vY = cp.Variable((n, n), symmetric=True)
+        ya = self._constant_parts()
+        self.y_bh = [cp.Variable((n, 1)) for _ in range(L)]
+        self.y_dh = [cp.Variable((nu, 1)) for _ in range(L)]
+        self.y_vars = ya
+        self.prob_y = self._problem(self.pX, self.vY, ya, self.y_bh, self.y_dh)
+        # step X: Y, b^_l = b_l + Y B2 d_l and d_l fixed
+        self.pY = cp.Parameter((n, n), symmetric=True)
+        self.vX = cp.Variable((n, n), symmetric=True)
+        xa = self._constant_parts()
+        self.x_bh = [cp.Parameter((n, 1)) for _ in range(L)]
+        self.x_dh = [cp.Parameter((nu, 1)) for _ in range(L)]
+        self.x_vars = xa
+        self.prob_x = self._problem(self.vX, self.pY, xa, self.x_bh, self.x_dh)
+
+    def _constant_parts(self) -> dict:
+        n, nu, ny = self.n, self.nu, self.ny
+        return dict(Ah0=cp.Variable((n, n)), Ch0=cp.Variable((nu, n)), Bh0=cp.Variable((n, 2 * ny)),
+                    Dh0=cp.Variable((nu, 2 * ny)), gamma=cp.Variable())
+
+    def _problem(self, X, Y, v, bh, dh) -> cp.Problem:
+        """min gamma s.t. the bounded-real LMI (lmi.py) with the measurement [r; y] at every
+        vertex of P and the coupling [X beta I; beta I Y] >= 0."""
+        n, nu, ny = self.n, self.nu, self.ny
+        Z, Zu = np.zeros((n, ny)), np.zeros((nu, ny))
+        A = self.gp.A
+        cyx = [ch.direction[None, :] @ self.Cy @ X for ch in self.channels]      # c_l' Cy X
+        Bterms = [cp.hstack([Z, b @ ch.direction[None, :]]) for b, ch in zip(bh, self.channels)]
+        Dterms = [cp.hstack([Zu, d @ ch.direction[None, :]]) for d, ch in zip(dh, self.channels)]
+        Aterms = [b @ c + Y @ A.terms[1 + l] @ X for l, (b, c) in enumerate(zip(bh, cyx))]
+        Cterms = [d @ c for d, c in zip(dh, cyx)]
+        zero = np.zeros((n, n))
+        cons = []
+        for rho in self.vertices:
+            P = dict(self.gp.at(rho))
+            P["C2"], P["D21"] = self.Cm, self.D21m
+
+            def at(const, terms, rho=rho):
+                out = const
+                for r, T in zip(rho, terms):
+                    if r:
+                        out = out + float(r) * T
+                return out
+            M = bounded_real_lmi(P, X, Y, at(v["Ah0"], Aterms), at(v["Bh0"], Bterms),
+                                 at(v["Ch0"], Cterms), at(v["Dh0"], Dterms), v["gamma"], zero, zero)
+            cons.append(M << -self.eps * np.eye(M.shape[0]))
+        I = np.eye(n)
+        cons.append(cp.bmat([[X, self.coupling * I], [self.coupling * I, Y]]) >> 0)
+        return cp.Problem(cp.Minimize(v["gamma"]), cons)
+
+    @staticmethod
+    def _solve(prob: cp.Problem) -> bool:
+        for settings in (CLARABEL_SETTINGS, {**CLARABEL_SETTINGS, "static_regularization_constant": 1e-7}):
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    prob.solve(solver=cp.CLARABEL, **settings)
+            except cp.error.SolverError:
+                continue
+            if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+                return True
+        return False
+
+    def step_y(self, X):
+        """X fixed: Y, A^_0, B^ (constant r columns, scheduled y columns b^_l c_l'), C^_0, D^;
+        the point (Y, b_l, d_l, constant parts) or None."""
+        self.pX.value = 0.5 * (X + X.T)
+        if not self._solve(self.prob_y):
+            return None
+        Y = self.vY.value
+        d = [dh.value for dh in self.y_dh]
+        b = [bh.value - Y @ self.B2 @ dl for bh, dl in zip(self.y_bh, d)]
+        return dict(X=X, Y=Y, b=b, d=d, **{k: v.value for k, v in self.y_vars.items()})
+
+    def step_x(self, Y, b, d):
+        """Y and the controller's scheduled gains b_l, d_l fixed: X, A^_0, B^_0, C^_0, D^_0."""
+        self.pY.value = 0.5 * (Y + Y.T)
+        for p, bl, dl in zip(self.x_bh, b, d):
+            p.value = bl + Y @ self.B2 @ dl
+        for p, dl in zip(self.x_dh, d):
+            p.value = dl
+        if not self._solve(self.prob_x):
+            return None
+        return dict(X=self.vX.value, Y=Y, b=b, d=d, **{k: v.value for k, v in self.x_vars.items()})
+
+
+def synthesize_injection(gp: GeneralizedPlant, channels, options: SynthesisOptions) -> tuple:
+    """Alternating LMIs (module docstring): (InjectionSynthesis, controller matrices dict)."""
+    _check_class(gp)
+    t0 = time.perf_counter()
+    # the start: X of the preset's LPV design (constant unless lyapunov is 'affine_x'; then its
+    # value at the centre of P). Measured on the Duffing: from the default preset's X the first
+    # step reaches that design's gamma (0.973) and the alternation 0.836 in 10 steps; from the
+    # any-rate design's X (lyapunov 'constant', gamma 1.43) it starts at 3.4 and needs 34 steps.
+    start = synthesize(gp, options)
+    sched = gp.lpv.scheduling
+    X = start.decision.X(0.5 * (sched.lower + sched.upper))
+    scale = max(1.0, max(np.abs(T).max() for T in gp.A.terms))
+    step = _Step(gp, channels, options.coupling, max(options.strictness * scale, 1e-9))
+    B2 = gp.B2.terms[0]
+    history, best, status = [], None, "optimal"
+    for it in range(ALT_MAX_ITER):
+        point = step.step_y(X)
+        if point is None:
+            if best is None:
+                raise SynthesisError(
+                    f"design '{gp.design}': li2x: the first convex step (X of the LPV design "
+                    f"fixed) failed with solver status '{step.prob_y.status}': constant A_k, C_k "
+                    f"with output-scheduled gains cannot satisfy the LMIs from this start")
+            status = f"stopped at step {2 * it + 1}: {step.prob_y.status}"
+            break
+        if best is None or point["gamma"] < best["gamma"]:
+            best = point
+        history.append(float(point["gamma"]))
+        point = step.step_x(point["Y"], point["b"], point["d"])
+        if point is None:
+            status = f"stopped at step {2 * it + 2}: {step.prob_x.status}"
+            break
+        X = point["X"]
+        if point["gamma"] < best["gamma"]:       # (a step may end a little above: round-off)
+            best = point
+        history.append(float(point["gamma"]))
+        if len(history) >= 3 and history[-3] - history[-1] <= ALT_RTOL * history[-1]:
+            break
+    X, Y, b, d = best["X"], best["Y"], best["b"], best["d"]
+    Bh0, Dh0, Ah0, Ch0 = (best[k] for k in ("Bh0", "Dh0", "Ah0", "Ch0"))
+    gamma = float(best["gamma"])
+    n, ny = gp.order, gp.C2.shape[0]
+    S = np.eye(n) - Y @ X                                     # M' = I - Y X
+    Dk0 = Dh0
+    Bk0 = Bh0 - Y @ B2 @ Dk0
+    Cm = measurement(gp)[0]
+    Ck = np.linalg.solve(S.T, (Ch0 - Dk0 @ Cm @ X).T).T
+    Ak = np.linalg.solve(S.T, (Ah0 - Bk0 @ Cm @ X - Y @ B2 @ Ch0 - Y @ gp.A.terms[0] @ X).T).T
+    By = Affine((Bk0[:, ny:],) + tuple(bl @ ch.direction[None, :] for bl, ch in zip(b, channels)))
+    Dy = Affine((Dk0[:, ny:],) + tuple(dl @ ch.direction[None, :] for dl, ch in zip(d, channels)))
+    result = InjectionSynthesis(gamma=gamma, gamma_lpv=float(start.gamma), history=tuple(history),
+                                iterations=len(history), solve_time=time.perf_counter() - t0,
+                                X=X, Y=Y, status=status)
+    mats = dict(Ak=Ak, Ck=Ck, Br=Bk0[:, :ny], Dr=Dk0[:, :ny], By=By, Dy=Dy)
+    if not all(np.all(np.isfinite(M)) for M in (Ak, Ck, Bk0, Dk0)) or not math.isfinite(gamma):
+        raise SynthesisError(f"design '{gp.design}': li2x: the controller is not finite (I - Y X "
+                             f"singular?)")
+    return result, mats
+
+
+@dataclass(frozen=True, eq=False)
+class RealizedInjection:
+    """The controller that runs for li2x: the primal K of the module docstring,
+
+        x_k' = A_k x_k + Bv v,   u = C_k x_k + Dv v,   v = [r; y; G_1(c_1' y); ...; G_L(c_L' y)],
+
+    linear time-invariant in (x_k, v): the nonlinearity is the static map y -> v."""
+
+    incremental: InjectionController
+    primal_form: bool = False
+    kind: str = "injection"
+
+    @property
+    def design(self) -> str:
+        return self.incremental.design
+
+    @property
+    def n_states(self) -> int:
+        return self.incremental.order
+
+    @property
+    def n_inputs(self) -> int:
+        """len(v)."""
+        inc = self.incremental
+        return 2 * len(inc.input_names) + len(inc.channels)
+
+    def gains(self):
+        """(A_k, Bv, C_k, Dv)."""
+        Bv, Dv = self.incremental.injection_gains()
+        return self.incremental.Ak, Bv, self.incremental.Ck, Dv
+
+    @property
+    def _g(self):
+        ys = [sp.Symbol(n, real=True) for n in self.incremental.input_names]
+        exprs = [ch.antiderivative.subs({s: y for s in ch.antiderivative.free_symbols
+                                         for y in ys if s.name == y.name})
+                 for ch in self.incremental.channels]
+        grads = [[sp.diff(e, y) for y in ys] for e in exprs]
+        return (_lambdify(ys, exprs), _lambdify(ys, grads))
+
+    def input_map(self, r, y) -> np.ndarray:
+        """v(r, y)."""
+        r, y = np.asarray(r, float).reshape(-1), np.asarray(y, float).reshape(-1)
+        if not self.incremental.channels:
+            return np.concatenate([r, y])
+        return np.concatenate([r, y, np.asarray(self._lambdas[0](*y.tolist()), float).reshape(-1)])
+
+    def input_jacobian(self, y) -> np.ndarray:
+        """dv/dy (len(v) x n_y)."""
+        y = np.asarray(y, float).reshape(-1)
+        ny = len(y)
+        top = np.vstack([np.zeros((ny, ny)), np.eye(ny)])
+        if not self.incremental.channels:
+            return top
+        G = np.asarray(self._lambdas[1](*y.tolist()), float).reshape(len(self.incremental.channels), ny)
+        return np.vstack([top, G])
+
+    def __post_init__(self):
+        object.__setattr__(self, "_lambdas", self._g)
+
+
+def _lambdify(args, expr):
+    """Plain `math` on floats when it can (10x faster than numpy on scalars), numpy otherwise."""
+    fun = sp.lambdify(args, expr, modules="math")
+    try:
+        fun(*([0.1] * len(args)))
+        return fun
+    except (TypeError, NameError, AttributeError, ValueError):
+        return sp.lambdify(args, expr, modules="numpy")
+
+
+def injection_guarantee(options_text: str, design) -> str:
+    return (f"{design.guarantee} <= gamma for arbitrarily fast variation of rho(t) in P (constant "
+            f"Lyapunov matrices); LMIs affine in rho, imposed on the vertices of P (exact on P)"
+            f"{options_text}")
+
+
+def build_injection_controller(plant: Plant, gp: GeneralizedPlant, options: SynthesisOptions,
+                               channels, *, design: str, preset: str):
+    """(InjectionController, RealizedInjection): alternating LMIs, realization."""
+    from ..designs import design_of
+    result, m = synthesize_injection(gp, channels, options)
+    sched = gp.lpv.scheduling
+    inc = InjectionController(
+        design=design, preset=preset, gamma=result.gamma,
+        guarantee=injection_guarantee("", design_of(design)),
+        options={"lyapunov": "constant", "rate_bound": 0.0, "points": "vertices",
+                 "coupling": options.coupling, "strictness": options.strictness,
+                 "start": "X of the LPV design of the preset"},
+        scheduling_names=sched.names, scheduling_maps=sched.maps, lower=sched.lower.copy(),
+        upper=sched.upper.copy(), input_names=tuple(o.name for o in plant.outputs),
+        output_names=tuple(v.name for v in plant.inputs), channels=channels, synthesis=result,
+        solver={"status": result.status, "solve_time": result.solve_time,
+                "iterations": result.iterations, "gamma_history": list(result.history),
+                "gamma_lpv_start": result.gamma_lpv, "method": "alternating LMIs (X-step, Y-step)"},
+        **m)
+    return inc, RealizedInjection(inc)
+
+
+def lmi_decision(gp: GeneralizedPlant, inc: InjectionController, rho):
+    """(A^, B^, C^, D^) at rho from the controller and X, Y (N = I, M' = I - Y X)."""
+    X, Y = inc.synthesis.X, inc.synthesis.Y
+    Cm, _ = measurement(gp)
+    B2 = gp.B2.terms[0]
+    Ak, Bk, Ck, Dk = inc.matrices(rho)
+    Mt = np.eye(len(X)) - Y @ X
+    Ah = Ak @ Mt + Bk @ Cm @ X + Y @ B2 @ Ck @ Mt + Y @ (gp.A(rho) + B2 @ Dk @ Cm) @ X
+    return Ah, Bk + Y @ B2 @ Dk, Ck @ Mt + Dk @ Cm @ X, Dk
+
+
+def exact_gateaux_check(realized: RealizedInjection, t_end: float = 3.0) -> float:
+    """max |FD directional derivative of K - dK's response| / max |dK's response| along a
+    trajectory y(t) with a perturbation dy(t) that moves rho = psi(y) (central difference,
+    eps = 1e-4: K is linear in (x_k, v), so the difference of its responses is its response to
+    the difference of v, computed without cancellation)."""
+    from scipy.integrate import odeint
+    inc = realized.incremental
+    ny = len(inc.input_names)
+    Ak, Bv, Ck, Dv = realized.gains()
+    psi = _psi(inc)
+    # y(t) sweeps the outputs (for rho = y^2 in [0, 2]: |y| <= 1.2); dy moves rho
+    phases = np.arange(ny)
+
+    def y(t):
+        return 0.8 * np.sin(1.3 * t + phases) + 0.3 * np.cos(3.1 * t + 2 * phases)
+
+    def r(t):
+        return 0.2 * np.sin(0.7 * t + phases)
+
+    def dy(t):
+        return np.cos(2.3 * t + phases) + 0.5
+
+    def dr(t):
+        return 0.4 * np.cos(0.9 * t + phases)
+
+    eps = 1e-4
+
+    def rhs(z, t):
+        n = len(Ak)
+        dv = (realized.input_map(r(t) + eps * dr(t), y(t) + eps * dy(t))
+              - realized.input_map(r(t) - eps * dr(t), y(t) - eps * dy(t))) / (2 * eps)
+        rho = np.array(psi(*y(t)), dtype=float).reshape(-1)
+        _, Bk, _, _ = inc.matrices(rho)
+        return np.concatenate([Ak @ z[:n] + Bv @ dv, Ak @ z[n:] + Bk @ np.concatenate([dr(t), dy(t)])])
+
+    ts = np.linspace(0.0, t_end, 301)
+    Z = odeint(rhs, np.zeros(2 * len(Ak)), ts, rtol=1e-11, atol=1e-13, mxstep=10**6)
+    worst, scale = 0.0, 0.0
+    for t, z in zip(ts, Z):
+        n = len(Ak)
+        dv = (realized.input_map(r(t) + eps * dr(t), y(t) + eps * dy(t))
+              - realized.input_map(r(t) - eps * dr(t), y(t) - eps * dy(t))) / (2 * eps)
+        rho = np.array(psi(*y(t)), dtype=float).reshape(-1)
+        _, Bk, _, Dk = inc.matrices(rho)
+        du_fd = Ck @ z[:n] + Dv @ dv
+        du_dk = Ck @ z[n:] + Dk @ np.concatenate([dr(t), dy(t)])
+        worst = max(worst, float(np.max(np.abs(du_fd - du_dk))))
+        scale = max(scale, float(np.max(np.abs(du_dk))))
+    return worst / max(scale, 1e-300)
+
+
+def _psi(inc: InjectionController):
+    ys = [sp.Symbol(n, real=True) for n in inc.input_names]
+    exprs = [m.subs({s: y for s in m.free_symbols for y in ys if s.name == y.name})
+             for m in inc.scheduling_maps]
+    return sp.lambdify(ys, exprs, modules="numpy")

@@ -1,0 +1,38 @@
+"""The li2x controller JSON: written and read back exactly (the campaign and the exports rebuild
+the controller from it)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from generator.errors import LpvFmuError
+from generator.interop.controller_json import (
+    controller_from_json,
+    load_controller_json,
+    write_controller_json,
+)
+
+
+def test_li2x_round_trip(designs, tmp_path):
+    inc, realized, report = designs.get("li2x")
+    path = write_controller_json(tmp_path / "duffing_li2x_controller.json", inc, designs.plant(),
+                                 report.generalized_plant, report.verification)
+    data = json.loads(path.read_text())
+    assert data["realization"]["form"] == "injection" and data["design"] == "li2x"
+    assert data["verification"]["passed"] is True
+    G = data["injection"]["channels"][0]["antiderivative"]
+    assert G.endswith("*y**3") and float(G.split("*")[0]) == pytest.approx(1 / 3, rel=1e-14)
+    inc2, realized2 = load_controller_json(path)
+    assert inc2.gamma == inc.gamma and realized2.kind == "injection"
+    for rho in np.linspace(0.0, 2.0, 9).reshape(-1, 1):
+        for got, want in zip(inc2.matrices(rho), inc.matrices(rho)):
+            np.testing.assert_array_equal(got, want)
+    for got, want in zip(realized2.gains(), realized.gains()):
+        np.testing.assert_array_equal(got, want)
+    for y in (-1.1, 0.0, 0.7):
+        np.testing.assert_allclose(realized2.input_map([0.3], [y]), realized.input_map([0.3], [y]),
+                                   rtol=1e-14)
+    data["injection"]["Ak"][0][0] = float("nan")
+    with pytest.raises(LpvFmuError, match="field 'injection': not finite"):
+        controller_from_json(data, source="x.json")
