@@ -19,16 +19,12 @@ import warnings
 from pathlib import Path
 
 from . import __version__
-from .designs import DESIGN_NAMES
-from .errors import LpvFmuError
+from .designs import DEFAULT_DESIGN, DESIGN_NAMES
+from .errors import LpvFmuError, UsageError
 from .experiment.scenario import PAPER, WINDOW
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
-
-
-class UsageError(LpvFmuError):
-    """A bad command line: argparse's message or an option that fails its check."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,8 +97,8 @@ _MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
 def print_design(report, inc, file=None) -> None:
     """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
-    print(f"design {inc.design}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
-    print(f"guarantee: {inc.guarantee}", file=file)
+    print(f"design {inc.design.name}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
+    print(f"guarantee: {inc.guarantee.text(with_sampled=False)}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",
           file=file)
     ver = report.verification
@@ -163,6 +159,9 @@ def _check_options(args) -> None:
         _check_signal("--disturbance", args.disturbance)
         target = args.out if args.out is not None else default_target(args.kind, args.model,
                                                                       args.design)
+        if args.kind == "c":        # a folder: the library's files
+            _check_out_folder(str(target))
+            return
         try:
             check_target(target)
         except LpvFmuError as exc:
@@ -199,7 +198,8 @@ def cmd_generate(args) -> int:
     # every design synthesized and verified before anything is written
     designed = {}
     for design in designs:
-        inc, realized, report = design_controller(plant, design, args.preset, **_overrides(args))
+        inc, realized, report = design_controller(plant, design, args.preset,
+                                                  step_size=plan.step_size, **_overrides(args))
         print_design(report, inc)
         print()
         ok &= report.verification.passed
@@ -248,6 +248,8 @@ def cmd_simulate(args) -> int:
 
 def cmd_export(args) -> int:
     from .interop.exports import export_loop
+    if args.step_size is None and args.kind != "c":     # c: the controller FMU's step
+        args.step_size = PAPER.step_size
     path = export_loop(args.kind, fmus_dir=args.fmus, model=args.model, design=args.design,
                        reference=args.reference, disturbance=args.disturbance,
                        stop_time=args.stop_time, step_size=args.step_size, out=args.out,
@@ -268,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Synthesize the L2 (primal) or Li2 (incremental) LPV controller of a "
                        "model, verify it on a fine grid and write <out>/<model>_<design>_controller.json.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2", help="default: li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_synthesize)
@@ -314,11 +316,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("export", help="export for other tool chains (SSP, container FMU, MATLAB .mat)",
-                       description="Export generated FMUs and controllers to other tool chains.")
-    p.add_argument("kind", choices=("ssp", "container", "mat"))
+    p = sub.add_parser("export", help="export for other tool chains (SSP, container FMU, MATLAB .mat, C)",
+                       description="Export generated FMUs and controllers to other tool chains; 'c': the "
+                       "controller as a standalone C99 library (no FMI, no allocation, no stdio).")
+    p.add_argument("kind", choices=("ssp", "container", "mat", "c"))
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN)
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
     p.add_argument("--reference", default=PAPER.reference,
                    help=f"reference signal of the exported loop (default {PAPER.reference})")
@@ -326,9 +329,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="d_in of the exported loop: a constant in N or a signal description (default 0)")
     p.add_argument("--fmi", type=int, choices=(2, 3), help="FMI version of the container FMU")
     p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time)
-    p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size)
+    p.add_argument("--step-size", type=_positive("step size"),
+                   help=f"communication step (s; default {PAPER.step_size:g}; 'c': the fixed step h of the "
+                        f"library, default the controller FMU's default experiment step)")
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
-                                 "_controller.mat in the current folder)")
+                                 "_controller.mat in the current folder); 'c': the library's folder "
+                                 "(default <model>_<design>_c)")
     p.set_defaults(func=cmd_export)
 
     from .campaign.cli import add_campaign_parser

@@ -25,6 +25,7 @@ from conftest import EXAMPLES
 
 from generator import cli
 from generator.cli import main
+from generator.designs import DESIGNS
 
 DUFFING = (EXAMPLES / "duffing.toml").read_text()
 CHEAP = ["--design", "l2", "--lyapunov", "constant", "--points", "vertices"]
@@ -133,14 +134,8 @@ MODEL_CASES = [
     ("name-prefix-vr", add_parameter("vr_x1 = 2.0"), r"reserved prefix 'vr_'"),
     ("name-prefix-underscore", add_parameter("_k = 2.0"), r"reserved prefix '_'"),
     ("name-math-h", add_parameter("sqrt = 2.0"), r"reserved \(a math\.h name\)"),
-    ("name-macro-EOF", add_parameter("EOF = 2.0"), r"parameters\.EOF': name 'EOF' is reserved \(a macro"),
-    ("name-macro-FP_NAN", add_parameter("FP_NAN = 2.0"), r"'FP_NAN' is reserved \(a macro"),
-    ("name-macro-stdin", add_parameter("stdin = 2.0"), r"'stdin' is reserved \(a macro"),
-    ("name-macro-INT32_MAX", add_parameter("INT32_MAX = 2.0"), r"'INT32_MAX' is reserved"),
-    ("name-macro-M_PI_2", add_parameter("M_PI_2 = 2.0"), r"'M_PI_2' is reserved"),
     ("name-include-guard", add_parameter("LPVFMU_MODEL_H = 2.0"),
-     r"'LPVFMU_MODEL_H' is reserved \(an identifier of the generated C"),
-    ("name-core-macro", add_parameter("N_STATES = 2.0"), r"'N_STATES' is reserved"),
+     r"'LPVFMU_MODEL_H' is reserved \(it starts with the reserved prefix 'LPVFMU_'\)"),
     ("name-python-keyword", add_parameter("lambda = 2.0"), r"'lambda' is a Python keyword"),
     ("name-numeric-module", add_parameter("numpy = 2.0"), r"'numpy' is reserved \(used by the numeric"),
     ("name-state-start", add_parameter("x1_start = 2.0"),
@@ -507,7 +502,7 @@ def _interrupt_after_the_plant(monkeypatch):
         generalized_plant = None
 
     class Inc:
-        design = "li2"
+        design = DESIGNS["li2"]
         preset = "default"
         gamma = 1.0
         guarantee = "-"

@@ -12,6 +12,7 @@ from conftest import EXAMPLES
 
 from generator.errors import InfeasibleError, SynthesisError
 from generator.lpv.affine import Affine
+from generator.lpv.embedding import resolve_design
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant
 from generator.model import model_from_dict
 from generator.synthesis.hinf import closed_loop, hinf_norm
@@ -49,13 +50,13 @@ def lti_optimum(duffing):
     opts = SynthesisOptions(lyapunov="constant", points="vertices", coupling=1.0)
     out = {}
     for design in ("l2", "li2"):
-        gp = generalized_plant(duffing, design)
+        gp = generalized_plant(duffing, *resolve_design(duffing, design))
         for rho in (0.0, 2.0):
             gpf = frozen_plant(gp, [rho])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 res = synthesize(gpf, opts)
-            inc = build_controller(gpf, res, design=design, preset="lti", input_names=["y"],
+            inc = build_controller(gpf, res, preset="lti", input_names=["y"],
                                    output_names=["u"])
             P = gp.at([rho])
             achieved, _ = hinf_norm(*closed_loop(P, *inc.matrices([rho])))
@@ -99,7 +100,8 @@ def test_paper_preset_is_at_least_as_good_as_the_paper(designs, design):
     assert BELOW_FIGURE * PAPER_GAMMA[design] <= inc.gamma <= PAPER_GAMMA[design]
     assert report.verification.passed, report.verification.checks()
     assert report.synthesis.points.shape == (11, 1)       # the issue's 11-point grid
-    assert "frozen or slowly varying rho only" in inc.guarantee
+    assert inc.guarantee.rate_scope == "frozen" and "frozen rho only" in inc.guarantee.text()
+    assert "slowly" not in inc.guarantee.text()
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
@@ -123,7 +125,7 @@ def test_rate_bounded_design_synthesizes_and_verifies(designs, design):
     assert BELOW_FIGURE * RATE_BOUNDED_GAMMA[design] <= inc.gamma <= RATE_BOUNDED_GAMMA[design]
     ver = report.verification
     assert ver.passed, ver.checks()
-    assert "|d rho_i/dt| <= 1" in inc.guarantee
+    assert inc.guarantee.rate_scope == "bounded" and "|d rho_i/dt| <= 1" in inc.guarantee.text()
     # the rate terms enter the LMIs checked on the fine grid (both rate vertices)
     assert ver.lmi_max_eig_rel <= 1e-6
     # a constant X is the special case X1 = 0: the rate-bounded gamma cannot be worse than the
@@ -137,7 +139,8 @@ def test_constant_lyapunov_on_vertices(designs, design):
     inc, _, _ = designs.get(design, "paper", check=False, **CONSTANT_VERTICES)
     assert (BELOW_FIGURE * CONSTANT_VERTICES_GAMMA[design] <= inc.gamma
             <= CONSTANT_VERTICES_GAMMA[design])
-    assert "quadratic stability" in inc.guarantee and "vertices" in inc.guarantee
+    assert inc.guarantee.rate_scope == "any"
+    assert "quadratic stability" in inc.guarantee.text() and "vertices" in inc.guarantee.text()
     frozen = designs.get(design, "paper")[0].gamma
     assert inc.gamma >= frozen * (1 - SOLVER_RTOL)
     # verification with the default preset's coupling margin (the paper's coupling gives a
@@ -187,7 +190,7 @@ def test_other_examples_synthesize_and_verify(designs, model, design):
     (dict(grid_points=1), "grid_points must be >= 2"),
 ])
 def test_invalid_options_are_rejected_before_solving(duffing, options, message):
-    gp = generalized_plant(duffing, "l2")
+    gp = generalized_plant(duffing, *resolve_design(duffing, "l2"))
     with pytest.raises(SynthesisError, match=message.replace("(", r"\(").replace("|", r"\|")):
         synthesize(gp, preset_options("default", **options))
 
@@ -206,7 +209,8 @@ def test_uncontrollable_unstable_mode_is_infeasible():
     solving, and the message names the state."""
     data = tomllib.loads((EXAMPLES / "duffing.toml").read_text())
     data["states"]["x3"] = {"derivative": "x3"}
-    gp = generalized_plant(model_from_dict(data), "l2")
+    loaded = model_from_dict(data)
+    gp = generalized_plant(loaded, *resolve_design(loaded, "l2"))
     with pytest.raises(InfeasibleError, match=r"not stabilizable .* mode at s = 1 \(mostly state "
                                               r"'x3'\)") as info:
         synthesize(gp, preset_options("default"))
@@ -221,7 +225,7 @@ def test_inaccurate_status_warns_and_returns_the_solution(duffing, monkeypatch):
         self._status = cp.OPTIMAL_INACCURATE
         return value
     monkeypatch.setattr(cp.Problem, "solve", inaccurate_solve)
-    gp = generalized_plant(duffing, "l2")
+    gp = generalized_plant(duffing, *resolve_design(duffing, "l2"))
     opts = preset_options("default", grid_points=3)
     with pytest.warns(RuntimeWarning, match="optimal_inaccurate.*verification decides"):
         res = synthesize(gp, opts)

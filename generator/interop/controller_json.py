@@ -1,7 +1,9 @@
 """`<model>_<design>_controller.json`: the synthesized controller, exact and self-contained.
 
 Fields (format version 1):
-  format, generator, model, source, design, preset, gamma, guarantee, options, solver,
+  format, generator, model, source, design, preset, gamma, guarantee (its text),
+  guarantee_record (synthesis/guarantee.py: kind, signal_class, rate_scope, rate_bound, region,
+  time_domain, lmi_points, sampled_data {h, norm, advice, ...}, text), options, solver,
   scheduling: {names, maps (expressions of the measured outputs), lower, upper},
   inputs (measured outputs y; the controller input is e = r - y), outputs (control inputs u),
   decision: {formula, X, Y, Ahat, Chat (affine: [M0, M1, ...] with M(rho) = M0 + sum rho_i M_i),
@@ -28,6 +30,8 @@ from ..lpv.affine import Affine
 from ..lpv.genplant import MATRIX_NAMES, GeneralizedPlant
 from ..model.expressions import expression_to_text, parse_expression
 from ..model.plant import Plant
+from ..synthesis.guarantee import Guarantee
+from ..synthesis.options import guarantee_for
 from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
 from ..synthesis.verify import Verification, verification_grid
 
@@ -59,8 +63,9 @@ def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) ->
     s = inc.synthesis
     return {
         "format": FORMAT_VERSION, "generator": f"lpvfmu {__version__}", "model": plant.name,
-        "source": plant.source, "design": inc.design, "preset": inc.preset, "gamma": inc.gamma,
-        "guarantee": inc.guarantee, "options": inc.options, "solver": inc.solver,
+        "source": plant.source, "design": inc.design.name, "preset": inc.preset, "gamma": inc.gamma,
+        "guarantee": inc.guarantee.text(), "guarantee_record": inc.guarantee.to_json(),
+        "options": inc.options, "solver": inc.solver,
         "scheduling": {"names": list(inc.scheduling_names),
                        "maps": [expression_to_text(m) for m in inc.scheduling_maps],
                        "lower": inc.lower.tolist(), "upper": inc.upper.tolist()},
@@ -98,8 +103,9 @@ def _injection_from_json(data: dict, source: str):
                                    history=tuple(j["gamma_history"]), iterations=len(j["gamma_history"]),
                                    solve_time=0.0, X=_mat(j["X"]), Y=_mat(j["Y"]), status="from JSON")
     inc = InjectionController(
-        design=data["design"], preset=data["preset"], gamma=float(data["gamma"]),
-        guarantee=data["guarantee"], options=data["options"], scheduling_names=tuple(sch["names"]),
+        design=design_of(data["design"], f"{source}: field 'design'"), preset=data["preset"],
+        gamma=float(data["gamma"]), guarantee=guarantee_from_json(data), options=data["options"],
+        scheduling_names=tuple(sch["names"]),
         scheduling_maps=maps, lower=np.array(sch["lower"], float), upper=np.array(sch["upper"], float),
         input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),
         Ak=_mat(j["Ak"]).reshape(n, n), Ck=_mat(j["Ck"]).reshape(nu, n),
@@ -116,10 +122,10 @@ def _injection_from_json(data: dict, source: str):
 
 def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
                        verification: Verification | None) -> dict:
-    if design_of(inc.design).structure == "injection":
+    if inc.design.structure == "injection":
         return _injection_to_json(inc, plant, gp, verification)
     d = inc.decision
-    primal = design_of(inc.design).primal_realization
+    primal = inc.design.primal_realization
     samples = []
     for rho in verification_grid(gp):
         P = gp.at(rho)
@@ -133,10 +139,11 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "generator": f"lpvfmu {__version__}",
         "model": plant.name,
         "source": plant.source,
-        "design": inc.design,
+        "design": inc.design.name,
         "preset": inc.preset,
         "gamma": inc.gamma,
-        "guarantee": inc.guarantee,
+        "guarantee": inc.guarantee.text(),
+        "guarantee_record": inc.guarantee.to_json(),
         "options": inc.options,
         "solver": inc.solver,
         "scheduling": {"names": list(inc.scheduling_names),
@@ -153,6 +160,14 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "verification": verification.to_json() if verification else None,
         "samples": samples,
     }
+
+
+def guarantee_from_json(data: dict) -> Guarantee:
+    """The structured record (`guarantee_record`); a file without one (written before the record
+    existed) gets the record its design and options imply."""
+    if data.get("guarantee_record") is not None:
+        return Guarantee.from_json(data["guarantee_record"])
+    return guarantee_for(data["design"], data["options"], len(data["scheduling"]["names"]))
 
 
 def write_json_atomic(path: Path, data: dict) -> Path:
@@ -192,8 +207,8 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
                             Ahat=_affine(dec["Ahat"], (n, n)), Bhat=_mat(dec["Bhat"]).reshape(n, ny),
                             Chat=_affine(dec["Chat"], (nu, n)), Dhat=np.array(dec["Dhat"]).reshape(nu, ny))
         inc = IncrementalController(
-            design=data["design"], preset=data["preset"], gamma=float(data["gamma"]),
-            guarantee=data["guarantee"], options=data["options"],
+            design=design_of(data["design"], f"{source}: field 'design'"), preset=data["preset"], gamma=float(data["gamma"]),
+            guarantee=guarantee_from_json(data), options=data["options"],
             scheduling_names=tuple(sch["names"]), scheduling_maps=maps,
             lower=np.array(sch["lower"], float), upper=np.array(sch["upper"], float),
             input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),

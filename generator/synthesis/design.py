@@ -4,20 +4,22 @@ realized controller -> verification."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from ..designs import design_of
+from ..designs import DEFAULT_DESIGN, Design
 from ..errors import SynthesisError
+from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
+from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
-from .injection import build_injection_controller, integrable_channels
+from .injection import RealizedInjection, build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller, synthesize
 from .options import preset_options
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
 
 
-def _design_injection(plant, gp, options, design, preset, check, t0, channels):
+def _design_injection(plant, gp, options, design, preset, check, t0, channels, step_size):
     """li2x: scheduled output injection (injection.py)."""
     try:
         inc, realized = build_injection_controller(plant, gp, options, channels, design=design,
@@ -25,7 +27,9 @@ def _design_injection(plant, gp, options, design, preset, check, t0, channels):
     except SynthesisError as exc:
         raise type(exc)(f"{plant.source}: {exc}") from None
     t1 = time.perf_counter()
-    ver = verify(gp, realized) if check else None
+    ver = verify(gp, realized, step_size) if check else None
+    if ver is not None:
+        inc, realized = with_verification(inc, ver)
     t2 = time.perf_counter()
     s = inc.synthesis
     result = SynthesisResult(inc.gamma, options, None, gp.lpv.scheduling.vertices(),
@@ -40,7 +44,7 @@ def _design_injection(plant, gp, options, design, preset, check, t0, channels):
 class DesignReport:
     """How a design was obtained: its generalized plant, the LMI solution, the verification, timings."""
 
-    design: str
+    design: Design
     preset: str
     generalized_plant: GeneralizedPlant
     synthesis: SynthesisResult
@@ -49,7 +53,18 @@ class DesignReport:
     verification_time: float
 
 
-def design_controller(plant: Plant, design: str, preset: str = "default", *, check: bool = True,
+def with_verification(inc: IncrementalController, verification: Verification
+                      ) -> tuple[IncrementalController, RealizedController]:
+    """The controller whose guarantee record carries the verification's sampled-data figure."""
+    run = RealizedInjection if inc.design.structure == "injection" else realize
+    if verification.sampled is None:
+        return inc, run(inc)
+    inc = replace(inc, guarantee=inc.guarantee.with_sampled(verification.sampled))
+    return inc, run(inc)
+
+
+def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = "default", *,
+                      check: bool = True, step_size: float | None = None,
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.
 
@@ -57,12 +72,16 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     ----------
     plant : Plant
         The model (`generator.load_model`).
-    design : str
-        A registered design (`generator.designs.DESIGNS`): 'l2' or 'li2'.
+    design : str or Design
+        A registered design (`generator.designs.DESIGNS`, e.g. 'l2' or 'li2') that the model
+        declares; resolved here, once, to the `Design` and the model's declaration of it.
     preset : str
         'default' or 'paper' (`generator.synthesis.lmi.PRESETS`).
     check : bool
         Verify the controller on a fine grid (`generator.synthesis.verify.verify`).
+    step_size : float
+        The FMU's communication step h of the sampled-data figure (default: the model
+        experiment's default, 1 ms); the figure joins the guarantee record.
     **overrides
         Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
         grid_points, coupling); None leaves a field as the preset has it.
@@ -79,24 +98,27 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     True
     """
     t0 = time.perf_counter()
+    design, declaration = resolve_design(plant, design)
     options = preset_options(preset, **overrides)
-    if design_of(design).structure == "injection":
-        if design not in plant.designs:
-            generalized_plant(plant, design)            # the error naming the missing design
+    if design.structure == "injection":
         # the integrability of the scheduled gains first: it is a property of the model file
-        channels = integrable_channels(plant, design)
-        return _design_injection(plant, generalized_plant(plant, design), options, design,
-                                 preset, check, t0, channels)
-    gp = generalized_plant(plant, design)
+        channels = integrable_channels(plant, design, declaration)
+        return _design_injection(plant, generalized_plant(plant, design, declaration), options,
+                                 design, preset, check, t0, channels,
+                                 DEFAULT_STEP_SIZE if step_size is None else step_size)
+    gp = generalized_plant(plant, design, declaration)
     try:
         result = synthesize(gp, options)
     except SynthesisError as exc:
         raise type(exc)(f"{plant.source}: {exc}") from None
-    inc = build_controller(gp, result, design=design, preset=preset,
+    inc = build_controller(gp, result, preset=preset,
                            input_names=[o.name for o in plant.outputs],
                            output_names=[v.name for v in plant.inputs])
     realized = realize(inc)
     t1 = time.perf_counter()
-    ver = verify(gp, realized) if check else None
+    ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size) \
+        if check else None
+    if ver is not None:
+        inc, realized = with_verification(inc, ver)
     t2 = time.perf_counter()
     return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)

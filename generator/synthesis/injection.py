@@ -57,6 +57,7 @@ from ..errors import ModelError, SynthesisError
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
 from ..model.plant import Plant
+from .guarantee import guarantee_of
 from .lmi import CLARABEL_SETTINGS, bounded_real_lmi, synthesize
 from .options import SynthesisOptions
 
@@ -76,10 +77,12 @@ class Channel:
     antiderivative: sp.Expr        # G_l(c_l' y), an expression of the measured outputs
 
 
-def integrable_channels(plant: Plant, design: str, samples: int = 64) -> tuple[Channel, ...]:
-    """The direction c_l and the antiderivative G_l(c_l' y) of every scheduling map of `design`;
-    ModelError naming the map when a gain scheduled by it could not be integrated."""
-    spec = plant.designs[design]
+def integrable_channels(plant: Plant, design, declaration=None,
+                        samples: int = 64) -> tuple[Channel, ...]:
+    """The direction c_l and the antiderivative G_l(c_l' y) of every scheduling map of `design`
+    (as the model declares it); ModelError naming the map when a gain scheduled by it could not
+    be integrated."""
+    spec = declaration if declaration is not None else plant.designs[str(design)]
     ysyms = list(plant.y)
     rng = np.random.default_rng(7)
     pts = rng.uniform(-1.0, 1.0, size=(samples, len(ysyms)))
@@ -446,21 +449,21 @@ def _lambdify(args, expr):
         return sp.lambdify(args, expr, modules="numpy")
 
 
-def injection_guarantee(options_text: str, design) -> str:
-    return (f"{design.guarantee} <= gamma for arbitrarily fast variation of rho(t) in P (constant "
-            f"Lyapunov matrices); LMIs affine in rho, imposed on the vertices of P (exact on P)"
-            f"{options_text}")
+def injection_guarantee(design):
+    """The record (guarantee.py): the design's kind (incremental_gain for li2x), any rate of rho
+    (constant X and Y), the LMIs on the vertices of P (affine in rho: exact on P)."""
+    return guarantee_of(design, {"lyapunov": "constant", "rate_bound": 0.0},
+                        "LMIs affine in rho, imposed on the vertices of P (exact on P)")
 
 
 def build_injection_controller(plant: Plant, gp: GeneralizedPlant, options: SynthesisOptions,
                                channels, *, design: str, preset: str):
     """(InjectionController, RealizedInjection): alternating LMIs, realization."""
-    from ..designs import design_of
     result, m = synthesize_injection(gp, channels, options)
     sched = gp.lpv.scheduling
     inc = InjectionController(
         design=design, preset=preset, gamma=result.gamma,
-        guarantee=injection_guarantee("", design_of(design)),
+        guarantee=injection_guarantee(design),
         options={"lyapunov": "constant", "rate_bound": 0.0, "points": "vertices",
                  "coupling": options.coupling, "strictness": options.strictness,
                  "start": "X of the LPV design of the preset"},
