@@ -206,9 +206,16 @@ def _check_generalized_plant(plant: Plant, design: Design, declaration: DesignSp
                              path: Path) -> None:
     """The JSON's frozen generalized plants equal the model's at every stored rho."""
     gp = generalized_plant(plant, design, declaration)
+    measured = None
+    if design.structure == "injection":       # li2x reads [r; y]: its JSON stores that plant
+        from ..synthesis.injection import measurement
+        measured = measurement(gp)
     for sample in raw.get("samples") or []:
         rho = np.asarray(sample["rho"], float)
         mine = gp.at(rho)
+        if measured is not None:
+            mine = dict(mine, C2=measured[0], D21=measured[1],
+                        D22=np.zeros((measured[0].shape[0], mine["B2"].shape[1])))
         for name in MATRIX_NAMES:
             theirs = np.asarray(sample["plant"][name], float).reshape(mine[name].shape) \
                 if np.size(sample["plant"][name]) == mine[name].size else None

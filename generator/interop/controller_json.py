@@ -52,14 +52,18 @@ INJECTION_FORMULA = ("x_k' = Ak x_k + Bv v; u = Ck x_k + Dv v; v = [r; y; G_1(c_
 def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
     """The li2x controller (synthesis/injection.py): constant Ak, Ck, the reference gains, the
     scheduled gains on y, the channels (c_l, G_l) and the Lyapunov matrices of the synthesis."""
+    from ..synthesis.injection import measurement
+    Cm, D21m = measurement(gp)
     samples = []
     for rho in verification_grid(gp):
-        P = gp.at(rho)
+        # the generalized plant with the controller's measurement [r; y] (C2, D21 replaced), so
+        # that the lower LFT of plant and controller is the closed loop as for every design
+        P = dict(gp.at(rho), C2=Cm, D21=D21m, D22=np.zeros((Cm.shape[0], gp.B2.shape[1])))
         Ak, Bk, Ck, Dk = inc.matrices(rho)
         samples.append({"rho": rho.tolist(),
                         "plant": {n: P[n].tolist() for n in MATRIX_NAMES},
                         "controller": {"Ak": Ak.tolist(), "Bk": Bk.tolist(), "Ck": Ck.tolist(),
-                                       "Dk": Dk.tolist(), "inputs": "[r; y]"}})
+                                       "Dk": Dk.tolist()}})
     s = inc.synthesis
     return {
         "format": FORMAT_VERSION, "generator": f"lpvfmu {__version__}", "model": plant.name,
