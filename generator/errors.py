@@ -78,3 +78,7 @@ class TerminateRequested(Exception):
     def __init__(self, who: str):
         super().__init__(who)
         self.who = who
+
+
+class ReportError(LpvFmuError):
+    """A folder `lpvfmu report` cannot build a page from (nothing of ours in it, a damaged file)."""
