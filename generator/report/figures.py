@@ -124,7 +124,7 @@ def bode_figure(a: FrozenAnalysis, title: str, *, y_unit: str = "", u_unit: str 
         for k, (i, j) in enumerate(channels):
             label = _rho_label(a.scheduling_names, p.rho)
             if len(channels) > 1:
-                label += f", {a.output_names[i]} <- e_{a.input_names[j]}"
+                label += f", {a.output_names[i]} <- {a.input_names[j]}"
             ls = styles[k % len(styles)]
             mag_ax.plot(w, _db(p.K_mag[i, j]), ls, color=c, lw=1.3, label=label)
             ph_ax.plot(w, p.K_phase_deg[i, j], ls, color=c, lw=1.3)

@@ -1,16 +1,17 @@
 """Frozen-rho frequency responses of a design, from its controller JSON alone (python-control).
 
 At a grid point rho the JSON holds the frozen generalized plant P(rho) (w = [r; d_i] and u in,
-z = [W1 e; W2 u] and e = r - y out) and the frozen controller dK(rho) = (Ak, Bk, Ck, Dk), the
-LTI system whose H-infinity norm the synthesis bounds by gamma (for the li2 design the K that
-runs has the same frozen transfer function: verify.py checks it). From them:
+z = [W1 e; W2 u] and the controller's measurement out) and the frozen controller dK(rho) =
+(Ak, Bk, Ck, Dk), the LTI system whose H-infinity norm the synthesis bounds by gamma (for li2 the
+K that runs has the same frozen transfer function: verify.py checks it). From them:
 
-* the plant G(rho): u -> y, the states of P that u reaches and y sees (the weights' states are
-  either not reached from u or not seen at y; the sparsity of P decides which, exactly);
-* S = (I + G K)^-1 (r -> e), KS (r -> u), T = G K S (r -> y): their singular values;
-* the weights W1(jw) = (r -> z1 of P with u = 0) and W2(jw) = (u -> z2 of P): the channel
-  bounds |W1 S| <= gamma and |W2 K S| <= gamma give the curves gamma/|W1| and gamma/|W2|;
-* K(jw) per channel (Bode) and the poles of the loop (G with K) at every grid point.
+* the frozen closed loop w -> z (the lower LFT, hinf.closed_loop) and the weights W1(jw) (r -> z1
+  of P with u = 0) and W2(jw) (u -> z2): S = W1^-1 (r -> z1), K S = W2^-1 (r -> z2), T = I - S;
+  |W1 S| <= gamma and |W2 K S| <= gamma give the curves gamma/|W1| and gamma/|W2|;
+* K(jw) per channel (Bode);
+* the poles of the loop (P's states that u reaches and y sees, i.e. the plant's, with dK; the
+  weights' states are either not reached from u or not seen by the controller: P's sparsity
+  decides, exactly) at every grid point.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ class FrozenAnalysis:
     gamma: float
     scheduling_names: tuple[str, ...]
     scheduling_maps: tuple[str, ...]     # rho_i = map(y), as text
-    input_names: tuple[str, ...]         # controller inputs: the measured outputs y
+    input_names: tuple[str, ...]         # what the controller reads: e_y (or r_y and y)
     output_names: tuple[str, ...]        # controller outputs: the control inputs u
     omega: np.ndarray
     W1_mag: np.ndarray                   # (ny, n_omega)
@@ -89,19 +90,21 @@ def loop_states(samples) -> np.ndarray:
     return np.flatnonzero(reached & seen)
 
 
-def plant_at(sample: dict, states: np.ndarray):
-    """G(rho): u -> y of the frozen generalized plant (e = r - y, so y = -(C2 x + D22 u))."""
-    import control as ct
-
-    P, _ = _mats(sample)
+def restricted(P: dict, states: np.ndarray) -> dict:
+    """The generalized plant with only the loop's states (the weights' removed)."""
     ix = np.ix_(states, states)
-    return ct.ss(P["A"][ix], P["B2"][states], -P["C2"][:, states], -P["D22"])
+    return dict(P, A=P["A"][ix], B1=P["B1"][states], B2=P["B2"][states], C1=P["C1"][:, states],
+                C2=P["C2"][:, states])
 
 
-def controller_at(sample: dict):
-    import control as ct
-
-    return ct.ss(*_mats(sample)[1])
+def controller_input_names(data: dict, n_inputs: int) -> tuple[str, ...]:
+    """What the frozen controller reads: e = r - y (l2, li2) or [r; y] (li2x)."""
+    ys = list(data["inputs"])
+    if n_inputs == len(ys):
+        return tuple(f"e_{y}" for y in ys)
+    if n_inputs == 2 * len(ys):
+        return tuple([f"r_{y}" for y in ys] + ys)
+    return tuple(f"input {j}" for j in range(n_inputs))
 
 
 def shown_samples(samples, lower, upper) -> list[int]:
@@ -137,17 +140,20 @@ def frequency_grid(samples) -> np.ndarray:
     return np.logspace(lo, hi, OMEGA_POINTS)
 
 
-def _sv(sys, omega) -> np.ndarray:
-    import control as ct
-
-    resp = ct.frequency_response(sys, omega, squeeze=False)
-    G = np.moveaxis(resp.complex, -1, 0)              # (n_omega, out, in)
-    return np.linalg.svd(G, compute_uv=False).T       # (min(out, in), n_omega)
+def _sv(G: np.ndarray) -> np.ndarray:
+    """Singular values of a frequency response (n_omega, out, in) -> (min(out, in), n_omega)."""
+    return np.linalg.svd(G, compute_uv=False).T
 
 
 def analyse(data: dict) -> FrozenAnalysis:
-    """The frozen-rho responses of the design in controller JSON `data` (already parsed)."""
+    """The frozen-rho responses of the design in controller JSON `data` (already parsed).
+
+    The channels come from the frozen closed loop w -> z = [W1 e; W2 u] (the lower LFT of P and
+    dK, as the synthesis and verify.py see it, for any design's controller inputs): S = W1^-1
+    (r -> z1), K S = W2^-1 (r -> z2), T = I - S (r -> y); W1, W2 diagonal."""
     import control as ct
+
+    from ..synthesis.hinf import closed_loop
 
     samples = data["samples"]
     ny, nu = len(data["inputs"]), len(data["outputs"])
@@ -160,29 +166,31 @@ def analyse(data: dict) -> FrozenAnalysis:
     W2 = ct.ss(P0["A"], P0["B2"], P0["C1"][ny:], P0["D12"][ny:])
     W1r = ct.frequency_response(W1, omega, squeeze=False).complex
     W2r = ct.frequency_response(W2, omega, squeeze=False).complex
-    W1_mag = np.abs(np.array([W1r[i, i] for i in range(ny)]))
-    W2_mag = np.abs(np.array([W2r[i, i] for i in range(nu)]))
-    points = []
+    W1d = np.array([W1r[i, i] for i in range(ny)])           # (ny, n_omega)
+    W2d = np.array([W2r[i, i] for i in range(nu)])
+    points, n_in = [], None
     for i in shown_samples(samples, sch["lower"], sch["upper"]):
-        G, K = plant_at(samples[i], states), controller_at(samples[i])
-        # each channel one closed-loop realization (a product K * S in series loses digits
-        # where |G K| is large): S = (I + G K)^-1, K S = (I + K G)^-1 K, T = G K (I + G K)^-1
-        S = ct.feedback(ct.ss([], [], [], np.eye(ny)), G * K)
-        KS, T = ct.feedback(K, G), ct.feedback(G * K, np.eye(ny))
-        Kr = ct.frequency_response(K, omega, squeeze=False)
-        points.append(FrozenPoint(rho=tuple(samples[i]["rho"]), sv_S=_sv(S, omega),
-                                  sv_KS=_sv(KS, omega), sv_T=_sv(T, omega),
-                                  K_mag=np.abs(Kr.complex),
-                                  K_phase_deg=np.degrees(np.unwrap(np.angle(Kr.complex), axis=-1))))
+        P, K = _mats(samples[i])
+        n_in = K[1].shape[1]
+        cl = ct.ss(*closed_loop(P, *K))
+        Tzw = np.moveaxis(ct.frequency_response(cl, omega, squeeze=False).complex, -1, 0)
+        S = Tzw[:, :ny, :ny] / W1d.T[:, :, None]
+        KS = Tzw[:, ny:ny + nu, :ny] / W2d.T[:, :, None]
+        T = np.eye(ny) - S
+        Kr = ct.frequency_response(ct.ss(*K), omega, squeeze=False).complex
+        points.append(FrozenPoint(rho=tuple(samples[i]["rho"]), sv_S=_sv(S), sv_KS=_sv(KS),
+                                  sv_T=_sv(T), K_mag=np.abs(Kr),
+                                  K_phase_deg=np.degrees(np.unwrap(np.angle(Kr), axis=-1))))
     poles = []
     for s in samples:
-        loop = ct.feedback(plant_at(s, states) * controller_at(s), np.eye(ny))
-        poles.append(np.asarray(loop.poles()))
+        P, K = _mats(s)
+        poles.append(np.linalg.eigvals(closed_loop(restricted(P, states), *K)[0]))
     return FrozenAnalysis(design=data["design"], gamma=float(data["gamma"]),
                           scheduling_names=tuple(sch["names"]),
-                          scheduling_maps=tuple(sch["maps"]), input_names=tuple(data["inputs"]),
-                          output_names=tuple(data["outputs"]), omega=omega, W1_mag=W1_mag,
-                          W2_mag=W2_mag, points=tuple(points),
+                          scheduling_maps=tuple(sch["maps"]),
+                          input_names=controller_input_names(data, n_in or ny),
+                          output_names=tuple(data["outputs"]), omega=omega, W1_mag=np.abs(W1d),
+                          W2_mag=np.abs(W2d), points=tuple(points),
                           pole_rho=np.array([s["rho"] for s in samples], dtype=float),
                           poles=tuple(poles))
 
@@ -192,7 +200,11 @@ def conditioning(data: dict) -> dict:
     by I - Y(rho) X(rho) (controller_json.FORMULA), so its condition number bounds how many
     digits Ak and Ck lose; X and Y's condition numbers say how far the Lyapunov matrices are
     from singular."""
-    d = data["decision"]
+    d = data.get("decision")
+    if d is None:                   # li2x: constant X, Y; its realization divides by nothing
+        j = data.get("injection") or {}
+        return {name: {"cond": float(np.linalg.cond(np.array(j[name], dtype=float))), "rho": None}
+                for name in ("X", "Y") if name in j}
     n = len(d["X"][0])
 
     def at(terms, rho):

@@ -67,33 +67,49 @@ def _value(page: _Page, attr: str, value: str | None = None) -> list[str]:
 
 # ---- the mathematics ---------------------------------------------------------------------------
 
+def _frequency_response(A, B, C, D, omega) -> np.ndarray:
+    s = 1j * omega[:, None, None]
+    return C @ np.linalg.solve(s * np.eye(len(A)) - A, B) + D if len(A) else np.broadcast_to(
+        D, (len(omega),) + D.shape)
+
+
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_frozen_channels_are_the_synthesized_closed_loop(generated, design):
-    """|W1 S| and |W2 K S| computed from G, K and the weights (python-control) equal the
-    r -> z channels of the generalized plant's lower LFT with dK (hinf.closed_loop) at every
-    plotted frequency, and stay below gamma (the synthesis' bound)."""
+def test_frozen_channels_are_the_plant_with_the_controller(generated, design):
+    """S, K S and T on the page (from the weighted closed loop w -> z divided by the weights)
+    equal 1/(1 + G K), K/(1 + G K), G K/(1 + G K) of the plant G = u -> y and the frozen dK, both
+    evaluated here with numpy; |W1 S| and |W2 K S| stay below gamma (the synthesis' bound)."""
     data = _controllers(generated)[design]
     a = analyse(data)
-    s = 1j * a.omega[:, None, None]
     by_rho = {tuple(x["rho"]): x for x in data["samples"]}
+    states = loop_states(data["samples"])
     assert len(a.points) == 5
     for p in a.points:
         x = by_rho[p.rho]
         P = {k: np.atleast_2d(np.array(v)) for k, v in x["plant"].items()}
         K = [np.atleast_2d(np.array(x["controller"][k])) for k in ("Ak", "Bk", "Ck", "Dk")]
-        A, B, C, D = closed_loop(P, *K)
-        Tzw = C @ np.linalg.solve(s * np.eye(len(A)) - A, B) + D      # (omega, z, w)
-        z1_r, z2_r = np.abs(Tzw[:, 0, 0]), np.abs(Tzw[:, 1, 0])
-        # rtol 1e-5: at 1e-5 rad/s both evaluations solve with sI - A near the weights' slow pole
-        np.testing.assert_allclose(a.W1_mag[0] * p.sv_S[0], z1_r, rtol=1e-5)
-        np.testing.assert_allclose(a.W2_mag[0] * p.sv_KS[0], z2_r, rtol=1e-5)
+        ix = np.ix_(states, states)
+        # e = r - y = C2 x + D21 w: y = -C2 x (D22 = 0)
+        G = _frequency_response(P["A"][ix], P["B2"][states], -P["C2"][:, states], -P["D22"],
+                                a.omega)[:, 0, 0]
+        Kw = _frequency_response(*K, a.omega)[:, 0, 0]
+        L = G * Kw
+        # rtol 1e-5: at 1e-5 rad/s the closed loop is solved with sI - A near its slow poles
+        np.testing.assert_allclose(p.sv_S[0], np.abs(1 / (1 + L)), rtol=1e-5)
+        np.testing.assert_allclose(p.sv_KS[0], np.abs(Kw / (1 + L)), rtol=1e-5)
+        T = np.abs(L / (1 + L))
+        shown = T > 1e-8              # below: T = 1 - S is round-off (the plot shows 160 dB)
+        np.testing.assert_allclose(p.sv_T[0][shown], T[shown], rtol=1e-5)
         assert np.max(a.W1_mag[0] * p.sv_S[0]) <= a.gamma * (1 + 1e-3)
         assert np.max(a.W2_mag[0] * p.sv_KS[0]) <= a.gamma * (1 + 1e-3)
-        # S + T = 1 (SISO): |1 - |T|| <= |S| <= 1 + |T|
-        S, T = p.sv_S[0], p.sv_T[0]
-        assert np.all(np.abs(1 - T) <= S + 1e-12)
-        assert np.all(S <= 1 + T + 1e-12)
-        assert np.max(np.abs(1 - T) / S) > 0.5       # not vacuous: tight where |T| << 1
+
+
+def test_every_design_stays_below_its_bounds(generated):
+    """For every design in the folder (li2x reads [r; y], not e): |W1 S|, |W2 K S| <= gamma."""
+    for design, data in _controllers(generated).items():
+        a = analyse(data)
+        for p in a.points:
+            assert np.max(a.W1_mag[0] * p.sv_S[0]) <= a.gamma * (1 + 1e-3), design
+            assert np.max(a.W2_mag[0] * p.sv_KS[0]) <= a.gamma * (1 + 1e-3), design
 
 
 def test_loop_states_and_poles(generated, duffing):
