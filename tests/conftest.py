@@ -1,8 +1,25 @@
-"""Shared test setup and the session-wide cache of synthesized controllers.
+"""Shared test setup: the tool markers and the ONE session cache of designs and FMUs.
 
-Each synthesis runs once per test session (Duffing: ~1.5 s; verifying an li2 controller: ~3 s,
-most of it the Gateaux check): the tests ask the `designs` fixture for a controller by model,
-design, preset and option overrides.
+Layout (issue 15): the test files mirror the packages (tests/model, lpv, synthesis, fmu, sim,
+interop, experiment, campaign) plus tests/cli and tests/e2e for the end-to-end ones;
+tests/test_architecture.py stays at the root, it is about the whole tree. pytest runs with
+``--import-mode=importlib`` (pyproject.toml) and ``pythonpath = ["tests"]``:
+
+* importlib mode puts no test folder on sys.path, so a test file *cannot* import another test
+  file (``from test_codegen import ...`` fails): shared code is a fixture here, or a helper in
+  ``tests/testkit`` (not a test file) -- test_architecture.py checks it as well;
+* the one explicit import root, tests/, keeps ``testkit`` and ``drivers`` (the C drivers of
+  tests/drivers, also used by bench/) importable from every folder;
+* basenames stay unique across the tree all the same (``-k`` and ``--durations`` read better).
+
+The cache: every synthesis and every FMU build of the suite's shared objects runs once per
+session (Duffing: ~1.5 s per design, an li2 verification ~3 s, one FMU ~1 s): tests ask the
+`designs` fixture for a controller by model, design, preset and option overrides, and the
+`built_fmu` fixture for the Duffing plant, gain and controller FMUs (FMI 2 and 3).
+
+Markers: ``needs_cc``, ``needs_cmake``, ``needs_wine``, ``needs_qemu`` skip a test, with the
+reason printed (``-rs``), when the tool is absent; ``slow`` marks what a developer's run
+``python -m pytest -m "not slow"`` leaves out (the full run and CI run everything).
 """
 
 import os
@@ -12,41 +29,44 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import json  # noqa: E402  (after the BLAS settings)
+import dataclasses  # noqa: E402  (after the BLAS settings)
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
-DATA = Path(__file__).resolve().parent / "data"
-EXAMPLE_MODELS = ("duffing", "pendulum", "cubic_pendulum")
-
-#: The independent generalized plant of the Duffing example. CI runs with a copy of shared/
-#: beside the clone; the committed copy in tests/data is the fallback (it is a published fact).
-REFERENCE_NAME = "duffing_generalized_plant.json"
+from testkit import load_example  # noqa: E402
+from testkit.tools import NEEDS  # noqa: E402
 
 
-def reference_generalized_plant() -> dict:
-    shared = ROOT.parent / "shared" / "reference" / REFERENCE_NAME
-    path = shared if shared.is_file() else DATA / REFERENCE_NAME
-    return json.loads(path.read_text())
+def pytest_configure(config):
+    for name, (_, reason) in NEEDS.items():
+        config.addinivalue_line("markers", f"{name}: skip unless present ({reason})")
 
 
-def load_example(name: str):
-    """'duffing' is the built-in model; the others come from examples/."""
-    from generator.model import builtin_model, load_model
-    return builtin_model() if name == "duffing" else load_model(EXAMPLES / f"{name}.toml")
+@pytest.hookimpl(tryfirst=True)      # before the fixtures are set up
+def pytest_runtest_setup(item):
+    for marker in item.iter_markers():
+        if marker.name in NEEDS:
+            present, reason = NEEDS[marker.name]
+            if not present():
+                pytest.skip(reason)
 
 
-class DesignCache:
-    """(IncrementalController, RealizedController, DesignReport) per (model, design, preset,
-    overrides), synthesized (and verified, with check=True) once per session."""
+class SessionCache:
+    """The suite's shared, expensive objects, each built once per session:
 
-    def __init__(self):
+    * designs: (IncrementalController, RealizedController, DesignReport) per (model, design,
+      preset, overrides), synthesized once and verified once if a test asks (check=True);
+    * FMUs: the Duffing plant, the gain and the controllers 'l2', 'li2' (the default-preset
+      designs above), 'stiff_l2', 'stiff_li2' (testkit.controllers.stiff_controller), FMI 2
+      and 3, in one session folder. Tests read these FMUs, they never modify them."""
+
+    def __init__(self, work: Path):
+        self.work = work
         self._plants = {}
         self._designs = {}
+        self._controllers = {}
+        self._fmus = {}
 
     def plant(self, model: str = "duffing"):
         if model not in self._plants:
@@ -68,18 +88,90 @@ class DesignCache:
         inc, realized, report = self._designs[key]
         if check and report.verification is None:
             # DesignReport is frozen: keep the verified report in the cache instead
-            import dataclasses
             report = dataclasses.replace(report, verification=verify(report.generalized_plant,
                                                                      realized))
             self._designs[key] = (inc, realized, report)
         return inc, realized, report
 
+    def controller(self, kind: str):
+        """The RealizedController of an FMU kind: 'l2', 'li2', 'stiff_l2', 'stiff_li2'."""
+        if kind not in self._controllers:
+            if kind.startswith("stiff_"):
+                from testkit.controllers import stiff_controller
+                self._controllers[kind] = stiff_controller(kind.removeprefix("stiff_"))[1]
+            elif kind in ("l2", "li2"):
+                self._controllers[kind] = self.get(kind, check=False)[1]
+            else:
+                raise KeyError(f"no controller kind {kind!r}")
+        return self._controllers[kind]
+
+    def fmu(self, kind: str, fmi_version: int, model: str = "duffing") -> Path:
+        """Path of the session's FMU: kind is 'plant', 'gain' or a controller kind (of the
+        Duffing; an example model's: 'plant', 'l2', 'li2', its default-preset designs)."""
+        from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu
+
+        key = (model, kind, fmi_version)
+        if key not in self._fmus:
+            prefix = "" if model == "duffing" else f"{model}_"
+            path = self.work / f"{prefix}{kind}_fmi{fmi_version}.fmu"
+            if kind == "plant":
+                build_plant_fmu(self.plant(model), path, fmi_version=fmi_version)
+            elif kind == "gain":
+                build_gain_fmu(path, fmi_version=fmi_version)
+            elif model == "duffing":
+                build_controller_fmu(self.controller(kind), self.plant(), path, fmi_version=fmi_version)
+            else:
+                realized = self.get(kind, model=model, check=False)[1]
+                build_controller_fmu(realized, self.plant(model), path, fmi_version=fmi_version)
+            self._fmus[key] = path
+        return self._fmus[key]
+
 
 @pytest.fixture(scope="session")
-def designs() -> DesignCache:
-    return DesignCache()
+def session_cache(tmp_path_factory) -> SessionCache:
+    return SessionCache(tmp_path_factory.mktemp("session"))
 
 
 @pytest.fixture(scope="session")
-def duffing(designs):
-    return designs.plant("duffing")
+def designs(session_cache) -> SessionCache:
+    """designs.get(design, preset, model=..., check=..., **overrides), designs.plant(model)."""
+    return session_cache
+
+
+@pytest.fixture(scope="session")
+def duffing(session_cache):
+    """The built-in Duffing plant (one object for the session)."""
+    return session_cache.plant("duffing")
+
+
+@pytest.fixture(scope="session")
+def built_fmu(session_cache):
+    """built_fmu(kind, fmi_version, model="duffing") -> Path of the session's FMU (see
+    SessionCache.fmu)."""
+    return session_cache.fmu
+
+
+@pytest.fixture(scope="session")
+def controller_of(session_cache):
+    """controller_of(kind) -> the RealizedController inside built_fmu(kind, v)."""
+    return session_cache.controller
+
+
+@pytest.fixture(scope="session")
+def work_dir(session_cache) -> Path:
+    """The session's scratch folder (FMUs and compiled drivers that several tests share)."""
+    return session_cache.work
+
+
+@pytest.fixture(scope="session")
+def artifacts(session_cache):
+    """(plant, {design: RealizedController}, {name: FMU path}) for the co-simulation tests.
+    FMU names: plant2, plant3, l2_2, l2_3, li2_2, li2_3, gain2, gain3 (2/3: FMI version)."""
+    c = session_cache
+    fmus = {}
+    for v in (2, 3):
+        fmus[f"plant{v}"] = c.fmu("plant", v)
+        for d in ("l2", "li2"):
+            fmus[f"{d}_{v}"] = c.fmu(d, v)
+        fmus[f"gain{v}"] = c.fmu("gain", v)
+    return c.plant(), {d: c.controller(d) for d in ("l2", "li2")}, fmus

@@ -147,3 +147,60 @@ def test_no_argparse_below_the_cli():
              if m not in TOP and ("argparse" in p.read_text() or "Namespace" in p.read_text())]
     campaign_cli = {m for m in users if m == "generator.campaign.cli"}
     assert set(users) - campaign_cli == set(), f"argparse below cli.py: {users}"
+
+
+# ---- the test tree (issue 15): folders that mirror the packages, no test file imports another ----
+
+TESTS = Path(__file__).resolve().parent
+#: tests/<folder> for each package, plus cli/ and e2e/ for the end-to-end tests
+TEST_FOLDERS = ("model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment", "campaign", "cli", "e2e")
+
+
+def _test_files() -> list[Path]:
+    return sorted(p for p in TESTS.rglob("test_*.py") if "__pycache__" not in p.parts)
+
+
+def imported_test_modules(path: Path) -> set[str]:
+    """The test modules (test_*, conftest) that `path` imports, at any depth, by any spelling."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            names = [node.module or ""] + ([a.name for a in node.names] if node.level else [])
+        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None))
+              in ("import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant)):
+            names = [str(node.args[0].value)]
+        else:
+            continue
+        found |= {n for n in names for part in n.split(".") if part.startswith("test_") or part == "conftest"}
+    return found
+
+
+def test_no_test_file_imports_another_test_file():
+    """Shared code is a conftest.py fixture or a tests/testkit helper, never another test file
+    (nor conftest.py itself): the session cache is then the only one."""
+    files = _test_files() + sorted(TESTS.rglob("conftest.py")) + sorted((TESTS / "testkit").rglob("*.py"))
+    bad = {str(p.relative_to(TESTS)): sorted(m) for p in files if (m := imported_test_modules(p))}
+    assert not bad, f"test files importing test modules: {bad}"
+
+
+def test_the_test_checker_sees_every_spelling(tmp_path):
+    path = tmp_path / "test_fake.py"
+    path.write_text("import os\nfrom testkit import ROOT\nfrom test_codegen import built_fmu\n"
+                    "def f():\n    import fmu.test_cosim\n    from . import test_x\n    from conftest import X\n"
+                    "    importlib.import_module('test_y')\n")
+    assert imported_test_modules(path) == {"test_codegen", "fmu.test_cosim", "test_x", "conftest", "test_y"}
+
+
+def test_the_tests_mirror_the_packages():
+    """Every test file is in its package's folder (only this file stays at the root) and its
+    basename is unique across the tree."""
+    files = _test_files()
+    assert all((TESTS / folder).is_dir() for folder in TEST_FOLDERS)
+    misplaced = [str(p.relative_to(TESTS)) for p in files
+                 if p.parent != TESTS and p.relative_to(TESTS).parts[0] not in TEST_FOLDERS]
+    at_root = [p.name for p in files if p.parent == TESTS and p.name != Path(__file__).name]
+    assert not misplaced and not at_root, f"move into tests/<package>/: {misplaced + at_root}"
+    names = [p.name for p in files]
+    assert len(names) == len(set(names)), sorted({n for n in names if names.count(n) > 1})

@@ -23,16 +23,17 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.signal
+from testkit import ROOT
 
 from generator.campaign.errors import CampaignError
 from generator.campaign.montecarlo import parse_parameter_ranges
 from generator.campaign.norms import ExactFilterNorm, PerformanceNorms
+from generator.campaign.report import GAMMA_RTOL
 from generator.campaign.signals import SignalClass, random_pair
 from generator.cli import main
 from generator.lpv.genplant import realize_weight
 from generator.model import builtin_model
 
-ROOT = Path(__file__).resolve().parents[1]
 DASK = Path(sys.executable).with_name("dask") if Path(sys.executable).with_name("dask").is_file() \
     else Path(shutil.which("dask") or "dask")
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
@@ -298,6 +299,25 @@ def test_swapped_files_are_refused(fmus, tmp_path):
 # campaigns on a real cluster
 # ------------------------------------------------------------------------------------------
 
+def _assert_exit_code_is_the_verdict(code, s, rows):
+    """The exit code says the verdict (1: the measured gain exceeds gamma where the guarantee
+    applies, else 0), and the verdict is the campaign's own numbers: the largest ratio of the
+    CSV's rows that the guarantee covers (and the search's best, if it searched that kind)
+    against gamma (1 % tolerance)."""
+    v = s["verdict"]
+    assert v["guarantee_tested"] and v["passed"] is not None    # li2, constant Lyapunov: any rate
+    assert code == (1 if v["passed"] is False else 0), (code, v["text"])
+    measured = [float(r["ratio"]) for r in rows if r["kind"] in s["guarantee_kinds"]
+                and r["guarantee_applies"] == "true" and r["complete"] == "true"]
+    search = s.get("search") or {}
+    if search.get("kind") in s["guarantee_kinds"] and search.get("best_ratio") is not None:
+        measured.append(search["best_ratio"])
+    assert measured, "no run that the guarantee covers"
+    assert v["respects_gamma"] == (max(measured) <= s["gamma"] * (1 + GAMMA_RTOL)), (max(measured), v)
+    assert v["passed"] == v["respects_gamma"]
+    assert ("respects gamma" if v["passed"] else "EXCEEDS gamma") in v["text"]
+
+
 def _campaign_args(fmus, out, *extra):
     return ["campaign", "--fmus", str(fmus), "--design", "li2", "--stop-time", "4",
             "--no-progress", "--out", str(out), *extra]
@@ -366,7 +386,7 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
     os.killpg(victim.pid, signal.SIGKILL)
     victim.wait()
     _, stderr = proc.communicate(timeout=600)
-    assert proc.returncode in (0, 1), stderr
+    assert "Traceback" not in stderr, stderr
     assert done_at_kill < pairs, "the campaign ended before the kill: make the runs longer"
     rows = _read_csv(out / "campaign.csv")
     inc = [r for r in rows if r["kind"] == "incremental"]
@@ -381,6 +401,7 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
     assert all(r["complete"] == "true" for r in rows)
     s = json.loads((out / "summary.json").read_text())
     assert s["engine"]["workers"] == 2 and s["engine"]["tasks_computed"] >= pairs
+    _assert_exit_code_is_the_verdict(proc.returncode, s, rows)
 
     # the results are those of an undisturbed evaluation (deterministic co-simulation)
     from generator.campaign.inputs import load_inputs
@@ -401,8 +422,8 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     code = main(_campaign_args(fmus, out, "--pairs", "3", "--workers", "1", "--search",
                                "--search-budget", "12", "--parameters", "m=±10%",
                                "--samples", "3"))
-    assert code in (0, 1)
     s = json.loads((out / "summary.json").read_text())
+    _assert_exit_code_is_the_verdict(code, s, _read_csv(out / "campaign.csv"))
     assert s["engine"]["kind"] == "local" and s["engine"]["workers"] == 1
     sr = s["search"]
     assert sr["kind"] == "incremental" and sr["evaluations"] <= 12
@@ -414,8 +435,13 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     # the worst case again at h / 10, and along its segment w_a -> w_b
     wc = s["worst_case"]
     assert wc["finer_step"]["step_size"] == pytest.approx(1e-4)
-    assert len(wc["path"]["points"]) == 5 and wc["path"]["points"][0]["lambda"] == 0.0
-    assert isinstance(wc["path"]["rho_in_P_along_path"], bool)
+    path = wc["path"]
+    assert [p["lambda"] for p in path["points"]] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    # rho in P along the segment: at every point of it, and the ends are the worst pair's own
+    # two runs, which were chosen with rho in P
+    assert path["rho_in_P_along_path"] is all(p["rho_in_P"] for p in path["points"])
+    assert path["points"][0]["rho_in_P"] and path["points"][-1]["rho_in_P"]
+    assert path["max_rho_along_path"] == max(p["max_rho"] for p in path["points"])
     mc = _read_csv(out / "montecarlo.csv")
     assert len(mc) == 3 and all(0.9 <= float(r["m"]) <= 1.1 for r in mc)
     # integral action: every sample tracks the step without disturbance

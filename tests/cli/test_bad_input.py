@@ -21,7 +21,7 @@ import warnings
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLES
+from testkit import EXAMPLES
 
 from generator import cli
 from generator.cli import main

@@ -8,7 +8,7 @@ import warnings
 
 import cvxpy as cp
 import pytest
-from conftest import EXAMPLES
+from testkit import EXAMPLES
 
 from generator import cli
 from generator.cli import main

@@ -5,11 +5,10 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-from pathlib import Path
+
+from testkit import ROOT
 
 import generator
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_every_public_name_resolves_and_is_documented():

@@ -7,15 +7,15 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
+from testkit import EXAMPLES
 
 from generator.experiment.cases import experiment_plan
 from generator.experiment.job import format_experiment_summary, run_model_experiment
 from generator.model import load_model
 from generator.synthesis.design import design_controller
 from generator.workflow import build_fmus
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def run_example(name: str, out: Path, *, stop_time: float | None = None, **overrides) -> dict:
@@ -52,8 +52,15 @@ def test_cubic_pendulum(tmp_path):
 
 def test_inverted_pendulum_open_loop_unstable(tmp_path):
     plant = load_model(EXAMPLES / "inverted_pendulum.toml")
-    # unstable about the upright position: x2' = (g/l) x1 + ... has a pole at +sqrt(g/l)
-    assert plant.parameters["g"] / plant.parameters["l"] > 0
+    # unstable about the upright position: the model's own linearization at x = 0, u = 0 has a
+    # pole in the right half-plane, at -c/2 + sqrt(c^2/4 + g/l) with c = b/(m l^2) (2.89 rad/s)
+    origin = {s: 0.0 for s in plant.x + plant.u}
+    A = np.array(plant.f.jacobian(plant.x).subs(origin), dtype=float)
+    assert np.allclose(np.array(plant.f.subs(origin), dtype=float), 0.0)     # an equilibrium
+    p = plant.parameters
+    c = p["b"] / (p["m"] * p["l"] ** 2)
+    unstable = max(np.linalg.eigvals(A).real)
+    assert unstable > 2.0 and abs(unstable - (-c / 2 + np.sqrt(c ** 2 / 4 + p["g"] / p["l"]))) <= 1e-12
     summary = run_example("inverted_pendulum", tmp_path)
     assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
     for run in summary["runs"]:

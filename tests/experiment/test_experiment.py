@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cosim import artifacts
+from testkit import EXAMPLES
 
 from generator.errors import ModelError, SimulationError
 from generator.experiment.cases import experiment_plan, output_ranges
@@ -27,12 +26,10 @@ from generator.experiment.scenario import PAPER
 from generator.experiment.sensitivity import process_sensitivity
 from generator.model import builtin_model, load_model
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-
 
 @pytest.fixture(scope="module")
-def built():
-    return artifacts()
+def built(artifacts):
+    return artifacts
 
 
 # ------------------------------------------------------------------------------------------

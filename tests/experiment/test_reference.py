@@ -15,6 +15,7 @@ import dataclasses
 import numpy as np
 import pytest
 import sympy as sp
+from testkit import EXAMPLES
 
 from generator.errors import SimulationError
 from generator.experiment.reference import (
@@ -202,9 +203,8 @@ def test_mismatched_controller_and_plant():
                                step_size=0.01)
 
 
-def test_lsoda_agrees_with_radau_on_the_li2_loop():
-    from test_cosim import artifacts
-    plant, controllers, _ = artifacts()
+def test_lsoda_agrees_with_radau_on_the_li2_loop(artifacts):
+    plant, controllers, _ = artifacts
     t = np.linspace(0, 2.5, 251)
     kw = dict(reference="step:0:0.3:1", disturbance=6.0, stop_time=2.5, t_eval=t)
     a = continuous_reference(plant, controllers["li2"], **kw)
@@ -224,8 +224,7 @@ def test_unknown_engine():
 # ------------------------------------------------------------------------------------------
 
 def pendulum():
-    from pathlib import Path
-    return load_model(Path(__file__).resolve().parent.parent / "examples" / "pendulum.toml")
+    return load_model(EXAMPLES / "pendulum.toml")
 
 
 @pytest.mark.parametrize("which", ["duffing", "pendulum l2 (sinc)", "pendulum li2 (cos)"])
@@ -252,9 +251,8 @@ def test_kernel_plant_functions_equal_sympy(which):
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_kernel_controller_equals_the_realization(design):
-    from test_cosim import artifacts
-    plant, controllers, _ = artifacts()
+def test_kernel_controller_equals_the_realization(design, artifacts):
+    plant, controllers, _ = artifacts
     ctrl = controllers[design]
     loop = compiled_loop(plant, ctrl)
     inc = ctrl.incremental
@@ -335,9 +333,8 @@ def test_kernel_plant_integrator_works_harder_for_a_tighter_tolerance():
 @pytest.mark.parametrize("design, dist, timing", [("l2", 0.0, "gauss-seidel"),
                                                   ("li2", 6.0, "gauss-seidel"),
                                                   ("li2", 6.0, "jacobi")])
-def test_engines_agree_on_the_duffing_loops(design, dist, timing):
-    from test_cosim import artifacts
-    plant, controllers, _ = artifacts()
+def test_engines_agree_on_the_duffing_loops(design, dist, timing, artifacts):
+    plant, controllers, _ = artifacts
     kw = dict(reference="step:0:0.3:1", disturbance=dist, stop_time=3.0)
     a = sampled_data_reference(plant, controllers[design], step_size=1e-3, timing=timing,
                                engine="compiled", **kw)
@@ -356,11 +353,10 @@ def test_engines_agree_on_the_duffing_loops(design, dist, timing):
         assert np.max(np.abs(c.u - d.u)) <= 1e-7 * np.max(np.abs(d.u))
 
 
-def test_engines_agree_on_the_pendulum():
-    from generator.synthesis.design import design_controller
-    plant = pendulum()
+def test_engines_agree_on_the_pendulum(designs):
+    plant = designs.plant("pendulum")
     for design in ("l2", "li2"):
-        _, ctrl, _ = design_controller(plant, design, check=False)
+        _, ctrl, _ = designs.get(design, model="pendulum", check=False)
         kw = dict(reference="step:0:0.5:0.5", disturbance=0.5, stop_time=2.0)
         a = sampled_data_reference(plant, ctrl, step_size=1e-3, engine="compiled", **kw)
         b = sampled_data_reference(plant, ctrl, step_size=1e-3, engine="python", **kw)

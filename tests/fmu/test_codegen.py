@@ -1,122 +1,30 @@
 """Code generation: exact C literals, the printed expressions, readable sources, and the C
 evaluation of the controller matrices against Python's (<= 1e-10 relative).
 
-Also holds the fixtures shared with test_fmu_build.py and test_fmu_behaviour.py: the Duffing
-plant, designed and hand-made controllers, and FMUs built once per test process.
+The Duffing plant, its designs and FMUs are the session's (tests/conftest.py); the hand-made
+controllers come from tests/testkit/controllers.py.
 """
 
 from __future__ import annotations
 
-import atexit
 import collections
-import functools
 import math
 import re
-import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy as sp
+from testkit import ROOT, TEMPLATES
+from testkit.controllers import hand_controller
 
 from generator import __version__
 from generator.errors import BuildError
-from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu, fmi_headers_dir
+from generator.fmu.build import fmi_headers_dir
 from generator.fmu.controller_sources import generate_controller_sources, generate_gain_sources
 from generator.fmu.plant_sources import generate_plant_sources
 from generator.fmu.text import c_double, c_expression, c_local, c_string, c_value_reference
-from generator.lpv.affine import Affine
-from generator.synthesis.realization import Decision, IncrementalController, realize
-
-# ---- shared fixtures (imported by the other FMU test files) ---------------------------------
-
-_WORK = Path(tempfile.mkdtemp(prefix="lpvfmu-tests-"))
-atexit.register(shutil.rmtree, _WORK, True)
-
-
-@functools.lru_cache(maxsize=None)
-def duffing():
-    from generator.model import builtin_model
-    return builtin_model()
-
-
-@functools.lru_cache(maxsize=None)
-def designed(design: str):
-    """(IncrementalController, RealizedController) of the default preset."""
-    from generator.synthesis.design import design_controller
-    inc, realized, _ = design_controller(duffing(), design, check=False)
-    return inc, realized
-
-
-def hand_controller(design: str, Ak0, Ak1, Bk, Ck0, Ck1, Dk, *, seed: int | None = 0,
-                    lower=0.0, upper=2.0, preset="hand-made"):
-    """An IncrementalController with dK(rho) = (Ak0 + rho Ak1, Bk, Ck0 + rho Ck1, Dk), rho = y**2.
-
-    With a seed, X, Y, A, B2, C2 are random (well conditioned I - Y X) and A^, C^ are solved
-    for so that the reconstruction formula returns exactly this dK: the C code then has to
-    get the whole formula right, not just read off A^."""
-    Ak0, Ak1, Ck0, Ck1 = (np.atleast_2d(np.asarray(M, float)) for M in (Ak0, Ak1, Ck0, Ck1))
-    Bk, Dk = np.atleast_2d(np.asarray(Bk, float)), np.atleast_2d(np.asarray(Dk, float))
-    n, nu, ne = Ak0.shape[0], Ck0.shape[0], Bk.shape[1]
-    if seed is None:
-        X, Y = np.eye(n), np.zeros((n, n))
-        A0 = A1 = np.zeros((n, n))
-        B2, C2 = np.zeros((n, nu)), np.zeros((ne, n))
-    else:
-        rng = np.random.default_rng(seed)
-        Q = rng.normal(size=(n, n))
-        X = np.eye(n) + 0.2 * (Q + Q.T)
-        Q = rng.normal(size=(n, n))
-        Y = 0.1 * (Q + Q.T)
-        A0, A1 = rng.normal(size=(n, n)), 0.3 * rng.normal(size=(n, n))
-        B2, C2 = rng.normal(size=(n, nu)), rng.normal(size=(ne, n))
-    S = np.eye(n) - Y @ X
-    Chat = [Ck0 @ S + Dk @ C2 @ X, Ck1 @ S]
-    Ahat = [Ak0 @ S + Bk @ C2 @ X + Y @ B2 @ Chat[0] + Y @ A0 @ X,
-            Ak1 @ S + Y @ B2 @ Chat[1] + Y @ A1 @ X]
-    y = sp.Symbol("y", real=True)
-    decision = Decision(X=Affine.constant(X, 1), Y=Affine.constant(Y, 1), Ahat=Affine(tuple(Ahat)),
-                        Bhat=Bk + Y @ B2 @ Dk, Chat=Affine(tuple(Chat)), Dhat=Dk)
-    inc = IncrementalController(
-        design=design, preset=preset, gamma=1.5, guarantee="hand-made test controller (no guarantee)",
-        options={}, scheduling_names=("rho",), scheduling_maps=(y ** 2,), lower=np.array([lower]),
-        upper=np.array([upper]), input_names=("y",), output_names=("u",), decision=decision,
-        A=Affine((A0, A1)), B2=Affine.constant(B2, 1), C2=Affine.constant(C2, 1), Bk=Bk, Dk=Dk)
-    return inc, realize(inc)
-
-
-def stiff_controller(design: str):
-    """A controller with a frozen pole at -1e7 rad/s next to slow ones. (Bk is moderate: a
-    large Bk makes the primal state x~ = O(Bk e) cancel down to u = O(1), which no
-    realization-independent tolerance survives.)"""
-    Ak0 = np.array([[-1e7, 0.0, 0.0], [3e3, -2e3, 1.0], [0.0, 5.0, -1.0]])
-    Ak1 = np.array([[-1e6, 0.0, 0.0], [0.0, -100.0, 0.0], [0.0, 0.0, -0.5]])
-    return hand_controller(design, Ak0, Ak1, [[1e3], [0.0], [1.0]], [[1e-3, 0.5, 2.0]], [[0.0, 0.1, 0.0]],
-                           [[0.25]], seed=3)
-
-
-_CONTROLLERS = {"l2": lambda: designed("l2")[1], "li2": lambda: designed("li2")[1],
-                "stiff_l2": lambda: stiff_controller("l2")[1], "stiff_li2": lambda: stiff_controller("li2")[1]}
-
-
-@functools.lru_cache(maxsize=None)
-def built_fmu(kind: str, fmi_version: int) -> Path:
-    """Path of an FMU built once per process: kind is 'plant', 'gain' or a controller key."""
-    path = _WORK / f"{kind}_fmi{fmi_version}.fmu"
-    if kind == "plant":
-        build_plant_fmu(duffing(), path, fmi_version=fmi_version)
-    elif kind == "gain":
-        build_gain_fmu(path, fmi_version=fmi_version)
-    else:
-        build_controller_fmu(_CONTROLLERS[kind](), duffing(), path, fmi_version=fmi_version)
-    return path
-
-
-def controller_of(kind: str):
-    return _CONTROLLERS[kind]()
-
 
 # ---- C literals and expressions --------------------------------------------------------------
 
@@ -160,8 +68,8 @@ def test_generated_identifiers_are_prefixed_so_model_names_cannot_collide():
 # ---- generated sources -----------------------------------------------------------------------
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_plant_sources_are_readable_and_use_model_names(fmi_version):
-    src = generate_plant_sources(duffing(), fmi_version, model_source="models/duffing.toml")
+def test_plant_sources_are_readable_and_use_model_names(fmi_version, duffing):
+    src = generate_plant_sources(duffing, fmi_version, model_source="models/duffing.toml")
     core = src.files["sources/model.c"]
     assert f"lpvfmu {__version__}" in core and "models/duffing.toml" in core
     for name in ("m", "k1", "k2", "d", "x1", "x2"):
@@ -174,14 +82,15 @@ def test_plant_sources_are_readable_and_use_model_names(fmi_version):
     names = [v.name for v in src.variables]
     assert {"u", "d_in", "y", "x1", "x2", "m", "k1", "k2", "d", "x1_start", "solver_rtol", "der(x1)"} <= set(names)
     # one core for both versions: only the wrapper differs
-    other = generate_plant_sources(duffing(), 5 - fmi_version, model_source="models/duffing.toml")
+    other = generate_plant_sources(duffing, 5 - fmi_version, model_source="models/duffing.toml")
     assert other.files["sources/model.c"] == core
 
 
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_controller_sources_name_matrices_as_in_the_paper(design):
-    inc, realized = designed(design)
-    src = generate_controller_sources(realized, duffing(), 2, model_source="duffing.toml")
+def test_controller_sources_name_matrices_as_in_the_paper(design, duffing, controller_of):
+    realized = controller_of(design)
+    inc = realized.incremental
+    src = generate_controller_sources(realized, duffing, 2, model_source="duffing.toml")
     core = src.files["sources/model.c"]
     for name in ("X0", "Y0", "Ahat0", "Chat0", "Bk", "Dk", "A0", "B2_0", "C2_0"):
         assert f"static const double {name}[" in core
@@ -195,16 +104,16 @@ def test_controller_sources_name_matrices_as_in_the_paper(design):
     assert sum(n.startswith("xk0_") for n in names) == realized.n_states
 
 
-def test_generated_sources_are_deterministic():
-    _, realized = designed("li2")
-    a = generate_controller_sources(realized, duffing(), 3)
-    b = generate_controller_sources(realized, duffing(), 3)
+def test_generated_sources_are_deterministic(duffing, controller_of):
+    realized = controller_of("li2")
+    a = generate_controller_sources(realized, duffing, 3)
+    b = generate_controller_sources(realized, duffing, 3)
     assert a.files == b.files and a.instantiation_token == b.instantiation_token
-    assert generate_controller_sources(designed("l2")[1], duffing(), 3).instantiation_token != a.instantiation_token
+    assert generate_controller_sources(controller_of("l2"), duffing, 3).instantiation_token != a.instantiation_token
 
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_wrapper_is_the_same_for_every_component(fmi_version):
+def test_wrapper_is_the_same_for_every_component(fmi_version, duffing, controller_of):
     """The FMI adapter, the shared FMI logic and the headers they include do not depend on the
     component (the build reuses their objects); the controllers' zoh.c depends on their size only."""
     wrapper = f"fmi{fmi_version}Functions.c"
@@ -212,10 +121,10 @@ def test_wrapper_is_the_same_for_every_component(fmi_version):
     other_li2 = hand_controller("li2", rng.normal(size=(4, 4)) - 3 * np.eye(4), rng.normal(size=(4, 4)),
                                 rng.normal(size=(4, 1)), rng.normal(size=(1, 4)), rng.normal(size=(1, 4)),
                                 [[0.1]], seed=5)[1]
-    sources = {"plant": generate_plant_sources(duffing(), fmi_version), "gain": generate_gain_sources(fmi_version),
-               "l2": generate_controller_sources(designed("l2")[1], duffing(), fmi_version),
-               "li2": generate_controller_sources(designed("li2")[1], duffing(), fmi_version),
-               "other_li2": generate_controller_sources(other_li2, duffing(), fmi_version)}
+    sources = {"plant": generate_plant_sources(duffing, fmi_version), "gain": generate_gain_sources(fmi_version),
+               "l2": generate_controller_sources(controller_of("l2"), duffing, fmi_version),
+               "li2": generate_controller_sources(controller_of("li2"), duffing, fmi_version),
+               "other_li2": generate_controller_sources(other_li2, duffing, fmi_version)}
     for name in (f"sources/{wrapper}", "sources/fmi_common.c", "sources/fmi_common.h", "sources/model_interface.h"):
         assert len({src.files[name] for src in sources.values()}) == 1, name
     for kind, src in sources.items():
@@ -223,7 +132,7 @@ def test_wrapper_is_the_same_for_every_component(fmi_version):
         assert src.shared_sources == (shared if kind in ("plant", "gain") else shared + ("zoh.c",))
         assert src.model_identifier not in src.files[f"sources/{wrapper}"] + src.files["sources/fmi_common.c"]
         assert f'fmu_instantiation_token[] = "{src.instantiation_token}"' in src.files["sources/model.c"]
-    assert designed("li2")[1].n_states == other_li2.n_states == 5
+    assert controller_of("li2").n_states == other_li2.n_states == 5
     assert sources["li2"].files["sources/zoh.c"] == sources["other_li2"].files["sources/zoh.c"]
     assert sources["li2"].files["sources/zoh.h"] == sources["other_li2"].files["sources/zoh.h"]
     assert sources["l2"].files["sources/zoh.h"] != sources["li2"].files["sources/zoh.h"]   # 4 states
@@ -261,9 +170,9 @@ int main(int argc, char **argv) {
 """
 
 
-def c_state_space(realized, rhos, tmp_path: Path, plant=None):
+def c_state_space(realized, rhos, tmp_path: Path, plant):
     """(A, B, C, D) evaluated by the generated C at each rho (rows of `rhos`, or scalars)."""
-    src = generate_controller_sources(realized, plant or duffing(), 2)
+    src = generate_controller_sources(realized, plant, 2)
     for rel, text in src.files.items():
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)
@@ -296,22 +205,22 @@ def worst_relative_error(realized, rhos, got) -> float:
     return worst
 
 
-@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+@pytest.mark.needs_cc
 @pytest.mark.parametrize("kind", ["l2", "li2", "random_li2"])
-def test_c_controller_matrices_match_python(kind, tmp_path):
+def test_c_controller_matrices_match_python(kind, tmp_path, duffing, controller_of):
     if kind == "random_li2":
         rng = np.random.default_rng(7)
         realized = hand_controller("li2", rng.normal(size=(4, 4)) - 3 * np.eye(4), rng.normal(size=(4, 4)),
                                    rng.normal(size=(4, 1)), rng.normal(size=(1, 4)), rng.normal(size=(1, 4)),
                                    [[0.3]], seed=11)[1]
     else:
-        realized = designed(kind)[1]
+        realized = controller_of(kind)
     inc = realized.incremental
     rhos = np.concatenate([np.linspace(inc.lower[0], inc.upper[0], 13), [0.123456789, 1.987654321]])
-    assert worst_relative_error(realized, rhos, c_state_space(realized, rhos, tmp_path)) <= 1e-10
+    assert worst_relative_error(realized, rhos, c_state_space(realized, rhos, tmp_path, duffing)) <= 1e-10
 
 
-@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+@pytest.mark.needs_cc
 @pytest.mark.parametrize("design", ["l2", "li2"])
 @pytest.mark.parametrize("model", ["pendulum", "cubic_pendulum"])
 def test_c_controller_matrices_match_python_for_the_examples(model, design, designs, tmp_path):
@@ -337,7 +246,7 @@ def test_fmi_adapters_share_their_logic_in_one_c_file():
     """The FMI 2 and FMI 3 adapters only adapt signatures: after replacing fmi2 / fmi3 by one
     token, at most 60 non-trivial lines are identical between them (193 before the shared
     fmi_common.c); the logic they forward to is in common/."""
-    templates = Path(__file__).resolve().parent.parent / "templates"
+    templates = TEMPLATES
     fmi2 = _version_neutral_lines(templates / "fmi2" / "fmi2Functions.c.j2")
     fmi3 = _version_neutral_lines(templates / "fmi3" / "fmi3Functions.c.j2")
     identical = sum((fmi2 & fmi3).values())
@@ -351,7 +260,7 @@ def test_fmi_adapters_share_their_logic_in_one_c_file():
 
 def test_one_variable_table_and_one_folder_of_cores():
     """model_variables[] is emitted by one template (common/identity.c.j2), every core is in cores/."""
-    templates = Path(__file__).resolve().parent.parent / "templates"
+    templates = TEMPLATES
     emitting = sorted(str(p.relative_to(templates)) for p in templates.rglob("*.j2")
                       if "VariableInfo model_variables[N_VARIABLES]" in p.read_text())
     assert emitting == ["common/identity.c.j2"]
@@ -361,6 +270,6 @@ def test_one_variable_table_and_one_folder_of_cores():
 
 def test_no_binary_or_header_copies_in_the_repository():
     """The FMI headers come from fmpy at build time; the repository holds only templates."""
-    repo = Path(__file__).resolve().parent.parent
+    repo = ROOT
     assert not list((repo / "templates").rglob("fmi2Functions.h"))
     assert not list((repo / "templates").rglob("fmi3Functions.h"))

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import shutil
 import subprocess
 import xml.etree.ElementTree as ET
 import zipfile
@@ -22,7 +21,7 @@ import numpy as np
 import pytest
 import sympy as sp
 from fmpy.validation import validate_fmu
-from test_codegen import built_fmu, duffing, hand_controller
+from testkit.controllers import hand_controller
 
 from generator.errors import BuildError
 from generator.fmu.build import build_plant_fmu
@@ -32,8 +31,6 @@ from generator.fmu.plant_sources import generate_plant_sources
 from generator.fmu.text import c_checked, c_comment, c_expression, c_string, xml_comment, xml_text
 from generator.model import Plant
 from generator.synthesis.realization import realize
-
-needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
 
 HOSTILE = ('spring */ __attribute__((constructor)) static void lpvfmu_injected(void) { abort(); } /* damper\n'
            '#error injected\n*\\\n/ int lpvfmu_spliced; ??/\n"; <x a="1"/> &amp; -- ]]> \u202e\u2028 tab\there\r'
@@ -93,7 +90,7 @@ def test_c_templates_refuse_text_that_bypassed_its_rule():
 
 # ---- a hostile description and model path --------------------------------------------------------
 
-@needs_cc
+@pytest.mark.needs_cc
 def _token(model_description: bytes) -> bytes:
     """FMI 2 guid / FMI 3 instantiationToken."""
     attrib = ET.fromstring(model_description).attrib
@@ -101,9 +98,9 @@ def _token(model_description: bytes) -> bytes:
 
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tmp_path):
-    hostile = dataclasses.replace(duffing(), description=HOSTILE)
-    plain = generate_plant_sources(duffing(), fmi_version, model_source="models/duffing.toml")
+def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tmp_path, duffing, built_fmu):
+    hostile = dataclasses.replace(duffing, description=HOSTILE)
+    plain = generate_plant_sources(duffing, fmi_version, model_source="models/duffing.toml")
     src = generate_plant_sources(hostile, fmi_version, model_source=HOSTILE_PATH)
     for name in ("sources/model.c", "sources/model.h"):
         assert _no_comments(src.files[name], tmp_path) == _no_comments(plain.files[name], tmp_path), name
@@ -115,7 +112,7 @@ def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tm
 
     path = build_plant_fmu(hostile, tmp_path / "hostile.fmu", fmi_version=fmi_version, model_source=HOSTILE_PATH)
     assert validate_fmu(str(path)) == []
-    plain_path = build_plant_fmu(duffing(), tmp_path / "plain.fmu", fmi_version=fmi_version,
+    plain_path = build_plant_fmu(duffing, tmp_path / "plain.fmu", fmi_version=fmi_version,
                                  model_source="models/duffing.toml")
     with zipfile.ZipFile(path) as zf, zipfile.ZipFile(plain_path) as zp:
         binary = next(n for n in zf.namelist() if n.startswith("binaries/"))
@@ -135,14 +132,14 @@ def test_hostile_description_and_path_change_nothing_in_c_or_xml(fmi_version, tm
     assert all(np.array_equal(a[n], b[n]) for n in b.dtype.names)
 
 
-def test_control_characters_in_a_description_are_refused_before_anything_is_written(tmp_path):
+def test_control_characters_in_a_description_are_refused_before_anything_is_written(tmp_path, duffing):
     with pytest.raises(BuildError, match="U\\+0007"):
-        build_plant_fmu(dataclasses.replace(duffing(), description="bell\x07"), tmp_path / "p.fmu")
+        build_plant_fmu(dataclasses.replace(duffing, description="bell\x07"), tmp_path / "p.fmu")
     assert list(tmp_path.iterdir()) == []
 
 
-def test_hostile_units_and_variable_descriptions_stay_xml_text():
-    plant = duffing()
+def test_hostile_units_and_variable_descriptions_stay_xml_text(duffing):
+    plant = duffing
     states = (dataclasses.replace(plant.states[0], unit='m"/><Unit name="evil', description="</ScalarVariable> & <"),
               plant.states[1])
     src = generate_plant_sources(dataclasses.replace(plant, states=states), 2)
@@ -155,10 +152,10 @@ def test_hostile_units_and_variable_descriptions_stay_xml_text():
 
 # ---- model names ----------------------------------------------------------------------------------
 
-def renamed_duffing(mapping: dict[str, str], **extra_parameters) -> Plant:
+def renamed_duffing(mapping: dict[str, str], duffing, **extra_parameters) -> Plant:
     """The Duffing plant with its names replaced (bypassing the model file's check: the
     generator must be safe on its own)."""
-    p = duffing()
+    p = duffing
     sub = {Plant.symbol(a): Plant.symbol(b) for a, b in mapping.items()}
 
     def name(n):
@@ -180,10 +177,10 @@ MACRO_NAMES = {"m": "EOF", "k1": "FP_NAN", "k2": "LPVFMU_MODEL_H", "d": "N_STATE
                "x2": "ModelData", "u": "derivatives", "d_in": "x_", "y": "vr_time"}
 
 
-@needs_cc
+@pytest.mark.needs_cc
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_model_names_that_are_c_macros_or_core_names_compile_and_behave(fmi_version, tmp_path):
-    plant = renamed_duffing(MACRO_NAMES)
+def test_model_names_that_are_c_macros_or_core_names_compile_and_behave(fmi_version, tmp_path, built_fmu, duffing):
+    plant = renamed_duffing(MACRO_NAMES, duffing)
     path = build_plant_fmu(plant, tmp_path / "macros.fmu", fmi_version=fmi_version)
     assert validate_fmu(str(path)) == []
     t = np.array([0.0, 0.5, 0.5, 1.0])
@@ -202,29 +199,29 @@ def test_model_names_that_are_c_macros_or_core_names_compile_and_behave(fmi_vers
 
 @pytest.mark.parametrize("name, what", [("x1_start", "start value parameter of state x1"),
                                         ("solver_rtol", "solver tolerance"), ("time", "independent variable")])
-def test_model_names_of_generated_plant_variables_are_refused(name, what):
+def test_model_names_of_generated_plant_variables_are_refused(name, what, duffing):
     with pytest.raises(BuildError, match=f"model name '{name}' is also the FMU's {what}"):
-        generate_plant_sources(renamed_duffing({"k1": name}), 2)
+        generate_plant_sources(renamed_duffing({"k1": name}, duffing), 2)
 
 
 @pytest.mark.parametrize("scheduling, measured", [("rho_clipped", "y"), ("xk0_2", "y"), ("rho", "r"), ("time", "y")])
-def test_model_names_of_generated_controller_variables_are_refused(scheduling, measured):
+def test_model_names_of_generated_controller_variables_are_refused(scheduling, measured, duffing):
     inc, _ = hand_controller("l2", [[-1.0, 0.0], [0.0, -2.0]], np.zeros((2, 2)), [[1.0], [0.0]], [[1.0, 0.5]],
                              [[0.0, 0.0]], [[0.1]], seed=None)
     y = sp.Symbol(measured, real=True)
     inc = dataclasses.replace(inc, scheduling_names=(scheduling,), input_names=(measured,), scheduling_maps=(y ** 2,))
     with pytest.raises(BuildError, match="is also the FMU's"):
-        generate_controller_sources(realize(inc), duffing(), 2)
+        generate_controller_sources(realize(inc), duffing, 2)
 
 
-def test_a_name_that_is_no_c_identifier_is_refused_not_mangled():
+def test_a_name_that_is_no_c_identifier_is_refused_not_mangled(duffing):
     with pytest.raises(BuildError, match="'x 1' is not a C identifier"):
-        generate_plant_sources(renamed_duffing({"x1": "x 1"}), 2)
+        generate_plant_sources(renamed_duffing({"x1": "x 1"}, duffing), 2)
 
 
 # ---- numbers ------------------------------------------------------------------------------------
 
-@needs_cc
+@pytest.mark.needs_cc
 def test_integers_beyond_int_are_printed_as_doubles(tmp_path):
     y = sp.Symbol("y", real=True)
     cases = {2 ** 63: 2.0 ** 63, 2 ** 64 + 1: 2.0 ** 64, 10 ** 30: 1e30, -(2 ** 70): -(2.0 ** 70)}

@@ -8,7 +8,6 @@ rho clipping and the error paths of the FMI interface.
 
 from __future__ import annotations
 
-import ctypes
 import math
 
 import fmpy
@@ -20,108 +19,13 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2LastSuccessfulTime,
 )
 from fmpy.fmi3 import FMU3Slave
 from scipy.integrate import solve_ivp
-from test_codegen import _WORK, built_fmu, controller_of, duffing
-
-from generator.fmu.build import build_controller_fmu
+from testkit.fmi_driver import Driver, step_signal
 
 VERSIONS = [2, 3]
-_libc = ctypes.CDLL(None)
-_libc.calloc.restype = ctypes.c_void_p
-_libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-_libc.free.argtypes = [ctypes.c_void_p]
-
-
-class Driver:
-    """One FMU instance through fmpy's low-level API, the same calls for FMI 2 and FMI 3.
-    Log messages are collected in `messages` as (status, category, text)."""
-
-    def __init__(self, path, name="instance"):
-        self.md = read_model_description(str(path))
-        self.version = 2 if self.md.fmiVersion == "2.0" else 3
-        self.unzipdir = fmpy.extract(str(path))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.messages = []
-        kw = dict(unzipDirectory=self.unzipdir, modelIdentifier=self.md.coSimulation.modelIdentifier,
-                  instanceName=name)
-        if self.version == 2:
-            self.fmu = FMU2Slave(guid=self.md.guid, **kw)
-            self._logger = fmi2CallbackLoggerTYPE(self._log2)
-            self._callbacks = fmi2CallbackFunctions()
-            self._callbacks.logger = self._logger
-            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(lambda n, s: _libc.calloc(n, s))
-            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(lambda p: _libc.free(p))
-            self.fmu.instantiate(callbacks=self._callbacks)
-        else:
-            self.fmu = FMU3Slave(guid=self.md.guid, **kw)
-            self.fmu.instantiate(logMessage=self._log3)
-
-    def _log2(self, env, instance, status, category, message):
-        self.messages.append((status, category.decode(), message.decode()))
-
-    def _log3(self, env, status, category, message):
-        self.messages.append((status, category.decode(), message.decode()))
-
-    def initialize(self, start_time=0.0, **start):
-        if self.version == 2:
-            self.fmu.setupExperiment(startTime=start_time)
-            self.set(**start)
-            self.fmu.enterInitializationMode()
-            self.fmu.exitInitializationMode()
-        else:
-            self.set(**start)
-            self.fmu.enterInitializationMode(startTime=start_time)
-            self.fmu.exitInitializationMode()
-        return self
-
-    def set(self, **values):
-        if values:
-            vrs, vals = [self.vr[k] for k in values], [float(v) for v in values.values()]
-            (self.fmu.setReal if self.version == 2 else self.fmu.setFloat64)(vrs, vals)
-
-    def get(self, *names):
-        vrs = [self.vr[n] for n in names]
-        return (self.fmu.getReal if self.version == 2 else self.fmu.getFloat64)(vrs)
-
-    def get_int(self, name):
-        return (self.fmu.getInteger if self.version == 2 else self.fmu.getInt32)([self.vr[name]])[0]
-
-    def step(self, t, h):
-        self.fmu.doStep(t, h)
-
-    def get_state(self):
-        return self.fmu.getFMUstate() if self.version == 2 else self.fmu.getFMUState()
-
-    def set_state(self, s):
-        (self.fmu.setFMUstate if self.version == 2 else self.fmu.setFMUState)(s)
-
-    def free_state(self, s):
-        (self.fmu.freeFMUstate if self.version == 2 else self.fmu.freeFMUState)(s)
-
-    def serialize(self, s):
-        return (self.fmu.serializeFMUstate if self.version == 2 else self.fmu.serializeFMUState)(s)
-
-    def deserialize(self, data):
-        return (self.fmu.deSerializeFMUstate if self.version == 2 else self.fmu.deserializeFMUState)(data)
-
-    def errors(self):
-        return [m for m in self.messages if m[1] == "logStatusError"]
-
-    def close(self):
-        try:
-            self.fmu.freeInstance()
-        finally:
-            import shutil
-            shutil.rmtree(self.unzipdir, ignore_errors=True)
-
-
 _ZOH_CACHE = {}
 
 
@@ -164,21 +68,11 @@ def controller_reference(realized, times, r, y):
     return u
 
 
-def step_signal(times, values, names):
-    """Piecewise-constant signals switching at `times` (fmpy input format)."""
-    t = np.repeat(times, 2)[1:]
-    sig = np.zeros(len(t), dtype=[("time", float)] + [(n, float) for n in names])
-    sig["time"] = t
-    for n, v in zip(names, values):
-        sig[n] = np.repeat(v, 2)[:-1]
-    return sig
-
-
 # ---- controller: fmpy.simulate_fmu against the exact ZOH reference ------------------------------
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_controller_matches_exact_zoh(design, fmi_version):
+def test_controller_matches_exact_zoh(design, fmi_version, built_fmu, controller_of):
     rng = np.random.default_rng(1)
     switch = np.arange(0.0, 2.0 + 1e-9, 0.05)
     sig = step_signal(switch, [rng.uniform(-1, 1, len(switch)), rng.uniform(-1.35, 1.35, len(switch))], ["r", "y"])
@@ -192,27 +86,18 @@ def test_controller_matches_exact_zoh(design, fmi_version):
     assert res["rho_clipped"][-1] == 0
 
 
-_EXAMPLE_FMUS = {}
-
-
-def example_fmu(designs, model, design, fmi_version):
-    """(controller FMU path, RealizedController) of an example plant, built once per process."""
-    key = (model, design, fmi_version)
-    _, realized, _ = designs.get(design, model=model, check=False)
-    if key not in _EXAMPLE_FMUS:
-        path = _WORK / f"{model}_{design}_fmi{fmi_version}.fmu"
-        build_controller_fmu(realized, designs.plant(model), path, fmi_version=fmi_version)
-        _EXAMPLE_FMUS[key] = path
-    return _EXAMPLE_FMUS[key], realized
+def example_fmu(designs, built_fmu, model, design, fmi_version):
+    """(controller FMU path, RealizedController) of an example plant (the session's)."""
+    return built_fmu(design, fmi_version, model), designs.get(design, model=model, check=False)[1]
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("design", ["l2", "li2"])
 @pytest.mark.parametrize("model", ["pendulum", pytest.param("cubic_pendulum", marks=pytest.mark.slow)])
-def test_example_controllers_match_exact_zoh(model, design, fmi_version, designs):
+def test_example_controllers_match_exact_zoh(model, design, fmi_version, designs, built_fmu):
     """Other plants (sinc in the pendulum's l2 map; two scheduling variables in the cubic
     pendulum's): fmpy.simulate_fmu against the exact ZOH, and the raw scheduling outputs."""
-    path, realized = example_fmu(designs, model, design, fmi_version)
+    path, realized = example_fmu(designs, built_fmu, model, design, fmi_version)
     inc = realized.incremental
     rng = np.random.default_rng(4)
     switch = np.arange(0.0, 2.0 + 1e-9, 0.05)
@@ -231,9 +116,9 @@ def test_example_controllers_match_exact_zoh(model, design, fmi_version, designs
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_clipping_warning_names_every_variable_outside(fmi_version, designs):
+def test_clipping_warning_names_every_variable_outside(fmi_version, designs, built_fmu):
     """Two scheduling variables out of range at once: one warning naming both, given once."""
-    path, realized = example_fmu(designs, "cubic_pendulum", "li2", fmi_version)
+    path, realized = example_fmu(designs, built_fmu, "cubic_pendulum", "li2", fmi_version)
     drv = Driver(path).initialize()
     try:
         for k in range(6):
@@ -248,7 +133,7 @@ def test_clipping_warning_names_every_variable_outside(fmi_version, designs):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_controller_output_has_direct_feedthrough(fmi_version):
+def test_controller_output_has_direct_feedthrough(fmi_version, built_fmu, controller_of):
     """After inputs are set, u = C x + D e with the current inputs (before any doStep)."""
     realized = controller_of("li2")
     drv = Driver(built_fmu("li2", fmi_version)).initialize(xk0_1=0.5, xk0_5=-0.25)
@@ -293,7 +178,7 @@ def stiff_run_error(realized, fmu, times, discretize) -> float:
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("design", ["stiff_l2", "stiff_li2"])
-def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version):
+def test_stiff_controller_is_exact_at_all_step_sizes(design, fmi_version, built_fmu, controller_of):
     """A frozen pole at -1e7 rad/s: bounded and exact for h = 1e-5 ... 0.1 s, with step sizes
     computed as differences of times (varying in their last bits)."""
     realized = controller_of(design)
@@ -318,7 +203,7 @@ def zoh_high_precision(A, B, h, digits=40):
 
 
 @pytest.mark.parametrize("design", ["stiff_l2", "stiff_li2"])
-def test_stiff_controller_matches_a_high_precision_zoh(design):
+def test_stiff_controller_matches_a_high_precision_zoh(design, built_fmu, controller_of):
     """Against a 40-digit matrix exponential (scipy's expm itself is off by up to 1.6e-10 here):
     the scaling and squaring of E - I keeps the slow modes exact next to the -1e7 rad/s pole
     (error 5e-10 when squaring E itself)."""
@@ -339,9 +224,9 @@ def test_stiff_controller_matches_a_high_precision_zoh(design):
 
 # ---- plant: fmpy.simulate_fmu against solve_ivp ----------------------------------------------
 
-def plant_reference(times, u_total, x0):
+def plant_reference(duffing, times, u_total, x0):
     """solve_ivp DOP853 over each stretch of constant input; x at every time."""
-    plant = duffing()
+    plant = duffing
     f = sp.lambdify((plant.x, plant.u), list(plant.f), "math")
     xs = np.zeros((len(times), len(x0)))
     xs[0] = x0
@@ -360,14 +245,14 @@ def plant_reference(times, u_total, x0):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("step", [1e-3, 0.05])
-def test_plant_matches_solve_ivp(fmi_version, step):
+def test_plant_matches_solve_ivp(fmi_version, step, built_fmu, duffing):
     switch = np.arange(0.0, 20.0 + 1e-9, 0.5)
     rng = np.random.default_rng(2)
     sig = step_signal(switch, [rng.uniform(-8, 8, len(switch)), np.where(switch >= 10, 6.0, 0.0)], ["u", "d_in"])
     res = fmpy.simulate_fmu(str(built_fmu("plant", fmi_version)), stop_time=20.0, output_interval=step, input=sig,
                             output=["y", "x1", "x2", "u", "d_in"], start_values={"x1_start": 0.1})
     u_total = res["u"] + res["d_in"]      # entry k+1 holds the input of step k
-    xs = plant_reference(res["time"], u_total, np.array([0.1, 0.0]))
+    xs = plant_reference(duffing, res["time"], u_total, np.array([0.1, 0.0]))
     assert np.max(np.abs(res["y"] - xs[:, 0])) <= 1e-8
     assert np.max(np.abs(res["x2"] - xs[:, 1])) <= 1e-7
     assert np.array_equal(res["y"], res["x1"])
@@ -375,7 +260,7 @@ def test_plant_matches_solve_ivp(fmi_version, step):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_plant_parameters_are_fmi_parameters(fmi_version):
+def test_plant_parameters_are_fmi_parameters(fmi_version, built_fmu):
     """k2 = 0 makes the Duffing linear: compare with the exact linear response."""
     drv = Driver(built_fmu("plant", fmi_version)).initialize(k2=0.0, x1_start=1.0)
     try:
@@ -389,7 +274,7 @@ def test_plant_parameters_are_fmi_parameters(fmi_version):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_plant_never_answers_ok_with_a_non_finite_state(fmi_version):
+def test_plant_never_answers_ok_with_a_non_finite_state(fmi_version, built_fmu):
     drv = Driver(built_fmu("plant", fmi_version)).initialize(x1_start=1e100)
     try:
         with pytest.raises(FMICallException):
@@ -415,7 +300,7 @@ def _run(drv, t0, n, h=1e-3, names=("u",), inputs=None):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("kind", ["li2", "plant"])
-def test_state_rollback_and_serialization(kind, fmi_version):
+def test_state_rollback_and_serialization(kind, fmi_version, built_fmu):
     names = ("u", "rho") if kind == "li2" else ("y", "x2")
     inputs = (lambda k: {"r": 1.0, "y": 0.5 * math.sin(k / 10)}) if kind == "li2" else \
         (lambda k: {"u": 3.0 * math.cos(k / 15), "d_in": 1.0})
@@ -439,7 +324,7 @@ def test_state_rollback_and_serialization(kind, fmi_version):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_reset_restarts_from_start_values(fmi_version):
+def test_reset_restarts_from_start_values(fmi_version, built_fmu):
     drv = Driver(built_fmu("li2", fmi_version)).initialize()
     inputs = lambda k: {"r": 1.0, "y": 0.3}
     try:
@@ -453,7 +338,7 @@ def test_reset_restarts_from_start_values(fmi_version):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_hundred_instances_are_independent(fmi_version):
+def test_hundred_instances_are_independent(fmi_version, built_fmu, controller_of):
     path = built_fmu("li2", fmi_version)
     realized = controller_of("li2")
     md = read_model_description(str(path))
@@ -501,7 +386,7 @@ def test_hundred_instances_are_independent(fmi_version):
 # ---- scheduling outside P ------------------------------------------------------------------------
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_rho_outside_range_is_clipped_counted_and_logged_once(fmi_version):
+def test_rho_outside_range_is_clipped_counted_and_logged_once(fmi_version, built_fmu, controller_of):
     realized = controller_of("li2")
     drv = Driver(built_fmu("li2", fmi_version)).initialize()
     try:
@@ -529,7 +414,7 @@ def test_rho_outside_range_is_clipped_counted_and_logged_once(fmi_version):
 # ---- bad input: each returns an error status without crashing ---------------------------------
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_out_of_order_calls_are_rejected(fmi_version):
+def test_out_of_order_calls_are_rejected(fmi_version, built_fmu):
     drv = Driver(built_fmu("li2", fmi_version))
     try:
         with pytest.raises(FMICallException):
@@ -554,7 +439,7 @@ def test_out_of_order_calls_are_rejected(fmi_version):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_non_finite_inputs_are_rejected(fmi_version, bad):
+def test_non_finite_inputs_are_rejected(fmi_version, bad, built_fmu):
     drv = Driver(built_fmu("li2", fmi_version)).initialize()
     try:
         drv.set(r=0.5, y=0.2)
@@ -568,7 +453,7 @@ def test_non_finite_inputs_are_rejected(fmi_version, bad):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_unknown_value_references_are_rejected(fmi_version):
+def test_unknown_value_references_are_rejected(fmi_version, built_fmu):
     drv = Driver(built_fmu("plant", fmi_version)).initialize()
     try:
         getter = drv.fmu.getReal if fmi_version == 2 else drv.fmu.getFloat64
@@ -593,7 +478,7 @@ def test_unknown_value_references_are_rejected(fmi_version):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("h", [0.0, -1e-3, float("nan")])
-def test_non_positive_steps_are_rejected(fmi_version, h):
+def test_non_positive_steps_are_rejected(fmi_version, h, built_fmu):
     drv = Driver(built_fmu("plant", fmi_version)).initialize()
     try:
         with pytest.raises(FMICallException):

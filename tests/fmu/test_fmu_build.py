@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
-from test_codegen import built_fmu, controller_of, duffing
 
 from generator.errors import BuildError
 from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_fmu, build_gain_fmu, build_plant_fmu
@@ -26,7 +25,7 @@ KINDS = ["plant", "l2", "li2", "gain"]
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_fmu_passes_validation_and_describes_itself(kind, fmi_version):
+def test_fmu_passes_validation_and_describes_itself(kind, fmi_version, built_fmu):
     path = built_fmu(kind, fmi_version)
     assert validate_fmu(str(path)) == []
     md = read_model_description(str(path))
@@ -50,7 +49,7 @@ def test_fmu_passes_validation_and_describes_itself(kind, fmi_version):
 
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_variable_types_and_causalities(fmi_version):
+def test_variable_types_and_causalities(fmi_version, duffing, built_fmu):
     md = read_model_description(str(built_fmu("li2", fmi_version)))
     v = {x.name: x for x in md.modelVariables}
     assert v["r"].causality == v["y"].causality == "input"
@@ -61,13 +60,13 @@ def test_variable_types_and_causalities(fmi_version):
     assert "gamma" in md.description and "li2" in md.description
     md = read_model_description(str(built_fmu("plant", fmi_version)))
     v = {x.name: x for x in md.modelVariables}
-    assert {n: float(v[n].start) for n in ("m", "k1", "k2", "d")} == duffing().parameters
+    assert {n: float(v[n].start) for n in ("m", "k1", "k2", "d")} == duffing.parameters
     assert v["u"].causality == v["d_in"].causality == "input"
     assert v["y"].causality == v["x1"].causality == v["x2"].causality == "output"
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_fmi2_omits_time_and_keeps_indices_consistent(kind):
+def test_fmi2_omits_time_and_keeps_indices_consistent(kind, built_fmu):
     """FMI 2 needs no independent variable (importers warn about one without a start value):
     the value references stay those of FMI 3 (time = 0 there), the 1-based ModelStructure
     indices point at the right variables, and dependencies name the direct inputs."""
@@ -97,7 +96,7 @@ def test_fmi2_omits_time_and_keeps_indices_consistent(kind):
 
 
 @pytest.mark.skipif(importlib.util.find_spec("libcosimpy") is None, reason="needs libcosimpy")
-def test_libcosim_loads_the_fmi2_fmus_without_fmil_messages(capfd):
+def test_libcosim_loads_the_fmi2_fmus_without_fmil_messages(capfd, built_fmu):
     """libcosim's FMI Library used to print 'Start attribute is required ...' twice per FMU
     for the FMI 2 time variable."""
     from libcosimpy.CosimExecution import CosimExecution
@@ -116,7 +115,7 @@ def test_libcosim_loads_the_fmi2_fmus_without_fmil_messages(capfd):
 
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_simulate_fmu_runs_with_no_options(kind, fmi_version):
+def test_simulate_fmu_runs_with_no_options(kind, fmi_version, built_fmu):
     result = fmpy.simulate_fmu(str(built_fmu(kind, fmi_version)))
     assert result["time"][-1] == pytest.approx(20.0)
     for name in result.dtype.names:
@@ -135,9 +134,9 @@ def _run(path, kind):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake")
+@pytest.mark.needs_cmake
 @pytest.mark.parametrize("kind, fmi_version", [("li2", 2), ("plant", 2), ("l2", 3), ("plant", 3)])
-def test_rebuild_from_sources_with_fmpy_gives_identical_outputs(kind, fmi_version, tmp_path):
+def test_rebuild_from_sources_with_fmpy_gives_identical_outputs(kind, fmi_version, tmp_path, built_fmu):
     """The `fmpy compile` path: CMake over the FMU's sources/ (FMI 2 SourceFiles, FMI 3
     buildDescription.xml) with fmpy's own headers."""
     from fmpy.build import build_platform_binary
@@ -159,22 +158,22 @@ def test_rebuild_from_sources_with_fmpy_gives_identical_outputs(kind, fmi_versio
 
 # ---- failures leave nothing behind --------------------------------------------------------------
 
-def test_missing_c_compiler_is_a_build_error(tmp_path, monkeypatch):
+def test_missing_c_compiler_is_a_build_error(tmp_path, monkeypatch, duffing):
     target = tmp_path / "plant.fmu"
     monkeypatch.setenv("CC", "no-such-cc-lpvfmu")
     with pytest.raises(BuildError, match="no C compiler"):
-        build_plant_fmu(duffing(), target)
+        build_plant_fmu(duffing, target)
     monkeypatch.delenv("CC")
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     with pytest.raises(BuildError, match="no C compiler: 'cc' is not on PATH"):
-        build_plant_fmu(duffing(), target)
+        build_plant_fmu(duffing, target)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_compile_error_is_a_build_error_and_keeps_the_old_file(tmp_path):
+def test_compile_error_is_a_build_error_and_keeps_the_old_file(tmp_path, duffing):
     target = tmp_path / "plant.fmu"
     target.write_bytes(b"previous FMU")
-    sources = generate_plant_sources(duffing(), 2)
+    sources = generate_plant_sources(duffing, 2)
     broken = dict(sources.files)
     broken["sources/model.c"] = broken["sources/model.c"].replace("return MODEL_OK;", "return MODEL_OK", 1)
     with pytest.raises(BuildError, match=r"compiling model\.c of duffing_plant failed: .*error"):
@@ -183,8 +182,8 @@ def test_compile_error_is_a_build_error_and_keeps_the_old_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plant.fmu"]
 
 
-def test_warnings_are_errors(tmp_path):
-    sources = generate_plant_sources(duffing(), 3)
+def test_warnings_are_errors(tmp_path, duffing):
+    sources = generate_plant_sources(duffing, 3)
     files = dict(sources.files)
     files["sources/model.c"] += "\nstatic int unused_function(void) { return 0; }\n"
     with pytest.raises(BuildError, match="unused"):
@@ -192,8 +191,8 @@ def test_warnings_are_errors(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_invalid_model_description_is_rejected_before_writing(tmp_path):
-    sources = generate_plant_sources(duffing(), 2)
+def test_invalid_model_description_is_rejected_before_writing(tmp_path, duffing):
+    sources = generate_plant_sources(duffing, 2)
     files = dict(sources.files)
     files["modelDescription.xml"] = files["modelDescription.xml"].replace('causality="input"', 'causality="inptu"', 1)
     with pytest.raises(BuildError, match="validation"):
@@ -201,11 +200,11 @@ def test_invalid_model_description_is_rejected_before_writing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_unwritable_target_folder_is_a_build_error(tmp_path):
+def test_unwritable_target_folder_is_a_build_error(tmp_path, duffing):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     with pytest.raises(BuildError):
-        build_plant_fmu(duffing(), blocker / "plant.fmu")
+        build_plant_fmu(duffing, blocker / "plant.fmu")
 
 
 # ---- the object cache of the component-independent sources ----------------------------------------
@@ -214,17 +213,17 @@ def _cache_entries(cache):
     return sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
 
 
-def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch):
+def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch, duffing, controller_of):
     cache = tmp_path / "cache"
     monkeypatch.setenv(CACHE_ENV, str(cache))
-    build_plant_fmu(duffing(), tmp_path / "plant.fmu", fmi_version=2)
+    build_plant_fmu(duffing, tmp_path / "plant.fmu", fmi_version=2)
     entries = _cache_entries(cache)
     assert [e.split("-")[0] for e in entries] == ["fmi2Functions", "fmi_common"]
     assert all(e.endswith(".o") for e in entries)
     build_gain_fmu(tmp_path / "gain.fmu", fmi_version=2)                  # same adapter and FMI logic
     assert _cache_entries(cache) == entries
     for kind in ("l2", "li2", "stiff_li2"):                              # zoh.c per controller size
-        build_controller_fmu(controller_of(kind), duffing(), tmp_path / f"{kind}.fmu", fmi_version=2)
+        build_controller_fmu(controller_of(kind), duffing, tmp_path / f"{kind}.fmu", fmi_version=2)
     sizes = {controller_of(kind).n_states for kind in ("l2", "li2", "stiff_li2")}
     assert len([e for e in _cache_entries(cache) if e.startswith("zoh-")]) == len(sizes)
     assert len(_cache_entries(cache)) == 2 + len(sizes)                  # no temporary files left

@@ -17,8 +17,7 @@ import numpy as np
 import pytest
 import sympy as sp
 from fmpy.fmi1 import FMICallException
-from test_codegen import built_fmu, controller_of, duffing
-from test_fmu_behaviour import Driver
+from testkit.fmi_driver import Driver
 
 VERSIONS = [2, 3]
 
@@ -32,7 +31,7 @@ def _raises(call, *args):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("design", ["l2", "li2"])
-def test_a_controller_started_at_1e308_never_returns_inf_with_ok(design, fmi_version):
+def test_a_controller_started_at_1e308_never_returns_inf_with_ok(design, fmi_version, built_fmu, controller_of):
     """Every value returned with status OK is finite; the first overflow (u itself for l2, whose
     C mixes the states; the state at the first doStep for li2, whose u is one state) is an
     error with a log line, and the instance stays in the error state (no further step; reading
@@ -63,7 +62,7 @@ def test_a_controller_started_at_1e308_never_returns_inf_with_ok(design, fmi_ver
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_an_overflowing_output_is_an_error_not_inf(fmi_version):
+def test_an_overflowing_output_is_an_error_not_inf(fmi_version, built_fmu):
     drv = Driver(built_fmu("gain", fmi_version)).initialize(k=1e308)
     try:
         drv.set(u=1.0)
@@ -85,7 +84,7 @@ def _replace_double(blob: bytes, old: float, new: float) -> bytes:
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_corrupted_serialized_states_are_refused_and_change_nothing(fmi_version):
+def test_corrupted_serialized_states_are_refused_and_change_nothing(fmi_version, built_fmu):
     drv = Driver(built_fmu("plant", fmi_version)).initialize(x1_start=0.123456789)
     try:
         for k in range(3):
@@ -119,7 +118,7 @@ def test_corrupted_serialized_states_are_refused_and_change_nothing(fmi_version)
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_corrupted_controller_state_is_refused(fmi_version):
+def test_corrupted_controller_state_is_refused(fmi_version, built_fmu):
     drv = Driver(built_fmu("li2", fmi_version)).initialize()
     try:
         drv.set(r=0.5, y=0.987654321)
@@ -135,7 +134,7 @@ def test_corrupted_controller_state_is_refused(fmi_version):
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_a_pointer_that_is_no_fmu_state_of_the_instance_is_refused(fmi_version):
+def test_a_pointer_that_is_no_fmu_state_of_the_instance_is_refused(fmi_version, built_fmu):
     a, b = Driver(built_fmu("plant", fmi_version), "a").initialize(), Driver(built_fmu("plant", fmi_version), "b")
     try:
         state = a.get_state()
@@ -167,7 +166,7 @@ def _heap_in_use() -> int:
 
 @pytest.mark.skipif(not hasattr(ctypes.CDLL(None), "mallinfo2"), reason="needs glibc >= 2.33 (mallinfo2)")
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_fmu_states_still_allocated_at_free_instance_are_freed(fmi_version):
+def test_fmu_states_still_allocated_at_free_instance_are_freed(fmi_version, built_fmu):
     drv = Driver(built_fmu("li2", fmi_version)).initialize()
     states = []
     before = _heap_in_use()
@@ -185,7 +184,7 @@ def test_fmu_states_still_allocated_at_free_instance_are_freed(fmi_version):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("kind", ["plant", "li2"])
-def test_do_step_refuses_a_communication_point_that_is_not_the_fmu_time(kind, fmi_version):
+def test_do_step_refuses_a_communication_point_that_is_not_the_fmu_time(kind, fmi_version, built_fmu):
     drv = Driver(built_fmu(kind, fmi_version)).initialize()
     try:
         drv.step(0.0, 1e-3)
@@ -204,7 +203,7 @@ def test_do_step_refuses_a_communication_point_that_is_not_the_fmu_time(kind, fm
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("t0", [1e9, 1e11])
-def test_plant_steps_the_same_at_any_start_time(t0, fmi_version):
+def test_plant_steps_the_same_at_any_start_time(t0, fmi_version, built_fmu):
     """The step control works on the time within the step: from t0 = 1e9 s (the Unix epoch)
     the outputs equal those from t0 = 0 bit for bit (the old minimum step 1e-14 (|t| + h)
     failed after 135 steps at 1e9 s, at once at 1e11 s)."""
@@ -227,8 +226,8 @@ def test_plant_steps_the_same_at_any_start_time(t0, fmi_version):
 # ---- initialization mode --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_outputs_in_initialization_mode_follow_the_start_values(fmi_version):
-    plant = duffing()
+def test_outputs_in_initialization_mode_follow_the_start_values(fmi_version, duffing, built_fmu, controller_of):
+    plant = duffing
     drv = Driver(built_fmu("plant", fmi_version))
     try:
         drv.set(x1_start=0.3, x2_start=-0.2, u=1.5, k2=4.0)

@@ -23,25 +23,12 @@ from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
-from test_codegen import _WORK, built_fmu, duffing
-from test_fmu_behaviour import step_signal
-
-from generator.fmu.build import build_plant_fmu
+from testkit.fmi_driver import step_signal
 
 VERSIONS = [2, 3]
-_EXAMPLE_PLANTS = {}
-
-
-def plant_fmu(designs, model: str, fmi_version: int):
-    """(plant FMU, Plant) of an example model, built once per process."""
-    if model == "duffing":
-        return built_fmu("plant", fmi_version), duffing()
-    key = (model, fmi_version)
-    if key not in _EXAMPLE_PLANTS:
-        path = _WORK / f"{model}_plant_fmi{fmi_version}.fmu"
-        build_plant_fmu(designs.plant(model), path, fmi_version=fmi_version)
-        _EXAMPLE_PLANTS[key] = path
-    return _EXAMPLE_PLANTS[key], designs.plant(model)
+def plant_fmu(designs, built_fmu, model: str, fmi_version: int):
+    """(plant FMU, Plant) of an example model (the session's)."""
+    return built_fmu("plant", fmi_version, model), designs.plant(model)
 
 
 class ModelExchange:
@@ -116,7 +103,7 @@ class ModelExchange:
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_plant_describes_both_interfaces(fmi_version):
+def test_plant_describes_both_interfaces(fmi_version, built_fmu):
     path = built_fmu("plant", fmi_version)
     assert validate_fmu(str(path)) == []
     md = read_model_description(str(path))
@@ -155,8 +142,8 @@ def plant_response(plant, switch, values, x0, times):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("model", ["duffing", "pendulum"])
-def test_model_exchange_with_cvode_matches_scipy(model, fmi_version, designs):
-    path, plant = plant_fmu(designs, model, fmi_version)
+def test_model_exchange_with_cvode_matches_scipy(model, fmi_version, designs, built_fmu):
+    path, plant = plant_fmu(designs, built_fmu, model, fmi_version)
     rng = np.random.default_rng(5)
     switch = np.arange(0.0, 20.0, 0.5)
     u = rng.uniform(-8, 8, len(switch))
@@ -174,8 +161,8 @@ def test_model_exchange_with_cvode_matches_scipy(model, fmi_version, designs):
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("model", ["duffing", "pendulum"])
-def test_directional_derivatives_match_central_differences(model, fmi_version, designs):
-    path, plant = plant_fmu(designs, model, fmi_version)
+def test_directional_derivatives_match_central_differences(model, fmi_version, designs, built_fmu):
+    path, plant = plant_fmu(designs, built_fmu, model, fmi_version)
     me = ModelExchange(path)
     states = [s.name for s in plant.states]
     unknowns = [f"der({s})" for s in states] + [o.name for o in plant.outputs] + states
@@ -217,14 +204,14 @@ def test_directional_derivatives_match_central_differences(model, fmi_version, d
 
 
 @pytest.mark.parametrize("fmi_version", VERSIONS)
-def test_model_exchange_states_nominals_and_refusals(fmi_version):
+def test_model_exchange_states_nominals_and_refusals(fmi_version, duffing, built_fmu):
     me = ModelExchange(built_fmu("plant", fmi_version), x1_start=0.25, x2_start=-1.0)
     try:
         assert list(me.states()) == [0.25, -1.0]
         assert list(me.nominals()) == [1.0, 1.0]
         me.set_states([0.5, 0.1])
         me.set(u=2.0, d_in=1.0)
-        p = duffing().parameters
+        p = duffing.parameters
         assert list(me.derivatives()) == pytest.approx(
             [0.1, (-p["k1"] * 0.5 - p["k2"] * 0.5 ** 3 - p["d"] * 0.1 + 3.0) / p["m"]], rel=1e-15)
         assert list(me.get("y", "x1", "x2")) == [0.5, 0.5, 0.1]

@@ -27,7 +27,6 @@ from drivers.build import (
     instrumented_library,
     run_fuzzer,
 )
-from test_codegen import _WORK, built_fmu
 
 from generator.fmu.build import fmi_headers_dir
 from generator.fmu.platforms import system_compiler
@@ -36,32 +35,41 @@ SEEDS = tuple(range(1, 11))
 CALLS = 10_000                 # per seed: 10^5 calls per FMU
 FMUS = [(kind, v) for v in (2, 3) for kind in ("plant", "l2", "li2")]
 
-@functools.lru_cache(maxsize=None)
-def _work() -> Path:
-    return Path(tempfile.mkdtemp(prefix="lpvfmu-fuzz-", dir=_WORK))
+class Fuzz:
+    """The sanitized fuzzer and its runs on the session's FMUs, each built or run once per module."""
+
+    def __init__(self, work: Path, built_fmu):
+        self.work, self.built_fmu = work, built_fmu
+        self._runs = {}
+
+    @functools.cached_property
+    def fuzzer(self) -> Path:
+        """fmi_fuzz built with ASan + UBSan (skips when the compiler has no sanitizers)."""
+        try:
+            return compile_driver("fmi_fuzz", self.work, extra_flags=SANITIZE)
+        except subprocess.CalledProcessError as exc:
+            pytest.skip(f"the C compiler cannot build with -fsanitize=address,undefined: {exc.stderr.strip()[:200]}")
+
+    def runs(self, kind: str, fmi_version: int, *extra: str, instrumented: bool = True):
+        key = (kind, fmi_version, extra, instrumented)
+        if key not in self._runs:
+            fmu = self.built_fmu(kind, fmi_version)
+            if instrumented:
+                library = instrumented_library(fmu, self.work)
+            else:                              # the binary as shipped in the FMU
+                with zipfile.ZipFile(fmu) as zf:
+                    name, = [n for n in zf.namelist() if n.startswith("binaries/")]
+                    library = self.work / f"shipped-{kind}-{fmi_version}{Path(name).suffix}"
+                    library.write_bytes(zf.read(name))
+            seeds = SEEDS if instrumented and not extra else SEEDS[:1]
+            self._runs[key] = [run_fuzzer(self.fuzzer, library, fuzz_arguments(fmu), seed, CALLS, *extra)
+                               for seed in seeds]
+        return self._runs[key]
 
 
-@functools.lru_cache(maxsize=None)
-def fuzzer() -> Path:
-    """fmi_fuzz built with ASan + UBSan (skips the module when the compiler has no sanitizers)."""
-    try:
-        return compile_driver("fmi_fuzz", _work(), extra_flags=SANITIZE)
-    except subprocess.CalledProcessError as exc:
-        pytest.skip(f"the C compiler cannot build with -fsanitize=address,undefined: {exc.stderr.strip()[:200]}")
-
-
-@functools.lru_cache(maxsize=None)
-def fuzz_runs(kind: str, fmi_version: int, *extra: str, instrumented: bool = True):
-    fmu = built_fmu(kind, fmi_version)
-    if instrumented:
-        library = instrumented_library(fmu, _work())
-    else:                              # the binary as shipped in the FMU
-        with zipfile.ZipFile(fmu) as zf:
-            name, = [n for n in zf.namelist() if n.startswith("binaries/")]
-            library = _work() / f"shipped-{kind}-{fmi_version}{Path(name).suffix}"
-            library.write_bytes(zf.read(name))
-    seeds = SEEDS if instrumented and not extra else SEEDS[:1]
-    return [run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), seed, CALLS, *extra) for seed in seeds]
+@pytest.fixture(scope="module")
+def fuzz(built_fmu, work_dir) -> Fuzz:
+    return Fuzz(Path(tempfile.mkdtemp(prefix="lpvfmu-fuzz-", dir=work_dir)), built_fmu)
 
 
 def _no_sanitizer_report(runs):
@@ -72,8 +80,8 @@ def _no_sanitizer_report(runs):
 
 
 @pytest.mark.parametrize("kind, fmi_version", FMUS)
-def test_fuzzed_calls_cause_no_sanitizer_report_or_crash(kind, fmi_version):
-    runs = fuzz_runs(kind, fmi_version)
+def test_fuzzed_calls_cause_no_sanitizer_report_or_crash(kind, fmi_version, fuzz):
+    runs = fuzz.runs(kind, fmi_version)
     _no_sanitizer_report(runs)
     assert sum(r.summary["calls"] for r in runs) >= 10 ** 5
     # the sequences reach every stage: instances, steps that succeed, refused calls, logging
@@ -82,29 +90,29 @@ def test_fuzzed_calls_cause_no_sanitizer_report_or_crash(kind, fmi_version):
 
 
 @pytest.mark.parametrize("kind, fmi_version", FMUS)
-def test_every_output_returned_with_status_ok_is_finite(kind, fmi_version):
-    runs = fuzz_runs(kind, fmi_version)
+def test_every_output_returned_with_status_ok_is_finite(kind, fmi_version, fuzz):
+    runs = fuzz.runs(kind, fmi_version)
     found = [r.stdout[r.stdout.index("FINDING"):][:3000] for r in runs if r.summary.get("findings")]
     assert not found, found[0]
 
 
 @pytest.mark.parametrize("kind, fmi_version", FMUS)
-def test_fmu_states_still_allocated_at_free_instance_are_freed(kind, fmi_version):
-    run, = fuzz_runs(kind, fmi_version, "-keepstates")
+def test_fmu_states_still_allocated_at_free_instance_are_freed(kind, fmi_version, fuzz):
+    run, = fuzz.runs(kind, fmi_version, "-keepstates")
     assert "LeakSanitizer" not in run.stderr, run.stderr[:3000]
     assert run.sanitizer_reports == 0, run.stderr[:3000]
 
 
 @pytest.mark.parametrize("kind, fmi_version", FMUS)
-def test_shipped_binaries_survive_the_fuzzer(kind, fmi_version):
-    _no_sanitizer_report(fuzz_runs(kind, fmi_version, instrumented=False))
+def test_shipped_binaries_survive_the_fuzzer(kind, fmi_version, fuzz):
+    _no_sanitizer_report(fuzz.runs(kind, fmi_version, instrumented=False))
 
 
-def test_fuzzer_is_reproducible_from_its_seed():
+def test_fuzzer_is_reproducible_from_its_seed(built_fmu, fuzz):
     fmu = built_fmu("li2", 3)
-    library = instrumented_library(fmu, _work())
-    a, b = (run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), 5, 3000) for _ in range(2))
-    c = run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), 6, 3000)
+    library = instrumented_library(fmu, fuzz.work)
+    a, b = (run_fuzzer(fuzz.fuzzer, library, fuzz_arguments(fmu), 5, 3000) for _ in range(2))
+    c = run_fuzzer(fuzz.fuzzer, library, fuzz_arguments(fmu), 6, 3000)
     assert a.stdout == b.stdout and a.summary["checksum"] == b.summary["checksum"]
     assert c.summary["checksum"] != a.summary["checksum"]
 
@@ -117,12 +125,12 @@ PLANTED = {0: (0, None), 1: (70, "AddressSanitizer: heap-buffer-overflow"),
 
 
 @pytest.mark.parametrize("bug", sorted(PLANTED))
-def test_fuzzer_finds_each_kind_of_planted_bug(bug, tmp_path):
+def test_fuzzer_finds_each_kind_of_planted_bug(bug, tmp_path, fuzz):
     library = tmp_path / f"planted{bug}.so"
     subprocess.run(system_compiler() + list(WARNINGS) + list(SANITIZE) + [
         "-fPIC", "-shared", f"-DPLANTED_BUG={bug}", "-I", str(fmi_headers_dir()),
         str(DRIVERS / "planted_bugs_fmu.c"), "-o", str(library), "-lm"], check=True)
-    run = run_fuzzer(fuzzer(), library, (2, "{planted}", "1:ri,2:ro"), 1, CALLS)   # u input, y output
+    run = run_fuzzer(fuzz.fuzzer, library, (2, "{planted}", "1:ri,2:ro"), 1, CALLS)   # u input, y output
     code, text = PLANTED[bug]
     assert run.returncode == code, (run.stdout[-1500:], run.stderr[:1500])
     if text:

@@ -32,7 +32,7 @@ import pytest
 from drivers.build import compile_driver, fmu_run_arguments, input_values, parse_rows
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
-from test_codegen import _WORK, controller_of, duffing
+from testkit import tools
 
 from generator.errors import BuildError
 from generator.fmu.build import CACHE_ENV, build_controller_fmu, build_plant_fmu, fmi_headers_dir
@@ -55,28 +55,37 @@ _HOST_GLIBC = tuple(int(p) for p in os.confstr("CS_GNU_LIBC_VERSION").split()[1]
     if sys.platform.startswith("linux") and "glibc" in os.confstr("CS_GNU_LIBC_VERSION") else None
 
 
-@functools.lru_cache(maxsize=None)
-def built_all(kind: str, fmi_version: int) -> Path:
-    """The FMU of `kind` with binaries for every platform, built once per process."""
-    path = _WORK / f"{kind}_fmi{fmi_version}_all.fmu"
-    if kind == "plant":
-        build_plant_fmu(duffing(), path, fmi_version=fmi_version, platforms="all")
-    else:
-        build_controller_fmu(controller_of(kind), duffing(), path, fmi_version=fmi_version, platforms="all")
-    return path
+class AllPlatforms:
+    """The FMUs of each kind with binaries for every platform, built and unzipped once per module."""
+
+    def __init__(self, work: Path, plant, controller_of):
+        self.work, self.plant, self.controller_of = work, plant, controller_of
+
+    def fmu(self, kind: str, fmi_version: int) -> Path:
+        path = self.work / f"{kind}_fmi{fmi_version}_all.fmu"
+        if not path.exists():
+            if kind == "plant":
+                build_plant_fmu(self.plant, path, fmi_version=fmi_version, platforms="all")
+            else:
+                build_controller_fmu(self.controller_of(kind), self.plant, path, fmi_version=fmi_version,
+                                     platforms="all")
+        return path
+
+    def unzipped(self, kind: str, fmi_version: int) -> Path:
+        folder = self.work / f"{kind}_fmi{fmi_version}_all"
+        if not folder.exists():
+            with zipfile.ZipFile(self.fmu(kind, fmi_version)) as zf:
+                zf.extractall(folder)
+        return folder
+
+    def binaries(self, kind: str, fmi_version: int) -> dict[str, Path]:
+        root = self.unzipped(kind, fmi_version) / "binaries"
+        return {p.parent.name: p for p in root.glob("*/*")}
 
 
-@functools.lru_cache(maxsize=None)
-def unzipped(kind: str, fmi_version: int) -> Path:
-    folder = _WORK / f"{kind}_fmi{fmi_version}_all"
-    with zipfile.ZipFile(built_all(kind, fmi_version)) as zf:
-        zf.extractall(folder)
-    return folder
-
-
-def binaries(kind: str, fmi_version: int) -> dict[str, Path]:
-    root = unzipped(kind, fmi_version) / "binaries"
-    return {p.parent.name: p for p in root.glob("*/*")}
+@pytest.fixture(scope="module")
+def all_platforms(work_dir, duffing, controller_of) -> AllPlatforms:
+    return AllPlatforms(Path(tempfile.mkdtemp(prefix="lpvfmu-all-", dir=work_dir)), duffing, controller_of)
 
 
 # ---- platform names -------------------------------------------------------------------------
@@ -108,12 +117,12 @@ def test_cli_rejects_a_bad_platform_before_synthesis(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_missing_zig_is_a_build_error_that_writes_nothing(tmp_path, monkeypatch):
+def test_missing_zig_is_a_build_error_that_writes_nothing(tmp_path, monkeypatch, duffing):
     import generator.fmu.platforms as platforms
     monkeypatch.setattr(platforms, "zig_executable", lambda: None)
     with pytest.raises(BuildError, match="building for x86_64-windows needs zig: pip install ziglang"):
-        build_plant_fmu(duffing(), tmp_path / "p.fmu", platforms="win64")
-    build_plant_fmu(duffing(), tmp_path / "p.fmu")               # native needs no zig
+        build_plant_fmu(duffing, tmp_path / "p.fmu", platforms="win64")
+    build_plant_fmu(duffing, tmp_path / "p.fmu")               # native needs no zig
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.fmu"]
 
 
@@ -122,8 +131,8 @@ def test_missing_zig_is_a_build_error_that_writes_nothing(tmp_path, monkeypatch)
 @needs_zig
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_one_fmu_carries_every_platform_and_validates(kind, fmi_version):
-    path = built_all(kind, fmi_version)
+def test_one_fmu_carries_every_platform_and_validates(kind, fmi_version, all_platforms):
+    path = all_platforms.fmu(kind, fmi_version)
     assert validate_fmu(str(path)) == []
     md = read_model_description(str(path))
     ident = md.coSimulation.modelIdentifier
@@ -143,13 +152,13 @@ def test_one_fmu_carries_every_platform_and_validates(kind, fmi_version):
 @needs_zig
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_binaries_have_their_format_architecture_and_only_the_fmi_exports(kind, fmi_version):
+def test_binaries_have_their_format_architecture_and_only_the_fmi_exports(kind, fmi_version, all_platforms):
     declared = fmi_function_names(fmi_version, str(fmi_headers_dir()))
     required = {f"fmi{fmi_version}{f}" for f in ("GetVersion", "FreeInstance", "DoStep", "Terminate",
                                                   "EnterInitializationMode", "ExitInitializationMode")}
     required.add("fmi2Instantiate" if fmi_version == 2 else "fmi3InstantiateCoSimulation")
     export_sets = []
-    for folder, path in binaries(kind, fmi_version).items():
+    for folder, path in all_platforms.binaries(kind, fmi_version).items():
         slices = read_library(path)
         targets = [TARGETS[t] for t in FOLDERS[fmi_version][folder]]
         assert sorted((s.format, s.machine) for s in slices) == sorted((t.format, t.machine) for t in targets)
@@ -170,20 +179,19 @@ def test_binaries_have_their_format_architecture_and_only_the_fmi_exports(kind, 
     assert all(e == export_sets[0] for e in export_sets)       # the same FMI functions everywhere
 
 
-def _tool(*names):
-    return next((shutil.which(n) for n in names if shutil.which(n)), None)
+_tool = tools.which
 
 
 @needs_zig
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_our_readers_agree_with_binutils_and_llvm(fmi_version):
+def test_our_readers_agree_with_binutils_and_llvm(fmi_version, all_platforms):
     """Our readers (used by the build's own checks) against objdump (ELF, PE) and llvm-nm
     (Mach-O, universal files included)."""
     objdump, llvm_nm, llvm_objdump = _tool("objdump"), _tool("llvm-nm"), _tool("llvm-objdump")
     if objdump is None:
         pytest.skip("needs objdump (binutils)")
     checked = set()
-    for folder, path in binaries("li2", fmi_version).items():
+    for folder, path in all_platforms.binaries("li2", fmi_version).items():
         slices = read_library(path)
         if slices[0].format == "elf":
             tool = objdump if slices[0].machine == "x86_64" else llvm_objdump
@@ -246,10 +254,10 @@ def _objdump_glibc_versions(path: Path) -> set[str]:
 
 @pytest.mark.skipif(shutil.which("objdump") is None, reason="needs objdump (binutils)")
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_native_linux_binaries_need_glibc_2_17_at_most(fmi_version, tmp_path):
+def test_native_linux_binaries_need_glibc_2_17_at_most(fmi_version, tmp_path, duffing):
     """The default build (system compiler): the plant calls pow (x**7 in the model), which
     Debian 12's glibc offers as pow@@GLIBC_2.29; the build pins it to the 2.2.5 version."""
-    path = build_plant_fmu(duffing(), tmp_path / "plant.fmu", fmi_version=fmi_version)
+    path = build_plant_fmu(duffing, tmp_path / "plant.fmu", fmi_version=fmi_version)
     with zipfile.ZipFile(path) as zf:
         name, = [n for n in zf.namelist() if n.startswith("binaries/")]
         (tmp_path / "lib.so").write_bytes(zf.read(name))
@@ -262,8 +270,8 @@ def test_native_linux_binaries_need_glibc_2_17_at_most(fmi_version, tmp_path):
 @needs_zig
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_every_linux_binary_needs_glibc_2_17_at_most(kind, fmi_version):
-    for folder, path in binaries(kind, fmi_version).items():
+def test_every_linux_binary_needs_glibc_2_17_at_most(kind, fmi_version, all_platforms):
+    for folder, path in all_platforms.binaries(kind, fmi_version).items():
         s, = [s for s in read_library(path) if s.format == "elf"] or [None]
         if s is None:
             continue
@@ -303,8 +311,8 @@ def test_check_binary_rejects_other_exports_and_newer_glibc(tmp_path):
 # ---- the FMU file -------------------------------------------------------------------------------
 
 @needs_zig
-def test_zip_entries_are_regular_files_with_mode_0644():
-    path = built_all("plant", 3)
+def test_zip_entries_are_regular_files_with_mode_0644(all_platforms):
+    path = all_platforms.fmu("plant", 3)
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
             assert info.create_system == 3 and info.external_attr >> 16 == stat.S_IFREG | 0o644, info.filename
@@ -314,10 +322,10 @@ def test_zip_entries_are_regular_files_with_mode_0644():
         assert len(entries) == len(zf.infolist()) and all(ln.startswith("-rw-r--r-- ") for ln in entries)
 
 
-def test_fmu_file_mode_follows_the_umask(tmp_path):
+def test_fmu_file_mode_follows_the_umask(tmp_path, duffing):
     old = os.umask(0o022)
     try:
-        path = build_plant_fmu(duffing(), tmp_path / "p.fmu")
+        path = build_plant_fmu(duffing, tmp_path / "p.fmu")
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
@@ -325,20 +333,20 @@ def test_fmu_file_mode_follows_the_umask(tmp_path):
 
 @needs_zig
 @pytest.mark.parametrize("kind, fmi_version", [("plant", 2), ("li2", 3)])
-def test_same_inputs_give_the_same_bytes_with_or_without_cache(kind, fmi_version, tmp_path, monkeypatch):
+def test_same_inputs_give_the_same_bytes_with_or_without_cache(kind, fmi_version, tmp_path, monkeypatch, duffing, controller_of, all_platforms):
     """Built into a fresh object cache, then with the cache warm, then with no cache at all:
     the same bytes each time (and the same as the session's build)."""
     def build(out):
         if kind == "plant":
-            return build_plant_fmu(duffing(), out, fmi_version=fmi_version, platforms="all")
-        return build_controller_fmu(controller_of(kind), duffing(), out, fmi_version=fmi_version,
+            return build_plant_fmu(duffing, out, fmi_version=fmi_version, platforms="all")
+        return build_controller_fmu(controller_of(kind), duffing, out, fmi_version=fmi_version,
                                     platforms="all")
     monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
     first = build(tmp_path / "a" / "x.fmu").read_bytes()
     second = build(tmp_path / "b" / "x.fmu").read_bytes()
     monkeypatch.setenv(CACHE_ENV, "")
     third = build(tmp_path / "c" / "x.fmu").read_bytes()
-    assert first == second == third == built_all(kind, fmi_version).read_bytes()
+    assert first == second == third == all_platforms.fmu(kind, fmi_version).read_bytes()
     # the cache holds one wrapper object per target (FMI 2 darwin64: two slices)
     entries = sorted(p.name for p in (tmp_path / "cache").iterdir())
     wrappers = [e for e in entries if e.startswith(f"fmi{fmi_version}Functions-")]
@@ -347,7 +355,7 @@ def test_same_inputs_give_the_same_bytes_with_or_without_cache(kind, fmi_version
 
 
 @needs_zig
-def test_arm64_darwin_binary_does_not_depend_on_zig_cache_or_link(tmp_path, monkeypatch):
+def test_arm64_darwin_binary_does_not_depend_on_zig_cache_or_link(tmp_path, monkeypatch, duffing):
     """zig's arm64 Mach-O linker leaves uninitialized indirect-symbol entries and hashes them
     into the UUID (generator.fmu.shared_library.normalize_macho_image): with two fresh zig caches
     (fresh links, other paths for every intermediate file) the FMU is still the same bytes."""
@@ -355,20 +363,20 @@ def test_arm64_darwin_binary_does_not_depend_on_zig_cache_or_link(tmp_path, monk
     for k in range(2):
         monkeypatch.setenv("ZIG_GLOBAL_CACHE_DIR", str(tmp_path / f"zig{k}"))
         monkeypatch.setenv(CACHE_ENV, str(tmp_path / f"objects{k}"))
-        fmus.append(build_plant_fmu(duffing(), tmp_path / f"out{k}" / "p.fmu", fmi_version=3,
+        fmus.append(build_plant_fmu(duffing, tmp_path / f"out{k}" / "p.fmu", fmi_version=3,
                                     platforms="aarch64-darwin").read_bytes())
     assert fmus[0] == fmus[1]
 
 
 @needs_zig
 @pytest.mark.parametrize("fmi_version", [2, 3])
-def test_darwin_signature_and_indirect_symbols_are_consistent(fmi_version):
+def test_darwin_signature_and_indirect_symbols_are_consistent(fmi_version, all_platforms):
     """After normalize_macho_image: every page hash of the ad-hoc signature matches the page
     (so Apple silicon accepts the code), and every GOT / lazy-pointer slot names the import its
     bind information binds (llvm-objdump), LOCAL for the rest."""
     from generator.fmu.shared_library import _fix_indirect_symbols, macho_page_hashes
     llvm_objdump = _tool("llvm-objdump")
-    for _folder, path in binaries("li2", fmi_version).items():
+    for _folder, path in all_platforms.binaries("li2", fmi_version).items():
         data = path.read_bytes()
         if read_library(path)[0].format != "macho":
             continue
@@ -395,20 +403,9 @@ def test_darwin_signature_and_indirect_symbols_are_consistent(fmi_version):
 
 # ---- running the foreign binaries -------------------------------------------------------------------
 
-def _wine() -> str | None:
-    return _tool("wine64", "wine") or next((p for p in ("/usr/lib/wine/wine64",) if os.access(p, os.X_OK)), None)
-
-
-_QEMU_SYSROOTS = ("/usr/aarch64-linux-gnu", "/usr/lib/aarch64-linux-gnu/..")
-
-
-def _aarch64_sysroot() -> str | None:
-    return next((r for r in _QEMU_SYSROOTS if Path(r, "lib", "ld-linux-aarch64.so.1").exists()), None)
-
-
 @pytest.fixture(scope="module")
-def drivers_dir():
-    folder = Path(tempfile.mkdtemp(prefix="lpvfmu-drivers-", dir=_WORK))
+def drivers_dir(work_dir):
+    folder = Path(tempfile.mkdtemp(prefix="lpvfmu-drivers-", dir=work_dir))
     return folder
 
 
@@ -417,11 +414,11 @@ def _driver(folder: Path, target_name: str | None) -> Path:
     return compile_driver("fmi_run", folder, TARGETS[target_name] if target_name else None)
 
 
-def _native_rows(kind, fmi_version, drivers_dir):
-    fmu = built_all(kind, fmi_version)
+def _native_rows(all_platforms, kind, fmi_version, drivers_dir):
+    fmu = all_platforms.fmu(kind, fmi_version)
     args = fmu_run_arguments(fmu)
     folder = "linux64" if fmi_version == 2 else "x86_64-linux"
-    lib = binaries(kind, fmi_version)[folder]
+    lib = all_platforms.binaries(kind, fmi_version)[folder]
     run = subprocess.run([str(_driver(drivers_dir, None))] + args.argv(str(lib)),
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout[-500:] + run.stderr[-500:]
@@ -440,18 +437,18 @@ def _assert_equal_to_native(native, foreign, names):
 @needs_zig
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", ["plant", "li2"])
-def test_native_driver_runs_the_sequence_fmpy_runs(kind, fmi_version, drivers_dir):
+def test_native_driver_runs_the_sequence_fmpy_runs(kind, fmi_version, drivers_dir, all_platforms):
     """The driver itself: its native run equals the same call sequence through fmpy, bit for bit."""
     from fmpy.fmi2 import FMU2Slave
     from fmpy.fmi3 import FMU3Slave
-    args, rows = _native_rows(kind, fmi_version, drivers_dir)
-    md = read_model_description(str(built_all(kind, fmi_version)))
+    args, rows = _native_rows(all_platforms, kind, fmi_version, drivers_dir)
+    md = read_model_description(str(all_platforms.fmu(kind, fmi_version)))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     ins = [int(item.split(":")[0]) for item in args.inputs.split(",")]
     outs = [vr[n] for n in args.output_names]
     u = input_values(args)
     cls = FMU2Slave if fmi_version == 2 else FMU3Slave
-    fmu = cls(guid=md.guid, unzipDirectory=str(unzipped(kind, fmi_version)),
+    fmu = cls(guid=md.guid, unzipDirectory=str(all_platforms.unzipped(kind, fmi_version)),
               modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fmpy")
     fmu.instantiate()
     set_real = fmu.setReal if fmi_version == 2 else fmu.setFloat64
@@ -475,31 +472,30 @@ def test_native_driver_runs_the_sequence_fmpy_runs(kind, fmi_version, drivers_di
 
 
 @needs_zig
+@pytest.mark.needs_wine
 @pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_windows_binary_under_wine_equals_native(kind, fmi_version, drivers_dir, wine_prefix):
-    args, native = _native_rows(kind, fmi_version, drivers_dir)
+def test_windows_binary_under_wine_equals_native(kind, fmi_version, drivers_dir, wine_prefix, all_platforms):
+    args, native = _native_rows(all_platforms, kind, fmi_version, drivers_dir)
     folder = "win64" if fmi_version == 2 else "x86_64-windows"
     exe = _driver(drivers_dir, "x86_64-windows")
-    lib = binaries(kind, fmi_version)[folder]
+    lib = all_platforms.binaries(kind, fmi_version)[folder]
     env = dict(os.environ, WINEPREFIX=str(wine_prefix), WINEDEBUG="-all")
-    run = subprocess.run([_wine(), str(exe)] + args.argv(str(lib)), capture_output=True, text=True,
+    run = subprocess.run([tools.wine(), str(exe)] + args.argv(str(lib)), capture_output=True, text=True,
                          timeout=300, env=env)
     assert run.returncode == 0, run.stdout[-500:] + run.stderr[-500:]
     _assert_equal_to_native(native, parse_rows(run.stdout), args.output_names)
 
 
 @needs_zig
+@pytest.mark.needs_qemu
 @pytest.mark.parametrize("fmi_version", [3])
 @pytest.mark.parametrize("kind", KINDS)
-def test_aarch64_binary_under_qemu_equals_native(kind, fmi_version, drivers_dir):
-    qemu, sysroot = _tool("qemu-aarch64", "qemu-aarch64-static"), _aarch64_sysroot()
-    if qemu is None or sysroot is None:
-        reason = "qemu-user (qemu-aarch64)" if qemu is None else "an aarch64 glibc (libc6-arm64-cross)"
-        pytest.skip(f"needs {reason}")
-    args, native = _native_rows(kind, fmi_version, drivers_dir)
+def test_aarch64_binary_under_qemu_equals_native(kind, fmi_version, drivers_dir, all_platforms):
+    qemu, sysroot = tools.qemu_aarch64(), tools.aarch64_sysroot()
+    args, native = _native_rows(all_platforms, kind, fmi_version, drivers_dir)
     exe = _driver(drivers_dir, "aarch64-linux")
-    lib = binaries(kind, fmi_version)["aarch64-linux"]
+    lib = all_platforms.binaries(kind, fmi_version)["aarch64-linux"]
     run = subprocess.run([qemu, "-L", sysroot, str(exe)] + args.argv(str(lib)), capture_output=True,
                          text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-500:] + run.stderr[-500:]
@@ -507,15 +503,11 @@ def test_aarch64_binary_under_qemu_equals_native(kind, fmi_version, drivers_dir)
 
 
 @pytest.fixture(scope="module")
-def wine_prefix():
+def wine_prefix(work_dir):
     """A private Wine prefix for this test module; its wineserver is stopped at the end."""
-    wine = _wine()
-    if wine is None:
-        pytest.skip("needs Wine (apt-get install wine64)")
-    prefix = Path(tempfile.mkdtemp(prefix="lpvfmu-wine-", dir=_WORK))
+    prefix = Path(tempfile.mkdtemp(prefix="lpvfmu-wine-", dir=work_dir))
     yield prefix
-    server = _tool("wineserver") or next((p for p in ("/usr/lib/wine/wineserver64", "/usr/lib/wine/wineserver")
-                                          if os.access(p, os.X_OK)), None)
+    server = tools.wineserver()
     if server:
         subprocess.run([server, "-k"], env=dict(os.environ, WINEPREFIX=str(prefix)), timeout=60,
                        capture_output=True)

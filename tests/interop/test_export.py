@@ -38,29 +38,18 @@ Y_TOL = 1e-9          # m, the issue's bound between importers in the matching m
 # --------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def designs():
-    from generator.model import builtin_model
-    from generator.synthesis.design import design_controller
-    plant = builtin_model()
-    return plant, {d: design_controller(plant, d, check=False) for d in ("li2", "l2")}
-
-
-@pytest.fixture(scope="module")
-def fmu_dirs(tmp_path_factory, designs):
+def fmu_dirs(tmp_path_factory, designs, built_fmu):
     """{2: folder, 3: folder} with duffing_plant.fmu, duffing_<design>_controller.fmu/.json
-    (FMI 3: li2 only)."""
-    from generator.fmu.build import build_controller_fmu, build_plant_fmu
+    (FMI 3: li2 only): the session's FMUs (tests/conftest.py) under the names generate gives."""
     from generator.interop.controller_json import write_controller_json
-    plant, ctrls = designs
     dirs = {}
     for version, names in ((2, ("li2", "l2")), (3, ("li2",))):
         d = tmp_path_factory.mktemp(f"fmus{version}")
-        build_plant_fmu(plant, d / "duffing_plant.fmu", fmi_version=version)
+        shutil.copyfile(built_fmu("plant", version), d / "duffing_plant.fmu")
         for name in names:
-            inc, realized, report = ctrls[name]
-            build_controller_fmu(realized, plant, d / f"duffing_{name}_controller.fmu",
-                                 fmi_version=version)
-            write_controller_json(d / f"duffing_{name}_controller.json", inc, plant,
+            inc, _, report = designs.get(name, check=False)
+            shutil.copyfile(built_fmu(name, version), d / f"duffing_{name}_controller.fmu")
+            write_controller_json(d / f"duffing_{name}_controller.json", inc, designs.plant(),
                                   report.generalized_plant, None)
         dirs[version] = d
     return dirs
@@ -353,10 +342,9 @@ def _strip_binaries(src: Path, dst: Path) -> Path:
     return dst
 
 
+@pytest.mark.needs_cmake
 @pytest.mark.parametrize("version", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_fmpy_compile_rebuilds_identical_fmus(tmp_path, tmp_path_factory, fmu_dirs, version):
-    if shutil.which("cmake") is None:
-        pytest.skip("cmake is not installed (fmpy compile needs it)")
     loop = ex.find_loop_fmus(fmu_dirs[version], "duffing", "li2")
     ref, fmus, conns = master(tmp_path_factory, loop, 6.0, "gauss-seidel", stop_time=8.0)
     rebuilt = {}
@@ -406,8 +394,7 @@ def _rel(a, b):
 def test_mat_export_loads_back_and_matches_the_python_controller(tmp_path, fmu_dirs, designs,
                                                                   design):
     from generator.synthesis.verify import verification_grid
-    _, ctrls = designs
-    inc, realized, report = ctrls[design]
+    inc, realized, report = designs.get(design, check=False)
     out = tmp_path / "c.mat"
     assert run_export(export_args(kind="mat", fmus=str(fmu_dirs[2]), design=design,
                                          out=str(out))) == 0

@@ -6,7 +6,7 @@ import tomllib
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import EXAMPLE_MODELS, EXAMPLES, load_example
+from testkit import EXAMPLE_MODELS, EXAMPLES, load_example
 
 from generator.errors import EmbeddingError, ModelError
 from generator.lpv.embedding import embed

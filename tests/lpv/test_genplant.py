@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import EXAMPLE_MODELS, load_example, reference_generalized_plant
+from testkit import EXAMPLE_MODELS, load_example, reference_generalized_plant
 
 from generator.errors import ModelError
 from generator.lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import EXAMPLE_MODELS, load_example
+from testkit import EXAMPLE_MODELS, load_example
 
 from generator.lpv.incremental import incremental_form
 

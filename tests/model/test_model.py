@@ -4,11 +4,11 @@ import dataclasses
 import math
 import tomllib
 from importlib import resources
-from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy as sp
+from testkit import EXAMPLES
 
 from generator.errors import LpvFmuError, ModelError
 from generator.model import (
@@ -20,8 +20,6 @@ from generator.model import (
     model_from_dict,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
 DUFFING_TEXT = (EXAMPLES / "duffing.toml").read_text()
 S = Plant.symbol
 

@@ -3,20 +3,16 @@
 Checked against the sampled-data reference (reference.py) with the same timing, which must agree
 to 1e-7 m (the FMUs integrate exactly; the residue is the plant FMU's solver tolerance); mixed FMI
 versions, Jacobi vs Gauss-Seidel, the convergence to the continuous reference, and every kind of
-bad input. `artifacts()` (plant, controllers, FMUs built once per pytest process) is shared
-with test_reference.py and test_experiment.py.
+bad input. The plant, controllers and FMUs are the session's `artifacts` fixture (tests/conftest.py).
 """
 
 from __future__ import annotations
 
-import functools
-import shutil
-import tempfile
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import ROOT
 
 from generator.errors import SimulationError
 from generator.experiment.reference import compare, continuous_reference, sampled_data_reference
@@ -30,31 +26,10 @@ from generator.sim.signals import Signal, parse_signal, time_grid
 STEP = "step:0:0.3:5"
 
 
-@functools.lru_cache(maxsize=None)
-def artifacts():
-    """(plant, {design: RealizedController}, {name: FMU path}) built once per test process.
-    FMU names: plant2, plant3, l2_2, l2_3, li2_2, li2_3, gain2, gain3 (2/3: FMI version)."""
-    from generator.fmu.build import build_controller_fmu, build_gain_fmu, build_plant_fmu
-    from generator.model import builtin_model
-    from generator.synthesis.design import design_controller
-
-    plant = builtin_model()
-    controllers = {d: design_controller(plant, d, check=False)[1] for d in ("l2", "li2")}
-    root = Path(tempfile.mkdtemp(prefix="lpvfmu_test_cosim_"))
-    import atexit
-    atexit.register(shutil.rmtree, root, True)
-    fmus = {}
-    for v in (2, 3):
-        fmus[f"plant{v}"] = build_plant_fmu(plant, root / f"plant{v}.fmu", fmi_version=v)
-        for d, c in controllers.items():
-            fmus[f"{d}_{v}"] = build_controller_fmu(c, plant, root / f"{d}_{v}.fmu", fmi_version=v)
-        fmus[f"gain{v}"] = build_gain_fmu(root / f"gain{v}.fmu", fmi_version=v)
-    return plant, controllers, fmus
-
-
 @pytest.fixture(scope="module")
-def built():
-    return artifacts()
+def built(artifacts):
+    """(plant, {design: RealizedController}, {name: FMU path}): the session's (tests/conftest.py)."""
+    return artifacts
 
 
 # ------------------------------------------------------------------------------------------
@@ -381,6 +356,6 @@ def test_fmpy_default_logger_still_works_after_a_cosimulation(built):
         print("clipped", int(res["rho_clipped"][-1]))
     """)
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                          cwd=Path(__file__).resolve().parent.parent)
+                          cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert int(proc.stdout.split("clipped")[-1]) > 0

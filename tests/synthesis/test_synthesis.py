@@ -8,7 +8,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from testkit import EXAMPLES
 
 from generator.errors import InfeasibleError, SynthesisError
 from generator.lpv.affine import Affine

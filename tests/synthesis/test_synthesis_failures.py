@@ -15,7 +15,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 import pytest
-from conftest import EXAMPLES, ROOT
+from testkit import EXAMPLES, ROOT
 
 from generator.errors import InfeasibleError, SynthesisError
 from generator.lpv.affine import Affine
