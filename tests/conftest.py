@@ -56,7 +56,8 @@ class SessionCache:
     """The suite's shared, expensive objects, each built once per session:
 
     * designs: (IncrementalController, RealizedController, DesignReport) per (model, design,
-      preset, overrides), synthesized once and verified once if a test asks (check=True);
+      preset, overrides), synthesized once; verified once if a test asks (check=True: the
+      verified report and the guarantee record carrying its figure; check=False: the design);
     * FMUs: the Duffing plant, the gain and the controllers 'l2', 'li2' (the default-preset
       designs above), 'stiff_l2', 'stiff_li2' (testkit.controllers.stiff_controller), FMI 2
       and 3, in one session folder. Tests read these FMUs, they never modify them."""
@@ -65,6 +66,7 @@ class SessionCache:
         self.work = work
         self._plants = {}
         self._designs = {}
+        self._verified = {}
         self._controllers = {}
         self._fmus = {}
 
@@ -75,7 +77,7 @@ class SessionCache:
 
     def get(self, design: str, preset: str = "default", *, model: str = "duffing",
             check: bool = True, **overrides):
-        from generator.synthesis.design import design_controller
+        from generator.synthesis.design import design_controller, with_verification
         from generator.synthesis.verify import verify
 
         key = (model, design, preset, tuple(sorted(overrides.items())))
@@ -85,13 +87,18 @@ class SessionCache:
                 warnings.simplefilter("ignore", RuntimeWarning)
                 self._designs[key] = design_controller(self.plant(model), design, preset,
                                                        check=False, **overrides)
-        inc, realized, report = self._designs[key]
-        if check and report.verification is None:
-            # DesignReport is frozen: keep the verified report in the cache instead
+        if not check:
+            # always the unverified design (what design_controller(check=False) returns): the
+            # session's FMUs do not depend on whether a test verified it first
+            return self._designs[key]
+        if key not in self._verified:
+            inc, realized, report = self._designs[key]
+            # DesignReport is frozen: the verified report is a second entry
             report = dataclasses.replace(report, verification=verify(report.generalized_plant,
                                                                      realized))
-            self._designs[key] = (inc, realized, report)
-        return inc, realized, report
+            inc, realized = with_verification(inc, report.verification)   # the record's figure
+            self._verified[key] = (inc, realized, report)
+        return self._verified[key]
 
     def controller(self, kind: str):
         """The RealizedController of an FMU kind: 'l2', 'li2', 'stiff_l2', 'stiff_li2'."""
