@@ -61,7 +61,7 @@ def controller_math_context(controller: RealizedController) -> dict:
     """What the controller's arithmetic (cores/controller_math.c.j2) needs, for the FMU and the C
     export alike: sizes, the affine matrices as C literals, P and the scheduling map as C."""
     inc = controller.incremental
-    where = f"controller {inc.design}"
+    where = f"controller {inc.design.name}"
     n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
     if inc.Bk.shape != (n_k, n_e) or inc.Dk.shape != (n_u, n_e):
         raise BuildError(f"{where}: Bk {inc.Bk.shape} / Dk {inc.Dk.shape} do not match the order {n_k}, "
@@ -99,7 +99,7 @@ def controller_context(controller: RealizedController, plant: Plant,
                        model_source: str | None = None) -> tuple[dict, VariableTable]:
     """Template context and variables of the controller FMU."""
     inc = controller.incremental
-    where = f"controller {inc.design}"
+    where = f"controller {inc.design.name}"
     reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
                     controller_generated_names(inc.input_names, controller.n_states))
     math = controller_math_context(controller)
@@ -147,12 +147,12 @@ def controller_context(controller: RealizedController, plant: Plant,
 
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
-    description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
+    description = (f"{plant.name} {inc.design.name} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
                    f"guarantee: {inc.guarantee.text()}")
     component = dict(
         math,
-        title=f"{plant.name} {inc.design} controller",
-        model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
+        title=f"{plant.name} {inc.design.name} controller",
+        model_identifier=model_identifier(f"{plant.name}_{inc.design.name}_controller"),
         header_lines=controller_header_lines(controller, f"Component: {form} for the plant '{plant.name}'",
                                              model_source or plant.source),
         description=description, experiment=experiment_of(plant),
@@ -166,14 +166,93 @@ def controller_header_lines(controller: RealizedController, what: str, model_sou
     inc = controller.incremental
     return header_lines(
         what, model_source,
-        [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
+        [f"Design: {inc.design.name}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
          f"Guarantee: {inc.guarantee.text()}",
          "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
                                     zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
 
 
+def injection_context(controller, plant: Plant, model_source: str | None = None) -> tuple[dict, VariableTable]:
+    """Template context and variables of the li2x controller FMU (synthesis/injection.py,
+    cores/controller_injection.c.j2): the variables of controller_context (r, y, u, rho,
+    rho_clipped, the initial states), constant matrices and the channels' antiderivatives."""
+    inc = controller.incremental
+    where = f"controller {inc.design.name}"
+    n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
+    reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
+                    controller_generated_names(inc.input_names, n_k))
+    Ak, Bv, Ck, Dv = controller.gains()
+    units = {o.name: o.unit for o in plant.outputs}
+    units.update({u.name: u.unit for u in plant.inputs})
+    starts = {o.name: o.start for o in plant.outputs}
+    map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
+    g_symbols = set().union(*(symbol_names(c.antiderivative) for c in inc.channels)) if inc.channels else set()
+    table = VariableTable()
+    measured = []
+    for name in inc.input_names:
+        rname = reference_input_name(name, n_e)
+        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
+                         unit=units.get(name, ""), description=f"reference for {name}")
+        measured.append(dict(name=name, c_local=c_local(name, where), used=name in map_symbols,
+                             used_g=name in g_symbols, r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
+    for entry in measured:
+        name = entry["name"]
+        vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
+                       unit=units.get(name, ""), description=f"measured output {name} of the plant")
+        entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)))
+    input_names = [m["r_name"] for m in measured] + [m["name"] for m in measured]
+    controls = []
+    for name in inc.output_names:
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      unit=units.get(name, ""), dependencies=tuple(input_names),
+                      description=f"control input {name} = Ck x + Dv [r; y; G(y)]")
+        controls.append(dict(name=name, c_name=v.c_name))
+    names = {m["name"]: m["c_local"] for m in measured}
+    rho = []
+    for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
+        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      dependencies=deps,
+                      description=f"scheduling variable {name} = {expr} (outside [{inc.lower[i]:g}, "
+                                  f"{inc.upper[i]:g}] the guarantee does not apply)")
+        rho.append(dict(name=name, c_name=v.c_name,
+                        expression=c_expression(expr, names, f"{where}: scheduling map of {name}")))
+    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
+              description="number of communication steps with a scheduling value outside its range")
+    xk_start = []
+    for i in range(n_k):
+        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed",
+                      initial="exact", start=0.0, description=f"initial controller state x_k[{i + 1}]")
+        xk_start.append(dict(c_name=v.c_name))
+    channels = [dict(expression=c_expression(ch.antiderivative, names, f"{where}: antiderivative of {ch.name}"),
+                     comment=f"G = int_0 {ch.name} d(c'y), c = {ch.direction.tolist()}")
+                for ch in inc.channels]
+    lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
+    upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
+    component = dict(
+        title=f"{plant.name} {inc.design.name} controller",
+        model_identifier=model_identifier(f"{plant.name}_{inc.design.name}_controller"),
+        header_lines=controller_header_lines(
+            controller, f"Component: scheduled output injection controller (li2x) for the plant "
+                        f"'{plant.name}'", model_source or plant.source),
+        description=(f"{plant.name} {inc.design.name} controller, preset {inc.preset}, gamma = "
+                     f"{inc.gamma:.6g}; guarantee: {inc.guarantee.text()}"),
+        experiment=experiment_of(plant),
+        n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_v=Bv.shape[1],
+        measured=measured, measured_used=any(m["used"] for m in measured), controls=controls,
+        rho=rho, channels=channels, xk_start=xk_start,
+        Ak=c_matrix(Ak), Bv=c_matrix(Bv), Ck=c_matrix(Ck), Dv=c_matrix(Dv),
+        rho_lower=", ".join(lower), rho_upper=", ".join(upper),
+        rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""')
+    return component, table
+
+
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
                                 model_source: str | None = None) -> FmuSources:
+    if getattr(controller, "kind", None) == "injection":       # li2x
+        component, table = injection_context(controller, plant, model_source)
+        return render_component("controller_injection.c.j2", component, table, fmi_version,
+                                shared_files=zoh_kernel_files(component["n_k"], component["n_v"]))
     component, table = controller_context(controller, plant, model_source)
     return render_component("controller.c.j2", component, table, fmi_version,
                             shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))

@@ -9,6 +9,7 @@ import math
 import numbers
 from dataclasses import asdict, dataclass, replace
 
+from ..designs import Design
 from ..errors import SynthesisError
 from .guarantee import Guarantee, guarantee_of
 
@@ -86,7 +87,7 @@ class SynthesisOptions:
                     f"{MAX_LMI_POINTS}: use grid_points <= {largest} for {n_rho} scheduling "
                     f"variable(s)")
 
-    def guarantee(self, design: str, n_rho: int = 1) -> Guarantee:
+    def guarantee(self, design: Design, n_rho: int = 1) -> Guarantee:
         """The record of what `design` synthesized with these options guarantees."""
         if self.points == "grid":
             where = (f"LMIs imposed on a {self.grid_points or default_grid_points(n_rho)}-point-"
