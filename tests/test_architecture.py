@@ -219,12 +219,14 @@ def test_the_test_checker_sees_every_spelling(tmp_path):
 
 
 def test_the_tests_mirror_the_packages():
-    """Every test file is in its package's folder (only this file stays at the root) and its
-    basename is unique across the tree."""
+    """Every test file is in its package's folder (tests/<package>/, or tests/cli, tests/e2e;
+    only this file stays at the root) and its basename is unique across the tree."""
     files = _test_files()
     assert all((TESTS / folder).is_dir() for folder in TEST_FOLDERS)
+    # a package added later (generator/<name>/) gets its tests/<name>/
+    folders = set(TEST_FOLDERS) | {p.parent.name for p in PACKAGE.glob("*/__init__.py")}
     misplaced = [str(p.relative_to(TESTS)) for p in files
-                 if p.parent != TESTS and p.relative_to(TESTS).parts[0] not in TEST_FOLDERS]
+                 if p.parent != TESTS and p.relative_to(TESTS).parts[0] not in folders]
     at_root = [p.name for p in files if p.parent == TESTS and p.name != Path(__file__).name]
     assert not misplaced and not at_root, f"move into tests/<package>/: {misplaced + at_root}"
     names = [p.name for p in files]
