@@ -81,6 +81,10 @@ def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) ->
                                    for c in inc.channels],
                       "X": s.X.tolist(), "Y": s.Y.tolist(), "gamma_history": list(s.history),
                       "gamma_lpv_start": s.gamma_lpv},
+        # the Lyapunov matrices in the layout of the other designs (constant: one term each), for
+        # the readers of every controller JSON (the report's conditioning of I - Y X)
+        "decision": {"formula": "li2x: X, Y constant; the controller is in 'injection'",
+                     "X": [s.X.tolist()], "Y": [s.Y.tolist()]},
         "realization": {"form": "injection", "formula": INJECTION_FORMULA},
         "verification": verification.to_json() if verification else None,
         "samples": samples,
