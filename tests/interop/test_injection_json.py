@@ -36,3 +36,20 @@ def test_li2x_round_trip(designs, tmp_path):
     data["injection"]["Ak"][0][0] = float("nan")
     with pytest.raises(LpvFmuError, match="field 'injection': not finite"):
         controller_from_json(data, source="x.json")
+
+
+def test_li2x_json_feeds_the_report(designs, tmp_path):
+    """The report's frozen-rho loop functions and conditioning read a li2x JSON (its feedback
+    part: the y channel of the two-degree-of-freedom controller)."""
+    pytest.importorskip("control")
+    from generator.report.frozen import analyse, conditioning
+
+    inc, _, report = designs.get("li2x")
+    path = write_controller_json(tmp_path / "c.json", inc, designs.plant(), report.generalized_plant,
+                                 report.verification)
+    data = json.loads(path.read_text())
+    cond = conditioning(data)
+    assert np.isfinite(cond["I - YX"]["cond"]) and cond["I - YX"]["cond"] >= 1.0
+    frozen = analyse(data)
+    # every frozen loop of the feedback part is stable (the verification's closed loops are)
+    assert all(np.all(np.asarray(p).real < 0) for p in frozen.poles)
