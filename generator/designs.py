@@ -33,6 +33,9 @@ class Design:
     guarantee_kind: str
     incremental: bool
     color: str
+    #: the controller class: 'lpv' (A_k(rho), ..., the change of variables of lmi.py) or
+    #: 'injection' (A_k, C_k constant, rho only in the gains on y: synthesis/injection.py)
+    structure: str = "lpv"
 
     def __str__(self) -> str:
         # a design reads as its name wherever it is printed (file names, messages, C comments)
@@ -47,6 +50,12 @@ DESIGNS: dict[str, Design] = {d.name: d for d in (
            # the paper's primal realization K: its Gateaux derivative is not dK, so gamma bounds
            # the velocity gain, not the incremental one (synthesis/guarantee.py)
            guarantee_kind="velocity_gain", incremental=True, color="#D95319"),
+    # scheduled output injection (synthesis/injection.py): A_k, C_k constant, rho only in the
+    # gains on y, so the controller that runs has exactly dK as its Gateaux derivative and
+    # gamma bounds the incremental L2 gain (paper Thm 1 without the gap of issue 16)
+    Design("li2x", r"$\mathcal{L}_{i2}$ controller, exact realization", embedding="incremental",
+           primal_realization=False, guarantee_kind="incremental_gain", incremental=True,
+           color="#77AC30", structure="injection"),
 )}
 
 DESIGN_NAMES: tuple[str, ...] = tuple(DESIGNS)
