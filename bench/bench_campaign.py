@@ -17,11 +17,12 @@ Sections (``--sections``, default all but ``budget``), each printing medians ove
               included) and its pair tasks'; target c >= 4x faster.
   campaign200 `run_campaign` of 200 pairs with a 300-evaluation search on 2 workers, --engine c;
               target <= 30 s.
-  budget      the search of a default campaign (100 pairs) with the old budget (300) and with
-              --budget-new evaluations, --engine c: wall time and the worst case each finds.
+  budget      the search of a campaign (--budget-pairs, default 100) with the old budget (300)
+              and with --budget-new (1200) evaluations, --engine c: wall time and the worst case
+              each finds.
 
     PYTHONPATH=. python bench/bench_campaign.py [--fmus DIR] [--sections steps,campaign12]
-                                                [--repeats 7] [--pairs 6] [--budget-new 2400]
+                                                [--repeats 7] [--pairs 6] [--budget-new 1200]
 Without --fmus the Duffing FMUs are generated into a temporary folder first. The machine (CPU
 count, load average before and after) is printed: on a shared machine, compare the ratios.
 """
@@ -175,14 +176,14 @@ def bench_campaign200(fmus: Path, root: Path) -> None:
           f"{s['wall_time']['campaign']:.1f} s, search {sr.get('wall_time', float('nan')):.1f} s)")
 
 
-def bench_budget(fmus: Path, root: Path, new: int) -> None:
+def bench_budget(fmus: Path, root: Path, new: int, pairs: int) -> None:
     for budget in (300, new):
-        wall, s = _campaign(fmus, root / f"budget{budget}", pairs=100, workers=2, search=True,
+        wall, s = _campaign(fmus, root / f"budget{budget}", pairs=pairs, workers=2, search=True,
                             search_budget=budget, engine="c")
         sr = s["search"]
         print(f"budget {budget:5d}: {wall:6.1f} s wall (search {sr.get('wall_time', float('nan')):.1f} s), "
               f"best {sr['kind']} ratio {sr['best_ratio']:.4g} = {sr['best_over_gamma']:.3f} gamma "
-              f"({sr['evaluations']} evaluations)")
+              f"({sr['evaluations']} evaluations, {pairs} pairs)")
 
 
 def main() -> None:
@@ -192,7 +193,8 @@ def main() -> None:
     ap.add_argument("--sections", default="steps,workers,campaign12,campaign200")
     ap.add_argument("--pairs", type=int, default=6, help="pair tasks per round (workers)")
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--budget-new", type=int, default=2400)
+    ap.add_argument("--budget-new", type=int, default=1200)
+    ap.add_argument("--budget-pairs", type=int, default=100, help="campaign pairs (budget)")
     args = ap.parse_args()
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     unknown = [s for s in sections if s not in SECTIONS]
@@ -223,7 +225,7 @@ def main() -> None:
             elif section == "campaign200":
                 bench_campaign200(fmus, root)
             elif section == "budget":
-                bench_budget(fmus, root, args.budget_new)
+                bench_budget(fmus, root, args.budget_new, args.budget_pairs)
     print(f"load average {load0:.2f} -> {os.getloadavg()[0]:.2f}")
 
 
