@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..designs import DESIGNS
 from ..errors import ExportError
 from ..sim.signals import Signal
 from .container import build_container_fmu
@@ -62,6 +63,10 @@ def export_loop(kind: str, *, fmus_dir: str | Path, model: str, design: str,
     if kind not in EXPORT_KINDS:
         raise ExportError(f"unknown export kind '{kind}' (use {', '.join(EXPORT_KINDS)})")
     target = Path(out) if out is not None else default_target(kind, model, design)
+    if kind in ("c", "mat") and str(design) in DESIGNS and DESIGNS[str(design)].structure == "injection":
+        raise ExportError(f"export '{kind}': the {design} controller (scheduled output injection, "
+                          f"docs/li2x.md) is not supported by this export yet; its FMU, the "
+                          f"'ssp' and 'container' exports and its controller JSON carry it")
     if kind == "c":
         from .c_export import export_c
         return export_c(target, fmus_dir=fmus_dir, model=model, design=design, step_size=step_size)

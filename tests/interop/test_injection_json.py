@@ -53,3 +53,15 @@ def test_li2x_json_feeds_the_report(designs, tmp_path):
     frozen = analyse(data)
     # every frozen loop of the feedback part is stable (the verification's closed loops are)
     assert all(np.all(np.asarray(p).real < 0) for p in frozen.poles)
+
+
+@pytest.mark.parametrize("kind", ["mat", "c"])
+def test_li2x_unsupported_exports_are_one_clear_error(kind, tmp_path, capsys):
+    from generator.cli import main
+    rc = main(["export", kind, "--fmus", str(tmp_path), "--design", "li2x", "--out",
+               str(tmp_path / "out")])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in out + err, err
+    assert f"export '{kind}': the li2x controller" in lines[0]
+    assert not (tmp_path / "out").exists()
