@@ -145,34 +145,21 @@ def _sv(G: np.ndarray) -> np.ndarray:
     return np.linalg.svd(G, compute_uv=False).T
 
 
-def _feedback_part(sample: dict, ny: int) -> dict:
-    """A li2x sample (controller JSON 'injection': the controller reads [r; y]) as the error
-    feedback the loop functions need: the plant's e = r - y rows (C2 = -C_y, D21 = the r rows)
-    and the controller's y channel with the sign of e (u = ... - B_y(rho) (-y))."""
-    P, c = sample["plant"], sample["controller"]
-    C2, D21 = np.atleast_2d(np.array(P["C2"], float)), np.atleast_2d(np.array(P["D21"], float))
-    Bk, Dk = np.atleast_2d(np.array(c["Bk"], float)), np.atleast_2d(np.array(c["Dk"], float))
-    plant = dict(P, C2=(-C2[ny:]).tolist(), D21=D21[:ny].tolist(),
-                 D22=np.zeros((ny, np.atleast_2d(np.array(P["B2"], float)).shape[1])).tolist())
-    ctrl = dict(c, Bk=(-Bk[:, ny:]).tolist(), Dk=(-Dk[:, ny:]).tolist())
-    return dict(sample, plant=plant, controller=ctrl)
-
-
 def analyse(data: dict) -> FrozenAnalysis:
     """The frozen-rho responses of the design in controller JSON `data` (already parsed).
 
     The channels come from the frozen closed loop w -> z = [W1 e; W2 u] (the lower LFT of P and
     dK, as the synthesis and verify.py see it, for any design's controller inputs): S = W1^-1
-    (r -> z1), K S = W2^-1 (r -> z2), T = I - S (r -> y); W1, W2 diagonal."""
+    (r -> z1), K S = W2^-1 (r -> z2), T = I - S (r -> y); W1, W2 diagonal. For li2x, which
+    reads [r; y], these are the channels from r that the synthesis bounds, not the loop
+    functions of its feedback part alone; its loop poles are the feedback part's (the r rows of
+    its measurement see no state)."""
     import control as ct
 
     from ..synthesis.hinf import closed_loop
 
     samples = data["samples"]
     ny, nu = len(data["inputs"]), len(data["outputs"])
-    if (data.get("realization") or {}).get("form") == "injection":
-        # li2x is a two-degree-of-freedom controller: the loop functions are its feedback part
-        samples = [_feedback_part(s, ny) for s in samples]
     sch = data["scheduling"]
     states = loop_states(samples)
     omega = frequency_grid(samples)

@@ -183,7 +183,7 @@ def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, 
         "verification": {"points": ver.get("points"), "passed": ver.get("passed"),
                          "checks": checks},
         "sampled_data": sampled,
-        "divides": "I - YX" in cond,
+        "divides": "I - YX" in cond and (data.get("realization") or {}).get("form") != "injection",
         "conditioning": [{"matrix": k, "cond": f"{v['cond']:.3g}",
                           "rho": ", ".join(f"{r:.3g}" for r in v["rho"] or [])}
                          for k, v in cond.items()],
