@@ -113,22 +113,36 @@ def integrable_channels(plant: Plant, design, declaration=None,
         c = vt[0]
         c = c / c[np.argmax(np.abs(c))]          # largest entry 1: c = e_j for a map of y_j
         c[np.abs(c) < 1e-12] = 0.0
-        # g(t) = psi(t c / |c|^2) (then c' y = t); check psi(y) = g(c' y) symbolically
-        along = {y: t * float(cj) / float(c @ c) for y, cj in zip(ysyms, c)}
-        g = sp.simplify(psi.subs(along))
-        cy = sum(float(cj) * y for y, cj in zip(ysyms, c) if cj)
-        if sp.simplify(g.subs(t, cy) - psi) != 0:
-            fun = sp.lambdify(ysyms, g.subs(t, cy) - psi, modules="numpy")
-            dev = np.max(np.abs([fun(*p) for p in pts]))
-            if not dev <= 1e-9 * (1 + np.max(np.abs(G))):
-                raise ModelError(f"li2x: {s.name} = {s.map} is not a function of c'y alone "
-                                 f"(c = {c.tolist()}): its gain cannot be integrated",
-                                 source=plant.source, field=where)
+        # exact entries where they are integers (1, -1, 0: the common cases), so that sympy
+        # integrates exactly (y**3/3 rather than 0.333333333333333*y**3)
+        cs = [sp.Integer(round(cj)) if abs(cj - round(cj)) < 1e-12 else sp.Float(cj) for cj in c]
+        norm2 = sum(cj ** 2 for cj in cs)
+        # g(t) = psi(t c / |c|^2), then c' y = t; psi(y) = g(c' y) and dG(c'y)/dy = psi c are
+        # checked on the samples (sympy's simplify would be exact but takes seconds)
+        g = psi.subs({y: t * cj / norm2 for y, cj in zip(ysyms, cs)}, simultaneous=True)
+        cy = sum(cj * y for y, cj in zip(ysyms, cs) if cj != 0)
         Gt = sp.integrate(g, (t, 0, t))
-        if Gt.has(sp.Integral) or not Gt.is_finite and Gt.is_finite is not None:
+        if Gt.has(sp.Integral):
             raise ModelError(f"li2x: no closed-form antiderivative of {s.name} = {s.map} along "
                              f"c'y (sympy returns {Gt})", source=plant.source, field=where)
-        out.append(Channel(s.name, c, sp.simplify(Gt.subs(t, cy))))
+        G_y = Gt.subs(t, cy)
+        psi_f = sp.lambdify(ysyms, psi, modules="numpy")
+        g_f = sp.lambdify(ysyms, g.subs(t, cy), modules="numpy")
+        dG_f = sp.lambdify(ysyms, [sp.diff(G_y, y) for y in ysyms], modules="numpy")
+        with np.errstate(all="ignore"):
+            want = np.array([float(psi_f(*q)) for q in pts])
+            dev_g = np.max(np.abs([float(g_f(*q)) for q in pts] - want))
+            dG = np.array([np.broadcast_to(np.asarray(dG_f(*q), float), (len(ysyms),)) for q in pts])
+        scale = 1.0 + np.max(np.abs(want))
+        if not dev_g <= 1e-9 * scale:
+            raise ModelError(f"li2x: {s.name} = {s.map} is not a function of c'y alone "
+                             f"(c = {c.tolist()}): its gain cannot be integrated",
+                             source=plant.source, field=where)
+        if not np.max(np.abs(dG - want[:, None] * c[None, :])) <= 1e-9 * scale:
+            raise ModelError(f"li2x: the antiderivative {G_y} of {s.name} = {s.map} along c'y does "
+                             f"not reproduce the map (d/dy differs on samples)",
+                             source=plant.source, field=where)
+        out.append(Channel(s.name, c, G_y))
     return tuple(out)
 
 
@@ -488,54 +502,62 @@ def lmi_decision(gp: GeneralizedPlant, inc: InjectionController, rho):
     return Ah, Bk + Y @ B2 @ Dk, Ck @ Mt + Dk @ Cm @ X, Dk
 
 
-def exact_gateaux_check(realized: RealizedInjection, t_end: float = 3.0) -> float:
+def exact_gateaux_check(realized: RealizedInjection, t_end: float = 3.0, dt: float = 1e-3) -> float:
     """max |FD directional derivative of K - dK's response| / max |dK's response| along a
-    trajectory y(t) with a perturbation dy(t) that moves rho = psi(y) (central difference,
-    eps = 1e-4: K is linear in (x_k, v), so the difference of its responses is its response to
-    the difference of v, computed without cancellation)."""
-    from scipy.integrate import odeint
+    trajectory y(t) with a perturbation dy(t) that moves rho = psi(y).
+
+    The directional derivative is the central difference (eps = 1e-4) of K's input map
+    v(r, y) = [r; y; G(y)]; K is linear in (x_k, v), so the difference of its responses is its
+    response to that difference, computed without cancellation. Both K's and dK's state
+    equations x' = A_k x + b(t) are integrated exactly for inputs b(t) linear between the
+    samples of a 1 ms grid (the block exponential of [A_k I 0; 0 0 I; 0 0 0]): the same
+    discretization for both, so what is compared is dv/dy against B_y(psi(y)), through the
+    controller's dynamics."""
+    import scipy.linalg
     inc = realized.incremental
     ny = len(inc.input_names)
     Ak, Bv, Ck, Dv = realized.gains()
-    psi = _psi(inc)
-    # y(t) sweeps the outputs (for rho = y^2 in [0, 2]: |y| <= 1.2); dy moves rho
-    phases = np.arange(ny)
-
-    def y(t):
-        return 0.8 * np.sin(1.3 * t + phases) + 0.3 * np.cos(3.1 * t + 2 * phases)
-
-    def r(t):
-        return 0.2 * np.sin(0.7 * t + phases)
-
-    def dy(t):
-        return np.cos(2.3 * t + phases) + 0.5
-
-    def dr(t):
-        return 0.4 * np.cos(0.9 * t + phases)
-
+    n = len(Ak)
+    ts = np.arange(0.0, t_end + 0.5 * dt, dt)
+    phases = np.arange(ny)[None, :]
+    T = ts[:, None]
+    y = 0.8 * np.sin(1.3 * T + phases) + 0.3 * np.cos(3.1 * T + 2 * phases)   # sweeps rho
+    r = 0.2 * np.sin(0.7 * T + phases)
+    dy = np.cos(2.3 * T + phases) + 0.5                                       # moves rho
+    dr = 0.4 * np.cos(0.9 * T + phases)
     eps = 1e-4
+    ys = [sp.Symbol(name, real=True) for name in inc.input_names]
 
-    def rhs(z, t):
-        n = len(Ak)
-        dv = (realized.input_map(r(t) + eps * dr(t), y(t) + eps * dy(t))
-              - realized.input_map(r(t) - eps * dr(t), y(t) - eps * dy(t))) / (2 * eps)
-        rho = np.array(psi(*y(t)), dtype=float).reshape(-1)
-        _, Bk, _, _ = inc.matrices(rho)
-        return np.concatenate([Ak @ z[:n] + Bv @ dv, Ak @ z[n:] + Bk @ np.concatenate([dr(t), dy(t)])])
+    def in_outputs(expr):
+        return expr.subs({s: q for s in expr.free_symbols for q in ys if s.name == q.name})
+    G = sp.lambdify(ys, [in_outputs(c.antiderivative) for c in inc.channels], modules="numpy")
+    psi = sp.lambdify(ys, [in_outputs(m) for m in inc.scheduling_maps], modules="numpy")
 
-    ts = np.linspace(0.0, t_end, 301)
-    Z = odeint(rhs, np.zeros(2 * len(Ak)), ts, rtol=1e-11, atol=1e-13, mxstep=10**6)
-    worst, scale = 0.0, 0.0
-    for t, z in zip(ts, Z):
-        n = len(Ak)
-        dv = (realized.input_map(r(t) + eps * dr(t), y(t) + eps * dy(t))
-              - realized.input_map(r(t) - eps * dr(t), y(t) - eps * dy(t))) / (2 * eps)
-        rho = np.array(psi(*y(t)), dtype=float).reshape(-1)
-        _, Bk, _, Dk = inc.matrices(rho)
-        du_fd = Ck @ z[:n] + Dv @ dv
-        du_dk = Ck @ z[n:] + Dk @ np.concatenate([dr(t), dy(t)])
+    def v(rr, yy):
+        cols = [rr, yy] + ([np.column_stack([np.broadcast_to(g, (len(ts),)) for g in G(*yy.T)])]
+                           if inc.channels else [])
+        return np.hstack(cols)
+    dv = (v(r + eps * dr, y + eps * dy) - v(r - eps * dr, y - eps * dy)) / (2 * eps)
+    rho = np.column_stack([np.broadcast_to(p, (len(ts),)) for p in psi(*y.T)])
+    d_in = np.hstack([dr, dy])
+    b_fd = dv @ Bv.T
+    Bk = np.array([inc.matrices(q)[1] for q in rho])
+    Dk = np.array([inc.matrices(q)[3] for q in rho])
+    b_dk = np.einsum("kij,kj->ki", Bk, d_in)
+    M = np.zeros((3 * n, 3 * n))
+    M[:n, :n], M[:n, n:2 * n], M[n:2 * n, 2 * n:] = Ak, np.eye(n), np.eye(n)
+    E = scipy.linalg.expm(M * dt)
+    Phi, F1, F2 = E[:n, :n], E[:n, n:2 * n], E[:n, 2 * n:] / dt
+    x_fd, x_dk = np.zeros(n), np.zeros(n)
+    worst = scale = 0.0
+    for k in range(len(ts)):
+        du_fd = Ck @ x_fd + Dv @ dv[k]
+        du_dk = Ck @ x_dk + Dk[k] @ d_in[k]
         worst = max(worst, float(np.max(np.abs(du_fd - du_dk))))
         scale = max(scale, float(np.max(np.abs(du_dk))))
+        if k + 1 < len(ts):
+            x_fd = Phi @ x_fd + F1 @ b_fd[k] + F2 @ (b_fd[k + 1] - b_fd[k])
+            x_dk = Phi @ x_dk + F1 @ b_dk[k] + F2 @ (b_dk[k + 1] - b_dk[k])
     return worst / max(scale, 1e-300)
 
 

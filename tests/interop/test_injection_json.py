@@ -21,8 +21,7 @@ def test_li2x_round_trip(designs, tmp_path):
     data = json.loads(path.read_text())
     assert data["realization"]["form"] == "injection" and data["design"] == "li2x"
     assert data["verification"]["passed"] is True
-    G = data["injection"]["channels"][0]["antiderivative"]
-    assert G.endswith("*y**3") and float(G.split("*")[0]) == pytest.approx(1 / 3, rel=1e-14)
+    assert data["injection"]["channels"][0]["antiderivative"] == "y**3/3"
     inc2, realized2 = load_controller_json(path)
     assert inc2.gamma == inc.gamma and realized2.kind == "injection"
     for rho in np.linspace(0.0, 2.0, 9).reshape(-1, 1):
