@@ -227,7 +227,7 @@ def test_default_reference_bound_keeps_rho_in_P(fmus):
     inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
     assert inp.config.signals.reference_max[0] == pytest.approx(c / 2)
     assert inp.config.signals.disturbance_max[0] == pytest.approx(7.5)       # 5 |W3|
-    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("incremental", "gain")
+    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("velocity",)
 
 
 # ------------------------------------------------------------------------------------------
@@ -315,6 +315,7 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     rows = _read_csv(out / "campaign.csv")
     assert [r["kind"] for r in rows].count("gain") == 12
     assert [r["kind"] for r in rows].count("incremental") == 6
+    assert [r["kind"] for r in rows].count("velocity") == 12        # shifts k = 1, 20 per pair
     for col in ("kind", "ratio", "rho_in_P", "seed", "noise_seed", "r_step1_time", "d_in_offset",
                 "norm_z", "norm_w", "max_rho"):
         assert col in rows[0]
@@ -330,8 +331,9 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     assert s["verdict"]["text"] in printed
     inside = [r for r in rows if r["rho_in_P"] == "true"]
     assert inside, "the signal class must let rho stay in P"
-    # the guarantee (any rate of rho): the smooth-u ratio of every run and pair inside P
-    for r in inside:
+    # the guarantee (any rate of rho, a velocity gain): the interpolated velocity ratio inside P
+    assert s["verdict"]["not_guaranteed"]["incremental"].endswith("(velocity_gain)")
+    for r in (r for r in inside if r["kind"] == "velocity"):
         assert float(r["ratio_u_interpolated"]) <= gamma * 1.01, r
     for png in ("ratio_distribution.png", "worst_case.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

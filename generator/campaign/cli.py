@@ -35,8 +35,11 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
                    "with --scheduler: wait for this many workers")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
-    p.add_argument("--search", action="store_true",
-                   help="worst-case search (differential evolution on the workers)")
+    p.add_argument("--search", nargs="?", const="guaranteed", default=None, metavar="KIND",
+                   choices=("guaranteed", "gain", "velocity", "incremental"),
+                   help="worst-case search (differential evolution on the workers) of the "
+                        "design's guaranteed kind, or of KIND (gain, velocity, incremental), "
+                        "which must be a kind the design guarantees")
     p.add_argument("--search-budget", type=int, default=DEFAULT_SEARCH_BUDGET, metavar="N",
                    help=f"evaluations of the search (default {DEFAULT_SEARCH_BUDGET})")
     p.add_argument("--parameters", metavar="RANGES",
@@ -68,7 +71,9 @@ def campaign_command(args) -> int:
     logging.getLogger("distributed").setLevel(logging.ERROR)
     res = run_campaign(model=args.model, fmus_dir=args.fmus, design=args.design,
                        pairs=args.pairs, workers=args.workers, scheduler=args.scheduler,
-                       search=args.search, search_budget=args.search_budget,
+                       search=args.search is not None,
+                       search_kind=None if args.search in (None, "guaranteed") else args.search,
+                       search_budget=args.search_budget,
                        parameters=args.parameters, samples=args.samples, seed=args.seed,
                        stop_time=args.stop_time, step_size=args.step_size,
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
@@ -95,11 +100,20 @@ def format_summary(s: dict) -> str:
                      f"{_f(k['max_ratio_rho_in_P']):>9} "
                      f"{_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
                      f"{_f(k['max_ratio_all']):>9} {k['count_rho_in_P_above_gamma']:>12}")
+    sd = s.get("sampled_data_norm")
+    if sd:
+        lines.append(f"sampled-data norm at h = {sd['h']:g} s (frozen rho, FMU's ZOH; bound of the "
+                     f"held ratios at frozen rho): max {sd['max']:.4g} at rho = {sd['at_rho']}")
+    for text in (s.get("verdict") or {}).get("not_guaranteed", {}).values():
+        lines.append(text)
     sr = s.get("search")
     if sr:
         lines.append(f"search ({sr['kind']}, {sr['evaluations']} evaluations): best "
                      f"{_f(sr['best_ratio'])} = {_f(sr['best_over_gamma'], '.3f')} gamma with rho "
-                     f"in P ({sr['note']})")
+                     f"in P"
+                     + (f" (u held; u interpolated {_f(sr.get('best_ratio_u_interpolated'))}, "
+                        f"objective {_f(sr.get('best_objective'), '.3f')} of its bound)"
+                        if sr["kind"] == "velocity" else "") + f" ({sr['note']})")
     mc = s.get("montecarlo")
     if mc:
         fr = mc["fractions"]

@@ -25,6 +25,8 @@ from ..lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from ..model import Plant, builtin_model, load_model
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.fmi import inspect_fmu
+from ..synthesis.guarantee import Guarantee, rate_scope_of
+from ..synthesis.lifting import sampled_data_norm
 from .errors import CampaignError
 from .norms import PerformanceNorms
 from .signals import SignalClass
@@ -55,24 +57,24 @@ class CampaignInputs:
     config: RunConfig
     files: Mapping[str, tuple[str, bytes]]     # sha -> (file name, bytes) for the workers
     frozen: Mapping                            # frozen-rho closed loops: see `frozen_peaks`
+    record: Guarantee | None = None            # the controller's guarantee record
+    sampled: Mapping | None = None             # the sampled-data norm at the campaign's step
 
     @property
     def guarantee_kinds(self) -> tuple[str, ...]:
-        """Which ratios the controller's gamma bounds: Li2 bounds the incremental gain (and so
-        the gain: w_b = 0 from rest gives z_b = 0); L2 only the gain."""
-        return ("incremental", "gain") if design_of(self.design).incremental else ("gain",)
+        """Which ratios the controller's gamma bounds, from its guarantee record: an L2 gain the
+        gain; a velocity gain the velocity ratio (time-shift pairs); an incremental gain the
+        incremental ratio and the gain (w_b = 0 from rest gives z_b = 0)."""
+        kind = (self.record.kind if self.record is not None
+                else design_of(self.design).guarantee_kind)
+        return {"l2_gain": ("gain",), "velocity_gain": ("velocity",),
+                "incremental_gain": ("incremental", "gain")}[kind]
 
     @property
     def rate_scope(self) -> tuple[str, float | None]:
         """('any', None): quadratic stability, any rate of rho; ('bounded', nu): |rho'| <= nu;
-        ('frozen', None): the LMIs dropped the rate term (frozen or slowly varying rho only)."""
-        lyap = self.options.get("lyapunov")
-        nu = float(self.options.get("rate_bound") or 0.0)
-        if lyap == "constant":
-            return "any", None
-        if lyap == "affine_x" and nu > 0:
-            return "bounded", nu
-        return "frozen", None
+        ('frozen', None): the LMIs dropped the rate term (frozen rho only)."""
+        return rate_scope_of(self.options)
 
 
 def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
@@ -145,7 +147,30 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                           guarantee=inc.guarantee.text(), preset=inc.preset, options=dict(inc.options),
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
                           controller_fmu=ctrl_fmu, controller_json=ctrl_json, config=config,
-                          files=files, frozen=frozen_peaks(raw, len(refs)))
+                          files=files, frozen=frozen_peaks(raw, len(refs)), record=inc.guarantee,
+                          sampled=sampled_norm(raw, step_size))
+
+
+def sampled_data_norm_samples(raw: dict, step_size: float) -> list[tuple[list, float]]:
+    """(rho, sampled-data norm at `step_size`) at the JSON's verification points (lifting.py)."""
+    out = []
+    for s in raw.get("samples") or []:
+        c = s["controller"]
+        K = tuple(np.atleast_2d(np.array(c[k], float)) for k in ("Ak", "Bk", "Ck", "Dk"))
+        P = {k: np.atleast_2d(np.array(v, float)) for k, v in s["plant"].items()}
+        out.append((list(s["rho"]), sampled_data_norm(P, K, step_size)))
+    return out
+
+
+def sampled_norm(raw: dict, step_size: float) -> dict | None:
+    """The bound of the held ratios at frozen rho: the largest sampled-data norm over P and
+    the one at each verification point."""
+    points = sampled_data_norm_samples(raw, step_size)
+    if not points:
+        return None
+    rho, norm = max(points, key=lambda p: p[1])
+    return {"h": float(step_size), "max": float(norm), "at_rho": rho,
+            "points": [{"rho": r, "norm": float(n)} for r, n in points]}
 
 
 def frozen_peaks(raw: dict, n_ref: int) -> dict:

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..files import atomic_output
 
-KINDS = ("gain", "incremental")
+KINDS = ("gain", "velocity", "incremental")
 #: the verdict's tolerance on gamma: the FMUs run a sampled-data controller (ZOH at h) and the
 #: norms interpolate y between samples; both differ from the continuous design by O(h)
 GAMMA_RTOL = 0.01
@@ -169,6 +169,95 @@ def verdict(design: str, gamma: float, kinds: Mapping[str, dict], search: dict |
     return {"respects_gamma": respects, "respects_gamma_u_interpolated": smooth_respects,
             "excess_from_sampling": sampling, "guarantee_tested": what != "frozen",
             "passed": passed, "text": head + "; " + "; ".join(parts)}
+
+
+#: a run counts as frozen-rho when rho moves over at most this share of P's width
+FROZEN_SHARE = 0.01
+
+
+def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search: dict | None,
+                     scope, sampled: Mapping | None, cfg) -> dict:
+    """The verdict of a velocity guarantee, each ratio against the bound that applies to it:
+    u interpolated (the continuous-time loop) against gamma; u held at frozen rho against the
+    sampled-data norm at the campaign's step (lifting.py), with time-varying rho beside it."""
+    what, nu = scope
+    sd = (sampled or {}).get("max")
+    width = float(np.max(np.asarray(cfg.rho_upper) - np.asarray(cfg.rho_lower))) \
+        if len(cfg.rho_upper) else 1.0
+    vel = [r for r in rows if r["kind"] == "velocity" and r.get("complete")
+           and _finite_number(r.get("ratio"))]
+    applying = [r for r in vel if r.get("guarantee_applies")]
+    frozen = [r for r in vel if r.get("rho_in_P") and _finite_number(r.get("max_rho"))
+              and r["max_rho"] - r["min_rho"] <= FROZEN_SHARE * width]
+    interp = [(r["ratio_u_interpolated"], r) for r in applying
+              if _finite_number(r.get("ratio_u_interpolated"))]
+    held = [(r["ratio"], r) for r in applying]
+    held_frozen = [(r["ratio"], r) for r in frozen]
+    s_in = bool(search and search.get("best_ratio") is not None and search.get("best_rho_in_P")
+                and (what == "any" or (what == "bounded"
+                                       and (search.get("best_max_rho_rate") or 0.0) <= nu)))
+    if s_in:
+        interp.append((search["best_ratio_u_interpolated"], {"source": "search", **search}))
+        held.append((search["best_ratio_held"], {"source": "search", **search}))
+    covered = ("for any rate of rho in P" if what == "any" else
+               f"for |d rho/dt| <= {nu:g}" if what == "bounded" else "for frozen rho only")
+    top_i = max(interp, key=lambda p: p[0], default=None)
+    top_h = max(held, key=lambda p: p[0], default=None)
+    top_f = max(held_frozen, key=lambda p: p[0], default=None)
+    exceeded = []
+    parts = []
+    if top_i is not None:
+        ok = top_i[0] <= gamma * (1 + GAMMA_RTOL)
+        parts.append(f"u interpolated (continuous-time loop): max {top_i[0]:.4g} = "
+                     f"{top_i[0] / gamma:.3f} gamma over {len(applying)} runs in scope"
+                     f"{' + search' if s_in else ''} ({'respects' if ok else 'EXCEEDS'} gamma)")
+        if not ok:
+            exceeded.append(f"gamma exceeded by {top_i[0] / gamma - 1:+.1%} by the interpolated "
+                            f"velocity ratio; {_cause(top_i[1])}")
+    if top_h is not None and sd:
+        parts.append(f"u held: max {top_h[0]:.4g} = {top_h[0] / sd:.3f} x the sampled-data norm "
+                     f"{sd:.4g} at h = {sampled['h']:g} (time-varying rho: reported beside it)")
+    if top_f is not None and sd:
+        ok = top_f[0] <= sd * (1 + GAMMA_RTOL)
+        parts.append(f"u held at frozen rho ({len(held_frozen)} runs): max {top_f[0]:.4g} = "
+                     f"{top_f[0] / sd:.3f} x the sampled-data norm ({'respects' if ok else 'EXCEEDS'})")
+        if not ok:
+            exceeded.append(f"the sampled-data norm exceeded by {top_f[0] / sd - 1:+.1%} by a "
+                            f"held ratio at frozen rho; {_cause(top_f[1])}")
+    elif sd:
+        parts.append("no run with frozen rho: the held ratios are not judged")
+    respects = not exceeded
+    if what == "frozen":
+        passed = None
+        head = (f"{design} (gamma = {gamma:.4g}, velocity gain {covered}; these runs have "
+                f"time-varying rho, so the comparison is informative, not a test)")
+    else:
+        passed = respects
+        head = (f"{design} (gamma = {gamma:.4g}, velocity gain {covered}): the measured velocity "
+                f"ratio {'respects' if respects else 'EXCEEDS'} the bound that applies "
+                f"(tolerance {GAMMA_RTOL:.0%})")
+    text = head + "; " + "; ".join(parts + exceeded)
+    return {"respects_gamma": respects, "passed": passed, "guarantee_tested": what != "frozen",
+            "exceeded": exceeded,
+            "max_velocity_ratio_u_interpolated": top_i[0] if top_i else None,
+            "max_velocity_ratio_held": top_h[0] if top_h else None,
+            "max_velocity_ratio_held_frozen_rho": top_f[0] if top_f else None,
+            "sampled_data_norm": sd, "text": text}
+
+
+def _cause(row: Mapping) -> str:
+    """The measured cause of an excess: sampling share, rate of rho, rho leaving P."""
+    held, interp = row.get("ratio") or row.get("best_ratio_held"), \
+        row.get("ratio_u_interpolated") or row.get("best_ratio_u_interpolated")
+    bits = []
+    if _finite_number(held) and _finite_number(interp) and interp > 0:
+        bits.append(f"sampling share (held / interpolated) {held / interp:.3f}")
+    rate = row.get("max_rho_rate", row.get("best_max_rho_rate"))
+    if _finite_number(rate):
+        bits.append(f"max |d rho/dt| = {rate:.3g}")
+    if _finite_number(row.get("rho_excess")):
+        bits.append(f"rho excess over P {row['rho_excess']:.3g}")
+    return "measured: " + ", ".join(bits) if bits else "no cause measured"
 
 
 def _fmt(v) -> str:

@@ -38,13 +38,22 @@ from .report import (
     plot_worst_case,
     summarize_kind,
     trajectory_table,
+    velocity_verdict,
     verdict,
     write_csv,
     write_table,
 )
 from .search import SearchResult, probe_vectors, search_bounds, worst_case_search
 from .signals import PairSpec, random_pair
-from .tasks import evaluate_pair, evaluate_path_point, evaluate_sample, evaluate_single, trajectories
+from .tasks import (
+    VELOCITY_SHIFTS,
+    evaluate_pair,
+    evaluate_path_point,
+    evaluate_sample,
+    evaluate_single,
+    evaluate_velocity,
+    trajectories,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +78,7 @@ class CampaignResult:
 def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmus",
                  design: str = "li2", pairs: int, workers: int | None = None,
                  scheduler: str | None = None, search: bool = False,
+                 search_kind: str | None = None,
                  search_budget: int = DEFAULT_SEARCH_BUDGET, parameters: str | None = None,
                  samples: int = DEFAULT_SAMPLES, seed: int = 0,
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
@@ -89,6 +99,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     scheduler : address of an existing Dask scheduler (tcp://HOST:PORT); None: a LocalCluster.
     search : also run the worst-case search (differential evolution, at most `search_budget`
         evaluations) on the kind of ratio the guarantee is about.
+    search_kind : 'gain', 'velocity' or 'incremental': the search's kind, which must be one the
+        design's guarantee record bounds (CampaignError otherwise); None: the guaranteed kind.
     parameters : Monte Carlo ranges of the plant parameters, e.g. "m=±20%,k2=4:6"; `samples`
         samples, each running the paper's experiment with and without disturbance.
     seed : the campaign's seed (pairs, search and samples are deterministic functions of it).
@@ -113,6 +125,12 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
+    if search_kind is not None and search_kind not in inputs.guarantee_kinds:
+        raise CampaignError(
+            f"--search {search_kind}: design '{design}' guarantees "
+            f"{inputs.record.kind if inputs.record else inputs.guarantee_kinds} "
+            f"({', '.join(inputs.guarantee_kinds)} ratio), not the {search_kind} ratio: that "
+            f"one is not guaranteed by this realization (use --search alone)")
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -120,10 +138,17 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files)
     try:
         return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
+                         search_kind=search_kind,
                          search_budget=search_budget, samples=samples, seed=seed,
                          progress=progress, t_start=t_start)
     finally:
         engine.close()
+
+
+def _velocity_bounds(inputs: CampaignInputs) -> tuple[float, float]:
+    """(gamma, the sampled-data norm at the campaign's step): the velocity search's scales."""
+    sd = (inputs.sampled or {}).get("max")
+    return float(inputs.gamma), float(sd if sd else inputs.gamma)
 
 
 def _check_counts(**values) -> None:
@@ -149,6 +174,7 @@ def config_fingerprint(inputs: CampaignInputs) -> str:
 
 def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[ParameterRange],
               out: Path, *, pairs: int, search: bool, search_budget: int, samples: int,
+              search_kind: str | None = None,
               seed: int, progress: bool, t_start: float) -> CampaignResult:
     cfg = inputs.config
     cache = ResultCache(out / TASKS_DIR)
@@ -156,18 +182,24 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     specs = [random_pair(cfg.signals, seed, i) for i in range(pairs)]
     tasks = [Task(task_key("pair", fingerprint, s.to_json()), evaluate_pair, (cfg, s))
              for s in specs]
+    # the velocity ratio: the smooth version of each pair's first signal, one run, its
+    # time-shift pairs (tasks.velocity_metrics)
+    vtasks = [Task(task_key("velocity", fingerprint, s.to_json(), list(VELOCITY_SHIFTS)),
+                   evaluate_velocity, (cfg, s.base, s.base_seed)) for s in specs]
     t0 = time.perf_counter()
-    results = engine.run(tasks, cache, progress=progress, label="campaign")
+    results = engine.run(tasks + vtasks, cache, progress=progress, label="campaign")
     campaign_time = time.perf_counter() - t0
     rows = campaign_rows(inputs, specs, tasks, results, seed)
+    rows += velocity_rows(inputs, specs, vtasks, results, seed)
     kinds = {k: summarize_kind(rows, k, inputs.gamma) for k in KINDS}
     files: list[Path] = []
 
     search_summary, search_res = None, None
     if search:
-        kind = inputs.guarantee_kinds[0]
+        kind = search_kind or inputs.guarantee_kinds[0]
         t1 = time.perf_counter()
         search_res = worst_case_search(engine, cfg, fingerprint, kind, budget=search_budget,
+                                       velocity_bounds=_velocity_bounds(inputs),
                                        seed=seed, seeds=search_seeds(cfg, rows, specs, kind),
                                        probes=probe_vectors(cfg, kind, inputs.frozen),
                                        cache=cache, progress=progress)
@@ -184,21 +216,31 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
 
     worst = worst_case(inputs, specs, kinds, search_res, search_summary)
     finer = None
-    if worst is not None and worst["rho_in_P"]:
+    if worst is not None and worst["rho_in_P"] and worst["kind"] != "velocity":
         finer = finer_step_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["finer_step"] = finer
     path = None
     if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
-    decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
-                       inputs.guarantee_kinds, inputs.rate_scope, finer, path)
+    if inputs.guarantee_kinds == ("velocity",):
+        decision = velocity_verdict(inputs.design, inputs.gamma, rows, search_summary,
+                                    inputs.rate_scope, inputs.sampled, inputs.config)
+    else:
+        decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
+                           inputs.guarantee_kinds, inputs.rate_scope, finer, path)
+    decision["not_guaranteed"] = {
+        k: f"{k} ratio: not guaranteed by this realization ({inputs.record.kind})"
+        for k in KINDS if k not in inputs.guarantee_kinds} if inputs.record else {}
     files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
         "model": inputs.plant.name, "model_source": inputs.plant.source,
         "design": inputs.design, "preset": inputs.preset, "options": dict(inputs.options),
         "gamma": inputs.gamma, "guarantee": inputs.guarantee,
+        "guarantee_record": inputs.record.to_json() if inputs.record else None,
+        "sampled_data_norm": inputs.sampled,
+        "velocity_shifts": list(VELOCITY_SHIFTS),
         "guarantee_kinds": list(inputs.guarantee_kinds),
         "guarantee_rate_scope": inputs.rate_scope[0], "rate_bound": inputs.rate_scope[1],
         "fmus": {"plant": str(inputs.plant_fmu), "controller": str(inputs.controller_fmu),
@@ -285,6 +327,36 @@ def campaign_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequ
     return rows
 
 
+def velocity_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequence[Task],
+                  results: Mapping[str, dict], seed: int) -> list[dict]:
+    """Per pair: one 'velocity' row per shift k (member 'k<k>') of the smooth version of w_a:
+    ratio (u held) and ratio_u_interpolated of ||z - z(. - k h)|| / ||w - w(. - k h)||; norm_z
+    and norm_w those differences' norms; the rho columns those of the smooth run."""
+    names = inputs.config.signals.parameter_names
+    gk, scope = inputs.guarantee_kinds, inputs.rate_scope
+    rows = []
+    for spec, task in zip(specs, tasks):
+        res = results[task.key]
+        m = res["a"]
+        for k, v in res["velocity"].items():
+            row = {"kind": "velocity", "member": f"k{k}", "pair": spec.index, "mode": "smooth",
+                   "eps": None, "key": task.key, "seed": seed, "noise_seed": spec.base_seed,
+                   **dict(zip(names, spec.base)),
+                   **{c: m.get(c) for c in ("rho_in_P", "rho_excess", "max_rho", "min_rho",
+                                            "max_rho_rate", "max_abs_y", "max_abs_u",
+                                            "max_abs_e", "rho_clipped_steps", "error",
+                                            "sim_time")},
+                   "complete": bool(m["complete"] and v["complete"]), "ratio": v["ratio"],
+                   "ratio_u_interpolated": v["ratio_u_interpolated"], "norm_z": v["norm_dz"],
+                   "norm_w": v["norm_dw"],
+                   "parameters": {"class": "smooth", "shift_steps": int(k),
+                                  "base": dict(zip(names, spec.base)),
+                                  "base_noise_seed": spec.base_seed}}
+            row["guarantee_applies"] = applies("velocity", m, gk, scope)
+            rows.append(row)
+    return rows
+
+
 def _described(inputs: CampaignInputs, spec: PairSpec) -> dict:
     names = inputs.config.signals.parameter_names
     return {"mode": spec.mode, "eps": spec.eps, "base": dict(zip(names, spec.base)),
@@ -310,7 +382,7 @@ def search_seeds(cfg, rows, specs, kind: str) -> list[tuple[np.ndarray, int, int
                 continue
             v = np.r_[s.base, s.pert, np.clip(np.log10(s.eps), lo_eps, hi_eps)]
             out.append((v, s.base_seed, s.pert_seed))
-        elif r["member"] == "a":
+        elif kind == "velocity" or r["member"] == "a":
             out.append((np.asarray(s.base), s.base_seed, s.pert_seed))
         elif s.mode == "independent":
             out.append((np.asarray(s.pert), s.pert_seed, s.base_seed))
@@ -330,6 +402,9 @@ def summarize_search(inputs: CampaignInputs, res: SearchResult, wall: float) -> 
                       "pert_noise_seed": res.noise_seeds[1]}
         else:
             params = {"base": dict(zip(names, v)), "base_noise_seed": res.noise_seeds[0]}
+    if res.kind == "velocity" and best:
+        # DE maximized the velocity objective (units of the bound); report the kind's ratios
+        best = {**best, "objective": best["ratio"], "ratio": best["ratio_held"]}
     return {"kind": res.kind, "method": "scipy differential_evolution (best1bin, deferred "
             "updating), evaluations mapped onto the Dask workers",
             "budget": res.budget, "population": res.population, "generations": res.generations,
@@ -338,6 +413,8 @@ def summarize_search(inputs: CampaignInputs, res: SearchResult, wall: float) -> 
             "seeded_from": "sines at the frozen r -> z peak frequencies, then the campaign's worst",
             "best_ratio": best["ratio"] if best else None,
             "best_ratio_u_interpolated": best.get("ratio_u_interpolated") if best else None,
+            "best_ratio_held": best.get("ratio_held", best.get("ratio")) if best else None,
+            "best_objective": best.get("objective") if best else None,
             "best_max_rho_rate": best.get("max_rho_rate") if best else None,
             "best_over_gamma": best["ratio"] / inputs.gamma if best else None,
             "best_rho_in_P": bool(best) and best["rho_in_P"],
@@ -423,6 +500,9 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
         cand = {"source": "campaign", "kind": kind, "ratio": w["ratio"], "pair": spec,
                 "member": w["member"], "rho_in_P": s["worst_rho_in_P"] is not None,
                 "summary": {"source": "campaign", "kind": kind, **w}}
+        if kind == "velocity":        # one smooth run: its figure is the run of w_a, smooth
+            cand.update(pair=None, vector=np.asarray(spec.base), noise_seed=spec.base_seed,
+                        smooth=True)
     if search_summary and search_summary.get("best_ratio") is not None and \
             (cand is None or not cand["rho_in_P"] or search_summary["best_ratio"] > cand["ratio"]):
         v = search_res.best_vector
@@ -430,7 +510,8 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
                 "pair": search_res.spec(inputs.config, v), "vector": v,
                 "noise_seed": search_res.noise_seeds[0], "member": "", "rho_in_P": True,
                 "summary": {"source": "search", "kind": kind, "ratio": search_summary["best_ratio"],
-                            "parameters": search_summary["best_parameters"]}}
+                            "parameters": search_summary["best_parameters"]},
+                "smooth": kind == "velocity"}
     return cand
 
 
@@ -499,7 +580,8 @@ def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
     if worst["pair"] is not None:
         traj = engine.compute(trajectories, cfg, worst["pair"])
     else:
-        traj = engine.compute(trajectories, cfg, None, worst["vector"], worst["noise_seed"])
+        traj = engine.compute(trajectories, cfg, None, worst["vector"], worst["noise_seed"],
+                              4000, bool(worst.get("smooth")))
     what = (f"worst {worst['kind']} ratio {worst['ratio']:.4g} = "
             f"{worst['ratio'] / inputs.gamma:.3f} gamma ({worst['source']}"
             f"{', run ' + worst['member'] if worst['member'] else ''}"

@@ -1,8 +1,10 @@
 """Worst-case search: scipy's differential evolution over the signal parameters, every
 generation's evaluations mapped onto the Dask workers (DE's `workers=` accepts a map).
 
-Maximized: the ratio of the kind the guarantee is about (Li2: the incremental ratio of a near
-pair w_b = w_a + eps w_p, parameters [w_a; w_p; log10 eps]; L2: the gain of one signal),
+Maximized: the ratio of the kind the guarantee is about (an incremental gain: the incremental
+ratio of a near pair w_b = w_a + eps w_p, parameters [w_a; w_p; log10 eps]; an L2 gain: the gain
+of one signal; a velocity gain: of one smooth signal, the larger of its time-shift pairs'
+interpolated ratio over gamma and held ratio over the sampled-data norm, in units of its bound),
 subject to rho in P: a point whose rho leaves P scores 1 + (its largest excursion), worse than
 every point inside P (which score -ratio). The noise seeds are those of the worst campaign
 member, which also seeds the initial population with the campaign's best points and with
@@ -22,7 +24,7 @@ from scipy.stats import qmc
 
 from .engine import Engine, ResultCache, Task, task_key
 from .signals import PairSpec
-from .tasks import RunConfig, evaluate_pair, evaluate_single
+from .tasks import VELOCITY_SHIFTS, RunConfig, evaluate_pair, evaluate_single, evaluate_velocity
 
 EPS_LOG10 = (-2.0, 0.0)              # near-pair scale in the search: 0.01..1
 OUTSIDE_P_SCORE = 1.0                # + the excursion of rho beyond P
@@ -110,7 +112,8 @@ def probe_vectors(cfg: RunConfig, kind: str, frozen: dict, count: int = 3) -> li
 def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: str, *,
                       budget: int, seed: int, seeds: list[tuple[np.ndarray, int, int]],
                       probes: list[np.ndarray] = (), cache: ResultCache | None,
-                      progress: bool) -> SearchResult:
+                      progress: bool, velocity_bounds: tuple[float, float] | None = None
+                      ) -> SearchResult:
     """Run DE with at most `budget` evaluations. `seeds`: campaign points (vector, noise seeds)
     of this kind, best first (inside P); `probes`: vectors put into the initial population."""
     bounds = search_bounds(cfg, kind)
@@ -138,6 +141,11 @@ def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: st
                 spec = _pair(cfg, v, noise)
                 tasks.append(Task(task_key("search-pair", fingerprint, spec.to_json()),
                                   evaluate_pair, (cfg, spec)))
+            elif kind == "velocity":
+                tasks.append(Task(task_key("search-velocity", fingerprint, v, noise[0],
+                                           list(VELOCITY_SHIFTS), list(velocity_bounds)),
+                                  evaluate_velocity,
+                                  (cfg, v, noise[0], VELOCITY_SHIFTS, velocity_bounds)))
             else:
                 tasks.append(Task(task_key("search-run", fingerprint, v, noise[0]),
                                   evaluate_single, (cfg, v, noise[0])))
@@ -146,7 +154,7 @@ def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: st
         out = engine.run(tasks, cache, progress=progress, label=label)
         scores = []
         for v, t in zip(vectors, tasks):
-            r = out[t.key]["pair" if kind == "incremental" else "a"]
+            r = out[t.key][{"incremental": "pair", "velocity": "objective"}.get(kind, "a")]
             res.evaluations.append((v, r))
             scores.append(score(r))
         return scores

@@ -138,6 +138,38 @@ class SignalClass:
             i += len(DIST_FIELDS)
         return r, d
 
+    def smooth_samples(self, x, noise_seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """The smooth class of the velocity ratio: the member x with every step a C1 transition
+        (raised cosine over SMOOTH_TRANSITION s), the disturbance offset entering the same way
+        from t = 0, and the whole signal multiplied by a C1 onset window (raised cosine over
+        SMOOTH_ONSET s), so w(0) = dw/dt(0) = 0 and the loop starts at rest."""
+        x = np.asarray(x, float)
+        if x.shape != (self.size,):
+            raise ValueError(f"signal parameters: expected {self.size} numbers, got {x.shape}")
+        t = self.grid
+        r = np.zeros((len(t), len(self.reference_names)))
+        d = np.zeros((len(t), len(self.disturbance_names)))
+        i = 0
+        for c in range(len(self.reference_names)):
+            t1, l1, t2, l2, na, nf, ca, f0, f1 = x[i:i + len(REF_FIELDS)]
+            if t2 < t1:
+                t1, l1, t2, l2 = t2, l2, t1, l1
+            r[:, c] = l1 * _rise(t, t1) + (l2 - l1) * _rise(t, t2)
+            if na:
+                r[:, c] += na * _noise(t, nf, (noise_seed, 0, c))
+            if ca:
+                r[:, c] += ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2
+                                                    / (2 * self.stop_time)))
+            i += len(REF_FIELDS)
+        for c in range(len(self.disturbance_names)):
+            off, ts, lv, na, nf = x[i:i + len(DIST_FIELDS)]
+            d[:, c] = off + (lv - off) * _rise(t, ts)
+            if na:
+                d[:, c] += na * _noise(t, nf, (noise_seed, 1, c))
+            i += len(DIST_FIELDS)
+        window = _rise(t, 0.0, SMOOTH_ONSET)[:, None]
+        return r * window, d * window
+
     def describe(self) -> dict:
         return {"stop_time": self.stop_time, "step_size": self.step_size,
                 "reference": {n: {"max": m, "step_levels": REF_SHARES[0] * m,
@@ -150,6 +182,17 @@ class SignalClass:
                 "step_times": [0.0, STEP_WINDOW * self.stop_time],
                 "chirp_frequencies_hz": list(FREQ_LIMITS), "noise_cutoff_hz": list(CUTOFF_LIMITS),
                 "noise_sines": NOISE_SINES, "hold": "zero-order hold on t_k = k h"}
+
+
+#: the smooth class (velocity ratio): C1 transitions and the onset window, raised cosines [s]
+SMOOTH_TRANSITION = 0.2
+SMOOTH_ONSET = 0.5
+
+
+def _rise(t: np.ndarray, at: float, width: float = SMOOTH_TRANSITION) -> np.ndarray:
+    """0 before `at`, 1 after at + width, a raised cosine between: C1 (zero slope at both ends)."""
+    s = np.clip((t - at) / width, 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(np.pi * s))
 
 
 def _reached(t: np.ndarray, at: float, h: float) -> np.ndarray:

@@ -182,6 +182,48 @@ def pair_metrics(cfg: RunConfig, a: Run, b: Run) -> dict:
     return out
 
 
+#: the time-shift pairs of the velocity ratio: w and w delayed by k steps (k = 1: ||z'|| / ||w'||
+#: to first order in h; a larger k: a pair further apart)
+VELOCITY_SHIFTS = (1, 20)
+
+
+def delayed(a: np.ndarray, k: int) -> np.ndarray:
+    """The samples delayed by k steps, at rest (zero) before: the run of the delayed signal, since
+    the loop is h-periodic and starts at rest (tests/campaign/test_velocity.py checks it bit
+    for bit through the FMUs)."""
+    out = np.zeros_like(a)
+    out[k:] = a[:len(a) - k]
+    return out
+
+
+def velocity_metrics(cfg: RunConfig, run: Run, shifts=VELOCITY_SHIFTS) -> dict:
+    """Per shift k: ||z - z(. - k h)|| / ||w - w(. - k h)||, u held (ratio) and u interpolated."""
+    out = {}
+    for k in shifts:
+        if not run.complete:
+            out[k] = {"ratio": float("nan"), "ratio_u_interpolated": float("nan"),
+                      "norm_dz": float("nan"), "norm_dw": float("nan"), "complete": False}
+            continue
+        dr, dd = run.r - delayed(run.r, k), run.d - delayed(run.d, k)
+        dy, du = run.y - delayed(run.y, k), run.u - delayed(run.u, k)
+        ndz = np.sqrt(cfg.norms.z_squared(dr, dy, du))
+        ndz_i = np.sqrt(cfg.norms.z_squared(dr, dy, du, u_interpolated=True))
+        ndw = np.sqrt(cfg.norms.w_squared(dr, dd))
+        out[k] = {"ratio": float(ndz / ndw) if ndw > 0 else float("nan"),
+                  "ratio_u_interpolated": float(ndz_i / ndw) if ndw > 0 else float("nan"),
+                  "norm_dz": float(ndz), "norm_dw": float(ndw), "complete": True}
+    return out
+
+
+def velocity_objective(metrics: Mapping, bounds: tuple[float, float]) -> float:
+    """What the search maximizes for a velocity guarantee: the larger of the interpolated ratio
+    over gamma and the held ratio over the sampled-data norm, over the shifts."""
+    gamma, sampled = bounds
+    vals = [v for m in metrics.values() for v in
+            (m["ratio_u_interpolated"] / gamma, m["ratio"] / sampled) if np.isfinite(v)]
+    return max(vals) if vals else float("nan")
+
+
 # ------------------------------------------------------------------------------------------
 # Tasks (module-level functions: what dask ships to the workers)
 # ------------------------------------------------------------------------------------------
@@ -226,6 +268,27 @@ def evaluate_single(cfg: RunConfig, x, noise_seed: int) -> dict:
     return {"a": m, "task_time": time.perf_counter() - t0, "worker": _worker_name()}
 
 
+def evaluate_velocity(cfg: RunConfig, x, noise_seed: int, shifts=VELOCITY_SHIFTS,
+                      bounds: tuple[float, float] | None = None) -> dict:
+    """One run of the smooth member x (signals.smooth_samples) and its time-shift pairs."""
+    t0 = time.perf_counter()
+    r, d = cfg.signals.smooth_samples(x, noise_seed)
+    run = simulate(cfg, r, d)
+    m = run_metrics(cfg, run)
+    v = velocity_metrics(cfg, run, shifts)
+    out = {"a": m, "velocity": {str(k): val for k, val in v.items()},
+           "task_time": time.perf_counter() - t0, "worker": _worker_name()}
+    if bounds is not None:
+        # the search's view: one result with `ratio` = the objective, rho of the run
+        out["objective"] = {**{k: m[k] for k in ("complete", "rho_in_P", "rho_excess",
+                                                 "max_rho", "min_rho", "max_rho_rate")},
+                            "ratio": velocity_objective(v, bounds),
+                            "ratio_u_interpolated": max(val["ratio_u_interpolated"]
+                                                        for val in v.values()),
+                            "ratio_held": max(val["ratio"] for val in v.values())}
+    return out
+
+
 def evaluate_sample(cfg: RunConfig, scenarios, parameters: Mapping[str, float]) -> dict:
     """A Monte Carlo sample: the scenarios (name -> (reference step (v0, v1, t), disturbance
     level, stop time)) with the plant parameters `parameters`; tracking metrics per scenario."""
@@ -245,13 +308,14 @@ def evaluate_sample(cfg: RunConfig, scenarios, parameters: Mapping[str, float]) 
 
 
 def trajectories(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int = 0,
-                 max_points: int = 4000) -> dict:
-    """The recorded signals of a pair (or of one signal x) for the figures, decimated."""
+                 max_points: int = 4000, smooth: bool = False) -> dict:
+    """The recorded signals of a pair (or of one signal x, of the smooth class with smooth=True)
+    for the figures, decimated."""
     if pair is not None:
         (ra, da), (rb, db) = pair.signals(cfg.signals)
         runs = {"a": simulate(cfg, ra, da), "b": simulate(cfg, rb, db)}
     else:
-        r, d = cfg.signals.samples(x, noise_seed)
+        r, d = (cfg.signals.smooth_samples if smooth else cfg.signals.samples)(x, noise_seed)
         runs = {"a": simulate(cfg, r, d)}
     n = min(len(run.y) for run in runs.values())          # an incomplete run is shorter
     stride = max(1, int(np.ceil(n / max_points)))
