@@ -18,9 +18,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..designs import DEFAULT_DESIGN, Design
+from ..errors import CampaignError
 from ..files import write_json
 from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
-from .errors import CampaignError
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, parse_parameter_ranges, sample_parameters, scenarios, verdicts
 from .options import (
@@ -76,7 +77,7 @@ class CampaignResult:
 
 
 def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmus",
-                 design: str = "li2", pairs: int, workers: int | None = None,
+                 design: str | Design = DEFAULT_DESIGN, pairs: int, workers: int | None = None,
                  scheduler: str | None = None, search: bool = False,
                  search_kind: str | None = None,
                  search_budget: int = DEFAULT_SEARCH_BUDGET, parameters: str | None = None,
@@ -127,7 +128,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                          disturbance_max=disturbance_max)
     if search_kind is not None and search_kind not in inputs.guarantee_kinds:
         raise CampaignError(
-            f"--search {search_kind}: design '{design}' guarantees "
+            f"--search {search_kind}: design '{inputs.design.name}' guarantees "
             f"{inputs.record.kind if inputs.record else inputs.guarantee_kinds} "
             f"({', '.join(inputs.guarantee_kinds)} ratio), not the {search_kind} ratio: that "
             f"one is not guaranteed by this realization (use --search alone)")
@@ -224,7 +225,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
     if inputs.guarantee_kinds == ("velocity",):
-        decision = velocity_verdict(inputs.design, inputs.gamma, rows, search_summary,
+        decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
     else:
         decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
@@ -236,7 +237,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
         "model": inputs.plant.name, "model_source": inputs.plant.source,
-        "design": inputs.design, "preset": inputs.preset, "options": dict(inputs.options),
+        "design": inputs.design.name, "preset": inputs.preset, "options": dict(inputs.options),
         "gamma": inputs.gamma, "guarantee": inputs.guarantee,
         "guarantee_record": inputs.record.to_json() if inputs.record else None,
         "sampled_data_norm": inputs.sampled,
@@ -569,7 +570,7 @@ def path_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: 
 def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
             out: Path) -> list[Path]:
     cfg = inputs.config
-    title = (f"{inputs.plant.name} {inputs.design} ({inputs.preset}, lyapunov "
+    title = (f"{inputs.plant.name} {inputs.design.name} ({inputs.preset}, lyapunov "
              f"{inputs.options.get('lyapunov')}, points {inputs.options.get('points')}): "
              f"{sum(1 for r in rows if r['kind'] == 'incremental')} pairs")
     files = [plot_ratio_distribution(rows, inputs.gamma, out / "ratio_distribution.png",

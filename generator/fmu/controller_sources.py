@@ -61,7 +61,7 @@ def controller_math_context(controller: RealizedController) -> dict:
     """What the controller's arithmetic (cores/controller_math.c.j2) needs, for the FMU and the C
     export alike: sizes, the affine matrices as C literals, P and the scheduling map as C."""
     inc = controller.incremental
-    where = f"controller {inc.design}"
+    where = f"controller {inc.design.name}"
     n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
     if inc.Bk.shape != (n_k, n_e) or inc.Dk.shape != (n_u, n_e):
         raise BuildError(f"{where}: Bk {inc.Bk.shape} / Dk {inc.Dk.shape} do not match the order {n_k}, "
@@ -99,7 +99,7 @@ def controller_context(controller: RealizedController, plant: Plant,
                        model_source: str | None = None) -> tuple[dict, VariableTable]:
     """Template context and variables of the controller FMU."""
     inc = controller.incremental
-    where = f"controller {inc.design}"
+    where = f"controller {inc.design.name}"
     reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
                     controller_generated_names(inc.input_names, controller.n_states))
     math = controller_math_context(controller)
@@ -147,12 +147,12 @@ def controller_context(controller: RealizedController, plant: Plant,
 
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
-    description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
+    description = (f"{plant.name} {inc.design.name} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
                    f"guarantee: {inc.guarantee.text()}")
     component = dict(
         math,
-        title=f"{plant.name} {inc.design} controller",
-        model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
+        title=f"{plant.name} {inc.design.name} controller",
+        model_identifier=model_identifier(f"{plant.name}_{inc.design.name}_controller"),
         header_lines=controller_header_lines(controller, f"Component: {form} for the plant '{plant.name}'",
                                              model_source or plant.source),
         description=description, experiment=experiment_of(plant),
@@ -166,7 +166,7 @@ def controller_header_lines(controller: RealizedController, what: str, model_sou
     inc = controller.incremental
     return header_lines(
         what, model_source,
-        [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
+        [f"Design: {inc.design.name}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
          f"Guarantee: {inc.guarantee.text()}",
          "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
                                     zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
