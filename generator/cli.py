@@ -66,6 +66,29 @@ def _count(text: str) -> int:
     return value
 
 
+def _steps(text: str) -> tuple[float, ...]:
+    """A comma-separated list of positive step sizes in seconds."""
+    out = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected step sizes in s, got {item.strip()!r} "
+                                             f"in {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"every step size must be positive and finite, got "
+                                             f"{item.strip()!r} in {text!r}")
+        out.append(value)
+    return tuple(out)
+
+
+def _add_sampled_steps(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sampled-steps", type=_steps, metavar="H,H,...",
+                   help="step sizes (s) of the sampled-data step-size advice (default "
+                        "1e-3,3e-4,1e-4,3e-5): the largest whose sampled-data norm stays within "
+                        "5%% of gamma is advised")
+
+
 def _load_plant(model: str | None):
     from .model import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
@@ -172,7 +195,8 @@ def cmd_synthesize(args) -> int:
     from .interop.controller_json import write_controller_json
     from .synthesis.design import design_controller
     plant = _load_plant(args.model)
-    inc, _, report = design_controller(plant, args.design, args.preset, **_overrides(args))
+    inc, _, report = design_controller(plant, args.design, args.preset,
+                                       advice_steps=args.sampled_steps, **_overrides(args))
     print_design(report, inc)
     path = write_controller_json(Path(args.out) / f"{plant.name}_{args.design}_controller.json", inc,
                                  plant, report.generalized_plant, report.verification)
@@ -197,7 +221,8 @@ def cmd_generate(args) -> int:
     designed = {}
     for design in designs:
         inc, realized, report = design_controller(plant, design, args.preset,
-                                                  step_size=plan.step_size, **_overrides(args))
+                                                  step_size=plan.step_size,
+                                                  advice_steps=args.sampled_steps, **_overrides(args))
         print_design(report, inc)
         print()
         ok &= report.verification.passed
@@ -271,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     _add_synthesis_options(p)
+    _add_sampled_steps(p)
     p.set_defaults(func=cmd_synthesize)
 
     p = sub.add_parser("generate", help="generate the plant and controller FMUs (and run the experiment)",
@@ -294,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=_positive("stop time"),
                    help="experiment horizon (s; default: the model's [experiment], else 20 s)")
     _add_synthesis_options(p)
+    _add_sampled_steps(p)
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("simulate", help="co-simulate a plant FMU and a controller FMU with fmpy",

@@ -412,12 +412,9 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     ev = _read_csv(out / "search.csv")
     assert len(ev) == sr["evaluations"]
     inside = [float(r["ratio"]) for r in ev if r["rho_in_P"] == "true" and r["ratio"]]
-    assert sr["best_ratio"] == pytest.approx(max(inside), rel=1e-12)
-    # the worst case again at h / 10, and along its segment w_a -> w_b
-    wc = s["worst_case"]
-    assert wc["finer_step"]["step_size"] == pytest.approx(1e-4)
-    assert len(wc["path"]["points"]) == 5 and wc["path"]["points"][0]["lambda"] == 0.0
-    assert isinstance(wc["path"]["rho_in_P_along_path"], bool)
+    # the velocity search maximizes its objective (units of the bound); best_ratio is the held ratio
+    assert sr["best_objective"] == pytest.approx(max(inside), rel=1e-12)
+    assert s["worst_case"]["kind"] == "velocity"
     mc = _read_csv(out / "montecarlo.csv")
     assert len(mc) == 3 and all(0.9 <= float(r["m"]) <= 1.1 for r in mc)
     # integral action: every sample tracks the step without disturbance

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from typing import Sequence
 
 from ..designs import DEFAULT_DESIGN, Design
 from ..errors import SynthesisError
@@ -42,6 +43,7 @@ def with_verification(inc: IncrementalController, verification: Verification
 
 def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = "default", *,
                       check: bool = True, step_size: float | None = None,
+                      advice_steps: Sequence[float] | None = None,
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.
 
@@ -59,6 +61,9 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     step_size : float
         The FMU's communication step h of the sampled-data figure (default: the model
         experiment's default, 1 ms); the figure joins the guarantee record.
+    advice_steps : sequence of float
+        The step sizes of the step-size advice (default `guarantee.ADVICE_STEPS`: 1 ms, 0.3 ms,
+        0.1 ms, 30 us); each must be positive.
     **overrides
         Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
         grid_points, coupling); None leaves a field as the preset has it.
@@ -87,8 +92,8 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
                            output_names=[v.name for v in plant.inputs])
     realized = realize(inc)
     t1 = time.perf_counter()
-    ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size) \
-        if check else None
+    ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,
+                 advice_steps=advice_steps) if check else None
     if ver is not None:
         inc, realized = with_verification(inc, ver)
     t2 = time.perf_counter()

@@ -183,6 +183,12 @@ def sampled_data_figure(gp, realized, h: float, *, grid: np.ndarray,
     # verification checks K(jw) = dK(jw)) and the held-input map e_n -> u_n of an exact ZOH update
     # depends on the transfer function only; K's extra modes at s = 0 are uncontrollable from e
     # (integral action of the primal form), and e^{0 h} = 1 would read as an unstable lifted loop
+    bad = [s for s in (h, *advice_steps) if not (isinstance(s, (int, float)) and np.isfinite(s)
+                                                  and s > 0)]
+    if bad:
+        raise SynthesisError(f"sampled-data step sizes must be positive and finite, got "
+                             f"{', '.join(repr(s) for s in bad)}")
+
     def norm_at(rho, step):
         return sampled_data_norm(gp.at(rho), realized.incremental.matrices(rho), step)
 

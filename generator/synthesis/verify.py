@@ -23,7 +23,7 @@ from scipy.integrate import ODEintWarning, odeint
 
 from ..lpv.genplant import GeneralizedPlant
 from ..model.experiment import DEFAULT_STEP_SIZE
-from .guarantee import SampledDataFigure
+from .guarantee import ADVICE_STEPS, SampledDataFigure
 from .hinf import closed_loop, hinf_norm
 from .lifting import sampled_data_figure
 from .lmi import bounded_real_lmi
@@ -233,9 +233,9 @@ ADVICE_STRIDE = 4
 
 
 def verify(gp: GeneralizedPlant, realized: RealizedController,
-           step_size: float = DEFAULT_STEP_SIZE) -> Verification:
+           step_size: float = DEFAULT_STEP_SIZE, advice_steps=None) -> Verification:
     """The checks of the module docstring; `step_size`: the FMU's communication step h of the
-    sampled-data figure."""
+    sampled-data figure, `advice_steps` the steps of its advice (default ADVICE_STEPS)."""
     ctrl = realized.incremental
     grid = verification_grid(gp)
     nu = ctrl.options.get("rate_bound", 0.0)
@@ -278,5 +278,6 @@ def verify(gp: GeneralizedPlant, realized: RealizedController,
                         bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat, gateaux_tol=gat_tol,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
                         slowest_closed_loop_pole=slowest_cl, rows=rows,
-                        sampled=sampled_data_figure(gp, realized, step_size, grid=grid,
-                                                    advice_grid=grid[::ADVICE_STRIDE]))
+                        sampled=sampled_data_figure(
+                            gp, realized, step_size, grid=grid, advice_grid=grid[::ADVICE_STRIDE],
+                            advice_steps=ADVICE_STEPS if advice_steps is None else advice_steps))

@@ -79,3 +79,15 @@ def test_smooth_class_starts_at_rest_and_is_c1():
     slope = np.diff(w, axis=0) / 1e-3
     # no jump: the largest step of the slope is O(h) (C1), unlike a held step of the level
     assert np.abs(np.diff(slope, axis=0)).max() < 0.05 * max(1.0, np.abs(slope).max())
+
+
+def test_search_on_a_kind_the_design_does_not_guarantee_is_one_clear_error(any_rate_li2, tmp_path,
+                                                                           capsys):
+    from generator.cli import main
+    out = tmp_path / "campaign"
+    code = main(["campaign", "--fmus", str(any_rate_li2), "--design", "li2", "--pairs", "2",
+                 "--search", "incremental", "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "--search incremental" in err[0] and "not guaranteed by this realization" in err[0]
+    assert not out.exists()
