@@ -46,11 +46,13 @@ class SimulationError(LpvFmuError):
 
 class IncompleteSimulation(SimulationError):
     """The run stopped early (an FMU error mid-run); `partial` holds what was recorded
-    (a `generator.sim.results.CoSimResult`)."""
+    (a `generator.sim.results.CoSimResult`); `crash_signal`: the signal number when the FMU
+    crashed inside the compiled engine (interop/engine_c.py), else None."""
 
-    def __init__(self, message: str, partial):
+    def __init__(self, message: str, partial, crash_signal: int | None = None):
         super().__init__(message)
         self.partial = partial
+        self.crash_signal = crash_signal
 
 
 class UsageError(LpvFmuError):
@@ -76,3 +78,7 @@ class TerminateRequested(Exception):
     def __init__(self, who: str):
         super().__init__(who)
         self.who = who
+
+
+class ReportError(LpvFmuError):
+    """A folder `lpvfmu report` cannot build a page from (nothing of ours in it, a damaged file)."""

@@ -19,8 +19,9 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..designs import DEFAULT_DESIGN, Design
-from ..errors import CampaignError
+from ..errors import BuildError, CampaignError
 from ..files import write_json
+from ..interop.engine_c import ENGINES
 from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, parse_parameter_ranges, sample_parameters, scenarios, verdicts
@@ -48,6 +49,7 @@ from .search import SearchResult, probe_vectors, search_bounds, worst_case_searc
 from .signals import PairSpec, random_pair
 from .tasks import (
     VELOCITY_SHIFTS,
+    compare_engines,
     evaluate_pair,
     evaluate_path_point,
     evaluate_sample,
@@ -85,7 +87,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
                  reference_max: float | Sequence[float] | None = None,
                  disturbance_max: float | Sequence[float] | None = None,
-                 out_dir: str | Path, progress: bool = True) -> CampaignResult:
+                 out_dir: str | Path, progress: bool = True, engine: str = "c") -> CampaignResult:
     """Measure the closed loop's gains through the FMUs in `fmus_dir`.
 
     Parameters
@@ -109,6 +111,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     reference_max, disturbance_max : bounds of the signal class (default: see signals.py).
     out_dir : output folder DIR.
     progress : a progress bar on stderr.
+    engine : 'c' (the compiled co-simulation engine, interop/engine_c.py) or 'fmpy' (the
+        master of sim/master.py); the worst case is re-run through both and their difference
+        recorded (summary.json "engine_check").
 
     Returns
     -------
@@ -123,6 +128,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     t_start = time.perf_counter()
     _check_counts(pairs=pairs, workers=workers, search_budget=search_budget, samples=samples,
                   seed=seed)
+    if engine not in ENGINES:
+        raise CampaignError(f"--engine: unknown engine '{engine}' (use {' or '.join(ENGINES)})")
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
@@ -132,6 +139,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
             f"{inputs.record.kind if inputs.record else inputs.guarantee_kinds} "
             f"({', '.join(inputs.guarantee_kinds)} ratio), not the {search_kind} ratio: that "
             f"one is not guaranteed by this realization (use --search alone)")
+    inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -224,6 +232,10 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
+    engine_check = None
+    if worst is not None:
+        engine_check = engine_difference(engine, cfg, worst)
+        worst["summary"]["engine_check"] = engine_check
     if inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
@@ -263,7 +275,8 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         "search": search_summary,
         "montecarlo": mc_summary,
         "verdict": decision,
-        "engine": engine.describe() | environment_note(),
+        "engine": engine.describe() | environment_note() | {"cosimulation": cfg.engine,
+                                                             "engine_check": engine_check},
         "wall_time": {"total": time.perf_counter() - t_start, "campaign": campaign_time,
                       "median_cosimulation_per_run":
                           float(np.median(per_run)) if per_run else None},
@@ -514,6 +527,17 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
                             "parameters": search_summary["best_parameters"]},
                 "smooth": kind == "velocity"}
     return cand
+
+
+def engine_difference(engine: Engine, cfg, worst: dict) -> dict:
+    """The worst case's runs again through the compiled engine and the fmpy master (whichever
+    ran the campaign): identical bits, else their largest difference."""
+    try:
+        if worst["pair"] is not None:
+            return engine.compute(compare_engines, cfg, worst["pair"])
+        return engine.compute(compare_engines, cfg, None, worst["vector"], worst["noise_seed"])
+    except BuildError as exc:          # no C compiler on the workers: the fmpy campaign stands
+        return {"skipped": str(exc)}
 
 
 FINER_STEP_FACTOR = 10

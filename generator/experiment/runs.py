@@ -13,6 +13,8 @@ import numpy as np
 
 from ..errors import IncompleteSimulation, SimulationError
 from ..files import check_output_folder, staged_folder, write_json
+from ..interop.engine_c import check_engine
+from ..interop.engine_c import cosimulate as compiled_cosimulate
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections
@@ -21,7 +23,8 @@ from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of
-from .reference import compare, continuous_reference, sampled_data_reference
+from .reference import compare
+from .reference_injection import references_for
 from .scenario import WINDOW
 
 
@@ -45,7 +48,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                     controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
                     extra: Mapping | None = None, deviation_note: str | None = None,
-                    window: float = WINDOW) -> tuple[dict, CoSimResult]:
+                    window: float = WINDOW, engine: str = "fmpy") -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
@@ -56,6 +59,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     controller's inputs are `r` for one output, `r_<output>` for several); `disturbance`: one
     signal for every disturbance input of the plant FMU, or one per `plant.disturbances`.
     `window`: the last seconds over which max |e| and peak-to-peak e are measured.
+    `engine`: 'fmpy' (the master of sim/master.py, the reference) or 'c' (the compiled engine,
+    interop/engine_c.py: the same trajectory, bit for bit).
 
     The two files are written together, when everything is computed (`_write_run`): an error
     before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
@@ -63,6 +68,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     out_dir = Path(out_dir)
     # argument errors before anything is written
     check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
+    run = cosimulate if check_engine(engine) == "fmpy" else compiled_cosimulate
     for given, what in ((reference, "reference"), (disturbance, "disturbance")):
         if not isinstance(given, (list, tuple)):
             parse_signal(given, name=what)
@@ -74,7 +80,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                                   "disturbance")
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
-        "controller_fmu": str(controller_fmu), "mode": mode, "step_size": step_size,
+        "controller_fmu": str(controller_fmu), "mode": mode, "engine": engine,
+        "step_size": step_size,
         "stop_time": stop_time, "reference_signal": _descriptions(reference, ref_sigs, "reference"),
         "disturbance_signal": _descriptions(disturbance, dist_sigs, "disturbance"), **dict(extra or {})}
     refs = [f"controller.{n}" for n in ref_names]
@@ -85,9 +92,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     signals.update({f"plant.{n}": dist_sigs[n] for n in dist_names})
     t0 = _time.perf_counter()
     try:
-        result = cosimulate({"plant": plant_fmu, "controller": controller_fmu}, conns,
-                            stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
-                            progress=progress)
+        result = run({"plant": plant_fmu, "controller": controller_fmu}, conns,
+                     stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
+                     progress=progress)
     except IncompleteSimulation as exc:
         report.update(_run_info(exc.partial, error=str(exc)))
         _write_run(out_dir, exc.partial, report, signal_keys)
@@ -115,6 +122,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
+        sampled_data_reference, continuous_reference = references_for(controller)
         sampled = sampled_data_reference(plant, controller, reference=ref_list,
                                          disturbance=dist_list, stop_time=stop_time,
                                          step_size=step_size, timing=mode)
@@ -242,7 +250,8 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
                    reference: Signal | str | float, disturbance: Signal | str | float,
                    stop_time: float, step_size: float, mode: str = "gauss-seidel",
-                   model: str | Path | None = None, progress: bool | None = None) -> dict:
+                   model: str | Path | None = None, progress: bool | None = None,
+                   engine: str = "fmpy") -> dict:
     """Co-simulate a plant FMU and a controller FMU in closed loop; write
     out_dir/trajectory.csv and out_dir/report.json and return the report.
 
@@ -263,6 +272,8 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
         Exchange mode of the master.
     model : path, optional
         The model file of the controller (must be the one its JSON names).
+    engine : {'fmpy', 'c'}
+        The co-simulation engine: the fmpy master (the reference) or the compiled one.
 
     Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
     fails mid-run (the partial trajectory and a report saying so are written).
@@ -295,6 +306,6 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     report, _ = run_closed_loop(
         plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
         stop_time=stop_time, step_size=step_size, mode=mode, plant=plant,
-        controller=controller, progress=progress,
+        controller=controller, progress=progress, engine=engine,
         extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
     return report
