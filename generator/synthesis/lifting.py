@@ -178,7 +178,8 @@ def sampled_data_figure(gp, realized, h: float, *, grid: np.ndarray,
                         advice_steps: Sequence[float] = ADVICE_STEPS,
                         advice_grid: np.ndarray | None = None) -> SampledDataFigure:
     """The maximum over `grid` of the sampled-data norm at step h, and at each advice step
-    (over `advice_grid`, default `grid`) -- the figure the verification reports beside gamma."""
+    (over `advice_grid` and the worst point of `grid`; default `grid`) -- the figure the
+    verification reports beside gamma."""
     # dK(rho), not the realized K: at frozen rho both have one transfer function (the
     # verification checks K(jw) = dK(jw)) and the held-input map e_n -> u_n of an exact ZOH update
     # depends on the transfer function only; K's extra modes at s = 0 are uncontrollable from e
@@ -194,7 +195,8 @@ def sampled_data_figure(gp, realized, h: float, *, grid: np.ndarray,
 
     norms = [norm_at(rho, h) for rho in grid]
     k = int(np.argmax(norms))
-    advice_grid = grid if advice_grid is None else advice_grid
+    # the advice on `advice_grid` and at the grid's worst point
+    advice_grid = grid if advice_grid is None else np.vstack([advice_grid, grid[k:k + 1]])
     advice = tuple((float(s), max(norm_at(rho, s) for rho in advice_grid)) for s in advice_steps)
     return SampledDataFigure(h=float(h), norm=float(norms[k]), rho=tuple(map(float, grid[k])),
                              points=len(grid), advice=advice,

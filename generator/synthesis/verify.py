@@ -256,7 +256,7 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> tuple[flo
 
 
 #: the sampled-data figure's step-size advice is evaluated on every ADVICE_STRIDE-th grid point
-ADVICE_STRIDE = 4
+ADVICE_STRIDE = 10
 
 
 def verify(gp: GeneralizedPlant, realized: RealizedController,
