@@ -23,7 +23,7 @@ from scipy.integrate import ODEintWarning, odeint
 
 from ..lpv.genplant import GeneralizedPlant
 from ..model.experiment import DEFAULT_STEP_SIZE
-from .guarantee import SampledDataFigure
+from .guarantee import ADVICE_STEPS, SampledDataFigure
 from .hinf import closed_loop, hinf_norm
 from .injection import RealizedInjection, exact_gateaux_check, lmi_decision, measurement
 from .lifting import sampled_data_figure
@@ -256,15 +256,15 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> tuple[flo
 
 
 #: the sampled-data figure's step-size advice is evaluated on every ADVICE_STRIDE-th grid point
-ADVICE_STRIDE = 4
+ADVICE_STRIDE = 10
 
 
 def verify(gp: GeneralizedPlant, realized: RealizedController,
-           step_size: float = DEFAULT_STEP_SIZE) -> Verification:
+           step_size: float = DEFAULT_STEP_SIZE, advice_steps=None) -> Verification:
     """The checks of the module docstring; `step_size`: the FMU's communication step h of the
-    sampled-data figure."""
+    sampled-data figure, `advice_steps` the steps of its advice (default ADVICE_STEPS)."""
     if getattr(realized, "kind", None) == "injection":          # li2x (injection.py)
-        return verify_injection(gp, realized, step_size)
+        return verify_injection(gp, realized, step_size, advice_steps)
     ctrl = realized.incremental
     grid = verification_grid(gp)
     nu = ctrl.options.get("rate_bound", 0.0)
@@ -307,8 +307,10 @@ def verify(gp: GeneralizedPlant, realized: RealizedController,
                         bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat, gateaux_tol=gat_tol,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
                         slowest_closed_loop_pole=slowest_cl, rows=rows,
-                        sampled=sampled_data_figure(gp, realized, step_size, grid=grid,
-                                                    advice_grid=grid[::ADVICE_STRIDE]))
+                        sampled=sampled_data_figure(
+                            gp, realized, step_size, grid=grid, advice_grid=grid[::ADVICE_STRIDE],
+                            advice_steps=ADVICE_STEPS if advice_steps is None else advice_steps))
+
 
 
 class _MeasuringRY:
@@ -325,7 +327,7 @@ class _MeasuringRY:
 
 
 def verify_injection(gp: GeneralizedPlant, realized: RealizedInjection,
-                     step_size: float = DEFAULT_STEP_SIZE):
+                     step_size: float = DEFAULT_STEP_SIZE, advice_steps=None):
     """The verification of a li2x controller (verify.Verification with structure 'injection')."""
     inc = realized.incremental
     grid = verification_grid(gp)
@@ -363,5 +365,7 @@ def verify_injection(gp: GeneralizedPlant, realized: RealizedInjection,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, grid[0])),
                         slowest_closed_loop_pole=slowest, rows=rows, structure="injection",
                         exact_gateaux_max_rel=exact_gateaux_check(realized),
-                        sampled=sampled_data_figure(_MeasuringRY(gp), realized, step_size, grid=grid,
-                                                    advice_grid=grid[::ADVICE_STRIDE]))
+                        sampled=sampled_data_figure(
+                            _MeasuringRY(gp), realized, step_size, grid=grid,
+                            advice_grid=grid[::ADVICE_STRIDE],
+                            advice_steps=ADVICE_STEPS if advice_steps is None else advice_steps))
