@@ -56,6 +56,7 @@ import sympy as sp
 from ..errors import ModelError, SynthesisError
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
+from ..model.expressions import ALLOWED_FUNCTIONS
 from ..model.plant import Plant
 from .guarantee import guarantee_of
 from .lmi import CLARABEL_SETTINGS, bounded_real_lmi, synthesize
@@ -126,6 +127,14 @@ def integrable_channels(plant: Plant, design, declaration=None,
             raise ModelError(f"li2x: no closed-form antiderivative of {s.name} = {s.map} along "
                              f"c'y (sympy returns {Gt})", source=plant.source, field=where)
         G_y = Gt.subs(t, cy)
+        # the FMU's C, the JSON and the references print G with the model grammar's functions
+        allowed = set(ALLOWED_FUNCTIONS.values())
+        foreign = sorted({str(f.func) for f in G_y.atoms(sp.Function) if f.func not in allowed})
+        if foreign:
+            raise ModelError(f"li2x: the antiderivative of {s.name} = {s.map} along c'y is {G_y}, "
+                             f"which uses {', '.join(foreign)} (not a function of the model "
+                             f"grammar, so the controller cannot compute it)",
+                             source=plant.source, field=where)
         psi_f = sp.lambdify(ysyms, psi, modules="numpy")
         g_f = sp.lambdify(ysyms, g.subs(t, cy), modules="numpy")
         dG_f = sp.lambdify(ysyms, [sp.diff(G_y, y) for y in ysyms], modules="numpy")

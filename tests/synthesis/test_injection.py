@@ -102,3 +102,13 @@ def test_li2x_structure_reference_channel_constant(designs):
         _, Bk, _, Dk = inc.matrices([y ** 2])
         assert np.allclose(Bv @ Jv, Bk[:, ny:], rtol=1e-13, atol=1e-13 * np.abs(Bk).max())
         assert np.allclose(Dv @ Jv, Dk[:, ny:], rtol=1e-13, atol=1e-13 * np.abs(Dk).max())
+
+
+def test_antiderivative_outside_the_grammar_is_refused_naming_the_map(tmp_path):
+    """rho = sqrt(1 + y^2) integrates to asinh, which the generated C cannot compute."""
+    model = tmp_path / "m.toml"
+    model.write_text(DUFFING.replace('''[designs.li2x]
+scheduling = { rho = { map = "y**2", range = [0.0, 2.0] } }''', '''[designs.li2x]
+scheduling = { rho = { map = "sqrt(1 + y**2)", range = [1.0, 2.0] } }'''))
+    with pytest.raises(ModelError, match=r"designs\.li2x\.scheduling\.rho\.map.*asinh"):
+        integrable_channels(load_model(model), "li2x")
