@@ -113,8 +113,9 @@ def _rows(d: dict, prefix: str = "") -> list[dict]:
         elif isinstance(v, list) and len(v) > 8:
             rows.append({"field": key, "value": f"[{len(v)} values]"})
         else:
-            rows.append({"field": key, "value": num(v, ".6g") if isinstance(v, (int, float))
-                         else str(v)})
+            text = (num(v) if isinstance(v, bool) or v is None else str(v) if isinstance(v, int)
+                    else num(v, ".6g") if isinstance(v, float) else str(v))
+            rows.append({"field": key, "value": text})
     return rows
 
 
