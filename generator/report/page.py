@@ -314,6 +314,8 @@ def campaign_context(sources: ReportSources) -> dict | None:
                      f" s, h = {num(s.get('step_size'), 'g')} s, seed {s.get('seed')}"),
             "gamma": num(gamma, ".6g"), "design": s.get("design"),
             "verdict": verdict.get("text"), "passed": _YES.get(verdict.get("passed"), "n/a"),
+            "not_guaranteed": list((verdict.get("not_guaranteed") or {}).values()),
+            "sampled": _rows(s["sampled_data_norm"]) if s.get("sampled_data_norm") else [],
             "guarantee": _guarantee(s.get("guarantee")), "kinds": kinds,
             "search": _rows(s["search"]) if s.get("search") else [],
             "worst": _rows(s["worst_case"]) if s.get("worst_case") else [],
