@@ -533,11 +533,12 @@ def test_interrupt_after_the_plant_fmu_keeps_the_earlier_set(capsys, tmp_path, m
 
 def test_interrupt_of_a_simulation_before_its_report(capsys, tmp_path, monkeypatch, pendulum_set):
     """Ctrl-C while the references are computed: no trajectory without its report."""
-    import generator.experiment.runs as runs
+    import generator.experiment.reference as reference
 
     def interrupted(*_a, **_k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(runs, "sampled_data_reference", interrupted)
+    # runs.py picks the reference of the controller's class at call time (reference_injection)
+    monkeypatch.setattr(reference, "sampled_data_reference", interrupted)
     out_dir = tmp_path / "run"
     out_dir.mkdir()
     (out_dir / "report.json").write_text('{"earlier": true}\n')
