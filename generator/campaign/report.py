@@ -176,15 +176,19 @@ FROZEN_SHARE = 0.01
 
 
 def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search: dict | None,
-                     scope, sampled: Mapping | None, cfg) -> dict:
-    """The verdict of a velocity guarantee, each ratio against the bound that applies to it:
-    u interpolated (the continuous-time loop) against gamma; u held at frozen rho against the
-    sampled-data norm at the campaign's step (lifting.py), with time-varying rho beside it."""
+                     scope, sampled: Mapping | None, cfg, kind: str = "velocity") -> dict:
+    """The verdict of a velocity guarantee (or, kind='incremental' / 'gain', of an incremental
+    one: li2x), each ratio against the bound that applies to it: u interpolated (the
+    continuous-time loop) against gamma; u held at frozen rho against the sampled-data norm at
+    the campaign's step (lifting.py), with time-varying rho beside it."""
     what, nu = scope
+    label = {"velocity": "velocity gain", "incremental": "incremental gain",
+             "gain": "gain (implied by the incremental gain)"}[kind]
+    unit = "pairs" if kind == "incremental" else "runs"
     sd = (sampled or {}).get("max")
     width = float(np.max(np.asarray(cfg.rho_upper) - np.asarray(cfg.rho_lower))) \
         if len(cfg.rho_upper) else 1.0
-    vel = [r for r in rows if r["kind"] == "velocity" and r.get("complete")
+    vel = [r for r in rows if r["kind"] == kind and r.get("complete")
            and _finite_number(r.get("ratio"))]
     applying = [r for r in vel if r.get("guarantee_applies")]
     frozen = [r for r in vel if r.get("rho_in_P") and _finite_number(r.get("max_rho"))
@@ -194,11 +198,12 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
     held = [(r["ratio"], r) for r in applying]
     held_frozen = [(r["ratio"], r) for r in frozen]
     s_in = bool(search and search.get("best_ratio") is not None and search.get("best_rho_in_P")
+                and search.get("kind", kind) == kind
                 and (what == "any" or (what == "bounded"
                                        and (search.get("best_max_rho_rate") or 0.0) <= nu)))
     if s_in:
         interp.append((search["best_ratio_u_interpolated"], {"source": "search", **search}))
-        held.append((search["best_ratio_held"], {"source": "search", **search}))
+        held.append((search.get("best_ratio_held", search["best_ratio"]), {"source": "search", **search}))
     covered = ("for any rate of rho in P" if what == "any" else
                f"for |d rho/dt| <= {nu:g}" if what == "bounded" else "for frozen rho only")
     top_i = max(interp, key=lambda p: p[0], default=None)
@@ -208,18 +213,18 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
     parts = []
     if top_i is not None:
         ok = top_i[0] <= gamma * (1 + GAMMA_RTOL)
-        parts.append(f"u interpolated (continuous-time loop): max {top_i[0]:.4g} = "
-                     f"{top_i[0] / gamma:.3f} gamma over {len(applying)} runs in scope"
+        parts.append(f"{kind}: u interpolated (continuous-time loop): max {top_i[0]:.4g} = "
+                     f"{top_i[0] / gamma:.3f} gamma over {len(applying)} {unit} in scope"
                      f"{' + search' if s_in else ''} ({'respects' if ok else 'EXCEEDS'} gamma)")
         if not ok:
             exceeded.append(f"gamma exceeded by {top_i[0] / gamma - 1:+.1%} by the interpolated "
-                            f"velocity ratio; {_cause(top_i[1])}")
+                            f"{kind} ratio; {_cause(top_i[1])}")
     if top_h is not None and sd:
         parts.append(f"u held: max {top_h[0]:.4g} = {top_h[0] / sd:.3f} x the sampled-data norm "
                      f"{sd:.4g} at h = {sampled['h']:g} (time-varying rho: reported beside it)")
     if top_f is not None and sd:
         ok = top_f[0] <= sd * (1 + GAMMA_RTOL)
-        parts.append(f"u held at frozen rho ({len(held_frozen)} runs): max {top_f[0]:.4g} = "
+        parts.append(f"u held at frozen rho ({len(held_frozen)} {unit}): max {top_f[0]:.4g} = "
                      f"{top_f[0] / sd:.3f} x the sampled-data norm ({'respects' if ok else 'EXCEEDS'})")
         if not ok:
             exceeded.append(f"the sampled-data norm exceeded by {top_f[0] / sd - 1:+.1%} by a "
@@ -229,11 +234,11 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
     respects = not exceeded
     if what == "frozen":
         passed = None
-        head = (f"{design} (gamma = {gamma:.4g}, velocity gain {covered}; these runs have "
+        head = (f"{design} (gamma = {gamma:.4g}, {label} {covered}; these runs have "
                 f"time-varying rho, so the comparison is informative, not a test)")
     else:
         passed = respects
-        head = (f"{design} (gamma = {gamma:.4g}, velocity gain {covered}): the measured velocity "
+        head = (f"{design} (gamma = {gamma:.4g}, {label} {covered}): the measured {kind} "
                 f"ratio {'respects' if respects else 'EXCEEDS'} the bound that applies "
                 f"(tolerance {GAMMA_RTOL:.0%})")
     text = head + "; " + "; ".join(parts + exceeded)

@@ -239,6 +239,16 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
+    elif inputs.design.structure == "injection" and inputs.sampled:
+        # li2x (issue 17): each kind against the bound that applies to it, as for velocity
+        parts = [velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                  inputs.rate_scope, inputs.sampled, inputs.config, kind=k)
+                 for k in inputs.guarantee_kinds]
+        decision = dict(parts[0], passed=None if parts[0]["passed"] is None
+                        else all(p["passed"] for p in parts),
+                        respects_gamma=all(p["respects_gamma"] for p in parts),
+                        exceeded=[e for p in parts for e in p["exceeded"]],
+                        text=" | ".join(p["text"] for p in parts), by_kind=parts)
     else:
         decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                            inputs.guarantee_kinds, inputs.rate_scope, finer, path)

@@ -511,3 +511,26 @@ def test_verdict_names_the_sampling_and_the_scope():
                    {"kind": "gain", "best_ratio": 1.5, "best_max_rho_rate": 3.0},
                    ("gain",), ("bounded", 1.0))
     assert fast["passed"] is True
+
+
+def test_incremental_verdict_against_the_bound_that_applies():
+    """li2x (issue 17): the interpolated incremental ratio against gamma, the held one at
+    frozen rho against the sampled-data norm; time-varying held ratios only reported."""
+    from types import SimpleNamespace
+
+    from generator.campaign.report import velocity_verdict
+    cfg = SimpleNamespace(rho_lower=[0.0], rho_upper=[2.0])
+    sampled = {"h": 1e-3, "max": 3.0}
+
+    def row(ratio, interp, lo, hi):
+        return {"kind": "incremental", "complete": True, "ratio": ratio, "ratio_u_interpolated": interp,
+                "guarantee_applies": True, "rho_in_P": True, "max_rho": hi, "min_rho": lo}
+    ok = velocity_verdict("li2x", 1.0, [row(1.5, 0.9, 0.0, 0.01), row(2.5, 0.95, 0.0, 1.0)], None,
+                          ("any", None), sampled, cfg, kind="incremental")
+    assert ok["passed"] is True and "incremental gain" in ok["text"]
+    bad = velocity_verdict("li2x", 1.0, [row(3.5, 0.9, 0.0, 0.01)], None, ("any", None), sampled,
+                           cfg, kind="incremental")
+    assert bad["passed"] is False and "sampled-data norm exceeded" in bad["exceeded"][0]
+    bad = velocity_verdict("li2x", 1.0, [row(1.0, 1.2, 0.0, 1.0)], None, ("any", None), sampled,
+                           cfg, kind="incremental")
+    assert bad["passed"] is False and "interpolated incremental ratio" in bad["exceeded"][0]
