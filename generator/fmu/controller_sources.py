@@ -4,7 +4,8 @@ gain FMU of the benchmarks, as template contexts.
 
 from __future__ import annotations
 
-from typing import Sequence
+import math
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -12,7 +13,7 @@ from .. import __version__
 from ..errors import BuildError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 from ..model.names import controller_state_start_name, reference_input_name
-from ..model.plant import Plant
+from ..model.plant import ActuatorLimits, Plant
 from ..synthesis.realization import RealizedController
 from .codegen import (
     FmuSources,
@@ -48,18 +49,49 @@ def _affine_terms(name: str, affine, n_rho: int, rows: int, cols: int) -> dict:
     return dict(name=name, rows=rows, cols=cols, affine=True, terms=terms)
 
 
-def controller_generated_names(measured_outputs: Sequence[str], n_states: int) -> dict[str, str]:
+def unsaturated_output_name(control_input: str) -> str:
+    """The controller FMU's output of a limited control input before its limits."""
+    return f"{control_input}_unsat"
+
+
+def controller_generated_names(measured_outputs: Sequence[str], n_states: int,
+                               limited_inputs: Sequence[str] = ()) -> dict[str, str]:
     """The controller FMU's variables the generator adds (name -> what it is); no measured
     output, control input or scheduling variable may equal one of them."""
     names = {"time": "independent variable", "rho_clipped": "clipping counter output"}
+    names.update({unsaturated_output_name(u): f"unsaturated control input {u}" for u in limited_inputs})
     names.update({reference_input_name(y, len(measured_outputs)): f"reference input for {y}" for y in measured_outputs})
     names.update({controller_state_start_name(i): "initial controller state parameter" for i in range(n_states)})
     return names
 
 
-def controller_math_context(controller: RealizedController) -> dict:
+def _limit_literal(value: float) -> str:
+    return c_double(value) if math.isfinite(value) else ("HUGE_VAL" if value > 0 else "-HUGE_VAL")
+
+
+def limits_context(output_names: Sequence[str], limits: Mapping[str, ActuatorLimits] | None) -> dict | None:
+    """The actuator limits of the controller's outputs as C initializers (None: no limits, and
+    the controller's C is the one without them)."""
+    limits = {name: lim for name, lim in (limits or {}).items() if name in output_names}
+    if not limits:
+        return None
+    none = ActuatorLimits(anti_windup="none")
+    per = [limits.get(name, none) for name in output_names]
+    law = {"none": "AW_NONE", "clamp": "AW_CLAMP", "back_calculation": "AW_BACK_CALCULATION"}
+    return dict(lower=", ".join(_limit_literal(v.min) for v in per),
+                upper=", ".join(_limit_literal(v.max) for v in per),
+                rate=", ".join(c_double(v.rate_max or 0.0) for v in per),
+                law=", ".join(law[v.anti_windup] for v in per),
+                tracking_time=", ".join(c_double(v.tracking_time) for v in per),
+                back_calculation=any(v.anti_windup == "back_calculation" for v in per),
+                limited=[name for name in output_names if name in limits])
+
+
+def controller_math_context(controller: RealizedController,
+                            limits: Mapping[str, ActuatorLimits] | None = None) -> dict:
     """What the controller's arithmetic (cores/controller_math.c.j2) needs, for the FMU and the C
-    export alike: sizes, the affine matrices as C literals, P and the scheduling map as C."""
+    export alike: sizes, the affine matrices as C literals, P and the scheduling map as C, and
+    the actuator limits of its outputs (by control input name) if there are any."""
     inc = controller.incremental
     where = f"controller {inc.design}"
     n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
@@ -88,7 +120,8 @@ def controller_math_context(controller: RealizedController) -> dict:
     ]
     lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
     upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
-    return dict(n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_x=controller.n_states,
+    return dict(limits=limits_context(inc.output_names, limits), n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho,
+                n_x=controller.n_states,
                 primal_form=controller.primal_form, measured=measured,
                 measured_used=any(m["used"] for m in measured), rho=rho, matrices=matrices,
                 rho_lower=", ".join(lower), rho_upper=", ".join(upper),
@@ -100,15 +133,17 @@ def controller_context(controller: RealizedController, plant: Plant,
     """Template context and variables of the controller FMU."""
     inc = controller.incremental
     where = f"controller {inc.design}"
+    limits = plant.input_limits
     reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
-                    controller_generated_names(inc.input_names, controller.n_states))
-    math = controller_math_context(controller)
-    n_e, n_x = math["n_e"], math["n_x"]
+                    controller_generated_names(inc.input_names, controller.n_states,
+                                               [u for u in inc.output_names if u in limits]))
+    arith = controller_math_context(controller, limits)
+    n_e, n_x = arith["n_e"], arith["n_x"]
     units = {o.name: o.unit for o in plant.outputs}
     units.update({u.name: u.unit for u in plant.inputs})
     starts = {o.name: o.start for o in plant.outputs}
     table = VariableTable()
-    measured = [dict(entry) for entry in math["measured"]]
+    measured = [dict(entry) for entry in arith["measured"]]
     for entry in measured:
         rname = reference_input_name(entry["name"], n_e)
         vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
@@ -126,7 +161,16 @@ def controller_context(controller: RealizedController, plant: Plant,
                       unit=units.get(name, ""), dependencies=tuple(input_names),
                       description=f"control input {name} = C x + D (r - y)")
         controls.append(dict(name=name, c_name=v.c_name))
-    rho = [dict(entry) for entry in math["rho"]]
+    unsat = []
+    for i, name in enumerate(inc.output_names):
+        if arith["limits"] and name in arith["limits"]["limited"]:
+            lim = limits[name]
+            v = table.add(unsaturated_output_name(name), causality="output", variability="continuous",
+                          initial="calculated", unit=units.get(name, ""), dependencies=tuple(input_names),
+                          description=f"control input {name} before the actuator limits [{lim.min:g}, "
+                                      f"{lim.max:g}] ({name} is this value saturated)")
+            unsat.append(dict(name=v.name, c_name=v.c_name, index=i))
+    rho = [dict(entry) for entry in arith["rho"]]
     for i, (entry, expr) in enumerate(zip(rho, inc.scheduling_maps)):
         name = entry["name"]
         deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
@@ -137,7 +181,7 @@ def controller_context(controller: RealizedController, plant: Plant,
         entry.update(c_name=v.c_name)
     table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
               description="number of communication steps with a scheduling value outside its range")
-    state_labels = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(math["n_u"])]
+    state_labels = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(arith["n_u"])]
                     if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)])
     xk_start = []
     for i in range(n_x):
@@ -150,13 +194,13 @@ def controller_context(controller: RealizedController, plant: Plant,
     description = (f"{plant.name} {inc.design} controller, preset {inc.preset}, gamma = {inc.gamma:.6g}; "
                    f"guarantee: {inc.guarantee.text()}")
     component = dict(
-        math,
+        arith,
         title=f"{plant.name} {inc.design} controller",
         model_identifier=model_identifier(f"{plant.name}_{inc.design}_controller"),
         header_lines=controller_header_lines(controller, f"Component: {form} for the plant '{plant.name}'",
                                              model_source or plant.source),
         description=description, experiment=experiment_of(plant),
-        measured=measured, controls=controls, rho=rho, xk_start=xk_start,
+        measured=measured, controls=controls, unsat=unsat, rho=rho, xk_start=xk_start,
     )
     return component, table
 

@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+import math
+
 import sympy as sp
 
 from ..errors import BuildError
@@ -65,7 +67,7 @@ def plant_context(plant: Plant, model_source: str | None = None) -> tuple[dict, 
                       description=u.description or f"control input {u.name}")
         inputs.append(dict(name=u.name, c_name=v.c_name, c_local=c_local(u.name, where), index=i,
                            start=c_double(u.start), in_f=u.name in f_symbols, in_jacobian=u.name in jac_symbols,
-                           disturbances=[]))
+                           disturbances=[], value=_saturated_input(i, plant.input_limits.get(u.name))))
     disturbances = []
     for i, d in enumerate(plant.disturbances):
         target = next((inp for inp in inputs if inp["name"] == d.adds_to), None)
@@ -159,3 +161,16 @@ def _plant_jacobian(plant: Plant) -> list[tuple[str, list[tuple[tuple[str, ...],
 def generate_plant_sources(plant: Plant, fmi_version: int = 2, model_source: str | None = None) -> FmuSources:
     component, table = plant_context(plant, model_source)
     return render_kind("plant", component, table, fmi_version)
+
+
+def _saturated_input(index: int, limits) -> str:
+    """The C value of control input `index` as the plant's equations see it: saturated to the
+    actuator limits [min, max] if the model gives any (the disturbance adds after the actuator)."""
+    value = f"model_->u[{index}]"
+    if limits is None:
+        return value
+    if math.isfinite(limits.max):
+        value = f"fmin({value}, {c_double(limits.max)})"
+    if math.isfinite(limits.min):
+        value = f"fmax({value}, {c_double(limits.min)})"
+    return value

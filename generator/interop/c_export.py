@@ -15,16 +15,23 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Mapping
 
 from ..errors import LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
-from ..fmu.controller_sources import controller_header_lines, controller_math_context, zoh_kernel_files
+from ..fmu.controller_sources import (
+    controller_header_lines,
+    controller_math_context,
+    unsaturated_output_name,
+    zoh_kernel_files,
+)
 from ..fmu.text import c_double, model_identifier
 from ..model.experiment import DEFAULT_STEP_SIZE
+from ..model.plant import ActuatorLimits
 from ..sim.fmi import inspect_fmu
 from ..synthesis.realization import RealizedController
-from .controller_json import load_controller_json
+from .controller_json import actuator_limits_from_json, load_controller_json
 from .loop import ExportError
 
 #: <math.h> functions the controller's arithmetic calls besides the scheduling map's
@@ -53,7 +60,8 @@ def default_step_size(fmus_dir: Path, model: str, design: str) -> float:
 
 
 def c_library_files(controller: RealizedController, *, model: str, step_size: float,
-                    source: str | None = None, json_name: str = "") -> dict[str, str]:
+                    source: str | None = None, json_name: str = "",
+                    limits: Mapping[str, ActuatorLimits] | None = None) -> dict[str, str]:
     """The export's files (name -> text) for `controller` with the fixed step `step_size`."""
     import math
     if not (math.isfinite(step_size) and step_size > 0):
@@ -61,11 +69,14 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
     inc = controller.incremental
     p = library_prefix(model, inc.design)
     P = p.upper()
-    math_context = controller_math_context(controller)
+    math_context = controller_math_context(controller, limits)
     calls = set()
     for rv in math_context["rho"]:
         calls.update(_C_CALL.findall(rv["expression"]))
+    if math_context["limits"] and math_context["limits"]["back_calculation"]:
+        calls.add("exp")
     functions = sorted(set(KERNEL_MATH_FUNCTIONS) | calls)
+    limited = math_context["limits"]["limited"] if math_context["limits"] else []
     states = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(len(inc.output_names))]
               if controller.primal_form else [f"x_k[{i + 1}]" for i in range(controller.n_states)])
     library_sources = [f"{p}.c", f"{p}_zoh.c"]
@@ -82,6 +93,10 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
         state_doc=", ".join(states),
         math_functions=functions, library_sources=library_sources, json_name=json_name,
         design_line=f"design {inc.design}, preset {inc.preset}, gamma = {inc.gamma:.6g}",
+        unsat_list=[unsaturated_output_name(u) for u in limited],
+        limits_doc="; ".join(f"{u} in [{limits[u].min:g}, {limits[u].max:g}]"
+                             + (f", |du/dt| <= {limits[u].rate_max:g}" if limits[u].rate_max else "")
+                             + f", anti-windup {limits[u].anti_windup}" for u in limited),
     )
     context = dict(component=component, p=p, P=P)
     files = {f"{p}.h": template("export/controller.h.j2").render(**context),
@@ -121,13 +136,15 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
         raise ExportError(f"{json_path}: not found; the C export reads the controller JSON written by "
                           f"'lpvfmu generate' or 'lpvfmu synthesize' (--fmus names their folder)")
     _, realized = load_controller_json(json_path)
+    limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
     if realized.incremental.design != design:
         raise ExportError(f"{json_path}: holds the design '{realized.incremental.design}', not '{design}'")
     source = json.loads(json_path.read_text()).get("source")
     if source:
         source = Path(str(source)).name       # no path of the build machine in the sources
     h = step_size if step_size is not None else default_step_size(fmus_dir, model, design)
-    files = c_library_files(realized, model=model, step_size=h, source=source, json_name=json_path.name)
+    files = c_library_files(realized, model=model, step_size=h, source=source, json_name=json_path.name,
+                            limits=limits)
     with staged_folder(out_dir) as staging:
         for name, text in files.items():
             (staging / name).write_text(text)

@@ -12,12 +12,15 @@ Fields (format version 1):
                 (l2: dK itself), formula},
   verification: the checks of verify.py and their numbers,
   samples: one per verification grid point: {rho, plant: {A, B1, B2, C1, C2, D11, D12, D21, D22},
-            controller: {Ak, Bk, Ck, Dk}}.
+            controller: {Ak, Bk, Ck, Dk}},
+  actuator_limits (only if the model gives any): {<control input>: {min, max, rate_max,
+            anti_windup, tracking_time}} (min/max absent: unbounded on that side).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +32,7 @@ from ..files import atomic_output
 from ..lpv.affine import Affine
 from ..lpv.genplant import MATRIX_NAMES, GeneralizedPlant
 from ..model.expressions import expression_to_text, parse_expression
-from ..model.plant import Plant
+from ..model.plant import ANTI_WINDUP, DEFAULT_TRACKING_TIME, ActuatorLimits, Plant
 from ..synthesis.guarantee import Guarantee
 from ..synthesis.options import guarantee_for
 from ..synthesis.realization import Decision, IncrementalController, RealizedController, realize
@@ -81,7 +84,28 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
                         "formula": PRIMAL_FORMULA if primal else "dK(rho) as is"},
         "verification": verification.to_json() if verification else None,
         "samples": samples,
+        **({"actuator_limits": {name: lim.to_dict() for name, lim in plant.input_limits.items()}}
+           if plant.input_limits else {}),
     }
+
+
+def actuator_limits_from_json(data: dict, source: str = "<json>") -> dict[str, ActuatorLimits]:
+    """The `actuator_limits` of a controller JSON (empty: none), checked as the model's are."""
+    out = {}
+    for name, entry in (data.get("actuator_limits") or {}).items():
+        try:
+            lim = ActuatorLimits(min=float(entry.get("min", -math.inf)), max=float(entry.get("max", math.inf)),
+                                 rate_max=None if entry.get("rate_max") is None else float(entry["rate_max"]),
+                                 anti_windup=str(entry.get("anti_windup", "clamp")),
+                                 tracking_time=float(entry.get("tracking_time", DEFAULT_TRACKING_TIME)))
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise LpvFmuError(f"{source}: field 'actuator_limits.{name}': {exc}") from None
+        if (name not in data.get("outputs", ()) or not lim.min < lim.max or math.isnan(lim.min)
+                or lim.anti_windup not in ANTI_WINDUP or not lim.tracking_time > 0
+                or (lim.rate_max is not None and not (math.isfinite(lim.rate_max) and lim.rate_max > 0))):
+            raise LpvFmuError(f"{source}: field 'actuator_limits.{name}': not a valid actuator limit")
+        out[name] = lim
+    return out
 
 
 def guarantee_from_json(data: dict) -> Guarantee:

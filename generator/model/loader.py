@@ -34,8 +34,12 @@ from .experiment import (
 from .expressions import parse_expression
 from .names import generated_name_clash, reserved_name_problem, text_problem
 from .plant import (
+    ANTI_WINDUP,
+    DEFAULT_TRACKING_TIME,
+    ActuatorLimits,
     DesignSpec,
     Disturbance,
+    Input,
     Output,
     Plant,
     SchedulingVariable,
@@ -72,7 +76,7 @@ _MODEL_KEYS = ("name", "description")
 _STATE_KEYS = ("derivative", "start", "unit", "description")
 
 
-_INPUT_KEYS = ("start", "unit", "description")
+_INPUT_KEYS = ("start", "unit", "description", "min", "max", "rate_max", "anti_windup", "tracking_time")
 
 
 _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
@@ -357,6 +361,11 @@ class _Loader:
             self.uses(expr, field, ("parameters", "states", "inputs"), self.equation_hint)
             self.finite_after_substitution(expr, field)
             derivatives.append(expr)
+        used = {s.name for e in derivatives for s in e.free_symbols}
+        inputs = [(Input(v.name, v.start, v.unit, v.description,
+                         limits=self.actuator_limits(entry, f"inputs.{v.name}", v.name in used,
+                                                     sorted(n for n in input_names if n in used))), entry)
+                  for v, entry in inputs]
         outputs = []
         for var, entry in outputs_raw:
             field = f"outputs.{var.name}.expression"
@@ -375,6 +384,41 @@ class _Loader:
                      inputs=tuple(v for v, _ in inputs), disturbances=tuple(disturbances),
                      derivatives=tuple(derivatives), outputs=tuple(outputs), wiring=wiring,
                      designs=designs, experiment=experiment)
+
+    def actuator_limits(self, entry: Mapping, field: str, used: bool, used_inputs) -> ActuatorLimits | None:
+        """min, max, rate_max, anti_windup, tracking_time of [inputs.<name>] (None: no limit)."""
+        given = [k for k in ("min", "max", "rate_max", "anti_windup", "tracking_time") if k in entry]
+        if not given:
+            return None
+        if not used:
+            raise self.error(f"{field}.{given[0]}", f"a limit on an unknown input: '{field.split('.', 1)[1]}' "
+                                                    f"is not used by any state equation (control inputs "
+                                                    f"used: {', '.join(used_inputs) or 'none'})")
+        lo = self.number(entry["min"], f"{field}.min") if "min" in entry else -math.inf
+        hi = self.number(entry["max"], f"{field}.max") if "max" in entry else math.inf
+        if "min" not in entry and "max" not in entry:
+            raise self.error(f"{field}.{given[0]}", "needs a limit: give min, max or both")
+        if lo >= hi:
+            raise self.error(f"{field}.min", f"min = {lo:g} must be below max = {hi:g}")
+        rate = None
+        if "rate_max" in entry:
+            rate = self.number(entry["rate_max"], f"{field}.rate_max")
+            if rate <= 0:
+                raise self.error(f"{field}.rate_max", f"must be positive, got {rate:g}")
+        law = "clamp"
+        if "anti_windup" in entry:
+            law = self.text(entry["anti_windup"], f"{field}.anti_windup")
+            if law not in ANTI_WINDUP:
+                raise self.error(f"{field}.anti_windup", f"unknown value '{law}' (use "
+                                                         f"{', '.join(repr(a) for a in ANTI_WINDUP)})")
+        tracking = DEFAULT_TRACKING_TIME
+        if "tracking_time" in entry:
+            if law != "back_calculation":
+                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\"")
+            tracking = self.number(entry["tracking_time"], f"{field}.tracking_time")
+            if tracking <= 0:
+                raise self.error(f"{field}.tracking_time", f"must be positive, got {tracking:g}")
+        return ActuatorLimits(min=lo, max=hi, rate_max=rate, anti_windup=law, tracking_time=tracking)
 
     def variables(self, data: Mapping, kind: str, keys: tuple[str, ...], *,
                   required_key: str | None = None, at_least_one: bool = True):

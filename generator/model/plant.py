@@ -28,6 +28,46 @@ class Variable:
     description: str = ""
 
 
+#: the anti-windup laws of an actuator limit (docs/model_reference.md, [inputs.<name>])
+ANTI_WINDUP = ("clamp", "back_calculation", "none")
+#: the back-calculation's tracking time constant T_t (s) when the model gives none
+DEFAULT_TRACKING_TIME = 0.05
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Saturation of a control input: min <= u <= max (either may be infinite), optionally
+    |du/dt| <= rate_max, and the controller's anti-windup (ANTI_WINDUP): 'clamp' (conditional
+    integration: while u saturates, the controller state's step along the direction that moves
+    u further out is dropped), 'back_calculation' (the state is pulled along that direction by
+    (1 - exp(-h / tracking_time)) of the excess per step) or 'none'."""
+
+    min: float = -float("inf")
+    max: float = float("inf")
+    rate_max: float | None = None
+    anti_windup: str = "clamp"
+    tracking_time: float = DEFAULT_TRACKING_TIME
+
+    def saturate(self, u: float) -> float:
+        return min(max(u, self.min), self.max)
+
+    def to_dict(self) -> dict:
+        out = {k: getattr(self, k) for k in ("min", "max") if abs(getattr(self, k)) != float("inf")}
+        if self.rate_max is not None:
+            out["rate_max"] = self.rate_max
+        out["anti_windup"] = self.anti_windup
+        if self.anti_windup == "back_calculation":
+            out["tracking_time"] = self.tracking_time
+        return out
+
+
+@dataclass(frozen=True)
+class Input(Variable):
+    """A control input, with its actuator limits if the model gives any."""
+
+    limits: ActuatorLimits | None = None
+
+
 @dataclass(frozen=True)
 class Disturbance(Variable):
     """A physical input disturbance added to the control input `adds_to` (e.g. a force in N)."""
@@ -97,7 +137,7 @@ class Plant:
     source: str
     parameters: Mapping[str, float]
     states: tuple[Variable, ...]
-    inputs: tuple[Variable, ...]
+    inputs: tuple[Variable, ...]          # Input (with limits) from the loader
     disturbances: tuple[Disturbance, ...]
     derivatives: tuple[sp.Expr, ...]
     outputs: tuple[Output, ...]
@@ -153,7 +193,8 @@ class Plant:
             "parameters": dict(self.parameters),
             "states": {v.name: variable(v, derivative=text(f))
                        for v, f in zip(self.states, self.derivatives)},
-            "inputs": {v.name: variable(v) for v in self.inputs},
+            "inputs": {v.name: variable(v, **(v.limits.to_dict() if getattr(v, "limits", None) else {}))
+                       for v in self.inputs},
             "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
             "outputs": {o.name: {"expression": text(o.expression),
                                  **{k: getattr(o, k) for k in ("unit", "description")
@@ -167,6 +208,11 @@ class Plant:
                         for d, spec in self.designs.items()},
             **({"experiment": self.experiment.to_dict()} if self.experiment is not None else {}),
         }
+
+    @property
+    def input_limits(self) -> dict[str, ActuatorLimits]:
+        """The actuator limits by control input name (inputs without limits are absent)."""
+        return {v.name: v.limits for v in self.inputs if getattr(v, "limits", None) is not None}
 
     def scheduling_in_states(self, design: str) -> sp.Matrix:
         """psi(h2(x)): the scheduling map of `design` written in the states."""
