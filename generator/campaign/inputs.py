@@ -140,7 +140,9 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                        outputs=outputs, controls=controls, scheduling=scheduling,
                        rho_lower=tuple(map(float, inc.lower)),
                        rho_upper=tuple(map(float, inc.upper)), signals=signals, norms=norms,
-                       parameters=dict(plant.parameters))
+                       parameters=dict(plant.parameters),
+                       unsaturated=tuple(f"controller.{n}_unsat" for n in inc.output_names
+                                         if f"{n}_unsat" in ctrl_comp.variables))
     return CampaignInputs(plant=plant, design=design, gamma=float(inc.gamma),
                           guarantee=inc.guarantee.text(), preset=inc.preset, options=dict(inc.options),
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,

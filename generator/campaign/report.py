@@ -55,8 +55,11 @@ def _cell(v):
 
 def applies(kind: str, metrics: Mapping, guarantee_kinds, scope) -> bool:
     """Does the controller's guarantee cover this run or pair? rho in P, a guaranteed kind and
-    the rate of rho within the guarantee's (frozen-rho guarantees cover no time-varying run)."""
+    the rate of rho within the guarantee's (frozen-rho guarantees cover no time-varying run),
+    and no actuator saturated (the bound is for the unsaturated loop)."""
     if kind not in guarantee_kinds or not metrics.get("rho_in_P"):
+        return False
+    if metrics.get("time_saturated"):
         return False
     what, nu = scope
     if what == "any":

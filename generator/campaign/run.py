@@ -237,7 +237,8 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
 
 def campaign_columns(inputs: CampaignInputs) -> list[str]:
     names = list(inputs.config.signals.parameter_names)
-    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, "seed", "noise_seed",
+    saturation = ["time_saturated"] if inputs.config.unsaturated else []    # actuator limits
+    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, *saturation, "seed", "noise_seed",
              "pert_noise_seed"] + names + [f"pert_{n}" for n in names] + ["key"])
 
 
@@ -280,6 +281,8 @@ def campaign_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequ
         row["rho_clipped_steps"] = max((v for v in (a.get("rho_clipped_steps"),
                                                     b.get("rho_clipped_steps")) if v is not None),
                                        default=None)
+        if "time_saturated" in a:       # a model with actuator limits: both runs' time
+            row["time_saturated"] = (a["time_saturated"] or 0.0) + (b.get("time_saturated") or 0.0)
         row["guarantee_applies"] = applies("incremental", row, gk, scope)
         rows.append(row)
     return rows

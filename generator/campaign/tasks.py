@@ -78,6 +78,7 @@ class RunConfig:
     signals: SignalClass
     norms: PerformanceNorms
     parameters: Mapping[str, float] = field(default_factory=dict)   # nominal plant parameters
+    unsaturated: tuple[str, ...] = ()   # "controller.u_unsat" of a model with actuator limits
 
 
 @dataclass
@@ -93,6 +94,7 @@ class Run:
     error: str | None = None
     clipped: float | None = None
     sim_time: float = 0.0
+    saturated_time: float | None = None    # s with some control input at its actuator limit
 
 
 def _table(t: np.ndarray, values: np.ndarray, what: str) -> Signal:
@@ -111,7 +113,7 @@ def simulate(cfg: RunConfig, r: np.ndarray, d: np.ndarray,
     signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
     fmus = {"plant": str(local_fmu(cfg.plant_fmu)),
             "controller": str(local_fmu(cfg.controller_fmu))}
-    record = list(cfg.outputs + cfg.controls + cfg.scheduling)
+    record = list(cfg.outputs + cfg.controls + cfg.scheduling + cfg.unsaturated)
     run = Run(r=r, d=d)
     t0 = time.perf_counter()
     with _RUN_LOCK:
@@ -132,6 +134,9 @@ def simulate(cfg: RunConfig, r: np.ndarray, d: np.ndarray,
                 else np.zeros((len(res.time), 0)))
 
     run.y, run.u, run.rho = col(cfg.outputs), col(cfg.controls), col(cfg.scheduling)
+    if cfg.unsaturated:         # the time some control input sat at its actuator limit
+        saturated = np.any(run.u != col(cfg.unsaturated), axis=1)[:-1]
+        run.saturated_time = float(cfg.signals.step_size * np.count_nonzero(saturated))
     clipped = [v for k, v in res.final.items() if k.endswith("rho_clipped")]
     run.clipped = float(max(clipped)) if clipped else None
     return run
@@ -142,6 +147,8 @@ def run_metrics(cfg: RunConfig, run: Run) -> dict:
     lo, hi = np.asarray(cfg.rho_lower), np.asarray(cfg.rho_upper)
     out = {"complete": run.complete, "error": run.error, "sim_time": run.sim_time,
            "rho_clipped_steps": run.clipped}
+    if cfg.unsaturated:         # the bound does not hold while saturated (report.applies)
+        out["time_saturated"] = run.saturated_time
     if not run.complete:
         out.update(ratio=float("nan"), ratio_u_interpolated=float("nan"), norm_z=float("nan"),
                    norm_w=float("nan"), rho_in_P=False,

@@ -39,9 +39,10 @@ import scipy.linalg
 import sympy as sp
 
 from ..errors import BuildError, SimulationError
-from ..model.plant import Plant
+from ..model.plant import ActuatorLimits, Plant
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal, time_grid
+from ..synthesis.antiwindup import integrator_directions
 from ..synthesis.realization import RealizedController
 from .reference_kernel import compiled_loop, scheduling_maps_in_outputs
 
@@ -166,6 +167,78 @@ class _LoopFunctions:
         return self._ss_cache[1]
 
 
+class _Actuators:
+    """The actuator limits of the loop's control inputs (the model's [inputs.<name>] min, max,
+    rate_max, anti_windup), applied as the controller FMU applies them
+    (templates/cores/controller_math.c.j2: saturated_output, anti_windup)."""
+
+    def __init__(self, plant: Plant, controller: RealizedController):
+        limits = plant.input_limits
+        self.active = bool(limits)
+        none = ActuatorLimits(anti_windup="none")
+        per = [limits.get(v.name, none) for v in plant.inputs]
+        self.lower = np.array([lim.min for lim in per], dtype=float)
+        self.upper = np.array([lim.max for lim in per], dtype=float)
+        self.rate = np.array([lim.rate_max or 0.0 for lim in per], dtype=float)
+        self.law = [lim.anti_windup for lim in per]
+        self.tracking_time = [lim.tracking_time for lim in per]
+        if self.active:
+            self.V, self.W = integrator_directions(controller)
+
+    def saturate(self, v: np.ndarray, u_prev: np.ndarray, h_prev: float) -> np.ndarray:
+        """v saturated to [min, max] and to u_prev +- rate_max h_prev (none before the first step)."""
+        lo, hi = self.lower.copy(), self.upper.copy()
+        if h_prev > 0.0:
+            rated = self.rate > 0.0
+            du = self.rate * h_prev
+            lo = np.where(rated & (u_prev - du > lo), u_prev - du, lo)
+            hi = np.where(rated & (u_prev + du < hi), u_prev + du, hi)
+        return np.where(v < lo, lo, np.where(v > hi, hi, v))
+
+    def anti_windup(self, C: np.ndarray, x: np.ndarray, xnext: np.ndarray, v: np.ndarray,
+                    u: np.ndarray, h: float) -> np.ndarray:
+        """The step x -> xnext for each saturated input i (clamp: the integrator's step
+        dropped while it moves u_i further out; back-calculation: pulled along C_i by
+        (1 - exp(-h/T_t)) of the excess)."""
+        xnext = np.array(xnext, dtype=float)
+        for i, law in enumerate(self.law):
+            s = u[i] - v[i]
+            if law == "none" or s == 0.0:
+                continue
+            c = C[i]
+            if law == "clamp":
+                dz, cv = float(self.W[i] @ (xnext - x)), float(c @ self.V[i])
+                if cv * dz * s < 0.0:
+                    xnext = xnext - dz * self.V[i]
+                continue
+            c2 = float(c @ c)
+            if c2 > 0.0:
+                xnext = xnext + (1.0 - math.exp(-h / self.tracking_time[i])) * s / c2 * c
+        return xnext
+
+    def derivative(self, C: np.ndarray, dx: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The continuous-time law on x' (no rate limit): clamp drops the integrator's part of x'
+        while it moves u_i further out; back-calculation adds s / (T_t |C_i|^2) C_i."""
+        for i, law in enumerate(self.law):
+            s = u[i] - v[i]
+            if law == "none" or s == 0.0:
+                continue
+            c = C[i]
+            if law == "clamp":
+                dz, cv = float(self.W[i] @ dx), float(c @ self.V[i])
+                if cv * dz * s < 0.0:
+                    dx = dx - dz * self.V[i]
+                continue
+            c2 = float(c @ c)
+            if c2 > 0.0:
+                dx = dx + s / (self.tracking_time[i] * c2) * c
+        return dx
+
+    def plant_input(self, u: np.ndarray) -> np.ndarray:
+        """What the plant FMU's equations see of u: saturated to [min, max]."""
+        return np.minimum(np.maximum(u, self.lower), self.upper) if self.active else u
+
+
 def _lambdify(args, expr):
     """A lambdified function on floats; plain `math` when it can, numpy otherwise."""
     fun = sp.lambdify(args, expr, modules="math")
@@ -186,6 +259,11 @@ def _compiled_loop(plant: Plant, controller: RealizedController, engine: str):
         raise SimulationError(f"unknown reference engine '{engine}' (one of {', '.join(ENGINES)})")
     if engine == "python":
         return None, "python"
+    if plant.input_limits:
+        if engine == "compiled":
+            raise SimulationError("reference kernel: the compiled kernel has no actuator limits; "
+                                  "use the python engine")
+        return None, "python (the compiled kernel has no actuator limits)"
     cached = _LOOPS.get(controller)
     if cached is not None and cached[0] is plant:
         return cached[1], "compiled"
@@ -204,6 +282,7 @@ class _PythonLoop:
 
     def __init__(self, fn: _LoopFunctions):
         self.fn = fn
+        self.actuators = _Actuators(fn.plant, fn.controller)
 
     def rhs(self, z, r, d):
         fn = self.fn
@@ -212,7 +291,10 @@ class _PythonLoop:
         A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
         e = r - y
         u = C @ xc + D @ e
-        return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
+        if not self.actuators.active:
+            return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
+        v, u = u, self.actuators.saturate(u, u, 0.0)
+        return np.concatenate([fn.f(x, u + fn.Bd @ d), self.actuators.derivative(C, A @ xc + B @ e, v, u)])
 
     def jac(self, z, r, d):
         # frozen rho: exact apart from the controller matrices' dependence on rho
@@ -392,9 +474,12 @@ def _assemble(kind, fn: _LoopFunctions, t, states, r, d, *, names, stats, y=None
     e = r - y
     if u is None:
         u = np.zeros((len(t), fn.nu))
+        actuators = _Actuators(fn.plant, fn.controller)
         for k in range(len(t)):
             A, B, C, D = fn.state_space(rho[k])
             u[k] = C @ xc[k] + D @ e[k]
+            if actuators.active:
+                u[k] = actuators.saturate(u[k], u[k], 0.0)
     return ReferenceResult(kind, np.asarray(t, float), x, xc, y, u, r, d, e, rho_raw, rho,
                            names, dict(stats))
 
@@ -441,6 +526,8 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
                          names=_names(plant, controller), stats=stats, y=y, u=u_rec,
                          rho_raw=rho_rec)
     xc = np.zeros(fn.nc)
+    actuators = _Actuators(plant, controller)
+    u_prev, h_prev = np.zeros(fn.nu), 0.0       # the controller FMU's rate-limit memory
     states = np.zeros((n, fn.nx + fn.nc))
     u_rec = np.zeros((n, fn.nu))
     rho_rec = np.zeros((n, len(fn.lower)))
@@ -462,12 +549,14 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
             A, B, C, D = fn.state_space(rho_prev)
             u = C @ xc + D @ e_prev
             A, B, C, D = fn.state_space(rho)
+        if actuators.active:
+            u = actuators.saturate(u, u_prev, h_prev)
         states[k, :fn.nx], states[k, fn.nx:] = x, xc
         u_rec[k], rho_rec[k] = u, rho_raw
         if k == n - 1:
             break
         t0, t1 = grid[k], grid[k + 1]
-        u_eff = u + fn.Bd @ d_all[k]
+        u_eff = actuators.plant_input(u) + fn.Bd @ d_all[k]
         # first_step = the whole interval: DOP853's error control shrinks it if needed, and the
         # default initial-step heuristic would cost 3-4 steps per interval
         sol = scipy.integrate.solve_ivp(lambda t, x: fn.f(x, u_eff), (t0, t1), x,  # noqa: B023
@@ -485,7 +574,13 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
                 zoh_cache.clear()
             zoh_cache[key] = zoh(A, B, h)
         Phi, Gamma = zoh_cache[key]
-        xc = Phi @ xc + Gamma @ e
+        if actuators.active:        # the controller's doStep: at this step's inputs (Jacobi too)
+            v = C @ xc + D @ e
+            u_now = actuators.saturate(v, u_prev, h_prev)
+            xc = actuators.anti_windup(C, xc, Phi @ xc + Gamma @ e, v, u_now, h)
+            u_prev, h_prev = u_now, h
+        else:
+            xc = Phi @ xc + Gamma @ e
         e_prev, rho_prev = e, rho
     stats = {"timing": timing, "step_size": step_size, "engine": engine_used, "plant_method": "DOP853",
              "rtol": rtol, "atol": atol, "nfev": int(nfev),

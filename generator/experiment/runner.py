@@ -20,6 +20,7 @@ reference's span, for every output; `rho_inside_P`, no communication step with r
 from __future__ import annotations
 
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase
 from .plots import plot_case
 from .runs import run_closed_loop
+from .saturation import saturation_warnings
 from .scenario import (
     CONTINUOUS_RTOL_AT_1E4,
     SAMPLED_DATA_RTOL,
@@ -140,6 +142,8 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
     and judge each run, draw one figure per case, write out_dir/experiment/summary.json and
     return the summary (`format_experiment_table` prints it)."""
     exp_dir = Path(out_dir) / "experiment"
+    for message in saturation_warnings(plant, plan):    # before the run: it cannot settle
+        warnings.warn(message, stacklevel=2)
     outcomes = run_cases(plant, fmus, controllers, exp_dir, plan, mode=mode, progress=progress,
                          continuous=continuous, workers=workers)
     runs, errors = [], []
@@ -185,6 +189,11 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -
     dev = rep.get("deviation") or {}
     y_names = [o.name for o in plant.outputs]
     scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names])
+    for name, lim in plant.input_limits.items():     # u within [min, max] at every sample
+        key = f"controller.{name}"
+        if key in result.values and len(result.time):
+            checks[f"{name}_within_limits"] = bool(np.min(result[key]) >= lim.min
+                                                   and np.max(result[key]) <= lim.max)
     inside = m["time_rho_outside"] == 0
     if inside:
         sd = dev.get("sampled_data")

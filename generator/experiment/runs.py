@@ -98,8 +98,10 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     report.update(_run_info(result, error=None))
     # raw scheduling values: the controller's outputs other than its control inputs
     # (rho_clipped is a counter, read at the end)
+    # (and the control inputs before the actuator limits, <u>_unsat, of a model with limits)
+    unsat = [f"{k}_unsat" for k in us if f"{k}_unsat" in result.values]
     rhos = [k for k in result.values if k.startswith("controller.") and k not in us
-            and k not in signal_keys]
+            and k not in signal_keys and k not in unsat]
     lower = upper = None
     if controller is not None:
         lower, upper = controller.incremental.lower, controller.incremental.upper
@@ -111,6 +113,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                               f"not {', '.join(r_names)} (one per measured output)")
     report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names], ys, us, rhos,
                                     [ref_sigs[r] for r in r_names], lower, upper, window)
+    if unsat:
+        report["metrics"]["time_saturated"] = time_saturated(result, us)
     if plant is not None and controller is not None:
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
@@ -134,6 +138,18 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                                                       "model/controller JSON for the FMUs")
     _write_run(out_dir, result, report, signal_keys)
     return report, result
+
+
+def time_saturated(result: CoSimResult, us: Sequence[str]) -> float:
+    """Seconds during which some control input is held at its actuator limit (u != u_unsat over
+    the step that starts at the sample): the bound of the guarantee does not hold then."""
+    if len(result.time) < 2:
+        return 0.0
+    saturated = np.zeros(len(result.time), dtype=bool)
+    for k in us:
+        if f"{k}_unsat" in result.values:
+            saturated |= result[k] != result[f"{k}_unsat"]
+    return float(np.sum(np.diff(result.time)[saturated[:-1]]))
 
 
 def _reference_inputs(plant: Plant | None) -> list[str] | None:

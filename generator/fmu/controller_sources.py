@@ -14,6 +14,7 @@ from ..errors import BuildError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 from ..model.names import controller_state_start_name, reference_input_name
 from ..model.plant import ActuatorLimits, Plant
+from ..synthesis.antiwindup import integrator_directions
 from ..synthesis.realization import RealizedController
 from .codegen import (
     FmuSources,
@@ -69,12 +70,15 @@ def _limit_literal(value: float) -> str:
     return c_double(value) if math.isfinite(value) else ("HUGE_VAL" if value > 0 else "-HUGE_VAL")
 
 
-def limits_context(output_names: Sequence[str], limits: Mapping[str, ActuatorLimits] | None) -> dict | None:
-    """The actuator limits of the controller's outputs as C initializers (None: no limits, and
-    the controller's C is the one without them)."""
+def limits_context(controller: RealizedController, limits: Mapping[str, ActuatorLimits] | None) -> dict | None:
+    """The actuator limits of the controller's outputs and its integrator directions
+    (synthesis/antiwindup.py) as C initializers (None: no limits, and the controller's C is the
+    one without them)."""
+    output_names = controller.incremental.output_names
     limits = {name: lim for name, lim in (limits or {}).items() if name in output_names}
     if not limits:
         return None
+    V, W = integrator_directions(controller)
     none = ActuatorLimits(anti_windup="none")
     per = [limits.get(name, none) for name in output_names]
     law = {"none": "AW_NONE", "clamp": "AW_CLAMP", "back_calculation": "AW_BACK_CALCULATION"}
@@ -84,6 +88,7 @@ def limits_context(output_names: Sequence[str], limits: Mapping[str, ActuatorLim
                 law=", ".join(law[v.anti_windup] for v in per),
                 tracking_time=", ".join(c_double(v.tracking_time) for v in per),
                 back_calculation=any(v.anti_windup == "back_calculation" for v in per),
+                V=c_matrix(V), W=c_matrix(W),
                 limited=[name for name in output_names if name in limits])
 
 
@@ -120,7 +125,7 @@ def controller_math_context(controller: RealizedController,
     ]
     lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
     upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
-    return dict(limits=limits_context(inc.output_names, limits), n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho,
+    return dict(limits=limits_context(controller, limits), n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho,
                 n_x=controller.n_states,
                 primal_form=controller.primal_form, measured=measured,
                 measured_used=any(m["used"] for m in measured), rho=rho, matrices=matrices,

@@ -3,6 +3,7 @@ realized controller -> verification."""
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 
@@ -36,6 +37,20 @@ def with_verification(inc: IncrementalController, verification: Verification
         return inc, realize(inc)
     inc = replace(inc, guarantee=inc.guarantee.with_sampled(verification.sampled))
     return inc, realize(inc)
+
+
+def limits_text(plant: Plant) -> str:
+    """The model's actuator limits in words, e.g. 'u <= 8 N, anti-windup clamp'."""
+    parts = []
+    for name, lim in plant.input_limits.items():
+        unit = next((f" {v.unit}" for v in plant.inputs if v.name == name and v.unit), "")
+        lo, hi = math.isfinite(lim.min), math.isfinite(lim.max)
+        bound = (f"{lim.min:g}{unit} <= {name} <= {lim.max:g}{unit}" if lo and hi else
+                 f"{name} <= {lim.max:g}{unit}" if hi else f"{name} >= {lim.min:g}{unit}")
+        if lim.rate_max:
+            bound += f", |d{name}/dt| <= {lim.rate_max:g}"
+        parts.append(f"{bound}, anti-windup {lim.anti_windup}")
+    return "; ".join(parts)
 
 
 def design_controller(plant: Plant, design: str, preset: str = "default", *, check: bool = True,
@@ -80,6 +95,8 @@ def design_controller(plant: Plant, design: str, preset: str = "default", *, che
     inc = build_controller(gp, result, design=design, preset=preset,
                            input_names=[o.name for o in plant.outputs],
                            output_names=[v.name for v in plant.inputs])
+    if plant.input_limits:
+        inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
     realized = realize(inc)
     t1 = time.perf_counter()
     ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size) \

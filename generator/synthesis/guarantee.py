@@ -105,6 +105,7 @@ class Guarantee:
     sampled: SampledDataFigure | None = None
     region: str = REGION
     time_domain: str = TIME_DOMAIN
+    saturation: str = ""               # the actuator limits of the model ("" : none)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -127,6 +128,11 @@ class Guarantee:
 
     def with_sampled(self, figure: SampledDataFigure | None) -> Guarantee:
         return replace(self, sampled=figure)
+
+    def with_saturation(self, limits: str) -> Guarantee:
+        """The record of a plant with actuator limits (`limits`, e.g. 'u <= 8'): the bound is
+        for the unsaturated loop and does not hold while an actuator saturates."""
+        return replace(self, saturation=limits)
 
     # ---- the texts: every output says this and nothing more ----------------------------------
 
@@ -155,6 +161,9 @@ class Guarantee:
                  f"{self.time_domain}"]
         if self.lmi_points:
             parts.append(self.lmi_points)
+        if self.saturation:
+            parts.append(f"not while an actuator saturates ({self.saturation}): the bound is for the "
+                         f"unsaturated loop, and each run records its time saturated")
         if self.sampled is not None and with_sampled:
             parts.append(f"as the FMU runs it: {self.sampled.text()}")
         return "; ".join(parts)
@@ -166,6 +175,7 @@ class Guarantee:
                 "region": self.region, "time_domain": self.time_domain,
                 "lmi_points": self.lmi_points, "campaign_kind": self.campaign_kind,
                 "sampled_data": None if self.sampled is None else self.sampled.to_json(),
+                **({"saturation": self.saturation} if self.saturation else {}),
                 "text": self.text()}
 
     @classmethod
@@ -177,7 +187,8 @@ class Guarantee:
                    lmi_points=str(d.get("lmi_points", "")),
                    sampled=None if s is None else SampledDataFigure.from_json(s),
                    region=str(d.get("region", REGION)),
-                   time_domain=str(d.get("time_domain", TIME_DOMAIN)))
+                   time_domain=str(d.get("time_domain", TIME_DOMAIN)),
+                   saturation=str(d.get("saturation", "")))
 
 
 def rate_scope_of(options: Mapping) -> tuple[str, float | None]:

@@ -331,3 +331,51 @@ def test_default_step_is_the_fmus(exported, tmp_path, monkeypatch):
     assert cli_main(["export", "c", "--fmus", str(fmus), "--step-size", "0.002"]) == 0
     assert "#define DUFFING_LI2_STEP_SIZE 0.002 " in (tmp_path / "duffing_li2_c" / "duffing_li2.h").read_text()
     assert os.path.isfile(lib / "duffing_li2.h")
+
+
+# --------------------------------------------------------------------------------------------
+# actuator limits: the export saturates and winds up (or not) as the FMU does, bit for bit
+# --------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def exported_limited(tmp_path_factory, designs):
+    """The Duffing with u <= 8 N: li2 with clamp, l2 with back-calculation (FMU, JSON, library)."""
+    import copy
+    import warnings
+
+    from generator.fmu.build import build_controller_fmu
+    from generator.interop.controller_json import write_controller_json
+    from generator.model import model_from_dict
+    from generator.synthesis.design import design_controller
+    out = {}
+    for design, law in (("li2", "clamp"), ("l2", "back_calculation")):
+        data = copy.deepcopy(designs.plant("duffing").to_dict())
+        data["inputs"]["u"].update(max=8.0, anti_windup=law)
+        plant = model_from_dict(data)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            inc, realized, report = design_controller(plant, design, check=False)
+        fmus = tmp_path_factory.mktemp(f"fmus_{law}")
+        build_controller_fmu(realized, plant, fmus / f"duffing_{design}_controller.fmu")
+        write_controller_json(fmus / f"duffing_{design}_controller.json", inc, plant,
+                              report.generalized_plant, None)
+        lib = tmp_path_factory.mktemp(f"c_{law}") / f"duffing_{design}"
+        assert cli_main(["export", "c", "--fmus", str(fmus), "--design", design, "--out", str(lib)]) == 0
+        out[design] = (fmus, lib)
+    return out
+
+
+@pytest.mark.skipif(GCC is None, reason="gcc is not installed")
+@pytest.mark.parametrize("design", DESIGNS)
+def test_limited_export_bit_identical_to_the_fmu(exported_limited, design, tmp_path):
+    fmus, lib = exported_limited[design]
+    header = (lib / f"duffing_{design}.h").read_text()
+    assert f"void duffing_{design}_u_unsat(" in header
+    inputs = _inputs(20_000)
+    fmu = _run_fmu(fmus / f"duffing_{design}_controller.fmu", inputs, tmp_path / "fmu")
+    ours = _run_library(lib, f"duffing_{design}", inputs)
+    assert np.max(fmu[:, 0]) == 8.0 and np.mean(fmu[:, 0] == 8.0) > 0.1     # saturated often
+    assert np.array_equal(fmu.view(np.uint64), ours.view(np.uint64))
+    for path in _library_sources(lib):
+        _gcc(*STRICT, "-O2", f"-DDUFFING_{design.upper()}_FLOAT", "-c", str(path), "-o",
+             str(tmp_path / (path.stem + ".o")), cwd=lib)
