@@ -1,4 +1,4 @@
-"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export.
+"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export, report.
 
 This module owns argparse and every line printed; it calls the library (`generator`'s public
 API) with explicit keyword arguments. User errors (LpvFmuError, a bad command line, an OS error
@@ -19,16 +19,13 @@ import warnings
 from pathlib import Path
 
 from . import __version__
-from .designs import DESIGN_NAMES
-from .errors import LpvFmuError
+from .designs import DEFAULT_DESIGN, DESIGN_NAMES
+from .errors import LpvFmuError, UsageError
 from .experiment.scenario import PAPER, WINDOW
+from .interop.engine_c import ENGINES
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
-
-
-class UsageError(LpvFmuError):
-    """A bad command line: argparse's message or an option that fails its check."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,7 +98,7 @@ _MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
 def print_design(report, inc, file=None) -> None:
     """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
-    print(f"design {inc.design}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
+    print(f"design {inc.design.name}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
     print(f"guarantee: {inc.guarantee.text(with_sampled=False)}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",
           file=file)
@@ -195,7 +192,9 @@ def cmd_generate(args) -> int:
     plant = _load_plant(args.model)
     # the experiment's signals and options checked before any synthesis
     plan = experiment_plan(plant, stop_time=args.stop_time, step_size=args.step_size)
-    designs = DESIGN_NAMES if args.design == "both" else (args.design,)
+    # "both" (the default): every registered design the model declares
+    designs = (tuple(d for d in DESIGN_NAMES if d in plant.designs) if args.design == "both"
+               else (args.design,))
     ok = True
     # every design synthesized and verified before anything is written
     designed = {}
@@ -226,7 +225,21 @@ def cmd_generate(args) -> int:
         summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, Path(args.out))
         print(format_experiment_summary(summary))
         ok &= bool(summary.get("passed", True))
+    _write_report(args.out)
     return 0 if ok else 1
+
+
+def _write_report(folder) -> None:
+    from .report import write_report
+    t = time.perf_counter()
+    written = write_report(folder)
+    print(f"wrote {written.page} ({time.perf_counter() - t:.2f} s; figures in "
+          f"{written.page.parent / 'design'})")
+
+
+def cmd_report(args) -> int:
+    _write_report(args.folder)
+    return 0
 
 
 def cmd_simulate(args) -> int:
@@ -235,7 +248,7 @@ def cmd_simulate(args) -> int:
     report = simulate(args.plant, args.controller, out, reference=args.reference,
                             disturbance=args.disturbance, stop_time=args.stop_time,
                             step_size=args.step_size, mode=args.mode, model=args.model,
-                            progress=False if args.no_progress else None)
+                            progress=False if args.no_progress else None, engine=args.engine)
     m = report["metrics"]
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
     print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
@@ -272,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Synthesize the L2 (primal) or Li2 (incremental) LPV controller of a "
                        "model, verify it on a fine grid and write <out>/<model>_<design>_controller.json.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2", help="default: li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_synthesize)
@@ -314,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", default="constant:0",
                    help="physical input disturbance d_in, same syntax (default constant:0)")
     p.add_argument("--mode", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--engine", choices=ENGINES, default="fmpy",
+                   help="co-simulation engine: fmpy (the reference master, default) or c (the "
+                        "compiled engine, the same trajectory)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
@@ -323,7 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "controller as a standalone C99 library (no FMI, no allocation, no stdio).")
     p.add_argument("kind", choices=("ssp", "container", "mat", "c"))
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN)
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
     p.add_argument("--reference", default=PAPER.reference,
                    help=f"reference signal of the exported loop (default {PAPER.reference})")
@@ -338,6 +354,14 @@ def build_parser() -> argparse.ArgumentParser:
                                  "_controller.mat in the current folder); 'c': the library's folder "
                                  "(default <model>_<design>_c)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("report", help="(re)build DIR/report.html from a generate or campaign output",
+                       description="Build DIR/report.html, one self-contained page (the model, each "
+                       "design's guarantee, verification and frozen-rho frequency responses, the "
+                       "experiment, the campaign), from the files 'lpvfmu generate' or 'lpvfmu "
+                       "campaign' wrote in DIR; the frozen-rho figures also as DIR/design/*.png.")
+    p.add_argument("folder", metavar="DIR", help="a generate --out or campaign --out folder")
+    p.set_defaults(func=cmd_report)
 
     from .campaign.cli import add_campaign_parser
     add_campaign_parser(sub)

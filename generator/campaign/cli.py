@@ -6,7 +6,8 @@ import argparse
 import logging
 import math
 
-from ..designs import DESIGN_NAMES
+from ..designs import DEFAULT_DESIGN, DESIGN_NAMES
+from ..interop.engine_c import ENGINES
 from .options import (
     DEFAULT_PAIRS,
     DEFAULT_SAMPLES,
@@ -28,7 +29,7 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
                    "oscillator (the FMUs in --fmus must come from it)")
     p.add_argument("--fmus", default="fmus", help="folder with the generated FMUs and "
                    "controller JSON (default fmus/)")
-    p.add_argument("--design", choices=DESIGN_NAMES, default="li2", help="default: li2")
+    p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--pairs", type=int, default=DEFAULT_PAIRS,
                    help=f"random signal pairs (default {DEFAULT_PAIRS})")
     p.add_argument("--workers", type=int, help="local worker processes (default: CPU count); "
@@ -54,6 +55,9 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--disturbance-max", type=float, metavar="D",
                    help="bound of |d_in| (default 5 |W3|)")
     p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--engine", choices=ENGINES, default="c",
+                   help="co-simulation engine of the runs: c (compiled, default) or fmpy (the "
+                        "reference master); the worst case is re-run through both")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=campaign_command)
     return p
@@ -72,9 +76,11 @@ def campaign_command(args) -> int:
                        parameters=args.parameters, samples=args.samples, seed=args.seed,
                        stop_time=args.stop_time, step_size=args.step_size,
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
-                       out_dir=args.out, progress=not args.no_progress)
+                       out_dir=args.out, progress=not args.no_progress, engine=args.engine)
     print(format_summary(res.summary))
-    print(f"wrote {', '.join(str(p) for p in res.files)}")
+    from ..report import write_report
+    page = write_report(args.out).page
+    print(f"wrote {', '.join(str(p) for p in res.files)}, {page}")
     return 1 if res.passed is False else 0
 
 
@@ -111,5 +117,14 @@ def format_summary(s: dict) -> str:
     lines.append(f"engine: {e['kind']} ({e['workers']} workers), {e['tasks_computed']} tasks "
                  f"computed, {e['tasks_cached']} from the cache, {e['tasks_resubmitted']} "
                  f"resubmitted; {s['wall_time']['total']:.1f} s")
+    check = e.get("engine_check")
+    if check and "identical" in check:
+        lines.append(f"co-simulation engine {e.get('cosimulation')}; the worst case re-run "
+                     f"through both engines: " + ("identical trajectories" if check["identical"]
+                     else f"max |difference| {check['max_abs_difference']:.3g} (relative "
+                          f"{check['max_rel_difference']:.3g})"))
+    elif check:
+        lines.append(f"co-simulation engine {e.get('cosimulation')}; engine check skipped: "
+                     f"{check['skipped']}")
     lines.append(s["verdict"]["text"])
     return "\n".join(lines)

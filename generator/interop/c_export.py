@@ -67,7 +67,7 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
     if not (math.isfinite(step_size) and step_size > 0):
         raise ExportError(f"--step-size {step_size!r}: the step period must be positive and finite")
     inc = controller.incremental
-    p = library_prefix(model, inc.design)
+    p = library_prefix(model, inc.design.name)
     P = p.upper()
     math_context = controller_math_context(controller, limits)
     calls = set()
@@ -82,9 +82,9 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
     library_sources = [f"{p}.c", f"{p}_zoh.c"]
     component = dict(
         math_context,
-        title=f"{model} {inc.design} controller",
+        title=f"{model} {inc.design.name} controller",
         header_lines=controller_header_lines(
-            controller, f"Standalone C99 library of the {model} {inc.design} controller "
+            controller, f"Standalone C99 library of the {model} {inc.design.name} controller "
                         f"(lpvfmu export c, h = {c_double(step_size)} s)", source),
         step_size=c_double(step_size),
         input_doc="measured outputs " + ", ".join(inc.input_names) + " and their references",
@@ -92,7 +92,7 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
         rho_list=", ".join(f"{n} = {e}" for n, e in zip(inc.scheduling_names, inc.scheduling_maps)) or "none",
         state_doc=", ".join(states),
         math_functions=functions, library_sources=library_sources, json_name=json_name,
-        design_line=f"design {inc.design}, preset {inc.preset}, gamma = {inc.gamma:.6g}",
+        design_line=f"design {inc.design.name}, preset {inc.preset}, gamma = {inc.gamma:.6g}",
         unsat_list=[unsaturated_output_name(u) for u in limited],
         limits_doc="; ".join(f"{u} in [{limits[u].min:g}, {limits[u].max:g}]"
                              + (f", |du/dt| <= {limits[u].rate_max:g}" if limits[u].rate_max else "")
@@ -136,9 +136,12 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
         raise ExportError(f"{json_path}: not found; the C export reads the controller JSON written by "
                           f"'lpvfmu generate' or 'lpvfmu synthesize' (--fmus names their folder)")
     _, realized = load_controller_json(json_path)
+    if getattr(realized.incremental.design, "structure", "") == "injection":
+        raise ExportError(f"{json_path}: the C export covers the l2 and li2 designs; "
+                          f"'{realized.incremental.design.name}' is not exported yet")
     limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
-    if realized.incremental.design != design:
-        raise ExportError(f"{json_path}: holds the design '{realized.incremental.design}', not '{design}'")
+    if realized.incremental.design.name != design:
+        raise ExportError(f"{json_path}: holds the design '{realized.incremental.design.name}', not '{design}'")
     source = json.loads(json_path.read_text()).get("source")
     if source:
         source = Path(str(source)).name       # no path of the build machine in the sources

@@ -214,7 +214,7 @@ class Plant:
         """The actuator limits by control input name (inputs without limits are absent)."""
         return {v.name: v.limits for v in self.inputs if getattr(v, "limits", None) is not None}
 
-    def scheduling_in_states(self, design: str) -> sp.Matrix:
-        """psi(h2(x)): the scheduling map of `design` written in the states."""
+    def scheduling_in_states(self, declaration: DesignSpec) -> sp.Matrix:
+        """psi(h2(x)): the scheduling map of a design (its declaration in this model) in the states."""
         sub = dict(zip(self.y, self.h2))
-        return sp.Matrix([self.numeric(s.map).subs(sub) for s in self.designs[design].scheduling])
+        return sp.Matrix([self.numeric(s.map).subs(sub) for s in declaration.scheduling])

@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Mapping
 
-from ..designs import design_of
+from ..designs import Design
 from ..errors import SynthesisError
 
 KINDS = ("l2_gain", "velocity_gain", "incremental_gain")
@@ -203,11 +203,11 @@ def rate_scope_of(options: Mapping) -> tuple[str, float | None]:
     return "frozen", None
 
 
-def guarantee_of(design: str, options: Mapping, lmi_points: str = "") -> Guarantee:
+def guarantee_of(design: Design, options: Mapping, lmi_points: str = "") -> Guarantee:
     """The record of `design` synthesized with `options` (a SynthesisOptions as a dict;
     `SynthesisOptions.guarantee` adds where the LMIs were imposed)."""
     scope, nu = rate_scope_of(options)
-    return Guarantee(kind=design_of(design).guarantee_kind, rate_scope=scope, rate_bound=nu,
+    return Guarantee(kind=design.guarantee_kind, rate_scope=scope, rate_bound=nu,
                      lmi_points=lmi_points)
 
 
