@@ -259,11 +259,6 @@ def _compiled_loop(plant: Plant, controller: RealizedController, engine: str):
         raise SimulationError(f"unknown reference engine '{engine}' (one of {', '.join(ENGINES)})")
     if engine == "python":
         return None, "python"
-    if plant.input_limits:
-        if engine == "compiled":
-            raise SimulationError("reference kernel: the compiled kernel has no actuator limits; "
-                                  "use the python engine")
-        return None, "python (the compiled kernel has no actuator limits)"
     cached = _LOOPS.get(controller)
     if cached is not None and cached[0] is plant:
         return cached[1], "compiled"

@@ -22,6 +22,7 @@ import atexit
 import ctypes
 import functools
 import hashlib
+import math
 import os
 import re
 import shutil
@@ -37,7 +38,9 @@ from ..errors import BuildError, SimulationError
 from ..fmu.build import c_compiler, object_cache_dir
 from ..fmu.codegen import template
 from ..fmu.platforms import compiler_version
-from ..model.plant import Plant
+from ..fmu.text import c_double, c_matrix
+from ..model.plant import ActuatorLimits, Plant
+from ..synthesis.antiwindup import integrator_directions
 from ..synthesis.realization import RealizedController
 
 C_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror")
@@ -116,8 +119,31 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
         "hx_code": _assignments(list(hx), [f"hx_[{i}]" for i in range(ny * nx)], x_names),
         "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))],
                                  {s: f"y_[{i}]" for i, s in enumerate(ysyms)}),
+        "limits": _limits_context(plant, controller),
     }
     return template("reference/closed_loop.c.j2").render(**context)
+
+
+def _limits_context(plant: Plant, controller: RealizedController) -> dict | None:
+    """The actuator limits as the kernel's constants (None: none, and the kernel's C is the one
+    without them); the integrator directions from synthesis/antiwindup.py."""
+    limits = plant.input_limits
+    if not limits:
+        return None
+    none = ActuatorLimits(anti_windup="none")
+    per = [limits.get(v.name, none) for v in plant.inputs]
+
+    def bound(value: float) -> str:
+        return c_double(value) if math.isfinite(value) else ("HUGE_VAL" if value > 0 else "-HUGE_VAL")
+
+    law = {"none": "0", "clamp": "1", "back_calculation": "2"}
+    V, W = integrator_directions(controller)
+    return {"nc": controller.n_states, "lower": ", ".join(bound(v.min) for v in per),
+            "upper": ", ".join(bound(v.max) for v in per),
+            "rate": ", ".join(c_double(v.rate_max or 0.0) for v in per),
+            "law": ", ".join(law[v.anti_windup] for v in per),
+            "tracking_time": ", ".join(c_double(v.tracking_time) for v in per),
+            "V": c_matrix(V), "W": c_matrix(W)}
 
 
 @functools.lru_cache(maxsize=None)

@@ -86,3 +86,18 @@ def test_controller_fmu_of_a_model_without_limits_is_unchanged():
     assert "saturated_output" not in model_c and "anti_windup" not in model_c
     limited = generate_controller_sources(realized, _limited("clamp"))
     assert "u_unsat" in {v.name for v in limited.variables}
+
+
+@pytest.mark.parametrize("law, design", [("clamp", "li2"), ("back_calculation", "l2")])
+def test_reference_engines_agree_with_limits(limited_fmus, law, design):
+    """The compiled kernel and the Python engine apply the same limits and laws."""
+    from generator.experiment.reference import continuous_reference, sampled_data_reference
+    plant, controllers, _ = limited_fmus[law]
+    kw = dict(reference="step:0:0.5:5", disturbance=6.0, stop_time=6.0)
+    fast = sampled_data_reference(plant, controllers[design], step_size=H, engine="compiled", **kw)
+    slow = sampled_data_reference(plant, controllers[design], step_size=H, engine="python", **kw)
+    assert fast.stats["engine"] == "compiled" and np.max(fast.u) == U_MAX
+    assert np.max(np.abs(fast.y - slow.y)) <= 1e-9
+    fast = continuous_reference(plant, controllers[design], engine="compiled", **kw)
+    slow = continuous_reference(plant, controllers[design], engine="python", **kw)
+    assert np.max(fast.u) == U_MAX and np.max(np.abs(fast.y - slow.y)) <= 1e-6
