@@ -2,8 +2,8 @@
 and whole campaigns on a real Dask cluster (a `dask scheduler` and two `dask worker` processes
 on 127.0.0.1), including a worker killed mid-campaign and every kind of bad input.
 
-The FMUs are generated once per module by the CLI (Duffing, both designs, `--lyapunov constant
---points vertices`: the guarantee for any rate of rho)."""
+The FMUs are built once per module as `lpvfmu generate` builds them (Duffing, both designs,
+`--lyapunov constant --points vertices`: the guarantee for any rate of rho)."""
 
 from __future__ import annotations
 
@@ -45,11 +45,15 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTH
 # ------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("campaign_fmus")
-    subprocess.run([sys.executable, "-m", "generator", "generate", "--lyapunov", "constant",
-                    "--points", "vertices", "--no-check", "--out", str(out)],
-                   check=True, env=ENV, cwd=out, stdout=subprocess.DEVNULL, timeout=600)
+def fmus(designs, tmp_path_factory) -> Path:
+    """What `lpvfmu generate --lyapunov constant --points vertices --no-check` writes for the
+    campaign (the plant FMU, both controllers' FMU and JSON), by the library calls it makes:
+    the designs synthesized and verified once per session (tests/synthesis shares them)."""
+    from generator.workflow import build_fmus
+    out = tmp_path_factory.mktemp("campaign_fmus") / "fmus"
+    designed = {d: designs.get(d, "default", lyapunov="constant", points="vertices") for d in ("l2", "li2")}
+    assert all(report.verification.passed for _, _, report in designed.values())
+    build_fmus(designs.plant(), designed, out)
     return out
 
 
@@ -129,6 +133,7 @@ def weights():
     return realize_weight(p.wiring.W1[0]), realize_weight(p.wiring.W2[0])
 
 
+@pytest.mark.slow
 def test_exact_norm_of_piecewise_affine_input_matches_fine_simulation(weights):
     """W1 (near-integrator) on a piecewise-affine e: against lsim on a 400x finer grid."""
     h, n = 1e-3, 3000
@@ -219,6 +224,7 @@ def test_steps_switch_on_the_grid_and_hold():
     assert r[500, 0] == -0.2 and np.all(d == 0)
 
 
+@pytest.mark.slow
 def test_default_reference_bound_keeps_rho_in_P(fmus):
     """rho = y^2 in P = [0, 2]: |y| <= sqrt(2); the default bound is half of it."""
     from generator.campaign.inputs import load_inputs, output_half_range
@@ -267,6 +273,7 @@ def test_parameter_ranges_refused(text, message):
 # model / FMU mismatch
 # ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_model_with_other_numbers_is_refused(fmus, tmp_path):
     text = (ROOT / "generator" / "model" / "duffing.toml").read_text()
     assert "k2 = 5.0" in text
@@ -281,6 +288,7 @@ def test_model_with_other_numbers_is_refused(fmus, tmp_path):
         load_inputs(model=renamed, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
 
 
+@pytest.mark.slow
 def test_swapped_files_are_refused(fmus, tmp_path):
     from generator.campaign.inputs import load_inputs
     mixed = tmp_path / "mixed"
@@ -323,6 +331,7 @@ def _campaign_args(fmus, out, *extra):
             "--no-progress", "--out", str(out), *extra]
 
 
+@pytest.mark.slow
 def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys):
     """A small campaign through --scheduler: the files with the named fields, ratios that
     respect gamma (with u interpolated between samples: no ZOH staircase in W2 u), and a rerun
@@ -365,6 +374,17 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     assert (out / "campaign.csv").read_text() == before
 
 
+def _workers_of(tasks: Path) -> set[str]:
+    found = set()
+    for f in tasks.glob("pair-*.json"):
+        try:
+            found.add(json.loads(f.read_text())["worker"])
+        except (ValueError, KeyError):          # being written
+            pass
+    return found
+
+
+@pytest.mark.slow
 def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
     """SIGKILL one of the two workers while the campaign runs: its tasks rerun on the other,
     every pair's result is there exactly once and equals a run without any failure."""
@@ -377,7 +397,9 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
         env=ENV, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     tasks = out / "tasks"
     t0 = time.monotonic()
-    while len(list(tasks.glob("pair-*.json"))) < 3:
+    # kill once both workers have delivered (under load one may start late and would otherwise
+    # be killed before it did anything)
+    while len(list(tasks.glob("pair-*.json"))) < 3 or len(_workers_of(tasks)) < 2:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - t0 < 300
         time.sleep(0.05)
@@ -415,6 +437,7 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
         assert float(row["ratio"]) == res["pair"]["ratio"]
 
 
+@pytest.mark.slow
 def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     """The default engine (a LocalCluster), the worst-case search within its budget and a
     parameter Monte Carlo whose samples equal a direct evaluation."""
@@ -462,6 +485,7 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
 # bad input: one line, exit code 2, nothing written
 # ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra, message", [
     (["--pairs", "0"], "--pairs: must be an integer >= 1, got 0"),
     (["--pairs", "2", "--parameters", "mass=±20%"], "--parameters: unknown parameter 'mass'"),

@@ -24,6 +24,7 @@ def test_failed_verification_writes_nothing(tmp_path, capsys, failing_verificati
     assert not out.exists() or list(out.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_force_writes_the_unverified_set_labelled(tmp_path, capsys, failing_verification):
     out = tmp_path / "out"
     code = main(["generate", "--design", "l2", "--no-check", "--force", "--out", str(out)])

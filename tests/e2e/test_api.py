@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 
+import pytest
 from testkit import ROOT
 
 import generator
@@ -27,6 +28,7 @@ def test_unknown_attribute_is_an_attribute_error():
         raise AssertionError("expected AttributeError")
 
 
+@pytest.mark.slow
 def test_api_example_runs_the_main_job(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / "api_example.py"), "--out",
                            str(tmp_path / "out"), "--stop-time", "6"], capture_output=True,

@@ -4,7 +4,6 @@ reference simulations, and the verdicts the README states."""
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -14,17 +13,15 @@ from testkit import EXAMPLES
 from generator.experiment.cases import experiment_plan
 from generator.experiment.job import format_experiment_summary, run_model_experiment
 from generator.model import load_model
-from generator.synthesis.design import design_controller
 from generator.workflow import build_fmus
 
 
-def run_example(name: str, out: Path, *, stop_time: float | None = None, **overrides) -> dict:
-    """`lpvfmu generate examples/<name>.toml` through the library, the designs verified."""
-    plant = load_model(EXAMPLES / f"{name}.toml")
+def run_example(designs, name: str, out: Path, *, stop_time: float | None = None, **overrides) -> dict:
+    """`lpvfmu generate examples/<name>.toml` through the library, the designs verified (the
+    session's: the pendulums' are shared with tests/synthesis and tests/fmu)."""
+    plant = designs.plant(name)
     plan = experiment_plan(plant, stop_time=stop_time)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)   # 'optimal_inaccurate': verify decides
-        designed = {d: design_controller(plant, d, **overrides) for d in plant.designs}
+    designed = {d: designs.get(d, "default", model=name, **overrides) for d in plant.designs}
     for design, (_, _, report) in designed.items():
         assert report.verification.passed, (design, [c for c in report.verification.checks()
                                                      if c.state == "fail"])
@@ -39,18 +36,21 @@ def verdicts(summary: dict) -> dict[str, dict]:
     return {f"{r['design']}_{r['case']}": r["verdicts"] for r in summary["runs"]}
 
 
-def test_pendulum(tmp_path):
-    summary = run_example("pendulum", tmp_path)
+@pytest.mark.slow
+def test_pendulum(designs, tmp_path):
+    summary = run_example(designs, "pendulum", tmp_path)
     assert set(verdicts(summary)) == {"l2_d0", "l2_d2", "li2_d0", "li2_d2"}
     assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
 
 
-def test_cubic_pendulum(tmp_path):
-    summary = run_example("cubic_pendulum", tmp_path)
+@pytest.mark.slow
+def test_cubic_pendulum(designs, tmp_path):
+    summary = run_example(designs, "cubic_pendulum", tmp_path)
     assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
 
 
-def test_inverted_pendulum_open_loop_unstable(tmp_path):
+@pytest.mark.slow
+def test_inverted_pendulum_open_loop_unstable(designs, tmp_path):
     plant = load_model(EXAMPLES / "inverted_pendulum.toml")
     # unstable about the upright position: the model's own linearization at x = 0, u = 0 has a
     # pole in the right half-plane, at -c/2 + sqrt(c^2/4 + g/l) with c = b/(m l^2) (2.89 rad/s)
@@ -61,17 +61,17 @@ def test_inverted_pendulum_open_loop_unstable(tmp_path):
     c = p["b"] / (p["m"] * p["l"] ** 2)
     unstable = max(np.linalg.eigvals(A).real)
     assert unstable > 2.0 and abs(unstable - (-c / 2 + np.sqrt(c ** 2 / 4 + p["g"] / p["l"]))) <= 1e-12
-    summary = run_example("inverted_pendulum", tmp_path)
+    summary = run_example(designs, "inverted_pendulum", tmp_path)
     assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
     for run in summary["runs"]:
         assert run["deviation"]["sampled_data"]["max_abs_dy"] <= 1e-9
 
 
 @pytest.mark.slow
-def test_coupled_duffing_mimo(tmp_path):
+def test_coupled_duffing_mimo(designs, tmp_path):
     # the LMIs on the 4 vertices of P (affine in rho, so they hold on all of P); the default
     # 5x5 grid takes about 80 s of clarabel time per design on this machine
-    summary = run_example("coupled_duffing", tmp_path, points="vertices")
+    summary = run_example(designs, "coupled_duffing", tmp_path, points="vertices")
     assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
     run = summary["runs"][0]
     assert set(run["metrics"]["per_output"]) == {"y1", "y2"}
@@ -81,11 +81,12 @@ def test_coupled_duffing_mimo(tmp_path):
                                  "v2", "u1", "u2", "rho1", "rho2"]
 
 
-def test_mass_chain_ten_states(tmp_path):
+@pytest.mark.slow
+def test_mass_chain_ten_states(designs, tmp_path):
     plant = load_model(EXAMPLES / "mass_chain.toml")
     assert len(plant.states) == 10
     # a fast variant: the first 20 s of the 40 s experiment
-    summary = run_example("mass_chain", tmp_path, stop_time=20.0)
+    summary = run_example(designs, "mass_chain", tmp_path, stop_time=20.0)
     assert set(verdicts(summary)) == {"l2_d0", "l2_d2", "li2_d0", "li2_d2"}
     assert all(v["rho_inside_P"] for v in verdicts(summary).values())
     # 12 states in the generalized plant; gamma measured 0.861 (l2) and 0.917 (li2)

@@ -99,6 +99,7 @@ def test_claim_is_decided_from_the_numbers():
 # process sensitivity of the L2 loop at frozen rho
 # ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_process_sensitivity_respects_the_l2_bound(built):
     plant, controllers, _ = built
     # the LMIs hold on the 11-point grid of P: there the frozen loop's weighted gain <= gamma,
@@ -426,6 +427,7 @@ def test_tracking_verdict_scales():
     assert tracks({"max_abs_e_last": 0.1, "reference_span": 0.0}) is None
 
 
+@pytest.mark.slow
 def test_parallel_runs_give_the_same_results_as_serial(built, tmp_path):
     plant, controllers, fmus = built
     plan = experiment_plan(load_model(write_model(tmp_path, USER_TABLE)), stop_time=3.0)
@@ -451,6 +453,7 @@ def _generate(argv):
     return main(["generate", *argv])
 
 
+@pytest.mark.slow
 def test_generate_runs_a_users_experiment(tmp_path, capsys):
     """The issue's acceptance table (a short variant: --stop-time 4)."""
     model = write_model(tmp_path, USER_TABLE)
@@ -482,6 +485,7 @@ def test_generate_runs_a_users_experiment(tmp_path, capsys):
     assert not (exp / "tracking_disturbance.png").exists()
 
 
+@pytest.mark.slow
 def test_generate_without_experiment_prints_the_default(tmp_path, capsys):
     model = write_model(tmp_path, "")
     out = tmp_path / "out"

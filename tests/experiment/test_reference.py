@@ -205,6 +205,7 @@ def test_mismatched_controller_and_plant():
                                step_size=0.01)
 
 
+@pytest.mark.slow
 def test_lsoda_agrees_with_radau_on_the_li2_loop(artifacts):
     plant, controllers, _ = artifacts
     t = np.linspace(0, 2.5, 251)
@@ -332,6 +333,7 @@ def test_kernel_plant_integrator_works_harder_for_a_tighter_tolerance():
 # the engines agree on nonlinear loops
 # ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("design, dist, timing", [("l2", 0.0, "gauss-seidel"),
                                                   ("li2", 6.0, "gauss-seidel"),
                                                   ("li2", 6.0, "jacobi")])
@@ -355,6 +357,7 @@ def test_engines_agree_on_the_duffing_loops(design, dist, timing, artifacts):
         assert np.max(np.abs(c.u - d.u)) <= 1e-7 * np.max(np.abs(d.u))
 
 
+@pytest.mark.slow
 def test_engines_agree_on_the_pendulum(designs):
     plant = designs.plant("pendulum")
     for design in ("l2", "li2"):
@@ -420,6 +423,7 @@ def two_by_two_controller():
     return realize(inc)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("disturbances", ["one", "none"])
 def test_engines_agree_on_a_two_by_two_plant(tmp_path, disturbances):
     text = TWO_BY_TWO.format(disturbances='[disturbances.d1]\nadds_to = "u2"'

@@ -220,6 +220,7 @@ def test_c_controller_matrices_match_python(kind, tmp_path, duffing, controller_
     assert worst_relative_error(realized, rhos, c_state_space(realized, rhos, tmp_path, duffing)) <= 1e-10
 
 
+@pytest.mark.slow
 @pytest.mark.needs_cc
 @pytest.mark.parametrize("design", ["l2", "li2"])
 @pytest.mark.parametrize("model", ["pendulum", "cubic_pendulum"])

@@ -91,9 +91,10 @@ def example_fmu(designs, built_fmu, model, design, fmi_version):
     return built_fmu(design, fmi_version, model), designs.get(design, model=model, check=False)[1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmi_version", VERSIONS)
 @pytest.mark.parametrize("design", ["l2", "li2"])
-@pytest.mark.parametrize("model", ["pendulum", pytest.param("cubic_pendulum", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("model", ["pendulum", "cubic_pendulum"])
 def test_example_controllers_match_exact_zoh(model, design, fmi_version, designs, built_fmu):
     """Other plants (sinc in the pendulum's l2 map; two scheduling variables in the cubic
     pendulum's): fmpy.simulate_fmu against the exact ZOH, and the raw scheduling outputs."""

@@ -213,6 +213,7 @@ def _cache_entries(cache):
     return sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
 
 
+@pytest.mark.slow
 def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch, duffing, controller_of):
     cache = tmp_path / "cache"
     monkeypatch.setenv(CACHE_ENV, str(cache))
@@ -234,6 +235,7 @@ def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch,
         assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
 
 
+@pytest.mark.slow
 def test_damaged_cache_entry_is_rebuilt(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     monkeypatch.setenv(CACHE_ENV, str(cache))
@@ -246,6 +248,7 @@ def test_damaged_cache_entry_is_rebuilt(tmp_path, monkeypatch):
     assert result["time"][-1] == pytest.approx(0.01)
 
 
+@pytest.mark.slow
 def test_unusable_or_disabled_cache_still_builds(tmp_path, monkeypatch):
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("x")
@@ -260,6 +263,7 @@ def test_unusable_or_disabled_cache_still_builds(tmp_path, monkeypatch):
         assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
 
 
+@pytest.mark.slow
 def test_concurrent_builds_share_an_empty_cache(tmp_path, monkeypatch):
     """Builds racing to fill the cache: each writes its own temporary object and os.replace's
     it, so every build links a whole object and nothing partial stays behind."""

@@ -31,6 +31,9 @@ from drivers.build import (
 from generator.fmu.build import fmi_headers_dir
 from generator.fmu.platforms import system_compiler
 
+# the sanitized builds and 10^5 calls per FMU: the full run (and CI), not a developer's run
+pytestmark = [pytest.mark.slow, pytest.mark.needs_cc]
+
 SEEDS = tuple(range(1, 11))
 CALLS = 10_000                 # per seed: 10^5 calls per FMU
 FMUS = [(kind, v) for v in (2, 3) for kind in ("plant", "l2", "li2")]

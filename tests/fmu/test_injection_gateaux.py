@@ -73,6 +73,7 @@ def _dk_response(inc, r_dr, y, dy, two_inputs):
     return du
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("design", ["li2x", "li2"])
 def test_fmu_gateaux_derivative_is_dk(design, designs, duffing, tmp_path):
     inc, realized, _ = designs.get(design, check=False)

@@ -50,7 +50,12 @@ from generator.fmu.platforms import (
 from generator.fmu.shared_library import glibc_version, parse_library, read_library, universal_macho
 
 KINDS = ["plant", "l2", "li2"]
-needs_zig = pytest.mark.skipif(zig_executable() is None, reason="zig not installed (pip install ziglang)")
+_zig_missing = pytest.mark.skipif(zig_executable() is None, reason="zig not installed (pip install ziglang)")
+
+
+def needs_zig(test):
+    """Skipped without zig; slow (cross builds for every platform): left out of `-m "not slow"`."""
+    return pytest.mark.slow(_zig_missing(test))
 _HOST_GLIBC = tuple(int(p) for p in os.confstr("CS_GNU_LIBC_VERSION").split()[1].split(".")) \
     if sys.platform.startswith("linux") and "glibc" in os.confstr("CS_GNU_LIBC_VERSION") else None
 

@@ -67,6 +67,7 @@ EXPERIMENT = [pytest.param(2, "gauss-seidel", id="fmi2-gauss-seidel"),
               pytest.param(3, "jacobi", id="fmi3-jacobi")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmi, mode", EXPERIMENT)
 def test_engines_agree_bit_for_bit_on_the_experiment(loops, fmi, mode):
     """The Duffing experiment's four runs (l2 and li2, d_in = 0 and 6 N)."""
@@ -104,6 +105,7 @@ def test_engines_agree_on_twenty_random_campaign_runs(loops, tmp_path):
             assert a.clipped == b.clipped
 
 
+@pytest.mark.slow
 def test_compare_engines_task_on_a_campaign_pair(loops, tmp_path):
     """The check every campaign runs on its worst case (FMI 3 here: the campaign tests use 2)."""
     cfg = _campaign_config(loops[3], tmp_path)
@@ -180,6 +182,7 @@ def test_crash_inside_an_fmu_is_a_failed_run_and_the_process_goes_on(tmp_path):
     assert good.complete
 
 
+@pytest.mark.slow
 def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
     """Through the campaign's task function and engine: an FMU error and an FMU crash on a
     worker give finished tasks with failed runs (the FMU's message, the signal); the worker

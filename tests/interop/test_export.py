@@ -149,6 +149,7 @@ def test_signal_source_runs_from_its_default_experiment(tmp_path, fmu_dirs):
 # libcosim runs the plant and controller FMUs in closed loop
 # --------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("design,disturbance", [("li2", 6.0), ("l2", 0.0), ("l2", 6.0)])
 def test_libcosim_closed_loop_equals_jacobi_master(tmp_path_factory, fmu_dirs, design,
                                                    disturbance):
@@ -227,6 +228,7 @@ def test_ssp_archive_holds_fmus_connections_parameters_and_experiment(ssp_files)
     assert float(root.find(".//osp:FixedStepAlgorithm", ns).get("baseStepSize")) == H
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("disturbance", [0.0, 6.0])
 def test_ssp_in_libcosim_equals_jacobi_master(tmp_path_factory, ssp_files, disturbance):
     loop, files = ssp_files
@@ -236,6 +238,7 @@ def test_ssp_in_libcosim_equals_jacobi_master(tmp_path_factory, ssp_files, distu
     assert np.max(np.abs(lc["plant.y"] - ref["plant.y"][1:])) <= Y_TOL
 
 
+@pytest.mark.slow
 def test_ssp_in_fmpy_equals_jacobi_master(tmp_path_factory, ssp_files):
     """fmpy.ssp (FMI 2; connectors start at 0; a row labelled t_k holds the values after the
     step t_k -> t_k+1). With d_in = 0 the loop starts at rest, so the zero start is exact."""
@@ -248,6 +251,7 @@ def test_ssp_in_fmpy_equals_jacobi_master(tmp_path_factory, ssp_files):
     assert np.max(np.abs(ref["plant.y"])) > 0.2
 
 
+@pytest.mark.slow
 def test_ssp_in_fmpy_with_disturbance_differs_only_in_the_first_step(tmp_path_factory,
                                                                      ssp_files):
     """With d_in = 6 N from t = 0, fmpy's zero start feeds d_in = 0 during the first step:
@@ -291,6 +295,7 @@ def _container_vs_master(tmp_path_factory, loop, path, disturbance, version):
     return res
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version,design", [(2, "li2"), (3, "li2"), (2, "l2")])
 def test_container_fmu_equals_gauss_seidel_master(tmp_path_factory, fmu_dirs, version, design):
     loop = ex.find_loop_fmus(fmu_dirs[version], "duffing", design)
@@ -305,6 +310,7 @@ def test_container_fmu_equals_gauss_seidel_master(tmp_path_factory, fmu_dirs, ve
         assert res["rho_clipped"][-1] > 0
 
 
+@pytest.mark.slow
 def test_container_fmu_mixes_fmi2_and_fmi3(tmp_path_factory, fmu_dirs):
     d = tmp_path_factory.mktemp("mixed")
     shutil.copy(fmu_dirs[2] / "duffing_plant.fmu", d)
@@ -318,6 +324,7 @@ def test_container_fmu_mixes_fmi2_and_fmi3(tmp_path_factory, fmu_dirs):
     _container_vs_master(tmp_path_factory, loop, path, 6.0, 3)
 
 
+@pytest.mark.slow
 def test_fmpy_simulate_command_runs_the_container(tmp_path, fmu_dirs):
     """`fmpy simulate duffing_li2_loop.fmu` exactly as in docs/toolchains.md."""
     out = tmp_path / "loop.fmu"
@@ -344,8 +351,9 @@ def _strip_binaries(src: Path, dst: Path) -> Path:
     return dst
 
 
+@pytest.mark.slow
 @pytest.mark.needs_cmake
-@pytest.mark.parametrize("version", [2, pytest.param(3, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_compile_rebuilds_identical_fmus(tmp_path, tmp_path_factory, fmu_dirs, version):
     loop = ex.find_loop_fmus(fmu_dirs[version], "duffing", "li2")
     ref, fmus, conns = master(tmp_path_factory, loop, 6.0, "gauss-seidel", stop_time=8.0)

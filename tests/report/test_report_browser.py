@@ -60,6 +60,7 @@ def _images_decoded(page) -> list[dict]:
         "img", "els => els.map(e => ({alt: e.alt, ok: e.complete && e.naturalWidth > 0}))")
 
 
+@pytest.mark.slow
 def test_generate_report_in_chromium(generated, browser_page, tmp_path):
     page = browser_page
     errors, requests = _open(page, generated / REPORT_NAME)
@@ -105,6 +106,7 @@ def test_generate_report_in_chromium(generated, browser_page, tmp_path):
     print(f"screenshots: {', '.join(str(s) for s in shots)}")
 
 
+@pytest.mark.slow
 def test_campaign_report_in_chromium(campaigned, browser_page, tmp_path):
     page = browser_page
     errors, requests = _open(page, campaigned / REPORT_NAME)

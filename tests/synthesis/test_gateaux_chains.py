@@ -41,6 +41,7 @@ def chain(n_states: int) -> dict:
             "designs": {"li2": {"scheduling": rho}}}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_states", [5, pytest.param(10, marks=pytest.mark.slow),
                                       pytest.param(12, marks=pytest.mark.slow)])
 def test_chain_controllers_pass_the_gateaux_check_and_verify(n_states):

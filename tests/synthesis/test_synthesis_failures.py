@@ -271,6 +271,7 @@ def _chain(masses: int) -> dict:
     return bench.chain_model(masses)
 
 
+@pytest.mark.slow
 def test_chain_of_four_masses_synthesizes_and_verifies():
     """8 plant states (order 10): clarabel stopped with NumericalError at its first iteration
     before issue 10."""

@@ -205,6 +205,7 @@ def independent_gateaux_error(realized, t_end=1.5):
     return err / scale
 
 
+@pytest.mark.slow
 def test_independent_gateaux_check_passes_for_the_synthesized_realization(designs):
     _, realized, _ = designs.get("li2", "default", check=False)
     assert independent_gateaux_error(realized) <= 1e-7
@@ -227,6 +228,7 @@ def wrong_realization(designs, monkeypatch):
     return realize(bad)
 
 
+@pytest.mark.slow
 def test_gateaux_check_fails_for_a_wrong_realization(designs, wrong_realization):
     err, tol = gateaux_check(wrong_realization)
     assert tol <= GATEAUX_TOL and err > 1e3 * GATEAUX_TOL
