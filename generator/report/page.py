@@ -113,8 +113,9 @@ def _rows(d: dict, prefix: str = "") -> list[dict]:
         elif isinstance(v, list) and len(v) > 8:
             rows.append({"field": key, "value": f"[{len(v)} values]"})
         else:
-            rows.append({"field": key, "value": num(v, ".6g") if isinstance(v, (int, float))
-                         else str(v)})
+            text = (num(v) if isinstance(v, bool) or v is None else str(v) if isinstance(v, int)
+                    else num(v, ".6g") if isinstance(v, float) else str(v))
+            rows.append({"field": key, "value": text})
     return rows
 
 
@@ -313,6 +314,8 @@ def campaign_context(sources: ReportSources) -> dict | None:
                      f" s, h = {num(s.get('step_size'), 'g')} s, seed {s.get('seed')}"),
             "gamma": num(gamma, ".6g"), "design": s.get("design"),
             "verdict": verdict.get("text"), "passed": _YES.get(verdict.get("passed"), "n/a"),
+            "not_guaranteed": list((verdict.get("not_guaranteed") or {}).values()),
+            "sampled": _rows(s["sampled_data_norm"]) if s.get("sampled_data_norm") else [],
             "guarantee": _guarantee(s.get("guarantee")), "kinds": kinds,
             "search": _rows(s["search"]) if s.get("search") else [],
             "worst": _rows(s["worst_case"]) if s.get("worst_case") else [],
