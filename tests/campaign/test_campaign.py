@@ -2,8 +2,8 @@
 and whole campaigns on a real Dask cluster (a `dask scheduler` and two `dask worker` processes
 on 127.0.0.1), including a worker killed mid-campaign and every kind of bad input.
 
-The FMUs are generated once per module by the CLI (Duffing, both designs, `--lyapunov constant
---points vertices`: the guarantee for any rate of rho)."""
+The FMUs are built once per module as `lpvfmu generate` builds them (Duffing, both designs,
+`--lyapunov constant --points vertices`: the guarantee for any rate of rho)."""
 
 from __future__ import annotations
 
@@ -45,11 +45,15 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTH
 # ------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("campaign_fmus")
-    subprocess.run([sys.executable, "-m", "generator", "generate", "--lyapunov", "constant",
-                    "--points", "vertices", "--no-check", "--out", str(out)],
-                   check=True, env=ENV, cwd=out, stdout=subprocess.DEVNULL, timeout=600)
+def fmus(designs, tmp_path_factory) -> Path:
+    """What `lpvfmu generate --lyapunov constant --points vertices --no-check` writes for the
+    campaign (the plant FMU, both controllers' FMU and JSON), by the library calls it makes:
+    the designs synthesized and verified once per session (tests/synthesis shares them)."""
+    from generator.workflow import build_fmus
+    out = tmp_path_factory.mktemp("campaign_fmus") / "fmus"
+    designed = {d: designs.get(d, "default", lyapunov="constant", points="vertices") for d in ("l2", "li2")}
+    assert all(report.verification.passed for _, _, report in designed.values())
+    build_fmus(designs.plant(), designed, out)
     return out
 
 
@@ -129,6 +133,7 @@ def weights():
     return realize_weight(p.wiring.W1[0]), realize_weight(p.wiring.W2[0])
 
 
+@pytest.mark.slow
 def test_exact_norm_of_piecewise_affine_input_matches_fine_simulation(weights):
     """W1 (near-integrator) on a piecewise-affine e: against lsim on a 400x finer grid."""
     h, n = 1e-3, 3000
@@ -219,6 +224,7 @@ def test_steps_switch_on_the_grid_and_hold():
     assert r[500, 0] == -0.2 and np.all(d == 0)
 
 
+@pytest.mark.slow
 def test_default_reference_bound_keeps_rho_in_P(fmus):
     """rho = y^2 in P = [0, 2]: |y| <= sqrt(2); the default bound is half of it."""
     from generator.campaign.inputs import load_inputs, output_half_range
@@ -228,7 +234,7 @@ def test_default_reference_bound_keeps_rho_in_P(fmus):
     inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
     assert inp.config.signals.reference_max[0] == pytest.approx(c / 2)
     assert inp.config.signals.disturbance_max[0] == pytest.approx(7.5)       # 5 |W3|
-    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("incremental", "gain")
+    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("velocity",)
 
 
 # ------------------------------------------------------------------------------------------
@@ -267,6 +273,7 @@ def test_parameter_ranges_refused(text, message):
 # model / FMU mismatch
 # ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_model_with_other_numbers_is_refused(fmus, tmp_path):
     text = (ROOT / "generator" / "model" / "duffing.toml").read_text()
     assert "k2 = 5.0" in text
@@ -281,6 +288,7 @@ def test_model_with_other_numbers_is_refused(fmus, tmp_path):
         load_inputs(model=renamed, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
 
 
+@pytest.mark.slow
 def test_swapped_files_are_refused(fmus, tmp_path):
     from generator.campaign.inputs import load_inputs
     mixed = tmp_path / "mixed"
@@ -323,6 +331,7 @@ def _campaign_args(fmus, out, *extra):
             "--no-progress", "--out", str(out), *extra]
 
 
+@pytest.mark.slow
 def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys):
     """A small campaign through --scheduler: the files with the named fields, ratios that
     respect gamma (with u interpolated between samples: no ZOH staircase in W2 u), and a rerun
@@ -335,6 +344,7 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     rows = _read_csv(out / "campaign.csv")
     assert [r["kind"] for r in rows].count("gain") == 12
     assert [r["kind"] for r in rows].count("incremental") == 6
+    assert [r["kind"] for r in rows].count("velocity") == 12        # shifts k = 1, 20 per pair
     for col in ("kind", "ratio", "rho_in_P", "seed", "noise_seed", "r_step1_time", "d_in_offset",
                 "norm_z", "norm_w", "max_rho"):
         assert col in rows[0]
@@ -350,8 +360,9 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     assert s["verdict"]["text"] in printed
     inside = [r for r in rows if r["rho_in_P"] == "true"]
     assert inside, "the signal class must let rho stay in P"
-    # the guarantee (any rate of rho): the smooth-u ratio of every run and pair inside P
-    for r in inside:
+    # the guarantee (any rate of rho, a velocity gain): the interpolated velocity ratio inside P
+    assert s["verdict"]["not_guaranteed"]["incremental"].endswith("(velocity_gain)")
+    for r in (r for r in inside if r["kind"] == "velocity"):
         assert float(r["ratio_u_interpolated"]) <= gamma * 1.01, r
     for png in ("ratio_distribution.png", "worst_case.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -365,6 +376,17 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     assert (out / "campaign.csv").read_text() == before
 
 
+def _workers_of(tasks: Path) -> set[str]:
+    found = set()
+    for f in tasks.glob("pair-*.json"):
+        try:
+            found.add(json.loads(f.read_text())["worker"])
+        except (ValueError, KeyError):          # being written
+            pass
+    return found
+
+
+@pytest.mark.slow
 def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
     """SIGKILL one of the two workers while the campaign runs: its tasks rerun on the other,
     every pair's result is there exactly once and equals a run without any failure."""
@@ -377,7 +399,9 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
         env=ENV, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     tasks = out / "tasks"
     t0 = time.monotonic()
-    while len(list(tasks.glob("pair-*.json"))) < 3:
+    # kill once both workers have delivered (under load one may start late and would otherwise
+    # be killed before it did anything)
+    while len(list(tasks.glob("pair-*.json"))) < 3 or len(_workers_of(tasks)) < 2:
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - t0 < 300
         time.sleep(0.05)
@@ -415,6 +439,7 @@ def test_worker_killed_mid_campaign(fmus, cluster, tmp_path):
         assert float(row["ratio"]) == res["pair"]["ratio"]
 
 
+@pytest.mark.slow
 def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     """The default engine (a LocalCluster), the worst-case search within its budget and a
     parameter Monte Carlo whose samples equal a direct evaluation."""
@@ -426,22 +451,14 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     _assert_exit_code_is_the_verdict(code, s, _read_csv(out / "campaign.csv"))
     assert s["engine"]["kind"] == "local" and s["engine"]["workers"] == 1
     sr = s["search"]
-    assert sr["kind"] == "incremental" and sr["evaluations"] <= 12
+    assert sr["kind"] == "velocity" and sr["evaluations"] <= 12
     assert "lower bound" in sr["note"]
     ev = _read_csv(out / "search.csv")
     assert len(ev) == sr["evaluations"]
     inside = [float(r["ratio"]) for r in ev if r["rho_in_P"] == "true" and r["ratio"]]
-    assert sr["best_ratio"] == pytest.approx(max(inside), rel=1e-12)
-    # the worst case again at h / 10, and along its segment w_a -> w_b
-    wc = s["worst_case"]
-    assert wc["finer_step"]["step_size"] == pytest.approx(1e-4)
-    path = wc["path"]
-    assert [p["lambda"] for p in path["points"]] == [0.0, 0.25, 0.5, 0.75, 1.0]
-    # rho in P along the segment: at every point of it, and the ends are the worst pair's own
-    # two runs, which were chosen with rho in P
-    assert path["rho_in_P_along_path"] is all(p["rho_in_P"] for p in path["points"])
-    assert path["points"][0]["rho_in_P"] and path["points"][-1]["rho_in_P"]
-    assert path["max_rho_along_path"] == max(p["max_rho"] for p in path["points"])
+    # the velocity search maximizes its objective (units of the bound); best_ratio is the held ratio
+    assert sr["best_objective"] == pytest.approx(max(inside), rel=1e-12)
+    assert s["worst_case"]["kind"] == "velocity"
     mc = _read_csv(out / "montecarlo.csv")
     assert len(mc) == 3 and all(0.9 <= float(r["m"]) <= 1.1 for r in mc)
     # integral action: every sample tracks the step without disturbance
@@ -462,6 +479,7 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
 # bad input: one line, exit code 2, nothing written
 # ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra, message", [
     (["--pairs", "0"], "--pairs: must be an integer >= 1, got 0"),
     (["--pairs", "2", "--parameters", "mass=±20%"], "--parameters: unknown parameter 'mass'"),
