@@ -60,8 +60,14 @@ def r_peak(P, K, h) -> float:
 
 def sine_ratio(inp, h, omega, settle, window) -> float:
     cfg = inp.config
+    # an integer number of periods in the window (else the sine's mean square is biased), and
+    # the window's ends on the grid
+    period = 2 * np.pi / omega
+    window = max(1, round(window / period)) * period
+    settle, window = h * round(settle / h), h * round(window / h)
     import dataclasses
     signals = dataclasses.replace(cfg.signals, step_size=h, stop_time=settle + window)
+    assert signals.n_steps == round((settle + window) / h)
     cfg = dataclasses.replace(cfg, signals=signals, norms=cfg.norms.with_step(h))
     t = h * np.arange(signals.n_steps + 1)
     onset = 0.5 * (1 - np.cos(np.pi * np.clip(t / 0.5, 0, 1)))
