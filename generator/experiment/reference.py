@@ -358,6 +358,9 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     engine: where the right-hand side, the Jacobian and the outputs are evaluated (ENGINES);
     the solver and its tolerances are the same for every engine.
     """
+    if getattr(controller, "kind", None) == "injection":
+        raise SimulationError("a li2x controller's references are reference_injection.py's "
+                              "(reference_injection.references_for picks them)")
     fn = _LoopFunctions(plant, controller)
     compiled, engine_used = _compiled_loop(plant, controller, engine)
     loop = compiled if compiled is not None else _PythonLoop(fn)
@@ -501,6 +504,9 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
     both."""
     if timing not in ("gauss-seidel", "jacobi"):
         raise SimulationError(f"unknown timing '{timing}'")
+    if getattr(controller, "kind", None) == "injection":
+        raise SimulationError("a li2x controller's references are reference_injection.py's "
+                              "(reference_injection.references_for picks them)")
     fn = _LoopFunctions(plant, controller)
     refs = _signals(reference, fn.ny, "reference")
     dists = _signals(disturbance, fn.nd, "disturbance")

@@ -16,6 +16,7 @@ import time as _time
 
 import numpy as np
 import scipy.integrate
+import sympy as sp
 
 from ..errors import BuildError, SimulationError
 from ..model.plant import Plant
@@ -82,9 +83,17 @@ class _Plant:
         return x1, int(stats[0])
 
 
+def _rows(fun, n: int, columns) -> np.ndarray:
+    """A numpy-lambdified list-valued function on columns -> n x len(list)."""
+    vals = fun(*columns)
+    return np.column_stack([np.broadcast_to(np.asarray(v, float), (n,)) for v in vals]) \
+        if len(vals) else np.zeros((n, 0))
+
+
 def _result(kind, pl: _Plant, t, states, r, d, y, u, stats, names):
     fn = pl.fn
-    rho_raw = np.array([fn.psi(yi) for yi in y]).reshape(len(t), -1)
+    psi = sp.lambdify(fn._ysyms, fn._maps, modules="numpy")
+    rho_raw = _rows(psi, len(t), [y[:, i] for i in range(y.shape[1])])
     return ref.ReferenceResult(kind, np.asarray(t, float), states[:, :pl.nx], states[:, pl.nx:], y, u,
                                r, d, r - y, rho_raw, np.clip(rho_raw, fn.lower, fn.upper), names,
                                dict(stats))
@@ -142,9 +151,9 @@ def continuous_reference(plant: Plant, controller, *, reference, disturbance=0.0
             states[mask] = seg_states
             sig_r[mask] = np.column_stack([s(ts) for s in refs]) if refs else 0.0
             sig_d[mask] = np.column_stack([s(ts) for s in dists]) if dists else 0.0
-    y = np.array([pl.output(x) for x in states[:, :nx]]).reshape(len(t_eval), pl.ny)
-    u = np.array([Ck @ xc + Dv @ controller.input_map(r, yi)
-                  for xc, r, yi in zip(states[:, nx:], sig_r, y)]).reshape(len(t_eval), pl.nu)
+    h2 = sp.lambdify(list(plant.x), list(plant.h2), modules="numpy")
+    y = _rows(h2, len(t_eval), [states[:, i] for i in range(nx)])
+    u = states[:, nx:] @ Ck.T + controller.input_map_rows(sig_r, y) @ Dv.T
     stats = {"method": "LSODA", "rtol": rtol, "atol": atol, "nfev": int(nfev), "njev": int(njev),
              "steps": int(nsteps), "segments": len(edges) - 1, "engine": pl.engine,
              "wall_time": _time.perf_counter() - wall0}

@@ -448,6 +448,20 @@ class RealizedInjection:
             return np.concatenate([r, y])
         return np.concatenate([r, y, np.asarray(self._lambdas[0](*y.tolist()), float).reshape(-1)])
 
+    def input_map_rows(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """v(r, y) for every row of r and y (N x n_y each): N x len(v), vectorized."""
+        r, y = np.atleast_2d(np.asarray(r, float)), np.atleast_2d(np.asarray(y, float))
+        if not self.incremental.channels:
+            return np.hstack([r, y])
+        if not hasattr(self, "_rows"):
+            ys = [sp.Symbol(n, real=True) for n in self.incremental.input_names]
+            exprs = [ch.antiderivative.subs({s: q for s in ch.antiderivative.free_symbols
+                                             for q in ys if s.name == q.name})
+                     for ch in self.incremental.channels]
+            object.__setattr__(self, "_rows", sp.lambdify(ys, exprs, modules="numpy"))
+        G = [np.broadcast_to(np.asarray(g, float), (len(y),)) for g in self._rows(*y.T)]
+        return np.hstack([r, y, np.column_stack(G)])
+
     def input_jacobian(self, y) -> np.ndarray:
         """dv/dy (len(v) x n_y)."""
         y = np.asarray(y, float).reshape(-1)
