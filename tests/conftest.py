@@ -17,6 +17,10 @@ session (Duffing: ~1.5 s per design, an li2 verification ~3 s, one FMU ~1 s): te
 `designs` fixture for a controller by model, design, preset and option overrides, and the
 `built_fmu` fixture for the Duffing plant, gain and controller FMUs (FMI 2 and 3).
 
+No pytest-xdist: its workers are separate processes, each with its own session, so this
+cache would be built once per worker (the duplicate syntheses and FMU builds it removes), and
+the campaign tests start their own Dask scheduler and workers on the same 2 cores.
+
 Markers: ``needs_cc``, ``needs_cmake``, ``needs_wine``, ``needs_qemu`` skip a test, with the
 reason printed (``-rs``), when the tool is absent; ``slow`` marks what a developer's run
 ``python -m pytest -m "not slow"`` leaves out (the full run and CI run everything).

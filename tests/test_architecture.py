@@ -231,3 +231,18 @@ def test_the_tests_mirror_the_packages():
     assert not misplaced and not at_root, f"move into tests/<package>/: {misplaced + at_root}"
     names = [p.name for p in files]
     assert len(names) == len(set(names)), sorted({n for n in names if names.count(n) > 1})
+
+
+def test_no_test_file_shadows_a_shared_fixture():
+    """A module-level function named like a fixture of tests/conftest.py (test_codegen's
+    `duffing()`, test_export's own `designs`) hides the session's object behind another one."""
+    def fixtures(path: Path) -> set[str]:
+        return {n.name for n in ast.parse(path.read_text()).body if isinstance(n, ast.FunctionDef)
+                and any("fixture" in ast.unparse(d) for d in n.decorator_list)}
+
+    shared = fixtures(TESTS / "conftest.py")
+    assert {"designs", "duffing", "built_fmu", "controller_of", "artifacts"} <= shared
+    bad = {str(p.relative_to(TESTS)): sorted(names) for p in _test_files()
+           if (names := shared & {n.name for n in ast.parse(p.read_text()).body
+                                  if isinstance(n, (ast.FunctionDef, ast.ClassDef))})}
+    assert not bad, f"module-level names that shadow tests/conftest.py fixtures: {bad}"
