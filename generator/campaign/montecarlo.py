@@ -128,7 +128,9 @@ def scenario_metrics(cfg, t: np.ndarray, run, step) -> dict:
             "peak_to_peak_e_last": float(np.max(np.ptp(e[last], axis=0))),
             "max_rho": float(np.max(run.rho)), "min_rho": float(np.min(run.rho)),
             "time_rho_outside": float(np.sum(np.diff(t)[outside[:-1]])),
-            "u_min": float(np.min(run.u)), "u_max": float(np.max(run.u))}
+            "u_min": float(np.min(run.u)), "u_max": float(np.max(run.u)),
+            **({"time_saturated": run.saturated_time} if getattr(run, "saturated_time", None) is not None
+               else {})}
 
 
 def verdicts(result: Mapping) -> dict[str, bool]:

@@ -294,6 +294,10 @@ def format_experiment_table(summary: dict) -> str:
             f"{fmt_optional(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
             f"{m['max_abs_e_last']:9.2e} {fmt_optional(m['max_rho'], '8.3g'):>8} "
             f"{m['time_rho_outside']:6.2f}s {u_range:>17} {fmt_optional(db, '9.1e'):>9} {fmt_optional(da, '9.1e'):>9}")
+    saturated = [f"{r['design']}_{r['case']} {r['metrics']['time_saturated']:.3g} s" for r in summary["runs"]
+                 if r.get("complete") and "time_saturated" in r.get("metrics", {})]
+    if saturated:       # a model with actuator limits
+        lines.append("time saturated (the guarantee's bound does not hold then): " + ", ".join(saturated))
     lines.append("ok: the co-simulation agrees with the references (info: rho left P, deviations "
                  "only reported); tracks: max|e| over the last quarter <= "
                  f"{TRACK_TOL * 100:g} % of the reference's span")

@@ -134,12 +134,21 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
         if continuous:
             t2 = _time.perf_counter()
-            cont = continuous_reference(plant, controller, reference=ref_list,
-                                        disturbance=dist_list, stop_time=stop_time,
-                                        t_eval=result.time)
+            try:
+                cont = continuous_reference(plant, controller, reference=ref_list,
+                                            disturbance=dist_list, stop_time=stop_time,
+                                            t_eval=result.time)
+            except SimulationError as exc:
+                # a loop held at an actuator limit: the continuous clamp law switches without end
+                # (LSODA gives up); the sampled-data reference is the check, this one is info
+                if not plant.input_limits:
+                    raise
+                cont = None
+                report["continuous_reference_note"] = f"not available with the loop saturated: {exc}"
             report["wall_time"]["continuous_reference"] = _time.perf_counter() - t2
-            report["deviation"]["continuous"] = compare(result, cont).to_dict()
-            report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
+            if cont is not None:
+                report["deviation"]["continuous"] = compare(result, cont).to_dict()
+                report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
     else:
         report["deviation"] = None
         report["deviation_note"] = deviation_note or ("no reference simulations: no "

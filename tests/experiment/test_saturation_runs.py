@@ -42,6 +42,7 @@ def limited_fmus(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law, design", [("clamp", "li2"), ("clamp", "l2"), ("back_calculation", "li2"),
                                          ("back_calculation", "l2"), ("none", "li2")])
 def test_saturated_loop_agrees_with_the_reference(limited_fmus, law, design, tmp_path):
@@ -88,6 +89,7 @@ def test_controller_fmu_of_a_model_without_limits_is_unchanged():
     assert "u_unsat" in {v.name for v in limited.variables}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law, design", [("clamp", "li2"), ("back_calculation", "l2")])
 def test_reference_engines_agree_with_limits(limited_fmus, law, design):
     """The compiled kernel and the Python engine apply the same limits and laws."""
@@ -101,3 +103,28 @@ def test_reference_engines_agree_with_limits(limited_fmus, law, design):
     fast = continuous_reference(plant, controllers[design], engine="compiled", **kw)
     slow = continuous_reference(plant, controllers[design], engine="python", **kw)
     assert np.max(fast.u) == U_MAX and np.max(np.abs(fast.y - slow.y)) <= 1e-6
+
+
+@pytest.mark.slow
+def test_rate_limit(tmp_path):
+    """rate_max: |u_k - u_k-1| <= rate_max h in the co-simulation (the controller FMU), and the
+    sampled-data reference (same rule) agrees to 1e-7 m."""
+    from generator.experiment.runs import run_closed_loop
+    from generator.synthesis.design import design_controller
+    from generator.workflow import build_fmus
+    data = copy.deepcopy(builtin_model().to_dict())
+    rate = 100.0
+    data["inputs"]["u"].update(max=U_MAX, rate_max=rate, anti_windup="clamp")
+    plant = model_from_dict(data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        designed = {"li2": design_controller(plant, "li2", check=False)}
+    built = build_fmus(plant, designed, tmp_path / "fmus")
+    report, result = run_closed_loop(
+        built.plant_fmu, built.controller_fmus["li2"], tmp_path / "run", reference="step:0:0.5:5",
+        disturbance=6.0, stop_time=7.0, step_size=H, plant=plant, controller=designed["li2"][1],
+        progress=False, continuous=False)
+    du = np.abs(np.diff(result["controller.u"]))
+    assert np.max(du[1:]) <= rate * H * (1 + 1e-9) and np.max(du[1:]) >= 0.99 * rate * H   # active
+    assert np.max(result["controller.u"]) <= U_MAX
+    assert report["deviation"]["sampled_data"]["max_abs_dy"] <= REF_TOL

@@ -291,6 +291,7 @@ def test_cortex_m4_cross_compile(exported, real, tmp_path):
 # --------------------------------------------------------------------------------------------
 
 @pytest.mark.slow
+@pytest.mark.slow
 @pytest.mark.skipif(GCC is None, reason="gcc is not installed")
 @pytest.mark.parametrize("design", DESIGNS)
 def test_bit_identical_to_the_fmu(exported, design, tmp_path):
