@@ -239,6 +239,16 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
+    elif inputs.design.structure == "injection" and inputs.sampled:
+        # li2x (issue 17): each kind against the bound that applies to it, as for velocity
+        parts = [velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                  inputs.rate_scope, inputs.sampled, inputs.config, kind=k)
+                 for k in inputs.guarantee_kinds]
+        decision = dict(parts[0], passed=None if parts[0]["passed"] is None
+                        else all(p["passed"] for p in parts),
+                        respects_gamma=all(p["respects_gamma"] for p in parts),
+                        exceeded=[e for p in parts for e in p["exceeded"]],
+                        text=" | ".join(p["text"] for p in parts), by_kind=parts)
     else:
         decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                            inputs.guarantee_kinds, inputs.rate_scope, finer, path)
@@ -293,7 +303,8 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
 
 def campaign_columns(inputs: CampaignInputs) -> list[str]:
     names = list(inputs.config.signals.parameter_names)
-    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, "seed", "noise_seed",
+    saturation = ["time_saturated"] if inputs.config.unsaturated else []    # actuator limits
+    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, *saturation, "seed", "noise_seed",
              "pert_noise_seed"] + names + [f"pert_{n}" for n in names] + ["key"])
 
 
@@ -336,6 +347,8 @@ def campaign_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequ
         row["rho_clipped_steps"] = max((v for v in (a.get("rho_clipped_steps"),
                                                     b.get("rho_clipped_steps")) if v is not None),
                                        default=None)
+        if "time_saturated" in a:       # a model with actuator limits: both runs' time
+            row["time_saturated"] = (a["time_saturated"] or 0.0) + (b.get("time_saturated") or 0.0)
         row["guarantee_applies"] = applies("incremental", row, gk, scope)
         rows.append(row)
     return rows

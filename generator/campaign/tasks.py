@@ -80,6 +80,7 @@ class RunConfig:
     norms: PerformanceNorms
     parameters: Mapping[str, float] = field(default_factory=dict)   # nominal plant parameters
     engine: str = "c"                   # "c": the compiled engine (batches); "fmpy": the master
+    unsaturated: tuple[str, ...] = ()   # "controller.u_unsat" of a model with actuator limits
 
 
 @dataclass
@@ -95,6 +96,7 @@ class Run:
     error: str | None = None
     clipped: float | None = None
     sim_time: float = 0.0
+    saturated_time: float | None = None    # s with some control input at its actuator limit
 
 
 def _table(t: np.ndarray, values: np.ndarray, what: str) -> Signal:
@@ -120,7 +122,7 @@ def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray
     h = cfg.signals.step_size
     fmus = {"plant": str(local_fmu(cfg.plant_fmu)),
             "controller": str(local_fmu(cfg.controller_fmu))}
-    record = list(cfg.outputs + cfg.controls + cfg.scheduling)
+    record = list(cfg.outputs + cfg.controls + cfg.scheduling + cfg.unsaturated)
     params = {f"plant.{k}": v for k, v in (parameters or {}).items()}
     if len({len(r) for r, _ in samples}) > 1:
         raise ValueError("simulate_runs: the runs of a batch have the same length")
@@ -162,6 +164,9 @@ def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray
                     else np.zeros((len(res.time), 0)))
 
         run.y, run.u, run.rho = col(cfg.outputs), col(cfg.controls), col(cfg.scheduling)
+        if cfg.unsaturated:     # the time some control input sat at its actuator limit
+            saturated = np.any(run.u != col(cfg.unsaturated), axis=1)[:-1]
+            run.saturated_time = float(h * np.count_nonzero(saturated))
         clipped = [v for k, v in res.final.items() if k.endswith("rho_clipped")]
         run.clipped = float(max(clipped)) if clipped else None
         runs.append(run)
@@ -200,6 +205,8 @@ def run_metrics(cfg: RunConfig, run: Run) -> dict:
     lo, hi = np.asarray(cfg.rho_lower), np.asarray(cfg.rho_upper)
     out = {"complete": run.complete, "error": run.error, "sim_time": run.sim_time,
            "rho_clipped_steps": run.clipped}
+    if cfg.unsaturated:         # the bound does not hold while saturated (report.applies)
+        out["time_saturated"] = run.saturated_time
     if not run.complete:
         out.update(ratio=float("nan"), ratio_u_interpolated=float("nan"), norm_z=float("nan"),
                    norm_w=float("nan"), rho_in_P=False,
