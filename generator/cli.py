@@ -18,10 +18,27 @@ import time
 import warnings
 from pathlib import Path
 
-from . import __version__
-from .designs import DEFAULT_DESIGN, DESIGN_NAMES
-from .errors import LpvFmuError, UsageError
-from .experiment.scenario import PAPER, WINDOW
+from . import (
+    DEFAULT_DESIGN,
+    DEFAULT_FMI_VERSION,
+    DEFAULT_MODE,
+    DEFAULT_PRESET,
+    DEFAULT_STEP_SIZE,
+    DEFAULT_STOP_TIME,
+    DESIGN_NAMES,
+    EXCHANGE_MODES,
+    EXPORT_KINDS,
+    FMI_VERSIONS,
+    LYAPUNOV_CHOICES,
+    PAPER,
+    POINT_CHOICES,
+    PRESETS,
+    WINDOW,
+    LpvFmuError,
+    OptionError,
+    UsageError,
+    __version__,
+)
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
@@ -67,20 +84,20 @@ def _count(text: str) -> int:
 
 
 def _load_plant(model: str | None):
-    from .model import builtin_model, load_model
+    from . import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
 
 
 def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("synthesis options (override the preset)")
-    g.add_argument("--preset", choices=("paper", "default"), default="default",
+    g.add_argument("--preset", choices=tuple(PRESETS), default=DEFAULT_PRESET,
                    help="'paper': the paper's numbers; 'default': well conditioned, for FMUs (default)")
-    g.add_argument("--lyapunov", choices=("constant", "affine_x", "affine_y"),
+    g.add_argument("--lyapunov", choices=LYAPUNOV_CHOICES,
                    help="which Lyapunov block depends on rho (affine_y: filter block, frozen rho only; "
                         "affine_x: state-feedback block, with --rate-bound; constant: any rate)")
     g.add_argument("--rate-bound", type=_number, metavar="NU",
                    help="bound nu on |d rho/dt| (a guarantee for rates up to nu; needs --lyapunov affine_x)")
-    g.add_argument("--points", choices=("grid", "vertices"), help="impose the LMIs on a grid or the vertices")
+    g.add_argument("--points", choices=POINT_CHOICES, help="impose the LMIs on a grid or the vertices")
     g.add_argument("--grid-points", type=_count, metavar="N", help="grid points per scheduling axis")
     g.add_argument("--coupling", type=_number, metavar="BETA",
                    help="coupling margin beta >= 1 in [X beta I; beta I Y] >= 0")
@@ -112,23 +129,25 @@ def print_design(report, inc, file=None) -> None:
 
 # ---- the checks of the options, before any work ---------------------------------------------
 
-def _check_run(args, mode: str = "gauss-seidel") -> None:
-    from .model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
-    from .sim.master import check_run_options
+def _check_run(args) -> None:
+    """The run's options as one `RunOptions` (args.run_options: what `simulate` and `export`
+    pass on). generate: the model's [experiment] decides, its plan builds them; given options
+    are checked here with the default of the other, before the model is read."""
+    from . import RunOptions
+    args.run_options = None
     if args.step_size is None and args.stop_time is None:
-        return          # generate: the model's [experiment] decides, checked by its plan
-    # generate with one of the two given: checked with the default of the other here (and
-    # with the model's own value by the experiment's plan, before any synthesis)
+        return
     step = DEFAULT_STEP_SIZE if args.step_size is None else args.step_size
     stop = DEFAULT_STOP_TIME if args.stop_time is None else args.stop_time
     try:
-        check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
-    except LpvFmuError as exc:
-        raise UsageError(f"--stop-time {stop:g} / --step-size {step:g}: {exc}") from None
+        args.run_options = RunOptions(stop_time=stop, step_size=step,
+                                      mode=getattr(args, "mode", DEFAULT_MODE))
+    except OptionError as exc:
+        raise UsageError(f"--stop-time {stop:g} / --step-size {step:g}: {exc.detail}") from None
 
 
 def _check_signal(option: str, text: str) -> None:
-    from .sim.signals import parse_signal
+    from . import parse_signal
     try:
         parse_signal(text, name=option)
     except LpvFmuError as exc:
@@ -136,7 +155,7 @@ def _check_signal(option: str, text: str) -> None:
 
 
 def _check_out_folder(out: str) -> None:
-    from .files import check_output_folder
+    from . import check_output_folder
     try:
         check_output_folder(out)
     except LpvFmuError as exc:
@@ -148,13 +167,12 @@ def _check_options(args) -> None:
     if args.command in ("synthesize", "generate", "simulate"):
         _check_out_folder(args.out)
     if args.command in ("generate", "simulate", "export"):
-        _check_run(args, getattr(args, "mode", "gauss-seidel"))
+        _check_run(args)
     if args.command == "simulate":
         _check_signal("--reference", args.reference)
         _check_signal("--disturbance", args.disturbance)
     if args.command == "export":
-        from .interop.exports import default_target
-        from .interop.loop import check_target
+        from . import check_target, default_target
         _check_signal("--reference", args.reference)
         _check_signal("--disturbance", args.disturbance)
         target = args.out if args.out is not None else default_target(args.kind, args.model,
@@ -169,8 +187,7 @@ def _check_options(args) -> None:
 
 
 def cmd_synthesize(args) -> int:
-    from .interop.controller_json import write_controller_json
-    from .synthesis.design import design_controller
+    from . import design_controller, write_controller_json
     plant = _load_plant(args.model)
     inc, _, report = design_controller(plant, args.design, args.preset, **_overrides(args))
     print_design(report, inc)
@@ -181,11 +198,14 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from .experiment.cases import experiment_plan
-    from .experiment.job import format_experiment_summary, run_model_experiment
-    from .fmu.platforms import check_platforms
-    from .synthesis.design import design_controller
-    from .workflow import build_fmus
+    from . import (
+        build_fmus,
+        check_platforms,
+        design_controller,
+        experiment_plan,
+        run_model_experiment,
+    )
+    from .cli_tables import format_experiment_summary
 
     platforms = check_platforms(args.platforms, args.fmi)     # before the synthesis
     plant = _load_plant(args.model)
@@ -226,12 +246,11 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .experiment.runs import simulate
+    from . import simulate
     out = Path(args.out)
     report = simulate(args.plant, args.controller, out, reference=args.reference,
-                            disturbance=args.disturbance, stop_time=args.stop_time,
-                            step_size=args.step_size, mode=args.mode, model=args.model,
-                            progress=False if args.no_progress else None)
+                      disturbance=args.disturbance, options=args.run_options, model=args.model,
+                      progress=False if args.no_progress else None)
     m = report["metrics"]
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
     print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
@@ -245,9 +264,9 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .interop.exports import export_loop
+    from . import export_loop
     if args.step_size is None and args.kind != "c":     # c: the controller FMU's step
-        args.step_size = PAPER.step_size
+        args.step_size = DEFAULT_STEP_SIZE
     path = export_loop(args.kind, fmus_dir=args.fmus, model=args.model, design=args.design,
                        reference=args.reference, disturbance=args.disturbance,
                        stop_time=args.stop_time, step_size=args.step_size, out=args.out,
@@ -280,7 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "through fmpy and compare with the reference simulations.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
     p.add_argument("--design", choices=DESIGN_NAMES + ("both",), default="both", help="default: both")
-    p.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version (default 2)")
+    p.add_argument("--fmi", type=int, choices=FMI_VERSIONS, default=DEFAULT_FMI_VERSION,
+                   help=f"FMI version (default {DEFAULT_FMI_VERSION})")
     p.add_argument("--platforms", default="native", metavar="native|all|LIST",
                    help="binaries to build: native (default), all (FMI 2: linux64,win64,darwin64; "
                         "FMI 3: x86_64-linux,aarch64-linux,x86_64-windows,x86_64-darwin,aarch64-darwin) "
@@ -290,9 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="write the FMUs even when a verification fails (labelled unverified)")
     p.add_argument("--step-size", type=_positive("step size"),
-                   help="experiment communication step (s; default: the model's [experiment], else 1 ms)")
+                   help=f"experiment communication step (s; default: the model's [experiment], else "
+                        f"{DEFAULT_STEP_SIZE:g})")
     p.add_argument("--stop-time", type=_positive("stop time"),
-                   help="experiment horizon (s; default: the model's [experiment], else 20 s)")
+                   help=f"experiment horizon (s; default: the model's [experiment], else {DEFAULT_STOP_TIME:g})")
     _add_synthesis_options(p)
     p.set_defaults(func=cmd_generate)
 
@@ -303,13 +324,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", required=True, help="controller FMU")
     p.add_argument("--model", help="model file of the controller for the reference simulations "
                                    "(default: the one its JSON names)")
-    p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time)
-    p.add_argument("--step-size", type=_positive("step size"), default=PAPER.step_size)
+    p.add_argument("--stop-time", type=_positive("stop time"), default=DEFAULT_STOP_TIME)
+    p.add_argument("--step-size", type=_positive("step size"), default=DEFAULT_STEP_SIZE)
     p.add_argument("--reference", default=PAPER.reference,
                    help=f"reference signal: {_SIGNAL_HELP} (default {PAPER.reference})")
     p.add_argument("--disturbance", default="constant:0",
                    help="physical input disturbance d_in, same syntax (default constant:0)")
-    p.add_argument("--mode", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument("--mode", choices=EXCHANGE_MODES, default=DEFAULT_MODE)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
@@ -317,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export", help="export for other tool chains (SSP, container FMU, MATLAB .mat, C)",
                        description="Export generated FMUs and controllers to other tool chains; 'c': the "
                        "controller as a standalone C99 library (no FMI, no allocation, no stdio).")
-    p.add_argument("kind", choices=("ssp", "container", "mat", "c"))
+    p.add_argument("kind", choices=EXPORT_KINDS)
     p.add_argument("--fmus", default=str(DEFAULT_OUT), help="folder with the generated FMUs (default fmus/)")
     p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN)
     p.add_argument("--model", default="duffing", help="model name (file prefix; default duffing)")
@@ -325,17 +346,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"reference signal of the exported loop (default {PAPER.reference})")
     p.add_argument("--disturbance", default="0",
                    help="d_in of the exported loop: a constant in N or a signal description (default 0)")
-    p.add_argument("--fmi", type=int, choices=(2, 3), help="FMI version of the container FMU")
-    p.add_argument("--stop-time", type=_positive("stop time"), default=PAPER.stop_time)
+    p.add_argument("--fmi", type=int, choices=FMI_VERSIONS, help="FMI version of the container FMU")
+    p.add_argument("--stop-time", type=_positive("stop time"), default=DEFAULT_STOP_TIME)
     p.add_argument("--step-size", type=_positive("step size"),
-                   help=f"communication step (s; default {PAPER.step_size:g}; 'c': the fixed step h of the "
+                   help=f"communication step (s; default {DEFAULT_STEP_SIZE:g}; 'c': the fixed step h of the "
                         f"library, default the controller FMU's default experiment step)")
     p.add_argument("--out", help="target file (default <model>_<design>_loop.ssp / _loop.fmu / "
                                  "_controller.mat in the current folder); 'c': the library's folder "
                                  "(default <model>_<design>_c)")
     p.set_defaults(func=cmd_export)
 
-    from .campaign.cli import add_campaign_parser
+    from .cli_campaign import add_campaign_parser
     add_campaign_parser(sub)
     return parser
 
@@ -348,6 +369,21 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+#: the library's option fields whose flag is not `--` + the field with '-' for '_'
+_FLAG_OF = {"fmus_dir": "--fmus", "out_dir": "--out", "fmi_version": "--fmi"}
+
+
+def _flag(field: str) -> str:
+    """The command-line flag of a library option (the CLI alone names flags)."""
+    return _FLAG_OF.get(field, "--" + field.replace("_", "-"))
+
+
+def _message(exc: LpvFmuError) -> str:
+    if isinstance(exc, OptionError):
+        return f"{exc.where(_flag(exc.field))}: {exc.detail}"
+    return str(exc)
+
+
 def main(argv=None) -> int:
     warnings.formatwarning = _one_line_warning
     parser = build_parser()
@@ -358,7 +394,7 @@ def main(argv=None) -> int:
             warnings.simplefilter("default")
             return int(args.func(args) or 0)
     except LpvFmuError as exc:
-        print(f"lpvfmu: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"lpvfmu: error: {_one_line(_message(exc))}", file=sys.stderr)
         return exc.exit_code
     except OSError as exc:      # the environment (a full disk, a folder gone): not a bug
         where = f"{exc.filename}: " if exc.filename else ""

@@ -76,3 +76,29 @@ class TerminateRequested(Exception):
     def __init__(self, who: str):
         super().__init__(who)
         self.who = who
+
+
+class OptionError(LpvFmuError):
+    """A bad value of a named option of the library (`field`: the keyword or dataclass field,
+    e.g. 'step_size'; `value`: the value, when the message shows it); the message starts with
+    the field, which the CLI maps to its flag (library code names no flag)."""
+
+    def __init__(self, field: str, detail: str, value: str | None = None):
+        self.field, self.detail, self.value = field, detail, value
+        super().__init__(f"{self.where(field)}: {detail}")
+
+    def where(self, name: str) -> str:
+        """`name` (the field or its flag) with the value, as the message starts."""
+        return name if self.value is None else f"{name} {self.value}"
+
+
+class RunOptionError(OptionError, SimulationError):
+    """A bad option of a run (`generator.sim.options.RunOptions`, `simulate`)."""
+
+
+class CampaignOptionError(OptionError, CampaignError):
+    """A bad option of `run_campaign`."""
+
+
+class ExportOptionError(OptionError, ExportError):
+    """A bad option of an export."""

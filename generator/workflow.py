@@ -13,6 +13,7 @@ from typing import Mapping, Sequence
 
 from .files import staged_folder
 from .fmu.build import build_controller_fmu, build_plant_fmu
+from .fmu.versions import DEFAULT_FMI_VERSION
 from .interop.controller_json import write_controller_json
 from .model.plant import Plant
 from .synthesis.design import DesignReport
@@ -39,7 +40,7 @@ class GeneratedSet:
 
 def build_fmus(plant: Plant,
                designed: Mapping[str, tuple[IncrementalController, RealizedController, DesignReport]],
-               out_dir: str | Path, *, fmi_version: int = 2,
+               out_dir: str | Path, *, fmi_version: int = DEFAULT_FMI_VERSION,
                platforms: Sequence[str] | str = ("native",)) -> GeneratedSet:
     """Build the plant FMU and every designed controller's FMU and JSON into `out_dir`.
 

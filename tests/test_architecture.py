@@ -29,7 +29,10 @@ ALLOWED = {
 }
 FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs",
               "generator.__init__"}
-TOP = {"generator.cli", "generator.workflow", "generator.__main__"}
+TOP = {"generator.cli", "generator.cli_campaign", "generator.cli_tables", "generator.workflow",
+       "generator.__main__"}
+#: the CLI layer: argparse and printing, through the public API (generator/__init__.py) only
+CLI = {"generator.cli", "generator.cli_campaign", "generator.cli_tables"}
 
 
 def module_name(path: Path) -> str:
@@ -144,9 +147,19 @@ def test_the_checker_sees_a_forbidden_direction(tmp_path):
 
 def test_no_argparse_below_the_cli():
     users = [m for m, p in _FILES.items()
-             if m not in TOP and ("argparse" in p.read_text() or "Namespace" in p.read_text())]
-    campaign_cli = {m for m in users if m == "generator.campaign.cli"}
-    assert set(users) - campaign_cli == set(), f"argparse below cli.py: {users}"
+             if m not in CLI and ("argparse" in p.read_text() or "Namespace" in p.read_text())]
+    assert users == [], f"argparse below the CLI layer: {users}"
+
+
+def test_the_cli_imports_only_the_public_api():
+    """cli.py, cli_campaign.py and cli_tables.py import from `generator` (its __init__'s API) and each other,
+    never from a stage module."""
+    bad = []
+    for module in CLI:
+        for dep in imports_of(_FILES[module], module):
+            if dep not in {"generator"} | CLI:
+                bad.append(f"{module} imports {dep}")
+    assert not bad, "\n".join(bad)
 
 
 def _error_base(name: str, errors: set[str]) -> bool:

@@ -417,7 +417,7 @@ def test_fmu_missing(capsys, tmp_path, pendulum_set):
 def test_fmu_wrong_model_for_the_controller(capsys, tmp_path, pendulum_set):
     assert_user_error(capsys, _sim(pendulum_set, tmp_path / "out", "--model",
                                    EXAMPLES / "duffing.toml"),
-                      r"--model .*duffing\.toml is the model 'duffing', but "
+                      r"--model .*duffing\.toml: the model 'duffing', but "
                       r"pendulum_li2_controller\.json was synthesized for 'pendulum'",
                       tmp_path / "out")
 

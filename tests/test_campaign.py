@@ -257,9 +257,9 @@ def test_parameter_ranges():
     ("m=±1%,m=±2%", "parameter 'm' given twice"),
 ])
 def test_parameter_ranges_refused(text, message):
-    with pytest.raises(CampaignError, match="^--parameters: ") as err:
+    with pytest.raises(CampaignError, match="^parameters: ") as err:
         parse_parameter_ranges(text, NOMINAL)
-    assert message in str(err.value)
+    assert err.value.field == "parameters" and message in str(err.value)   # the CLI: --parameters
 
 
 # ------------------------------------------------------------------------------------------
@@ -424,8 +424,8 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
         sum(r["meets_all"] == "true" for r in mc) / 3
 
     from generator.campaign.inputs import load_inputs
-    from generator.campaign.montecarlo import scenarios
-    from generator.campaign.tasks import evaluate_sample, install_fmus
+    from generator.campaign.montecarlo import evaluate_sample, scenarios
+    from generator.campaign.tasks import install_fmus
     inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
     install_fmus(inp.files, tmp_path)
     direct = evaluate_sample(inp.config, scenarios(), {"m": float(mc[1]["m"])})

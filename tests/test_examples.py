@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from generator.cli_tables import format_experiment_summary
 from generator.experiment.cases import experiment_plan
-from generator.experiment.job import format_experiment_summary, run_model_experiment
+from generator.experiment.job import run_model_experiment
 from generator.model import load_model
 from generator.synthesis.design import design_controller
 from generator.workflow import build_fmus

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from test_cosim import artifacts
 
+from generator.cli_tables import format_paper_table
 from generator.errors import ModelError, SimulationError
 from generator.experiment.cases import experiment_plan, output_ranges
 from generator.experiment.metrics import closed_loop_metrics
 from generator.experiment.paper import (
     assess_claim,
-    format_summary_table,
     is_paper_experiment,
     run_paper_experiment,
 )
@@ -26,6 +26,7 @@ from generator.experiment.runner import run_cases, tracks
 from generator.experiment.scenario import PAPER
 from generator.experiment.sensitivity import process_sensitivity
 from generator.model import builtin_model, load_model
+from generator.sim.options import RunOptions
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -234,7 +235,7 @@ def test_partial_trajectory_of_a_failing_run(built, tmp_path, monkeypatch):
                         lambda *a, **kw: real(*a, **kw, parameters={"plant.k2": -50.0}))
     with pytest.raises(IncompleteSimulation, match="plant failed at t = 0.97"):
         exp.run_closed_loop(fmus["plant2"], fmus["li2_2"], out, reference="step:0:0.3:5",
-                            disturbance=6.0, stop_time=2.0, step_size=1e-3)
+                            disturbance=6.0, options=RunOptions(stop_time=2.0, step_size=1e-3))
     rep = json.loads((out / "report.json").read_text())
     assert rep["complete"] is False and "failed at t = 0.97" in rep["error"]
     assert rep["steps_done"] == rep["recorded_points"] - 1
@@ -252,7 +253,7 @@ def test_paper_experiment_reproduces_the_claim(built, tmp_path):
     summary = run_paper_experiment(plant, {"plant": fmus["plant3"], "l2": fmus["l2_3"],
                                            "li2": fmus["li2_3"]}, controllers, tmp_path)
     exp = tmp_path / "experiment"
-    assert summary["passed"], format_summary_table(summary)
+    assert summary["passed"], format_paper_table(summary)
     assert summary["claim"]["reproduced"], summary["claim"]
     for name in ("l2_d0", "l2_d6", "li2_d0", "li2_d6"):
         rep = json.loads((exp / name / "report.json").read_text())
@@ -264,7 +265,7 @@ def test_paper_experiment_reproduces_the_claim(built, tmp_path):
                 "process_sensitivity_l2"):
         data = (exp / f"{png}.png").read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20000
-    table = format_summary_table(summary)
+    table = format_paper_table(summary)
     assert table.count("\n") >= 8 and "l2_d6" in table and "reproduced" in table
 
 

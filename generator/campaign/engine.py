@@ -29,7 +29,7 @@ from typing import Callable, Mapping, Sequence
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from ..errors import CampaignError, LpvFmuError
+from ..errors import CampaignError, CampaignOptionError, LpvFmuError
 from ..files import atomic_output
 from .tasks import install_fmus
 
@@ -145,8 +145,8 @@ class Engine:
             try:
                 client = Client(address, timeout=SCHEDULER_TIMEOUT)
             except (OSError, TimeoutError, ValueError) as exc:
-                raise CampaignError(f"--scheduler {scheduler}: cannot connect to a Dask "
-                                    f"scheduler ({_reason(exc)})") from None
+                raise CampaignOptionError("scheduler", f"cannot connect to a Dask scheduler "
+                                          f"({_reason(exc)})", scheduler) from None
             engine = cls(client, None, "cluster", address)
             try:
                 if workers:
@@ -156,8 +156,9 @@ class Engine:
             except (TimeoutError, OSError):
                 n = engine.n_workers()
                 engine.close()
-                raise CampaignError(f"--scheduler {scheduler}: {n} workers connected within "
-                                    f"{WORKERS_TIMEOUT:g} s, {workers or 1} requested") from None
+                raise CampaignOptionError("scheduler", f"{n} workers connected within "
+                                          f"{WORKERS_TIMEOUT:g} s, {workers or 1} requested",
+                                          scheduler) from None
         else:
             # one thread per worker process: the co-simulation master runs one run at a time;
             # the scheduler's HTTP server starts anyway: on a free loopback port, not on 8787
@@ -287,13 +288,13 @@ def _check_reachable(address: str) -> str:
         host, _, port = rest.rpartition(":")
         host = host.strip("[]")
         if not host or not port.isdigit():
-            raise CampaignError(f"--scheduler {address}: not an address tcp://HOST:PORT")
+            raise CampaignOptionError("scheduler", "not an address tcp://HOST:PORT", address)
         try:
             with socket.create_connection((host, int(port)), timeout=SCHEDULER_TIMEOUT):
                 pass
         except OSError as exc:
-            raise CampaignError(f"--scheduler {address}: cannot connect to a Dask scheduler "
-                                f"({exc.strerror or _reason(exc)})") from None
+            raise CampaignOptionError("scheduler", f"cannot connect to a Dask scheduler "
+                                      f"({exc.strerror or _reason(exc)})", address) from None
     return addr
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import sympy as sp
 
 from ..designs import Design, design_of
-from ..errors import CampaignError
+from ..errors import CampaignError, CampaignOptionError
 from ..interop.controller_json import load_controller_json
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
@@ -28,6 +28,7 @@ from ..model import Plant, builtin_model, load_model
 from ..model.plant import DesignSpec
 from ..sim.closed_loop import closed_loop_connections
 from ..sim.fmi import inspect_fmu
+from ..sim.options import RunOptions
 from .norms import PerformanceNorms
 from .signals import SignalClass
 from .tasks import RunConfig, fmu_digest
@@ -81,22 +82,24 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                 stop_time: float, step_size: float, reference_max=None,
                 disturbance_max=None) -> CampaignInputs:
     """Read and cross-check everything; nothing is written."""
+    run = RunOptions(stop_time=stop_time, step_size=step_size)     # the one rule of a run
+    stop_time, step_size = run.stop_time, run.step_size
     if not isinstance(design, Design):
         design = design_of(design, "design")
     plant = builtin_model() if model is None else load_model(model)
     design, declaration = resolve_design(plant, design)
     folder = Path(fmus_dir)
     if not folder.is_dir():
-        raise CampaignError(f"--fmus: '{folder}' is not a folder (generate the FMUs with "
-                            f"`lpvfmu generate --out {folder}`)")
+        raise CampaignOptionError("fmus_dir", f"'{folder}' is not a folder (generate the FMUs "
+                                              f"with `lpvfmu generate --out {folder}`)")
     plant_fmu = folder / f"{plant.name}_plant.fmu"
     ctrl_fmu = folder / f"{plant.name}_{design.name}_controller.fmu"
     ctrl_json = ctrl_fmu.with_suffix(".json")
     for path in (plant_fmu, ctrl_fmu, ctrl_json):
         if not path.is_file():
             found = sorted(p.name for p in folder.glob("*_controller.json"))
-            raise CampaignError(
-                f"--fmus: no {path.name} in '{folder}' for model '{plant.name}', design "
+            raise CampaignOptionError(
+                "fmus_dir", f"no {path.name} in '{folder}' for model '{plant.name}', design "
                 f"'{design}' (controller JSONs there: {', '.join(found) or 'none'})")
     raw = _read_json(ctrl_json)
     if raw.get("model") != plant.name:
@@ -128,7 +131,6 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
 
     dmap, d_bounds = _disturbance_map(plant, dists, disturbance_max)
     r_bounds = _reference_bounds(plant, declaration, inc.lower, inc.upper, reference_max)
-    _check_grid(stop_time, step_size)
     signals = SignalClass(stop_time=float(stop_time), step_size=float(step_size),
                           reference_names=tuple(refs), reference_max=r_bounds,
                           disturbance_names=tuple(dists), disturbance_max=d_bounds)
@@ -274,7 +276,7 @@ def _disturbance_map(plant: Plant, dists, disturbance_max) -> tuple[np.ndarray, 
             raise CampaignError(f"{plant.source}: field 'generalized_plant.W3': W3 = 0")
         M[j, k] = 1.0 / gain
         default.append(DISTURBANCE_W3_MULTIPLE * abs(gain))
-    return M, _bounds("--disturbance-max", disturbance_max, default)
+    return M, _bounds("disturbance_max", disturbance_max, default)
 
 
 def output_half_range(plant: Plant, declaration: DesignSpec, lower, upper) -> tuple[float, ...]:
@@ -308,7 +310,7 @@ def _reference_bounds(plant: Plant, declaration: DesignSpec, lower, upper, given
             raise CampaignError(f"{plant.source}: the scheduling map of design '{declaration.name}' leaves "
                                 f"P already at {name} = 0: no signal keeps rho in P")
         default.append(REFERENCE_SHARE_OF_RANGE * c if math.isfinite(c) else 1.0)
-    return _bounds("--reference-max", given, default)
+    return _bounds("reference_max", given, default)
 
 
 def _bounds(option: str, given, default) -> tuple[float, ...]:
@@ -316,18 +318,8 @@ def _bounds(option: str, given, default) -> tuple[float, ...]:
         return tuple(float(v) for v in default)
     values = [float(given)] * len(default) if np.isscalar(given) else [float(v) for v in given]
     if len(values) != len(default):
-        raise CampaignError(f"{option}: {len(values)} values for {len(default)} channels")
+        raise CampaignOptionError(option, f"{len(values)} values for {len(default)} channels")
     for v in values:
         if not (math.isfinite(v) and v > 0):
-            raise CampaignError(f"{option}: must be a positive number, got {v:g}")
+            raise CampaignOptionError(option, f"must be a positive number, got {v:g}")
     return tuple(values)
-
-
-def _check_grid(stop_time: float, step_size: float) -> None:
-    for option, v in (("--stop-time", stop_time), ("--step-size", step_size)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise CampaignError(f"{option}: must be a positive number, got {v!r}")
-    n = stop_time / step_size
-    if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 10:
-        raise CampaignError(f"--stop-time {stop_time:g} must be a multiple (>= 10) of "
-                            f"--step-size {step_size:g}")

@@ -17,15 +17,19 @@ from __future__ import annotations
 
 import math
 import re
+import time
 from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
-from ..errors import CampaignError
-from ..experiment.metrics import step_of
+from ..errors import CampaignOptionError
+from ..experiment.metrics import closed_loop_metrics, step_of
+from ..experiment.runner import rho_inside, settles, tracks
 from ..experiment.scenario import PAPER, SETTLING_BAND, TRACK_TOL, WINDOW
 from ..sim.signals import parse_signal
+from .engine import Engine, Task, task_key
+from .tasks import RunConfig, simulate, worker_name
 
 # the scenario and criteria of the paper's experiment, from their one definition
 STEP = step_of(parse_signal(PAPER.reference, name="reference"))
@@ -48,7 +52,7 @@ class ParameterRange:
 
 
 def parse_parameter_ranges(text: str | None, nominal: Mapping[str, float],
-                           option: str = "--parameters") -> tuple[ParameterRange, ...]:
+                           option: str = "parameters") -> tuple[ParameterRange, ...]:
     """The ranges of `text` (None or empty: no Monte Carlo); `nominal`: the plant's parameters."""
     if text is None or not str(text).strip():
         return ()
@@ -58,19 +62,19 @@ def parse_parameter_ranges(text: str | None, nominal: Mapping[str, float],
         name, eq, value = item.partition("=")
         name, value = name.strip(), value.strip()
         if not eq or not name:
-            raise CampaignError(f"{option}: '{item}' is not NAME=RANGE ({SYNTAX})")
+            raise CampaignOptionError(option, f"'{item}' is not NAME=RANGE ({SYNTAX})")
         if name not in nominal:
-            raise CampaignError(f"{option}: unknown parameter '{name}' (the plant's parameters: "
+            raise CampaignOptionError(option, f"unknown parameter '{name}' (the plant's parameters: "
                                 f"{', '.join(nominal) or 'none'})")
         if any(r.name == name for r in out):
-            raise CampaignError(f"{option}: parameter '{name}' given twice")
+            raise CampaignOptionError(option, f"parameter '{name}' given twice")
         low, high = _range(value, float(nominal[name]), item, option)
         out.append(ParameterRange(name, low, high, item))
     return tuple(out)
 
 
 def _range(value: str, nominal: float, item: str, option: str) -> tuple[float, float]:
-    not_a_range = CampaignError(f"{option}: '{item}' is not a range ({SYNTAX})")
+    not_a_range = CampaignOptionError(option, f"'{item}' is not a range ({SYNTAX})")
     m = _PLUS_MINUS.match(value)
     try:
         if m:
@@ -101,45 +105,93 @@ def scenarios() -> dict:
     return {name: (STEP, d, STOP_TIME) for name, d in DISTURBANCES.items()}
 
 
+#: the metrics of a scenario run kept in montecarlo.csv (`experiment.metrics`, the experiment's)
+SCENARIO_METRICS = ("overshoot_percent", "settling_time", "max_abs_e_last", "peak_to_peak_e_last",
+                    "reference_span", "max_rho", "min_rho", "time_rho_outside", "u_min", "u_max")
+#: what the verdicts mean, from the thresholds they use
+VERDICTS_TEXT = (f"tracks without disturbance (max |e| over the last {WINDOW:g} s <= {TRACK_TOL:.0%} "
+                 f"of the step), settles with the disturbance (inside {SETTLING_BAND:.0%} of the "
+                 f"step after the step and tracks), rho inside P")
+#: the cases of the paper's experiment without and with the input disturbance
+UNDISTURBED = tuple(n for n, d in DISTURBANCES.items() if d == 0)
+DISTURBED = tuple(n for n, d in DISTURBANCES.items() if d != 0)
+
+
 def scenario_metrics(cfg, t: np.ndarray, run, step) -> dict:
-    """Tracking metrics of one scenario run (worst over channels)."""
+    """The experiment's metrics (`experiment.metrics.closed_loop_metrics`) of one scenario run
+    (worst over channels)."""
     if not run.complete:
         return {"complete": False, "error": run.error}
-    v0, v1, ts = step
     n = len(run.y)
-    t, r = t[:n], run.r[:n]
-    e = r - run.y
-    height = v1 - v0
-    after = t >= ts - 1e-9
-    yy = run.y[after]
-    out_band = np.any(np.abs(yy - v1) > SETTLING_BAND * abs(height), axis=1)
-    if out_band[-1]:
-        settling = None
-    else:
-        idx = np.nonzero(out_band)[0]
-        settling = float((t[after][idx[-1] + 1] if len(idx) else t[after][0]) - ts)
-    last = t >= t[-1] - WINDOW - 1e-12
-    lo, hi = np.asarray(cfg.rho_lower), np.asarray(cfg.rho_upper)
-    outside = np.any((run.rho < lo) | (run.rho > hi), axis=1)
-    return {"complete": True,
-            "overshoot_percent": float(max(0.0, np.max((yy - v1) / height) * 100.0)),
-            "settling_time": settling,
-            "max_abs_e_last": float(np.max(np.abs(e[last]))),
-            "peak_to_peak_e_last": float(np.max(np.ptp(e[last], axis=0))),
-            "max_rho": float(np.max(run.rho)), "min_rho": float(np.min(run.rho)),
-            "time_rho_outside": float(np.sum(np.diff(t)[outside[:-1]])),
-            "u_min": float(np.min(run.u)), "u_max": float(np.max(run.u))}
+    m = closed_loop_metrics(t[:n], run.r[:n], run.y, run.u, run.rho, lower=cfg.rho_lower,
+                            upper=cfg.rho_upper, step=step, window=WINDOW)
+    return {"complete": True, **{k: m.get(k) for k in SCENARIO_METRICS}}
 
 
 def verdicts(result: Mapping) -> dict[str, bool]:
-    """The experiment's verdicts for one sample (False where a run is incomplete)."""
+    """The experiment's verdicts (`experiment.runner.tracks`, `settles`) for one sample: every
+    undisturbed case tracks, every disturbed one settles, rho stays in P in all; False where a
+    run is incomplete."""
     s = result["scenarios"]
-    tol = TRACK_TOL * abs(STEP[1] - STEP[0])
-    d0, d6 = s.get("d0", {}), s.get("d6", {})
-    tracks = bool(d0.get("complete") and d0["max_abs_e_last"] <= tol)
-    settles = bool(d6.get("complete") and d6["settling_time"] is not None
-                   and d6["max_abs_e_last"] <= tol)
-    inside = bool(d6.get("complete") and d6["time_rho_outside"] == 0.0
-                  and d0.get("complete") and d0["time_rho_outside"] == 0.0)
-    return {"tracks_without_disturbance": tracks, "settles_with_disturbance": settles,
-            "rho_inside_P": inside, "meets_all": tracks and settles and inside}
+    runs = [s.get(name, {}) for name in UNDISTURBED + DISTURBED]
+    done = lambda names: all(s.get(n, {}).get("complete") for n in names)   # noqa: E731
+    tracks_ = done(UNDISTURBED) and all(tracks(s[n]) for n in UNDISTURBED)
+    settles_ = done(DISTURBED) and all(settles(s[n]) for n in DISTURBED)
+    inside = all(r.get("complete") and rho_inside(r) for r in runs)
+    return {"tracks_without_disturbance": bool(tracks_), "settles_with_disturbance": bool(settles_),
+            "rho_inside_P": bool(inside), "meets_all": bool(tracks_ and settles_ and inside)}
+
+
+# ------------------------------------------------------------------------------------------
+# the samples on the engine, montecarlo.csv
+# ------------------------------------------------------------------------------------------
+
+def run_montecarlo(engine: Engine, inputs, fingerprint: str, ranges, *,
+                   samples: int, seed: int, cache, progress: bool) -> tuple[list[dict], dict]:
+    cfg = inputs.config
+    scen = scenarios()
+    draws = [sample_parameters(ranges, seed, i) for i in range(samples)]
+    tasks = [Task(task_key("montecarlo", fingerprint, scen, p), evaluate_sample, (cfg, scen, p))
+             for p in draws]
+    results = engine.run(tasks, cache, progress=progress, label="monte carlo")
+    rows = []
+    for i, (p, t) in enumerate(zip(draws, tasks)):
+        res = results[t.key]
+        row = {"sample": i, **p}
+        for name, m in res["scenarios"].items():
+            row.update({f"{name}_{k}": v for k, v in m.items()})
+        row.update(verdicts(res))
+        row["key"] = t.key
+        rows.append(row)
+    names = ("tracks_without_disturbance", "settles_with_disturbance", "rho_inside_P", "meets_all")
+    fractions = {k: sum(r[k] for r in rows) / len(rows) for k in names}
+    return rows, {"ranges": [r.to_json() for r in ranges], "samples": samples,
+                  "scenarios": {k: {"reference_step": v[0], "disturbance": v[1], "stop_time": v[2]}
+                                for k, v in scen.items()},
+                  "fractions": fractions, "fraction_meets_verdicts": fractions["meets_all"],
+                  "verdicts": VERDICTS_TEXT}
+
+
+def montecarlo_columns(rows: list[dict]) -> list[str]:
+    cols: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in cols:
+                cols.append(k)
+    return cols
+
+
+def evaluate_sample(cfg: RunConfig, scenarios, parameters: Mapping[str, float]) -> dict:
+    """A Monte Carlo sample: the scenarios (name -> (reference step (v0, v1, t), disturbance
+    level, stop time)) with the plant parameters `parameters`; tracking metrics per scenario."""
+    t0 = time.perf_counter()
+    out = {}
+    for name, (step, dist, stop) in scenarios.items():
+        h = cfg.signals.step_size
+        t = h * np.arange(int(round(stop / h)) + 1)
+        r = np.where(t >= step[2] - 1e-9 * h, step[1], step[0])[:, None] * \
+            np.ones((1, len(cfg.reference_inputs)))
+        d = np.full((len(t), len(cfg.disturbance_inputs)), float(dist))
+        run = simulate(cfg, r, d, parameters=parameters, stop_time=float(t[-1]))
+        out[name] = scenario_metrics(cfg, t, run, step)
+    return {"scenarios": out, "task_time": time.perf_counter() - t0, "worker": worker_name()}

@@ -7,12 +7,18 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 
 from ..files import atomic_output
+
+if TYPE_CHECKING:
+    from .engine import Task
+    from .inputs import CampaignInputs
+    from .signals import PairSpec
 
 KINDS = ("gain", "incremental")
 #: the verdict's tolerance on gamma: the FMUs run a sampled-data controller (ZOH at h) and the
@@ -302,3 +308,118 @@ def write_table(path: Path, columns: Sequence[str], data: np.ndarray) -> Path:
     buf.write(",".join(columns) + "\n")
     np.savetxt(buf, data, delimiter=",", fmt="%.12g")
     return write_text(path, buf.getvalue())
+
+
+# ------------------------------------------------------------------------------------------
+# summary.json
+# ------------------------------------------------------------------------------------------
+
+#: how the ratios are measured (campaign/norms.py)
+NORMS_TEXT = ("z = [W1 e; W2 u] (model's weights, at rest at t = 0), w = [r; d_i], d_i = d_in / W3; "
+              "exact L2 norms of the held samples over [0, T], y interpolated linearly between "
+              "samples (campaign/norms.py)")
+FROZEN_TEXT = ("sigma_max of the frozen closed loops w -> z on the controller JSON's verification "
+               "points (1e-4..1e4 rad/s)")
+
+
+@dataclass(frozen=True, eq=False)
+class CampaignSummary:
+    """What a campaign measured and decided; `to_json()` is summary.json (without "files").
+    The inputs' fields (model, design, gamma, guarantee, signal class, frozen-rho peak) are
+    read from `inputs`; the prose from the thresholds it states (GAMMA_RTOL)."""
+
+    inputs: CampaignInputs
+    seed: int
+    pairs: int
+    kinds: Mapping[str, dict]
+    worst_case: dict | None
+    search: dict | None
+    montecarlo: dict | None
+    verdict: dict
+    engine: Mapping
+    wall_time: Mapping
+
+    @property
+    def gain_tolerance(self) -> str:
+        return f"verdict: ratio <= gamma (1 + {GAMMA_RTOL:g})"
+
+    def to_json(self) -> dict:
+        i, cfg = self.inputs, self.inputs.config
+        scope, bound = i.rate_scope
+        return {
+            "model": i.plant.name, "model_source": i.plant.source, "design": i.design.name,
+            "preset": i.preset, "options": dict(i.options), "gamma": i.gamma,
+            "guarantee": i.guarantee, "guarantee_kinds": list(i.guarantee_kinds),
+            "guarantee_rate_scope": scope, "rate_bound": bound,
+            "fmus": {"plant": str(i.plant_fmu), "controller": str(i.controller_fmu),
+                     "controller_json": str(i.controller_json)},
+            "seed": self.seed, "pairs": self.pairs, "runs": 2 * self.pairs,
+            "horizon": cfg.signals.stop_time, "step_size": cfg.signals.step_size,
+            "signal_class": cfg.signals.describe(), "norms": NORMS_TEXT,
+            "gain_tolerance": self.gain_tolerance,
+            "frozen_rho": {"max_hinf": i.frozen["max_peak"], "at_rho": i.frozen["max_peak_rho"],
+                           "at_rad_s": i.frozen["max_peak_rad_s"], "note": FROZEN_TEXT},
+            "kinds": dict(self.kinds), "worst_case": self.worst_case, "search": self.search,
+            "montecarlo": self.montecarlo, "verdict": self.verdict, "engine": dict(self.engine),
+            "wall_time": dict(self.wall_time)}
+
+
+# ------------------------------------------------------------------------------------------
+# campaign.csv: the rows
+# ------------------------------------------------------------------------------------------
+
+def campaign_columns(inputs: CampaignInputs) -> list[str]:
+    names = list(inputs.config.signals.parameter_names)
+    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, "seed", "noise_seed",
+             "pert_noise_seed"] + names + [f"pert_{n}" for n in names] + ["key"])
+
+
+def campaign_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequence[Task],
+                  results: Mapping[str, dict], seed: int) -> list[dict]:
+    """Per pair: a 'gain' row per run (a, b) and one 'incremental' row. The signal parameters
+    are those of w_a (`<name>`) and of the second signal w_p (`pert_<name>`): run b is
+    w_a + eps w_p ('near') or w_p ('independent'). In 'incremental' rows norm_z and norm_w are
+    ||z_a - z_b|| and ||w_a - w_b||, the rho columns cover both runs."""
+    names = inputs.config.signals.parameter_names
+    gk, scope = inputs.guarantee_kinds, inputs.rate_scope
+    rows = []
+    for spec, task in zip(specs, tasks):
+        res = results[task.key]
+        common = {"pair": spec.index, "mode": spec.mode, "eps": spec.eps, "key": task.key,
+                  "seed": seed, "noise_seed": spec.base_seed, "pert_noise_seed": spec.pert_seed}
+        base = dict(zip(names, spec.base))
+        pert = {f"pert_{n}": v for n, v in zip(names, spec.pert)}
+        described = _described(inputs, spec)
+        for member in ("a", "b"):
+            m = res[member]
+            row = {"kind": "gain", "member": member, **common, **m, **base,
+                   **(pert if member == "b" else {}),
+                   "parameters": described if member == "b" else
+                   {k: described[k] for k in ("base", "base_noise_seed")}}
+            row["guarantee_applies"] = applies("gain", m, gk, scope)
+            rows.append(row)
+        a, b, p = res["a"], res["b"], res["pair"]
+        row = {"kind": "incremental", "member": "", **common, **base, **pert,
+               "ratio": p["ratio"], "ratio_u_interpolated": p["ratio_u_interpolated"],
+               "norm_z": p["norm_dz"], "norm_w": p["norm_dw"],
+               "rho_in_P": p["rho_in_P"], "rho_excess": p["rho_excess"],
+               "complete": p["complete"], "error": a.get("error") or b.get("error"),
+               "parameters": described}
+        for k, f in (("max_rho", max), ("min_rho", min), ("max_rho_rate", max),
+                     ("max_abs_y", max), ("max_abs_u", max), ("max_abs_e", max)):
+            vals = [v for v in (a.get(k), b.get(k)) if v is not None and math.isfinite(v)]
+            row[k] = f(vals) if vals else None
+        row["sim_time"] = a["sim_time"] + b["sim_time"]
+        row["rho_clipped_steps"] = max((v for v in (a.get("rho_clipped_steps"),
+                                                    b.get("rho_clipped_steps")) if v is not None),
+                                       default=None)
+        row["guarantee_applies"] = applies("incremental", row, gk, scope)
+        rows.append(row)
+    return rows
+
+
+def _described(inputs: CampaignInputs, spec: PairSpec) -> dict:
+    names = inputs.config.signals.parameter_names
+    return {"mode": spec.mode, "eps": spec.eps, "base": dict(zip(names, spec.base)),
+            "base_noise_seed": spec.base_seed, "pert": dict(zip(names, spec.pert)),
+            "pert_noise_seed": spec.pert_seed}

@@ -14,7 +14,9 @@ gain itself.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.optimize
@@ -22,6 +24,9 @@ from scipy.stats import qmc
 
 from .engine import Engine, ResultCache, Task, task_key
 from .signals import PairSpec
+
+if TYPE_CHECKING:
+    from .inputs import CampaignInputs
 from .tasks import RunConfig, evaluate_pair, evaluate_single
 
 EPS_LOG10 = (-2.0, 0.0)              # near-pair scale in the search: 0.01..1
@@ -165,3 +170,77 @@ def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: st
     else:
         res.best_vector, res.best = np.asarray(opt.x), None
     return res
+
+
+# ------------------------------------------------------------------------------------------
+# the campaign's glue: seeds from the campaign's rows, search.csv, the summary
+# ------------------------------------------------------------------------------------------
+
+def search_seeds(cfg, rows, specs, kind: str) -> list[tuple[np.ndarray, int, int]]:
+    """Campaign points to seed DE with, best first: near pairs (incremental) or runs that are
+    single class members (gain: run a, or run b of an independent pair), rho in P."""
+    by_index = {s.index: s for s in specs}
+    lo_eps, hi_eps = search_bounds(cfg, "incremental")[-1]
+    out = []
+    for r in sorted((r for r in rows if r["kind"] == kind and r["rho_in_P"] and r.get("complete")
+                     and math.isfinite(r["ratio"])), key=lambda r: -r["ratio"]):
+        s = by_index[r["pair"]]
+        if kind == "incremental":
+            if s.mode != "near":
+                continue
+            v = np.r_[s.base, s.pert, np.clip(np.log10(s.eps), lo_eps, hi_eps)]
+            out.append((v, s.base_seed, s.pert_seed))
+        elif r["member"] == "a":
+            out.append((np.asarray(s.base), s.base_seed, s.pert_seed))
+        elif s.mode == "independent":
+            out.append((np.asarray(s.pert), s.pert_seed, s.base_seed))
+    return out
+
+
+def summarize_search(inputs: CampaignInputs, res: SearchResult, wall: float) -> dict:
+    names = list(inputs.config.signals.parameter_names)
+    best = res.best
+    params = None
+    if res.best_vector is not None:
+        v = res.best_vector
+        if res.kind == "incremental":
+            n = len(names)
+            params = {"mode": "near", "eps": float(10 ** v[-1]), "base": dict(zip(names, v[:n])),
+                      "pert": dict(zip(names, v[n:2 * n])), "base_noise_seed": res.noise_seeds[0],
+                      "pert_noise_seed": res.noise_seeds[1]}
+        else:
+            params = {"base": dict(zip(names, v)), "base_noise_seed": res.noise_seeds[0]}
+    return {"kind": res.kind, "method": "scipy differential_evolution (best1bin, deferred "
+            "updating), evaluations mapped onto the Dask workers",
+            "budget": res.budget, "population": res.population, "generations": res.generations,
+            "evaluations": len(res.evaluations), "evaluations_rho_in_P": res.n_inside,
+            "seeded_population": res.seeded,
+            "seeded_from": "sines at the frozen r -> z peak frequencies, then the campaign's worst",
+            "best_ratio": best["ratio"] if best else None,
+            "best_ratio_u_interpolated": best.get("ratio_u_interpolated") if best else None,
+            "best_max_rho_rate": best.get("max_rho_rate") if best else None,
+            "best_over_gamma": best["ratio"] / inputs.gamma if best else None,
+            "best_rho_in_P": bool(best) and best["rho_in_P"],
+            "best_max_rho": best.get("max_rho") if best else None,
+            "best_parameters": params, "wall_time": wall,
+            "note": ("a lower bound on the true gain: the largest ratio found among the "
+                     "evaluated signals with rho in P, not the supremum")}
+
+
+def search_rows(inputs: CampaignInputs, res: SearchResult) -> tuple[list[str], list[dict]]:
+    names = list(inputs.config.signals.parameter_names)
+    n = len(names)
+    if res.kind == "incremental":
+        pcols = names + [f"pert_{x}" for x in names] + ["eps"]
+    else:
+        pcols = names
+    cols = ["evaluation", "kind", "ratio", "rho_in_P", "rho_excess", "complete"] + pcols
+    rows = []
+    for i, (v, r) in enumerate(res.evaluations):
+        row = {"evaluation": i, "kind": res.kind, "ratio": r.get("ratio"),
+               "rho_in_P": r.get("rho_in_P"), "rho_excess": r.get("rho_excess"),
+               "complete": r.get("complete")}
+        vals = list(v[:2 * n]) + [float(10 ** v[-1])] if res.kind == "incremental" else list(v)
+        row.update(zip(pcols, map(float, vals)))
+        rows.append(row)
+    return cols, rows

@@ -197,7 +197,7 @@ def evaluate_pair(cfg: RunConfig, pair: PairSpec) -> dict:
     inc["rho_excess"] = max(ma["rho_excess"], mb["rho_excess"])
     inc["max_rho_rate"] = max(ma["max_rho_rate"], mb["max_rho_rate"])
     return {"a": ma, "b": mb, "pair": inc, "task_time": time.perf_counter() - t0,
-            "worker": _worker_name()}
+            "worker": worker_name()}
 
 
 def evaluate_path_point(cfg: RunConfig, pair: PairSpec, lam: float, delta: float) -> dict:
@@ -215,7 +215,7 @@ def evaluate_path_point(cfg: RunConfig, pair: PairSpec, lam: float, delta: float
             "local_gain_u_interpolated": local["ratio_u_interpolated"],
             "rho_in_P": m["rho_in_P"], "max_rho": m["max_rho"], "min_rho": m["min_rho"],
             "complete": bool(m["complete"] and local["complete"]),
-            "task_time": time.perf_counter() - t0, "worker": _worker_name()}
+            "task_time": time.perf_counter() - t0, "worker": worker_name()}
 
 
 def evaluate_single(cfg: RunConfig, x, noise_seed: int) -> dict:
@@ -223,25 +223,7 @@ def evaluate_single(cfg: RunConfig, x, noise_seed: int) -> dict:
     t0 = time.perf_counter()
     r, d = cfg.signals.samples(x, noise_seed)
     m = run_metrics(cfg, simulate(cfg, r, d))
-    return {"a": m, "task_time": time.perf_counter() - t0, "worker": _worker_name()}
-
-
-def evaluate_sample(cfg: RunConfig, scenarios, parameters: Mapping[str, float]) -> dict:
-    """A Monte Carlo sample: the scenarios (name -> (reference step (v0, v1, t), disturbance
-    level, stop time)) with the plant parameters `parameters`; tracking metrics per scenario."""
-    from .montecarlo import scenario_metrics
-
-    t0 = time.perf_counter()
-    out = {}
-    for name, (step, dist, stop) in scenarios.items():
-        h = cfg.signals.step_size
-        t = h * np.arange(int(round(stop / h)) + 1)
-        r = np.where(t >= step[2] - 1e-9 * h, step[1], step[0])[:, None] * \
-            np.ones((1, len(cfg.reference_inputs)))
-        d = np.full((len(t), len(cfg.disturbance_inputs)), float(dist))
-        run = simulate(cfg, r, d, parameters=parameters, stop_time=float(t[-1]))
-        out[name] = scenario_metrics(cfg, t, run, step)
-    return {"scenarios": out, "task_time": time.perf_counter() - t0, "worker": _worker_name()}
+    return {"a": m, "task_time": time.perf_counter() - t0, "worker": worker_name()}
 
 
 def trajectories(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int = 0,
@@ -261,7 +243,7 @@ def trajectories(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int 
                           for m, run in runs.items()}}
 
 
-def _worker_name() -> str:
+def worker_name() -> str:
     try:
         from distributed import get_worker
         return str(get_worker().address)

@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from ..errors import LpvFmuError, ModelError
+from ..errors import LpvFmuError, ModelError, RunOptionError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME, NOMINAL_CASE, SignalSpec
 from ..model.plant import Plant
-from ..sim.master import check_run_options
+from ..sim.options import RunOptions
+from ..sim.plan import DEFAULT_MODE
 from ..sim.signals import Signal, parse_signal
 from .scenario import DEFAULT_STEP_AT, DEFAULT_STEP_FRACTION
 
@@ -34,38 +35,55 @@ class RunCase:
 
 @dataclass(frozen=True, eq=False)
 class ExperimentPlan:
-    """What `generate` runs for every design: the cases over `stop_time` with step `step_size`.
-    `declared`: from the model's [experiment] (else the default); `note`: how the default was
-    chosen (printed by the CLI)."""
+    """What `generate` runs for every design: the cases, each run with `options` (horizon,
+    step, exchange mode). `declared`: from the model's [experiment] (else the default);
+    `note`: how the default was chosen (printed by the CLI)."""
 
-    stop_time: float
-    step_size: float
+    options: RunOptions
     cases: tuple[RunCase, ...]
     declared: bool
     note: str | None = None
 
+    @property
+    def stop_time(self) -> float:
+        return self.options.stop_time
+
+    @property
+    def step_size(self) -> float:
+        return self.options.step_size
+
 
 def experiment_plan(plant: Plant, *, stop_time: float | None = None,
-                    step_size: float | None = None,
-                    mode: str = "gauss-seidel") -> ExperimentPlan:
-    """The experiment of `plant`, its signals parsed; `stop_time` / `step_size` override the
-    model's. Raises ModelError (a signal that does not parse, naming its field and line) or
-    SimulationError (bad overrides), both before anything runs."""
+                    step_size: float | None = None, mode: str = DEFAULT_MODE) -> ExperimentPlan:
+    """The experiment of `plant`, its signals parsed and its `RunOptions` built (the API edge
+    of `generate`'s runs); `stop_time` / `step_size` override the model's. Raises ModelError (a
+    signal or a horizon of the model file that does not fit, naming its field and line) or
+    RunOptionError (bad overrides, naming the keyword), both before anything runs."""
     exp = plant.experiment
     if exp is None:
-        stop = DEFAULT_STOP_TIME if stop_time is None else stop_time
-        step = DEFAULT_STEP_SIZE if step_size is None else step_size
-        check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
-        case, note = default_case(plant, stop)
-        return ExperimentPlan(stop, step, (case,), declared=False, note=note)
-    stop = exp.stop_time if stop_time is None else stop_time
-    step = exp.step_size if step_size is None else step_size
-    check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
+        options = _run_options(plant, stop_time, step_size, mode, DEFAULT_STOP_TIME, DEFAULT_STEP_SIZE)
+        case, note = default_case(plant, options.stop_time)
+        return ExperimentPlan(options, (case,), declared=False, note=note)
+    options = _run_options(plant, stop_time, step_size, mode, exp.stop_time, exp.step_size)
     base = _model_folder(plant)
     cases = tuple(RunCase(c.name, tuple(_parse(plant, s, base) for s in c.reference),
                           tuple(_parse(plant, s, base) for s in c.disturbance))
                   for c in exp.cases)
-    return ExperimentPlan(stop, step, cases, declared=True)
+    return ExperimentPlan(options, cases, declared=True)
+
+
+def _run_options(plant: Plant, stop_time, step_size, mode, model_stop, model_step) -> RunOptions:
+    """The runs' options. With an override, an error names the keyword (the user's input);
+    without, the model's own horizon and step that break the rule of a run are the model
+    file's error (its [experiment] table)."""
+    try:
+        return RunOptions(stop_time=model_stop if stop_time is None else stop_time,
+                          step_size=model_step if step_size is None else step_size, mode=mode)
+    except RunOptionError as exc:
+        if plant.experiment is None or stop_time is not None or step_size is not None \
+                or exc.field not in ("stop_time", "step_size"):
+            raise
+        raise ModelError(exc.detail, source=plant.source, field=f"experiment.{exc.field}") from None
 
 
 def _model_folder(plant: Plant) -> Path | None:

@@ -10,26 +10,19 @@ from typing import Mapping
 from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan
-from .paper import format_summary_table, is_paper_experiment, run_paper_experiment
-from .runner import DEFAULT_WORKERS, format_experiment_table, run_experiment
+from .paper import is_paper_experiment, run_paper_experiment
+from .runner import DEFAULT_WORKERS, run_experiment
 
 
 def run_model_experiment(plant: Plant, plan: ExperimentPlan, fmus: Mapping[str, Path],
                          controllers: Mapping[str, RealizedController], out_dir: Path, *,
-                         mode: str = "gauss-seidel", progress: bool | None = None,
+                         progress: bool | None = None,
                          workers: int | None = DEFAULT_WORKERS) -> dict:
     """Run `plan` (`cases.experiment_plan(plant)`) for every design under out_dir/experiment/
     and return the summary; summary["kind"] is 'paper' (judged by the paper's claim as well)
     or 'model'."""
     if is_paper_experiment(plant):
-        return run_paper_experiment(plant, dict(fmus), dict(controllers), out_dir, mode=mode,
+        return run_paper_experiment(plant, dict(fmus), dict(controllers), out_dir,
                                     progress=progress, workers=workers, plan=plan)
-    return run_experiment(plant, fmus, controllers, out_dir, plan, mode=mode,
+    return run_experiment(plant, fmus, controllers, out_dir, plan,
                           progress=progress, workers=workers)
-
-
-def format_experiment_summary(summary: dict) -> str:
-    """The table `generate` prints for either kind of summary."""
-    if summary.get("kind") == "paper":
-        return format_summary_table(summary)
-    return format_experiment_table(summary)

@@ -92,14 +92,16 @@ def _plot_design(ax, res: CoSimResult, key: str, design: str) -> None:
             label=known.label if known else design)
 
 
-def plot_sensitivity(sens: dict, path: Path) -> Path:
+def plot_sensitivity(sens: dict, path: Path, *, color: str | None = None) -> Path:
+    """|d_in -> e| of a frozen-rho closed loop (`sensitivity.process_sensitivity`), drawn in
+    the design's `color`, against the weights' bound."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(7.5, 4.2))
     ax = fig.add_subplot()
     w = sens["omega"]
     for i, mag in enumerate(sens["magnitude"]):
-        ax.semilogx(w, 20 * np.log10(mag), color=DESIGNS["l2"].color, lw=1.0,
+        ax.semilogx(w, 20 * np.log10(mag), color=color, lw=1.0,
                     alpha=0.45 + 0.55 * i / max(1, len(sens["rho"]) - 1),
                     label=(r"$d_\mathrm{in} \to e$, $\mathcal{L}_2$ closed loop, frozen $\rho$ = "
                            + ", ".join(f"{r:g}" for r in sens["rho"])) if i == 0 else None)

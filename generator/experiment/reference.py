@@ -40,6 +40,7 @@ import sympy as sp
 
 from ..errors import BuildError, SimulationError
 from ..model.plant import Plant
+from ..sim.plan import DEFAULT_MODE, EXCHANGE_MODES
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal, time_grid
 from ..synthesis.realization import RealizedController
@@ -410,7 +411,7 @@ def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]
 
 def sampled_data_reference(plant: Plant, controller: RealizedController, *, reference,
                            disturbance=0.0, stop_time: float, step_size: float,
-                           start_time: float = 0.0, x0=None, timing: str = "gauss-seidel",
+                           start_time: float = 0.0, x0=None, timing: str = DEFAULT_MODE,
                            rtol: float = PLANT_RTOL, atol: float = PLANT_ATOL,
                            engine: str = "auto") -> ReferenceResult:
     """Reference (b): the sampled-data loop on the master's grid (see the module docstring).
@@ -419,7 +420,7 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
     extrapolation in C, 'python' by scipy's DOP853, both with the error control of rtol, atol
     (per component: |err| <= atol + rtol |x|); the controller by its exact zero-order hold in
     both."""
-    if timing not in ("gauss-seidel", "jacobi"):
+    if timing not in EXCHANGE_MODES:
         raise SimulationError(f"unknown timing '{timing}'")
     fn = _LoopFunctions(plant, controller)
     refs = _signals(reference, fn.ny, "reference")

@@ -27,10 +27,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..designs import Design
 from ..errors import SimulationError
 from ..files import write_json
 from ..model.names import reference_input_name
 from ..model.plant import Plant
+from ..sim.options import RunOptions
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal
 from ..synthesis.realization import RealizedController
@@ -42,6 +44,7 @@ from .scenario import (
     SAMPLED_DATA_RTOL,
     TRACK_TOL,
     WINDOW_FRACTION,
+    continuous_check_applies,
 )
 
 #: the reference simulations are single-threaded: more processes than cores only add overhead
@@ -63,9 +66,7 @@ class RunTask:
     out_dir: Path
     reference: tuple[Signal, ...]
     disturbance: tuple[Signal, ...]
-    stop_time: float
-    step_size: float
-    mode: str
+    options: RunOptions
     continuous: bool
     window: float
     extra: Mapping
@@ -93,8 +94,7 @@ def _run_task(task: RunTask, plant: Plant, controller: RealizedController,
     try:
         report, result = run_closed_loop(
             task.plant_fmu, task.controller_fmu, task.out_dir, reference=list(task.reference),
-            disturbance=list(task.disturbance), stop_time=task.stop_time,
-            step_size=task.step_size, mode=task.mode, plant=plant, controller=controller,
+            disturbance=list(task.disturbance), options=task.options, plant=plant, controller=controller,
             progress=progress, continuous=task.continuous, extra=task.extra, window=task.window)
     except SimulationError as exc:
         return RunOutcome(task, None, None, str(exc))
@@ -102,7 +102,7 @@ def _run_task(task: RunTask, plant: Plant, controller: RealizedController,
 
 
 def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, RealizedController],
-              exp_dir: Path, plan: ExperimentPlan, *, mode: str = "gauss-seidel",
+              exp_dir: Path, plan: ExperimentPlan, *,
               progress: bool | None = None, continuous: bool = True,
               workers: int | None = DEFAULT_WORKERS, window: float | None = None,
               extra=None) -> list[RunOutcome]:
@@ -115,7 +115,7 @@ def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, 
     window = plan.stop_time * WINDOW_FRACTION if window is None else window
     tasks = [RunTask(design, case.name, Path(fmus["plant"]), Path(fmus[design]),
                      Path(exp_dir) / f"{design}_{case.name}", case.reference, case.disturbance,
-                     plan.stop_time, plan.step_size, mode, continuous, window,
+                     plan.options, continuous, window,
                      dict(extra(design, case) if extra else {"design": design, "case": case.name}))
              for design in controllers for case in plan.cases]
     if workers is None:
@@ -131,41 +131,76 @@ def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, 
 # any model's experiment
 # ------------------------------------------------------------------------------------------
 
+class Judge:
+    """How the runs of an experiment are checked, drawn and summarized: any model's (this
+    class: relative tolerances, the last quarter of the run, one figure per case) or the
+    paper's (`paper.PaperJudge`). The run, collect, check and summary steps are
+    `run_experiment`'s, the same for both."""
+
+    kind = "model"
+
+    def window(self, plan: ExperimentPlan) -> float:
+        """The last seconds of max |e| and peak-to-peak e."""
+        return plan.stop_time * WINDOW_FRACTION
+
+    def run_fields(self, design: Design, case: RunCase) -> dict:
+        """What names a run in its report and in the summary."""
+        return {"design": design.name, "case": case.name}
+
+    def check(self, report: dict, result: CoSimResult, plant: Plant, plan: ExperimentPlan,
+              design: Design, case: RunCase) -> None:  # noqa: ARG002
+        add_checks(report, result, plant, plan.step_size)
+
+    def figures(self, plant: Plant, plan: ExperimentPlan,
+                controllers: Mapping[str, RealizedController], outcomes: Sequence[RunOutcome],  # noqa: ARG002
+                exp_dir: Path) -> list[Path]:
+        return _figures(plant, plan, outcomes, exp_dir)
+
+    def summary(self, plant: Plant, plan: ExperimentPlan, runs: list[dict]) -> dict:  # noqa: ARG002
+        """The summary's fields of this kind of experiment."""
+        return {"model": plant.name, "source": plant.source,
+                "experiment": {"declared": plan.declared, "note": plan.note,
+                               "stop_time": plan.stop_time, "step_size": plan.step_size,
+                               "cases": {c.name: {"reference": [s.description for s in c.reference],
+                                                  "disturbance": [s.description for s in c.disturbance]}
+                                         for c in plan.cases}}}
+
+
+MODEL_JUDGE = Judge()
+
+
 def run_experiment(plant: Plant, fmus: Mapping[str, Path],
                    controllers: Mapping[str, RealizedController], out_dir: Path,
-                   plan: ExperimentPlan, *, mode: str = "gauss-seidel",
+                   plan: ExperimentPlan, *,
                    progress: bool | None = None, continuous: bool = True,
-                   workers: int | None = DEFAULT_WORKERS) -> dict:
+                   workers: int | None = DEFAULT_WORKERS, judge: Judge = MODEL_JUDGE) -> dict:
     """Run `plan` (see `generator.experiment.cases.experiment_plan`) for every design, check
-    and judge each run, draw one figure per case, write out_dir/experiment/summary.json and
-    return the summary (`format_experiment_table` prints it)."""
+    and judge each run (`judge`: any model's, or the paper's), draw the figures, write
+    out_dir/experiment/summary.json and return the summary."""
     exp_dir = Path(out_dir) / "experiment"
-    outcomes = run_cases(plant, fmus, controllers, exp_dir, plan, mode=mode, progress=progress,
-                         continuous=continuous, workers=workers)
+    cases = {c.name: c for c in plan.cases}
+    outcomes = run_cases(plant, fmus, controllers, exp_dir, plan, progress=progress,
+                         continuous=continuous, workers=workers, window=judge.window(plan),
+                         extra=lambda design, case: judge.run_fields(controllers[design].design, case))
     runs, errors = [], []
     for o in outcomes:
+        design, case = controllers[o.task.design].design, cases[o.task.case]
         if o.report is None:
             errors.append(f"{o.task.design}_{o.task.case}: {o.error}")
-            runs.append({"design": o.task.design, "case": o.task.case, "complete": False,
-                         "error": o.error})
+            runs.append({**judge.run_fields(design, case), "complete": False, "error": o.error})
             continue
-        add_checks(o.report, o.result, plant, plan.step_size)
+        judge.check(o.report, o.result, plant, plan, design, case)
         write_json(o.task.out_dir / "report.json", o.report)
         runs.append(o.report)
-    figures = _figures(plant, plan, outcomes, exp_dir)
+    figures = judge.figures(plant, plan, controllers, outcomes, exp_dir)
     passed = all(r.get("complete") for r in runs) and all(
         c is not False for r in runs for c in r.get("checks", {}).values())
     summary = {
-        "kind": "model", "model": plant.name, "source": plant.source,
-        "experiment": {"declared": plan.declared, "note": plan.note,
-                       "stop_time": plan.stop_time, "step_size": plan.step_size,
-                       "cases": {c.name: {"reference": [s.description for s in c.reference],
-                                          "disturbance": [s.description for s in c.disturbance]}
-                                 for c in plan.cases}},
+        "kind": judge.kind, **judge.summary(plant, plan, runs),
         "gamma": {d: float(c.incremental.gamma) for d, c in controllers.items()},
         "runs": runs, "figures": [str(f) for f in figures], "passed": bool(passed),
         "errors": errors, "step_size": plan.step_size, "stop_time": plan.stop_time,
-        "mode": mode, "out_dir": str(exp_dir)}
+        "mode": plan.options.mode, "out_dir": str(exp_dir)}
     write_json(exp_dir / "summary.json", summary)
     return summary
 
@@ -185,14 +220,14 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -
     dev = rep.get("deviation") or {}
     y_names = [o.name for o in plant.outputs]
     scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names])
-    inside = m["time_rho_outside"] == 0
+    inside = rho_inside(m)
     if inside:
         sd = dev.get("sampled_data")
         if sd is not None:
             tol = SAMPLED_DATA_RTOL * scale
             checks[f"sampled_data_max_dy<={tol:.3g}"] = bool(sd["max_abs_dy"] <= tol)
         ct = dev.get("continuous")
-        if ct is not None and step_size <= 1e-4 * (1 + 1e-9):
+        if ct is not None and continuous_check_applies(step_size):
             tol = CONTINUOUS_RTOL_AT_1E4 * scale
             checks[f"continuous_max_dy<={tol:.3g}"] = bool(ct["max_abs_dy"] <= tol)
     else:
@@ -210,6 +245,17 @@ def tracks(m: dict) -> bool | None:
     if largest <= 0.0:
         return None
     return all(p["max_abs_e_last"] <= TRACK_TOL * (p["reference_span"] or largest) for p in per)
+
+
+def settles(m: dict) -> bool | None:
+    """Settled (2 % band after the step, until the end) and tracking at the end."""
+    t = tracks(m)
+    return None if t is None else bool(t and m.get("settling_time") is not None)
+
+
+def rho_inside(m: dict) -> bool:
+    """rho never left P during the run."""
+    return m["time_rho_outside"] == 0
 
 
 def _figures(plant: Plant, plan: ExperimentPlan, outcomes: Sequence[RunOutcome],
@@ -240,58 +286,3 @@ def _case_title(plant: Plant, case: RunCase) -> str:
 
 def fmt_optional(v, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
-
-
-def checks_state(report: dict) -> str:
-    """'pass' / 'FAIL' for a run's checks; 'info' when no check applies (deviations reported only)."""
-    checks = report.get("checks", {})
-    return "info" if not checks else "pass" if all(checks.values()) else "FAIL"
-
-
-def deviations(report: dict) -> tuple[float | None, float | None]:
-    """max |dy| of a run against the sampled-data and the continuous reference (None if absent)."""
-    dev = report.get("deviation") or {}
-    return ((dev.get("sampled_data") or {}).get("max_abs_dy"),
-            (dev.get("continuous") or {}).get("max_abs_dy"))
-
-
-_VERDICT = {True: "yes", False: "NO", None: "n/a"}
-
-
-def format_experiment_table(summary: dict) -> str:
-    """One line per run, then the verdicts (the `generate` command prints it)."""
-    exp = summary["experiment"]
-    head = (f"{'run':<{_run_width(summary)}} {'checks':<6} {'tracks':<6} {'rho in P':<8} "
-            f"{'overshoot':>9} {'t_settle':>8} {'max|e| q4':>9} {'max rho':>8} {'t out P':>7} "
-            f"{'u range':>17} {'|dy| (b)':>9} {'|dy| (a)':>9}")
-    gammas = ", ".join(f"{d} {g:.4g}" for d, g in summary.get("gamma", {}).items())
-    lines = [f"experiment of {summary.get('model')} ({'declared' if exp['declared'] else 'default'}"
-             f"): {len(exp['cases'])} case(s), {exp['stop_time']:g} s, h = {exp['step_size']:g} s, "
-             f"{summary.get('mode')}; gamma: {gammas}", head, "-" * len(head)]
-    for r in summary["runs"]:
-        name = f"{r['design']}_{r['case']}"
-        if not r.get("complete"):
-            lines.append(f"{name:<{_run_width(summary)}} FAIL {r.get('error')}")
-            continue
-        m = r["metrics"]
-        db, da = deviations(r)
-        ok = checks_state(r)
-        v = r.get("verdicts", {})
-        u_range = f"[{m['u_min']:.3g}, {m['u_max']:.3g}]"
-        lines.append(
-            f"{name:<{_run_width(summary)}} {ok:<6} {_VERDICT[v.get('tracks')]:<6} "
-            f"{_VERDICT[v.get('rho_inside_P')]:<8} "
-            f"{fmt_optional(m['overshoot_percent'], '8.1f') + '%':>9} "
-            f"{fmt_optional(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
-            f"{m['max_abs_e_last']:9.2e} {fmt_optional(m['max_rho'], '8.3g'):>8} "
-            f"{m['time_rho_outside']:6.2f}s {u_range:>17} {fmt_optional(db, '9.1e'):>9} {fmt_optional(da, '9.1e'):>9}")
-    lines.append("ok: the co-simulation agrees with the references (info: rho left P, deviations "
-                 "only reported); tracks: max|e| over the last quarter <= "
-                 f"{TRACK_TOL * 100:g} % of the reference's span")
-    lines.append(f"figures: {summary.get('out_dir')}")
-    lines.append("comparisons: " + ("passed" if summary.get("passed") else "FAILED"))
-    return "\n".join(lines)
-
-
-def _run_width(summary: dict) -> int:
-    return max([9] + [len(f"{r['design']}_{r['case']}") for r in summary["runs"]])

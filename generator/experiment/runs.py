@@ -11,12 +11,14 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import IncompleteSimulation, SimulationError
+from ..errors import IncompleteSimulation, RunOptionError, SimulationError
 from ..files import check_output_folder, staged_folder, write_json
 from ..model.names import reference_input_name
 from ..model.plant import Plant
 from ..sim.closed_loop import closed_loop_connections
-from ..sim.master import check_run_options, cosimulate
+from ..sim.master import cosimulate
+from ..sim.options import RunOptions
+from ..sim.plan import DEFAULT_MODE
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
@@ -40,12 +42,11 @@ def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
 
 
 def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
-                    reference, disturbance, stop_time: float, step_size: float,
-                    mode: str = "gauss-seidel", plant: Plant | None = None,
+                    reference, disturbance, options: RunOptions, plant: Plant | None = None,
                     controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
                     extra: Mapping | None = None, deviation_note: str | None = None,
-                    window: float = WINDOW) -> tuple[dict, CoSimResult]:
+                    window: float = WINDOW, wiring=None) -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
@@ -55,19 +56,19 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     controller, or a sequence of them, one per measured output of `plant` (in its order; the
     controller's inputs are `r` for one output, `r_<output>` for several); `disturbance`: one
     signal for every disturbance input of the plant FMU, or one per `plant.disturbances`.
-    `window`: the last seconds over which max |e| and peak-to-peak e are measured.
+    `window`: the last seconds over which max |e| and peak-to-peak e are measured. `options`:
+    the run's horizon, step and mode (validated where they were built); `wiring`: the loop's
+    `closed_loop_connections` when the caller has them already.
 
     The two files are written together, when everything is computed (`_write_run`): an error
     before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
     the SHA-256 of its trajectory ("trajectory_sha256")."""
     out_dir = Path(out_dir)
-    # argument errors before anything is written
-    check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
-    for given, what in ((reference, "reference"), (disturbance, "disturbance")):
-        if not isinstance(given, (list, tuple)):
-            parse_signal(given, name=what)
+    stop_time, step_size, mode = options.stop_time, options.step_size, options.mode
+    # argument errors before anything is written; every signal parsed here, once
+    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
     check_output_folder(out_dir)
-    conns, ref_names, dist_names = closed_loop_connections(plant_fmu, controller_fmu)
+    conns, ref_names, dist_names = wiring or closed_loop_connections(plant_fmu, controller_fmu)
     ref_sigs = _signals_by_input(reference, ref_names, _reference_inputs(plant), "reference")
     dist_sigs = _signals_by_input(disturbance, dist_names,
                                   [d.name for d in plant.disturbances] if plant else None,
@@ -75,8 +76,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
         "controller_fmu": str(controller_fmu), "mode": mode, "step_size": step_size,
-        "stop_time": stop_time, "reference_signal": _descriptions(reference, ref_sigs, "reference"),
-        "disturbance_signal": _descriptions(disturbance, dist_sigs, "disturbance"), **dict(extra or {})}
+        "stop_time": stop_time, "reference_signal": _descriptions(reference, ref_sigs),
+        "disturbance_signal": _descriptions(disturbance, dist_sigs), **dict(extra or {})}
     refs = [f"controller.{n}" for n in ref_names]
     ys = [src for src, dst in conns if src.startswith("plant.")]
     us = [src for src, dst in conns if src.startswith("controller.")]
@@ -85,9 +86,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     signals.update({f"plant.{n}": dist_sigs[n] for n in dist_names})
     t0 = _time.perf_counter()
     try:
-        result = cosimulate({"plant": plant_fmu, "controller": controller_fmu}, conns,
-                            stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
-                            progress=progress)
+        result = cosimulate({"plant": plant_fmu, "controller": controller_fmu}, conns, options,
+                            signals=signals, progress=progress)
     except IncompleteSimulation as exc:
         report.update(_run_info(exc.partial, error=str(exc)))
         _write_run(out_dir, exc.partial, report, signal_keys)
@@ -143,12 +143,18 @@ def _reference_inputs(plant: Plant | None) -> list[str] | None:
     return [reference_input_name(y, len(names)) for y in names]
 
 
-def _signals_by_input(given, fmu_inputs: Sequence[str], model_inputs: Sequence[str] | None,
-                      what: str) -> dict[str, Signal]:
+def _parsed(given, what: str) -> Signal | tuple[Signal, ...]:
+    """One signal (a Signal, description or number) or a sequence of them, parsed."""
+    if isinstance(given, (list, tuple)):
+        return tuple(parse_signal(s, name=f"{what} {k}") for k, s in enumerate(given))
+    return parse_signal(given, name=what)
+
+
+def _signals_by_input(given: Signal | tuple[Signal, ...], fmu_inputs: Sequence[str],
+                      model_inputs: Sequence[str] | None, what: str) -> dict[str, Signal]:
     """FMU input -> Signal: one signal for all, or a sequence in the model's order."""
-    if not isinstance(given, (list, tuple)):
-        sig = parse_signal(given, name=what)
-        return {n: sig for n in fmu_inputs}
+    if isinstance(given, Signal):
+        return {n: given for n in fmu_inputs}
     if model_inputs is None:
         raise SimulationError(f"{what}: one signal per input needs the model (give plant=)")
     if len(given) != len(model_inputs):
@@ -157,17 +163,17 @@ def _signals_by_input(given, fmu_inputs: Sequence[str], model_inputs: Sequence[s
     if sorted(model_inputs) != sorted(fmu_inputs):
         raise SimulationError(f"{what}: the FMUs' inputs {', '.join(fmu_inputs) or '-'} are not "
                               f"the model's {', '.join(model_inputs) or '-'}")
-    return {n: parse_signal(s, name=f"{what} {n}") for n, s in zip(model_inputs, given)}
+    return dict(zip(model_inputs, given))
 
 
-def _descriptions(given, sigs: Mapping[str, Signal], what: str) -> str | list[str]:
+def _descriptions(given: Signal | tuple[Signal, ...], sigs: Mapping[str, Signal]) -> str | list[str]:
     """The report's signal description: one string for one input or one signal for all,
     else one per input."""
-    if isinstance(given, (list, tuple)) and len(sigs) != 1:
+    if isinstance(given, Signal):
+        return given.description
+    if len(sigs) != 1:
         return [s.description for s in sigs.values()]
-    if isinstance(given, (list, tuple)):
-        return next(iter(sigs.values())).description
-    return parse_signal(given, name=what).description
+    return next(iter(sigs.values())).description
 
 
 def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sigs: Sequence[Signal], lower,
@@ -216,8 +222,9 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
     if model is not None:
         plant = load_model(model)
         if plant.name != named:
-            raise SimulationError(f"--model {model} is the model '{plant.name}', but "
-                                  f"{controller_json.name} was synthesized for '{named}'")
+            raise RunOptionError("model", f"the model '{plant.name}', but "
+                                          f"{controller_json.name} was synthesized for '{named}'",
+                                 str(model))
     elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
         plant = builtin_model()
     elif source and Path(source).is_file():
@@ -225,9 +232,9 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
         if plant.name != named:
             plant = None
     if plant is None:
-        raise SimulationError(f"{controller_json.name} was synthesized for the model '{named}' "
-                              f"({source or 'no source recorded'}): give its model file with "
-                              f"--model")
+        raise RunOptionError("model", f"{controller_json.name} was synthesized for the model "
+                                      f"'{named}' ({source or 'no source recorded'}): give its "
+                                      f"model file")
     # the same name is not enough: the controller's signals must be the model's
     inputs, outputs = data.get("inputs"), data.get("outputs")
     if inputs != [o.name for o in plant.outputs] or outputs != [v.name for v in plant.inputs]:
@@ -240,9 +247,10 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
 
 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
-                   reference: Signal | str | float, disturbance: Signal | str | float,
-                   stop_time: float, step_size: float, mode: str = "gauss-seidel",
-                   model: str | Path | None = None, progress: bool | None = None) -> dict:
+             reference: Signal | str | float, disturbance: Signal | str | float,
+             stop_time: float | None = None, step_size: float | None = None,
+             mode: str = DEFAULT_MODE, options: RunOptions | None = None,
+             model: str | Path | None = None, progress: bool | None = None) -> dict:
     """Co-simulate a plant FMU and a controller FMU in closed loop; write
     out_dir/trajectory.csv and out_dir/report.json and return the report.
 
@@ -260,7 +268,9 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     stop_time, step_size : float
         Horizon and communication step (s).
     mode : {'gauss-seidel', 'jacobi'}
-        Exchange mode of the master.
+        Exchange mode of the master (`generator.sim.plan.EXCHANGE_MODES`).
+    options : RunOptions, optional
+        The three above as one validated object (then they are not given).
     model : path, optional
         The model file of the controller (must be the one its JSON names).
 
@@ -271,11 +281,14 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
 
     from ..interop.controller_json import controller_from_json
 
+    if options is None:
+        options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode)
+    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
     out = Path(out_dir)
     plant_fmu, ctrl_fmu = Path(plant_fmu), Path(controller_fmu)
     json_path = ctrl_fmu.with_suffix(".json")
     plant = controller = note = None
-    closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
+    wiring = closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
     if json_path.is_file():
         try:
             data = _json.loads(json_path.read_text())
@@ -286,15 +299,14 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
         plant = _plant_of_controller(json_path, data, model)
         _, controller = controller_from_json(data, str(json_path))
     elif model is not None:
-        raise SimulationError(f"--model {model}: the reference simulations also need the "
-                              f"controller JSON {json_path.name} beside the controller FMU, "
-                              f"which is missing")
+        raise RunOptionError("model", f"the reference simulations also need the controller "
+                                      f"JSON {json_path.name} beside the controller FMU, which "
+                                      f"is missing", str(model))
     else:
         note = (f"no controller JSON {json_path.name} beside the controller FMU: "
                 f"references skipped")
     report, _ = run_closed_loop(
         plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
-        stop_time=stop_time, step_size=step_size, mode=mode, plant=plant,
-        controller=controller, progress=progress,
+        options=options, plant=plant, controller=controller, progress=progress, wiring=wiring,
         extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
     return report

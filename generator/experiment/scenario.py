@@ -55,6 +55,14 @@ WINDOW_FRACTION = 0.25
 SAMPLED_DATA_RTOL = 1e-6
 #: co-simulation vs reference (a) at h <= 1e-4: max |dy| <= this times the output's scale
 CONTINUOUS_RTOL_AT_1E4 = 1e-2
+#: the largest step at which a run is checked against the continuous reference (a), both
+#: experiments: at larger h the sampled-data loop differs from it by O(h), reported only
+CONTINUOUS_CHECK_MAX_STEP = 1e-4
+
+
+def continuous_check_applies(step_size: float) -> bool:
+    """Whether a run at `step_size` is checked against the continuous reference."""
+    return step_size <= CONTINUOUS_CHECK_MAX_STEP * (1 + 1e-9)
 
 # The experiment of a model file without [experiment]:
 DEFAULT_STEP_FRACTION = 0.1      # a step of 10 % of the output's range that keeps rho in P

@@ -29,7 +29,7 @@ from pathlib import Path
 from ..errors import BuildError
 from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
-from .codegen import FmuSources
+from .codegen import DEFAULT_FMI_VERSION, FmuSources
 from .controller_sources import generate_controller_sources, generate_gain_sources
 from .plant_sources import generate_plant_sources
 from .platforms import (
@@ -380,7 +380,7 @@ def _zip_folder(root: Path, target: Path) -> None:
             zf.writestr(info, path.read_bytes())
 
 
-def build_plant_fmu(plant: Plant, out_path: Path, *, fmi_version: int = 2,
+def build_plant_fmu(plant: Plant, out_path: Path, *, fmi_version: int = DEFAULT_FMI_VERSION,
                     model_source: str | None = None, platforms=(NATIVE,)) -> Path:
     """The plant FMU: inputs u and d_in, outputs y and the states, parameters from the model.
     `platforms` as in build_fmu."""
@@ -389,7 +389,7 @@ def build_plant_fmu(plant: Plant, out_path: Path, *, fmi_version: int = 2,
 
 
 def build_controller_fmu(controller: RealizedController, plant: Plant, out_path: Path, *,
-                         fmi_version: int = 2, model_source: str | None = None,
+                         fmi_version: int = DEFAULT_FMI_VERSION, model_source: str | None = None,
                          platforms=(NATIVE,)) -> Path:
     """The controller FMU: inputs r and y, outputs u, rho and rho_clipped. `platforms` as in
     build_fmu."""
@@ -397,6 +397,6 @@ def build_controller_fmu(controller: RealizedController, plant: Plant, out_path:
                      platforms=platforms)
 
 
-def build_gain_fmu(out_path: Path, *, fmi_version: int = 2, platforms=(NATIVE,)) -> Path:
+def build_gain_fmu(out_path: Path, *, fmi_version: int = DEFAULT_FMI_VERSION, platforms=(NATIVE,)) -> Path:
     """A trivial FMU (y = k u) built the same way: the baseline of the doStep benchmark."""
     return build_fmu(generate_gain_sources(fmi_version), out_path, platforms=platforms)

@@ -31,6 +31,9 @@ from ..errors import BuildError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 from ..model.plant import Plant
 from .text import c_checked, c_comment, c_string, c_value_reference, xml_comment, xml_number, xml_text
+from .versions import DEFAULT_FMI_VERSION, FMI_VERSIONS
+
+__all__ = ["DEFAULT_FMI_VERSION", "FMI_VERSIONS"]   # re-exported: the sources' modules use them
 
 
 @dataclass(frozen=True)
@@ -140,8 +143,8 @@ def render_component(core_template: str, component: dict, table: "VariableTable"
     `shared_files` (name under sources/ -> text) are further files the core uses that do not
     depend on the component itself; their .c files are compiled with it.
     FMI 2's modelDescription omits the independent variable `time` (value reference 0)."""
-    if fmi_version not in (2, 3):
-        raise BuildError(f"FMI version must be 2 or 3, not {fmi_version!r}")
+    if fmi_version not in FMI_VERSIONS:
+        raise BuildError(f"FMI version must be {' or '.join(map(str, FMI_VERSIONS))}, not {fmi_version!r}")
     core_template = _core_template(core_template)
     adapter = f"fmi{fmi_version}Functions.c"
     shared_files = dict(shared_files or {})

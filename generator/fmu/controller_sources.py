@@ -15,6 +15,7 @@ from ..model.names import controller_state_start_name, reference_input_name
 from ..model.plant import Plant
 from ..synthesis.realization import RealizedController
 from .codegen import (
+    DEFAULT_FMI_VERSION,
     FmuSources,
     VariableTable,
     experiment_of,
@@ -172,7 +173,7 @@ def controller_header_lines(controller: RealizedController, what: str, model_sou
                                     zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
 
 
-def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
+def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = DEFAULT_FMI_VERSION,
                                 model_source: str | None = None) -> FmuSources:
     component, table = controller_context(controller, plant, model_source)
     return render_component("controller.c.j2", component, table, fmi_version,
@@ -190,7 +191,7 @@ def zoh_kernel_files(n_x: int, n_e: int, *, prefix: str = "", real: str = "doubl
     return {f"{prefix}{name}": template(f"cores/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
 
 
-def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSources:
+def generate_gain_sources(fmi_version: int = DEFAULT_FMI_VERSION, name: str = "gain") -> FmuSources:
     """A trivial FMU y = k u through the same wrapper and build: the doStep-cost baseline."""
     table = VariableTable()
     table.add("k", causality="parameter", variability="tunable", initial="exact", start=1.0, description="gain")

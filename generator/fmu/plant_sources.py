@@ -9,7 +9,7 @@ import sympy as sp
 from ..errors import BuildError
 from ..model.names import state_start_name
 from ..model.plant import Plant
-from .codegen import FmuSources, VariableTable, experiment_of, header_lines, render_kind
+from .codegen import DEFAULT_FMI_VERSION, FmuSources, VariableTable, experiment_of, header_lines, render_kind
 from .text import c_double, c_expression, c_local, model_identifier, reject_clashes, symbol_names
 
 DEFAULT_PLANT_RTOL = 1e-12
@@ -156,6 +156,6 @@ def _plant_jacobian(plant: Plant) -> list[tuple[str, list[tuple[tuple[str, ...],
     return jacobian
 
 
-def generate_plant_sources(plant: Plant, fmi_version: int = 2, model_source: str | None = None) -> FmuSources:
+def generate_plant_sources(plant: Plant, fmi_version: int = DEFAULT_FMI_VERSION, model_source: str | None = None) -> FmuSources:
     component, table = plant_context(plant, model_source)
     return render_kind("plant", component, table, fmi_version)

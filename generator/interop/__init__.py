@@ -1,15 +1,30 @@
-"""Other tool chains: controller JSON and .mat, signal-source FMU, SSP, container FMU, libcosim."""
+"""Other tool chains: controller JSON and .mat, signal-source FMU, SSP, container FMU, libcosim.
 
-from ..errors import ExportError
-from .container import build_container_fmu
-from .exports import EXPORT_KINDS, export_loop, export_mat
-from .libcosim import simulate_libcosim, simulate_libcosim_ssp
-from .loop import LoopFmus, find_loop_fmus
-from .signal_source import Experiment, SignalChannel, build_signal_source_fmu, signal_channels
-from .ssp import read_ssp_default_experiment, write_ssp
-from .wiring import loop_connections
+The names below are imported on first use (the CLI's parser reads `exports.EXPORT_KINDS`
+without loading the exports)."""
 
-__all__ = ["EXPORT_KINDS", "Experiment", "ExportError", "LoopFmus", "SignalChannel",
-           "build_container_fmu", "build_signal_source_fmu", "export_loop", "export_mat",
-           "find_loop_fmus", "loop_connections", "read_ssp_default_experiment", "signal_channels",
-           "simulate_libcosim", "simulate_libcosim_ssp", "write_ssp"]
+#: public name -> submodule that defines it
+_NAMES = {
+    "ExportError": "..errors",
+    "build_container_fmu": "container",
+    "EXPORT_KINDS": "exports", "export_loop": "exports", "export_mat": "exports",
+    "simulate_libcosim": "libcosim", "simulate_libcosim_ssp": "libcosim",
+    "LoopFmus": "loop", "find_loop_fmus": "loop",
+    "Experiment": "signal_source", "SignalChannel": "signal_source",
+    "build_signal_source_fmu": "signal_source", "signal_channels": "signal_source",
+    "read_ssp_default_experiment": "ssp", "write_ssp": "ssp",
+    "loop_connections": "wiring",
+}
+
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        import importlib
+        module = _NAMES[name]
+        target = "generator.errors" if module == "..errors" else f"{__name__}.{module}"
+        value = getattr(importlib.import_module(target), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

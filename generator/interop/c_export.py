@@ -16,7 +16,7 @@ import json
 import re
 from pathlib import Path
 
-from ..errors import LpvFmuError
+from ..errors import ExportOptionError, LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
 from ..fmu.controller_sources import controller_header_lines, controller_math_context, zoh_kernel_files
@@ -57,7 +57,8 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
     """The export's files (name -> text) for `controller` with the fixed step `step_size`."""
     import math
     if not (math.isfinite(step_size) and step_size > 0):
-        raise ExportError(f"--step-size {step_size!r}: the step period must be positive and finite")
+        raise ExportOptionError("step_size", "the step period must be positive and finite",
+                                repr(step_size))
     inc = controller.incremental
     p = library_prefix(model, inc.design.name)
     P = p.upper()
@@ -115,7 +116,7 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
     try:
         check_output_folder(out_dir)
     except LpvFmuError as exc:
-        raise ExportError(f"--out {exc}") from None
+        raise ExportOptionError("out_dir", str(exc)) from None
     json_path = fmus_dir / f"{model}_{design}_controller.json"
     if not json_path.is_file():
         raise ExportError(f"{json_path}: not found; the C export reads the controller JSON written by "

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import ExportError
+from ..fmu.versions import FMI_VERSIONS
 from ..sim.signals import Signal
 from .loop import (
     CONTROLLER_INSTANCE,
@@ -58,7 +59,7 @@ def build_container_fmu(out_path: str | Path, loop: LoopFmus, *,
     out_path = check_target(out_path)
     if fmi_version is None:
         fmi_version = 3 if 3 in loop.fmi_versions else 2
-    if fmi_version not in (2, 3):
+    if fmi_version not in FMI_VERSIONS:
         raise ExportError(f"container FMU: FMI version must be 2 or 3, got {fmi_version}")
     channels = signal_channels(loop, reference, disturbance)
     connections = loop_connections(loop, channels)

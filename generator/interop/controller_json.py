@@ -100,6 +100,7 @@ def write_json_atomic(path: Path, data: dict) -> Path:
 
 def write_controller_json(path: Path, inc: IncrementalController, plant: Plant,
                           gp: GeneralizedPlant, verification: Verification | None) -> Path:
+    """Write `<model>_<design>_controller.json` (the format above) atomically; returns `path`."""
     return write_json_atomic(path, controller_to_json(inc, plant, gp, verification))
 
 

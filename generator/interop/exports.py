@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import ExportError
-from ..sim.signals import Signal
-from .container import build_container_fmu
-from .loop import LoopFmus, check_target, find_loop_fmus
-from .signal_source import Experiment
-from .ssp import write_ssp
+from ..sim.options import RunOptions
 
-EXPORT_KINDS = ("ssp", "container", "mat", "c")   # c: interop/c_export.py
+if TYPE_CHECKING:
+    from ..sim.signals import Signal
+
+#: the kinds of `lpvfmu export` (c: interop/c_export.py); this module stays light to import (the
+#: CLI's parser reads this), the exports import their modules when they run
+EXPORT_KINDS = ("ssp", "container", "mat", "c")
 
 
 def default_target(kind: str, model: str, design: str) -> Path:
@@ -21,10 +23,11 @@ def default_target(kind: str, model: str, design: str) -> Path:
     return Path(f"{model}_{design}{suffix}")
 
 
-def export_mat(out_path: str | Path, loop: LoopFmus) -> Path:
+def export_mat(out_path: str | Path, loop) -> Path:
     """The controller's .mat file (format in matexport.py), built from the controller JSON
     beside the controller FMU (the decision data there are exact; see controller_json)."""
     from .controller_json import load_controller_json
+    from .loop import check_target
     from .matexport import write_controller_mat
     check_target(out_path)
     if not loop.controller_json.is_file():
@@ -65,12 +68,15 @@ def export_loop(kind: str, *, fmus_dir: str | Path, model: str, design: str,
     if kind == "c":
         from .c_export import export_c
         return export_c(target, fmus_dir=fmus_dir, model=model, design=design, step_size=step_size)
+    from .loop import find_loop_fmus
     loop = find_loop_fmus(fmus_dir, model, design)
     if kind == "mat":
         return export_mat(target, loop)
-    experiment = Experiment(stop_time=stop_time, step_size=step_size)
+    experiment = RunOptions(stop_time=stop_time, step_size=step_size)   # the default experiment
     if kind == "ssp":
+        from .ssp import write_ssp
         return write_ssp(target, loop, reference=reference, disturbance=disturbance,
                          experiment=experiment)
+    from .container import build_container_fmu
     return build_container_fmu(target, loop, reference=reference, disturbance=disturbance,
                                experiment=experiment, fmi_version=fmi_version)

@@ -12,7 +12,9 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import ExportError, LpvFmuError
+from ..fmu.versions import DEFAULT_FMI_VERSION
 from ..sim.closed_loop import closed_loop_connections
+from ..sim.options import RunOptions
 from ..sim.signals import TIME_TOL, Signal, parse_signal
 from .loop import LoopFmus
 
@@ -43,24 +45,9 @@ class SignalChannel:
         return tuple(f"{self.name}_{p}" for p in SIGNAL_PARAMETERS[self.signal.kind])
 
 
-@dataclass(frozen=True)
-class Experiment:
-    """Start, stop and communication step of an exported loop's default experiment."""
-
-    stop_time: float
-    step_size: float
-    start_time: float = 0.0
-
-    def __post_init__(self):
-        for label, v in (("start time", self.start_time), ("stop time", self.stop_time),
-                         ("step size", self.step_size)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ExportError(f"{label} must be a finite number, got {v!r}")
-        if self.step_size <= 0:
-            raise ExportError(f"step size must be positive, got {self.step_size:g}")
-        if self.stop_time <= self.start_time:
-            raise ExportError(f"stop time {self.stop_time:g} must be after the start time "
-                              f"{self.start_time:g}")
+#: start, stop and communication step of an exported loop's default experiment: the options of
+#: a run, validated by the one rule of a run
+Experiment = RunOptions
 
 
 def signal_channels(loop: LoopFmus, reference: Signal | str | float,
@@ -134,7 +121,7 @@ def signal_source_context(channels: Sequence[SignalChannel]):
 
 
 def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Experiment,
-                          fmi_version: int = 2, model_identifier: str = "signals"):
+                          fmi_version: int = DEFAULT_FMI_VERSION, model_identifier: str = "signals"):
     """The rendered files of the signal-source FMU (codegen.FmuSources)."""
     from ..fmu import codegen
     from ..fmu.text import model_identifier as c_model_identifier
@@ -155,7 +142,7 @@ def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Expe
 
 
 def build_signal_source_fmu(out_path: str | Path, channels: Sequence[SignalChannel], *,
-                            experiment: Experiment, fmi_version: int = 2,
+                            experiment: Experiment, fmi_version: int = DEFAULT_FMI_VERSION,
                             model_identifier: str = "signals") -> Path:
     """Generate, compile, validate and write the signal-source FMU (atomically, fmu.build_fmu)."""
     from ..fmu.build import build_fmu

@@ -25,6 +25,7 @@ from typing import Mapping
 from ..errors import SimulationError
 from .fmi import FmuInfo, inspect_fmu
 from .master import cosimulate
+from .plan import DEFAULT_MODE
 from .results import CoSimResult
 from .signals import Signal, parse_signal
 
@@ -116,7 +117,7 @@ def closed_loop_connections(plant_fmu: str | Path, controller_fmu: str | Path
 
 def simulate_closed_loop(plant_fmu: str | Path, controller_fmu: str | Path, *,
                          reference: Signal | str | float, disturbance: Signal | str | float = 0.0,
-                         stop_time: float, step_size: float, mode: str = "gauss-seidel",
+                         stop_time: float, step_size: float, mode: str = DEFAULT_MODE,
                          record_interval: float | None = None, progress: bool | None = None,
                          parameters: Mapping[str, float] | None = None) -> CoSimResult:
     """The plant FMU and the controller FMU in closed loop (names matched, see

@@ -41,13 +41,11 @@ import numpy as np
 
 from ..errors import IncompleteSimulation, SimulationError, TerminateRequested
 from .fmi import FmuInstance, FmuVariableInfo, inspect_fmu
-from .plan import EXCHANGE_MODES, GetOutputs, exchange_plan, split_key
+from .options import RunOptions
+from .plan import DEFAULT_MODE, GetOutputs, exchange_plan, split_key
 from .results import CoSimResult
 from .signals import Signal, parse_signal, time_grid
 
-#: the most communication steps of one run: the master records into memory (a 20 s run at 1 ms
-#: is 2e4 steps; 5e7 steps of ten recorded values are 4 GB)
-MAX_STEPS = 50_000_000
 #: the most memory the step tables and the record of one run may take (bytes): per step the
 #: time, the step and one sample per signal as Python floats (~32 bytes each), per record one
 #: double per recorded value
@@ -55,44 +53,12 @@ MAX_RUN_MEMORY = 2 * 1024**3
 _PY_FLOAT_BYTES = 32
 
 
-def check_run_options(*, mode: str, step_size: float, start_time: float, stop_time: float,
-                      record_interval: float | None = None) -> int:
-    """Validate the options of a run before anything is loaded or written (SimulationError
-    naming the option); returns the number of steps between records."""
-    if mode not in EXCHANGE_MODES:
-        raise SimulationError(f"unknown exchange mode '{mode}' (use {' or '.join(EXCHANGE_MODES)})")
-    for label, v in (("step size", step_size), ("stop time", stop_time),
-                     ("start time", start_time)):
-        if not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise SimulationError(f"{label} must be a finite number, got {v!r}")
-    if step_size <= 0:
-        raise SimulationError(f"step size must be positive, got {step_size:g}")
-    if stop_time <= start_time:
-        raise SimulationError(f"stop time {stop_time:g} must be after start time {start_time:g}")
-    record_every = 1
-    if record_interval is not None:
-        ratio = record_interval / step_size
-        record_every = int(round(ratio))
-        if record_every < 1 or abs(ratio - record_every) > 1e-6 * ratio:
-            raise SimulationError(f"record interval {record_interval:g} must be a positive "
-                                  f"multiple of the step size {step_size:g}")
-    n_steps = (stop_time - start_time) / step_size
-    if n_steps > MAX_STEPS:
-        raise SimulationError(f"stop time {stop_time:g} s at step size {step_size:g} s is "
-                              f"{n_steps:.3g} communication steps, more than the limit "
-                              f"{MAX_STEPS:.0e}: shorten the run or enlarge the step")
-    return record_every
-
-
-def _check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
-    record_every = check_run_options(mode=mode, step_size=step_size, start_time=start_time,
-                                     stop_time=stop_time, record_interval=record_interval)
+def _check_instances(fmus) -> None:
     if not fmus:
         raise SimulationError("no FMUs given")
     for name in fmus:
         if not name or "." in name:
             raise SimulationError(f"instance name '{name}' must be non-empty without dots")
-    return record_every
 
 
 def _wire(comps, connections, signals, parameters, record, read_at_end):
@@ -149,11 +115,13 @@ def _wire(comps, connections, signals, parameters, record, read_at_end):
     return sources, feeds, starts, rec_vars, end_vars
 
 
-def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]], *,
-               stop_time: float, step_size: float, start_time: float = 0.0,
+def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]],
+               options: RunOptions | None = None, *,
+               stop_time: float | None = None, step_size: float | None = None,
+               start_time: float = 0.0,
                signals: Mapping[str, Signal | str | float] | None = None,
                parameters: Mapping[str, float] | None = None,
-               mode: str = "gauss-seidel", record_interval: float | None = None,
+               mode: str = DEFAULT_MODE, record_interval: float | None = None,
                record: Sequence[str] | None = None, progress: bool | None = None,
                read_at_end: Sequence[str] | None = None) -> CoSimResult:
     """Co-simulate FMUs connected by name with a fixed communication step.
@@ -167,11 +135,20 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     `read_at_end`: outputs of other types (e.g. a counter) read once at the end (default: every
     non-Real output).
 
+    `options`: the run's `RunOptions`, validated where they were built; without them, the loose
+    `stop_time`, `step_size`, `start_time`, `mode`, `record_interval` are validated into one
+    here (this function is then the API edge).
+
     Raises SimulationError for bad input, IncompleteSimulation (with `.partial`) when an FMU
     fails mid-run. Every instance is terminated and freed in any case.
     """
     wall0 = _time.perf_counter()
-    record_every = _check_options(fmus, mode, step_size, start_time, stop_time, record_interval)
+    if options is None:
+        options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode,
+                             start_time=start_time, record_interval=record_interval)
+    _check_instances(fmus)
+    mode, record_every = options.mode, options.record_every
+    start_time, stop_time, step_size = options.start_time, options.stop_time, options.step_size
     comps = {name: inspect_fmu(path, name) for name, path in fmus.items()}
     sources, feeds, starts, rec_vars, end_vars = _wire(comps, connections, signals, parameters,
                                                        record, read_at_end)

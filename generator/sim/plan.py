@@ -9,7 +9,10 @@ from typing import Mapping, Sequence
 from ..errors import SimulationError
 from .fmi import FmuInfo
 
+#: how outputs and inputs are exchanged at a communication point (sim/master.py); the first is
+#: the default
 EXCHANGE_MODES = ("gauss-seidel", "jacobi")
+DEFAULT_MODE = EXCHANGE_MODES[0]
 
 
 @dataclass(frozen=True)

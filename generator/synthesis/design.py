@@ -13,7 +13,7 @@ from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
 from .lmi import SynthesisResult, build_controller, synthesize
-from .options import preset_options
+from .options import DEFAULT_PRESET, preset_options
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
 
@@ -40,7 +40,7 @@ def with_verification(inc: IncrementalController, verification: Verification
     return inc, realize(inc)
 
 
-def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = "default", *,
+def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = DEFAULT_PRESET, *,
                       check: bool = True, step_size: float | None = None,
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.

@@ -113,6 +113,10 @@ PRESETS = {
 }
 
 
+#: the preset of `design_controller` and the CLI when none is named
+DEFAULT_PRESET = "default"
+
+
 def preset_options(preset: str, **overrides) -> SynthesisOptions:
     """The options of `preset` with the fields in `overrides` replaced (None keeps the preset's);
     synthesize() validates the values."""

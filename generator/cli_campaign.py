@@ -1,4 +1,5 @@
-"""`lpvfmu campaign`: argparse and printing only; the work is `run_campaign`."""
+"""`lpvfmu campaign`: argparse and printing only (the CLI layer, beside cli.py); the work is the
+public API's `run_campaign`."""
 
 from __future__ import annotations
 
@@ -6,13 +7,14 @@ import argparse
 import logging
 import math
 
-from ..designs import DEFAULT_DESIGN, DESIGN_NAMES
-from .options import (
+from . import (
+    DEFAULT_DESIGN,
     DEFAULT_PAIRS,
     DEFAULT_SAMPLES,
     DEFAULT_SEARCH_BUDGET,
     DEFAULT_STEP_SIZE,
     DEFAULT_STOP_TIME,
+    DESIGN_NAMES,
 )
 
 
@@ -62,7 +64,7 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
 def campaign_command(args) -> int:
     """Run the campaign of `args`; print the verdict. Exit code 1 when the measured gain
     exceeds gamma where the guarantee applies, else 0."""
-    from .run import run_campaign
+    from . import run_campaign
 
     # a lost worker is part of the plan: dask's own warnings would drown the verdict
     logging.getLogger("distributed").setLevel(logging.ERROR)
