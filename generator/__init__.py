@@ -45,6 +45,8 @@ _API = {
     # what the CLI needs beyond the steps above: the run's options, the choices and defaults
     # of every option (read from their owners, never copied), the checks made before any work
     "RunOptions": "generator.sim.options",
+    "ENGINES": "generator.interop.engine_c",
+    "write_report": "generator.report",
     "EXCHANGE_MODES": "generator.sim.plan",
     "DEFAULT_MODE": "generator.sim.plan",
     "DEFAULT_STEP_SIZE": "generator.model.experiment",

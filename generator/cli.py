@@ -1,4 +1,4 @@
-"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export.
+"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export, report.
 
 This module owns argparse and every line printed; it calls the library (`generator`'s public
 API) with explicit keyword arguments. User errors (LpvFmuError, a bad command line, an OS error
@@ -26,6 +26,7 @@ from . import (
     DEFAULT_STEP_SIZE,
     DEFAULT_STOP_TIME,
     DESIGN_NAMES,
+    ENGINES,
     EXCHANGE_MODES,
     EXPORT_KINDS,
     FMI_VERSIONS,
@@ -211,7 +212,9 @@ def cmd_generate(args) -> int:
     plant = _load_plant(args.model)
     # the experiment's signals and options checked before any synthesis
     plan = experiment_plan(plant, stop_time=args.stop_time, step_size=args.step_size)
-    designs = DESIGN_NAMES if args.design == "both" else (args.design,)
+    # "both" (the default): every registered design the model declares
+    designs = (tuple(d for d in DESIGN_NAMES if d in plant.designs) if args.design == "both"
+               else (args.design,))
     ok = True
     # every design synthesized and verified before anything is written
     designed = {}
@@ -242,7 +245,21 @@ def cmd_generate(args) -> int:
         summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, Path(args.out))
         print(format_experiment_summary(summary))
         ok &= bool(summary.get("passed", True))
+    _write_report(args.out)
     return 0 if ok else 1
+
+
+def _write_report(folder) -> None:
+    from . import write_report
+    t = time.perf_counter()
+    written = write_report(folder)
+    print(f"wrote {written.page} ({time.perf_counter() - t:.2f} s; figures in "
+          f"{written.page.parent / 'design'})")
+
+
+def cmd_report(args) -> int:
+    _write_report(args.folder)
+    return 0
 
 
 def cmd_simulate(args) -> int:
@@ -250,7 +267,7 @@ def cmd_simulate(args) -> int:
     out = Path(args.out)
     report = simulate(args.plant, args.controller, out, reference=args.reference,
                       disturbance=args.disturbance, options=args.run_options, model=args.model,
-                      progress=False if args.no_progress else None)
+                      progress=False if args.no_progress else None, engine=args.engine)
     m = report["metrics"]
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
     print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
@@ -331,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disturbance", default="constant:0",
                    help="physical input disturbance d_in, same syntax (default constant:0)")
     p.add_argument("--mode", choices=EXCHANGE_MODES, default=DEFAULT_MODE)
+    p.add_argument("--engine", choices=ENGINES, default="fmpy",
+                   help="co-simulation engine: fmpy (the reference master, default) or c (the "
+                        "compiled engine, the same trajectory)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_simulate)
@@ -355,6 +375,14 @@ def build_parser() -> argparse.ArgumentParser:
                                  "_controller.mat in the current folder); 'c': the library's folder "
                                  "(default <model>_<design>_c)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("report", help="(re)build DIR/report.html from a generate or campaign output",
+                       description="Build DIR/report.html, one self-contained page (the model, each "
+                       "design's guarantee, verification and frozen-rho frequency responses, the "
+                       "experiment, the campaign), from the files 'lpvfmu generate' or 'lpvfmu "
+                       "campaign' wrote in DIR; the frozen-rho figures also as DIR/design/*.png.")
+    p.add_argument("folder", metavar="DIR", help="a generate --out or campaign --out folder")
+    p.set_defaults(func=cmd_report)
 
     from .cli_campaign import add_campaign_parser
     add_campaign_parser(sub)

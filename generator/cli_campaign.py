@@ -15,6 +15,7 @@ from . import (
     DEFAULT_STEP_SIZE,
     DEFAULT_STOP_TIME,
     DESIGN_NAMES,
+    ENGINES,
 )
 
 
@@ -56,6 +57,9 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--disturbance-max", type=float, metavar="D",
                    help="bound of |d_in| (default 5 |W3|)")
     p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--engine", choices=ENGINES, default="c",
+                   help="co-simulation engine of the runs: c (compiled, default) or fmpy (the "
+                        "reference master); the worst case is re-run through both")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=campaign_command)
     return p
@@ -74,9 +78,11 @@ def campaign_command(args) -> int:
                        parameters=args.parameters, samples=args.samples, seed=args.seed,
                        stop_time=args.stop_time, step_size=args.step_size,
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
-                       out_dir=args.out, progress=not args.no_progress)
+                       out_dir=args.out, progress=not args.no_progress, engine=args.engine)
     print(format_summary(res.summary))
-    print(f"wrote {', '.join(str(p) for p in res.files)}")
+    from . import write_report
+    page = write_report(args.out).page
+    print(f"wrote {', '.join(str(p) for p in res.files)}, {page}")
     return 1 if res.passed is False else 0
 
 
@@ -113,5 +119,14 @@ def format_summary(s: dict) -> str:
     lines.append(f"engine: {e['kind']} ({e['workers']} workers), {e['tasks_computed']} tasks "
                  f"computed, {e['tasks_cached']} from the cache, {e['tasks_resubmitted']} "
                  f"resubmitted; {s['wall_time']['total']:.1f} s")
+    check = e.get("engine_check")
+    if check and "identical" in check:
+        lines.append(f"co-simulation engine {e.get('cosimulation')}; the worst case re-run "
+                     f"through both engines: " + ("identical trajectories" if check["identical"]
+                     else f"max |difference| {check['max_abs_difference']:.3g} (relative "
+                          f"{check['max_rel_difference']:.3g})"))
+    elif check:
+        lines.append(f"co-simulation engine {e.get('cosimulation')}; engine check skipped: "
+                     f"{check['skipped']}")
     lines.append(s["verdict"]["text"])
     return "\n".join(lines)

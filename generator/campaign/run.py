@@ -9,6 +9,7 @@ DIR/tasks/ holds one result per task key so that a rerun resumes).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 from ..designs import DEFAULT_DESIGN, Design
 from ..errors import CampaignOptionError
 from ..files import write_json
+from ..interop.engine_c import ENGINES
 from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, montecarlo_columns, parse_parameter_ranges, run_montecarlo
@@ -41,7 +43,7 @@ from .report import (
 from .search import probe_vectors, search_rows, search_seeds, summarize_search, worst_case_search
 from .signals import random_pair
 from .tasks import evaluate_pair
-from .worst import figures, finer_step_check, path_check, worst_case
+from .worst import engine_difference, figures, finer_step_check, path_check, worst_case
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,7 +73,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
                  reference_max: float | Sequence[float] | None = None,
                  disturbance_max: float | Sequence[float] | None = None,
-                 out_dir: str | Path, progress: bool = True) -> CampaignResult:
+                 out_dir: str | Path, progress: bool = True, engine: str = "c") -> CampaignResult:
     """Measure the closed loop's gains through the FMUs in `fmus_dir`.
 
     Parameters
@@ -93,6 +95,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     reference_max, disturbance_max : bounds of the signal class (default: see signals.py).
     out_dir : output folder DIR.
     progress : a progress bar on stderr.
+    engine : 'c' (the compiled co-simulation engine, interop/engine_c.py) or 'fmpy' (the
+        master of sim/master.py); the worst case is re-run through both and their difference
+        recorded (summary.json "engine_check").
 
     Returns
     -------
@@ -107,9 +112,12 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     t_start = time.perf_counter()
     _check_counts(pairs=pairs, workers=workers, search_budget=search_budget, samples=samples,
                   seed=seed)
+    if engine not in ENGINES:
+        raise CampaignOptionError("engine", f"unknown engine '{engine}' (use {' or '.join(ENGINES)})")
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
+    inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -187,6 +195,10 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
+    engine_check = None
+    if worst is not None:
+        engine_check = engine_difference(engine, cfg, worst)
+        worst["summary"]["engine_check"] = engine_check
     decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                        inputs.guarantee_kinds, inputs.rate_scope, finer, path)
     files += figures(engine, inputs, rows, worst, search_summary, out)
@@ -194,7 +206,9 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     record = CampaignSummary(
         inputs=inputs, seed=seed, pairs=pairs, kinds=kinds,
         worst_case=worst["summary"] if worst else None, search=search_summary,
-        montecarlo=mc_summary, verdict=decision, engine=engine.describe() | environment_note(),
+        montecarlo=mc_summary, verdict=decision,
+        engine=engine.describe() | environment_note() | {"cosimulation": cfg.engine,
+                                                         "engine_check": engine_check},
         wall_time={"total": time.perf_counter() - t_start, "campaign": campaign_time,
                    "median_cosimulation_per_run": float(np.median(per_run)) if per_run else None})
     summary = record.to_json()

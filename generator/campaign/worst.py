@@ -7,10 +7,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from ..errors import BuildError
 from .engine import Engine, Task, task_key
 from .inputs import CampaignInputs
 from .report import plot_ratio_distribution, plot_worst_case, trajectory_table, write_table
-from .tasks import evaluate_pair, evaluate_path_point, evaluate_single, trajectories
+from .tasks import compare_engines, evaluate_pair, evaluate_path_point, evaluate_single, trajectories
 
 
 def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
@@ -35,6 +36,17 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
                 "summary": {"source": "search", "kind": kind, "ratio": search_summary["best_ratio"],
                             "parameters": search_summary["best_parameters"]}}
     return cand
+
+
+def engine_difference(engine: Engine, cfg, worst: dict) -> dict:
+    """The worst case's runs again through the compiled engine and the fmpy master (whichever
+    ran the campaign): identical bits, else their largest difference."""
+    try:
+        if worst["pair"] is not None:
+            return engine.compute(compare_engines, cfg, worst["pair"])
+        return engine.compute(compare_engines, cfg, None, worst["vector"], worst["noise_seed"])
+    except BuildError as exc:          # no C compiler on the workers: the fmpy campaign stands
+        return {"skipped": str(exc)}
 
 
 FINER_STEP_FACTOR = 10

@@ -16,7 +16,7 @@ import json
 import re
 from pathlib import Path
 
-from ..errors import ExportOptionError, LpvFmuError
+from ..errors import ExportError, ExportOptionError, LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
 from ..fmu.controller_sources import controller_header_lines, controller_math_context, zoh_kernel_files
@@ -25,7 +25,6 @@ from ..model.experiment import DEFAULT_STEP_SIZE
 from ..sim.fmi import inspect_fmu
 from ..synthesis.realization import RealizedController
 from .controller_json import load_controller_json
-from .loop import ExportError
 
 #: <math.h> functions the controller's arithmetic calls besides the scheduling map's
 #: (controller_math.c.j2, linalg.c.j2, zoh.c.j2; isfinite is a macro)

@@ -53,7 +53,17 @@ MAX_RUN_MEMORY = 2 * 1024**3
 _PY_FLOAT_BYTES = 32
 
 
-def _check_instances(fmus) -> None:
+def check_options(fmus, mode, step_size, start_time, stop_time, record_interval) -> int:
+    """The loose options of a run validated into one `RunOptions` (the one rule of a run) and
+    the instance names checked; returns the steps between records (the compiled engine's edge,
+    interop/engine_c.py)."""
+    record_every = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode,
+                              start_time=start_time, record_interval=record_interval).record_every
+    check_instances(fmus)
+    return record_every
+
+
+def check_instances(fmus) -> None:
     if not fmus:
         raise SimulationError("no FMUs given")
     for name in fmus:
@@ -61,7 +71,7 @@ def _check_instances(fmus) -> None:
             raise SimulationError(f"instance name '{name}' must be non-empty without dots")
 
 
-def _wire(comps, connections, signals, parameters, record, read_at_end):
+def wire(comps, connections, signals, parameters, record, read_at_end):
     """Resolve every name: (sources: input -> output, feeds: input -> Signal, start values per
     instance, recorded variables, variables read at the end)."""
     def resolve(key: str, what: str) -> FmuVariableInfo:
@@ -115,6 +125,24 @@ def _wire(comps, connections, signals, parameters, record, read_at_end):
     return sources, feeds, starts, rec_vars, end_vars
 
 
+def exchange_layout(comps, sources, feeds, rec_vars, mode) -> tuple[list, dict[str, int]]:
+    """The exchange plan and the slots of the shared value array (every read output, every
+    driven input, recorded inputs); one stage's values have consecutive slots. Shared with the
+    compiled engine (interop/engine_c.py), which replays the same plan on the same slots."""
+    # outputs read every exchange: connection sources and recorded outputs, in vr order
+    read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
+    outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
+                   if v.key in read_keys] for n, c in comps.items()}
+    plan = exchange_plan(comps, sources, outputs, mode, fed=list(feeds))
+    slot: dict[str, int] = {}
+    for op in plan:
+        for name in op.names:
+            slot.setdefault(f"{op.instance}.{name}", len(slot))
+    for key in list(feeds) + [v.key for v in rec_vars]:
+        slot.setdefault(key, len(slot))
+    return plan, slot
+
+
 def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]],
                options: RunOptions | None = None, *,
                stop_time: float | None = None, step_size: float | None = None,
@@ -146,26 +174,14 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     if options is None:
         options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode,
                              start_time=start_time, record_interval=record_interval)
-    _check_instances(fmus)
+    check_instances(fmus)
     mode, record_every = options.mode, options.record_every
     start_time, stop_time, step_size = options.start_time, options.stop_time, options.step_size
     comps = {name: inspect_fmu(path, name) for name, path in fmus.items()}
-    sources, feeds, starts, rec_vars, end_vars = _wire(comps, connections, signals, parameters,
+    sources, feeds, starts, rec_vars, end_vars = wire(comps, connections, signals, parameters,
                                                        record, read_at_end)
 
-    # outputs read every exchange: connection sources and recorded outputs, in vr order
-    read_keys = set(sources.values()) | {v.key for v in rec_vars if v.causality == "output"}
-    outputs = {n: [v.name for v in sorted(c.variables.values(), key=lambda v: v.vr)
-                   if v.key in read_keys] for n, c in comps.items()}
-    plan = exchange_plan(comps, sources, outputs, mode, fed=list(feeds))
-
-    # slots in the shared value array: every read output, every driven input, recorded inputs
-    slot: dict[str, int] = {}
-    for op in plan:
-        for name in op.names:
-            slot.setdefault(f"{op.instance}.{name}", len(slot))
-    for key in list(feeds) + [v.key for v in rec_vars]:
-        slot.setdefault(key, len(slot))
+    plan, slot = exchange_layout(comps, sources, feeds, rec_vars, mode)
     values = (ctypes.c_double * max(1, len(slot)))()
 
     n_estimate = int(math.ceil((stop_time - start_time) / step_size))
@@ -217,7 +233,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
             except Exception as exc:
                 inst.failed = True
                 raise SimulationError(f"{name}: initialization failed: {exc}"
-                                      f"{_last_log(inst)}") from None
+                                      f"{last_log(inst.log)}") from None
 
         stages, dosteps, term_flags = _bind_plan(plan, instances, comps, sources, slot, values)
         run = _stepping_loop(stages, dosteps, term_flags, feed_samples, values=values,
@@ -257,7 +273,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
         if inst is not None:
             inst.failed = True
         error = (f"{who or 'FMU'} failed at t = {grid[k_done]:.10g} s: {exc}"
-                 f"{_last_log(inst) if inst else ''}")
+                 f"{last_log(inst.log) if inst else ''}")
     finally:
         for inst in instances.values():
             inst.close()
@@ -281,11 +297,13 @@ def _a(word: str) -> str:
     return ("an " if word[:1] in "aeiou" else "a ") + word
 
 
-def _last_log(inst: FmuInstance | None) -> str:
-    if inst is None or not inst.log:
+def last_log(log: Sequence[str]) -> str:
+    """The last error (else the last message) of an instance's log, as the master appends it
+    to a failure's message."""
+    if not log:
         return ""
-    errors = [m for m in inst.log if not m.startswith(("[OK]", "[WARNING]"))]
-    return f" (FMU log: {(errors or inst.log)[-1]})"
+    errors = [m for m in log if not m.startswith(("[OK]", "[WARNING]"))]
+    return f" (FMU log: {(errors or log)[-1]})"
 
 
 def _failing_instance(exc: BaseException, instances: Mapping[str, FmuInstance]) -> str | None:

@@ -12,10 +12,32 @@ from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
+from .injection import RealizedInjection, build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller, synthesize
 from .options import DEFAULT_PRESET, preset_options
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
+
+
+def _design_injection(plant, gp, options, design, preset, check, t0, channels, step_size):
+    """li2x: scheduled output injection (injection.py)."""
+    try:
+        inc, realized = build_injection_controller(plant, gp, options, channels, design=design,
+                                                   preset=preset)
+    except SynthesisError as exc:
+        raise type(exc)(f"{plant.source}: {exc}") from None
+    t1 = time.perf_counter()
+    ver = verify(gp, realized, step_size) if check else None
+    if ver is not None:
+        inc, realized = with_verification(inc, ver)
+    t2 = time.perf_counter()
+    s = inc.synthesis
+    result = SynthesisResult(inc.gamma, options, None, gp.lpv.scheduling.vertices(),
+                             f"optimal after {s.iterations} alternating LMI steps (gamma "
+                             f"{s.gamma_lpv:.4g} -> {s.gamma:.4g})" if s.status == "optimal"
+                             else s.status, s.solve_time, 0.0, iterations=s.iterations,
+                             formulation="alternating")
+    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,10 +56,11 @@ class DesignReport:
 def with_verification(inc: IncrementalController, verification: Verification
                       ) -> tuple[IncrementalController, RealizedController]:
     """The controller whose guarantee record carries the verification's sampled-data figure."""
+    run = RealizedInjection if inc.design.structure == "injection" else realize
     if verification.sampled is None:
-        return inc, realize(inc)
+        return inc, run(inc)
     inc = replace(inc, guarantee=inc.guarantee.with_sampled(verification.sampled))
-    return inc, realize(inc)
+    return inc, run(inc)
 
 
 def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = DEFAULT_PRESET, *,
@@ -77,6 +100,12 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     t0 = time.perf_counter()
     design, declaration = resolve_design(plant, design)
     options = preset_options(preset, **overrides)
+    if design.structure == "injection":
+        # the integrability of the scheduled gains first: it is a property of the model file
+        channels = integrable_channels(plant, design, declaration)
+        return _design_injection(plant, generalized_plant(plant, design, declaration), options,
+                                 design, preset, check, t0, channels,
+                                 DEFAULT_STEP_SIZE if step_size is None else step_size)
     gp = generalized_plant(plant, design, declaration)
     try:
         result = synthesize(gp, options)

@@ -25,6 +25,7 @@ from ..lpv.genplant import GeneralizedPlant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from .guarantee import SampledDataFigure
 from .hinf import closed_loop, hinf_norm
+from .injection import RealizedInjection, exact_gateaux_check, lmi_decision, measurement
 from .lifting import sampled_data_figure
 from .lmi import bounded_real_lmi
 from .realization import IncrementalController, RealizedController, primal_state_space
@@ -37,6 +38,8 @@ GATEAUX_TOL = 1e-5            # the loosest the Gateaux check's derived toleranc
 GATEAUX_ODE_RTOL = 1e-10      # the integration of K and dK in the Gateaux check
 GATEAUX_ODE_ATOL = 1e-12
 GATEAUX_SAFETY = 10.0         # global over local error: measured 4e-4..2e-3 x rtol x conditioning
+EXACT_GATEAUX_TOL = 1e-6      # li2x: the Gateaux derivative of K against dK (issue 17)
+LMI_REL_TOL = 1e-6            # li2x: the LMIs' largest eigenvalue on the fine grid, relative
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,8 @@ class Verification:
     gateaux_tol: float = GATEAUX_TOL  # the tolerance derived for the Gateaux check
     rows: list = field(default_factory=list)    # per grid point: rho, hinf, max Re(pole cl), fastest Ak pole
     sampled: SampledDataFigure | None = None    # the loop as the FMU runs it at step h (lifting.py)
+    structure: str = "lpv"           # 'injection' for li2x (synthesis/injection.py)
+    exact_gateaux_max_rel: float | None = None   # li2x: |dK response - Gateaux derivative of K|
 
     @property
     def passed(self) -> bool:
@@ -79,6 +84,8 @@ class Verification:
     def checks(self) -> list[Check]:
         """Every line of the verification: 'pass' or 'fail' for a check with a threshold,
         'info' for a measured figure that no threshold judges."""
+        if self.structure == "injection":
+            return self._injection_checks()
         return [
             Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
                      f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
@@ -98,6 +105,26 @@ class Verification:
                      None if self.gateaux_max_rel is None else self.gateaux_max_rel <= self.gateaux_tol),
             Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
                   f"{_fmt(self.fastest_pole_rho)}", "info"),
+        ] + ([] if self.sampled is None else [
+            Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
+            Check("step size", self.sampled.advice_text(), "info")])
+
+    def _injection_checks(self) -> list[Check]:
+        return [
+            Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
+                     f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
+            Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho="
+                     f"{_fmt(self.worst_hinf_rho)} (gamma {self.gamma:.6f})",
+                     self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
+            Check.of("LMI max eigenvalue / |LMI| <= 1e-6 on fine grid",
+                     f"{self.lmi_max_eig_rel:+.3g} at rho={_fmt(self.lmi_max_eig_rho)} (affine "
+                     f"in rho: the vertices cover P)", self.lmi_max_eig_rel <= LMI_REL_TOL),
+            Check.of("Gateaux derivative of K = dK (perturbation moving rho)",
+                     _rel(self.exact_gateaux_max_rel),
+                     None if self.exact_gateaux_max_rel is None
+                     else self.exact_gateaux_max_rel <= EXACT_GATEAUX_TOL),
+            Check("fastest controller pole", f"{self.fastest_pole:.4g} rad/s (A_k constant)",
+                  "info"),
         ] + ([] if self.sampled is None else [
             Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
             Check("step size", self.sampled.advice_text(), "info")])
@@ -236,6 +263,8 @@ def verify(gp: GeneralizedPlant, realized: RealizedController,
            step_size: float = DEFAULT_STEP_SIZE) -> Verification:
     """The checks of the module docstring; `step_size`: the FMU's communication step h of the
     sampled-data figure."""
+    if getattr(realized, "kind", None) == "injection":          # li2x (injection.py)
+        return verify_injection(gp, realized, step_size)
     ctrl = realized.incremental
     grid = verification_grid(gp)
     nu = ctrl.options.get("rate_bound", 0.0)
@@ -279,4 +308,60 @@ def verify(gp: GeneralizedPlant, realized: RealizedController,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
                         slowest_closed_loop_pole=slowest_cl, rows=rows,
                         sampled=sampled_data_figure(gp, realized, step_size, grid=grid,
+                                                    advice_grid=grid[::ADVICE_STRIDE]))
+
+
+class _MeasuringRY:
+    """The generalized plant with the li2x measurement m = [r; y] (injection.measurement)."""
+
+    def __init__(self, gp: GeneralizedPlant):
+        self.gp = gp
+        self.C2, self.D21 = measurement(gp)
+
+    def at(self, rho) -> dict:
+        P = dict(self.gp.at(rho))
+        P["C2"], P["D21"] = self.C2, self.D21
+        return P
+
+
+def verify_injection(gp: GeneralizedPlant, realized: RealizedInjection,
+                     step_size: float = DEFAULT_STEP_SIZE):
+    """The verification of a li2x controller (verify.Verification with structure 'injection')."""
+    inc = realized.incremental
+    grid = verification_grid(gp)
+    Cm, D21m = measurement(gp)
+    rows = []
+    worst_h, worst_rho, stable, slowest = 0.0, grid[0], True, -np.inf
+    lmi_worst, lmi_rho = -np.inf, grid[0]
+    X, Y = inc.synthesis.X, inc.synthesis.Y
+    zero = np.zeros_like(X)
+    for rho in grid:
+        P = dict(gp.at(rho))
+        P["C2"], P["D21"] = Cm, D21m
+        Ak, Bk, Ck, Dk = inc.matrices(rho)
+        cl = closed_loop(P, Ak, Bk, Ck, Dk)
+        poles = np.linalg.eigvals(cl[0])
+        slowest = max(slowest, float(poles.real.max()))
+        stable &= bool(np.all(poles.real < 0))
+        h, _ = hinf_norm(*cl, rtol=HINF_RTOL)
+        h *= 1 + 2 * HINF_RTOL
+        if h > worst_h:
+            worst_h, worst_rho = h, rho
+        L = bounded_real_lmi(P, X, Y, *lmi_decision(gp, inc, rho), inc.gamma, zero, zero,
+                             bmat=np.block)
+        ev = np.linalg.eigvalsh(L)
+        rel = float(ev[-1] / np.max(np.abs(ev)))
+        if rel > lmi_worst:
+            lmi_worst, lmi_rho = rel, rho
+        rows.append({"rho": rho.tolist(), "hinf": h, "closed_loop_max_re": float(poles.real.max()),
+                     "fastest_controller_pole": float(np.linalg.eigvals(inc.Ak).real.min())})
+    fastest = float(np.linalg.eigvals(inc.Ak).real.min())
+    return Verification(gamma=inc.gamma, points=len(grid), worst_hinf=worst_h,
+                        worst_hinf_rho=list(map(float, worst_rho)), all_stable=stable,
+                        lmi_max_eig_rel=lmi_worst, lmi_max_eig_rho=list(map(float, lmi_rho)),
+                        bk_max_rel=0.0, tf_max_rel=None, gateaux_max_rel=None,
+                        fastest_pole=fastest, fastest_pole_rho=list(map(float, grid[0])),
+                        slowest_closed_loop_pole=slowest, rows=rows, structure="injection",
+                        exact_gateaux_max_rel=exact_gateaux_check(realized),
+                        sampled=sampled_data_figure(_MeasuringRY(gp), realized, step_size, grid=grid,
                                                     advice_grid=grid[::ADVICE_STRIDE]))
