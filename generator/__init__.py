@@ -69,6 +69,8 @@ _API = {
     "PAPER": "generator.experiment.scenario",
     "WINDOW": "generator.experiment.scenario",
     "TRACK_TOL": "generator.experiment.scenario",
+    "checks_state": "generator.experiment.runner",
+    "deviations": "generator.experiment.runner",
     "run_campaign": "generator.campaign.run",
     "DEFAULT_PAIRS": "generator.campaign.options",
     "DEFAULT_SEARCH_BUDGET": "generator.campaign.options",

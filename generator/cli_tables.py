@@ -3,7 +3,7 @@ experiment's of `generate`; the campaign's are in cli_campaign.py)."""
 
 from __future__ import annotations
 
-from . import TRACK_TOL
+from . import TRACK_TOL, checks_state, deviations
 
 
 def _opt(v, spec: str) -> str:
@@ -15,19 +15,6 @@ def format_experiment_summary(summary: dict) -> str:
     if summary.get("kind") == "paper":
         return format_paper_table(summary)
     return format_experiment_table(summary)
-
-
-def checks_state(report: dict) -> str:
-    """'pass' / 'FAIL' for a run's checks; 'info' when no check applies (deviations reported only)."""
-    checks = report.get("checks", {})
-    return "info" if not checks else "pass" if all(checks.values()) else "FAIL"
-
-
-def deviations(report: dict) -> tuple[float | None, float | None]:
-    """max |dy| of a run against the sampled-data and the continuous reference (None if absent)."""
-    dev = report.get("deviation") or {}
-    return ((dev.get("sampled_data") or {}).get("max_abs_dy"),
-            (dev.get("continuous") or {}).get("max_abs_dy"))
 
 
 def format_paper_table(summary: dict) -> str:

@@ -286,3 +286,16 @@ def _case_title(plant: Plant, case: RunCase) -> str:
 
 def fmt_optional(v, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
+
+
+def checks_state(report: dict) -> str:
+    """'pass' / 'FAIL' for a run's checks; 'info' when no check applies (deviations reported only)."""
+    checks = report.get("checks", {})
+    return "info" if not checks else "pass" if all(checks.values()) else "FAIL"
+
+
+def deviations(report: dict) -> tuple[float | None, float | None]:
+    """max |dy| of a run against the sampled-data and the continuous reference (None if absent)."""
+    dev = report.get("deviation") or {}
+    return ((dev.get("sampled_data") or {}).get("max_abs_dy"),
+            (dev.get("continuous") or {}).get("max_abs_dy"))
