@@ -19,6 +19,7 @@ import scipy.integrate
 
 from ..errors import BuildError, SimulationError
 from ..model.plant import Plant
+from ..sim.plan import DEFAULT_MODE, EXCHANGE_MODES
 from ..sim.signals import time_grid
 from . import reference as ref
 from .reference_kernel import _load_library, _ptr, kernel_source
@@ -154,11 +155,11 @@ def continuous_reference(plant: Plant, controller, *, reference, disturbance=0.0
 
 def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0.0,
                            stop_time: float, step_size: float, start_time: float = 0.0, x0=None,
-                           timing: str = "gauss-seidel", rtol: float = ref.PLANT_RTOL,
+                           timing: str = DEFAULT_MODE, rtol: float = ref.PLANT_RTOL,
                            atol: float = ref.PLANT_ATOL, engine: str = "auto"):
     """Reference (b) for li2x (see reference.sampled_data_reference); Jacobi: the controller
     output read at t_k reflects the inputs of t_{k-1} (v_{-1} = v(0, 0))."""
-    if timing not in ("gauss-seidel", "jacobi"):
+    if timing not in EXCHANGE_MODES:
         raise SimulationError(f"unknown timing '{timing}'")
     pl = _Plant(plant, controller, engine)
     Ak, Bv, Ck, Dv = controller.gains()

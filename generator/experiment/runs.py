@@ -71,7 +71,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     the SHA-256 of its trajectory ("trajectory_sha256")."""
     out_dir = Path(out_dir)
     stop_time, step_size, mode = options.stop_time, options.step_size, options.mode
-    run = cosimulate if check_engine(engine) == "fmpy" else compiled_cosimulate
+    fmpy = check_engine(engine) == "fmpy"
     # argument errors before anything is written; every signal parsed here, once
     reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
     check_output_folder(out_dir)
@@ -94,10 +94,12 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     signals.update({f"plant.{n}": dist_sigs[n] for n in dist_names})
     t0 = _time.perf_counter()
     try:
-        # both engines take the loose options (theirs is the same one rule, RunOptions)
-        result = run({"plant": plant_fmu, "controller": controller_fmu}, conns,
-                     stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
-                     progress=progress)
+        fmus = {"plant": plant_fmu, "controller": controller_fmu}
+        if fmpy:
+            result = cosimulate(fmus, conns, options, signals=signals, progress=progress)
+        else:       # the compiled engine's API takes the loose options (the same RunOptions rule)
+            result = compiled_cosimulate(fmus, conns, stop_time=stop_time, step_size=step_size,
+                                         signals=signals, mode=mode, progress=progress)
     except IncompleteSimulation as exc:
         report.update(_run_info(exc.partial, error=str(exc)))
         _write_run(out_dir, exc.partial, report, signal_keys)

@@ -48,7 +48,7 @@ from ..errors import IncompleteSimulation, SimulationError
 from ..sim.fmi import FmuInfo, inspect_fmu
 from ..sim.master import MAX_RUN_MEMORY, check_options, exchange_layout, last_log, wire
 from ..sim.master import cosimulate as fmpy_cosimulate
-from ..sim.plan import SetInputs
+from ..sim.plan import DEFAULT_MODE, SetInputs
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal, time_grid
 
@@ -358,7 +358,7 @@ def cosimulate_batch(fmus: Mapping[str, str | Path], connections: Sequence[tuple
                      runs: Sequence[tuple[Mapping[str, Signal | str | float],
                                           Mapping[str, float]]], *,
                      stop_time: float, step_size: float, start_time: float = 0.0,
-                     mode: str = "gauss-seidel", record_interval: float | None = None,
+                     mode: str = DEFAULT_MODE, record_interval: float | None = None,
                      record: Sequence[str] | None = None,
                      read_at_end: Sequence[str] | None = None) -> list:
     """Several runs of one wiring, each (signals, parameters) with the same keys: a list of
@@ -383,7 +383,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
                stop_time: float, step_size: float, start_time: float = 0.0,
                signals: Mapping[str, Signal | str | float] | None = None,
                parameters: Mapping[str, float] | None = None,
-               mode: str = "gauss-seidel", record_interval: float | None = None,
+               mode: str = DEFAULT_MODE, record_interval: float | None = None,
                record: Sequence[str] | None = None, progress: bool | None = None,
                read_at_end: Sequence[str] | None = None) -> CoSimResult:
     """`sim.master.cosimulate` run by the compiled engine (same arguments, same result, same
