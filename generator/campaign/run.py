@@ -37,12 +37,21 @@ from .report import (
     campaign_columns,
     campaign_rows,
     summarize_kind,
+    velocity_rows,
+    velocity_verdict,
     verdict,
     write_csv,
 )
-from .search import probe_vectors, search_rows, search_seeds, summarize_search, worst_case_search
+from .search import (
+    probe_vectors,
+    search_rows,
+    search_seeds,
+    summarize_search,
+    velocity_bounds,
+    worst_case_search,
+)
 from .signals import random_pair
-from .tasks import evaluate_pair
+from .tasks import VELOCITY_SHIFTS, evaluate_pair, evaluate_velocity
 from .worst import engine_difference, figures, finer_step_check, path_check, worst_case
 
 
@@ -68,6 +77,7 @@ class CampaignResult:
 def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmus",
                  design: str | Design = DEFAULT_DESIGN, pairs: int, workers: int | None = None,
                  scheduler: str | None = None, search: bool = False,
+                 search_kind: str | None = None,
                  search_budget: int = DEFAULT_SEARCH_BUDGET, parameters: str | None = None,
                  samples: int = DEFAULT_SAMPLES, seed: int = 0,
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
@@ -88,6 +98,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     scheduler : address of an existing Dask scheduler (tcp://HOST:PORT); None: a LocalCluster.
     search : also run the worst-case search (differential evolution, at most `search_budget`
         evaluations) on the kind of ratio the guarantee is about.
+    search_kind : 'gain', 'velocity' or 'incremental': the search's kind, which must be one the
+        design's guarantee record bounds (CampaignError otherwise); None: the guaranteed kind.
     parameters : Monte Carlo ranges of the plant parameters, e.g. "m=±20%,k2=4:6"; `samples`
         samples, each running the paper's experiment with and without disturbance.
     seed : the campaign's seed (pairs, search and samples are deterministic functions of it).
@@ -117,6 +129,13 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
+    if search_kind is not None and search_kind not in inputs.guarantee_kinds:
+        raise CampaignOptionError(
+            "search", f"design '{inputs.design.name}' guarantees "
+                      f"{inputs.record.kind if inputs.record else inputs.guarantee_kinds} "
+                      f"({', '.join(inputs.guarantee_kinds)} ratio), not the {search_kind} ratio: "
+                      f"that one is not guaranteed by this realization (search without a kind)",
+            search_kind)
     inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
     out = Path(out_dir)
@@ -125,6 +144,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files)
     try:
         return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
+                         search_kind=search_kind,
                          search_budget=search_budget, samples=samples, seed=seed,
                          progress=progress, t_start=t_start)
     finally:
@@ -153,6 +173,7 @@ def config_fingerprint(inputs: CampaignInputs) -> str:
 
 def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[ParameterRange],
               out: Path, *, pairs: int, search: bool, search_budget: int, samples: int,
+              search_kind: str | None = None,
               seed: int, progress: bool, t_start: float) -> CampaignResult:
     cfg = inputs.config
     cache = ResultCache(out / TASKS_DIR)
@@ -160,18 +181,24 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     specs = [random_pair(cfg.signals, seed, i) for i in range(pairs)]
     tasks = [Task(task_key("pair", fingerprint, s.to_json()), evaluate_pair, (cfg, s))
              for s in specs]
+    # the velocity ratio: the smooth version of each pair's first signal, one run, its
+    # time-shift pairs (tasks.velocity_metrics)
+    vtasks = [Task(task_key("velocity", fingerprint, s.to_json(), list(VELOCITY_SHIFTS)),
+                   evaluate_velocity, (cfg, s.base, s.base_seed)) for s in specs]
     t0 = time.perf_counter()
-    results = engine.run(tasks, cache, progress=progress, label="campaign")
+    results = engine.run(tasks + vtasks, cache, progress=progress, label="campaign")
     campaign_time = time.perf_counter() - t0
     rows = campaign_rows(inputs, specs, tasks, results, seed)
+    rows += velocity_rows(inputs, specs, vtasks, results, seed)
     kinds = {k: summarize_kind(rows, k, inputs.gamma) for k in KINDS}
     files: list[Path] = []
 
     search_summary, search_res = None, None
     if search:
-        kind = inputs.guarantee_kinds[0]
+        kind = search_kind or inputs.guarantee_kinds[0]
         t1 = time.perf_counter()
         search_res = worst_case_search(engine, cfg, fingerprint, kind, budget=search_budget,
+                                       velocity_bounds=velocity_bounds(inputs),
                                        seed=seed, seeds=search_seeds(cfg, rows, specs, kind),
                                        probes=probe_vectors(cfg, kind, inputs.frozen),
                                        cache=cache, progress=progress)
@@ -188,7 +215,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
 
     worst = worst_case(inputs, specs, kinds, search_res, search_summary)
     finer = None
-    if worst is not None and worst["rho_in_P"]:
+    if worst is not None and worst["rho_in_P"] and worst["kind"] != "velocity":
         finer = finer_step_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["finer_step"] = finer
     path = None
@@ -199,14 +226,21 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None:
         engine_check = engine_difference(engine, cfg, worst)
         worst["summary"]["engine_check"] = engine_check
-    decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
-                       inputs.guarantee_kinds, inputs.rate_scope, finer, path)
+    if inputs.guarantee_kinds == ("velocity",):
+        decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                    inputs.rate_scope, inputs.sampled, inputs.config)
+    else:
+        decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
+                           inputs.guarantee_kinds, inputs.rate_scope, finer, path)
+    decision["not_guaranteed"] = {
+        k: f"{k} ratio: not guaranteed by this realization ({inputs.record.kind})"
+        for k in KINDS if k not in inputs.guarantee_kinds} if inputs.record else {}
     files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     record = CampaignSummary(
         inputs=inputs, seed=seed, pairs=pairs, kinds=kinds,
         worst_case=worst["summary"] if worst else None, search=search_summary,
-        montecarlo=mc_summary, verdict=decision,
+        montecarlo=mc_summary, verdict=decision, velocity_shifts=VELOCITY_SHIFTS,
         engine=engine.describe() | environment_note() | {"cosimulation": cfg.engine,
                                                          "engine_check": engine_check},
         wall_time={"total": time.perf_counter() - t_start, "campaign": campaign_time,

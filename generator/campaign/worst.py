@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import BuildError
 from .engine import Engine, Task, task_key
 from .inputs import CampaignInputs
@@ -27,6 +29,9 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
         cand = {"source": "campaign", "kind": kind, "ratio": w["ratio"], "pair": spec,
                 "member": w["member"], "rho_in_P": s["worst_rho_in_P"] is not None,
                 "summary": {"source": "campaign", "kind": kind, **w}}
+        if kind == "velocity":        # one smooth run: its figure is the run of w_a, smooth
+            cand.update(pair=None, vector=np.asarray(spec.base), noise_seed=spec.base_seed,
+                        smooth=True)
     if search_summary and search_summary.get("best_ratio") is not None and \
             (cand is None or not cand["rho_in_P"] or search_summary["best_ratio"] > cand["ratio"]):
         v = search_res.best_vector
@@ -34,7 +39,8 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
                 "pair": search_res.spec(inputs.config, v), "vector": v,
                 "noise_seed": search_res.noise_seeds[0], "member": "", "rho_in_P": True,
                 "summary": {"source": "search", "kind": kind, "ratio": search_summary["best_ratio"],
-                            "parameters": search_summary["best_parameters"]}}
+                            "parameters": search_summary["best_parameters"]},
+                "smooth": kind == "velocity"}
     return cand
 
 
@@ -114,7 +120,8 @@ def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
     if worst["pair"] is not None:
         traj = engine.compute(trajectories, cfg, worst["pair"])
     else:
-        traj = engine.compute(trajectories, cfg, None, worst["vector"], worst["noise_seed"])
+        traj = engine.compute(trajectories, cfg, None, worst["vector"], worst["noise_seed"],
+                              4000, bool(worst.get("smooth")))
     what = (f"worst {worst['kind']} ratio {worst['ratio']:.4g} = "
             f"{worst['ratio'] / inputs.gamma:.3f} gamma ({worst['source']}"
             f"{', run ' + worst['member'] if worst['member'] else ''}"

@@ -228,7 +228,7 @@ def test_default_reference_bound_keeps_rho_in_P(fmus):
     inp = load_inputs(model=None, fmus_dir=fmus, design="li2", stop_time=4.0, step_size=1e-3)
     assert inp.config.signals.reference_max[0] == pytest.approx(c / 2)
     assert inp.config.signals.disturbance_max[0] == pytest.approx(7.5)       # 5 |W3|
-    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("incremental", "gain")
+    assert inp.rate_scope == ("any", None) and inp.guarantee_kinds == ("velocity",)
 
 
 # ------------------------------------------------------------------------------------------
@@ -335,6 +335,7 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     rows = _read_csv(out / "campaign.csv")
     assert [r["kind"] for r in rows].count("gain") == 12
     assert [r["kind"] for r in rows].count("incremental") == 6
+    assert [r["kind"] for r in rows].count("velocity") == 12        # shifts k = 1, 20 per pair
     for col in ("kind", "ratio", "rho_in_P", "seed", "noise_seed", "r_step1_time", "d_in_offset",
                 "norm_z", "norm_w", "max_rho"):
         assert col in rows[0]
@@ -350,8 +351,9 @@ def test_campaign_through_an_existing_scheduler(fmus, cluster, tmp_path, capsys)
     assert s["verdict"]["text"] in printed
     inside = [r for r in rows if r["rho_in_P"] == "true"]
     assert inside, "the signal class must let rho stay in P"
-    # the guarantee (any rate of rho): the smooth-u ratio of every run and pair inside P
-    for r in inside:
+    # the guarantee (any rate of rho, a velocity gain): the interpolated velocity ratio inside P
+    assert s["verdict"]["not_guaranteed"]["incremental"].endswith("(velocity_gain)")
+    for r in (r for r in inside if r["kind"] == "velocity"):
         assert float(r["ratio_u_interpolated"]) <= gamma * 1.01, r
     for png in ("ratio_distribution.png", "worst_case.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -426,22 +428,14 @@ def test_local_cluster_search_and_monte_carlo(fmus, tmp_path, capsys):
     _assert_exit_code_is_the_verdict(code, s, _read_csv(out / "campaign.csv"))
     assert s["engine"]["kind"] == "local" and s["engine"]["workers"] == 1
     sr = s["search"]
-    assert sr["kind"] == "incremental" and sr["evaluations"] <= 12
+    assert sr["kind"] == "velocity" and sr["evaluations"] <= 12
     assert "lower bound" in sr["note"]
     ev = _read_csv(out / "search.csv")
     assert len(ev) == sr["evaluations"]
     inside = [float(r["ratio"]) for r in ev if r["rho_in_P"] == "true" and r["ratio"]]
-    assert sr["best_ratio"] == pytest.approx(max(inside), rel=1e-12)
-    # the worst case again at h / 10, and along its segment w_a -> w_b
-    wc = s["worst_case"]
-    assert wc["finer_step"]["step_size"] == pytest.approx(1e-4)
-    path = wc["path"]
-    assert [p["lambda"] for p in path["points"]] == [0.0, 0.25, 0.5, 0.75, 1.0]
-    # rho in P along the segment: at every point of it, and the ends are the worst pair's own
-    # two runs, which were chosen with rho in P
-    assert path["rho_in_P_along_path"] is all(p["rho_in_P"] for p in path["points"])
-    assert path["points"][0]["rho_in_P"] and path["points"][-1]["rho_in_P"]
-    assert path["max_rho_along_path"] == max(p["max_rho"] for p in path["points"])
+    # the velocity search maximizes its objective (units of the bound); best_ratio is the held ratio
+    assert sr["best_objective"] == pytest.approx(max(inside), rel=1e-12)
+    assert s["worst_case"]["kind"] == "velocity"
     mc = _read_csv(out / "montecarlo.csv")
     assert len(mc) == 3 and all(0.9 <= float(r["m"]) <= 1.1 for r in mc)
     # integral action: every sample tracks the step without disturbance
