@@ -179,14 +179,15 @@ FROZEN_SHARE = 0.01
 
 
 def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search: dict | None,
-                     scope, sampled: Mapping | None, cfg, kind: str = "velocity") -> dict:
+                     scope, sampled: Mapping | None, cfg, kind: str = "velocity",
+                     label: str | None = None) -> dict:
     """The verdict of a velocity guarantee (or, kind='incremental' / 'gain', of an incremental
     one: li2x), each ratio against the bound that applies to it: u interpolated (the
     continuous-time loop) against gamma; u held at frozen rho against the sampled-data norm at
     the campaign's step (lifting.py), with time-varying rho beside it."""
     what, nu = scope
-    label = {"velocity": "velocity gain", "incremental": "incremental gain",
-             "gain": "gain (implied by the incremental gain)"}[kind]
+    label = label or {"velocity": "velocity gain", "incremental": "incremental gain",
+                      "gain": "gain (implied by the incremental gain)"}[kind]
     unit = "pairs" if kind == "incremental" else "runs"
     sd = (sampled or {}).get("max")
     width = float(np.max(np.asarray(cfg.rho_upper) - np.asarray(cfg.rho_lower))) \

@@ -239,6 +239,16 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
+    elif inputs.guarantee_kinds == ("gain",) and inputs.sampled:
+        # an L2 gain: interpolated against gamma, held at frozen rho against the sampled-data
+        # norm (issue 16 item 4), the worst case at h / 10 beside it
+        decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                    inputs.rate_scope, inputs.sampled, inputs.config, kind="gain",
+                                    label="L2 gain")
+        if finer and finer.get("ratio") is not None:
+            decision["text"] += (f"; the worst case at h = {finer['step_size']:g}: "
+                                 f"{finer['ratio_over_gamma']:.3f} gamma (at the campaign's step "
+                                 f"{finer['ratio_at_step_size'] / inputs.gamma:.3f})")
     elif inputs.design.structure == "injection" and inputs.sampled:
         # li2x (issue 17): each kind against the bound that applies to it, as for velocity
         parts = [velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
