@@ -243,7 +243,10 @@ def experiment_context(sources: ReportSources, y_unit: str = "", u_unit: str = "
                         ("time rho outside P [s]", num(m.get("time_rho_outside"), ".3g")),
                         (f"u range{uu}", f"[{num(m.get('u_min'), '.3g')}, {num(m.get('u_max'), '.3g')}]"),
                         (f"max |dy| vs the sampled-data reference{yu}", num(db, ".2g")),
-                        (f"max |dy| vs the continuous reference{yu}", num(da, ".2g"))])}
+                        (f"max |dy| vs the continuous reference{yu}", num(da, ".2g"))]
+                        # a model with actuator limits: the guarantee's bound does not hold then
+                        + ([("time saturated [s]", num(m.get("time_saturated"), ".3g"))]
+                           if "time_saturated" in m else []))}
         for k in run["verdicts"]:
             if k not in c["verdict_names"]:
                 c["verdict_names"].append(k)

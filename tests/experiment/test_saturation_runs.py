@@ -63,6 +63,9 @@ def test_saturated_loop_agrees_with_the_reference(limited_fmus, law, design, tmp
     assert saturated == pytest.approx(H * np.count_nonzero(u[:-1] != u_unsat[:-1]), abs=1e-12) and saturated > 0
     dev = report["deviation"]["sampled_data"]
     assert dev["max_abs_dy"] <= REF_TOL, dev
+    from generator.experiment.runner import add_checks
+    add_checks(report, result, plant, H)
+    assert report["checks"]["u_within_limits"] is True
 
 
 def test_plant_fmu_saturates_its_input(limited_fmus, tmp_path):
