@@ -30,7 +30,14 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from drivers.build import SANITIZE, compile_driver, fuzz_arguments, instrumented_library, run_fuzzer  # noqa: E402
+from drivers.build import (  # noqa: E402
+    SANITIZE,
+    compile_driver,
+    fuzz_arguments,
+    instrumented_library,
+    range_arguments,
+    run_fuzzer,
+)
 
 from generator.fmu.build import build_controller_fmu, build_plant_fmu
 from generator.model import builtin_model  # noqa: E402
@@ -82,9 +89,12 @@ def main() -> None:
             else:
                 library = instrumented_library(fmu, work)
             arguments = fuzz_arguments(fmu)
+            ranges = range_arguments(fmu)        # the solver tolerances' documented range
+
             def one(seed):
                 start = time.perf_counter()
-                run = run_fuzzer(fuzzer, library, arguments, seed, args.calls_per_seed, *extra)  # noqa: B023
+                run = run_fuzzer(fuzzer, library, arguments, seed, args.calls_per_seed,  # noqa: B023
+                                 *ranges, *extra)  # noqa: B023
                 return seed, run, time.perf_counter() - start
 
             t0 = time.perf_counter()

@@ -6,6 +6,7 @@ renamed into place on success) and every archive (FMU, SSP) through `write_zip`.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -88,9 +89,41 @@ def check_output_folder(out_dir: str | Path, what: str = "output folder") -> Pat
         existing = existing.parent
     if not existing.is_dir():
         raise LpvFmuError(f"{out_dir}: cannot create the {what}: '{existing}' is not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise LpvFmuError(f"{out_dir}: cannot write into '{existing}' (permission denied)")
+    problem = _write_problem(existing)
+    if problem:
+        raise LpvFmuError(f"{out_dir}: cannot write into '{existing}' ({problem})")
     return out_dir
+
+
+#: what check_output_folder writes (and removes) to learn that a folder takes files: a full
+#: disk fails here, before the work, rather than after a synthesis
+WRITE_PROBE_BYTES = 1 << 20
+
+_WRITE_ERRORS = {errno.ENOSPC: "no space left on device", errno.EROFS: "read-only file system",
+                 errno.EACCES: "permission denied", errno.EPERM: "permission denied",
+                 errno.EDQUOT: "disk quota exceeded"}
+
+
+def _describe_os_error(exc: OSError) -> str:
+    return _WRITE_ERRORS.get(exc.errno) or exc.strerror or str(exc)
+
+
+def _write_problem(folder: Path) -> str | None:
+    """Why files cannot be written into `folder` (None if they can): a probe file of
+    WRITE_PROBE_BYTES, written, synced to the disk and removed."""
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".lpvfmu-probe-")
+    except OSError as exc:
+        return _describe_os_error(exc)
+    try:
+        os.write(fd, b"\0" * WRITE_PROBE_BYTES)
+        os.fsync(fd)
+    except OSError as exc:
+        return _describe_os_error(exc)
+    finally:
+        os.close(fd)
+        os.unlink(probe)
+    return None
 
 
 def _missing_folders(folder: Path) -> list[Path]:
@@ -118,13 +151,17 @@ def staged_folder(out_dir: str | Path) -> Iterator[Path]:
         staging = Path(tempfile.mkdtemp(dir=out_dir, prefix=".lpvfmu-staging-"))
     except OSError as exc:
         _remove_empty(created)
-        raise LpvFmuError(f"{out_dir}: cannot write there ({exc.strerror})") from None
+        raise LpvFmuError(f"{out_dir}: cannot write there ({_describe_os_error(exc)})") from None
     try:
         yield staging
         _move_all(staging, out_dir)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(staging, ignore_errors=True)
         _remove_empty(created)
+        if isinstance(exc, OSError) and exc.errno in _WRITE_ERRORS:
+            # a disk that filled up during the writes: name the folder (write() names no file)
+            raise LpvFmuError(f"{out_dir}: writing the outputs failed ({_describe_os_error(exc)}); "
+                              f"nothing was written") from None
         raise
     shutil.rmtree(staging, ignore_errors=True)
 

@@ -87,10 +87,10 @@ MIMO_STATE_R = edit("[states.x1]", '[states.r_y1]\nderivative = "-r_y1"\n\n[stat
 
 MODEL_CASES = [
     # --- TOML structure
-    ("toml-malformed", edit("m = 1.0", "m = = 1.0"), r"\.toml:\d+: malformed TOML"),
+    ("toml-malformed", edit("k1 = 0.5", "k1 = = 0.5"), r"\.toml:\d+: malformed TOML"),
     ("toml-not-utf8", DUFFING.encode() + b"\n# \xff\xfe\n", r"not UTF-8 text"),
     ("toml-empty", "", r"field 'model': missing required field"),
-    ("toml-duplicate-key", edit("m = 1.0", "m = 1.0\nm = 2.0"), r"malformed TOML"),
+    ("toml-duplicate-key", edit("k1 = 0.5", "k1 = 0.5\nk1 = 2.0"), r"malformed TOML"),
     ("toml-unknown-table", DUFFING + "\n[controller]\nx = 1\n", r"field 'controller': unknown key"),
     ("toml-model-not-table", 'model = "duffing"\n' + DUFFING[DUFFING.index("[parameters]"):],
      r"field 'model': expected a table"),
@@ -200,7 +200,7 @@ MODEL_CASES = [
      r"field 'states\.x1\.derivative': .* is nan"),
     ("num-log-state", edit('derivative = "x2"', 'derivative = "x2 + log(x1)"'),
      r"field 'states\.x1\.derivative': der\(x1\) is (-oo|zoo) at x = 0"),
-    ("num-mass-zero", edit("m = 1.0", "m = 0.0"),
+    ("num-mass-zero", edit("m = { value = 1.0, positive = true }", "m = 0.0"),
      r"\.toml:\d+: field 'states\.x2\.derivative': the expression is infinite, undefined or not "
      r"real with the parameter values \(m = 0\)"),
     ("num-map-sqrt", edit('map = "y**2"', 'map = "sqrt(y)"'),
@@ -209,8 +209,8 @@ MODEL_CASES = [
      r"field 'designs\.l2\.scheduling\.rho\.map': .*\(c0 = 0\)"),
     ("num-pole-at-origin", edit('derivative = "x2"', 'derivative = "x2 + 1/x1"'),
      r"field 'states\.x1\.derivative': der\(x1\) is zoo at x = 0"),
-    ("num-parameter-nan", edit("m = 1.0", "m = nan"), r"field 'parameters\.m': expected a finite number"),
-    ("num-parameter-inf", edit("m = 1.0", "m = inf"), r"field 'parameters\.m': expected a finite number"),
+    ("num-parameter-nan", edit("k1 = 0.5", "k1 = nan"), r"field 'parameters\.k1': expected a finite number"),
+    ("num-parameter-inf", edit("k1 = 0.5", "k1 = inf"), r"field 'parameters\.k1': expected a finite number"),
     ("num-start-inf", edit('derivative = "x2"', 'derivative = "x2"\nstart = -inf'),
      r"field 'states\.x1\.start': expected a finite number"),
     ("num-range-inf", edit("range = [0.0, 2.0]", "range = [0.0, inf]"), r"range\[1\]': expected a finite"),
@@ -268,7 +268,7 @@ def test_generate_fails_on_the_same_models_writing_nothing(capsys, tmp_path, cas
 def test_model_path_with_special_characters_is_named_exactly(capsys, tmp_path, name):
     model = tmp_path / name
     model.parent.mkdir(parents=True, exist_ok=True)
-    model.write_text(edit("m = 1.0", "m = = 1.0"))
+    model.write_text(edit("k1 = 0.5", "k1 = = 0.5"))
     out_dir = tmp_path / "out"
     line = assert_user_error(capsys, ["synthesize", model, *CHEAP, "--out", out_dir],
                              r"malformed TOML", out_dir)
@@ -422,13 +422,15 @@ def test_fmu_wrong_model_for_the_controller(capsys, tmp_path, pendulum_set):
 
 
 def test_fmu_model_of_another_shape(capsys, tmp_path, pendulum_set):
-    # same name, other signals: the controller does not fit
+    # same name, other signals: not the model of the JSON (its sha256 differs)
     other = tmp_path / "pendulum.toml"
     other.write_text((EXAMPLES / "pendulum.toml").read_text()
                      .replace("[outputs.y]", "[outputs.theta]").replace('map = "sinc(y)"', 'map = "sinc(theta)"')
                      .replace('map = "cos(y)"', 'map = "cos(theta)"'))
     assert_user_error(capsys, _sim(pendulum_set, tmp_path / "out", "--model", other),
-                      r"does not fit the model 'pendulum'", tmp_path / "out")
+                      r"--model .*pendulum\.toml differs from the model 'pendulum' that "
+                      r"pendulum_li2_controller\.json was synthesized from \(sha256 [0-9a-f]{12}, "
+                      r"the JSON records [0-9a-f]{12}\)", tmp_path / "out")
 
 
 def test_fmu_controller_json_with_nan(capsys, tmp_path, pendulum_set):

@@ -101,7 +101,7 @@ def test_help(capsys):
 
 # -------------------------------------------------------------------------------- bad input
 BAD_MODELS = {
-    "malformed TOML": (_edit("m = 1.0", "m = = 1.0"), r"malformed TOML"),
+    "malformed TOML": (_edit("k1 = 0.5", "k1 = = 0.5"), r"malformed TOML"),
     "unknown key": (_edit('derivative = "x2"', 'derivativ = "x2"'),
                     r"unknown key 'derivativ' \(did you mean 'derivative'\?\)"),
     "missing field": (_edit("W1 = { num = [0.5012, 2.506], den = [1.0, 2.506e-4] }\n", ""),
@@ -113,10 +113,10 @@ BAD_MODELS = {
                          r"attribute access is not allowed"),
     "lambda": (_edit('derivative = "x2"', 'derivative = "(lambda: x2)()"'),
                r"lambda expressions are not allowed"),
-    "C keyword": (_edit("m = 1.0", "m = 1.0\nint = 2.0"), r"'int' is a C keyword"),
-    "not a C identifier": (_edit("m = 1.0", 'm = 1.0\n"k-1" = 2.0'), r"not a valid C identifier"),
-    "reserved prefix": (_edit("m = 1.0", "m = 1.0\nfmi2Value = 2.0"), r"reserved prefix 'fmi'"),
-    "math.h name": (_edit("m = 1.0", "m = 1.0\nsqrt = 2.0"), r"reserved \(a math\.h name\)"),
+    "C keyword": (_edit("k1 = 0.5", "k1 = 0.5\nint = 2.0"), r"'int' is a C keyword"),
+    "not a C identifier": (_edit("k1 = 0.5", 'k1 = 0.5\n"k-1" = 2.0'), r"not a valid C identifier"),
+    "reserved prefix": (_edit("k1 = 0.5", "k1 = 0.5\nfmi2Value = 2.0"), r"reserved prefix 'fmi'"),
+    "math.h name": (_edit("k1 = 0.5", "k1 = 0.5\nsqrt = 2.0"), r"reserved \(a math\.h name\)"),
     "unmeasured scheduling map": (_edit('map = "y**2"', 'map = "x2**2"'),
                                   r"scheduling map uses 'x2', which is not a measured output"),
     "inverted range": (_edit("range = [0.0, 2.0]", "range = [2.0, 0.0]"), r"inverted range"),

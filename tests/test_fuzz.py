@@ -3,7 +3,9 @@
 The plant and both controllers, FMI 2 and 3: the FMU's own sources/ compiled with ASan +
 UBSan, 10 seeds x 10^4 random (valid and invalid) calls each: no sanitizer report, no crash;
 every Float64 output returned with status OK finite; no getter/setter OK for a value reference
-the model description does not list. The shipped (stripped, -O2) binaries get the same calls.
+the model description does not list; no Set OK outside a variable's documented min/max (the
+plant's solver tolerances, `-range`); no doStep OK that ends at a non-finite time or starts off the
+FMU's time (start times near DBL_MAX, huge h: issue 15). The shipped (stripped, -O2) binaries get the same calls.
 A FreeInstance with FMU states still allocated must free them (LeakSanitizer). The fuzzer
 itself: reproducible from its seed, and it finds each kind of planted bug in a small FMU of its
 own (tests/drivers/planted_bugs_fmu.c). Longer runs: `python bench/fuzz_fmus.py`.
@@ -25,6 +27,7 @@ from drivers.build import (
     compile_driver,
     fuzz_arguments,
     instrumented_library,
+    range_arguments,
     run_fuzzer,
 )
 from test_codegen import _WORK, built_fmu
@@ -61,6 +64,7 @@ def fuzz_runs(kind: str, fmi_version: int, *extra: str, instrumented: bool = Tru
             library = _work() / f"shipped-{kind}-{fmi_version}{Path(name).suffix}"
             library.write_bytes(zf.read(name))
     seeds = SEEDS if instrumented and not extra else SEEDS[:1]
+    extra = range_arguments(fmu) + extra            # the plant's solver tolerances: (0, 0.1]
     return [run_fuzzer(fuzzer(), library, fuzz_arguments(fmu), seed, CALLS, *extra) for seed in seeds]
 
 
@@ -113,7 +117,10 @@ def test_fuzzer_is_reproducible_from_its_seed():
 PLANTED = {0: (0, None), 1: (70, "AddressSanitizer: heap-buffer-overflow"),
            2: (3, "returned OK with output vr 2 = nan"), 3: (70, "LeakSanitizer: detected memory leaks"),
            4: (71, "runtime error: signed integer overflow"),
-           5: (3, "returned OK for value reference")}
+           5: (3, "returned OK for value reference"),
+           6: (3, "returned OK for the communication point"),
+           7: (3, "which ends at inf"),
+           8: (3, "returned OK for vr 3 = ")}
 
 
 @pytest.mark.parametrize("bug", sorted(PLANTED))
@@ -122,7 +129,8 @@ def test_fuzzer_finds_each_kind_of_planted_bug(bug, tmp_path):
     subprocess.run(system_compiler() + list(WARNINGS) + list(SANITIZE) + [
         "-fPIC", "-shared", f"-DPLANTED_BUG={bug}", "-I", str(fmi_headers_dir()),
         str(DRIVERS / "planted_bugs_fmu.c"), "-o", str(library), "-lm"], check=True)
-    run = run_fuzzer(fuzzer(), library, (2, "{planted}", "1:ri,2:ro"), 1, CALLS)   # u input, y output
+    run = run_fuzzer(fuzzer(), library, (2, "{planted}", "1:ri,2:ro,3:rp"), 1, CALLS,   # u, y, tol
+                     "-range", "3:2.2250738585072014e-308:0.1")
     code, text = PLANTED[bug]
     assert run.returncode == code, (run.stdout[-1500:], run.stderr[:1500])
     if text:

@@ -120,7 +120,7 @@ def test_model_from_dict_builds_the_same_plant_as_the_toml():
     data = {
         "model": {"name": "duffing",
                   "description": "Duffing oscillator (mass with a hardening spring), the paper's example"},
-        "parameters": {"m": 1.0, "k1": 0.5, "k2": 5.0, "d": 0.2},
+        "parameters": {"m": {"value": 1.0, "positive": True}, "k1": 0.5, "k2": 5.0, "d": 0.2},
         "states": {"x1": {"derivative": "x2", "unit": "m", "description": "position"},
                    "x2": {"derivative": "(-k1*x1 - k2*x1**3 - d*x2 + u)/m", "unit": "m/s",
                           "description": "velocity"}},
@@ -434,7 +434,7 @@ def test_missing_file_and_non_utf8(tmp_path):
 def test_python_api_accepts_numpy_values():
     import numpy as np
     data = duffing_dict()
-    data["parameters"]["m"] = np.float64(1.0)
+    data["parameters"]["k1"] = np.float64(0.5)
     data["generalized_plant"]["W2"] = {"num": np.array([10.0, 800.0]), "den": np.array([1.0, 8.0e4])}
     data["designs"]["l2"]["scheduling"]["rho"]["range"] = np.array([0.0, 2.0])
     assert dataclasses.replace(model_from_dict(data), source=builtin_model().source) == builtin_model()

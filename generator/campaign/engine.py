@@ -280,21 +280,36 @@ def _reason(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def _check_reachable(address: str) -> str:
-    """tcp://HOST:PORT (or HOST:PORT); refuses at once when nothing listens there."""
+def check_scheduler_address(address: str) -> tuple[str, str, int] | None:
+    """(tcp://HOST:PORT, HOST, PORT) of a scheduler address, checked for its form and port
+    range only (nothing is contacted: the options are checked before any work); None for
+    another protocol."""
     addr = address if "://" in address else f"tcp://{address}"
     proto, _, rest = addr.partition("://")
-    if proto == "tcp":
-        host, _, port = rest.rpartition(":")
-        host = host.strip("[]")
-        if not host or not port.isdigit():
-            raise CampaignError(f"--scheduler {address}: not an address tcp://HOST:PORT")
-        try:
-            with socket.create_connection((host, int(port)), timeout=SCHEDULER_TIMEOUT):
-                pass
-        except OSError as exc:
-            raise CampaignError(f"--scheduler {address}: cannot connect to a Dask scheduler "
-                                f"({exc.strerror or _reason(exc)})") from None
+    if proto != "tcp":
+        return None
+    host, _, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not host or not port.isdigit():
+        raise CampaignError(f"--scheduler {address}: not an address tcp://HOST:PORT")
+    if not 1 <= int(port) <= 65535:
+        raise CampaignError(f"--scheduler {address}: port {int(port)} is out of range "
+                            f"(a TCP port is 1 to 65535)")
+    return addr, host, int(port)
+
+
+def _check_reachable(address: str) -> str:
+    """tcp://HOST:PORT (or HOST:PORT); refuses at once when nothing listens there."""
+    parsed = check_scheduler_address(address)
+    if parsed is None:
+        return address
+    addr, host, port = parsed
+    try:
+        with socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT):
+            pass
+    except OSError as exc:
+        raise CampaignError(f"--scheduler {address}: cannot connect to a Dask scheduler "
+                            f"({exc.strerror or _reason(exc)})") from None
     return addr
 
 

@@ -23,10 +23,11 @@ from ..designs import DESIGNS, design_of
 from ..interop.controller_json import load_controller_json
 from ..lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from ..model import Plant, builtin_model, load_model
-from ..sim.closed_loop import closed_loop_connections
+from ..sim.closed_loop import check_controller_record, closed_loop_connections
 from ..sim.fmi import inspect_fmu
 from .errors import CampaignError
 from .norms import PerformanceNorms
+from .options import MAX_RUN_STEPS
 from .signals import SignalClass
 from .tasks import RunConfig, fmu_digest
 
@@ -81,6 +82,7 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
     """Read and cross-check everything; nothing is written."""
     if design not in DESIGNS:
         raise CampaignError(f"--design: unknown design '{design}' (use {' or '.join(DESIGNS)})")
+    _check_grid(stop_time, step_size)          # the options first: before any file is read
     plant = builtin_model() if model is None else load_model(model)
     folder = Path(fmus_dir)
     if not folder.is_dir():
@@ -101,12 +103,17 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
                             f"'{raw.get('model')}', not '{plant.name}' ({plant.source})")
     if raw.get("design") != design:
         raise CampaignError(f"{ctrl_json}: design '{raw.get('design')}', not '{design}'")
+    if raw.get("model_sha256") and raw["model_sha256"] != plant.sha256:
+        raise CampaignError(f"{ctrl_json}: generated from another version of the model "
+                            f"'{plant.name}' (sha256 {str(raw['model_sha256'])[:12]}, "
+                            f"{plant.source} has {plant.sha256[:12]}): regenerate the FMUs")
     inc, _ = load_controller_json(ctrl_json)
     _check_generalized_plant(plant, design, raw, ctrl_json)
     plant_comp = inspect_fmu(plant_fmu, "plant")
     ctrl_comp = inspect_fmu(ctrl_fmu, "controller")
     _check_plant_fmu(plant, plant_comp, plant_fmu)
     _check_controller_fmu(plant, design, inc.gamma, ctrl_comp, ctrl_fmu, ctrl_json)
+    check_controller_record(ctrl_comp, raw, ctrl_json)
 
     conns, refs, dists = closed_loop_connections(plant_fmu, ctrl_fmu)
     outputs = tuple(f"plant.{n}" for n in inc.input_names)
@@ -125,7 +132,6 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str,
 
     dmap, d_bounds = _disturbance_map(plant, dists, disturbance_max)
     r_bounds = _reference_bounds(plant, design, inc.lower, inc.upper, reference_max)
-    _check_grid(stop_time, step_size)
     signals = SignalClass(stop_time=float(stop_time), step_size=float(step_size),
                           reference_names=tuple(refs), reference_max=r_bounds,
                           disturbance_names=tuple(dists), disturbance_max=d_bounds)
@@ -192,11 +198,18 @@ def _sigma(A, B, C, D, omegas) -> np.ndarray:
 
 def _read_json(path: Path) -> dict:
     try:
-        return json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise CampaignError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"{path}: not UTF-8 text (byte {exc.start}): not a controller "
+                            f"JSON of lpvfmu") from None
     except json.JSONDecodeError as exc:
         raise CampaignError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
+    if not isinstance(data, dict):
+        raise CampaignError(f"{path}: not a controller JSON of lpvfmu (expected a JSON object, "
+                            f"got {type(data).__name__ if data is not None else 'null'})")
+    return data
 
 
 def _check_generalized_plant(plant: Plant, design: str, raw: dict, path: Path) -> None:
@@ -323,6 +336,10 @@ def _check_grid(stop_time: float, step_size: float) -> None:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise CampaignError(f"{option}: must be a positive number, got {v!r}")
     n = stop_time / step_size
+    if n > MAX_RUN_STEPS:
+        raise CampaignError(f"--stop-time {stop_time:g} at --step-size {step_size:g} is {n:.3g} "
+                            f"steps per run, more than the limit {MAX_RUN_STEPS} (docs/campaign.md, "
+                            f"Limits): shorten the runs or enlarge the step")
     if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 10:
         raise CampaignError(f"--stop-time {stop_time:g} must be a multiple (>= 10) of "
                             f"--step-size {step_size:g}")

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..experiment.metrics import step_of
 from ..experiment.scenario import PAPER, SETTLING_BAND, TRACK_TOL, WINDOW
+from ..model.plant import ParameterBounds
 from ..sim.signals import parse_signal
 from .errors import CampaignError
 
@@ -48,8 +49,12 @@ class ParameterRange:
 
 
 def parse_parameter_ranges(text: str | None, nominal: Mapping[str, float],
-                           option: str = "--parameters") -> tuple[ParameterRange, ...]:
-    """The ranges of `text` (None or empty: no Monte Carlo); `nominal`: the plant's parameters."""
+                           option: str = "--parameters", *,
+                           bounds: Mapping[str, ParameterBounds] | None = None
+                           ) -> tuple[ParameterRange, ...]:
+    """The ranges of `text` (None or empty: no Monte Carlo); `nominal`: the plant's parameters;
+    `bounds`: their declared physical ranges (Plant.parameter_bounds), which every range must
+    stay inside (m = 0 or m < 0 would fail inside the Monte Carlo, after the work started)."""
     if text is None or not str(text).strip():
         return ()
     out: list[ParameterRange] = []
@@ -65,6 +70,12 @@ def parse_parameter_ranges(text: str | None, nominal: Mapping[str, float],
         if any(r.name == name for r in out):
             raise CampaignError(f"{option}: parameter '{name}' given twice")
         low, high = _range(value, float(nominal[name]), item, option)
+        declared = (bounds or {}).get(name)
+        for end in (low, high):
+            problem = declared.problem(end) if declared is not None else None
+            if problem:
+                raise CampaignError(f"{option}: '{item}' reaches {name} = {end:g}, but {name} "
+                                    f"{problem} (parameters.{name} of the model file)")
         out.append(ParameterRange(name, low, high, item))
     return tuple(out)
 

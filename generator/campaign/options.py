@@ -9,3 +9,15 @@ DEFAULT_SAMPLES = 50             # Monte Carlo samples
 
 DEFAULT_STOP_TIME = PAPER.stop_time     # s, the horizon of every run (the paper's experiment)
 DEFAULT_STEP_SIZE = PAPER.step_size     # s, the communication step
+
+#: the largest campaign accepted, checked before any work (each pair is two runs, each sample and
+#: each search evaluation one or more): beyond these a campaign runs for days or its task list
+#: alone fills the memory (--pairs 1000000000 hung building the list)
+MAX_PAIRS = 100_000
+MAX_SAMPLES = 10_000
+MAX_SEARCH_BUDGET = 100_000
+MAX_WORKERS = 1024
+MAX_SEED = 2**63 - 1
+#: communication steps of one run (its trajectory is kept in a worker's memory: --stop-time 1e9
+#: asked for 7.3 TiB); 2e6 steps is 2000 s at 1 ms, a hundred times the paper's run
+MAX_RUN_STEPS = 2_000_000

@@ -18,8 +18,17 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..files import write_json
-from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
+from ..errors import LpvFmuError
+from ..files import check_output_folder, write_json
+from .engine import (
+    TASKS_DIR,
+    Engine,
+    ResultCache,
+    Task,
+    check_scheduler_address,
+    environment_note,
+    task_key,
+)
 from .errors import CampaignError
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, parse_parameter_ranges, sample_parameters, scenarios, verdicts
@@ -28,6 +37,11 @@ from .options import (
     DEFAULT_SEARCH_BUDGET,
     DEFAULT_STEP_SIZE,
     DEFAULT_STOP_TIME,
+    MAX_PAIRS,
+    MAX_SAMPLES,
+    MAX_SEARCH_BUDGET,
+    MAX_SEED,
+    MAX_WORKERS,
     MIN_SEARCH_BUDGET,
 )
 from .report import (
@@ -110,13 +124,20 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     t_start = time.perf_counter()
     _check_counts(pairs=pairs, workers=workers, search_budget=search_budget, samples=samples,
                   seed=seed)
+    if scheduler:
+        check_scheduler_address(scheduler)
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
-    ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
+    ranges = parse_parameter_ranges(parameters, inputs.plant.parameters,
+                                    bounds=inputs.plant.parameter_bounds)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise CampaignError(f"--out: '{out}' exists and is not a folder")
+    try:
+        check_output_folder(out)      # writable (a full disk, a read-only file system) before the runs
+    except LpvFmuError as exc:
+        raise CampaignError(f"--out {exc}") from None
     engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files)
     try:
         return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
@@ -127,14 +148,19 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
 
 
 def _check_counts(**values) -> None:
-    limits = {"pairs": 1, "workers": 1, "search_budget": MIN_SEARCH_BUDGET, "samples": 1,
-              "seed": 0}
+    limits = {"pairs": (1, MAX_PAIRS), "workers": (1, MAX_WORKERS),
+              "search_budget": (MIN_SEARCH_BUDGET, MAX_SEARCH_BUDGET),
+              "samples": (1, MAX_SAMPLES), "seed": (0, MAX_SEED)}
     for name, v in values.items():
         if v is None and name == "workers":
             continue
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < limits[name]:
+        low, high = limits[name]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
             raise CampaignError(f"--{name.replace('_', '-')}: must be an integer >= "
-                                f"{limits[name]}, got {v!r}")
+                                f"{low}, got {v!r}")
+        if v > high:
+            raise CampaignError(f"--{name.replace('_', '-')}: {v} is more than the limit {high} "
+                                f"(docs/campaign.md, Limits)")
 
 
 def config_fingerprint(inputs: CampaignInputs) -> str:
@@ -196,7 +222,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
-        "model": inputs.plant.name, "model_source": inputs.plant.source,
+        "model": inputs.plant.name, "model_source": inputs.plant.source_name,
         "design": inputs.design, "preset": inputs.preset, "options": dict(inputs.options),
         "gamma": inputs.gamma, "guarantee": inputs.guarantee,
         "guarantee_kinds": list(inputs.guarantee_kinds),

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from ..errors import LpvFmuError, ModelError
+from ..errors import LpvFmuError, ModelError, SimulationError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME, NOMINAL_CASE, SignalSpec
+from ..model.loader import field_error
 from ..model.plant import Plant
 from ..sim.master import check_run_options
 from ..sim.signals import Signal, parse_signal
@@ -60,7 +61,13 @@ def experiment_plan(plant: Plant, *, stop_time: float | None = None,
         return ExperimentPlan(stop, step, (case,), declared=False, note=note)
     stop = exp.stop_time if stop_time is None else stop_time
     step = exp.step_size if step_size is None else step_size
-    check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
+    try:
+        check_run_options(mode=mode, step_size=step, start_time=0.0, stop_time=stop)
+    except SimulationError as exc:
+        if stop_time is not None or step_size is not None:
+            raise                      # an option given: the caller names it
+        # the model file's own horizon and step exceed a limit: name the file, field and line
+        raise field_error(plant, "experiment.stop_time", str(exc)) from None
     base = _model_folder(plant)
     cases = tuple(RunCase(c.name, tuple(_parse(plant, s, base) for s in c.reference),
                           tuple(_parse(plant, s, base) for s in c.disturbance))

@@ -106,7 +106,7 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
     fx, fu = f.jacobian(sp.Matrix(x)), f.jacobian(sp.Matrix(u))
     hx = h2.jacobian(sp.Matrix(x))
     context = {
-        "plant_name": plant.name, "source": plant.source,
+        "plant_name": plant.name, "source": plant.source_name,
         "nx": nx, "nu": nu, "ny": ny, "nd": len(plant.disturbances), "nrho": len(maps),
         "f_code": _assignments(list(f), [f"dx_[{i}]" for i in range(nx)], xu_names),
         "jac_code": _assignments(

@@ -156,7 +156,7 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
     passed = all(r.get("complete") for r in runs) and all(
         c is not False for r in runs for c in r.get("checks", {}).values())
     summary = {
-        "kind": "model", "model": plant.name, "source": plant.source,
+        "kind": "model", "model": plant.name, "source": plant.source_name,
         "experiment": {"declared": plan.declared, "note": plan.note,
                        "stop_time": plan.stop_time, "step_size": plan.step_size,
                        "cases": {c.name: {"reference": [s.description for s in c.reference],

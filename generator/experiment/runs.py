@@ -15,7 +15,8 @@ from ..errors import SimulationError
 from ..files import check_output_folder, staged_folder, write_json
 from ..model.names import reference_input_name
 from ..model.plant import Plant
-from ..sim.closed_loop import closed_loop_connections
+from ..sim.closed_loop import check_controller_record, closed_loop_connections
+from ..sim.fmi import inspect_fmu
 from ..sim.master import check_run_options, cosimulate
 from ..sim.results import CoSimResult, IncompleteSimulation
 from ..sim.signals import Signal, parse_signal
@@ -207,27 +208,50 @@ def _write_run(out_dir: Path, result: CoSimResult, report: dict, signal_keys) ->
 
 def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | None) -> Plant:
     """The model for the reference simulations: the one the controller JSON names. An explicit
-    `model` must agree with it; without one, the JSON's source file (or the built-in model)."""
-    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model
+    `model` must be it (name and Plant.sha256); without one, the built-in model, the model the
+    JSON holds (model_definition, checked against its model_sha256) or the JSON's source
+    file, looked up by its name beside the JSON and then in the current folder (the JSON
+    records the file's name only)."""
+    from ..errors import ModelError
+    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model, model_from_dict
     named, source = data.get("model"), data.get("source") or ""
+    sha = data.get("model_sha256")
     if not isinstance(named, str) or not isinstance(source, str):
         raise SimulationError(f"{controller_json}: not a controller JSON of lpvfmu (no model name)")
+
+    def same(plant: Plant) -> bool:
+        return plant.name == named and (not sha or plant.sha256 == sha)
+
     plant = None
     if model is not None:
         plant = load_model(model)
         if plant.name != named:
             raise SimulationError(f"--model {model} is the model '{plant.name}', but "
                                   f"{controller_json.name} was synthesized for '{named}'")
+        if not same(plant):
+            raise SimulationError(f"--model {model} differs from the model '{named}' that "
+                                  f"{controller_json.name} was synthesized from (sha256 "
+                                  f"{plant.sha256[:12]}, the JSON records {str(sha)[:12]}): "
+                                  f"the file changed since")
     elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
         plant = builtin_model()
-    elif source and Path(source).is_file():
-        plant = load_model(source)
-        if plant.name != named:
-            plant = None
+    if plant is None and model is None and isinstance(data.get("model_definition"), dict):
+        try:
+            held = model_from_dict(data["model_definition"], f"{controller_json}: model_definition")
+        except ModelError:
+            held = None
+        plant = held if held is not None and same(held) and sha else None
+    if plant is None and model is None and source and not source.startswith("<"):
+        for candidate in (controller_json.parent / source, Path(source)):
+            if candidate.is_file():
+                found = load_model(candidate)
+                if same(found):
+                    plant = found
+                    break
     if plant is None:
         raise SimulationError(f"{controller_json.name} was synthesized for the model '{named}' "
-                              f"({source or 'no source recorded'}): give its model file with "
-                              f"--model")
+                              f"({source or 'no source recorded'}), not found beside it or here: "
+                              f"give its model file with --model")
     # the same name is not enough: the controller's signals must be the model's
     inputs, outputs = data.get("inputs"), data.get("outputs")
     if inputs != [o.name for o in plant.outputs] or outputs != [v.name for v in plant.inputs]:
@@ -283,6 +307,7 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
             raise SimulationError(f"{json_path}: not a controller JSON ({exc})") from None
         if not isinstance(data, dict):
             raise SimulationError(f"{json_path}: not a controller JSON (expected an object)")
+        check_controller_record(inspect_fmu(ctrl_fmu, "controller"), data, json_path)
         plant = _plant_of_controller(json_path, data, model)
         _, controller = controller_from_json(data, str(json_path))
     elif model is not None:

@@ -156,20 +156,25 @@ def controller_context(controller: RealizedController, plant: Plant,
         header_lines=controller_header_lines(controller, f"Component: {form} for the plant '{plant.name}'",
                                              model_source or plant.source),
         description=description, experiment=experiment_of(plant),
+        identity={"model": plant.name, "modelSha256": plant.sha256,
+                  "design": str(getattr(inc.design, "name", inc.design)), "controllerSha256": inc.sha256},
         measured=measured, controls=controls, rho=rho, xk_start=xk_start,
     )
     return component, table
 
 
-def controller_header_lines(controller: RealizedController, what: str, model_source: str | None) -> list[str]:
-    """The generated C's header comment: what it is, from which model, design, gamma, guarantee."""
+def controller_header_lines(controller: RealizedController, what: str, model_source: str | None, *,
+                            module: str = __name__) -> list[str]:
+    """The generated C's header comment: what it is, from which model, design, gamma, guarantee
+    (`module`: the module that writes the file, default this one)."""
     inc = controller.incremental
     return header_lines(
         what, model_source,
         [f"Design: {inc.design}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
          f"Guarantee: {inc.guarantee.text()}",
          "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
-                                    zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
+                                    zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))],
+        module=module)
 
 
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
@@ -198,6 +203,7 @@ def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSource
     table.add("y", causality="output", variability="continuous", initial="calculated", dependencies=("u",),
               description="output k u")
     component = dict(title=f"{name} (trivial)", model_identifier=model_identifier(name),
-                     header_lines=header_lines("Component: trivial gain y = k u (benchmark baseline)", None),
+                     header_lines=header_lines("Component: trivial gain y = k u (benchmark baseline)", None,
+                                              module=__name__),
                      description="trivial gain y = k u, the benchmark's baseline", experiment={"start": 0.0, "stop": DEFAULT_STOP_TIME, "step": DEFAULT_STEP_SIZE})
     return render_kind("gain", component, table, fmi_version)

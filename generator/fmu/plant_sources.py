@@ -17,6 +17,13 @@ DEFAULT_PLANT_RTOL = 1e-12
 
 DEFAULT_PLANT_ATOL = 1e-14
 
+#: the range of solver_rtol and solver_atol: positive (from the smallest normal double, FMI's min
+#: is inclusive) and at most 0.1 -- a tolerance of 1 or more lets the error control accept any
+#: step (solver_rtol = 1 gave y = 0.10 where the solution is -0.29, status OK). The
+#: modelDescription's min/max and the C's check are these two numbers.
+SOLVER_TOL_MAX = 0.1
+SOLVER_TOL_MIN = 2.2250738585072014e-308
+
 
 #: the nominal value of every state (the model file gives none): FMI's default scale
 STATE_NOMINAL = 1.0
@@ -58,7 +65,9 @@ def plant_context(plant: Plant, model_source: str | None = None) -> tuple[dict, 
     for name, default, text in (("solver_rtol", DEFAULT_PLANT_RTOL, "relative"),
                                 ("solver_atol", DEFAULT_PLANT_ATOL, "absolute")):
         table.add(name, causality="parameter", variability="fixed", initial="exact", start=default,
-                  description=f"{text} tolerance of the internal Dormand-Prince 5(4) solver (co-simulation)")
+                  min=SOLVER_TOL_MIN, max=SOLVER_TOL_MAX,
+                  description=f"{text} tolerance of the internal Dormand-Prince 5(4) solver (co-simulation), "
+                              f"positive and at most {SOLVER_TOL_MAX:g}")
     inputs = []
     for i, u in enumerate(plant.inputs):
         v = table.add(u.name, causality="input", variability="continuous", start=float(u.start), unit=u.unit,
@@ -119,12 +128,14 @@ def plant_context(plant: Plant, model_source: str | None = None) -> tuple[dict, 
     component = dict(
         title=title, model_identifier=model_identifier(f"{plant.name}_plant"),
         header_lines=header_lines(f"Component: the nonlinear plant '{plant.name}' ({plant.description})".rstrip(),
-                                   model_source or plant.source),
+                                   model_source or plant.source, module=__name__),
         description=f"{plant.name} plant: {plant.description}".strip().rstrip(":"),
         experiment=experiment_of(plant), model_exchange=True,
+        identity={"model": plant.name, "modelSha256": plant.sha256},
         parameters=parameters, states=states, inputs=inputs, disturbances=disturbances, measured_outputs=outputs,
         jacobian=jacobian_context,
         rtol=c_double(DEFAULT_PLANT_RTOL), atol=c_double(DEFAULT_PLANT_ATOL),
+        tol_min=c_double(SOLVER_TOL_MIN), tol_max=c_double(SOLVER_TOL_MAX),
         f_uses_x=any(s["in_f"] for s in states),
         f_uses_m=any(p["in_f"] for p in parameters) or any(u["in_f"] for u in inputs),
         h_uses_x=any(s["in_h"] for s in states),

@@ -74,7 +74,7 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
         title=f"{model} {inc.design} controller",
         header_lines=controller_header_lines(
             controller, f"Standalone C99 library of the {model} {inc.design} controller "
-                        f"(lpvfmu export c, h = {c_double(step_size)} s)", source),
+                        f"(lpvfmu export c, h = {c_double(step_size)} s)", source, module=__name__),
         step_size=c_double(step_size),
         input_doc="measured outputs " + ", ".join(inc.input_names) + " and their references",
         output_doc="control inputs " + ", ".join(inc.output_names),

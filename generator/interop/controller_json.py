@@ -1,7 +1,9 @@
 """`<model>_<design>_controller.json`: the synthesized controller, exact and self-contained.
 
 Fields (format version 1):
-  format, generator, model, source, design, preset, gamma, guarantee (its text),
+  format, generator, model, source (the model file's name), model_sha256, controller_sha256
+  (identities: Plant.sha256, IncrementalController.sha256), model_definition (the model as
+  Plant.to_dict() without [experiment], whose sha256 is model_sha256), design, preset, gamma, guarantee (its text),
   guarantee_record (synthesis/guarantee.py: kind, signal_class, rate_scope, rate_bound, region,
   time_domain, lmi_points, sampled_data {h, norm, advice, ...}, text), options, solver,
   scheduling: {names, maps (expressions of the measured outputs), lower, upper},
@@ -60,7 +62,11 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "format": FORMAT_VERSION,
         "generator": f"lpvfmu {__version__}",
         "model": plant.name,
-        "source": plant.source,
+        "source": plant.source_name,         # the file's name only: no folder of the build machine
+        "model_sha256": plant.sha256,         # the model's and the controller's identity, as in
+        "controller_sha256": inc.sha256,      # the FMUs' modelDescription (sim/closed_loop.py)
+        # the model itself (Plant.to_dict without [experiment]): simulate rebuilds it from here
+        "model_definition": {k: v for k, v in plant.to_dict().items() if k != "experiment"},
         "design": inc.design,
         "preset": inc.preset,
         "gamma": inc.gamma,

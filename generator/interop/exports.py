@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+from ..sim.closed_loop import check_controller_record
+from ..sim.fmi import inspect_fmu
 from ..sim.signals import Signal
 from .container import build_container_fmu
 from .loop import ExportError, LoopFmus, check_target, find_loop_fmus
@@ -30,6 +33,9 @@ def export_mat(out_path: str | Path, loop: LoopFmus) -> Path:
         raise ExportError(f"{loop.controller_json}: not found; the .mat export reads the "
                           f"controller JSON written by 'lpvfmu generate'")
     incremental, realized = load_controller_json(loop.controller_json)
+    check_controller_record(inspect_fmu(loop.controller, "controller"),
+                            json.loads(loop.controller_json.read_text(encoding="utf-8")),
+                            loop.controller_json)
     return write_controller_mat(out_path, incremental, model=loop.model, realized=realized)
 
 

@@ -147,7 +147,8 @@ def signal_source_sources(channels: Sequence[SignalChannel], *, experiment: Expe
         context, title=f"{ident} (signal source)", model_identifier=ident,
         header_lines=codegen.header_lines(
             "Component: signal source (reference and disturbance of the exported loop)", None,
-            [f"{c.name}: {c.signal.description or c.signal.kind}" for c in channels]),
+            [f"{c.name}: {c.signal.description or c.signal.kind}" for c in channels],
+            module=__name__),
         description=description,
         experiment=dict(start=experiment.start_time, stop=experiment.stop_time,
                         step=experiment.step_size))

@@ -23,6 +23,10 @@ NOMINAL_CASE = "nominal"
 CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*\Z")
 MAX_CASE_NAME_LENGTH = 40
 
+#: the most cases an [experiment] may declare: every case runs for every design (a co-simulation
+#: and two reference simulations each), so this is already hours of work
+MAX_EXPERIMENT_CASES = 256
+
 
 @dataclass(frozen=True)
 class SignalSpec:

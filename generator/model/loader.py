@@ -9,6 +9,7 @@ their values.
 
 from __future__ import annotations
 
+import bisect
 import difflib
 import importlib.resources
 import math
@@ -26,6 +27,7 @@ from ..designs import DESIGN_NAMES
 from ..errors import ModelError
 from .experiment import (
     DEFAULT_STEP_SIZE,
+    MAX_EXPERIMENT_CASES,
     NOMINAL_CASE,
     Experiment,
     ExperimentCase,
@@ -38,6 +40,7 @@ from .plant import (
     DesignSpec,
     Disturbance,
     Output,
+    ParameterBounds,
     Plant,
     SchedulingVariable,
     TransferFunction,
@@ -68,6 +71,7 @@ _TOP_KEYS = ("model", "parameters", "states", "inputs", "disturbances", "outputs
 
 
 _MODEL_KEYS = ("name", "description")
+_PARAMETER_KEYS = ("value", "min", "max", "positive")
 
 
 _STATE_KEYS = ("derivative", "start", "unit", "description")
@@ -200,6 +204,7 @@ class _Loader:
     def __init__(self, source: str, text: str | None):
         self.source = source
         self.lines = text.splitlines() if text is not None else None
+        self._header_cache: tuple[dict[str, int], list[int]] | None = None
         self.kinds: dict[str, tuple[str, str]] = {}  # name -> (kind, field) for duplicates
         self.parameters: dict[str, float] = {}
         self.state_names: list[str] = []
@@ -215,19 +220,15 @@ class _Loader:
         if self.lines is None:
             return None
         path = [re.sub(r"\[\d+\]$", "", p) for p in _split_field(field)]
-        headers: dict[str, int] = {}
-        for i, raw in enumerate(self.lines):
-            m = re.match(r"\s*\[\s*([^\[\]]+?)\s*\]\s*(#.*)?$", raw)
-            if m:
-                headers.setdefault(_normal_key(m.group(1)), i)
-        header_lines = sorted(headers.values())
+        headers, header_lines = self._headers()
         for k in range(len(path), -1, -1):
             if k and ".".join(path[:k]) not in headers:
                 continue
             start = headers[".".join(path[:k])] if k else -1
             if k == len(path):
                 return start + 1
-            end = next((h for h in header_lines if h > start), len(self.lines))
+            after = bisect.bisect_right(header_lines, start)
+            end = header_lines[after] if after < len(header_lines) else len(self.lines)
             key = re.escape(path[k])
             pattern = re.compile(rf"""\s*(?:{key}|"{key}"|'{key}')\s*[.=]""")
             for i in range(start + 1, end):
@@ -236,6 +237,18 @@ class _Loader:
             if k:
                 return start + 1
         return None
+
+    def _headers(self) -> tuple[dict[str, int], list[int]]:
+        """The table headers' lines, found once per file: a search per field would make
+        loading quadratic in the number of tables (8000 experiment cases took 234 s)."""
+        if self._header_cache is None:
+            headers: dict[str, int] = {}
+            for i, raw in enumerate(self.lines):
+                m = _HEADER.match(raw)
+                if m:
+                    headers.setdefault(_normal_key(m.group(1)), i)
+            self._header_cache = headers, sorted(headers.values())
+        return self._header_cache
 
     # -- typed accessors ------------------------------------------------------------------
     def table(self, value, field: str, *, required: bool = True) -> Mapping:
@@ -338,10 +351,16 @@ class _Loader:
         description = self.printable(model.get("description", ""), "model.description")
 
         parameters = self.parameters = {}
+        bounds: dict[str, ParameterBounds] = {}
         for key, value in self.table(data.get("parameters"), "parameters", required=False).items():
             field = f"parameters.{key}"
             self.name(key, "parameters", field)
-            parameters[key] = self.number(value, field)
+            if isinstance(value, Mapping):
+                parameters[key], declared = self.bounded_parameter(value, field)
+                if declared is not None:
+                    bounds[key] = declared
+            else:
+                parameters[key] = self.number(value, field)
 
         states = self.variables(data, "states", _STATE_KEYS, required_key="derivative")
         inputs = self.variables(data, "inputs", _INPUT_KEYS)
@@ -389,7 +408,7 @@ class _Loader:
                      parameters=parameters, states=tuple(v for v, _ in states),
                      inputs=tuple(v for v, _ in inputs), disturbances=tuple(disturbances),
                      derivatives=tuple(derivatives), outputs=tuple(outputs), wiring=wiring,
-                     designs=designs, experiment=experiment)
+                     designs=designs, experiment=experiment, parameter_bounds=bounds)
 
     def variables(self, data: Mapping, kind: str, keys: tuple[str, ...], *,
                   required_key: str | None = None, at_least_one: bool = True):
@@ -615,6 +634,10 @@ class _Loader:
         if not cases_table:
             raise self.error("experiment.cases", "at least one case is required (or leave out "
                                                  "[experiment.cases] for a single run)")
+        if len(cases_table) > MAX_EXPERIMENT_CASES:
+            raise self.error("experiment.cases", f"{len(cases_table)} cases, more than the limit "
+                                                 f"of {MAX_EXPERIMENT_CASES} (each runs for "
+                                                 f"every design)")
         cases, folded = [], {}
         for name, entry in cases_table.items():
             field = f"experiment.cases.{name}"
@@ -633,6 +656,27 @@ class _Loader:
                                  "disturbance input") if "disturbance" in entry else disturbance)
             cases.append(ExperimentCase(name, ref, dist))
         return Experiment(stop_time, step_size, tuple(cases))
+
+    def bounded_parameter(self, table: Mapping, field: str) -> tuple[float, ParameterBounds | None]:
+        """`{ value = 1.0, min = 0.5, max = 2.0, positive = true }`: the value and its range."""
+        self.check_keys(table, _PARAMETER_KEYS, field)
+        if "value" not in table:
+            raise self.error(f"{field}.value", "missing required field")
+        value = self.number(table["value"], f"{field}.value")
+        low = self.number(table["min"], f"{field}.min") if "min" in table else None
+        high = self.number(table["max"], f"{field}.max") if "max" in table else None
+        positive = table.get("positive", False)
+        if not isinstance(positive, bool):
+            raise self.error(f"{field}.positive", f"expected true or false, got {_describe(positive)}")
+        if low is not None and high is not None and not low < high:
+            raise self.error(field, f"min {low:g} must be below max {high:g}")
+        if low is None and high is None and not positive:
+            return value, None
+        bounds = ParameterBounds(low, high, positive)
+        problem = bounds.problem(value)
+        if problem:
+            raise self.error(f"{field}.value", f"the value {value:g} {problem} (its declared range)")
+        return value, bounds
 
     def positive(self, value, field: str) -> float:
         number = self.number(value, field)
@@ -679,6 +723,9 @@ def field_error(plant: Plant, field: str, message: str) -> ModelError:
     except (OSError, UnicodeDecodeError, ValueError):
         line = None
     return ModelError(message, source=plant.source, field=field, line=line)
+
+
+_HEADER = re.compile(r"\s*\[\s*([^\[\]]+?)\s*\]\s*(#.*)?$")
 
 
 def _split_field(field: str) -> list[str]:

@@ -9,13 +9,25 @@ their values.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
+from pathlib import PurePath
 from typing import Mapping
 
 import sympy as sp
 
 from .experiment import Experiment
 from .expressions import expression_to_text
+
+
+def source_name(source: str | None) -> str:
+    """How a generated file names the model's source: the file's name only (an absolute path
+    would leak the builder's folders and make the artefact depend on where the file lies);
+    '<builtin:duffing>', '<dict>' as they are."""
+    if not source:
+        return "(built-in / Python API)"
+    return source if source.startswith("<") else PurePath(source).name
 
 
 @dataclass(frozen=True)
@@ -33,6 +45,30 @@ class Disturbance(Variable):
     """A physical input disturbance added to the control input `adds_to` (e.g. a force in N)."""
 
     adds_to: str = ""
+
+
+@dataclass(frozen=True)
+class ParameterBounds:
+    """The physical range of a parameter (`m = { value = 1.0, positive = true }` in the model
+    file): what a campaign's --parameters range must stay inside."""
+
+    min: float | None = None
+    max: float | None = None
+    positive: bool = False
+
+    def problem(self, value: float) -> str | None:
+        """Why `value` is outside the range (None if it is inside)."""
+        if self.positive and not value > 0.0:
+            return "must be positive"
+        if self.min is not None and value < self.min:
+            return f"must be >= {self.min:g}"
+        if self.max is not None and value > self.max:
+            return f"must be <= {self.max:g}"
+        return None
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in (("min", self.min), ("max", self.max)) if v is not None} | (
+            {"positive": True} if self.positive else {})
 
 
 @dataclass(frozen=True)
@@ -104,6 +140,7 @@ class Plant:
     wiring: Wiring
     designs: Mapping[str, DesignSpec]
     experiment: Experiment | None = None   # the [experiment] table, if the file has one
+    parameter_bounds: Mapping[str, ParameterBounds] = field(default_factory=dict)  # declared ranges
 
     # -- symbols ---------------------------------------------------------------------------
     @staticmethod
@@ -150,7 +187,9 @@ class Plant:
         text = expression_to_text
         return {
             "model": {"name": self.name, "description": self.description},
-            "parameters": dict(self.parameters),
+            "parameters": {k: ({"value": v, **self.parameter_bounds[k].to_dict()}
+                               if k in self.parameter_bounds else v)
+                           for k, v in self.parameters.items()},
             "states": {v.name: variable(v, derivative=text(f))
                        for v, f in zip(self.states, self.derivatives)},
             "inputs": {v.name: variable(v) for v in self.inputs},
@@ -167,6 +206,21 @@ class Plant:
                         for d, spec in self.designs.items()},
             **({"experiment": self.experiment.to_dict()} if self.experiment is not None else {}),
         }
+
+    @property
+    def source_name(self) -> str:
+        """The model file's name (`source_name`): what generated files record."""
+        return source_name(self.source)
+
+    @property
+    def sha256(self) -> str:
+        """The model's identity beside its name: SHA-256 of `to_dict()` without the
+        [experiment] table (equations, parameters, weights, designs, names, units), as
+        canonical JSON. Recorded in every generated FMU and controller JSON; FMUs are paired
+        only when it agrees (sim/closed_loop.py)."""
+        data = {k: v for k, v in self.to_dict().items() if k != "experiment"}
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
 
     def scheduling_in_states(self, design: str) -> sp.Matrix:
         """psi(h2(x)): the scheduling map of `design` written in the states."""

@@ -19,6 +19,8 @@ Wiring (one rule, no guessing):
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
+import zipfile
 from pathlib import Path
 from typing import Mapping
 
@@ -60,6 +62,67 @@ def _check_role(info: FmuInfo, role: str) -> None:
                           f"'{ident}'), so the two FMUs do not form a loop{hint}")
 
 
+def fmu_identity(info: FmuInfo) -> dict[str, str] | None:
+    """The identity lpvfmu records in a generated FMU's modelDescription.xml (FMI 2
+    ``VendorAnnotations/Tool[@name='lpvfmu']/Identity``, FMI 3 ``Annotations/Annotation
+    [@type='lpvfmu']/Identity``): model, modelSha256 and, for a controller, design and
+    controllerSha256. None for an FMU without one (another tool's, or an older lpvfmu's)."""
+    try:
+        with zipfile.ZipFile(info.path) as zf:
+            root = ET.fromstring(zf.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return None
+    for holder in (*root.findall("VendorAnnotations/Tool[@name='lpvfmu']"),
+                   *root.findall("Annotations/Annotation[@type='lpvfmu']")):
+        node = holder.find("Identity")
+        if node is not None and node.get("model") and node.get("modelSha256"):
+            return dict(node.attrib)
+    return None
+
+
+def _describe_identity(ident: Mapping[str, str]) -> str:
+    return f"model '{ident['model']}', sha256 {ident['modelSha256'][:12]}"
+
+
+def check_same_model(plant: FmuInfo, controller: FmuInfo) -> None:
+    """Two generated FMUs are a loop only if both were generated from the same model (name and
+    Plant.sha256 in their identities); variable names alone match across models. FMUs without
+    an identity (other tools) are not checked."""
+    p, c = fmu_identity(plant), fmu_identity(controller)
+    if p is None or c is None:
+        return
+    if (p["model"], p["modelSha256"]) != (c["model"], c["modelSha256"]):
+        raise SimulationError(
+            f"'{plant.path}' (plant) and '{controller.path}' (controller) were generated from "
+            f"different models ({_describe_identity(p)} / {_describe_identity(c)}): give the "
+            f"FMUs that one `lpvfmu generate` wrote together")
+
+
+def check_controller_record(controller: FmuInfo, data: Mapping, json_path: str | Path) -> None:
+    """The controller JSON beside a controller FMU must describe that controller: the same
+    model identity and the same controller (IncrementalController.sha256). An FMU without an
+    identity is not checked; a JSON without one cannot be matched to an FMU that has one."""
+    ident = fmu_identity(controller)
+    if ident is None:
+        return
+    name = Path(json_path).name
+    if not data.get("controller_sha256") or not data.get("model_sha256"):
+        raise SimulationError(f"{json_path}: no model_sha256/controller_sha256 (written by an "
+                              f"older lpvfmu?), so it cannot be matched to '{controller.path}': "
+                              f"regenerate both with `lpvfmu generate`")
+    if (data.get("model"), data.get("model_sha256")) != (ident["model"], ident["modelSha256"]):
+        raise SimulationError(
+            f"{name} belongs to the model '{data.get('model')}' (sha256 "
+            f"{str(data.get('model_sha256'))[:12]}), but '{controller.path}' to "
+            f"{_describe_identity(ident)}: the JSON beside a controller FMU must be its own")
+    if data.get("controller_sha256") != ident.get("controllerSha256"):
+        raise SimulationError(
+            f"{name} is the {data.get('design')} controller {str(data['controller_sha256'])[:12]}, "
+            f"but '{controller.path}' is the {ident.get('design')} controller "
+            f"{str(ident.get('controllerSha256'))[:12]}: the JSON beside a controller FMU must "
+            f"be its own (<stem>.json of the same `lpvfmu generate`)")
+
+
 def reference_inputs(measured: list[str]) -> list[str]:
     """The controller's reference input names for its measured-output inputs (codegen's rule:
     ``r`` for one, ``r_<y>`` for several)."""
@@ -77,6 +140,7 @@ def closed_loop_connections(plant_fmu: str | Path, controller_fmu: str | Path
     ctrl = inspect_fmu(controller_fmu, "controller")
     _check_role(plant, "plant")
     _check_role(ctrl, "controller")
+    check_same_model(plant, ctrl)
     p_in = [v.name for v in plant.variables.values() if v.causality == "input"]
     p_out = {v.name for v in plant.variables.values() if v.causality == "output"}
     c_in = [v.name for v in ctrl.variables.values() if v.causality == "input"]

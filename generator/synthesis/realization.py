@@ -15,6 +15,8 @@ in rho). No lookup table: any rho gives the exact controller. The same formula i
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -70,6 +72,23 @@ class IncrementalController:
     @property
     def order(self) -> int:
         return self.decision.X.shape[0]
+
+    @property
+    def sha256(self) -> str:
+        """The controller's identity: SHA-256 of what defines dK(rho) -- design, gamma, the
+        scheduling, the signal names and every matrix of the decision data and the plant's
+        A, B2, C2 (bytes of float64). The controller JSON and the controller FMU record it;
+        a JSON is taken beside an FMU only when they agree."""
+        h = hashlib.sha256()
+        d = self.decision
+        h.update(json.dumps([str(getattr(self.design, "name", self.design)), repr(float(self.gamma)),
+                             list(self.scheduling_names), [str(m) for m in self.scheduling_maps],
+                             list(self.input_names), list(self.output_names)]).encode())
+        arrays = [T for M in (d.X, d.Y, d.Ahat, d.Chat, self.A, self.B2, self.C2) for T in M.terms]
+        for a in arrays + [d.Bhat, d.Dhat, self.Bk, self.Dk, self.lower, self.upper]:
+            a = np.ascontiguousarray(a, dtype=np.float64)
+            h.update(repr(a.shape).encode() + a.tobytes())
+        return h.hexdigest()
 
     def matrices(self, rho) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(Ak, Bk, Ck, Dk) at rho, exactly from the decision data."""

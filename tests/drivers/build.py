@@ -140,6 +140,18 @@ def fuzz_arguments(fmu: Path) -> tuple[int, str, str]:
     return int(md.fmiVersion[0]), (md.guid if md.fmiVersion == "2.0" else md.instantiationToken), spec
 
 
+def range_arguments(fmu: Path) -> tuple[str, ...]:
+    """fmi_fuzz's -range VR:LO:HI for every Float64 variable with a documented min and max
+    (the plant's solver tolerances): a Set returning OK outside it is a finding."""
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu))
+    out: list[str] = []
+    for v in md.modelVariables:
+        if v.type in ("Real", "Float64") and v.min is not None and v.max is not None:
+            out += ["-range", f"{v.valueReference}:{float(v.min)!r}:{float(v.max)!r}"]
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class FuzzRun:
     """One run of fmi_fuzz: its exit code, the summary counters and what it printed."""

@@ -7,6 +7,9 @@
  *     OPTIONS    -v          print every call
  *                -keepstates free instances with FMU states still allocated (FMI allows it;
  *                            the FMU must free them: LeakSanitizer checks)
+ *                -range VR:LO:HI  a Float64 variable whose documented range is [LO, HI] (the
+ *                            modelDescription's min/max): a Set returning OK for a value outside
+ *                            it (or NaN) is a finding; values at and beyond its ends are tried
  *
  * Loads the binary (dlopen / LoadLibrary) and issues CALLS FMI calls chosen by a PRNG seeded
  * with SEED: mostly a valid sequence (instantiate, initialize, steps, get/set, FMU states,
@@ -20,7 +23,9 @@
  * Checks: nothing crashes (run it under ASan/UBSan); every Float64 output the FMU returns with
  * status OK is finite (after every successful doStep, initialization, setFMUState and
  * deserialization all outputs are read); no getter or setter returns OK for a value reference
- * the model description does not list with that type. The first findings are printed with the
+ * the model description does not list with that type; no Set returns OK for a value outside a
+ * -range; no doStep returns OK for a step that ends at a non-finite time (DBL_MAX + DBL_MAX) or
+ * from a communication point off the FMU's time (start times near DBL_MAX, huge h). The first findings are printed with the
  * seed, the call index and the calls before them; the last line is a summary with a checksum of
  * the whole sequence (the same for the same seed and FMU). Exit code: 0, 3 with findings,
  * 2 on bad arguments. */
@@ -66,6 +71,10 @@ static double uniform(double lo, double hi) { return lo + (hi - lo) * (double)(r
 /* ---- the variables of the FMU ---- */
 
 typedef struct { unsigned vr; char type, causality; } variable;
+typedef struct { unsigned vr; double lo, hi; } value_range;
+#define MAX_RANGES 16
+static value_range ranges[MAX_RANGES];
+static size_t n_ranges;
 
 static variable vars[MAX_VARS];
 static size_t n_vars;
@@ -141,11 +150,27 @@ static double nasty_double(void) {
 
 static double step_size(void) {
     static const double pool[] = {1e-3, 1e-3, 1e-3, 1e-3, 1e-2, 1e-6, 0.1, 1.0, 10.0, 0.0, -1e-3,
-                                  -1.0, 1e-300, 5e-324, 1e300, DBL_MAX};
+                                  -1.0, 1e-300, 5e-324, 1e300, DBL_MAX, 1e20, 0x1p1023, DBL_MAX / 2};
     unsigned k = rnd(100);
     if (k < 5) return NAN;
     if (k < 8) return INFINITY;
     if (k < 10) return -INFINITY;
+    return pool[rnd((unsigned)(sizeof pool / sizeof pool[0]))];
+}
+
+/* a start time: mostly 0, often near the ends of the double range (a step from there overflows) */
+static double start_time(void) {
+    static const double pool[] = {DBL_MAX, -DBL_MAX, 0x1p1023, DBL_MAX / 2, 1e300, 1e20, -1e20, 1e16};
+    unsigned k = rnd(100);
+    if (k < 70) return 0.0;
+    if (k < 85) return pool[rnd((unsigned)(sizeof pool / sizeof pool[0]))];
+    return nasty_double();
+}
+
+/* a value for a variable with a documented range: its ends, just beyond them, far beyond */
+static double range_probe(const value_range *r) {
+    const double pool[] = {r->lo, r->hi, nextafter(r->lo, -INFINITY), nextafter(r->hi, INFINITY), 0.0, -r->hi,
+                           1.0, 2.0, 1e300, DBL_MAX, NAN, INFINITY, 0.5 * (r->lo + r->hi)};
     return pool[rnd((unsigned)(sizeof pool / sizeof pool[0]))];
 }
 
@@ -250,6 +275,46 @@ static void check_finite(int ok, const unsigned *vrs, const double *values, size
     }
 }
 
+/* a Set returned OK: every value of a variable with a documented range must lie in it */
+static void check_ranges(int ok, const unsigned *vrs, const double *values, size_t n, const char *function) {
+    size_t i, j;
+    char what[200];
+    if (!ok) return;
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n_ranges; j++)
+            if (vrs[i] == ranges[j].vr && !(values[i] >= ranges[j].lo && values[i] <= ranges[j].hi)) {
+                snprintf(what, sizeof what, "%s returned OK for vr %u = %.17g outside its range [%.17g, %.17g]",
+                         function, vrs[i], values[i], ranges[j].lo, ranges[j].hi);
+                finding(what);
+                return;
+            }
+}
+
+/* a doStep from t over h returned OK: it must end at a finite later time, and start from the FMU's
+ * own time when the fuzzer knows it (within 1e-9 relative: the FMUs allow 1e-13) */
+static void check_step(int ok, int time_known, double fmu_time, double t, double h, const char *function) {
+    char what[200];
+    if (!ok) return;
+    if (!isfinite(t + h) || !(t + h > t)) {
+        snprintf(what, sizeof what, "%s returned OK for a step of %.17g from %.17g, which ends at %.17g",
+                 function, h, t, t + h);
+        finding(what);
+    } else if (time_known && !(fabs(t - fmu_time) <= 1e-9 * fmax(1.0, fabs(fmu_time)))) {
+        snprintf(what, sizeof what, "%s returned OK for the communication point %.17g, but the FMU's time is %.17g",
+                 function, t, fmu_time);
+        finding(what);
+    }
+}
+
+/* with a documented range, sometimes aim the first value of a Set at it */
+static void aim_at_range(unsigned *vrs, double *values, size_t n) {
+    if (n && n_ranges && chance(20)) {
+        const value_range *r = &ranges[rnd((unsigned)n_ranges)];
+        vrs[0] = r->vr;
+        values[0] = range_probe(r);
+    }
+}
+
 /* ---- callbacks ---- */
 
 static unsigned long long log_messages;
@@ -292,6 +357,7 @@ typedef struct {
     void *instance;
     int state;
     double time;
+    int time_known;             /* 0 after an FMU state was set: time is the state's, unknown here */
     void *fmu_states[STATES];
 } slot_t;
 
@@ -560,6 +626,7 @@ static void step2(void) {
         mix(s->instance != NULL);
         s->state = s->instance ? S_INSTANTIATED : S_NONE;
         s->time = 0.0;
+        s->time_known = 1;
         return;
     }
     case A_FREE:
@@ -567,12 +634,12 @@ static void step2(void) {
         free_slot2(s);
         return;
     case A_SETUP: {
-        double tol = chance(70) ? 1e-6 : nasty_double(), start = chance(70) ? 0.0 : nasty_double();
+        double tol = chance(70) ? 1e-6 : nasty_double(), start = start_time();
         double stop = chance(50) ? 20.0 : nasty_double();
         int stop_defined = chance(50);
         record("fmi2SetupExperiment(tol=%g, start=%.17g, stop=%s%.17g)", tol, start, stop_defined ? "" : "undefined ", stop);
         st = status_of(fmi2SetupExperiment(s->instance, chance(50), tol, start, stop_defined, stop));
-        if (st == fmi2OK) s->time = start;
+        if (st == fmi2OK) { s->time = start; s->time_known = 1; }
         return;
     }
     case A_ENTER_INIT:
@@ -596,7 +663,7 @@ static void step2(void) {
     case A_RESET:
         record("fmi2Reset");
         st = status_of(fmi2Reset(s->instance));
-        if (st == fmi2OK) { s->state = S_INSTANTIATED; s->time = 0.0; }
+        if (st == fmi2OK) { s->state = S_INSTANTIATED; s->time = 0.0; s->time_known = 1; }
         return;
     case A_DOSTEP: {
         double h = step_size(), t = s->time;
@@ -604,8 +671,10 @@ static void step2(void) {
         if (k < 8) t = nasty_double();
         else if (k < 12) t = s->time + h;                     /* ahead of the FMU */
         else if (k < 15) t = s->time - 1e-3;                  /* behind */
+        else if (k < 19) { h = chance(50) ? DBL_MAX : 1e300; if (chance(50)) t = s->time + 1.0; }   /* huge h */
         record("fmi2DoStep(t=%.17g, h=%.17g) [FMU time %.17g]", t, h, s->time);
         st = status_of(fmi2DoStep(s->instance, t, h, chance(50) ? fmi2True : fmi2False));
+        check_step(st == fmi2OK || st == fmi2Warning, s->time_known, s->time, t, h, "fmi2DoStep");
         if (st == fmi2OK || st == fmi2Warning) {
             s->time = t + h;
             if (st == fmi2OK) outputs2(s, "fmi2DoStep");
@@ -616,9 +685,11 @@ static void step2(void) {
         double values[64];
         fill_vrs(vrs, n, 'r', chance(70) ? 'i' : 'p');
         for (i = 0; i < n; i++) values[i] = chance(70) ? uniform(-3.0, 3.0) : nasty_double();
+        aim_at_range(vrs, values, n);
         record("fmi2SetReal(n=%zu: %s)", n, pairs(vrs, values, n));
         st = status_of(fmi2SetReal(s->instance, n ? vrs : NULL, n, n ? values : NULL));
         check_vrs(st == fmi2OK, vrs, n, 'r', "fmi2SetReal");
+        check_ranges(st == fmi2OK, vrs, values, n, "fmi2SetReal");
         return;
     }
     case A_GET_REAL: {
@@ -687,7 +758,7 @@ static void step2(void) {
         if (!fmi2SetFMUstate) break;
         record("fmi2SetFMUstate(state %d%s)", k, s->fmu_states[k] ? "" : " = NULL");
         st = status_of(fmi2SetFMUstate(s->instance, s->fmu_states[k]));
-        if (st == fmi2OK) outputs2(s, "fmi2SetFMUstate");
+        if (st == fmi2OK) { s->time_known = 0; outputs2(s, "fmi2SetFMUstate"); }
         return;
     }
     case A_FREE_STATE: {
@@ -730,7 +801,7 @@ static void step2(void) {
             n_calls++;
             record("fmi2SetFMUstate(deserialized state %d)", k);
             st = status_of(fmi2SetFMUstate(s->instance, s->fmu_states[k]));
-            if (st == fmi2OK) outputs2(s, "fmi2SetFMUstate of a deserialized state");
+            if (st == fmi2OK) { s->time_known = 0; outputs2(s, "fmi2SetFMUstate of a deserialized state"); }
         }
         return;
     }
@@ -1031,6 +1102,7 @@ static void step3(void) {
         mix(s->instance != NULL);
         s->state = s->instance ? S_INSTANTIATED : S_NONE;
         s->time = 0.0;
+        s->time_known = 1;
         return;
     }
     case B_FREE:
@@ -1038,13 +1110,13 @@ static void step3(void) {
         free_slot3(s);
         return;
     case B_ENTER_INIT: {
-        double tol = chance(70) ? 1e-6 : nasty_double(), start = chance(70) ? 0.0 : nasty_double();
+        double tol = chance(70) ? 1e-6 : nasty_double(), start = start_time();
         double stop = chance(50) ? 20.0 : nasty_double();
         int stop_defined = chance(50);
         record("fmi3EnterInitializationMode(tol=%g, start=%.17g, stop=%s%.17g)", tol, start,
                stop_defined ? "" : "undefined ", stop);
         st = status_of(fmi3EnterInitializationMode(s->instance, chance(50), tol, start, stop_defined, stop));
-        if (st == fmi3OK) { s->state = S_INIT; s->time = start; }
+        if (st == fmi3OK) { s->state = S_INIT; s->time = start; s->time_known = 1; }
         return;
     }
     case B_EXIT_INIT:
@@ -1063,7 +1135,7 @@ static void step3(void) {
     case B_RESET:
         record("fmi3Reset");
         st = status_of(fmi3Reset(s->instance));
-        if (st == fmi3OK) { s->state = S_INSTANTIATED; s->time = 0.0; }
+        if (st == fmi3OK) { s->state = S_INSTANTIATED; s->time = 0.0; s->time_known = 1; }
         return;
     case B_DOSTEP: {
         double h = step_size(), t = s->time, last = 0.0;
@@ -1072,8 +1144,10 @@ static void step3(void) {
         if (k < 8) t = nasty_double();
         else if (k < 12) t = s->time + h;
         else if (k < 15) t = s->time - 1e-3;
+        else if (k < 19) { h = chance(50) ? DBL_MAX : 1e300; if (chance(50)) t = s->time + 1.0; }   /* huge h */
         record("fmi3DoStep(t=%.17g, h=%.17g) [FMU time %.17g]", t, h, s->time);
         st = status_of(fmi3DoStep(s->instance, t, h, chance(50), &event, &terminate, &early, &last));
+        check_step(st == fmi3OK || st == fmi3Warning, s->time_known, s->time, t, h, "fmi3DoStep");
         if (st == fmi3OK || st == fmi3Warning) {
             s->time = t + h;
             if (st == fmi3OK) outputs3(s, "fmi3DoStep");
@@ -1084,10 +1158,12 @@ static void step3(void) {
         size_t nv = chance(80) ? n : rnd((unsigned)n + 2);
         double *values = malloc((nv ? nv : 1) * sizeof *values);
         for (i = 0; i < nv; i++) values[i] = chance(70) ? uniform(-3.0, 3.0) : nasty_double();
-        fill_vrs(vrs, n, 'r', 'i');
+        fill_vrs(vrs, n, 'r', chance(70) ? 'i' : 'p');
+        if (nv >= n) aim_at_range(vrs, values, n);
         record("fmi3SetFloat64(n=%zu, nValues=%zu: %s)", n, nv, pairs(vrs, values, nv < n ? nv : n));
         st = status_of(fmi3SetFloat64(s->instance, n ? vrs : NULL, n, nv ? values : NULL, nv));
         check_vrs(st == fmi3OK, vrs, n, 'r', "fmi3SetFloat64");
+        check_ranges(st == fmi3OK && nv >= n, vrs, values, n, "fmi3SetFloat64");
         free(values);
         return;
     }
@@ -1154,7 +1230,7 @@ static void step3(void) {
         if (!fmi3SetFMUState) break;
         record("fmi3SetFMUState(state %d%s)", k, s->fmu_states[k] ? "" : " = NULL");
         st = status_of(fmi3SetFMUState(s->instance, s->fmu_states[k]));
-        if (st == fmi3OK) outputs3(s, "fmi3SetFMUState");
+        if (st == fmi3OK) { s->time_known = 0; outputs3(s, "fmi3SetFMUState"); }
         return;
     }
     case B_FREE_STATE: {
@@ -1196,7 +1272,7 @@ static void step3(void) {
             n_calls++;
             record("fmi3SetFMUState(deserialized state %d)", k);
             st = status_of(fmi3SetFMUState(s->instance, s->fmu_states[k]));
-            if (st == fmi3OK) outputs3(s, "fmi3SetFMUState of a deserialized state");
+            if (st == fmi3OK) { s->time_known = 0; outputs3(s, "fmi3SetFMUState of a deserialized state"); }
         }
         return;
     }
@@ -1282,7 +1358,8 @@ int main(int argc, char **argv) {
     fmu_library lib;
     int version, k, a;
     if (argc < 7) {
-        fprintf(stderr, "usage: fmi_fuzz FMI_VERSION LIBRARY TOKEN SEED CALLS VARIABLES [-v] [-keepstates]\n");
+        fprintf(stderr, "usage: fmi_fuzz FMI_VERSION LIBRARY TOKEN SEED CALLS VARIABLES [-v] [-keepstates] "
+                "[-range VR:LO:HI ...]\n");
         return 2;
     }
     version = atoi(argv[1]);
@@ -1292,6 +1369,9 @@ int main(int argc, char **argv) {
     for (a = 7; a < argc; a++) {
         if (strcmp(argv[a], "-v") == 0) verbose = 1;
         else if (strcmp(argv[a], "-keepstates") == 0) keep_states_at_free = 1;
+        else if (strcmp(argv[a], "-range") == 0 && a + 1 < argc && n_ranges < MAX_RANGES &&
+                 sscanf(argv[a + 1], "%u:%lf:%lf", &ranges[n_ranges].vr, &ranges[n_ranges].lo,
+                        &ranges[n_ranges].hi) == 3) { n_ranges++; a++; }
         else { fprintf(stderr, "fmi_fuzz: unknown option %s\n", argv[a]); return 2; }
     }
     if ((version != 2 && version != 3) || !parse_variables(argv[6])) {
