@@ -18,8 +18,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import LpvFmuError
+from ..designs import DEFAULT_DESIGN, Design
+from ..errors import BuildError, CampaignError, LpvFmuError
 from ..files import check_output_folder, write_json
+from ..interop.engine_c import ENGINES
 from .engine import (
     TASKS_DIR,
     Engine,
@@ -29,7 +31,6 @@ from .engine import (
     environment_note,
     task_key,
 )
-from .errors import CampaignError
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, parse_parameter_ranges, sample_parameters, scenarios, verdicts
 from .options import (
@@ -58,7 +59,14 @@ from .report import (
 )
 from .search import SearchResult, probe_vectors, search_bounds, worst_case_search
 from .signals import PairSpec, random_pair
-from .tasks import evaluate_pair, evaluate_path_point, evaluate_sample, evaluate_single, trajectories
+from .tasks import (
+    compare_engines,
+    evaluate_pair,
+    evaluate_path_point,
+    evaluate_sample,
+    evaluate_single,
+    trajectories,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,14 +89,14 @@ class CampaignResult:
 
 
 def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmus",
-                 design: str = "li2", pairs: int, workers: int | None = None,
+                 design: str | Design = DEFAULT_DESIGN, pairs: int, workers: int | None = None,
                  scheduler: str | None = None, search: bool = False,
                  search_budget: int = DEFAULT_SEARCH_BUDGET, parameters: str | None = None,
                  samples: int = DEFAULT_SAMPLES, seed: int = 0,
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
                  reference_max: float | Sequence[float] | None = None,
                  disturbance_max: float | Sequence[float] | None = None,
-                 out_dir: str | Path, progress: bool = True) -> CampaignResult:
+                 out_dir: str | Path, progress: bool = True, engine: str = "c") -> CampaignResult:
     """Measure the closed loop's gains through the FMUs in `fmus_dir`.
 
     Parameters
@@ -110,6 +118,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     reference_max, disturbance_max : bounds of the signal class (default: see signals.py).
     out_dir : output folder DIR.
     progress : a progress bar on stderr.
+    engine : 'c' (the compiled co-simulation engine, interop/engine_c.py) or 'fmpy' (the
+        master of sim/master.py); the worst case is re-run through both and their difference
+        recorded (summary.json "engine_check").
 
     Returns
     -------
@@ -124,11 +135,14 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     t_start = time.perf_counter()
     _check_counts(pairs=pairs, workers=workers, search_budget=search_budget, samples=samples,
                   seed=seed)
+    if engine not in ENGINES:
+        raise CampaignError(f"--engine: unknown engine '{engine}' (use {' or '.join(ENGINES)})")
     if scheduler:
         check_scheduler_address(scheduler)
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
+    inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters,
                                     bounds=inputs.plant.parameter_bounds)
     out = Path(out_dir)
@@ -217,13 +231,17 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
+    engine_check = None
+    if worst is not None:
+        engine_check = engine_difference(engine, cfg, worst)
+        worst["summary"]["engine_check"] = engine_check
     decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                        inputs.guarantee_kinds, inputs.rate_scope, finer, path)
     files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     summary = {
         "model": inputs.plant.name, "model_source": inputs.plant.source_name,
-        "design": inputs.design, "preset": inputs.preset, "options": dict(inputs.options),
+        "design": inputs.design.name, "preset": inputs.preset, "options": dict(inputs.options),
         "gamma": inputs.gamma, "guarantee": inputs.guarantee,
         "guarantee_kinds": list(inputs.guarantee_kinds),
         "guarantee_rate_scope": inputs.rate_scope[0], "rate_bound": inputs.rate_scope[1],
@@ -246,7 +264,8 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         "search": search_summary,
         "montecarlo": mc_summary,
         "verdict": decision,
-        "engine": engine.describe() | environment_note(),
+        "engine": engine.describe() | environment_note() | {"cosimulation": cfg.engine,
+                                                             "engine_check": engine_check},
         "wall_time": {"total": time.perf_counter() - t_start, "campaign": campaign_time,
                       "median_cosimulation_per_run":
                           float(np.median(per_run)) if per_run else None},
@@ -460,6 +479,17 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
     return cand
 
 
+def engine_difference(engine: Engine, cfg, worst: dict) -> dict:
+    """The worst case's runs again through the compiled engine and the fmpy master (whichever
+    ran the campaign): identical bits, else their largest difference."""
+    try:
+        if worst["pair"] is not None:
+            return engine.compute(compare_engines, cfg, worst["pair"])
+        return engine.compute(compare_engines, cfg, None, worst["vector"], worst["noise_seed"])
+    except BuildError as exc:          # no C compiler on the workers: the fmpy campaign stands
+        return {"skipped": str(exc)}
+
+
 FINER_STEP_FACTOR = 10
 
 
@@ -514,7 +544,7 @@ def path_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: 
 def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
             out: Path) -> list[Path]:
     cfg = inputs.config
-    title = (f"{inputs.plant.name} {inputs.design} ({inputs.preset}, lyapunov "
+    title = (f"{inputs.plant.name} {inputs.design.name} ({inputs.preset}, lyapunov "
              f"{inputs.options.get('lyapunov')}, points {inputs.options.get('points')}): "
              f"{sum(1 for r in rows if r['kind'] == 'incremental')} pairs")
     files = [plot_ratio_distribution(rows, inputs.gamma, out / "ratio_distribution.png",

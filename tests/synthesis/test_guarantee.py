@@ -21,7 +21,7 @@ def test_every_design_has_a_known_kind():
     ({"lyapunov": "affine_x", "rate_bound": 0.0}, "frozen", None),
 ])
 def test_rate_scope_follows_the_lyapunov_choice(options, scope, nu):
-    g = guarantee_of("li2", options)
+    g = guarantee_of(DESIGNS["li2"], options)
     assert (g.rate_scope, g.rate_bound) == (scope, nu)
     text = g.text()
     assert "slowly" not in text
@@ -34,7 +34,7 @@ def test_rate_scope_follows_the_lyapunov_choice(options, scope, nu):
 
 
 def test_the_velocity_record_states_its_signal_class_region_and_time_domain():
-    g = guarantee_of("li2", {"lyapunov": "constant", "points": "vertices"})
+    g = guarantee_of(DESIGNS["li2"], {"lyapunov": "constant", "points": "vertices"})
     assert g.kind == "velocity_gain" and g.signal_class == "C1 with derivative in L2"
     assert g.region == "rho in P" and g.time_domain == "continuous-time loop"
     assert g.campaign_kind == "velocity" and not g.incremental
@@ -45,7 +45,7 @@ def test_the_velocity_record_states_its_signal_class_region_and_time_domain():
 def test_json_round_trip_with_the_sampled_figure():
     fig = SampledDataFigure(h=1e-3, norm=3.66, rho=(0.0,), points=41, gamma=1.43,
                             advice=((1e-3, 3.66), (3e-4, 2.12), (1e-4, 1.47), (3e-5, 1.30)))
-    g = guarantee_of("l2", {"points": "grid"}).with_sampled(fig)
+    g = guarantee_of(DESIGNS["l2"], {"points": "grid"}).with_sampled(fig)
     back = Guarantee.from_json(g.to_json())
     assert back == g and back.text() == g.text()
     assert fig.advised_step == 1e-4          # 1.47 <= 1.05 * 1.43, 2.12 is not
