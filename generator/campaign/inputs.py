@@ -107,9 +107,9 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
     if raw.get("design") != design.name:
         raise CampaignError(f"{ctrl_json}: design '{raw.get('design')}', not '{design}'")
     if raw.get("model_sha256") and raw["model_sha256"] != plant.sha256:
-        raise CampaignError(f"{ctrl_json}: generated from another version of the model "
-                            f"'{plant.name}' (sha256 {str(raw['model_sha256'])[:12]}, "
-                            f"{plant.source} has {plant.sha256[:12]}): regenerate the FMUs")
+        raise CampaignError(f"{ctrl_json}: synthesized for another '{plant.name}' model (sha256 "
+                            f"{str(raw['model_sha256'])[:12]}; {plant.source} has "
+                            f"{plant.sha256[:12]}): regenerate the FMUs")
     inc, _ = load_controller_json(ctrl_json)
     _check_generalized_plant(plant, design, declaration, raw, ctrl_json)
     plant_comp = inspect_fmu(plant_fmu, "plant")
