@@ -20,6 +20,7 @@ reference's span, for every output; `rho_inside_P`, no communication step with r
 from __future__ import annotations
 
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,7 @@ from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase
 from .plots import plot_case
 from .runs import run_closed_loop
+from .saturation import saturation_warnings
 from .scenario import (
     CONTINUOUS_RTOL_AT_1E4,
     SAMPLED_DATA_RTOL,
@@ -140,6 +142,8 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
     and judge each run, draw one figure per case, write out_dir/experiment/summary.json and
     return the summary (`format_experiment_table` prints it)."""
     exp_dir = Path(out_dir) / "experiment"
+    for message in saturation_warnings(plant, plan):    # before the run: it cannot settle
+        warnings.warn(message, stacklevel=2)
     outcomes = run_cases(plant, fmus, controllers, exp_dir, plan, mode=mode, progress=progress,
                          continuous=continuous, workers=workers)
     runs, errors = [], []
@@ -185,6 +189,11 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -
     dev = rep.get("deviation") or {}
     y_names = [o.name for o in plant.outputs]
     scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names])
+    for name, lim in plant.input_limits.items():     # u within [min, max] at every sample
+        key = f"controller.{name}"
+        if key in result.values and len(result.time):
+            checks[f"{name}_within_limits"] = bool(np.min(result[key]) >= lim.min
+                                                   and np.max(result[key]) <= lim.max)
     inside = m["time_rho_outside"] == 0
     if inside:
         sd = dev.get("sampled_data")
@@ -285,6 +294,10 @@ def format_experiment_table(summary: dict) -> str:
             f"{fmt_optional(m['settling_time'], '7.2f') + ('s' if m['settling_time'] is not None else ''):>8} "
             f"{m['max_abs_e_last']:9.2e} {fmt_optional(m['max_rho'], '8.3g'):>8} "
             f"{m['time_rho_outside']:6.2f}s {u_range:>17} {fmt_optional(db, '9.1e'):>9} {fmt_optional(da, '9.1e'):>9}")
+    saturated = [f"{r['design']}_{r['case']} {r['metrics']['time_saturated']:.3g} s" for r in summary["runs"]
+                 if r.get("complete") and "time_saturated" in r.get("metrics", {})]
+    if saturated:       # a model with actuator limits
+        lines.append("time saturated (the guarantee's bound does not hold then): " + ", ".join(saturated))
     lines.append("ok: the co-simulation agrees with the references (info: rho left P, deviations "
                  "only reported); tracks: max|e| over the last quarter <= "
                  f"{TRACK_TOL * 100:g} % of the reference's span")
