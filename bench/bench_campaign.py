@@ -5,8 +5,10 @@ Sections (``--sections``, default all but ``budget``), each printing medians ove
   steps       µs per communication step of one closed-loop run (Duffing li2, a random campaign
               pair's signals: both FMUs and rho change every step), the compiled engine
               (``--engine c``) against the fmpy master, in the same process, interleaved;
-              targets <= 1.5 µs and >= 5x. The stepping loop only (loop_time), and the whole
-              call per run (with the signal sampling and, for fmpy, unpack/instantiate/free).
+              targets <= 1.5 µs and >= 5x. The stepping loop only (loop_time), the whole
+              call per run (with the signal sampling and, for fmpy, unpack/instantiate/free),
+              and the whole call's CPU time (the loop runs in the calling thread; on a shared
+              machine the wall time also holds the waits for a core).
   workers     runs per second of the campaign's pair tasks on a LocalCluster with 1 and with 2
               worker processes (cluster start and a warm-up round excluded), per engine, and
               the 2-worker speed-up.
@@ -15,11 +17,12 @@ Sections (``--sections``, default all but ``budget``), each printing medians ove
               included) and its pair tasks'; target c >= 4x faster.
   campaign200 `run_campaign` of 200 pairs with a 300-evaluation search on 2 workers, --engine c;
               target <= 30 s.
-  budget      the search of a default campaign (100 pairs) with the old budget (300) and with
-              --budget-new evaluations, --engine c: wall time and the worst case each finds.
+  budget      the search of a campaign (--budget-pairs, default 100) with the old budget (300)
+              and with --budget-new (1200) evaluations, --engine c: wall time and the worst case
+              each finds.
 
     PYTHONPATH=. python bench/bench_campaign.py [--fmus DIR] [--sections steps,campaign12]
-                                                [--repeats 7] [--pairs 6] [--budget-new 2400]
+                                                [--repeats 7] [--pairs 6] [--budget-new 1200]
 Without --fmus the Duffing FMUs are generated into a temporary folder first. The machine (CPU
 count, load average before and after) is printed: on a shared machine, compare the ratios.
 """
@@ -74,12 +77,13 @@ def bench_steps(inputs, specs, root: Path, repeats: int) -> None:
     kw = dict(stop_time=stop, step_size=cfg.signals.step_size, signals=signals, record=record,
               progress=False)
     c_cosimulate(fmus, list(cfg.connections), **kw)         # compile/load, first session
-    loop, wall = {"c": [], "fmpy": []}, {"c": [], "fmpy": []}
+    loop, wall, cpu = ({"c": [], "fmpy": []} for _ in range(3))
     for _ in range(repeats):
         for name, run in (("fmpy", fmpy_cosimulate), ("c", c_cosimulate)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             res = run(fmus, list(cfg.connections), **kw)
             wall[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.thread_time() - c0)
             loop[name].append(res.loop_time / res.steps_done)
     rho = res[cfg.scheduling[0]]
     moving = float(np.mean(np.diff(rho[:, None] if rho.ndim == 1 else rho, axis=0) != 0))
@@ -92,6 +96,11 @@ def bench_steps(inputs, specs, root: Path, repeats: int) -> None:
           f"us/step: {lf / lc:5.1f}x (target >= 5x)")
     print(f"  whole call:    c {wc / n * 1e6:6.2f} us/step ({wc * 1e3:.1f} ms/run), fmpy "
           f"{wf / n * 1e6:6.2f} us/step ({wf * 1e3:.1f} ms/run): {wf / wc:5.1f}x")
+    # CPU time of this thread (the C loop runs in it): what the run costs without the waits
+    # for a core of a shared machine
+    cc, cf = statistics.median(cpu["c"]), statistics.median(cpu["fmpy"])
+    print(f"  whole call, CPU time of the thread: c {cc / n * 1e6:6.2f} us/step, fmpy "
+          f"{cf / n * 1e6:6.2f} us/step: {cf / cc:5.1f}x")
 
 
 def start_engine(inputs, specs, workers: int):
@@ -167,14 +176,14 @@ def bench_campaign200(fmus: Path, root: Path) -> None:
           f"{s['wall_time']['campaign']:.1f} s, search {sr.get('wall_time', float('nan')):.1f} s)")
 
 
-def bench_budget(fmus: Path, root: Path, new: int) -> None:
+def bench_budget(fmus: Path, root: Path, new: int, pairs: int) -> None:
     for budget in (300, new):
-        wall, s = _campaign(fmus, root / f"budget{budget}", pairs=100, workers=2, search=True,
+        wall, s = _campaign(fmus, root / f"budget{budget}", pairs=pairs, workers=2, search=True,
                             search_budget=budget, engine="c")
         sr = s["search"]
         print(f"budget {budget:5d}: {wall:6.1f} s wall (search {sr.get('wall_time', float('nan')):.1f} s), "
               f"best {sr['kind']} ratio {sr['best_ratio']:.4g} = {sr['best_over_gamma']:.3f} gamma "
-              f"({sr['evaluations']} evaluations)")
+              f"({sr['evaluations']} evaluations, {pairs} pairs)")
 
 
 def main() -> None:
@@ -184,7 +193,8 @@ def main() -> None:
     ap.add_argument("--sections", default="steps,workers,campaign12,campaign200")
     ap.add_argument("--pairs", type=int, default=6, help="pair tasks per round (workers)")
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--budget-new", type=int, default=2400)
+    ap.add_argument("--budget-new", type=int, default=1200)
+    ap.add_argument("--budget-pairs", type=int, default=100, help="campaign pairs (budget)")
     args = ap.parse_args()
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     unknown = [s for s in sections if s not in SECTIONS]
@@ -215,7 +225,7 @@ def main() -> None:
             elif section == "campaign200":
                 bench_campaign200(fmus, root)
             elif section == "budget":
-                bench_budget(fmus, root, args.budget_new)
+                bench_budget(fmus, root, args.budget_new, args.budget_pairs)
     print(f"load average {load0:.2f} -> {os.getloadavg()[0]:.2f}")
 
 
