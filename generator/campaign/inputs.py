@@ -26,12 +26,13 @@ from ..lpv.embedding import resolve_design
 from ..lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
 from ..model import Plant, builtin_model, load_model
 from ..model.plant import DesignSpec
-from ..sim.closed_loop import closed_loop_connections
+from ..sim.closed_loop import check_controller_record, closed_loop_connections
 from ..sim.fmi import inspect_fmu
 from ..sim.options import RunOptions
 from ..synthesis.guarantee import Guarantee, rate_scope_of
 from ..synthesis.lifting import sampled_data_norm
 from .norms import PerformanceNorms
+from .options import MAX_RUN_STEPS
 from .signals import SignalClass
 from .tasks import RunConfig, fmu_digest
 
@@ -83,6 +84,7 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                 stop_time: float, step_size: float, reference_max=None,
                 disturbance_max=None) -> CampaignInputs:
     """Read and cross-check everything; nothing is written."""
+    _check_run_size(stop_time, step_size)
     run = RunOptions(stop_time=stop_time, step_size=step_size)     # the one rule of a run
     stop_time, step_size = run.stop_time, run.step_size
     if not isinstance(design, Design):
@@ -108,12 +110,17 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                             f"'{raw.get('model')}', not '{plant.name}' ({plant.source})")
     if raw.get("design") != design.name:
         raise CampaignError(f"{ctrl_json}: design '{raw.get('design')}', not '{design}'")
+    if raw.get("model_sha256") and raw["model_sha256"] != plant.sha256:
+        raise CampaignError(f"{ctrl_json}: synthesized for another '{plant.name}' model (sha256 "
+                            f"{str(raw['model_sha256'])[:12]}; {plant.source} has "
+                            f"{plant.sha256[:12]}): regenerate the FMUs")
     inc, _ = load_controller_json(ctrl_json)
     _check_generalized_plant(plant, design, declaration, raw, ctrl_json)
     plant_comp = inspect_fmu(plant_fmu, "plant")
     ctrl_comp = inspect_fmu(ctrl_fmu, "controller")
     _check_plant_fmu(plant, plant_comp, plant_fmu)
     _check_controller_fmu(plant, design, inc.gamma, ctrl_comp, ctrl_fmu, ctrl_json)
+    check_controller_record(ctrl_comp, raw, ctrl_json)
 
     conns, refs, dists = closed_loop_connections(plant_fmu, ctrl_fmu)
     outputs = tuple(f"plant.{n}" for n in inc.input_names)
@@ -146,7 +153,9 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                        outputs=outputs, controls=controls, scheduling=scheduling,
                        rho_lower=tuple(map(float, inc.lower)),
                        rho_upper=tuple(map(float, inc.upper)), signals=signals, norms=norms,
-                       parameters=dict(plant.parameters))
+                       parameters=dict(plant.parameters),
+                       unsaturated=tuple(f"controller.{n}_unsat" for n in inc.output_names
+                                         if f"{n}_unsat" in ctrl_comp.variables))
     return CampaignInputs(plant=plant, design=design, gamma=float(inc.gamma),
                           guarantee=inc.guarantee.text(), preset=inc.preset, options=dict(inc.options),
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
@@ -221,11 +230,18 @@ def _sigma(A, B, C, D, omegas) -> np.ndarray:
 
 def _read_json(path: Path) -> dict:
     try:
-        return json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise CampaignError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"{path}: not UTF-8 text (byte {exc.start}): not a controller "
+                            f"JSON of lpvfmu") from None
     except json.JSONDecodeError as exc:
         raise CampaignError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
+    if not isinstance(data, dict):
+        raise CampaignError(f"{path}: not a controller JSON of lpvfmu (expected a JSON object, "
+                            f"got {type(data).__name__ if data is not None else 'null'})")
+    return data
 
 
 def _check_generalized_plant(plant: Plant, design: Design, declaration: DesignSpec, raw: dict,
@@ -354,3 +370,15 @@ def _bounds(option: str, given, default) -> tuple[float, ...]:
         if not (math.isfinite(v) and v > 0):
             raise CampaignOptionError(option, f"must be a positive number, got {v:g}")
     return tuple(values)
+
+
+def _check_run_size(stop_time, step_size) -> None:
+    """A campaign's runs stay in a worker's memory: a tighter limit than a run's (checked first,
+    so that it is the one named)."""
+    numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                  and v > 0 for v in (stop_time, step_size))
+    if numbers and stop_time / step_size > MAX_RUN_STEPS:
+        raise CampaignOptionError("stop_time", f"{stop_time / step_size:.3g} steps per run at step "
+                                               f"size {step_size:g} s, more than the limit "
+                                               f"{MAX_RUN_STEPS} (docs/campaign.md, Limits): shorten "
+                                               f"the runs or enlarge the step", f"{stop_time:g}")

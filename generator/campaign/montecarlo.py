@@ -27,6 +27,7 @@ from ..errors import CampaignOptionError
 from ..experiment.metrics import closed_loop_metrics, step_of
 from ..experiment.runner import rho_inside, settles, tracks
 from ..experiment.scenario import PAPER, SETTLING_BAND, TRACK_TOL, WINDOW
+from ..model.plant import ParameterBounds
 from ..sim.signals import parse_signal
 from .engine import Engine, Task, task_key
 from .tasks import RunConfig, simulate, worker_name
@@ -52,8 +53,12 @@ class ParameterRange:
 
 
 def parse_parameter_ranges(text: str | None, nominal: Mapping[str, float],
-                           option: str = "parameters") -> tuple[ParameterRange, ...]:
-    """The ranges of `text` (None or empty: no Monte Carlo); `nominal`: the plant's parameters."""
+                           option: str = "parameters", *,
+                           bounds: Mapping[str, ParameterBounds] | None = None
+                           ) -> tuple[ParameterRange, ...]:
+    """The ranges of `text` (None or empty: no Monte Carlo); `nominal`: the plant's parameters;
+    `bounds`: their declared physical ranges (Plant.parameter_bounds), which every range must
+    stay inside (m = 0 or m < 0 would fail inside the Monte Carlo, after the work started)."""
     if text is None or not str(text).strip():
         return ()
     out: list[ParameterRange] = []
@@ -69,6 +74,12 @@ def parse_parameter_ranges(text: str | None, nominal: Mapping[str, float],
         if any(r.name == name for r in out):
             raise CampaignOptionError(option, f"parameter '{name}' given twice")
         low, high = _range(value, float(nominal[name]), item, option)
+        declared = (bounds or {}).get(name)
+        for end in (low, high):
+            problem = declared.problem(end) if declared is not None else None
+            if problem:
+                raise CampaignOptionError(option, f"'{item}' reaches {name} = {end:g}, but {name} "
+                                                  f"{problem} (parameters.{name} of the model file)")
         out.append(ParameterRange(name, low, high, item))
     return tuple(out)
 
@@ -125,7 +136,9 @@ def scenario_metrics(cfg, t: np.ndarray, run, step) -> dict:
     n = len(run.y)
     m = closed_loop_metrics(t[:n], run.r[:n], run.y, run.u, run.rho, lower=cfg.rho_lower,
                             upper=cfg.rho_upper, step=step, window=WINDOW)
-    return {"complete": True, **{k: m.get(k) for k in SCENARIO_METRICS}}
+    saturated = getattr(run, "saturated_time", None)
+    return {"complete": True, **{k: m.get(k) for k in SCENARIO_METRICS},
+            **({"time_saturated": saturated} if saturated is not None else {})}
 
 
 def verdicts(result: Mapping) -> dict[str, bool]:

@@ -61,8 +61,11 @@ def _cell(v):
 
 def applies(kind: str, metrics: Mapping, guarantee_kinds, scope) -> bool:
     """Does the controller's guarantee cover this run or pair? rho in P, a guaranteed kind and
-    the rate of rho within the guarantee's (frozen-rho guarantees cover no time-varying run)."""
+    the rate of rho within the guarantee's (frozen-rho guarantees cover no time-varying run),
+    and no actuator saturated (the bound is for the unsaturated loop)."""
     if kind not in guarantee_kinds or not metrics.get("rho_in_P"):
+        return False
+    if metrics.get("time_saturated"):
         return False
     what, nu = scope
     if what == "any":
@@ -182,15 +185,20 @@ FROZEN_SHARE = 0.01
 
 
 def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search: dict | None,
-                     scope, sampled: Mapping | None, cfg) -> dict:
-    """The verdict of a velocity guarantee, each ratio against the bound that applies to it:
-    u interpolated (the continuous-time loop) against gamma; u held at frozen rho against the
-    sampled-data norm at the campaign's step (lifting.py), with time-varying rho beside it."""
+                     scope, sampled: Mapping | None, cfg, kind: str = "velocity",
+                     label: str | None = None) -> dict:
+    """The verdict of a velocity guarantee (or, kind='incremental' / 'gain', of an incremental
+    one: li2x), each ratio against the bound that applies to it: u interpolated (the
+    continuous-time loop) against gamma; u held at frozen rho against the sampled-data norm at
+    the campaign's step (lifting.py), with time-varying rho beside it."""
     what, nu = scope
+    label = label or {"velocity": "velocity gain", "incremental": "incremental gain",
+                      "gain": "gain (implied by the incremental gain)"}[kind]
+    unit = "pairs" if kind == "incremental" else "runs"
     sd = (sampled or {}).get("max")
     width = float(np.max(np.asarray(cfg.rho_upper) - np.asarray(cfg.rho_lower))) \
         if len(cfg.rho_upper) else 1.0
-    vel = [r for r in rows if r["kind"] == "velocity" and r.get("complete")
+    vel = [r for r in rows if r["kind"] == kind and r.get("complete")
            and _finite_number(r.get("ratio"))]
     applying = [r for r in vel if r.get("guarantee_applies")]
     frozen = [r for r in vel if r.get("rho_in_P") and _finite_number(r.get("max_rho"))
@@ -200,11 +208,12 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
     held = [(r["ratio"], r) for r in applying]
     held_frozen = [(r["ratio"], r) for r in frozen]
     s_in = bool(search and search.get("best_ratio") is not None and search.get("best_rho_in_P")
+                and search.get("kind", kind) == kind
                 and (what == "any" or (what == "bounded"
                                        and (search.get("best_max_rho_rate") or 0.0) <= nu)))
     if s_in:
         interp.append((search["best_ratio_u_interpolated"], {"source": "search", **search}))
-        held.append((search["best_ratio_held"], {"source": "search", **search}))
+        held.append((search.get("best_ratio_held", search["best_ratio"]), {"source": "search", **search}))
     covered = ("for any rate of rho in P" if what == "any" else
                f"for |d rho/dt| <= {nu:g}" if what == "bounded" else "for frozen rho only")
     top_i = max(interp, key=lambda p: p[0], default=None)
@@ -214,18 +223,18 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
     parts = []
     if top_i is not None:
         ok = top_i[0] <= gamma * (1 + GAMMA_RTOL)
-        parts.append(f"u interpolated (continuous-time loop): max {top_i[0]:.4g} = "
-                     f"{top_i[0] / gamma:.3f} gamma over {len(applying)} runs in scope"
+        parts.append(f"{kind}: u interpolated (continuous-time loop): max {top_i[0]:.4g} = "
+                     f"{top_i[0] / gamma:.3f} gamma over {len(applying)} {unit} in scope"
                      f"{' + search' if s_in else ''} ({'respects' if ok else 'EXCEEDS'} gamma)")
         if not ok:
             exceeded.append(f"gamma exceeded by {top_i[0] / gamma - 1:+.1%} by the interpolated "
-                            f"velocity ratio; {_cause(top_i[1])}")
+                            f"{kind} ratio; {_cause(top_i[1])}")
     if top_h is not None and sd:
         parts.append(f"u held: max {top_h[0]:.4g} = {top_h[0] / sd:.3f} x the sampled-data norm "
                      f"{sd:.4g} at h = {sampled['h']:g} (time-varying rho: reported beside it)")
     if top_f is not None and sd:
         ok = top_f[0] <= sd * (1 + GAMMA_RTOL)
-        parts.append(f"u held at frozen rho ({len(held_frozen)} runs): max {top_f[0]:.4g} = "
+        parts.append(f"u held at frozen rho ({len(held_frozen)} {unit}): max {top_f[0]:.4g} = "
                      f"{top_f[0] / sd:.3f} x the sampled-data norm ({'respects' if ok else 'EXCEEDS'})")
         if not ok:
             exceeded.append(f"the sampled-data norm exceeded by {top_f[0] / sd - 1:+.1%} by a "
@@ -235,11 +244,11 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
     respects = not exceeded
     if what == "frozen":
         passed = None
-        head = (f"{design} (gamma = {gamma:.4g}, velocity gain {covered}; these runs have "
+        head = (f"{design} (gamma = {gamma:.4g}, {label} {covered}; these runs have "
                 f"time-varying rho, so the comparison is informative, not a test)")
     else:
         passed = respects
-        head = (f"{design} (gamma = {gamma:.4g}, velocity gain {covered}): the measured velocity "
+        head = (f"{design} (gamma = {gamma:.4g}, {label} {covered}): the measured {kind} "
                 f"ratio {'respects' if respects else 'EXCEEDS'} the bound that applies "
                 f"(tolerance {GAMMA_RTOL:.0%})")
     text = head + "; " + "; ".join(parts + exceeded)
@@ -437,7 +446,7 @@ class CampaignSummary:
         i, cfg = self.inputs, self.inputs.config
         scope, bound = i.rate_scope
         return {
-            "model": i.plant.name, "model_source": i.plant.source, "design": i.design.name,
+            "model": i.plant.name, "model_source": i.plant.source_name, "design": i.design.name,
             "preset": i.preset, "options": dict(i.options), "gamma": i.gamma,
             "guarantee": i.guarantee,
             "guarantee_record": i.record.to_json() if i.record else None,
@@ -463,7 +472,8 @@ class CampaignSummary:
 
 def campaign_columns(inputs: CampaignInputs) -> list[str]:
     names = list(inputs.config.signals.parameter_names)
-    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, "seed", "noise_seed",
+    saturation = ["time_saturated"] if inputs.config.unsaturated else []    # actuator limits
+    return (["kind", "pair", "member", "mode", "eps", *METRIC_COLUMNS, *saturation, "seed", "noise_seed",
              "pert_noise_seed"] + names + [f"pert_{n}" for n in names] + ["key"])
 
 
@@ -506,6 +516,8 @@ def campaign_rows(inputs: CampaignInputs, specs: Sequence[PairSpec], tasks: Sequ
         row["rho_clipped_steps"] = max((v for v in (a.get("rho_clipped_steps"),
                                                     b.get("rho_clipped_steps")) if v is not None),
                                        default=None)
+        if "time_saturated" in a:       # a model with actuator limits: both runs' time
+            row["time_saturated"] = (a["time_saturated"] or 0.0) + (b.get("time_saturated") or 0.0)
         row["guarantee_applies"] = applies("incremental", row, gk, scope)
         rows.append(row)
     return rows

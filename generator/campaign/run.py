@@ -18,10 +18,18 @@ from typing import Sequence
 import numpy as np
 
 from ..designs import DEFAULT_DESIGN, Design
-from ..errors import CampaignOptionError
-from ..files import write_json
+from ..errors import CampaignOptionError, LpvFmuError
+from ..files import check_output_folder, write_json
 from ..interop.engine_c import ENGINES
-from .engine import TASKS_DIR, Engine, ResultCache, Task, environment_note, task_key
+from .engine import (
+    TASKS_DIR,
+    Engine,
+    ResultCache,
+    Task,
+    check_scheduler_address,
+    environment_note,
+    task_key,
+)
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, montecarlo_columns, parse_parameter_ranges, run_montecarlo
 from .options import (
@@ -29,6 +37,11 @@ from .options import (
     DEFAULT_SEARCH_BUDGET,
     DEFAULT_STEP_SIZE,
     DEFAULT_STOP_TIME,
+    MAX_PAIRS,
+    MAX_SAMPLES,
+    MAX_SEARCH_BUDGET,
+    MAX_SEED,
+    MAX_WORKERS,
     MIN_SEARCH_BUDGET,
 )
 from .report import (
@@ -126,6 +139,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                   seed=seed)
     if engine not in ENGINES:
         raise CampaignOptionError("engine", f"unknown engine '{engine}' (use {' or '.join(ENGINES)})")
+    if scheduler:
+        check_scheduler_address(scheduler)
     inputs = load_inputs(model=model, fmus_dir=fmus_dir, design=design, stop_time=stop_time,
                          step_size=step_size, reference_max=reference_max,
                          disturbance_max=disturbance_max)
@@ -137,10 +152,15 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                       f"that one is not guaranteed by this realization (search without a kind)",
             search_kind)
     inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
-    ranges = parse_parameter_ranges(parameters, inputs.plant.parameters)
+    ranges = parse_parameter_ranges(parameters, inputs.plant.parameters,
+                                    bounds=inputs.plant.parameter_bounds)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise CampaignOptionError("out_dir", f"'{out}' exists and is not a folder")
+    try:
+        check_output_folder(out)      # writable (a full disk, a read-only file system) before the runs
+    except LpvFmuError as exc:
+        raise CampaignOptionError("out_dir", str(exc)) from None
     engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files)
     try:
         return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
@@ -152,13 +172,18 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
 
 
 def _check_counts(**values) -> None:
-    limits = {"pairs": 1, "workers": 1, "search_budget": MIN_SEARCH_BUDGET, "samples": 1,
-              "seed": 0}
+    limits = {"pairs": (1, MAX_PAIRS), "workers": (1, MAX_WORKERS),
+              "search_budget": (MIN_SEARCH_BUDGET, MAX_SEARCH_BUDGET),
+              "samples": (1, MAX_SAMPLES), "seed": (0, MAX_SEED)}
     for name, v in values.items():
         if v is None and name == "workers":
             continue
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < limits[name]:
-            raise CampaignOptionError(name, f"must be an integer >= {limits[name]}, got {v!r}")
+        low, high = limits[name]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise CampaignOptionError(name, f"must be an integer >= {low}, got {v!r}")
+        if v > high:
+            raise CampaignOptionError(name, f"{v} is more than the limit {high} "
+                                            f"(docs/campaign.md, Limits)")
 
 
 def config_fingerprint(inputs: CampaignInputs) -> str:
@@ -229,6 +254,26 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
+    elif inputs.guarantee_kinds == ("gain",) and inputs.sampled:
+        # an L2 gain: interpolated against gamma, held at frozen rho against the sampled-data
+        # norm (issue 16 item 4), the worst case at h / 10 beside it
+        decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                    inputs.rate_scope, inputs.sampled, inputs.config, kind="gain",
+                                    label="L2 gain")
+        if finer and finer.get("ratio") is not None:
+            decision["text"] += (f"; the worst case at h = {finer['step_size']:g}: "
+                                 f"{finer['ratio_over_gamma']:.3f} gamma (at the campaign's step "
+                                 f"{finer['ratio_at_step_size'] / inputs.gamma:.3f})")
+    elif inputs.design.structure == "injection" and inputs.sampled:
+        # li2x (issue 17): each kind against the bound that applies to it, as for velocity
+        parts = [velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                  inputs.rate_scope, inputs.sampled, inputs.config, kind=k)
+                 for k in inputs.guarantee_kinds]
+        decision = dict(parts[0], passed=None if parts[0]["passed"] is None
+                        else all(p["passed"] for p in parts),
+                        respects_gamma=all(p["respects_gamma"] for p in parts),
+                        exceeded=[e for p in parts for e in p["exceeded"]],
+                        text=" | ".join(p["text"] for p in parts), by_kind=parts)
     else:
         decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                            inputs.guarantee_kinds, inputs.rate_scope, finer, path)

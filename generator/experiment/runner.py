@@ -20,6 +20,7 @@ reference's span, for every output; `rho_inside_P`, no communication step with r
 from __future__ import annotations
 
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,7 @@ from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase
 from .plots import plot_case
 from .runs import run_closed_loop
+from .saturation import saturation_warnings
 from .scenario import (
     CONTINUOUS_RTOL_AT_1E4,
     SAMPLED_DATA_RTOL,
@@ -158,7 +160,7 @@ class Judge:
 
     def summary(self, plant: Plant, plan: ExperimentPlan, runs: list[dict]) -> dict:  # noqa: ARG002
         """The summary's fields of this kind of experiment."""
-        return {"model": plant.name, "source": plant.source,
+        return {"model": plant.name, "source": plant.source_name,
                 "experiment": {"declared": plan.declared, "note": plan.note,
                                "stop_time": plan.stop_time, "step_size": plan.step_size,
                                "cases": {c.name: {"reference": [s.description for s in c.reference],
@@ -178,6 +180,8 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
     and judge each run (`judge`: any model's, or the paper's), draw the figures, write
     out_dir/experiment/summary.json and return the summary."""
     exp_dir = Path(out_dir) / "experiment"
+    for message in saturation_warnings(plant, plan):    # before the run: it cannot settle
+        warnings.warn(message, stacklevel=2)
     cases = {c.name: c for c in plan.cases}
     outcomes = run_cases(plant, fmus, controllers, exp_dir, plan, progress=progress,
                          continuous=continuous, workers=workers, window=judge.window(plan),
@@ -220,6 +224,11 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -
     dev = rep.get("deviation") or {}
     y_names = [o.name for o in plant.outputs]
     scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names])
+    for name, lim in plant.input_limits.items():     # u within [min, max] at every sample
+        key = f"controller.{name}"
+        if key in result.values and len(result.time):
+            checks[f"{name}_within_limits"] = bool(np.min(result[key]) >= lim.min
+                                                   and np.max(result[key]) <= lim.max)
     inside = rho_inside(m)
     if inside:
         sd = dev.get("sampled_data")

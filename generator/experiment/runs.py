@@ -17,7 +17,8 @@ from ..interop.engine_c import check_engine
 from ..interop.engine_c import cosimulate as compiled_cosimulate
 from ..model.names import reference_input_name
 from ..model.plant import Plant
-from ..sim.closed_loop import closed_loop_connections
+from ..sim.closed_loop import check_controller_record, closed_loop_connections
+from ..sim.fmi import inspect_fmu
 from ..sim.master import cosimulate
 from ..sim.options import RunOptions
 from ..sim.plan import DEFAULT_MODE
@@ -110,8 +111,10 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     report.update(_run_info(result, error=None))
     # raw scheduling values: the controller's outputs other than its control inputs
     # (rho_clipped is a counter, read at the end)
+    # (and the control inputs before the actuator limits, <u>_unsat, of a model with limits)
+    unsat = [f"{k}_unsat" for k in us if f"{k}_unsat" in result.values]
     rhos = [k for k in result.values if k.startswith("controller.") and k not in us
-            and k not in signal_keys]
+            and k not in signal_keys and k not in unsat]
     lower = upper = None
     if controller is not None:
         lower, upper = controller.incremental.lower, controller.incremental.upper
@@ -123,6 +126,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                               f"not {', '.join(r_names)} (one per measured output)")
     report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names], ys, us, rhos,
                                     [ref_sigs[r] for r in r_names], lower, upper, window)
+    if unsat:
+        report["metrics"]["time_saturated"] = time_saturated(result, us)
     if plant is not None and controller is not None:
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
@@ -135,18 +140,39 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
         if continuous:
             t2 = _time.perf_counter()
-            cont = continuous_reference(plant, controller, reference=ref_list,
-                                        disturbance=dist_list, stop_time=stop_time,
-                                        t_eval=result.time)
+            try:
+                cont = continuous_reference(plant, controller, reference=ref_list,
+                                            disturbance=dist_list, stop_time=stop_time,
+                                            t_eval=result.time)
+            except SimulationError as exc:
+                # a loop held at an actuator limit: the continuous clamp law switches without end
+                # (LSODA gives up); the sampled-data reference is the check, this one is info
+                if not plant.input_limits:
+                    raise
+                cont = None
+                report["continuous_reference_note"] = f"not available with the loop saturated: {exc}"
             report["wall_time"]["continuous_reference"] = _time.perf_counter() - t2
-            report["deviation"]["continuous"] = compare(result, cont).to_dict()
-            report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
+            if cont is not None:
+                report["deviation"]["continuous"] = compare(result, cont).to_dict()
+                report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
     else:
         report["deviation"] = None
         report["deviation_note"] = deviation_note or ("no reference simulations: no "
                                                       "model/controller JSON for the FMUs")
     _write_run(out_dir, result, report, signal_keys)
     return report, result
+
+
+def time_saturated(result: CoSimResult, us: Sequence[str]) -> float:
+    """Seconds during which some control input is held at its actuator limit (u != u_unsat over
+    the step that starts at the sample): the bound of the guarantee does not hold then."""
+    if len(result.time) < 2:
+        return 0.0
+    saturated = np.zeros(len(result.time), dtype=bool)
+    for k in us:
+        if f"{k}_unsat" in result.values:
+            saturated |= result[k] != result[f"{k}_unsat"]
+    return float(np.sum(np.diff(result.time)[saturated[:-1]]))
 
 
 def _reference_inputs(plant: Plant | None) -> list[str] | None:
@@ -226,11 +252,20 @@ def _write_run(out_dir: Path, result: CoSimResult, report: dict, signal_keys) ->
 
 def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | None) -> Plant:
     """The model for the reference simulations: the one the controller JSON names. An explicit
-    `model` must agree with it; without one, the JSON's source file (or the built-in model)."""
-    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model
+    `model` must be it (name and Plant.sha256); without one, the built-in model, the model the
+    JSON holds (model_definition, checked against its model_sha256) or the JSON's source
+    file, looked up by its name beside the JSON and then in the current folder (the JSON
+    records the file's name only)."""
+    from ..errors import ModelError
+    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model, model_from_dict
     named, source = data.get("model"), data.get("source") or ""
+    sha = data.get("model_sha256")
     if not isinstance(named, str) or not isinstance(source, str):
         raise SimulationError(f"{controller_json}: not a controller JSON of lpvfmu (no model name)")
+
+    def same(plant: Plant) -> bool:
+        return plant.name == named and (not sha or plant.sha256 == sha)
+
     plant = None
     if model is not None:
         plant = load_model(model)
@@ -238,16 +273,30 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
             raise RunOptionError("model", f"the model '{plant.name}', but "
                                           f"{controller_json.name} was synthesized for '{named}'",
                                  str(model))
+        if not same(plant):
+            raise RunOptionError("model", f"differs from the model '{named}' that "
+                                          f"{controller_json.name} was synthesized from (sha256 "
+                                          f"{plant.sha256[:12]}, the JSON records {str(sha)[:12]}): "
+                                          f"the file changed since", str(model))
     elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
         plant = builtin_model()
-    elif source and Path(source).is_file():
-        plant = load_model(source)
-        if plant.name != named:
-            plant = None
+    if plant is None and model is None and isinstance(data.get("model_definition"), dict):
+        try:
+            held = model_from_dict(data["model_definition"], f"{controller_json}: model_definition")
+        except ModelError:
+            held = None
+        plant = held if held is not None and same(held) and sha else None
+    if plant is None and model is None and source and not source.startswith("<"):
+        for candidate in (controller_json.parent / source, Path(source)):
+            if candidate.is_file():
+                found = load_model(candidate)
+                if same(found):
+                    plant = found
+                    break
     if plant is None:
         raise RunOptionError("model", f"{controller_json.name} was synthesized for the model "
-                                      f"'{named}' ({source or 'no source recorded'}): give its "
-                                      f"model file")
+                                      f"'{named}' ({source or 'no source recorded'}), not found "
+                                      f"beside it or here: give its model file")
     # the same name is not enough: the controller's signals must be the model's
     inputs, outputs = data.get("inputs"), data.get("outputs")
     if inputs != [o.name for o in plant.outputs] or outputs != [v.name for v in plant.inputs]:
@@ -312,6 +361,7 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
             raise SimulationError(f"{json_path}: not a controller JSON ({exc})") from None
         if not isinstance(data, dict):
             raise SimulationError(f"{json_path}: not a controller JSON (expected an object)")
+        check_controller_record(inspect_fmu(ctrl_fmu, "controller"), data, json_path)
         plant = _plant_of_controller(json_path, data, model)
         _, controller = controller_from_json(data, str(json_path))
     elif model is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,6 +28,8 @@ def default_target(kind: str, model: str, design: str) -> Path:
 def export_mat(out_path: str | Path, loop) -> Path:
     """The controller's .mat file (format in matexport.py), built from the controller JSON
     beside the controller FMU (the decision data there are exact; see controller_json)."""
+    from ..sim.closed_loop import check_controller_record
+    from ..sim.fmi import inspect_fmu
     from .controller_json import load_controller_json
     from .loop import check_target
     from .matexport import write_controller_mat
@@ -35,6 +38,9 @@ def export_mat(out_path: str | Path, loop) -> Path:
         raise ExportError(f"{loop.controller_json}: not found; the .mat export reads the "
                           f"controller JSON written by 'lpvfmu generate'")
     incremental, realized = load_controller_json(loop.controller_json)
+    check_controller_record(inspect_fmu(loop.controller, "controller"),
+                            json.loads(loop.controller_json.read_text(encoding="utf-8")),
+                            loop.controller_json)
     return write_controller_mat(out_path, incremental, model=loop.model, realized=realized)
 
 

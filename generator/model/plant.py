@@ -9,13 +9,25 @@ their values.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass, field
+from pathlib import PurePath
 from typing import Mapping
 
 import sympy as sp
 
 from .experiment import Experiment
 from .expressions import expression_to_text
+
+
+def source_name(source: str | None) -> str:
+    """How a generated file names the model's source: the file's name only (an absolute path
+    would leak the builder's folders and make the artefact depend on where the file lies);
+    '<builtin:duffing>', '<dict>' as they are."""
+    if not source:
+        return "(built-in / Python API)"
+    return source if source.startswith("<") else PurePath(source).name
 
 
 @dataclass(frozen=True)
@@ -28,11 +40,75 @@ class Variable:
     description: str = ""
 
 
+#: the anti-windup laws of an actuator limit (docs/model_reference.md, [inputs.<name>])
+ANTI_WINDUP = ("clamp", "back_calculation", "none")
+#: the back-calculation's tracking time constant T_t (s) when the model gives none
+DEFAULT_TRACKING_TIME = 0.05
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Saturation of a control input: min <= u <= max (either may be infinite), optionally
+    |du/dt| <= rate_max, and the controller's anti-windup (ANTI_WINDUP): 'clamp' (conditional
+    integration: while u saturates, the controller state's step along the direction that moves
+    u further out is dropped), 'back_calculation' (the state is pulled along that direction by
+    (1 - exp(-h / tracking_time)) of the excess per step) or 'none'."""
+
+    min: float = -float("inf")
+    max: float = float("inf")
+    rate_max: float | None = None
+    anti_windup: str = "clamp"
+    tracking_time: float = DEFAULT_TRACKING_TIME
+
+    def saturate(self, u: float) -> float:
+        return min(max(u, self.min), self.max)
+
+    def to_dict(self) -> dict:
+        out = {k: getattr(self, k) for k in ("min", "max") if abs(getattr(self, k)) != float("inf")}
+        if self.rate_max is not None:
+            out["rate_max"] = self.rate_max
+        out["anti_windup"] = self.anti_windup
+        if self.anti_windup == "back_calculation":
+            out["tracking_time"] = self.tracking_time
+        return out
+
+
+@dataclass(frozen=True)
+class Input(Variable):
+    """A control input, with its actuator limits if the model gives any."""
+
+    limits: ActuatorLimits | None = None
+
+
 @dataclass(frozen=True)
 class Disturbance(Variable):
     """A physical input disturbance added to the control input `adds_to` (e.g. a force in N)."""
 
     adds_to: str = ""
+
+
+@dataclass(frozen=True)
+class ParameterBounds:
+    """The physical range of a parameter (`m = { value = 1.0, positive = true }` in the model
+    file): what a campaign's --parameters range must stay inside."""
+
+    min: float | None = None
+    max: float | None = None
+    positive: bool = False
+
+    def problem(self, value: float) -> str | None:
+        """Why `value` is outside the range (None if it is inside)."""
+        if self.positive and not value > 0.0:
+            return "must be positive"
+        if self.min is not None and value < self.min:
+            return f"must be >= {self.min:g}"
+        if self.max is not None and value > self.max:
+            return f"must be <= {self.max:g}"
+        return None
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in (("min", self.min), ("max", self.max)) if v is not None} | (
+            {"positive": True} if self.positive else {})
 
 
 @dataclass(frozen=True)
@@ -97,13 +173,14 @@ class Plant:
     source: str
     parameters: Mapping[str, float]
     states: tuple[Variable, ...]
-    inputs: tuple[Variable, ...]
+    inputs: tuple[Variable, ...]          # Input (with limits) from the loader
     disturbances: tuple[Disturbance, ...]
     derivatives: tuple[sp.Expr, ...]
     outputs: tuple[Output, ...]
     wiring: Wiring
     designs: Mapping[str, DesignSpec]
     experiment: Experiment | None = None   # the [experiment] table, if the file has one
+    parameter_bounds: Mapping[str, ParameterBounds] = field(default_factory=dict)  # declared ranges
 
     # -- symbols ---------------------------------------------------------------------------
     @staticmethod
@@ -150,10 +227,13 @@ class Plant:
         text = expression_to_text
         return {
             "model": {"name": self.name, "description": self.description},
-            "parameters": dict(self.parameters),
+            "parameters": {k: ({"value": v, **self.parameter_bounds[k].to_dict()}
+                               if k in self.parameter_bounds else v)
+                           for k, v in self.parameters.items()},
             "states": {v.name: variable(v, derivative=text(f))
                        for v, f in zip(self.states, self.derivatives)},
-            "inputs": {v.name: variable(v) for v in self.inputs},
+            "inputs": {v.name: variable(v, **(v.limits.to_dict() if getattr(v, "limits", None) else {}))
+                       for v in self.inputs},
             "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
             "outputs": {o.name: {"expression": text(o.expression),
                                  **{k: getattr(o, k) for k in ("unit", "description")
@@ -167,6 +247,26 @@ class Plant:
                         for d, spec in self.designs.items()},
             **({"experiment": self.experiment.to_dict()} if self.experiment is not None else {}),
         }
+
+    @property
+    def source_name(self) -> str:
+        """The model file's name (`source_name`): what generated files record."""
+        return source_name(self.source)
+
+    @property
+    def sha256(self) -> str:
+        """The model's identity beside its name: SHA-256 of `to_dict()` without the
+        [experiment] table (equations, parameters, weights, designs, names, units, actuator
+        limits), as canonical JSON. Recorded in every generated FMU and controller JSON; FMUs
+        are paired only when it agrees (sim/closed_loop.py)."""
+        data = {k: v for k, v in self.to_dict().items() if k != "experiment"}
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    @property
+    def input_limits(self) -> dict[str, ActuatorLimits]:
+        """The actuator limits by control input name (inputs without limits are absent)."""
+        return {v.name: v.limits for v in self.inputs if getattr(v, "limits", None) is not None}
 
     def scheduling_in_states(self, declaration: DesignSpec) -> sp.Matrix:
         """psi(h2(x)): the scheduling map of a design (its declaration in this model) in the states."""

@@ -67,6 +67,7 @@ EXPERIMENT = [pytest.param(2, "gauss-seidel", id="fmi2-gauss-seidel"),
               pytest.param(3, "jacobi", id="fmi3-jacobi")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmi, mode", EXPERIMENT)
 def test_engines_agree_bit_for_bit_on_the_experiment(loops, fmi, mode):
     """The Duffing experiment's four runs (l2 and li2, d_in = 0 and 6 N)."""
@@ -104,6 +105,7 @@ def test_engines_agree_on_twenty_random_campaign_runs(loops, tmp_path):
             assert a.clipped == b.clipped
 
 
+@pytest.mark.slow
 def test_compare_engines_task_on_a_campaign_pair(loops, tmp_path):
     """The check every campaign runs on its worst case (FMI 3 here: the campaign tests use 2)."""
     cfg = _campaign_config(loops[3], tmp_path)
@@ -180,6 +182,7 @@ def test_crash_inside_an_fmu_is_a_failed_run_and_the_process_goes_on(tmp_path):
     assert good.complete
 
 
+@pytest.mark.slow
 def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
     """Through the campaign's task function and engine: an FMU error and an FMU crash on a
     worker give finished tasks with failed runs (the FMU's message, the signal); the worker
@@ -208,6 +211,48 @@ def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
     assert not error.complete and "planted failure at t = 0.5 s" in error.error
     assert not crash.complete and "SIGSEGV" in crash.error and "fmi2DoStep" in crash.error
     assert good.complete and good.error is None
+
+
+@pytest.mark.slow
+def test_a_task_that_keeps_killing_its_worker_stops_the_campaign(tmp_path):
+    """SIGKILL cannot be caught: the worker dies, the task is resubmitted a bounded number of
+    times, then one CampaignError names it (no endless loop)."""
+    import dask
+
+    from generator.campaign.engine import MAX_RESUBMISSIONS
+    from generator.errors import CampaignError
+
+    names = {fault: faulty_fmu(tmp_path, fault, f"faulty{fault}") for fault in (0, 3)}
+    files = {fmu_digest(p.read_bytes()): (p.name, p.read_bytes()) for p in names.values()}
+    sha = {fault: fmu_digest(p.read_bytes()) for fault, p in names.items()}
+    cfg = RunConfig(plant_fmu=sha[3], controller_fmu=sha[0],
+                    connections=(("plant.y", "controller.u"),), reference_inputs=(),
+                    disturbance_inputs=("plant.u",), outputs=("plant.y",),
+                    controls=("controller.y",), scheduling=(), rho_lower=(), rho_upper=(),
+                    signals=types.SimpleNamespace(step_size=0.1), norms=None)
+    samples = [(np.zeros((11, 0)), np.linspace(0.0, 1.0, 11)[:, None])]
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        engine = Engine.start(workers=1, scheduler=None, files=files)
+        try:
+            with pytest.raises(CampaignError, match="task engine-c-kill killed its worker"):
+                engine.run([Task("engine-c-kill", simulate_runs, (cfg, samples))], None,
+                           progress=False, label="kill")
+            assert engine.resubmitted == MAX_RESUBMISSIONS
+        finally:
+            engine.close()
+
+
+def test_simulate_with_either_engine_writes_the_same_trajectory(loops, tmp_path):
+    folder = loops[2]
+    texts = {}
+    for engine in ("fmpy", "c"):
+        out = tmp_path / engine
+        assert main(["simulate", "--plant", str(folder / "duffing_plant.fmu"), "--controller",
+                     str(folder / "duffing_li2_controller.fmu"), "--stop-time", "6",
+                     "--reference", "step:0:0.3:1", "--disturbance", "constant:6",
+                     "--engine", engine, "--out", str(out), "--no-progress"]) == 0
+        texts[engine] = (out / "trajectory.csv").read_text()
+    assert texts["c"] == texts["fmpy"]
 
 
 def test_unknown_engine_is_one_clear_error(capsys, tmp_path):
