@@ -429,7 +429,7 @@ def test_fmu_model_of_another_shape(capsys, tmp_path, pendulum_set):
                      .replace("[outputs.y]", "[outputs.theta]").replace('map = "sinc(y)"', 'map = "sinc(theta)"')
                      .replace('map = "cos(y)"', 'map = "cos(theta)"'))
     assert_user_error(capsys, _sim(pendulum_set, tmp_path / "out", "--model", other),
-                      r"--model .*pendulum\.toml differs from the model 'pendulum' that "
+                      r"--model .*pendulum\.toml: differs from the model 'pendulum' that "
                       r"pendulum_li2_controller\.json was synthesized from \(sha256 [0-9a-f]{12}, "
                       r"the JSON records [0-9a-f]{12}\)", tmp_path / "out")
 
