@@ -278,6 +278,10 @@ def cmd_simulate(args) -> int:
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
     print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
           f"max rho: {m.get('max_rho')}, u in [{m.get('u_min')}, {m.get('u_max')}]")
+    if "time_saturated" in m:       # a model with actuator limits
+        print(f"time saturated: {m['time_saturated']:.3g} s (the guarantee's bound does not hold then)")
+    if report.get("continuous_reference_note"):
+        print(f"continuous reference: {report['continuous_reference_note']}")
     for kind, d in (report.get("deviation") or {}).items():
         print(f"deviation from the {kind.replace('_', '-')} reference: max |dy| = "
               f"{d['max_abs_dy']:.3g}, max |du| = {d['max_abs_du']:.3g}")
