@@ -85,7 +85,7 @@ __all__ = ["__version__", *_API]
 def __getattr__(name: str):
     if name in _API:
         import importlib
-        value = getattr(importlib.import_module(_API[name]), name)
-        globals()[name] = value
-        return value
+        # not cached here: the defining module stays the one source (a test that patches
+        # generator.synthesis.design.design_controller patches what the CLI calls)
+        return getattr(importlib.import_module(_API[name]), name)
     raise AttributeError(f"module 'generator' has no attribute '{name}'")

@@ -16,6 +16,7 @@ import sympy as sp
 
 from ..errors import LpvFmuError, ModelError, RunOptionError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME, NOMINAL_CASE, SignalSpec
+from ..model.loader import field_error
 from ..model.plant import Plant
 from ..sim.options import RunOptions
 from ..sim.plan import DEFAULT_MODE
@@ -83,7 +84,8 @@ def _run_options(plant: Plant, stop_time, step_size, mode, model_stop, model_ste
         if plant.experiment is None or stop_time is not None or step_size is not None \
                 or exc.field not in ("stop_time", "step_size"):
             raise
-        raise ModelError(exc.detail, source=plant.source, field=f"experiment.{exc.field}") from None
+        # the model file's own horizon and step break the rule: name the file, field and line
+        raise field_error(plant, f"experiment.{exc.field}", exc.detail) from None
 
 
 def _model_folder(plant: Plant) -> Path | None:
