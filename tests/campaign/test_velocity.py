@@ -47,6 +47,7 @@ def any_rate_li2(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_time_shift_pair_is_the_first_run_delayed_bit_for_bit(any_rate_li2, tmp_path):
     from generator.campaign.inputs import load_inputs
     inp = load_inputs(model=None, fmus_dir=any_rate_li2, design="li2", stop_time=3.0,
@@ -81,6 +82,7 @@ def test_smooth_class_starts_at_rest_and_is_c1():
     assert np.abs(np.diff(slope, axis=0)).max() < 0.05 * max(1.0, np.abs(slope).max())
 
 
+@pytest.mark.slow
 def test_search_on_a_kind_the_design_does_not_guarantee_is_one_clear_error(any_rate_li2, tmp_path,
                                                                            capsys):
     from generator.cli import main

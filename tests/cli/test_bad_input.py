@@ -616,6 +616,7 @@ def test_integer_literals_beyond_int64_become_doubles():
     assert parse_expression("0.1*x", {"x": x}, source="s", field="f").coeff(x) == sp.Rational(1, 10)
 
 
+@pytest.mark.slow
 def test_pendulum_fmus_without_model_use_the_pendulum(capsys, tmp_path, pendulum_set):
     """simulate takes the model from the controller's JSON: the references are the pendulum's
     (the sampled-data reference agrees with the FMUs to the plant solver's tolerance)."""

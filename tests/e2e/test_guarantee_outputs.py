@@ -41,6 +41,7 @@ def test_the_pattern_catches_an_incremental_claim():
     assert not CLAIM.search(Guarantee(kind="velocity_gain", rate_scope="any").text())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("design", [d for d, v in DESIGNS.items() if v.guarantee_kind != "incremental_gain"])
 @pytest.mark.parametrize("options", [{}, {"lyapunov": "constant", "points": "vertices"}])
 def test_no_output_claims_an_incremental_gain(designs, design, options, tmp_path):

@@ -203,6 +203,7 @@ def zoh_high_precision(A, B, h, digits=40):
     return E[:n, :n], E[:n, n:]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("design", ["stiff_l2", "stiff_li2"])
 def test_stiff_controller_matches_a_high_precision_zoh(design, built_fmu, controller_of):
     """Against a 40-digit matrix exponential (scipy's expm itself is off by up to 1.6e-10 here):

@@ -114,6 +114,7 @@ def test_compare_engines_task_on_a_campaign_pair(loops, tmp_path):
     assert out["identical"] and out["max_abs_difference"] == 0.0
 
 
+@pytest.mark.slow
 def test_reset_restores_the_initial_state(loops):
     """A run on a reset instance equals the run of a fresh instance, bit for bit; the reset
     was used (and its serialized state checked), not silently replaced by an instantiation."""
@@ -242,6 +243,7 @@ def test_a_task_that_keeps_killing_its_worker_stops_the_campaign(tmp_path):
             engine.close()
 
 
+@pytest.mark.slow
 def test_simulate_with_either_engine_writes_the_same_trajectory(loops, tmp_path):
     folder = loops[2]
     texts = {}

@@ -14,6 +14,7 @@ from generator.interop.controller_json import (
 )
 
 
+@pytest.mark.slow
 def test_li2x_round_trip(designs, tmp_path):
     inc, realized, report = designs.get("li2x")
     path = write_controller_json(tmp_path / "duffing_li2x_controller.json", inc, designs.plant(),

@@ -73,6 +73,7 @@ def _frequency_response(A, B, C, D, omega) -> np.ndarray:
         D, (len(omega),) + D.shape)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("design", ["l2", "li2"])
 def test_frozen_channels_are_the_plant_with_the_controller(generated, design):
     """S, K S and T on the page (from the weighted closed loop w -> z divided by the weights)
@@ -103,6 +104,7 @@ def test_frozen_channels_are_the_plant_with_the_controller(generated, design):
         assert np.max(a.W2_mag[0] * p.sv_KS[0]) <= a.gamma * (1 + 1e-3)
 
 
+@pytest.mark.slow
 def test_every_design_stays_below_its_bounds(generated):
     """For every design in the folder (li2x reads [r; y], not e): |W1 S|, |W2 K S| <= gamma."""
     for design, data in _controllers(generated).items():
@@ -112,6 +114,7 @@ def test_every_design_stays_below_its_bounds(generated):
             assert np.max(a.W2_mag[0] * p.sv_KS[0]) <= a.gamma * (1 + 1e-3), design
 
 
+@pytest.mark.slow
 def test_loop_states_and_poles(generated, duffing):
     """The loop's states are the plant's (the weights' are not both reached from u and seen at
     y); its poles are eigenvalues of the frozen generalized closed loop."""
@@ -135,6 +138,7 @@ def test_loop_states_and_poles(generated, duffing):
 
 # ---- the page --------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_generate_writes_a_self_contained_page(generated):
     page_path = generated / REPORT_NAME
     assert page_path.stat().st_size <= MAX_BYTES
@@ -152,6 +156,7 @@ def test_generate_writes_a_self_contained_page(generated):
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
+@pytest.mark.slow
 def test_page_shows_what_the_files_hold(generated):
     page = _parse(generated / REPORT_NAME)
     for design, data in _controllers(generated).items():
@@ -172,6 +177,7 @@ def test_page_shows_what_the_files_hold(generated):
     assert states == expected
 
 
+@pytest.mark.slow
 def test_report_command_rebuilds_the_page(generated, tmp_path, capsys):
     """`lpvfmu report DIR` on a copy of the folder gives the same page."""
     import shutil
@@ -187,6 +193,7 @@ def test_report_command_rebuilds_the_page(generated, tmp_path, capsys):
         (generated / REPORT_NAME).read_text().replace(named, "<code>copy</code>", 1)
 
 
+@pytest.mark.slow
 def test_campaign_writes_its_page(campaigned):
     page = _parse(campaigned / REPORT_NAME)
     summary = json.loads((campaigned / "summary.json").read_text())
