@@ -42,6 +42,41 @@ _API = {
     "build_container_fmu": "generator.interop.container",
     "load_controller_json": "generator.interop.controller_json",
     "LpvFmuError": "generator.errors",
+    # what the CLI needs beyond the steps above: the run's options, the choices and defaults
+    # of every option (read from their owners, never copied), the checks made before any work
+    "RunOptions": "generator.sim.options",
+    "ENGINES": "generator.interop.engine_c",
+    "write_report": "generator.report",
+    "EXCHANGE_MODES": "generator.sim.plan",
+    "DEFAULT_MODE": "generator.sim.plan",
+    "DEFAULT_STEP_SIZE": "generator.model.experiment",
+    "DEFAULT_STOP_TIME": "generator.model.experiment",
+    "DESIGN_NAMES": "generator.designs",
+    "DEFAULT_DESIGN": "generator.designs",
+    "FMI_VERSIONS": "generator.fmu.versions",
+    "DEFAULT_FMI_VERSION": "generator.fmu.versions",
+    "PRESETS": "generator.synthesis.options",
+    "DEFAULT_PRESET": "generator.synthesis.options",
+    "LYAPUNOV_CHOICES": "generator.synthesis.options",
+    "POINT_CHOICES": "generator.synthesis.options",
+    "EXPORT_KINDS": "generator.interop.exports",
+    "default_target": "generator.interop.exports",
+    "check_target": "generator.interop.loop",
+    "check_output_folder": "generator.files",
+    "check_platforms": "generator.fmu.platforms",
+    "write_controller_json": "generator.interop.controller_json",
+    "run_model_experiment": "generator.experiment.job",
+    "PAPER": "generator.experiment.scenario",
+    "WINDOW": "generator.experiment.scenario",
+    "TRACK_TOL": "generator.experiment.scenario",
+    "checks_state": "generator.experiment.runner",
+    "deviations": "generator.experiment.runner",
+    "run_campaign": "generator.campaign.run",
+    "DEFAULT_PAIRS": "generator.campaign.options",
+    "DEFAULT_SEARCH_BUDGET": "generator.campaign.options",
+    "DEFAULT_SAMPLES": "generator.campaign.options",
+    "UsageError": "generator.errors",
+    "OptionError": "generator.errors",
 }
 
 __all__ = ["__version__", *_API]
@@ -50,7 +85,7 @@ __all__ = ["__version__", *_API]
 def __getattr__(name: str):
     if name in _API:
         import importlib
-        value = getattr(importlib.import_module(_API[name]), name)
-        globals()[name] = value
-        return value
+        # not cached here: the defining module stays the one source (a test that patches
+        # generator.synthesis.design.design_controller patches what the CLI calls)
+        return getattr(importlib.import_module(_API[name]), name)
     raise AttributeError(f"module 'generator' has no attribute '{name}'")

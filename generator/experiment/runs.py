@@ -11,14 +11,17 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import IncompleteSimulation, SimulationError
+from ..errors import IncompleteSimulation, RunOptionError, SimulationError
 from ..files import check_output_folder, staged_folder, write_json
 from ..interop.engine_c import check_engine
 from ..interop.engine_c import cosimulate as compiled_cosimulate
 from ..model.names import reference_input_name
 from ..model.plant import Plant
-from ..sim.closed_loop import closed_loop_connections
-from ..sim.master import check_run_options, cosimulate
+from ..sim.closed_loop import check_controller_record, closed_loop_connections
+from ..sim.fmi import inspect_fmu
+from ..sim.master import cosimulate
+from ..sim.options import RunOptions
+from ..sim.plan import DEFAULT_MODE
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
@@ -43,12 +46,12 @@ def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
 
 
 def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
-                    reference, disturbance, stop_time: float, step_size: float,
-                    mode: str = "gauss-seidel", plant: Plant | None = None,
+                    reference, disturbance, options: RunOptions, plant: Plant | None = None,
                     controller: RealizedController | None = None,
                     progress: bool | None = None, continuous: bool = True,
                     extra: Mapping | None = None, deviation_note: str | None = None,
-                    window: float = WINDOW, engine: str = "fmpy") -> tuple[dict, CoSimResult]:
+                    window: float = WINDOW, wiring=None,
+                    engine: str = "fmpy") -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
@@ -58,7 +61,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     controller, or a sequence of them, one per measured output of `plant` (in its order; the
     controller's inputs are `r` for one output, `r_<output>` for several); `disturbance`: one
     signal for every disturbance input of the plant FMU, or one per `plant.disturbances`.
-    `window`: the last seconds over which max |e| and peak-to-peak e are measured.
+    `window`: the last seconds over which max |e| and peak-to-peak e are measured. `options`:
+    the run's horizon, step and mode (validated where they were built); `wiring`: the loop's
+    `closed_loop_connections` when the caller has them already.
     `engine`: 'fmpy' (the master of sim/master.py, the reference) or 'c' (the compiled engine,
     interop/engine_c.py: the same trajectory, bit for bit).
 
@@ -66,14 +71,12 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
     the SHA-256 of its trajectory ("trajectory_sha256")."""
     out_dir = Path(out_dir)
-    # argument errors before anything is written
-    check_run_options(mode=mode, step_size=step_size, start_time=0.0, stop_time=stop_time)
-    run = cosimulate if check_engine(engine) == "fmpy" else compiled_cosimulate
-    for given, what in ((reference, "reference"), (disturbance, "disturbance")):
-        if not isinstance(given, (list, tuple)):
-            parse_signal(given, name=what)
+    stop_time, step_size, mode = options.stop_time, options.step_size, options.mode
+    fmpy = check_engine(engine) == "fmpy"
+    # argument errors before anything is written; every signal parsed here, once
+    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
     check_output_folder(out_dir)
-    conns, ref_names, dist_names = closed_loop_connections(plant_fmu, controller_fmu)
+    conns, ref_names, dist_names = wiring or closed_loop_connections(plant_fmu, controller_fmu)
     ref_sigs = _signals_by_input(reference, ref_names, _reference_inputs(plant), "reference")
     dist_sigs = _signals_by_input(disturbance, dist_names,
                                   [d.name for d in plant.disturbances] if plant else None,
@@ -81,9 +84,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     report: dict = {
         "complete": False, "error": None, "plant_fmu": str(plant_fmu),
         "controller_fmu": str(controller_fmu), "mode": mode, "engine": engine,
-        "step_size": step_size,
-        "stop_time": stop_time, "reference_signal": _descriptions(reference, ref_sigs, "reference"),
-        "disturbance_signal": _descriptions(disturbance, dist_sigs, "disturbance"), **dict(extra or {})}
+        "step_size": step_size, "stop_time": stop_time,
+        "reference_signal": _descriptions(reference, ref_sigs),
+        "disturbance_signal": _descriptions(disturbance, dist_sigs), **dict(extra or {})}
     refs = [f"controller.{n}" for n in ref_names]
     ys = [src for src, dst in conns if src.startswith("plant.")]
     us = [src for src, dst in conns if src.startswith("controller.")]
@@ -92,9 +95,12 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     signals.update({f"plant.{n}": dist_sigs[n] for n in dist_names})
     t0 = _time.perf_counter()
     try:
-        result = run({"plant": plant_fmu, "controller": controller_fmu}, conns,
-                     stop_time=stop_time, step_size=step_size, signals=signals, mode=mode,
-                     progress=progress)
+        fmus = {"plant": plant_fmu, "controller": controller_fmu}
+        if fmpy:
+            result = cosimulate(fmus, conns, options, signals=signals, progress=progress)
+        else:       # the compiled engine's API takes the loose options (the same RunOptions rule)
+            result = compiled_cosimulate(fmus, conns, stop_time=stop_time, step_size=step_size,
+                                         signals=signals, mode=mode, progress=progress)
     except IncompleteSimulation as exc:
         report.update(_run_info(exc.partial, error=str(exc)))
         _write_run(out_dir, exc.partial, report, signal_keys)
@@ -176,12 +182,18 @@ def _reference_inputs(plant: Plant | None) -> list[str] | None:
     return [reference_input_name(y, len(names)) for y in names]
 
 
-def _signals_by_input(given, fmu_inputs: Sequence[str], model_inputs: Sequence[str] | None,
-                      what: str) -> dict[str, Signal]:
+def _parsed(given, what: str) -> Signal | tuple[Signal, ...]:
+    """One signal (a Signal, description or number) or a sequence of them, parsed."""
+    if isinstance(given, (list, tuple)):
+        return tuple(parse_signal(s, name=f"{what} {k}") for k, s in enumerate(given))
+    return parse_signal(given, name=what)
+
+
+def _signals_by_input(given: Signal | tuple[Signal, ...], fmu_inputs: Sequence[str],
+                      model_inputs: Sequence[str] | None, what: str) -> dict[str, Signal]:
     """FMU input -> Signal: one signal for all, or a sequence in the model's order."""
-    if not isinstance(given, (list, tuple)):
-        sig = parse_signal(given, name=what)
-        return {n: sig for n in fmu_inputs}
+    if isinstance(given, Signal):
+        return {n: given for n in fmu_inputs}
     if model_inputs is None:
         raise SimulationError(f"{what}: one signal per input needs the model (give plant=)")
     if len(given) != len(model_inputs):
@@ -190,17 +202,17 @@ def _signals_by_input(given, fmu_inputs: Sequence[str], model_inputs: Sequence[s
     if sorted(model_inputs) != sorted(fmu_inputs):
         raise SimulationError(f"{what}: the FMUs' inputs {', '.join(fmu_inputs) or '-'} are not "
                               f"the model's {', '.join(model_inputs) or '-'}")
-    return {n: parse_signal(s, name=f"{what} {n}") for n, s in zip(model_inputs, given)}
+    return dict(zip(model_inputs, given))
 
 
-def _descriptions(given, sigs: Mapping[str, Signal], what: str) -> str | list[str]:
+def _descriptions(given: Signal | tuple[Signal, ...], sigs: Mapping[str, Signal]) -> str | list[str]:
     """The report's signal description: one string for one input or one signal for all,
     else one per input."""
-    if isinstance(given, (list, tuple)) and len(sigs) != 1:
+    if isinstance(given, Signal):
+        return given.description
+    if len(sigs) != 1:
         return [s.description for s in sigs.values()]
-    if isinstance(given, (list, tuple)):
-        return next(iter(sigs.values())).description
-    return parse_signal(given, name=what).description
+    return next(iter(sigs.values())).description
 
 
 def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sigs: Sequence[Signal], lower,
@@ -240,27 +252,51 @@ def _write_run(out_dir: Path, result: CoSimResult, report: dict, signal_keys) ->
 
 def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | None) -> Plant:
     """The model for the reference simulations: the one the controller JSON names. An explicit
-    `model` must agree with it; without one, the JSON's source file (or the built-in model)."""
-    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model
+    `model` must be it (name and Plant.sha256); without one, the built-in model, the model the
+    JSON holds (model_definition, checked against its model_sha256) or the JSON's source
+    file, looked up by its name beside the JSON and then in the current folder (the JSON
+    records the file's name only)."""
+    from ..errors import ModelError
+    from ..model import BUILTIN_MODEL_NAME, builtin_model, load_model, model_from_dict
     named, source = data.get("model"), data.get("source") or ""
+    sha = data.get("model_sha256")
     if not isinstance(named, str) or not isinstance(source, str):
         raise SimulationError(f"{controller_json}: not a controller JSON of lpvfmu (no model name)")
+
+    def same(plant: Plant) -> bool:
+        return plant.name == named and (not sha or plant.sha256 == sha)
+
     plant = None
     if model is not None:
         plant = load_model(model)
         if plant.name != named:
-            raise SimulationError(f"--model {model} is the model '{plant.name}', but "
-                                  f"{controller_json.name} was synthesized for '{named}'")
+            raise RunOptionError("model", f"the model '{plant.name}', but "
+                                          f"{controller_json.name} was synthesized for '{named}'",
+                                 str(model))
+        if not same(plant):
+            raise RunOptionError("model", f"differs from the model '{named}' that "
+                                          f"{controller_json.name} was synthesized from (sha256 "
+                                          f"{plant.sha256[:12]}, the JSON records {str(sha)[:12]}): "
+                                          f"the file changed since", str(model))
     elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
         plant = builtin_model()
-    elif source and Path(source).is_file():
-        plant = load_model(source)
-        if plant.name != named:
-            plant = None
+    if plant is None and model is None and isinstance(data.get("model_definition"), dict):
+        try:
+            held = model_from_dict(data["model_definition"], f"{controller_json}: model_definition")
+        except ModelError:
+            held = None
+        plant = held if held is not None and same(held) and sha else None
+    if plant is None and model is None and source and not source.startswith("<"):
+        for candidate in (controller_json.parent / source, Path(source)):
+            if candidate.is_file():
+                found = load_model(candidate)
+                if same(found):
+                    plant = found
+                    break
     if plant is None:
-        raise SimulationError(f"{controller_json.name} was synthesized for the model '{named}' "
-                              f"({source or 'no source recorded'}): give its model file with "
-                              f"--model")
+        raise RunOptionError("model", f"{controller_json.name} was synthesized for the model "
+                                      f"'{named}' ({source or 'no source recorded'}), not found "
+                                      f"beside it or here: give its model file")
     # the same name is not enough: the controller's signals must be the model's
     inputs, outputs = data.get("inputs"), data.get("outputs")
     if inputs != [o.name for o in plant.outputs] or outputs != [v.name for v in plant.inputs]:
@@ -273,10 +309,11 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
 
 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
-                   reference: Signal | str | float, disturbance: Signal | str | float,
-                   stop_time: float, step_size: float, mode: str = "gauss-seidel",
-                   model: str | Path | None = None, progress: bool | None = None,
-                   engine: str = "fmpy") -> dict:
+             reference: Signal | str | float, disturbance: Signal | str | float,
+             stop_time: float | None = None, step_size: float | None = None,
+             mode: str = DEFAULT_MODE, options: RunOptions | None = None,
+             model: str | Path | None = None, progress: bool | None = None,
+             engine: str = "fmpy") -> dict:
     """Co-simulate a plant FMU and a controller FMU in closed loop; write
     out_dir/trajectory.csv and out_dir/report.json and return the report.
 
@@ -294,7 +331,9 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     stop_time, step_size : float
         Horizon and communication step (s).
     mode : {'gauss-seidel', 'jacobi'}
-        Exchange mode of the master.
+        Exchange mode of the master (`generator.sim.plan.EXCHANGE_MODES`).
+    options : RunOptions, optional
+        The three above as one validated object (then they are not given).
     model : path, optional
         The model file of the controller (must be the one its JSON names).
     engine : {'fmpy', 'c'}
@@ -307,11 +346,14 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
 
     from ..interop.controller_json import controller_from_json
 
+    if options is None:
+        options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode)
+    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
     out = Path(out_dir)
     plant_fmu, ctrl_fmu = Path(plant_fmu), Path(controller_fmu)
     json_path = ctrl_fmu.with_suffix(".json")
     plant = controller = note = None
-    closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
+    wiring = closed_loop_connections(plant_fmu, ctrl_fmu)     # both FMUs readable and wired
     if json_path.is_file():
         try:
             data = _json.loads(json_path.read_text())
@@ -319,18 +361,19 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
             raise SimulationError(f"{json_path}: not a controller JSON ({exc})") from None
         if not isinstance(data, dict):
             raise SimulationError(f"{json_path}: not a controller JSON (expected an object)")
+        check_controller_record(inspect_fmu(ctrl_fmu, "controller"), data, json_path)
         plant = _plant_of_controller(json_path, data, model)
         _, controller = controller_from_json(data, str(json_path))
     elif model is not None:
-        raise SimulationError(f"--model {model}: the reference simulations also need the "
-                              f"controller JSON {json_path.name} beside the controller FMU, "
-                              f"which is missing")
+        raise RunOptionError("model", f"the reference simulations also need the controller "
+                                      f"JSON {json_path.name} beside the controller FMU, which "
+                                      f"is missing", str(model))
     else:
         note = (f"no controller JSON {json_path.name} beside the controller FMU: "
                 f"references skipped")
     report, _ = run_closed_loop(
         plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
-        stop_time=stop_time, step_size=step_size, mode=mode, plant=plant,
-        controller=controller, progress=progress, engine=engine,
+        options=options, plant=plant, controller=controller, progress=progress, wiring=wiring,
+        engine=engine,
         extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
     return report

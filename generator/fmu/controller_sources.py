@@ -17,6 +17,7 @@ from ..model.plant import ActuatorLimits, Plant
 from ..synthesis.antiwindup import integrator_directions
 from ..synthesis.realization import RealizedController
 from .codegen import (
+    DEFAULT_FMI_VERSION,
     FmuSources,
     VariableTable,
     experiment_of,
@@ -205,20 +206,25 @@ def controller_context(controller: RealizedController, plant: Plant,
         header_lines=controller_header_lines(controller, f"Component: {form} for the plant '{plant.name}'",
                                              model_source or plant.source),
         description=description, experiment=experiment_of(plant),
+        identity={"model": plant.name, "modelSha256": plant.sha256,
+                  "design": str(getattr(inc.design, "name", inc.design)), "controllerSha256": inc.sha256},
         measured=measured, controls=controls, unsat=unsat, rho=rho, xk_start=xk_start,
     )
     return component, table
 
 
-def controller_header_lines(controller: RealizedController, what: str, model_source: str | None) -> list[str]:
-    """The generated C's header comment: what it is, from which model, design, gamma, guarantee."""
+def controller_header_lines(controller: RealizedController, what: str, model_source: str | None, *,
+                            module: str = __name__) -> list[str]:
+    """The generated C's header comment: what it is, from which model, design, gamma, guarantee
+    (`module`: the module that writes the file, default this one)."""
     inc = controller.incremental
     return header_lines(
         what, model_source,
         [f"Design: {inc.design.name}, preset: {inc.preset}, gamma = {c_double(inc.gamma)}",
          f"Guarantee: {inc.guarantee.text()}",
          "Scheduling: " + ", ".join(f"{n} = {e} in [{lo:g}, {hi:g}]" for n, e, lo, hi in
-                                    zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))])
+                                    zip(inc.scheduling_names, inc.scheduling_maps, inc.lower, inc.upper))],
+        module=module)
 
 
 def injection_context(controller, plant: Plant, model_source: str | None = None) -> tuple[dict, VariableTable]:
@@ -299,7 +305,7 @@ def injection_context(controller, plant: Plant, model_source: str | None = None)
     return component, table
 
 
-def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = 2,
+def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = DEFAULT_FMI_VERSION,
                                 model_source: str | None = None) -> FmuSources:
     if getattr(controller, "kind", None) == "injection":       # li2x
         component, table = injection_context(controller, plant, model_source)
@@ -321,7 +327,7 @@ def zoh_kernel_files(n_x: int, n_e: int, *, prefix: str = "", real: str = "doubl
     return {f"{prefix}{name}": template(f"cores/{name}.j2").render(**context) for name in ("zoh.c", "zoh.h")}
 
 
-def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSources:
+def generate_gain_sources(fmi_version: int = DEFAULT_FMI_VERSION, name: str = "gain") -> FmuSources:
     """A trivial FMU y = k u through the same wrapper and build: the doStep-cost baseline."""
     table = VariableTable()
     table.add("k", causality="parameter", variability="tunable", initial="exact", start=1.0, description="gain")
@@ -329,6 +335,7 @@ def generate_gain_sources(fmi_version: int = 2, name: str = "gain") -> FmuSource
     table.add("y", causality="output", variability="continuous", initial="calculated", dependencies=("u",),
               description="output k u")
     component = dict(title=f"{name} (trivial)", model_identifier=model_identifier(name),
-                     header_lines=header_lines("Component: trivial gain y = k u (benchmark baseline)", None),
+                     header_lines=header_lines("Component: trivial gain y = k u (benchmark baseline)", None,
+                                              module=__name__),
                      description="trivial gain y = k u, the benchmark's baseline", experiment={"start": 0.0, "stop": DEFAULT_STOP_TIME, "step": DEFAULT_STEP_SIZE})
     return render_kind("gain", component, table, fmi_version)

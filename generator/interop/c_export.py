@@ -17,7 +17,7 @@ import re
 from pathlib import Path
 from typing import Mapping
 
-from ..errors import LpvFmuError
+from ..errors import ExportError, ExportOptionError, LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
 from ..fmu.controller_sources import (
@@ -32,7 +32,6 @@ from ..model.plant import ActuatorLimits
 from ..sim.fmi import inspect_fmu
 from ..synthesis.realization import RealizedController
 from .controller_json import actuator_limits_from_json, load_controller_json
-from .loop import ExportError
 
 #: <math.h> functions the controller's arithmetic calls besides the scheduling map's
 #: (controller_math.c.j2, linalg.c.j2, zoh.c.j2; isfinite is a macro)
@@ -65,7 +64,8 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
     """The export's files (name -> text) for `controller` with the fixed step `step_size`."""
     import math
     if not (math.isfinite(step_size) and step_size > 0):
-        raise ExportError(f"--step-size {step_size!r}: the step period must be positive and finite")
+        raise ExportOptionError("step_size", "the step period must be positive and finite",
+                                repr(step_size))
     inc = controller.incremental
     p = library_prefix(model, inc.design.name)
     P = p.upper()
@@ -85,7 +85,7 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
         title=f"{model} {inc.design.name} controller",
         header_lines=controller_header_lines(
             controller, f"Standalone C99 library of the {model} {inc.design.name} controller "
-                        f"(lpvfmu export c, h = {c_double(step_size)} s)", source),
+                        f"(lpvfmu export c, h = {c_double(step_size)} s)", source, module=__name__),
         step_size=c_double(step_size),
         input_doc="measured outputs " + ", ".join(inc.input_names) + " and their references",
         output_doc="control inputs " + ", ".join(inc.output_names),
@@ -130,7 +130,7 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
     try:
         check_output_folder(out_dir)
     except LpvFmuError as exc:
-        raise ExportError(f"--out {exc}") from None
+        raise ExportOptionError("out_dir", str(exc)) from None
     json_path = fmus_dir / f"{model}_{design}_controller.json"
     if not json_path.is_file():
         raise ExportError(f"{json_path}: not found; the C export reads the controller JSON written by "

@@ -16,7 +16,7 @@ from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
 from .injection import RealizedInjection, build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller, synthesize
-from .options import preset_options
+from .options import DEFAULT_PRESET, preset_options
 from .realization import IncrementalController, RealizedController, realize
 from .verify import Verification, verify
 
@@ -79,7 +79,7 @@ def limits_text(plant: Plant) -> str:
     return "; ".join(parts)
 
 
-def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = "default", *,
+def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = DEFAULT_PRESET, *,
                       check: bool = True, step_size: float | None = None,
                       advice_steps: Sequence[float] | None = None,
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
