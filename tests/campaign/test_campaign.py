@@ -308,22 +308,34 @@ def test_swapped_files_are_refused(fmus, tmp_path):
 # ------------------------------------------------------------------------------------------
 
 def _assert_exit_code_is_the_verdict(code, s, rows):
-    """The exit code says the verdict (1: the measured gain exceeds gamma where the guarantee
-    applies, else 0), and the verdict is the campaign's own numbers: the largest ratio of the
-    CSV's rows that the guarantee covers (and the search's best, if it searched that kind)
-    against gamma (1 % tolerance)."""
+    """The exit code says the verdict (1: a measured ratio exceeds the bound that applies to it,
+    else 0), and the verdict is the campaign's own numbers, each ratio of the guaranteed kind
+    against its bound (issue 16): u interpolated (the continuous-time loop) against gamma, u
+    held at frozen rho against the sampled-data norm at the campaign's step (1 % tolerance)."""
     v = s["verdict"]
     assert v["guarantee_tested"] and v["passed"] is not None    # li2, constant Lyapunov: any rate
     assert code == (1 if v["passed"] is False else 0), (code, v["text"])
-    measured = [float(r["ratio"]) for r in rows if r["kind"] in s["guarantee_kinds"]
-                and r["guarantee_applies"] == "true" and r["complete"] == "true"]
+    (kind,) = s["guarantee_kinds"]
+    covered = [r for r in rows if r["kind"] == kind and r["guarantee_applies"] == "true"
+               and r["complete"] == "true"]
+    interp = [float(r["ratio_u_interpolated"]) for r in covered
+              if math.isfinite(float(r["ratio_u_interpolated"] or "nan"))]
     search = s.get("search") or {}
-    if search.get("kind") in s["guarantee_kinds"] and search.get("best_ratio") is not None:
-        measured.append(search["best_ratio"])
-    assert measured, "no run that the guarantee covers"
-    assert v["respects_gamma"] == (max(measured) <= s["gamma"] * (1 + GAMMA_RTOL)), (max(measured), v)
+    if search.get("kind") == kind and search.get("best_rho_in_P") \
+            and search.get("best_ratio_u_interpolated") is not None:
+        interp.append(search["best_ratio_u_interpolated"])
+    assert interp, "no run that the guarantee covers"
+    assert v[f"max_{kind}_ratio_u_interpolated"] == pytest.approx(max(interp), rel=1e-12)
+    ok = max(interp) <= s["gamma"] * (1 + GAMMA_RTOL)
+    held_frozen = v[f"max_{kind}_ratio_held_frozen_rho"]     # None: no run kept rho frozen
+    if held_frozen is not None:
+        frozen = [float(r["ratio"]) for r in rows if r["kind"] == kind and r["complete"] == "true"
+                  and r["rho_in_P"] == "true"]
+        assert held_frozen in frozen or held_frozen == search.get("best_ratio_held")
+        ok = ok and held_frozen <= s["sampled_data_norm"]["max"] * (1 + GAMMA_RTOL)
+    assert v["respects_gamma"] == ok, (max(interp), v)
     assert v["passed"] == v["respects_gamma"]
-    assert ("respects gamma" if v["passed"] else "EXCEEDS gamma") in v["text"]
+    assert "respects the bound that applies" in v["text"] if v["passed"] else "EXCEEDS" in v["text"]
 
 
 def _campaign_args(fmus, out, *extra):

@@ -30,7 +30,9 @@ def test_force_writes_the_unverified_set_labelled(tmp_path, capsys, failing_veri
     code = main(["generate", "--design", "l2", "--no-check", "--force", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 1 and "--force" in err and "unverified" in err
+    # the FMUs, the JSON and the report page with its frozen-rho figures (design/)
     assert sorted(p.name for p in out.iterdir()) == [
-        "duffing_l2_controller.fmu", "duffing_l2_controller.json", "duffing_plant.fmu"]
+        "design", "duffing_l2_controller.fmu", "duffing_l2_controller.json", "duffing_plant.fmu",
+        "report.html"]
     data = json.loads((out / "duffing_l2_controller.json").read_text())
     assert data["verification"]["passed"] is False

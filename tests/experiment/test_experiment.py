@@ -464,7 +464,7 @@ def test_generate_runs_a_users_experiment(tmp_path, capsys):
     assert code == 0, text
     assert "experiment of duffing (declared): 2 case(s), 4 s" in text and "note:" not in text
     exp = out / "experiment"
-    for run in ("l2_d0", "l2_d05", "li2_d0", "li2_d05"):
+    for run in ("l2_d0", "l2_d05", "li2_d0", "li2_d05", "li2x_d0", "li2x_d05"):
         header = (exp / run / "trajectory.csv").read_text().splitlines()[0].split(",")
         assert header == ["time", "r", "d_in", "y", "x1", "x2", "u", "rho"]
         data = np.loadtxt(exp / run / "trajectory.csv", delimiter=",", skiprows=1)
@@ -480,7 +480,7 @@ def test_generate_runs_a_users_experiment(tmp_path, capsys):
         assert rep["verdicts"]["rho_inside_P"] is True
         assert rep["metrics"]["window"] == [3.0, 4.0]
     summary = json.loads((exp / "summary.json").read_text())
-    assert summary["kind"] == "model" and summary["passed"] and set(summary["gamma"]) == {"l2", "li2"}
+    assert summary["kind"] == "model" and summary["passed"] and set(summary["gamma"]) == {"l2", "li2", "li2x"}
     for png in ("tracking_d0.png", "tracking_d05.png"):
         assert (exp / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (exp / "tracking_disturbance.png").exists()
