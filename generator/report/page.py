@@ -334,8 +334,11 @@ def campaign_context(sources: ReportSources) -> dict | None:
 def _template():
     import jinja2
 
-    # templates/ is installed as the package generator.templates (pyproject.toml)
-    env = jinja2.Environment(loader=jinja2.PackageLoader("generator.templates", "report"),
+    from ..fmu.codegen import template_path
+
+    # templates/ is found as the FMU templates are: the installed generator.templates, or the
+    # source tree's templates/ when `generator` is imported from a checkout (the tests)
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_path("report"))),
                              autoescape=True, undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True)
     return env.get_template("page.html.j2")

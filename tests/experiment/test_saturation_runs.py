@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from generator.model import builtin_model, model_from_dict
+from generator.sim.options import RunOptions
 
 U_MAX = 8.0
 STOP, H = 8.0, 1e-3
@@ -50,7 +51,7 @@ def test_saturated_loop_agrees_with_the_reference(limited_fmus, law, design, tmp
     plant, controllers, built = limited_fmus[law]
     report, result = run_closed_loop(
         built.plant_fmu, built.controller_fmus[design], tmp_path / "run", reference="step:0:0.5:5",
-        disturbance=6.0, stop_time=STOP, step_size=H, plant=plant, controller=controllers[design],
+        disturbance=6.0, options=RunOptions(stop_time=STOP, step_size=H), plant=plant, controller=controllers[design],
         progress=False, continuous=False)
     assert report["complete"]
     with open(tmp_path / "run" / "trajectory.csv") as fh:
@@ -125,7 +126,7 @@ def test_rate_limit(tmp_path):
     built = build_fmus(plant, designed, tmp_path / "fmus")
     report, result = run_closed_loop(
         built.plant_fmu, built.controller_fmus["li2"], tmp_path / "run", reference="step:0:0.5:5",
-        disturbance=6.0, stop_time=7.0, step_size=H, plant=plant, controller=designed["li2"][1],
+        disturbance=6.0, options=RunOptions(stop_time=7.0, step_size=H), plant=plant, controller=designed["li2"][1],
         progress=False, continuous=False)
     du = np.abs(np.diff(result["controller.u"]))
     assert np.max(du[1:]) <= rate * H * (1 + 1e-9) and np.max(du[1:]) >= 0.99 * rate * H   # active
