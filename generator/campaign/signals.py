@@ -114,6 +114,25 @@ class SignalClass:
 
     def samples(self, x, noise_seed: int) -> tuple[np.ndarray, np.ndarray]:
         """(r, d_in): (N + 1, channels) samples at t_0..t_N of the member x."""
+        h = self.step_size
+        return self._members(
+            x, noise_seed,
+            ref_steps=lambda t, t1, l1, t2, l2: _two_steps(t, 0.0, t1, l1, t2, l2, h),
+            dist_step=lambda t, off, ts, lv: np.where(_reached(t, ts, h), lv, off))
+
+    def smooth_samples(self, x, noise_seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """The smooth class of the velocity ratio: the member x with every step a C1 transition
+        (raised cosine over SMOOTH_TRANSITION s), the disturbance offset entering the same way
+        from t = 0, and the whole signal multiplied by a C1 onset window (raised cosine over
+        SMOOTH_ONSET s), so w(0) = dw/dt(0) = 0 and the loop starts at rest."""
+        r, d = self._members(x, noise_seed, ref_steps=_smooth_two_steps,
+                             dist_step=lambda t, off, ts, lv: off + (lv - off) * _rise(t, ts))
+        window = _rise(t=self.grid, at=0.0, width=SMOOTH_ONSET)[:, None]
+        return r * window, d * window
+
+    def _members(self, x, noise_seed: int, ref_steps, dist_step) -> tuple[np.ndarray, np.ndarray]:
+        """(r, d_in) of the member x, its steps shaped by ref_steps / dist_step (held or smooth);
+        the noise and the chirp are the same in both classes."""
         x = np.asarray(x, float)
         if x.shape != (self.size,):
             raise ValueError(f"signal parameters: expected {self.size} numbers, got {x.shape}")
@@ -123,7 +142,7 @@ class SignalClass:
         i = 0
         for c in range(len(self.reference_names)):
             t1, l1, t2, l2, na, nf, ca, f0, f1 = x[i:i + len(REF_FIELDS)]
-            r[:, c] = _two_steps(t, 0.0, t1, l1, t2, l2, self.step_size)
+            r[:, c] = ref_steps(t, t1, l1, t2, l2)
             if na:                         # components switched off cost nothing
                 r[:, c] += na * _noise(t, nf, (noise_seed, 0, c))
             if ca:
@@ -132,43 +151,11 @@ class SignalClass:
             i += len(REF_FIELDS)
         for c in range(len(self.disturbance_names)):
             off, ts, lv, na, nf = x[i:i + len(DIST_FIELDS)]
-            d[:, c] = np.where(_reached(t, ts, self.step_size), lv, off)
+            d[:, c] = dist_step(t, off, ts, lv)
             if na:
                 d[:, c] += na * _noise(t, nf, (noise_seed, 1, c))
             i += len(DIST_FIELDS)
         return r, d
-
-    def smooth_samples(self, x, noise_seed: int) -> tuple[np.ndarray, np.ndarray]:
-        """The smooth class of the velocity ratio: the member x with every step a C1 transition
-        (raised cosine over SMOOTH_TRANSITION s), the disturbance offset entering the same way
-        from t = 0, and the whole signal multiplied by a C1 onset window (raised cosine over
-        SMOOTH_ONSET s), so w(0) = dw/dt(0) = 0 and the loop starts at rest."""
-        x = np.asarray(x, float)
-        if x.shape != (self.size,):
-            raise ValueError(f"signal parameters: expected {self.size} numbers, got {x.shape}")
-        t = self.grid
-        r = np.zeros((len(t), len(self.reference_names)))
-        d = np.zeros((len(t), len(self.disturbance_names)))
-        i = 0
-        for c in range(len(self.reference_names)):
-            t1, l1, t2, l2, na, nf, ca, f0, f1 = x[i:i + len(REF_FIELDS)]
-            if t2 < t1:
-                t1, l1, t2, l2 = t2, l2, t1, l1
-            r[:, c] = l1 * _rise(t, t1) + (l2 - l1) * _rise(t, t2)
-            if na:
-                r[:, c] += na * _noise(t, nf, (noise_seed, 0, c))
-            if ca:
-                r[:, c] += ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2
-                                                    / (2 * self.stop_time)))
-            i += len(REF_FIELDS)
-        for c in range(len(self.disturbance_names)):
-            off, ts, lv, na, nf = x[i:i + len(DIST_FIELDS)]
-            d[:, c] = off + (lv - off) * _rise(t, ts)
-            if na:
-                d[:, c] += na * _noise(t, nf, (noise_seed, 1, c))
-            i += len(DIST_FIELDS)
-        window = _rise(t, 0.0, SMOOTH_ONSET)[:, None]
-        return r * window, d * window
 
     def describe(self) -> dict:
         return {"stop_time": self.stop_time, "step_size": self.step_size,
@@ -204,6 +191,12 @@ def _two_steps(t, v0, t1, l1, t2, l2, h) -> np.ndarray:
     if t2 < t1:
         t1, l1, t2, l2 = t2, l2, t1, l1
     return np.where(_reached(t, t2, h), l2, np.where(_reached(t, t1, h), l1, v0))
+
+
+def _smooth_two_steps(t, t1, l1, t2, l2) -> np.ndarray:
+    if t2 < t1:
+        t1, l1, t2, l2 = t2, l2, t1, l1
+    return l1 * _rise(t, t1) + (l2 - l1) * _rise(t, t2)
 
 
 def _noise(t: np.ndarray, cutoff: float, seed) -> np.ndarray:

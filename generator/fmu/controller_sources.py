@@ -145,9 +145,7 @@ def controller_context(controller: RealizedController, plant: Plant,
                                                [u for u in inc.output_names if u in limits]))
     arith = controller_math_context(controller, limits)
     n_e, n_x = arith["n_e"], arith["n_x"]
-    units = {o.name: o.unit for o in plant.outputs}
-    units.update({u.name: u.unit for u in plant.inputs})
-    starts = {o.name: o.start for o in plant.outputs}
+    units, starts = _units_and_starts(plant)
     table = VariableTable()
     measured = [dict(entry) for entry in arith["measured"]]
     for entry in measured:
@@ -155,18 +153,8 @@ def controller_context(controller: RealizedController, plant: Plant,
         vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
                          unit=units.get(entry["name"], ""), description=f"reference for {entry['name']}")
         entry.update(r_name=rname, r_c_name=vr_r.c_name, r_start="0.0")
-    for entry in measured:
-        name = entry["name"]
-        vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
-                       unit=units.get(name, ""), description=f"measured output {name} of the plant")
-        entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)))
-    input_names = [m["r_name"] for m in measured] + [m["name"] for m in measured]
-    controls = []
-    for name in inc.output_names:
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      unit=units.get(name, ""), dependencies=tuple(input_names),
-                      description=f"control input {name} = C x + D (r - y)")
-        controls.append(dict(name=name, c_name=v.c_name))
+    input_names, controls = _measured_and_control_variables(table, measured, inc.output_names, units,
+                                                            starts, "C x + D (r - y)")
     unsat = []
     for i, name in enumerate(inc.output_names):
         if arith["limits"] and name in arith["limits"]["limited"]:
@@ -240,9 +228,7 @@ def injection_context(controller, plant: Plant, model_source: str | None = None)
     reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
                     controller_generated_names(inc.input_names, n_k))
     Ak, Bv, Ck, Dv = controller.gains()
-    units = {o.name: o.unit for o in plant.outputs}
-    units.update({u.name: u.unit for u in plant.inputs})
-    starts = {o.name: o.start for o in plant.outputs}
+    units, starts = _units_and_starts(plant)
     map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
     g_symbols = set().union(*(symbol_names(c.antiderivative) for c in inc.channels)) if inc.channels else set()
     table = VariableTable()
@@ -253,18 +239,8 @@ def injection_context(controller, plant: Plant, model_source: str | None = None)
                          unit=units.get(name, ""), description=f"reference for {name}")
         measured.append(dict(name=name, c_local=c_local(name, where), used=name in map_symbols,
                              used_g=name in g_symbols, r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
-    for entry in measured:
-        name = entry["name"]
-        vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
-                       unit=units.get(name, ""), description=f"measured output {name} of the plant")
-        entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)))
-    input_names = [m["r_name"] for m in measured] + [m["name"] for m in measured]
-    controls = []
-    for name in inc.output_names:
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      unit=units.get(name, ""), dependencies=tuple(input_names),
-                      description=f"control input {name} = Ck x + Dv [r; y; G(y)]")
-        controls.append(dict(name=name, c_name=v.c_name))
+    _, controls = _measured_and_control_variables(table, measured, inc.output_names, units, starts,
+                                                  "Ck x + Dv [r; y; G(y)]")
     names = {m["name"]: m["c_local"] for m in measured}
     rho = []
     for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
@@ -339,3 +315,30 @@ def generate_gain_sources(fmi_version: int = DEFAULT_FMI_VERSION, name: str = "g
                                               module=__name__),
                      description="trivial gain y = k u, the benchmark's baseline", experiment={"start": 0.0, "stop": DEFAULT_STOP_TIME, "step": DEFAULT_STEP_SIZE})
     return render_kind("gain", component, table, fmi_version)
+
+
+def _units_and_starts(plant: Plant) -> tuple[dict, dict]:
+    """The unit of every plant input and output, and the start value of every output."""
+    units = {o.name: o.unit for o in plant.outputs}
+    units.update({u.name: u.unit for u in plant.inputs})
+    return units, {o.name: o.start for o in plant.outputs}
+
+
+def _measured_and_control_variables(table: VariableTable, measured: list[dict], output_names,
+                                    units: dict, starts: dict, law: str) -> tuple[tuple, list[dict]]:
+    """The controller's measured inputs y (after its references r, already in `measured`) and its
+    control outputs, which depend on every r and y; `law` describes u in the description. Returns
+    (the names of r and y, the control outputs' template entries)."""
+    for entry in measured:
+        name = entry["name"]
+        vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
+                       unit=units.get(name, ""), description=f"measured output {name} of the plant")
+        entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)))
+    input_names = tuple(m["r_name"] for m in measured) + tuple(m["name"] for m in measured)
+    controls = []
+    for name in output_names:
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      unit=units.get(name, ""), dependencies=input_names,
+                      description=f"control input {name} = {law}")
+        controls.append(dict(name=name, c_name=v.c_name))
+    return input_names, controls
