@@ -133,11 +133,20 @@ class Engine:
         self.client, self.cluster, self.kind, self.address = client, cluster, kind, address
         self.cached = self.computed = self.resubmitted = 0
         self.max_workers = self.n_workers()
+        self.worker_processes = True         # False: a local cluster of threads
 
     @classmethod
     def start(cls, *, workers: int | None, scheduler: str | None,
-              files: Mapping[str, tuple[str, bytes]]) -> "Engine":
-        """Raises CampaignError (nothing started) for an unreachable scheduler."""
+              files: Mapping[str, tuple[str, bytes]], processes: bool = True) -> "Engine":
+        """Raises CampaignError (nothing started) for an unreachable scheduler.
+
+        processes=False (a local cluster only): the workers are threads of this process. That
+        is what the compiled engine wants: its loop runs without the GIL, the threads share the
+        imported modules and start in a fraction of a second, and a crash inside an FMU is
+        still caught per thread (cosim_runner.c). What threads give up is the isolation of an
+        uncatchable failure (SIGKILL, memory exhaustion): it ends the campaign's process, where
+        a worker process would be restarted; the finished tasks are cached, so a rerun resumes.
+        The fmpy master (its FMI 2 logger is process-global) keeps processes."""
         from distributed import Client, LocalCluster
 
         if scheduler:
@@ -162,11 +171,14 @@ class Engine:
         else:
             # one thread per worker process: the co-simulation master runs one run at a time;
             # the scheduler's HTTP server starts anyway: on a free loopback port, not on 8787
+            # (threads talk through dask's in-process transport: no host to bind)
+            where = {"host": "127.0.0.1"} if processes else {}
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   threads_per_worker=1, processes=processes, **where,
                                    dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
             client = Client(cluster)
             engine = cls(client, cluster, "local", cluster.scheduler_address)
+            engine.worker_processes = processes
         try:
             client.register_plugin(FmuFiles(files))
         except Exception:
@@ -184,7 +196,8 @@ class Engine:
     def describe(self) -> dict:
         return {"kind": self.kind, "scheduler": self.address, "workers": self.max_workers,
                 "tasks_cached": self.cached, "tasks_computed": self.computed,
-                "tasks_resubmitted": self.resubmitted}
+                "tasks_resubmitted": self.resubmitted,
+                "workers_are": "processes" if self.worker_processes else "threads"}
 
     def run(self, tasks: Sequence[Task], cache: ResultCache | None, *, progress: bool,
             label: str) -> dict[str, dict]:

@@ -223,9 +223,13 @@ def _lower_lft(P, K):
 
 
 def _sigma(A, B, C, D, omegas) -> np.ndarray:
+    """sigma_max of C (j w I - A)^-1 B + D at every w, as one stack: LAPACK runs per matrix as
+    it did in a loop over w (the same bits), without Python per frequency."""
     n = A.shape[0]
-    return np.array([np.linalg.svd(C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D,
-                                   compute_uv=False)[0] for w in omegas])
+    omegas = np.asarray(omegas, float)
+    X = np.linalg.solve(1j * omegas[:, None, None] * np.eye(n) - A,
+                        np.broadcast_to(B, (len(omegas),) + B.shape))
+    return np.linalg.svd(C @ X + D, compute_uv=False)[:, 0]
 
 
 def _read_json(path: Path) -> dict:

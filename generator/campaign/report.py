@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Mapping, Sequence
@@ -287,10 +288,36 @@ COLORS = {"inside": "#0072BD", "outside": "#D95319", "gamma": "k", "search": "#7
           "a": "#0072BD", "b": "#D95319"}
 
 
-def _save(fig, path: Path) -> Path:
+def warm_up_figures() -> threading.Thread:
+    """Import matplotlib and draw a throw-away figure with the fonts and the mathtext the
+    campaign's figures use, in a thread, while the runs go on (their loops run without the
+    GIL): the first figure otherwise pays for it after the last run. Join before plotting."""
+    def draw():
+        try:
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=(2.0, 1.5))
+            ax = fig.subplots()
+            ax.plot([0.0, 1.0], [0.0, 1.0], label=r"$\rho$ in P, $\gamma$, $H_\infty$")
+            ax.set_xlabel(r"$\|z\|_2 / \|w\|_2$")
+            ax.legend(fontsize=7)
+            fig.tight_layout()
+            _save(fig, None)
+        except Exception:       # only a head start: the figures report their own errors
+            pass
+
+    thread = threading.Thread(target=draw, name="lpvfmu-figures-warm-up", daemon=True)
+    thread.start()
+    return thread
+
+
+def _save(fig, path: Path | None) -> Path | None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
+    if path is None:            # the warm-up: drawn, not kept
+        fig.savefig(io.BytesIO(), format="png", dpi=120)
+        return None
     with atomic_output(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=120)
     return path

@@ -53,6 +53,7 @@ from .report import (
     velocity_rows,
     velocity_verdict,
     verdict,
+    warm_up_figures,
     write_csv,
 )
 from .search import (
@@ -161,7 +162,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
         check_output_folder(out)      # writable (a full disk, a read-only file system) before the runs
     except LpvFmuError as exc:
         raise CampaignOptionError("out_dir", str(exc)) from None
-    engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files)
+    # the compiled engine runs its loops without the GIL: worker threads (engine.Engine.start)
+    engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files,
+                          processes=inputs.config.engine != "c")
     try:
         return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
                          search_kind=search_kind,
@@ -201,6 +204,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
               search_kind: str | None = None,
               seed: int, progress: bool, t_start: float) -> CampaignResult:
     cfg = inputs.config
+    warm_figures = warm_up_figures()
     cache = ResultCache(out / TASKS_DIR)
     fingerprint = config_fingerprint(inputs)
     specs = [random_pair(cfg.signals, seed, i) for i in range(pairs)]
@@ -280,6 +284,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     decision["not_guaranteed"] = {
         k: f"{k} ratio: not guaranteed by this realization ({inputs.record.kind})"
         for k in KINDS if k not in inputs.guarantee_kinds} if inputs.record else {}
+    warm_figures.join()
     files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     record = CampaignSummary(

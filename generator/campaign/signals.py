@@ -25,6 +25,7 @@ d_i = 4, the paper's 6 N for Duffing).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,7 +145,8 @@ class SignalClass:
             t1, l1, t2, l2, na, nf, ca, f0, f1 = x[i:i + len(REF_FIELDS)]
             r[:, c] = ref_steps(t, t1, l1, t2, l2)
             if na:                         # components switched off cost nothing
-                r[:, c] += na * _noise(t, nf, (noise_seed, 0, c))
+                r[:, c] += na * _grid_noise(self.n_steps, self.step_size, float(nf),
+                                               (int(noise_seed), 0, c))
             if ca:
                 r[:, c] += ca * np.sin(2 * np.pi * (f0 * t + (f1 - f0) * t ** 2
                                                     / (2 * self.stop_time)))
@@ -153,7 +155,8 @@ class SignalClass:
             off, ts, lv, na, nf = x[i:i + len(DIST_FIELDS)]
             d[:, c] = dist_step(t, off, ts, lv)
             if na:
-                d[:, c] += na * _noise(t, nf, (noise_seed, 1, c))
+                d[:, c] += na * _grid_noise(self.n_steps, self.step_size, float(nf),
+                                           (int(noise_seed), 1, c))
             i += len(DIST_FIELDS)
         return r, d
 
@@ -197,6 +200,15 @@ def _smooth_two_steps(t, t1, l1, t2, l2) -> np.ndarray:
     if t2 < t1:
         t1, l1, t2, l2 = t2, l2, t1, l1
     return l1 * _rise(t, t1) + (l2 - l1) * _rise(t, t2)
+
+
+@functools.lru_cache(maxsize=64)
+def _grid_noise(n_steps: int, step_size: float, cutoff: float, seed: tuple) -> np.ndarray:
+    """`_noise` on the class's grid, cached (read-only): a pair task and its pair's velocity
+    task, and the search's evaluations (one noise seed), draw the same noise again."""
+    s = _noise(step_size * np.arange(n_steps + 1), cutoff, seed)
+    s.flags.writeable = False
+    return s
 
 
 def _noise(t: np.ndarray, cutoff: float, seed) -> np.ndarray:

@@ -134,11 +134,11 @@ def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray
         signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
         inputs.append(signals)
     t0 = time.perf_counter()
-    with _RUN_LOCK:
-        if engine == "c":
-            results = cosimulate_batch(fmus, list(cfg.connections), [(s, params) for s in inputs],
-                                       stop_time=stop, step_size=h, record=record)
-        else:
+    if engine == "c":          # thread-safe: a session per thread (interop/engine_c.py)
+        results = cosimulate_batch(fmus, list(cfg.connections), [(s, params) for s in inputs],
+                                   stop_time=stop, step_size=h, record=record)
+    else:
+        with _RUN_LOCK:        # the master's FMI 2 logger is process-global: one run at a time
             results = []
             for signals in inputs:
                 try:

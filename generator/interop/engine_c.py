@@ -12,8 +12,8 @@ FMI calls with the same arguments in the same order give the same bits as the fm
 
 Batches (`cosimulate_batch`): several runs of one wiring in one call, on one instance per FMU
 that is reset between runs (fmi2Reset / fmi3Reset). An engine session (FMUs unpacked, libraries
-loaded, instances alive) is kept per wiring in the process, so the tasks of a campaign worker
-reuse it. A reset is trusted only when the FMU can serialize its state and the serialized
+loaded, instances alive) is kept per wiring and thread, so the tasks of a campaign worker
+reuse it and worker threads run side by side (the loop runs without the GIL). A reset is trusted only when the FMU can serialize its state and the serialized
 state after the reset equals, byte for byte, the one right after instantiation; otherwise the
 run gets a fresh instance (`EngineSession.counts` says which happened).
 
@@ -60,7 +60,7 @@ _OUTCOMES = {0: "ok", 1: "init", 2: "failed", 3: "terminated", 4: "crashed", 5: 
 _FINAL_TYPES = {(2, "Real"): 0, (2, "Integer"): 1, (2, "Enumeration"): 1, (2, "Boolean"): 2,
                 (3, "Float64"): 0, (3, "Int32"): 1, (3, "Boolean"): 2, (3, "Int64"): 3,
                 (3, "UInt32"): 4, (3, "UInt64"): 5}
-_MAX_SESSIONS = 4
+_MAX_SESSIONS = 8
 _LONG = np.dtype(f"i{ctypes.sizeof(ctypes.c_long)}")
 
 
@@ -86,7 +86,7 @@ def runner_library() -> ctypes.CDLL:
     from ..fmu.build import host_library
     from ..fmu.codegen import template_path
 
-    libs = ["-ldl"] if sys.platform.startswith("linux") else []
+    libs = ["-ldl", "-lpthread"] if sys.platform.startswith("linux") else []
     lib = ctypes.CDLL(str(host_library(template_path(SOURCE), "cosim_runner", libs)))
     vp, i, l, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.c_double
     ip, up, dp, lp = (ctypes.POINTER(t) for t in (ctypes.c_int, ctypes.c_uint, ctypes.c_double,
@@ -315,7 +315,9 @@ _SESSIONS_LOCK = threading.Lock()
 
 
 def _session(fmus, connections, signals, parameters, record, read_at_end, mode) -> EngineSession:
-    """The process's session of this wiring (created on first use; at most _MAX_SESSIONS)."""
+    """This thread's session of this wiring (created on first use; at most _MAX_SESSIONS in
+    the process): threads (a campaign's worker threads) run their loops concurrently, each on
+    its own instances and its own unpacked copy of the FMUs' libraries."""
     def stamp(path):
         try:
             st = os.stat(path)
@@ -326,7 +328,7 @@ def _session(fmus, connections, signals, parameters, record, read_at_end, mode) 
     key = (tuple((n, stamp(p)) for n, p in fmus.items()), tuple(map(tuple, connections)),
            tuple(signals or ()), tuple(parameters or ()),
            None if record is None else tuple(record),
-           None if read_at_end is None else tuple(read_at_end), mode)
+           None if read_at_end is None else tuple(read_at_end), mode, threading.get_ident())
     with _SESSIONS_LOCK:
         session = _SESSIONS.get(key)
         if session is not None:

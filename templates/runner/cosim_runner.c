@@ -28,6 +28,9 @@
 #define _XOPEN_SOURCE 700
 #endif
 
+#ifndef _WIN32
+#include <pthread.h>
+#endif
 #include <setjmp.h>
 #include <signal.h>
 #include <stdarg.h>
@@ -464,6 +467,11 @@ static const int crash_signals[N_CRASH_SIGNALS] = {SIGSEGV, SIGBUS, SIGFPE, SIGI
 static __thread sigjmp_buf *crash_target;
 static struct sigaction previous[N_CRASH_SIGNALS];
 static __thread char *alternate_stack;
+/* The handlers are process-wide, the jump targets per thread: threads running batches at the
+ * same time (a campaign's worker threads) share one installation, counted under a mutex; the
+ * last one to finish restores the previous handlers. */
+static pthread_mutex_t crash_mutex = PTHREAD_MUTEX_INITIALIZER;
+static int crash_users;
 
 static void on_crash(int sig) {
     int i;
@@ -490,12 +498,18 @@ static void catch_crashes(void) {
     action.sa_handler = on_crash;
     action.sa_flags = SA_ONSTACK | SA_NODEFER;
     sigemptyset(&action.sa_mask);
-    for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &action, &previous[i]);
+    pthread_mutex_lock(&crash_mutex);
+    if (crash_users++ == 0)
+        for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &action, &previous[i]);
+    pthread_mutex_unlock(&crash_mutex);
 }
 
 static void release_crashes(void) {
     int i;
-    for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &previous[i], NULL);
+    pthread_mutex_lock(&crash_mutex);
+    if (--crash_users == 0)
+        for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &previous[i], NULL);
+    pthread_mutex_unlock(&crash_mutex);
 }
 #endif
 

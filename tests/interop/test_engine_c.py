@@ -136,6 +136,37 @@ def test_reset_restores_the_initial_state(loops):
                      "resets_used": True}, name
 
 
+@pytest.mark.slow
+def test_threads_running_batches_at_once_give_the_serial_bits(loops, tmp_path):
+    """A campaign's worker threads (engine.Engine.start(processes=False)): each thread has its
+    own session, the loops run side by side without the GIL, and every run equals the serial
+    run bit for bit (also a crash-catching installation shared by the threads)."""
+    import threading
+
+    cfg = _campaign_config(loops[2], tmp_path)
+    batches = [list(random_pair(cfg.signals, 5, i).signals(cfg.signals)) for i in range(4)]
+    serial = [simulate_runs(cfg, b, engine="c") for b in batches]
+    parallel: dict[int, list] = {}
+    barrier = threading.Barrier(len(batches))
+
+    def work(i):
+        barrier.wait()
+        parallel[i] = simulate_runs(cfg, batches[i], engine="c")
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(batches))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i, runs in enumerate(serial):
+        for a, b in zip(runs, parallel[i]):
+            assert a.complete and b.complete
+            for k in ("y", "u", "rho"):
+                np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+    idents = {key[-1] for key in engine_c._SESSIONS}
+    assert len(idents) >= len(batches)               # a session per thread
+
+
 def _pair(tmp_path: Path, fault: int):
     return {"a": faulty_fmu(tmp_path, fault, f"faulty{fault}"),
             "b": faulty_fmu(tmp_path, 0, "follower")}
