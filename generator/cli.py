@@ -107,6 +107,21 @@ def _add_sampled_steps(p: argparse.ArgumentParser) -> None:
                         "5%% of gamma is advised")
 
 
+def _add_sampled(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sampled", action="store_true",
+                   help="synthesize for the loop the FMU runs (plant continuous, u held, y sampled "
+                        "at the step size): discrete-time LMIs on the lifted plant, the controller "
+                        "a difference equation (designs l2 and li2; docs/sampled.md)")
+
+
+def _sampled_step(args, plant) -> float | None:
+    """The step h of a --sampled synthesis: --step-size, else the model's [experiment] step_size
+    (None: neither; design_controller names the missing option)."""
+    if args.step_size is not None:
+        return args.step_size
+    return plant.experiment.step_size if plant.experiment is not None else None
+
+
 def _load_plant(model: str | None):
     from . import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
@@ -213,8 +228,10 @@ def _check_options(args) -> None:
 def cmd_synthesize(args) -> int:
     from . import design_controller, write_controller_json
     plant = _load_plant(args.model)
+    sampled = {"sampled": True, "step_size": _sampled_step(args, plant)} if args.sampled else {}
     inc, _, report = design_controller(plant, args.design, args.preset,
-                                       advice_steps=args.sampled_steps, **_overrides(args))
+                                       advice_steps=args.sampled_steps, **sampled,
+                                       **_overrides(args))
     print_design(report, inc)
     path = write_controller_json(Path(args.out) / f"{plant.name}_{args.design}_controller.json", inc,
                                  plant, report.generalized_plant, report.verification)
@@ -239,12 +256,21 @@ def cmd_generate(args) -> int:
     # "both" (the default): every registered design the model declares
     designs = (tuple(d for d in DESIGN_NAMES if d in plant.designs) if args.design == "both"
                else (args.design,))
+    sampled = {}
+    if args.sampled:
+        from . import SAMPLED_DESIGNS
+        sampled = {"sampled": True, "step_size": _sampled_step(args, plant)}
+        skipped = [d for d in designs if d not in SAMPLED_DESIGNS]
+        if args.design == "both" and skipped:
+            designs = tuple(d for d in designs if d in SAMPLED_DESIGNS)
+            print(f"note: --sampled: {', '.join(skipped)} skipped (no sampled-data synthesis for "
+                  f"it: see --design {skipped[0]} --sampled)")
     ok = True
     # every design synthesized and verified before anything is written
     designed = {}
     for design in designs:
         inc, realized, report = design_controller(plant, design, args.preset,
-                                                  step_size=plan.step_size,
+                                                  **({"step_size": plan.step_size} | sampled),
                                                   advice_steps=args.sampled_steps, **_overrides(args))
         print_design(report, inc)
         print()
@@ -335,7 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
     p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: fmus/)")
+    p.add_argument("--step-size", type=_positive("step size"),
+                   help="with --sampled: the FMU's communication step h (s; default: the model's "
+                        "[experiment] step_size)")
     _add_synthesis_options(p)
+    _add_sampled(p)
     _add_sampled_steps(p)
     p.set_defaults(func=cmd_synthesize)
 
@@ -362,6 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=_positive("stop time"),
                    help=f"experiment horizon (s; default: the model's [experiment], else {DEFAULT_STOP_TIME:g})")
     _add_synthesis_options(p)
+    _add_sampled(p)
     _add_sampled_steps(p)
     p.set_defaults(func=cmd_generate)
 

@@ -106,5 +106,9 @@ class ExportOptionError(OptionError, ExportError):
     """A bad option of an export."""
 
 
+class SampledOptionError(OptionError, SynthesisError):
+    """A design or step size that `--sampled` (synthesis/sampled.py) cannot take."""
+
+
 class ReportError(LpvFmuError):
     """A folder `lpvfmu report` cannot build a page from (nothing of ours in it, a damaged file)."""

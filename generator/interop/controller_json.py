@@ -133,8 +133,100 @@ def _injection_from_json(data: dict, source: str):
     return inc, RealizedInjection(inc)
 
 
+SAMPLED_FORMULA = {
+    True: ("velocity form on the difference operator, state [v; u_prev; e_prev]: de = e - e_prev; "
+           "u = u_prev + Ck(rho) v + Dk(rho) de; v <- v + h (Ak(rho) v + Bk(rho) de); "
+           "u_prev <- u; e_prev <- e (so du = dK_rho(de) exactly, any rho_n sequence)"),
+    False: "x_k <- x_k + h (Ak(rho) x_k + Bk(rho) e); u = Ck(rho) x_k + Dk(rho) e",
+}
+
+
+def _sampled_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
+    """A `--sampled` controller (synthesis/sampled.py): the delta-form matrices as Chebyshev
+    coefficients over P, the decision data X, Y and the transformed variables' coefficients."""
+    from ..synthesis.sampled import lifted_plant_at, uniform_grid
+    fit, dec = inc.fit, inc.decision
+    samples = []
+    for rho in uniform_grid(inc.lower, inc.upper, 11):
+        P = lifted_plant_at(gp, rho, inc.step_size)
+        Ak, Bk, Ck, Dk = inc.shift_matrices(rho)
+        samples.append({"rho": rho.tolist(), "lifted_plant": {n: P[n].tolist() for n in P},
+                        "controller_shift_form": {"Ak": Ak.tolist(), "Bk": Bk.tolist(),
+                                                  "Ck": Ck.tolist(), "Dk": Dk.tolist()}})
+    return {
+        "format": FORMAT_VERSION, "generator": f"lpvfmu {__version__}", "model": plant.name,
+        "source": plant.source_name, "model_sha256": plant.sha256,
+        "controller_sha256": inc.sha256,
+        "model_definition": {k: v for k, v in plant.to_dict().items() if k != "experiment"},
+        "design": inc.design.name, "preset": inc.preset, "gamma": inc.gamma,
+        "guarantee": inc.guarantee.text(), "guarantee_record": inc.guarantee.to_json(),
+        "options": inc.options, "solver": inc.solver, "sampled": True,
+        "step_size": inc.step_size,
+        "scheduling": {"names": list(inc.scheduling_names),
+                       "maps": [expression_to_text(m) for m in inc.scheduling_maps],
+                       "lower": inc.lower.tolist(), "upper": inc.upper.tolist()},
+        "inputs": list(inc.input_names), "outputs": list(inc.output_names),
+        "chebyshev": {"degree": fit.degree, "basis": "prod_i T_{k_i}(t_i), t = 2 (rho - lower) "
+                      "/ (upper - lower) - 1, k in range(degree + 1)^n_rho (row-major)",
+                      **{name: fit.coefficients[name].tolist() for name in ("Ak", "Bk", "Ck", "Dk")}},
+        "decision": {"X": dec.X.tolist(), "Y": dec.Y.tolist(),
+                     "degree": dec.variables.degree,
+                     **{name: C.tolist() for name, C in dec.variables.coefficients.items()}},
+        "realization": {"form": "sampled_velocity" if inc.velocity else "sampled",
+                        "formula": SAMPLED_FORMULA[inc.velocity]},
+        "verification": verification.to_json() if verification else None,
+        "samples": samples,
+    }
+
+
+def _sampled_from_json(data: dict, source: str):
+    from ..synthesis.sampled import (
+        ChebyshevFit,
+        RealizedSampled,
+        SampledController,
+        SampledDecision,
+        SampledSynthesis,
+    )
+    sch, cheb, dec = data["scheduling"], data["chebyshev"], data["decision"]
+    allowed = {name: Plant.symbol(name) for name in data["inputs"]}
+    maps = tuple(parse_expression(m, allowed, source=source, field=f"scheduling.maps[{i}]")
+                 for i, m in enumerate(sch["maps"]))
+    lower, upper = np.array(sch["lower"], float), np.array(sch["upper"], float)
+    fit = ChebyshevFit(lower, upper, int(cheb["degree"]),
+                       {k: np.array(cheb[k], float) for k in ("Ak", "Bk", "Ck", "Dk")})
+    variables = ChebyshevFit(lower, upper, int(dec["degree"]),
+                             {k: np.array(dec[k], float) for k in ("Ahat", "Bhat", "Chat", "Dhat")})
+    solver = data.get("solver", {})
+    info = SampledSynthesis(gamma=float(data["gamma"]), status=str(solver.get("status", "")),
+                            iterations=int(solver.get("iterations", 0)),
+                            solve_time=float(solver.get("solve_time", 0.0)),
+                            setup_time=float(solver.get("setup_time", 0.0)),
+                            grid=int(solver.get("lmi_points", 0)),
+                            variable_degree=int(dec["degree"]), fit_degree=int(cheb["degree"]),
+                            fit_error=float(solver.get("fit_error", math.nan)),
+                            fit_points=int(solver.get("fit_points", 0)))
+    form = data["realization"]["form"]
+    inc = SampledController(
+        design=design_of(data["design"], f"{source}: field 'design'"), preset=data["preset"],
+        gamma=float(data["gamma"]), guarantee=guarantee_from_json(data), options=data["options"],
+        scheduling_names=tuple(sch["names"]), scheduling_maps=maps, lower=lower, upper=upper,
+        input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),
+        step_size=float(data["step_size"]), fit=fit,
+        decision=SampledDecision(np.array(dec["X"], float), np.array(dec["Y"], float), variables),
+        velocity=form == "sampled_velocity", synthesis=info, solver=solver)
+    arrays = [*fit.coefficients.values(), *variables.coefficients.values(), inc.decision.X,
+              inc.decision.Y, lower, upper, np.array([inc.gamma, inc.step_size])]
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise LpvFmuError(f"{source}: field 'chebyshev': not finite (NaN or infinity)")
+    if lower.shape != upper.shape or not np.all(lower < upper) or not inc.step_size > 0:
+        raise LpvFmuError(f"{source}: field 'scheduling': every range needs lower < upper")
+    return inc, RealizedSampled(inc)
+
+
 def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
                        verification: Verification | None) -> dict:
+    if getattr(inc, "fit", None) is not None:          # --sampled (synthesis/sampled.py)
+        return _sampled_to_json(inc, plant, gp, verification)
     if inc.design.structure == "injection":
         return _injection_to_json(inc, plant, gp, verification)
     d = inc.decision
@@ -236,6 +328,8 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
             raise LpvFmuError(f"{source}: unsupported controller JSON format {data.get('format')!r}")
         if (data.get("realization") or {}).get("form") == "injection":
             return _injection_from_json(data, source)
+        if data.get("sampled"):
+            return _sampled_from_json(data, source)
         dec, sch = data["decision"], data["scheduling"]
         n = len(dec["X"][0])
         nu, ny = len(data["outputs"]), len(data["inputs"])

@@ -8,16 +8,17 @@ import time
 from dataclasses import dataclass, replace
 from typing import Sequence
 
-from ..designs import DEFAULT_DESIGN, Design
-from ..errors import SynthesisError
+from ..designs import DEFAULT_DESIGN, DESIGNS, Design
+from ..errors import SampledOptionError, SynthesisError
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
 from .injection import RealizedInjection, build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller, synthesize
-from .options import DEFAULT_PRESET, preset_options
+from .options import DEFAULT_PRESET, default_grid_points, preset_options
 from .realization import IncrementalController, RealizedController, realize
+from .sampled import build_sampled_controller, verify_sampled, with_sampled_verification
 from .verify import Verification, verify
 
 
@@ -39,6 +40,71 @@ def _design_injection(plant, gp, options, design, preset, check, t0, channels, s
                              f"{s.gamma_lpv:.4g} -> {s.gamma:.4g})" if s.status == "optimal"
                              else s.status, s.solve_time, 0.0, iterations=s.iterations,
                              formulation="alternating")
+    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+
+#: the designs `--sampled` synthesizes (the 'lpv' controller class: lmi.py's change of variables)
+SAMPLED_DESIGNS = tuple(name for name, d in DESIGNS.items() if d.structure == "lpv")
+
+#: why li2x has no `--sampled` (docs/li2x.md, "Not done")
+LI2X_SAMPLED_REASON = (
+    "its exact realization needs the plant's rho-dependence in the column of y alone, and the "
+    "lifted plant e^{A(rho) h} spreads it over every column, so the exact cancellation of li2x "
+    "breaks (docs/li2x.md); use --design li2 --sampled")
+
+
+def check_sampled(design: Design, step_size, overrides: dict) -> float:
+    """The step h of a `--sampled` synthesis, or SampledOptionError naming the option."""
+    if design.structure == "injection":
+        raise SampledOptionError("sampled", f"design {design.name} cannot be synthesized for the "
+                                 f"sampled-data loop: {LI2X_SAMPLED_REASON}")
+    if step_size is None:
+        raise SampledOptionError("step_size", "--sampled needs the FMU's step size: the model has "
+                                 "no [experiment] step_size and none was given")
+    if isinstance(step_size, bool) or not isinstance(step_size, (int, float)) or \
+            not (math.isfinite(step_size) and step_size > 0):
+        raise SampledOptionError("step_size", f"--sampled needs a positive, finite step size, got "
+                                 f"{step_size!r}")
+    if overrides.get("lyapunov") not in (None, "constant"):
+        raise SampledOptionError("lyapunov", f"--sampled uses a constant Lyapunov matrix (any "
+                                 f"rate of rho_n); got '{overrides['lyapunov']}'")
+    if overrides.get("rate_bound"):
+        raise SampledOptionError("rate_bound", "--sampled covers any rate of rho_n (constant "
+                                 "Lyapunov matrix): a rate bound does not apply")
+    if overrides.get("points") not in (None, "grid"):
+        raise SampledOptionError("points", "--sampled imposes the LMIs on a grid of P (the lifted "
+                                 "plant is not affine in rho: the vertices do not cover P)")
+    return float(step_size)
+
+
+def _design_sampled(plant, design, declaration, preset, overrides, check, t0, h):
+    """`--sampled` (sampled.py): the lifted plant's discrete LMIs, the velocity form."""
+    gp = generalized_plant(plant, design, declaration)
+    options = preset_options(preset, **{**overrides, "lyapunov": "constant", "rate_bound": 0.0,
+                                        "points": "grid"})
+    options.validate(gp.n_rho)
+    guarantee = options.guarantee(design, gp.n_rho).for_sampled(h)
+    if plant.input_limits:
+        guarantee = guarantee.with_saturation(limits_text(plant))
+    try:
+        inc, realized = build_sampled_controller(
+            gp, options, h, preset=preset, input_names=[o.name for o in plant.outputs],
+            output_names=[v.name for v in plant.inputs], guarantee=guarantee)
+    except SynthesisError as exc:
+        raise type(exc)(f"{plant.source}: {exc}") from None
+    t1 = time.perf_counter()
+    ver = None
+    if check:
+        ver = verify_sampled(gp, realized)
+        inc, realized, ver = with_sampled_verification(inc, ver)
+    t2 = time.perf_counter()
+    s = inc.synthesis
+    lmi_grid = gp.lpv.scheduling.grid(options.grid_points or default_grid_points(gp.n_rho))
+    result = SynthesisResult(inc.gamma, options, None, lmi_grid, f"{s.status} after {s.iterations} iterations "
+                             f"(discrete-time LMIs on {s.grid} points, delta form, h = {h:g} s; "
+                             f"fit degree {s.fit_degree}, {s.fit_error:.2g} rel)",
+                             s.solve_time, s.setup_time, iterations=s.iterations,
+                             formulation="sampled")
     return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
 
 
@@ -81,7 +147,7 @@ def limits_text(plant: Plant) -> str:
 
 def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, preset: str = DEFAULT_PRESET, *,
                       check: bool = True, step_size: float | None = None,
-                      advice_steps: Sequence[float] | None = None,
+                      advice_steps: Sequence[float] | None = None, sampled: bool = False,
                       **overrides) -> tuple[IncrementalController, RealizedController, DesignReport]:
     """Synthesize, realize and (with check=True) verify the controller of `design`.
 
@@ -98,10 +164,14 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
         Verify the controller on a fine grid (`generator.synthesis.verify.verify`).
     step_size : float
         The FMU's communication step h of the sampled-data figure (default: the model
-        experiment's default, 1 ms); the figure joins the guarantee record.
+        experiment's default, 1 ms); the figure joins the guarantee record. With sampled=True
+        the step the controller is synthesized for (required: no default).
     advice_steps : sequence of float
         The step sizes of the step-size advice (default `guarantee.ADVICE_STEPS`: 1 ms, 0.3 ms,
         0.1 ms, 30 us); each must be positive.
+    sampled : bool
+        Synthesize for the sampled-data loop at `step_size` (synthesis/sampled.py: the lifted
+        plant, discrete-time LMIs, the velocity form on the difference operator); l2 and li2.
     **overrides
         Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
         grid_points, coupling); None leaves a field as the preset has it.
@@ -119,6 +189,9 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     """
     t0 = time.perf_counter()
     design, declaration = resolve_design(plant, design)
+    if sampled:
+        h = check_sampled(design, step_size, overrides)
+        return _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
     options = preset_options(preset, **overrides)
     if design.structure == "injection":
         # the integrability of the scheduled gains first: it is a property of the model file

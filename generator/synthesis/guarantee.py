@@ -106,6 +106,9 @@ class Guarantee:
     region: str = REGION
     time_domain: str = TIME_DOMAIN
     saturation: str = ""               # the actuator limits of the model ("" : none)
+    #: a `--sampled` design (synthesis/sampled.py): the step h it was synthesized for; gamma is
+    #: then a bound of the sampled-data loop at h (held samples, u held, exact energy of z)
+    step: float | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -129,6 +132,14 @@ class Guarantee:
     def with_sampled(self, figure: SampledDataFigure | None) -> Guarantee:
         return replace(self, sampled=figure)
 
+    def for_sampled(self, h: float) -> Guarantee:
+        """The record of the same design synthesized for the sampled-data loop at step h."""
+        return replace(self, step=float(h), time_domain=sampled_time_domain(h))
+
+    @property
+    def sampled_design(self) -> bool:
+        return self.step is not None
+
     def with_saturation(self, limits: str) -> Guarantee:
         """The record of a plant with actuator limits (`limits`, e.g. 'u <= 8'): the bound is
         for the unsaturated loop and does not hold while an actuator saturates."""
@@ -138,6 +149,8 @@ class Guarantee:
 
     def claim(self) -> str:
         """The inequality gamma bounds, in words."""
+        if self.step is not None:
+            return self._sampled_claim()
         if self.kind == "l2_gain":
             return "L2 gain <= gamma: ||z||_2 <= gamma ||w||_2 for w in L2 from rest"
         if self.kind == "velocity_gain":
@@ -147,7 +160,31 @@ class Guarantee:
         return ("incremental L2 gain <= gamma: ||z_a - z_b||_2 <= gamma ||w_a - w_b||_2 for w_a, "
                 "w_b in L2 from the same initial state")
 
+    def _sampled_claim(self) -> str:
+        h = _seconds(self.step)
+        if self.kind == "l2_gain":
+            return (f"sampled-data L2 gain <= gamma: ||z||_2 <= gamma ||w||_2 for w held over each "
+                    f"step of h = {h}, from rest")
+        if self.kind == "velocity_gain":
+            return (f"velocity gain on the one-step difference <= gamma: ||z - z(.-h)||_2^2 <= "
+                    f"gamma^2 ||w - w(.-h)||_2^2 + zeta_0^T P zeta_0 for w held over each step of "
+                    f"h = {h} (zeta_0: the plant's and the controller's first difference; "
+                    f"du = dK_rho(de) holds exactly on the controller)")
+        return (f"sampled-data incremental L2 gain <= gamma: ||z_a - z_b||_2 <= gamma ||w_a - "
+                f"w_b||_2 for w_a, w_b held over each step of h = {h}")
+
+    def assumption_text(self) -> str:
+        """What the sampled-data design assumes beyond the LMIs ('' for the others)."""
+        if self.step is None:
+            return ""
+        held = ("the plant's Jacobian frozen over each step at the controller's rho_n" if
+                self.kind != "l2_gain" else "the plant's rho frozen over each step at rho_n")
+        return (f"the LMIs hold for the lifted LPV loop with {held}; the plant's rho varies within a step (an O(h |d rho/dt|) gap the "
+                f"LMIs do not cover; the campaign measures it)")
+
     def rate_text(self) -> str:
+        if self.rate_scope == "any" and self.step is not None:
+            return "for any sequence rho_n (constant Lyapunov matrix)"
         if self.rate_scope == "any":
             return "for any rate of rho(t) (constant Lyapunov matrix: quadratic stability)"
         if self.rate_scope == "bounded":
@@ -161,11 +198,17 @@ class Guarantee:
                  f"{self.time_domain}"]
         if self.lmi_points:
             parts.append(self.lmi_points)
+        if self.step is not None:
+            parts.append(self.assumption_text())
         if self.saturation:
             parts.append(f"not while an actuator saturates ({self.saturation}): the bound is for the "
                          f"unsaturated loop, and each run records its time saturated")
-        if self.sampled is not None and with_sampled:
+        if self.sampled is not None and with_sampled and self.step is None:
             parts.append(f"as the FMU runs it: {self.sampled.text()}")
+        elif self.sampled is not None and with_sampled:
+            parts.append(f"deployed controller checked: lifted closed-loop norm at frozen rho "
+                         f"{self.sampled.norm:.4g} <= gamma (max over {self.sampled.points} "
+                         f"points of P)")
         return "; ".join(parts)
 
     def to_json(self) -> dict:
@@ -176,6 +219,8 @@ class Guarantee:
                 "lmi_points": self.lmi_points, "campaign_kind": self.campaign_kind,
                 "sampled_data": None if self.sampled is None else self.sampled.to_json(),
                 **({"saturation": self.saturation} if self.saturation else {}),
+                **({"step": self.step, "assumption": self.assumption_text()}
+                   if self.step is not None else {}),
                 "text": self.text()}
 
     @classmethod
@@ -188,7 +233,8 @@ class Guarantee:
                    sampled=None if s is None else SampledDataFigure.from_json(s),
                    region=str(d.get("region", REGION)),
                    time_domain=str(d.get("time_domain", TIME_DOMAIN)),
-                   saturation=str(d.get("saturation", "")))
+                   saturation=str(d.get("saturation", "")),
+                   step=None if d.get("step") is None else float(d["step"]))
 
 
 def rate_scope_of(options: Mapping) -> tuple[str, float | None]:
@@ -209,6 +255,12 @@ def guarantee_of(design: Design, options: Mapping, lmi_points: str = "") -> Guar
     scope, nu = rate_scope_of(options)
     return Guarantee(kind=design.guarantee_kind, rate_scope=scope, rate_bound=nu,
                      lmi_points=lmi_points)
+
+
+def sampled_time_domain(h: float) -> str:
+    """The time domain of a `--sampled` design's guarantee."""
+    return (f"sampled-data loop at h = {_seconds(h)} (plant and weights continuous, y sampled, "
+            f"u and w held over each step, z's energy exact over the step)")
 
 
 def _seconds(h: float) -> str:
