@@ -10,8 +10,8 @@ Sections (``--sections``, default all but ``budget``), each printing medians ove
               and the whole call's CPU time (the loop runs in the calling thread; on a shared
               machine the wall time also holds the waits for a core).
   workers     runs per second of the campaign's pair tasks on a LocalCluster with 1 and with 2
-              worker processes (cluster start and a warm-up round excluded), per engine, and
-              the 2-worker speed-up.
+              workers as run_campaign starts them (threads for c, processes for fmpy; cluster
+              start and a warm-up round excluded), per engine, and the 2-worker speed-up.
   campaign12  `run_campaign` of 12 pairs on 1 worker with --engine c and --engine fmpy: the
               whole call's wall time (cluster start, inputs, worst-case checks, figures
               included) and its pair tasks'; target c >= 4x faster.
@@ -103,16 +103,17 @@ def bench_steps(inputs, specs, root: Path, repeats: int) -> None:
           f"{cf / n * 1e6:6.2f} us/step: {cf / cc:5.1f}x")
 
 
-def start_engine(inputs, specs, workers: int):
+def start_engine(inputs, specs, workers: int, eng: str):
+    """A local cluster as run_campaign starts it for `eng`: threads for c, processes for fmpy."""
     from generator.campaign.engine import Engine, Task, task_key
     from generator.campaign.tasks import evaluate_pair
 
-    engine = Engine.start(workers=workers, scheduler=None, files=inputs.files)
-    for eng in ("c", "fmpy"):                  # every worker imports, installs, compiles
-        cfg = dataclasses.replace(inputs.config, engine=eng)
-        warm = [Task(task_key("bench-warm", eng, i, time.time()), evaluate_pair, (cfg, specs[i]))
-                for i in range(workers)]
-        engine.run(warm, None, progress=False, label="warm-up")
+    engine = Engine.start(workers=workers, scheduler=None, files=inputs.files,
+                          processes=eng != "c")
+    cfg = dataclasses.replace(inputs.config, engine=eng)
+    warm = [Task(task_key("bench-warm", eng, i, time.time()), evaluate_pair, (cfg, specs[i]))
+            for i in range(workers)]                 # every worker imports, installs, compiles
+    engine.run(warm, None, progress=False, label="warm-up")
     return engine
 
 
@@ -129,12 +130,12 @@ def campaign_round(engine, inputs, specs, rep: int, eng: str) -> float:
 
 
 def bench_workers(inputs, specs, repeats: int) -> None:
-    engines = {k: start_engine(inputs, specs, k) for k in (1, 2)}
     walls = {(w, e): [] for w in (1, 2) for e in ("c", "fmpy")}
+    engines = {key: start_engine(inputs, specs, *key) for key in walls}
     try:
         for rep in range(repeats):
             for (w, e) in walls:
-                walls[(w, e)].append(campaign_round(engines[w], inputs, specs, rep, e))
+                walls[(w, e)].append(campaign_round(engines[(w, e)], inputs, specs, rep, e))
     finally:
         for engine in engines.values():
             engine.close()
@@ -149,10 +150,12 @@ def bench_workers(inputs, specs, repeats: int) -> None:
 
 
 def _campaign(fmus: Path, out: Path, **kw) -> tuple[float, dict]:
+    """Wall time and summary; summary["bench_cpu_time"]: CPU time of this process (with
+    --engine c the workers are its threads, so that is the campaign's whole CPU time)."""
     from generator.campaign.run import run_campaign
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = run_campaign(fmus_dir=fmus, design="li2", out_dir=out, progress=False, **kw)
-    return time.perf_counter() - t0, res.summary
+    return time.perf_counter() - t0, res.summary | {"bench_cpu_time": time.process_time() - c0}
 
 
 def bench_campaign12(fmus: Path, root: Path) -> None:
@@ -161,8 +164,10 @@ def bench_campaign12(fmus: Path, root: Path) -> None:
         wall, s = _campaign(fmus, root / f"c12_{eng}", pairs=12, workers=1, engine=eng)
         walls[eng] = (wall, s["wall_time"]["campaign"])
         check = s["engine"]["engine_check"]
-        print(f"campaign12 --engine {eng:<4}: {wall:6.1f} s wall (pair tasks {walls[eng][1]:5.1f} s); "
-              f"worst case through both engines identical: {check.get('identical')}")
+        cpu = (f", CPU {s['bench_cpu_time']:.1f} s" if s["engine"].get("workers_are") == "threads"
+               else "")
+        print(f"campaign12 --engine {eng:<4}: {wall:6.1f} s wall (pair tasks {walls[eng][1]:5.1f} s"
+              f"{cpu}); worst case through both engines identical: {check.get('identical')}")
     print(f"  c is {walls['fmpy'][0] / walls['c'][0]:.1f}x faster in wall time (target >= 4x); "
           f"pair tasks {walls['fmpy'][1] / walls['c'][1]:.1f}x")
 
@@ -171,9 +176,12 @@ def bench_campaign200(fmus: Path, root: Path) -> None:
     wall, s = _campaign(fmus, root / "c200", pairs=200, workers=2, search=True,
                         search_budget=300, engine="c")
     sr = s["search"]
+    cpu = s["bench_cpu_time"]
     print(f"campaign200: 200 pairs + a {sr['evaluations']}-evaluation search on 2 workers, "
           f"--engine c: {wall:.1f} s wall (target <= 30 s; pair tasks "
-          f"{s['wall_time']['campaign']:.1f} s, search {sr.get('wall_time', float('nan')):.1f} s)")
+          f"{s['wall_time']['campaign']:.1f} s, search {sr.get('wall_time', float('nan')):.1f} s); "
+          f"CPU time {cpu:.1f} s = {cpu / wall:.2f} cores busy of 2 (the rest went to the "
+          f"machine's other load; on 2 free cores: about {cpu / 2:.0f} s)")
 
 
 def bench_budget(fmus: Path, root: Path, new: int, pairs: int) -> None:

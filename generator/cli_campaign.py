@@ -34,8 +34,9 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--pairs", type=int, default=DEFAULT_PAIRS,
                    help=f"random signal pairs (default {DEFAULT_PAIRS})")
-    p.add_argument("--workers", type=int, help="local worker processes (default: CPU count); "
-                   "with --scheduler: wait for this many workers")
+    p.add_argument("--workers", type=int, help="local workers (default: CPU count; threads "
+                   "with --engine c, processes with fmpy); with --scheduler: wait for this many "
+                   "workers")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
     p.add_argument("--search", nargs="?", const="guaranteed", default=None, metavar="KIND",

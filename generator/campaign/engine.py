@@ -35,6 +35,7 @@ from .tasks import install_fmus
 
 SCHEDULER_TIMEOUT = 10.0       # s to connect to an existing scheduler
 WORKERS_TIMEOUT = 60.0         # s to wait for the requested number of its workers
+WORKERS_POLL = 0.5             # s between the run loop's questions for the worker count
 MAX_RESUBMISSIONS = 3          # per task, after the scheduler's own retries (KilledWorker)
 TASKS_DIR = "tasks"
 
@@ -187,6 +188,14 @@ class Engine:
         engine.max_workers = engine.n_workers()
         return engine
 
+    def _workers_now(self) -> int:
+        """n_workers() at most every WORKERS_POLL s: each asks the scheduler (a round trip), and
+        asking per finished task cost more than the task on a busy machine."""
+        now = time.monotonic()
+        if now - getattr(self, "_polled", (-math.inf, 0))[0] >= WORKERS_POLL:
+            self._polled = (now, self.n_workers())
+        return self._polled[1]
+
     def n_workers(self) -> int:
         try:
             return len(self.client.scheduler_info().get("workers", {}))
@@ -217,11 +226,12 @@ class Engine:
                 todo[t.key] = t
         bar = Progress(len(results) + len(todo), label, progress)
         bar.update(len(results), self.n_workers())
-        futures = {self.client.submit(t.func, *t.args, key=t.key): t.key for t in todo.values()}
+        futures = self._submit(list(todo.values()))
         attempts = {k: 0 for k in todo}
-        queue = as_completed(list(futures))
+        # results gathered as the futures finish (no round trip to the scheduler per result)
+        queue = as_completed(list(futures), with_results=True, raise_errors=False)
         try:
-            for fut in queue:
+            for fut, value in queue:
                 key = futures.pop(fut)
                 if fut.status == "error":
                     exc = fut.exception()
@@ -245,15 +255,15 @@ class Engine:
                 if fut.status == "cancelled":
                     raise CampaignError(f"{label}: the scheduler cancelled the tasks (lost the "
                                         f"connection?); rerun to resume")
-                value = fut.result()
                 fut.release()
                 if key not in results:           # one result per key, whoever delivered it
                     results[key] = value
                     self.computed += 1
                     if cache is not None:
                         cache.put(key, value)
-                self.max_workers = max(self.max_workers, self.n_workers())
-                bar.update(len(results), self.n_workers())
+                n = self._workers_now()
+                self.max_workers = max(self.max_workers, n)
+                bar.update(len(results), n)
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"{label}: lost the Dask scheduler ({_reason(exc)}); rerun to "
                                 f"resume from the finished tasks") from None
@@ -262,6 +272,22 @@ class Engine:
             for fut in futures:
                 fut.cancel()
         return results
+
+    def _submit(self, tasks: Sequence[Task]) -> dict:
+        """future -> task key; the tasks of one function (and number of arguments) go in one
+        client.map call, a graph each, instead of one submission per task."""
+        groups: dict[tuple, list[Task]] = {}
+        for t in tasks:
+            groups.setdefault((t.func, len(t.args)), []).append(t)
+        futures = {}
+        for (func, n_args), group in groups.items():
+            if not n_args:
+                futures.update({self.client.submit(func, key=t.key): t.key for t in group})
+                continue
+            columns = [[t.args[i] for t in group] for i in range(n_args)]
+            for t, fut in zip(group, self.client.map(func, *columns, key=[t.key for t in group])):
+                futures[fut] = t.key
+        return futures
 
     def compute(self, func: Callable, *args):
         """One uncached task on the cluster (e.g. the trajectories of the worst case)."""

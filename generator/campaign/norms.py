@@ -129,16 +129,29 @@ class PerformanceNorms:
         steps a high-pass W2 amplifies); True: u interpolated linearly between samples, the
         smooth signal a continuous-time controller would produce (the staircase's share of
         ||z|| vanishes as h -> 0)."""
+        return self.z_squared_both(r, y, u, held=not u_interpolated,
+                                   interpolated=u_interpolated)[0]
+
+    def z_squared_both(self, r: np.ndarray, y: np.ndarray, u: np.ndarray, *, held: bool = True,
+                       interpolated: bool = True) -> tuple[float, ...]:
+        """(||z||^2 with u held, with u interpolated), as `z_squared` gives each (the same
+        bits: the same terms added in the same order), W1's terms computed once."""
         r, y, u = (np.atleast_2d(np.asarray(a, float).T).T for a in (r, y, u))
-        total = 0.0
+        terms = []
         for i, w in enumerate(self.W1):
             v = r[:-1, i] - y[:-1, i]
             s = -(y[1:, i] - y[:-1, i]) / self.h
-            total += w.squared_norm(v, s)
-        for j, w in enumerate(self.W2):
-            s = np.diff(u[:, j]) / self.h if u_interpolated else None
-            total += w.squared_norm(u[:-1, j], s)
-        return total
+            terms.append(w.squared_norm(v, s))
+        out = []
+        for smooth in [False] * held + [True] * interpolated:
+            total = 0.0
+            for t in terms:
+                total += t
+            for j, w in enumerate(self.W2):
+                s = np.diff(u[:, j]) / self.h if smooth else None
+                total += w.squared_norm(u[:-1, j], s)
+            out.append(total)
+        return tuple(out)
 
     def w_squared(self, r: np.ndarray, d_in: np.ndarray) -> float:
         """||w||^2 = ||[r; d_i]||^2 of the held samples at t_0..t_N-1 (t_N ends the horizon)."""

@@ -107,7 +107,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     design : 'l2' or 'li2'.
     pairs : number of random signal pairs (each: two runs from rest, two 'gain' rows and one
         'incremental' row of campaign.csv).
-    workers : local worker processes (default: the CPU count); with `scheduler`, the number
+    workers : local workers (default: the CPU count): threads of this process with engine 'c'
+        (its loop runs without the GIL), processes with 'fmpy'; with `scheduler`, the number
         of the cluster's workers to wait for (default: at least one).
     scheduler : address of an existing Dask scheduler (tcp://HOST:PORT); None: a LocalCluster.
     search : also run the worst-case search (differential evolution, at most `search_budget`

@@ -214,8 +214,7 @@ def run_metrics(cfg: RunConfig, run: Run) -> dict:
                    max_rho_rate=float("nan"), max_abs_y=float("nan"), max_abs_u=float("nan"),
                    max_abs_e=float("nan"))
         return out
-    nz = np.sqrt(cfg.norms.z_squared(run.r, run.y, run.u))
-    nz_smooth = np.sqrt(cfg.norms.z_squared(run.r, run.y, run.u, u_interpolated=True))
+    nz, nz_smooth = np.sqrt(cfg.norms.z_squared_both(run.r, run.y, run.u))
     nw = np.sqrt(cfg.norms.w_squared(run.r, run.d))
     excess = float(np.max(np.maximum(run.rho - hi, lo - run.rho))) if run.rho.size else -np.inf
     rate = np.abs(np.diff(run.rho, axis=0)) / cfg.signals.step_size
@@ -238,8 +237,7 @@ def pair_metrics(cfg: RunConfig, a: Run, b: Run) -> dict:
                    norm_dw=float("nan"))
         return out
     dr, dy, du = a.r - b.r, a.y - b.y, a.u - b.u
-    ndz = np.sqrt(cfg.norms.z_squared(dr, dy, du))
-    ndz_smooth = np.sqrt(cfg.norms.z_squared(dr, dy, du, u_interpolated=True))
+    ndz, ndz_smooth = np.sqrt(cfg.norms.z_squared_both(dr, dy, du))
     ndw = np.sqrt(cfg.norms.w_squared(dr, a.d - b.d))
     out.update(ratio=float(ndz / ndw) if ndw > 0 else float("nan"),
                ratio_u_interpolated=float(ndz_smooth / ndw) if ndw > 0 else float("nan"),
@@ -271,8 +269,7 @@ def velocity_metrics(cfg: RunConfig, run: Run, shifts=VELOCITY_SHIFTS) -> dict:
             continue
         dr, dd = run.r - delayed(run.r, k), run.d - delayed(run.d, k)
         dy, du = run.y - delayed(run.y, k), run.u - delayed(run.u, k)
-        ndz = np.sqrt(cfg.norms.z_squared(dr, dy, du))
-        ndz_i = np.sqrt(cfg.norms.z_squared(dr, dy, du, u_interpolated=True))
+        ndz, ndz_i = np.sqrt(cfg.norms.z_squared_both(dr, dy, du))
         ndw = np.sqrt(cfg.norms.w_squared(dr, dd))
         out[k] = {"ratio": float(ndz / ndw) if ndw > 0 else float("nan"),
                   "ratio_u_interpolated": float(ndz_i / ndw) if ndw > 0 else float("nan"),
