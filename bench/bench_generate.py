@@ -39,9 +39,14 @@ PHASES = (
     ("generator.workflow", "build_controller_fmu", "fmu builds"),
     ("generator.workflow", "write_controller_json", "controller json"),
     ("generator.experiment.runs", "cosimulate", "co-simulation"),
-    ("generator.experiment.runs", "sampled_data_reference", "sampled-data reference"),
-    ("generator.experiment.runs", "continuous_reference", "continuous reference"),
-    ("generator.experiment.paper", "_figures", "figures"),
+    ("generator.experiment.reference", "sampled_data_reference", "sampled-data reference"),
+    ("generator.experiment.reference", "continuous_reference", "continuous reference"),
+    ("generator.experiment.reference_injection", "sampled_data_reference",
+     "sampled-data reference (li2x)"),
+    ("generator.experiment.reference_injection", "continuous_reference",
+     "continuous reference (li2x)"),
+    ("generator.experiment.paper", "paper_figures", "experiment figures"),
+    ("generator.cli", "_write_report", "report page"),
 )
 
 

@@ -341,10 +341,26 @@ def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *
     return _save(fig, path)
 
 
+def _with_unit(text: str, names, units: Mapping[str, str]) -> str:
+    """'text [unit]' when every one of `names` has that unit (else the units per name)."""
+    found = [units.get(n) or "" for n in names]
+    if found and len(set(found)) == 1 and found[0]:
+        return f"{text} [{found[0]}]"
+    if any(found):
+        return f"{text} [" + ", ".join(f"{n}: {u or '-'}" for n, u in zip(names, found)) + "]"
+    return text
+
+
 def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
-                    output_names, control_names, scheduling_names) -> Path:
-    """y (with r), u and rho (P shaded) of the worst case's runs a (and b)."""
+                    output_names, control_names, scheduling_names,
+                    units: Mapping[str, str] | None = None,
+                    scheduling_maps: Sequence[str] | None = None) -> Path:
+    """y (with r), u and rho (P shaded) of the worst case's runs a (and b); units: the model's
+    unit per output and control input name, scheduling_maps: rho_k = map(y) as text (rho's
+    unit is its map's)."""
     from matplotlib.figure import Figure
+
+    units = dict(units or {})
 
     t = traj["time"]
     members = [m for m in ("a", "b") if m in traj]
@@ -372,11 +388,13 @@ def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
                          label=f"{name}_a - {name}_b")
             axes[3].plot(t, a["r"][:, i] - b["r"][:, i], color="k", lw=0.9, ls="--",
                          label="r_a - r_b")
-        axes[3].set_ylabel("difference a - b")
+        axes[3].set_ylabel(_with_unit("difference a - b", output_names, units))
         axes[2].set_xlabel("")
-    axes[0].set_ylabel("output")
-    axes[1].set_ylabel("control input")
-    axes[2].set_ylabel(r"scheduling $\rho$")
+    axes[0].set_ylabel(_with_unit("output", output_names, units))
+    axes[1].set_ylabel(_with_unit("control input", control_names, units))
+    axes[2].set_ylabel("scheduling " + (", ".join(f"{n} = {m}" for n, m in
+                                                  zip(scheduling_names, scheduling_maps))
+                                        if scheduling_maps else "rho"))
     axes[-1].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)

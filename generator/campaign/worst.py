@@ -131,9 +131,23 @@ def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
     rnames = list(inputs.scheduling_names)
     files.append(plot_worst_case(traj, cfg.rho_lower, cfg.rho_upper, out / "worst_case.png",
                                  title=what, output_names=onames, control_names=unames,
-                                 scheduling_names=rnames))
+                                 scheduling_names=rnames, units=_units(inputs.plant),
+                                 scheduling_maps=_maps(inputs)))
     cols, data = trajectory_table(traj, onames, unames, rnames,
                                   [k.split(".", 1)[1] for k in cfg.reference_inputs],
                                   [k.split(".", 1)[1] for k in cfg.disturbance_inputs])
     files.append(write_table(out / "worst_case.csv", cols, data))
     return files
+
+
+def _units(plant) -> dict[str, str]:
+    """The model's unit of each measured output and control input, by name."""
+    return {v.name: v.unit or "" for v in (*plant.outputs, *plant.inputs)}
+
+
+def _maps(inputs: CampaignInputs) -> list[str] | None:
+    """rho_k = map(y) as text, for the axis label (rho's unit is its map's)."""
+    from ..model.expressions import expression_to_text
+
+    spec = inputs.plant.designs.get(inputs.design.name)
+    return [expression_to_text(s.map) for s in spec.scheduling] if spec else None

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from ..designs import Design
 from ..errors import ModelError
@@ -55,6 +54,23 @@ class GeneralizedPlant:
         return {n: getattr(self, n)(rho) for n in MATRIX_NAMES}
 
 
+def controllable_form(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The controllable canonical realization of num(s)/den(s) (proper, den of degree n >= 1):
+    with den monic, a's first row -den[1:] over a shifted identity, b = e_1,
+    c = num[1:] - d den[1:], d = num[0] (num padded to n + 1 coefficients). Written here
+    rather than taken from scipy.signal.tf2ss (the same matrices): importing scipy.signal
+    took 0.7-2 s of every `generate` and `report`."""
+    den = np.trim_zeros(np.asarray(den, float), "f")
+    num = np.asarray(num, float)
+    num, den = num / den[0], den / den[0]
+    n = len(den) - 1
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
+    a = np.vstack([-den[1:][None, :], np.eye(n - 1, n)])
+    b = np.eye(n, 1)
+    c = (num[1:] - num[0] * den[1:])[None, :]
+    return a, b, c, np.array([[num[0]]])
+
+
 def realize_weight(tf: TransferFunction) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A minimal state-space realization (a, b, c, d) of a proper SISO filter."""
     num, den = np.array(tf.num, float), np.array(tf.den, float)
@@ -62,7 +78,7 @@ def realize_weight(tf: TransferFunction) -> tuple[np.ndarray, np.ndarray, np.nda
         raise ModelError(f"improper weight {tf.num}/{tf.den}")
     if len(den) == 1:
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[0]]])
-    a, b, c, d = scipy.signal.tf2ss(num, den)
+    a, b, c, d = controllable_form(num, den)
     if a.shape[0] == 1:
         # b = c = sqrt|residue| (sign on c): well scaled and the prototype's coordinates
         res = (b @ c).item()

@@ -1,4 +1,4 @@
-"""Frozen-rho frequency responses of a design, from its controller JSON alone (python-control).
+"""Frozen-rho frequency responses of a design, from its controller JSON alone.
 
 At a grid point rho the JSON holds the frozen generalized plant P(rho) (w = [r; d_i] and u in,
 z = [W1 e; W2 u] and the controller's measurement out) and the frozen controller dK(rho) =
@@ -140,6 +140,19 @@ def frequency_grid(samples) -> np.ndarray:
     return np.logspace(lo, hi, OMEGA_POINTS)
 
 
+def frequency_response(A, B, C, D, omega) -> np.ndarray:
+    """G(jw) = C (jw I - A)^-1 B + D at every w, as (n_omega, outputs, inputs): one batched
+    solve (numpy's LAPACK) for all frequencies. python-control's frequency_response gives the
+    same numbers to the bit on the Duffing's three designs
+    (tests/report/test_report_page.py checks the channels against G and K evaluated alone);
+    importing it took 1.5-3.5 s of the report's 2 s (matplotlib.pyplot, scipy.stats)."""
+    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
+    if A.size == 0:
+        return np.broadcast_to(D.astype(complex), (len(omega),) + D.shape).copy()
+    s = 1j * np.asarray(omega, float)[:, None, None]
+    return C @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D
+
+
 def _sv(G: np.ndarray) -> np.ndarray:
     """Singular values of a frequency response (n_omega, out, in) -> (min(out, in), n_omega)."""
     return np.linalg.svd(G, compute_uv=False).T
@@ -154,8 +167,6 @@ def analyse(data: dict) -> FrozenAnalysis:
     reads [r; y], these are the channels from r that the synthesis bounds, not the loop
     functions of its feedback part alone; its loop poles are the feedback part's (the r rows of
     its measurement see no state)."""
-    import control as ct
-
     from ..synthesis.hinf import closed_loop
 
     samples = data["samples"]
@@ -165,22 +176,19 @@ def analyse(data: dict) -> FrozenAnalysis:
     omega = frequency_grid(samples)
     P0, _ = _mats(samples[0])
     # the weights: W1 = r -> z1 with u = 0; W2 = u -> z2 (no dependence on rho)
-    W1 = ct.ss(P0["A"], P0["B1"][:, :ny], P0["C1"][:ny], P0["D11"][:ny, :ny])
-    W2 = ct.ss(P0["A"], P0["B2"], P0["C1"][ny:], P0["D12"][ny:])
-    W1r = ct.frequency_response(W1, omega, squeeze=False).complex
-    W2r = ct.frequency_response(W2, omega, squeeze=False).complex
-    W1d = np.array([W1r[i, i] for i in range(ny)])           # (ny, n_omega)
-    W2d = np.array([W2r[i, i] for i in range(nu)])
+    W1r = frequency_response(P0["A"], P0["B1"][:, :ny], P0["C1"][:ny], P0["D11"][:ny, :ny], omega)
+    W2r = frequency_response(P0["A"], P0["B2"], P0["C1"][ny:], P0["D12"][ny:], omega)
+    W1d = np.array([W1r[:, i, i] for i in range(ny)])        # (ny, n_omega)
+    W2d = np.array([W2r[:, i, i] for i in range(nu)])
     points, n_in = [], None
     for i in shown_samples(samples, sch["lower"], sch["upper"]):
         P, K = _mats(samples[i])
         n_in = K[1].shape[1]
-        cl = ct.ss(*closed_loop(P, *K))
-        Tzw = np.moveaxis(ct.frequency_response(cl, omega, squeeze=False).complex, -1, 0)
+        Tzw = frequency_response(*closed_loop(P, *K), omega)
         S = Tzw[:, :ny, :ny] / W1d.T[:, :, None]
         KS = Tzw[:, ny:ny + nu, :ny] / W2d.T[:, :, None]
         T = np.eye(ny) - S
-        Kr = ct.frequency_response(ct.ss(*K), omega, squeeze=False).complex
+        Kr = np.moveaxis(frequency_response(*K, omega), 0, -1)     # (nu, n_in, n_omega)
         points.append(FrozenPoint(rho=tuple(samples[i]["rho"]), sv_S=_sv(S), sv_KS=_sv(KS),
                                   sv_T=_sv(T), K_mag=np.abs(Kr),
                                   K_phase_deg=np.degrees(np.unwrap(np.angle(Kr), axis=-1))))

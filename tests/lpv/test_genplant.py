@@ -6,7 +6,12 @@ from testkit import EXAMPLE_MODELS, load_example, reference_generalized_plant
 
 from generator.errors import ModelError
 from generator.lpv.embedding import resolve_design
-from generator.lpv.genplant import MATRIX_NAMES, generalized_plant, realize_weight
+from generator.lpv.genplant import (
+    MATRIX_NAMES,
+    controllable_form,
+    generalized_plant,
+    realize_weight,
+)
 from generator.model import TransferFunction
 
 TF_RTOL = 1e-9
@@ -92,6 +97,18 @@ def test_weight_realization_has_the_weights_transfer_function(num, den):
         want = np.polyval(num, s) / np.polyval(den, s)
         got = _transfer(a, b, c, d, w)[0, 0] if a.size else d[0, 0]
         assert abs(got - want) <= 1e-12 * abs(want)
+
+
+@pytest.mark.parametrize("num, den", [((0.5012, 2.506), (1.0, 2.506e-4)), ((10.0, 800.0), (3.0, 8e4)),
+                                      ((2.0, 3.0, 4.0), (2.0, 0.4, 9.0)), ((1.0,), (1.0, 3.0, 2.0)),
+                                      ((0.0, 1.0, 2.0), (0.0, 1.0, 3.0, 2.0))])
+def test_controllable_form_is_scipys_tf2ss(num, den):
+    """The weights' realization is written here (importing scipy.signal took seconds): the
+    same matrices as scipy.signal.tf2ss, to the bit, so that every design is unchanged."""
+    import scipy.signal
+
+    for got, want in zip(controllable_form(num, den), scipy.signal.tf2ss(num, den)):
+        assert got.shape == want.shape and np.array_equal(got, want)
 
 
 def test_first_order_weight_is_balanced():
