@@ -30,6 +30,7 @@ _API = {
     "Plant": "generator.model.plant",
     "DESIGNS": "generator.designs",
     "design_controller": "generator.synthesis.design",
+    "design_controllers": "generator.synthesis.design",
     "SAMPLED_DESIGNS": "generator.synthesis.design",
     "build_fmus": "generator.workflow",
     "simulate_closed_loop": "generator.sim.closed_loop",

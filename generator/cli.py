@@ -243,7 +243,7 @@ def cmd_generate(args) -> int:
     from . import (
         build_fmus,
         check_platforms,
-        design_controller,
+        design_controllers,
         experiment_plan,
         run_model_experiment,
     )
@@ -266,16 +266,15 @@ def cmd_generate(args) -> int:
             print(f"note: --sampled: {', '.join(skipped)} skipped (no sampled-data synthesis for "
                   f"it: see --design {skipped[0]} --sampled)")
     ok = True
-    # every design synthesized and verified before anything is written
-    designed = {}
-    for design in designs:
-        inc, realized, report = design_controller(plant, design, args.preset,
-                                                  **({"step_size": plan.step_size} | sampled),
-                                                  advice_steps=args.sampled_steps, **_overrides(args))
+    # every design synthesized and verified before anything is written (in worker processes,
+    # one per core: the designs are independent)
+    designed = design_controllers(plant, designs, args.preset,
+                                  **({"step_size": plan.step_size} | sampled),
+                                  advice_steps=args.sampled_steps, **_overrides(args))
+    for inc, _realized, report in designed.values():
         print_design(report, inc)
         print()
         ok &= report.verification.passed
-        designed[design] = (inc, realized, report)
     failed = [d for d, (_, _, r) in designed.items() if not r.verification.passed]
     if failed and not args.force:
         print(f"lpvfmu: error: the verification of {', '.join(failed)} failed (see FAIL above): "
@@ -293,7 +292,8 @@ def cmd_generate(args) -> int:
     if not args.no_check:
         if plan.note:
             print(f"note: {plan.note}")
-        summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, Path(args.out))
+        summary = run_model_experiment(plant, plan, built.fmus(), built.controllers, Path(args.out),
+                                       workers=None)
         print(format_experiment_summary(summary))
         ok &= bool(summary.get("passed", True))
     _write_report(args.out)

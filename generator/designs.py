@@ -43,17 +43,17 @@ class Design:
 
 
 DESIGNS: dict[str, Design] = {d.name: d for d in (
-    Design("l2", r"$\mathcal{L}_2$ controller", embedding="primal", primal_realization=False,
+    Design("l2", "L2 controller", embedding="primal", primal_realization=False,
            guarantee_kind="l2_gain", incremental=False,
            color="#0072BD"),
-    Design("li2", r"$\mathcal{L}_{i2}$ controller", embedding="incremental", primal_realization=True,
+    Design("li2", "Li2 controller", embedding="incremental", primal_realization=True,
            # the paper's primal realization K: its Gateaux derivative is not dK, so gamma bounds
            # the velocity gain, not the incremental one (synthesis/guarantee.py)
            guarantee_kind="velocity_gain", incremental=True, color="#D95319"),
     # scheduled output injection (synthesis/injection.py): A_k, C_k constant, rho only in the
     # gains on y, so the controller that runs has exactly dK as its Gateaux derivative and
     # gamma bounds the incremental L2 gain (paper Thm 1 without the gap of issue 16)
-    Design("li2x", r"$\mathcal{L}_{i2}$ controller, exact realization", embedding="incremental",
+    Design("li2x", "Li2 controller, exact realization", embedding="incremental",
            primal_realization=False, guarantee_kind="incremental_gain", incremental=True,
            color="#77AC30", structure="injection"),
 )}

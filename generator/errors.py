@@ -4,10 +4,23 @@ line, exit code 2) and the one internal control-flow signal of the co-simulation
 from __future__ import annotations
 
 
+def _rebuilt(cls, args, state):
+    """An error as pickled by LpvFmuError.__reduce__, without calling its __init__."""
+    error = cls.__new__(cls, *args)
+    error.args = args
+    error.__dict__.update(state)
+    return error
+
+
 class LpvFmuError(Exception):
     """Base class of every error caused by the user's input or environment (not a bug)."""
 
     exit_code = 2
+
+    def __reduce__(self):
+        # picklable whatever the subclass' __init__ takes (an error raised in a worker process
+        # of generate or of the experiment comes back as it was raised)
+        return _rebuilt, (type(self), self.args, dict(self.__dict__))
 
 
 class ModelError(LpvFmuError):

@@ -7,6 +7,7 @@ every one is built: a failed build or Ctrl-C leaves the output folder as it was.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -67,12 +68,21 @@ def build_fmus(plant: Plant,
         # the plant first: its C comes from the user's equations, the likelier one to fail
         build_plant_fmu(plant, stage / f"{plant.name}_plant.fmu", fmi_version=fmi_version,
                         model_source=plant.source, platforms=platforms)
-        for design, (inc, realized, report) in designed.items():
+        def controller(design):
+            inc, realized, report = designed[design]
             build_controller_fmu(realized, plant, stage / f"{stems[design]}.fmu",
                                  fmi_version=fmi_version, model_source=plant.source,
                                  platforms=platforms)
             write_controller_json(stage / f"{stems[design]}.json", inc, plant,
                                   report.generalized_plant, report.verification)
+
+        # the controllers two at a time: most of a build is the C compiler's process
+        pool = ThreadPoolExecutor(max_workers=2)
+        try:
+            for future in [pool.submit(controller, d) for d in designed]:
+                future.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
     return GeneratedSet(plant_fmu=out_dir / f"{plant.name}_plant.fmu",
                         controller_fmus={d: out_dir / f"{s}.fmu" for d, s in stems.items()},
                         controller_jsons={d: out_dir / f"{s}.json" for d, s in stems.items()},

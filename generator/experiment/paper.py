@@ -140,14 +140,14 @@ def paper_figures(plant: Plant, plan: ExperimentPlan, controllers: Mapping[str, 
             runs = {d: results[(d, dist)] for d in controllers if (d, dist) in results}
             if runs:
                 figs.append(plot_time(runs, "plant.y", exp_dir / fname,
-                                      title=title.format(d=dist), ylabel="position $y$ [m]",
+                                      title=title.format(d=dist), ylabel="position y [m]",
                                       reference="controller.r"))
     for dist in loud[:1]:
         runs = {d: results[(d, dist)] for d in controllers if (d, dist) in results}
         if runs:
             figs.append(plot_time(runs, "controller.u", exp_dir / "control_input_disturbance.png",
                                   title=f"Control input with a constant {dist:g} N input "
-                                        f"disturbance", ylabel="control input $u$ [N]"))
+                                        f"disturbance", ylabel="control input u [N]"))
     for name, ctrl in controllers.items():
         if ctrl.design.incremental:
             continue

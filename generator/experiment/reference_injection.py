@@ -12,6 +12,7 @@ shared with the FMU's C.
 
 from __future__ import annotations
 
+import ctypes
 import time as _time
 
 import numpy as np
@@ -49,6 +50,33 @@ class _Plant:
                      np.zeros(self.ny), np.zeros(self.ny * self.nx), np.zeros(max(n_rho, 1))]
         self._ptrs = [_ptr(a) for a in (self._x, self._u, *self._buf)]
         self._adv = [_ptr(a) for a in (self._x, self._u, self._x1, self._stats)]
+        # the controller's constant matrices for the kernel's li2x loops (row-major copies)
+        Ak, Bv, Ck, Dv = controller.gains()
+        self.nc = controller.n_states
+        self.mats = [np.ascontiguousarray(M, dtype=float) for M in (Ak, Bv, Ck, Dv)]
+        self.Bd = np.zeros((self.nu, max(self.fn.nd, 1)))
+        self.Bd[:, :self.fn.nd] = self.fn.Bd
+        nz = self.nx + self.nc
+        self._z, self._r, self._d = np.zeros(nz), np.zeros(self.ny), np.zeros(max(self.fn.nd, 1))
+        self._dz, self._J = np.zeros(nz), np.zeros((nz, nz))
+        self._loop_args = [*(_ptr(M) for M in self.mats), _ptr(self.Bd),
+                           *(a.ctypes.data for a in (self._z, self._r, self._d))]
+
+    def loop_rhs(self, z, r, d) -> np.ndarray:
+        """z' of the continuous loop, from the kernel (a new array)."""
+        self._z[:], self._r[:] = z, r
+        self._d[:len(d)] = d
+        if self.lib.ref_inj_rhs(self.nc, *self._loop_args, self._dz.ctypes.data) != 1:
+            raise SimulationError(f"the closed loop diverges: its derivatives are not finite at "
+                                  f"the plant state {np.asarray(z)[:self.nx].tolist()}")
+        return self._dz.copy()
+
+    def loop_jac(self, z, r, d) -> np.ndarray:
+        """Its Jacobian (a new array)."""
+        self._z[:], self._r[:] = z, r
+        self._d[:len(d)] = d
+        self.lib.ref_inj_jac(self.nc, *self._loop_args, self._J.ctypes.data)
+        return self._J.copy()
 
     def evaluate(self, x, u_eff):
         """(f, fx, fu, y, hx)."""
@@ -128,6 +156,9 @@ def continuous_reference(plant: Plant, controller, *, reference, disturbance=0.0
         dv = controller.input_jacobian(y) @ hx
         return np.block([[fx + fu @ Dv @ dv, fu @ Ck], [Bv @ dv, Ak]])
 
+    if pl.lib is not None:          # the same loop, evaluated in the kernel
+        rhs_at, jac_at = pl.loop_rhs, pl.loop_jac
+
     breaks = sorted({b for s in refs + dists for b in s.breakpoints(start_time, stop_time)})
     edges = [float(start_time)] + breaks + [float(stop_time)]
     states = np.zeros((len(t_eval), len(z)))
@@ -180,6 +211,9 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
     r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
     d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
     x = ref._initial_plant_state(plant, x0)
+    if pl.lib is not None:
+        return _compiled_sampled_data(plant, controller, pl, grid, r_all, d_all, x, timing,
+                                      rtol, atol, step_size)
     xc = np.zeros(controller.n_states)
     states = np.zeros((n, pl.nx + len(xc)))
     y_rec, u_rec = np.zeros((n, pl.ny)), np.zeros((n, pl.nu))
@@ -207,6 +241,49 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
     stats = {"timing": timing, "step_size": step_size, "engine": pl.engine,
              "plant_method": "Gragg-Bulirsch-Stoer" if pl.lib is not None else "DOP853",
              "rtol": rtol, "atol": atol, "nfev": int(nfev), "wall_time": _time.perf_counter() - wall0}
+    return _result("sampled-data", pl, grid, states, r_all, d_all, y_rec, u_rec, stats,
+                   ref._names(plant, controller))
+
+
+def _compiled_sampled_data(plant, controller, pl: _Plant, grid, r_all, d_all, x, timing, rtol,
+                           atol, step_size):
+    """The sampled-data loop of `sampled_data_reference` in the kernel (ref_inj_sampled_data):
+    the same steps, the zero-order hold of every distinct step computed here once (scipy's
+    expm, as the Python loop); ~40x faster than the loop in Python."""
+    n, nc = len(grid), controller.n_states
+    Ak, Bv, Ck, Dv = pl.mats
+    # the steps of the grid differ in their last bits (t_k = t0 + k h) and the last one may be
+    # shorter: one zero-order hold per step length (to 1e-9 relative), each step its index
+    steps = np.diff(grid)
+    scale = float(np.max(steps)) if len(steps) else 1.0
+    lengths, which = np.unique(np.round(steps / scale, 9), return_inverse=True)
+    first = [int(np.flatnonzero(which == j)[0]) for j in range(len(lengths))]
+    holds = [ref.zoh(Ak, Bv, float(steps[i])) for i in first] or [ref.zoh(Ak, Bv, 1.0)]
+    Phi = np.ascontiguousarray(np.stack([p for p, _ in holds]), dtype=float)
+    Gamma = np.ascontiguousarray(np.stack([g for _, g in holds]), dtype=float)
+    hold_index = np.zeros(max(n, 1), dtype=np.int32)
+    hold_index[:len(which)] = which
+    rr = np.ascontiguousarray(r_all, dtype=float).reshape(n, pl.ny)
+    dd = np.zeros((n, max(pl.fn.nd, 1)))
+    dd[:, :pl.fn.nd] = d_all
+    states = np.zeros((n, pl.nx + nc))
+    y_rec, u_rec, stats = np.zeros((n, pl.ny)), np.zeros((n, pl.nu)), np.zeros(4)
+    code = ctypes.c_int(0)
+    wall0 = _time.perf_counter()
+    k = pl.lib.ref_inj_sampled_data(
+        n, _ptr(np.ascontiguousarray(grid, dtype=float)), _ptr(rr), _ptr(dd),
+        int(timing == "jacobi"), rtol, atol, _ptr(np.ascontiguousarray(x, dtype=float)), nc,
+        _ptr(Phi), _ptr(Gamma), hold_index.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+        _ptr(Ck), _ptr(Dv), _ptr(pl.Bd), _ptr(states), _ptr(y_rec),
+        _ptr(u_rec), _ptr(stats), ctypes.byref(code))
+    if k >= 0:
+        t0, t1 = grid[k], grid[min(k + 1, n - 1)]
+        raise SimulationError(f"sampled-data reference: plant integration failed on "
+                              f"[{t0:g}, {t1:g}] s: the tolerance cannot be met (state "
+                              f"{states[k, :pl.nx].tolist()})")
+    stats = {"timing": timing, "step_size": step_size, "engine": pl.engine,
+             "plant_method": "Gragg-Bulirsch-Stoer", "rtol": rtol, "atol": atol,
+             "nfev": int(stats[0]), "wall_time": _time.perf_counter() - wall0}
     return _result("sampled-data", pl, grid, states, r_all, d_all, y_rec, u_rec, stats,
                    ref._names(plant, controller))
 

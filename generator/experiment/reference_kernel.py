@@ -120,8 +120,26 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
         "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))],
                                  {s: f"y_[{i}]" for i, s in enumerate(ysyms)}),
         "limits": _limits_context(plant, controller),
+        "injection": _injection_context(plant, controller),
     }
     return template("reference/closed_loop.c.j2").render(**context)
+
+
+def _injection_context(plant: Plant, controller) -> dict | None:
+    """li2x (a controller of kind 'injection'): G(y), the antiderivatives of its scheduled gains,
+    and dG/dy as C statements (None for the other classes: their kernel has no injection part)."""
+    if getattr(controller, "kind", None) != "injection":
+        return None
+    ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
+    exprs = []
+    for ch in controller.incremental.channels:
+        e = sp.sympify(ch.antiderivative)
+        exprs.append(e.xreplace({q: ysyms[q.name] for q in e.free_symbols if q.name in ysyms}))
+    names = {q: f"y_[{i}]" for i, q in enumerate(ysyms.values())}
+    grads = [sp.diff(e, q) for e in exprs for q in ysyms.values()]
+    return {"ng": len(exprs),
+            "g_code": _assignments(exprs, [f"g_[{i}]" for i in range(len(exprs))], names),
+            "gy_code": _assignments(grads, [f"gy_[{i}]" for i in range(len(grads))], names)}
 
 
 def _limits_context(plant: Plant, controller: RealizedController) -> dict | None:
@@ -203,6 +221,11 @@ def _load_library(source: str) -> ctypes.CDLL:
         "ref_plant_advance": (i, [dp, dp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp, dp]),
         "ref_plant": (None, [dp, dp, dp, dp, dp, dp, dp, dp]),
     }
+    inj = [i, dp, dp, dp, dp, dp, vp, vp, vp, vp]
+    if hasattr(lib, "ref_inj_sampled_data"):            # the kernel of a li2x controller
+        sigs |= {"ref_inj_sampled_data": (l, [l, dp, dp, dp, i, ctypes.c_double, ctypes.c_double,
+                                              dp, i, dp, dp, ip, dp, dp, dp, dp, dp, dp, dp, ip]),
+                 "ref_inj_rhs": (i, inj), "ref_inj_jac": (i, inj)}
     for name, (res, args) in sigs.items():
         fun = getattr(lib, name)
         fun.restype, fun.argtypes = res, args

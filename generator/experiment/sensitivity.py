@@ -39,7 +39,9 @@ def process_sensitivity(plant: Plant, controller: RealizedController, rho_values
         A, B, C, D = closed_loop(Pe, *controller.state_space(np.atleast_1d(rho)))
         b, d = B[:, ny], D[0, ny]
         n = A.shape[0]
-        T = np.array([C[0] @ np.linalg.solve(si * np.eye(n) - A, b) + d for si in s])
+        # every frequency in one batched solve
+        T = (np.linalg.solve(s[:, None, None] * np.eye(n) - A, np.broadcast_to(
+            b[:, None], (len(s), n, 1)))[:, :, 0] @ C[0]) + d
         stable.append(bool(np.all(np.linalg.eigvals(A).real < 0)))
         T0 = C[0] @ np.linalg.solve(-A, b) + d
         dc.append(float(abs(T0 / _tf_at(plant.wiring.W3[0], np.array([0.0]))[0])))

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .charts import Chart, ColorBar, Panel, Series, render_png, viridis
+from ..experiment.charts import Chart, ColorBar, Panel, Series, render_png, viridis
 from .frozen import FrozenAnalysis
 
 BOUND = (0, 0, 0)

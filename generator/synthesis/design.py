@@ -217,3 +217,57 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
         inc, realized = with_verification(inc, ver)
     t2 = time.perf_counter()
     return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+
+def _design_task(plant: Plant, design: str, preset: str, kwargs: dict):
+    """One design in a worker process of `design_controllers` (a module-level function: picklable)."""
+    import warnings
+
+    # a warning in the worker would be printed there, out of order: it comes back with the result
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = design_controller(plant, design, preset, **kwargs)
+    return result, [(str(w.message), w.category) for w in caught]
+
+
+def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAULT_PRESET, *,
+                       workers: int | None = None, **kwargs) -> dict:
+    """`design_controller` for each of `designs`: {design: (inc, realized, report)} in the order
+    given, the same objects and numbers as one call after the other.
+
+    With more than one design and `workers` != 1 (None: one per core, at most one per design)
+    the designs run in worker processes (forked: the imports are the parent's), the costlier
+    class first (li2x's alternating LMIs): on the 2-core machine the three designs of the
+    built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
+    as it was raised in the worker; its warnings are issued here, in the order of the designs."""
+    import os
+    import warnings
+    from concurrent.futures import ProcessPoolExecutor
+
+    designs = list(designs)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    workers = min(len(designs), cores) if workers is None else min(workers, len(designs))
+    if workers <= 1:
+        return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
+    costly = sorted(designs, key=lambda d: DESIGNS[d].structure != "injection"
+                    if d in DESIGNS else True)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {d: pool.submit(_design_task, plant, d, preset, kwargs) for d in costly}
+        done = {}
+        try:
+            for d in designs:
+                done[d] = futures[d].result()
+        except BaseException:
+            for f in futures.values():
+                f.cancel()
+            raise
+    out = {}
+    for d in designs:
+        result, caught = done[d]
+        for message, category in caught:
+            warnings.warn(message, category, stacklevel=2)
+        out[d] = result
+    return out

@@ -475,6 +475,15 @@ class RealizedInjection:
     def __post_init__(self):
         object.__setattr__(self, "_lambdas", self._g)
 
+    # picklable (generate synthesizes and runs the designs in worker processes): the lambdified
+    # functions are left out and made again from the channels
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in ("_lambdas", "_rows")}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        object.__setattr__(self, "_lambdas", self._g)
+
 
 def _lambdify(args, expr):
     """Plain `math` on floats when it can (10x faster than numpy on scalars), numpy otherwise."""

@@ -8,6 +8,7 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from generator.files import atomic_output, default_file_mode, staged_folder
@@ -60,11 +61,10 @@ def generated(designs, tmp_path_factory):
         built = build_fmus(plant, {"li2": designs.get("li2", check=False)}, root / "fmus")
         simulate(built.plant_fmu, built.controller_fmus["li2"], root / "run", reference="step:0:0.3:0.05",
                  disturbance=0.0, stop_time=0.1, step_size=1e-3, progress=False)
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        fig = plt.figure()
-        _save(fig, root / "figure.png")
+        from generator.experiment.charts import Chart, Panel, Series, render_png
+        chart = Chart(panels=(Panel(series=(Series(np.arange(3.0), np.arange(3.0)),)),),
+                      width=200, height=150)
+        _save(render_png(chart), root / "figure.png")
         common = dict(fmus_dir=root / "fmus", model="duffing", design="li2", reference="step:0:0.3:0.05",
                       disturbance=0.0, stop_time=0.1, step_size=1e-3)
         files = {"plant FMU": built.plant_fmu, "controller FMU": built.controller_fmus["li2"],

@@ -475,3 +475,54 @@ def test_without_a_c_compiler_auto_falls_back_to_python(monkeypatch):
     assert ref.stats["engine"].startswith("python (no compiled kernel: no C compiler")
     with pytest.raises(SimulationError, match="reference kernel: no C compiler"):
         sampled_data_reference(plant, pi_controller(), engine="compiled", **kw)
+
+
+# ------------------------------------------------------------------------------------------
+# li2x (reference_injection.py): the loops in the kernel against the loops in Python
+# ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("timing", ["gauss-seidel", "jacobi"])
+def test_li2x_sampled_data_kernel_equals_the_python_loop(designs, duffing, timing):
+    """The kernel's li2x loop (ref_inj_sampled_data) against the loop in Python (scipy's DOP853
+    between samples, lambdified G): the same trajectory to the plant integrators' tolerance,
+    over a horizon whose last step is shorter (a second zero-order hold)."""
+    from generator.experiment import reference_injection as ri
+
+    _, controller, _ = designs.get("li2x", check=False)
+    kw = dict(reference="step:0:0.3:0.3", disturbance=6.0, stop_time=1.2005, step_size=1e-3,
+              timing=timing)
+    a = ri.sampled_data_reference(duffing, controller, engine="compiled", **kw)
+    b = ri.sampled_data_reference(duffing, controller, engine="python", **kw)
+    assert a.stats["engine"] == "compiled" and b.stats["engine"] == "python"
+    assert len(a.time) == 1202 and a.time[-1] == pytest.approx(1.2005)
+    assert np.max(np.abs(a.y - b.y)) <= 1e-11 * max(1.0, np.max(np.abs(b.y)))
+    assert np.max(np.abs(a.u - b.u)) <= 1e-9 * max(1.0, np.max(np.abs(b.u)))
+    assert np.max(np.abs(a.xc - b.xc)) <= 1e-9 * max(1.0, np.max(np.abs(b.xc)))
+
+
+def test_li2x_continuous_kernel_equals_the_python_loop(designs, duffing):
+    """The li2x continuous loop's right-hand side and Jacobian from the kernel (ref_inj_rhs,
+    ref_inj_jac) give LSODA the trajectory of the Python functions, within its tolerance."""
+    from generator.experiment import reference_injection as ri
+
+    _, controller, _ = designs.get("li2x", check=False)
+    kw = dict(reference="step:0:0.3:0.3", disturbance=6.0, stop_time=1.5,
+              t_eval=np.linspace(0.0, 1.5, 151))
+    a = ri.continuous_reference(duffing, controller, engine="compiled", **kw)
+    b = ri.continuous_reference(duffing, controller, engine="python", **kw)
+    assert a.stats["engine"] == "compiled" and b.stats["engine"] == "python"
+    assert np.max(np.abs(a.y - b.y)) <= 1e-8 * max(1.0, np.max(np.abs(b.y)))
+    assert np.max(np.abs(a.u - b.u)) <= 1e-6 * max(1.0, np.max(np.abs(b.u)))
+    pl = ri._Plant(duffing, controller, "compiled")
+    z = np.array([0.2, -0.4, *np.linspace(0.1, 0.5, controller.n_states)])
+    r, d = np.array([0.3]), np.array([6.0])
+    fn = ri._Plant(duffing, controller, "python")
+    Ak, Bv, Ck, Dv = controller.gains()
+    v = controller.input_map(r, fn.output(z[:2]))
+    f = fn.evaluate(z[:2], Ck @ z[2:] + Dv @ v + fn.fn.Bd @ d)[0]
+    np.testing.assert_allclose(pl.loop_rhs(z, r, d), np.concatenate([f, Ak @ z[2:] + Bv @ v]),
+                               rtol=1e-12, atol=1e-12)
+    eps = 1e-7
+    fd = np.column_stack([(pl.loop_rhs(z + eps * e, r, d) - pl.loop_rhs(z - eps * e, r, d))
+                          / (2 * eps) for e in np.eye(len(z))])
+    np.testing.assert_allclose(pl.loop_jac(z, r, d), fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))

@@ -1,4 +1,4 @@
-"""Line and scatter charts drawn straight to PNG with Pillow (the report's frozen-rho figures).
+"""Line and scatter charts drawn straight to PNG with Pillow (the experiment's and the report's figures).
 
 matplotlib spends ~0.1 s per axes on tick and text artists; the report draws 18 axes, which
 made the page miss its 2 s. These charts are drawn by Pillow's C line and text primitives at
