@@ -109,7 +109,11 @@ def format_summary(s: dict) -> str:
                      f"{_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
                      f"{_f(k['max_ratio_all']):>9} {k['count_rho_in_P_above_gamma']:>12}")
     sd = s.get("sampled_data_norm")
-    if sd:
+    if sd and sd.get("sampled_design"):
+        lines.append(f"sampled-data design at h = {sd['h']:g} s: gamma {sd['max']:.4g} bounds the held "
+                     f"ratios (any rho_n in P); the deployed controller's frozen-rho lifted norm "
+                     f"{sd['frozen_lifted_norm']:.4g} at rho = {sd['at_rho']}")
+    elif sd:
         lines.append(f"sampled-data norm at h = {sd['h']:g} s (frozen rho, FMU's ZOH; bound of the "
                      f"held ratios at frozen rho): max {sd['max']:.4g} at rho = {sd['at_rho']}")
     for text in (s.get("verdict") or {}).get("not_guaranteed", {}).values():

@@ -260,6 +260,58 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
             "sampled_data_norm": sd, "text": text}
 
 
+def sampled_design_verdict(design: str, gamma: float, rows: Sequence[Mapping], search: dict | None,
+                           sampled: Mapping, kind: str = "velocity") -> dict:
+    """The verdict of a `--sampled` design (synthesis/sampled.py): gamma bounds the HELD ratio of
+    its kind (the loop the FMU runs: u held, exact energy) for any rho_n in P, so every held
+    ratio in scope (campaign + search) is judged against gamma; the interpolated ratio (the
+    continuous-time loop with u interpolated, which this controller is not designed for) is
+    reported beside it."""
+    unit = "pairs" if kind == "incremental" else "runs"
+    vel = [r for r in rows if r["kind"] == kind and r.get("complete")
+           and _finite_number(r.get("ratio"))]
+    applying = [r for r in vel if r.get("guarantee_applies")]
+    held = [(r["ratio"], r) for r in applying]
+    interp = [r["ratio_u_interpolated"] for r in applying
+              if _finite_number(r.get("ratio_u_interpolated"))]
+    s_in = bool(search and search.get("best_ratio") is not None and search.get("best_rho_in_P")
+                and search.get("kind", kind) == kind)
+    if s_in:
+        held.append((search.get("best_ratio_held", search["best_ratio"]), {"source": "search", **search}))
+        if _finite_number(search.get("best_ratio_u_interpolated")):
+            interp.append(search["best_ratio_u_interpolated"])
+    top = max(held, key=lambda p: p[0], default=None)
+    exceeded, parts = [], []
+    h = sampled["h"]
+    if top is not None:
+        ok = top[0] <= gamma * (1 + GAMMA_RTOL)
+        parts.append(f"{kind}, u held (the sampled-data loop at h = {h:g} s, the guarantee): max "
+                     f"{top[0]:.4g} = {top[0] / gamma:.3f} gamma over {len(applying)} {unit} in "
+                     f"scope{' + search' if s_in else ''} ({'respects' if ok else 'EXCEEDS'} gamma)")
+        if not ok:
+            exceeded.append(f"gamma exceeded by {top[0] / gamma - 1:+.1%} by a held {kind} ratio; "
+                            f"{_cause(top[1])}")
+    else:
+        parts.append(f"no {kind} run with rho in P: nothing judged")
+    if interp:
+        parts.append(f"u interpolated (not the loop this controller is designed for): max "
+                     f"{max(interp):.4g} = {max(interp) / gamma:.3f} gamma")
+    if sampled.get("frozen_lifted_norm"):
+        parts.append(f"frozen-rho lifted norm of the deployed controller {sampled['frozen_lifted_norm']:.4g}")
+    respects = not exceeded and top is not None
+    head = (f"{design} (gamma = {gamma:.4g}, sampled-data design at h = {h:g} s, {kind} bound for "
+            f"any sequence rho_n in P): the measured held {kind} ratio "
+            f"{'respects' if respects else 'EXCEEDS' if exceeded else 'was not measured against'} "
+            f"gamma (tolerance {GAMMA_RTOL:.0%})")
+    return {"respects_gamma": respects, "passed": respects, "guarantee_tested": top is not None,
+            "exceeded": exceeded,
+            "max_velocity_ratio_u_interpolated": max(interp) if interp else None,
+            "max_velocity_ratio_held": top[0] if top else None,
+            "max_velocity_ratio_held_frozen_rho": None,
+            "sampled_data_norm": gamma, "sampled_design": True,
+            "text": head + "; " + "; ".join(parts + exceeded)}
+
+
 def _cause(row: Mapping) -> str:
     """The measured cause of an excess: sampling share, rate of rho, rho leaving P."""
     held, interp = row.get("ratio") or row.get("best_ratio_held"), \

@@ -49,6 +49,7 @@ from .report import (
     CampaignSummary,
     campaign_columns,
     campaign_rows,
+    sampled_design_verdict,
     summarize_kind,
     velocity_rows,
     velocity_verdict,
@@ -251,7 +252,11 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None:
         engine_check = engine_difference(engine, cfg, worst)
         worst["summary"]["engine_check"] = engine_check
-    if inputs.guarantee_kinds == ("velocity",):
+    if (inputs.sampled or {}).get("sampled_design"):
+        # --sampled (issue 17): gamma bounds the held ratios of the loop the FMU runs
+        decision = sampled_design_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                          inputs.sampled, kind=inputs.guarantee_kinds[0])
+    elif inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
     elif inputs.guarantee_kinds == ("gain",) and inputs.sampled:

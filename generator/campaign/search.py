@@ -206,8 +206,12 @@ def search_seeds(cfg, rows, specs, kind: str) -> list[tuple[np.ndarray, int, int
 
 
 def velocity_bounds(inputs: CampaignInputs) -> tuple[float, float]:
-    """(gamma, the sampled-data norm at the campaign's step): the velocity search's scales."""
+    """(gamma, the sampled-data norm at the campaign's step): the velocity search's scales; a
+    `--sampled` design guarantees the held ratio against gamma: (inf, gamma), the search then
+    targets the held ratio alone."""
     sd = (inputs.sampled or {}).get("max")
+    if (inputs.sampled or {}).get("sampled_design"):
+        return math.inf, float(inputs.gamma)
     return float(inputs.gamma), float(sd if sd else inputs.gamma)
 
 

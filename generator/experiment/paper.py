@@ -149,7 +149,8 @@ def paper_figures(plant: Plant, plan: ExperimentPlan, controllers: Mapping[str, 
                                   title=f"Control input with a constant {dist:g} N input "
                                         f"disturbance", ylabel="control input $u$ [N]"))
     for name, ctrl in controllers.items():
-        if ctrl.design.incremental:
+        # (a --sampled controller has no continuous frozen-rho counterpart)
+        if ctrl.design.incremental or getattr(ctrl, "kind", None) == "sampled":
             continue
         inc = ctrl.incremental
         rhos = np.linspace(inc.lower[0], inc.upper[0], 5)

@@ -212,7 +212,8 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
 
 
 def references_for(controller):
-    """(sampled_data_reference, continuous_reference) of the controller's class."""
+    """(sampled_data_reference, continuous_reference) of the controller's class (a `--sampled`
+    controller's: reference_sampled.py, runs.py picks it)."""
     if getattr(controller, "kind", None) == "injection":
         return sampled_data_reference, continuous_reference
     return ref.sampled_data_reference, ref.continuous_reference

@@ -28,6 +28,8 @@ from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of
 from .reference import compare
 from .reference_injection import references_for
+from .reference_sampled import NO_CONTINUOUS
+from .reference_sampled import sampled_data_reference as sampled_design_reference
 from .scenario import WINDOW
 
 
@@ -132,13 +134,18 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
-        sampled_data_reference, continuous_reference = references_for(controller)
+        if getattr(controller, "kind", None) == "sampled":    # --sampled: no continuous one
+            sampled_data_reference, continuous_reference = sampled_design_reference, None
+        else:
+            sampled_data_reference, continuous_reference = references_for(controller)
         sampled = sampled_data_reference(plant, controller, reference=ref_list,
                                          disturbance=dist_list, stop_time=stop_time,
                                          step_size=step_size, timing=mode)
         report["wall_time"]["sampled_data_reference"] = _time.perf_counter() - t1
         report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
-        if continuous:
+        if continuous and continuous_reference is None:       # a --sampled controller
+            report["continuous_reference_note"] = NO_CONTINUOUS
+        elif continuous:
             t2 = _time.perf_counter()
             try:
                 cont = continuous_reference(plant, controller, reference=ref_list,

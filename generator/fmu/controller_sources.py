@@ -281,8 +281,90 @@ def injection_context(controller, plant: Plant, model_source: str | None = None)
     return component, table
 
 
+def _c_stack(stack) -> str:
+    """A C initializer for a 3-D array (K, rows, cols)."""
+    return "{\n" + ",\n".join(c_matrix(M) for M in np.asarray(stack, float)) + "\n}"
+
+
+def sampled_context(controller, plant: Plant, model_source: str | None = None) -> tuple[dict, VariableTable]:
+    """Template context and variables of a `--sampled` controller FMU (synthesis/sampled.py,
+    cores/controller_sampled.c.j2): the variables of controller_context (r, y, u, rho,
+    rho_clipped, the initial states), the Chebyshev coefficients of the delta-form matrices."""
+    from ..synthesis.sampled import multi_indices
+    inc = controller.incremental
+    where = f"controller {inc.design.name}"
+    if plant.input_limits:
+        raise BuildError(f"{plant.source}: field 'inputs.{next(iter(plant.input_limits))}': actuator "
+                         f"limits are not implemented for a --sampled controller")
+    n_k, n_e, n_u, n_rho = inc.order, len(inc.input_names), len(inc.output_names), inc.n_rho
+    n_x = controller.n_states
+    reject_clashes(where, [*inc.input_names, *inc.output_names, *inc.scheduling_names],
+                    controller_generated_names(inc.input_names, n_x))
+    units, starts = _units_and_starts(plant)
+    map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
+    table = VariableTable()
+    measured = []
+    for name in inc.input_names:
+        rname = reference_input_name(name, n_e)
+        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
+                         unit=units.get(name, ""), description=f"reference for {name}")
+        measured.append(dict(name=name, c_local=c_local(name, where), used=name in map_symbols,
+                             r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
+    law = ("u_prev + Ck(rho) v + Dk(rho) (e - e_prev), e = r - y" if inc.velocity
+           else "Ck(rho) x + Dk(rho) (r - y)")
+    _, controls = _measured_and_control_variables(table, measured, inc.output_names, units, starts, law)
+    names = {m["name"]: m["c_local"] for m in measured}
+    rho = []
+    for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
+        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      dependencies=deps,
+                      description=f"scheduling variable {name} = {expr} (raw value; the controller uses it "
+                                  f"clipped to [{inc.lower[i]:g}, {inc.upper[i]:g}])")
+        rho.append(dict(name=name, c_name=v.c_name,
+                        expression=c_expression(expr, names, f"{where}: scheduling map of {name}")))
+    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
+              description="number of communication steps with a scheduling value outside its range")
+    xk_start = []
+    for i, label in enumerate(controller.state_labels()):
+        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed",
+                      initial="exact", start=0.0, description=f"initial controller state {label}")
+        xk_start.append(dict(c_name=v.c_name))
+    fit = inc.fit
+    index = multi_indices(n_rho, fit.degree)
+    lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
+    upper = [c_double(v) for v in np.atleast_1d(inc.upper)] or ["0.0"]
+    experiment = dict(experiment_of(plant), step=inc.step_size)
+    form = ("velocity form on the difference operator" if inc.velocity else "discrete-time LPV "
+            "controller dK")
+    component = dict(
+        title=f"{plant.name} {inc.design.name} controller (sampled-data design, h = {inc.step_size:g} s)",
+        model_identifier=model_identifier(f"{plant.name}_{inc.design.name}_controller"),
+        header_lines=controller_header_lines(
+            controller, f"Component: sampled-data controller ({form}) for the plant '{plant.name}'",
+            model_source or plant.source),
+        description=(f"{plant.name} {inc.design.name} controller, sampled-data design at h = "
+                     f"{inc.step_size:g} s (runs at that step only), preset {inc.preset}, gamma = "
+                     f"{inc.gamma:.6g}; guarantee: {inc.guarantee.text()}"),
+        experiment=experiment,
+        identity={"model": plant.name, "modelSha256": plant.sha256,
+                  "design": inc.design.name, "controllerSha256": inc.sha256},
+        n_k=n_k, n_e=n_e, n_u=n_u, n_rho=n_rho, n_x=n_x, n_basis=len(index), degree=fit.degree,
+        velocity=inc.velocity, h=c_double(inc.step_size),
+        Ak=_c_stack(fit.coefficients["Ak"]), Bk=_c_stack(fit.coefficients["Bk"]),
+        Ck=_c_stack(fit.coefficients["Ck"]), Dk=_c_stack(fit.coefficients["Dk"]),
+        index="{" + ", ".join("{" + (", ".join(map(str, k)) if k else "0") + "}" for k in index) + "}",
+        measured=measured, measured_used=any(m["used"] for m in measured), controls=controls,
+        rho=rho, xk_start=xk_start, rho_lower=", ".join(lower), rho_upper=", ".join(upper),
+        rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""')
+    return component, table
+
+
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = DEFAULT_FMI_VERSION,
                                 model_source: str | None = None) -> FmuSources:
+    if getattr(controller, "kind", None) == "sampled":         # --sampled (synthesis/sampled.py)
+        component, table = sampled_context(controller, plant, model_source)
+        return render_component("controller_sampled.c.j2", component, table, fmi_version)
     if getattr(controller, "kind", None) == "injection":       # li2x
         component, table = injection_context(controller, plant, model_source)
         return render_component("controller_injection.c.j2", component, table, fmi_version,

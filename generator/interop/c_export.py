@@ -139,6 +139,9 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
     if getattr(realized.incremental.design, "structure", "") == "injection":
         raise ExportError(f"{json_path}: the C export covers the l2 and li2 designs; "
                           f"'{realized.incremental.design.name}' is not exported yet")
+    if getattr(realized, "kind", None) == "sampled":
+        raise ExportError(f"{json_path}: a --sampled controller (a difference equation at its "
+                          f"step h) is not exported to C yet; its FMU and JSON carry it")
     limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
     if realized.incremental.design.name != design:
         raise ExportError(f"{json_path}: holds the design '{realized.incremental.design.name}', not '{design}'")

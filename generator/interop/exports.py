@@ -38,6 +38,9 @@ def export_mat(out_path: str | Path, loop) -> Path:
         raise ExportError(f"{loop.controller_json}: not found; the .mat export reads the "
                           f"controller JSON written by 'lpvfmu generate'")
     incremental, realized = load_controller_json(loop.controller_json)
+    if getattr(realized, "kind", None) == "sampled":
+        raise ExportError(f"{loop.controller_json}: a --sampled controller (a difference equation "
+                          f"at its step h) is not exported to .mat yet; its FMU and JSON carry it")
     check_controller_record(inspect_fmu(loop.controller, "controller"),
                             json.loads(loop.controller_json.read_text(encoding="utf-8")),
                             loop.controller_json)

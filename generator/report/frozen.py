@@ -204,6 +204,10 @@ def conditioning(data: dict) -> dict:
     digits Ak and Ck lose; X and Y's condition numbers say how far the Lyapunov matrices are
     from singular."""
     d = data.get("decision")
+    if data.get("sampled"):         # --sampled: constant X, Y (synthesis/sampled.py)
+        X, Y = (np.array(d[k], dtype=float) for k in ("X", "Y"))
+        return {name: {"cond": float(np.linalg.cond(M)), "rho": None}
+                for name, M in (("I - YX", np.eye(len(X)) - Y @ X), ("X", X), ("Y", Y))}
     if d is None:                   # li2x: constant X, Y; its realization divides by nothing
         j = data.get("injection") or {}
         return {name: {"cond": float(np.linalg.cond(np.array(j[name], dtype=float))), "rho": None}

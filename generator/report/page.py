@@ -160,11 +160,12 @@ def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, 
     checks = [{"state": _MARK.get(c["state"], c["state"]), "name": c["check"],
                "measured": c["measured"]} for c in ver.get("checks", [])]
     cond = conditioning(data)
-    a = analyse(data)
     y_unit, u_unit = _units(plant)
     stem = f"{rec.model}_{rec.design}"
     what = f"{rec.model}, design {rec.design} (gamma = {rec.gamma:.4g})"
-    pngs = [(f"{stem}_sensitivities.png", sensitivity_figure(
+    # a --sampled controller exists at its step h only: no continuous frozen-rho figures
+    a = None if data.get("sampled") else analyse(data)
+    pngs = [] if a is None else [(f"{stem}_sensitivities.png", sensitivity_figure(
                 a, f"{what}: closed-loop channels at frozen rho", y_unit=y_unit, u_unit=u_unit)),
             (f"{stem}_controller_bode.png", bode_figure(
                 a, f"{what}: frozen controller dK(rho)", y_unit=y_unit, u_unit=u_unit)),
@@ -190,8 +191,8 @@ def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, 
                          for k, v in cond.items()],
         "fastest_pole": num(ver.get("fastest_pole"), ".4g"),
         "fastest_pole_rho": ", ".join(f"{r:.3g}" for r in ver.get("fastest_pole_rho") or []),
-        "frozen_points": ", ".join("(" + ", ".join(f"{r:.3g}" for r in p.rho) + ")"
-                                   for p in a.points),
+        "frozen_points": "" if a is None else ", ".join(
+            "(" + ", ".join(f"{r:.3g}" for r in p.rho) + ")" for p in a.points),
         "figures": [_figure(png, alt, f"{DESIGN_FOLDER}/{name}")
                     for (name, png), alt in zip(pngs, alts)],
     }
