@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Mapping, Sequence
@@ -339,10 +340,36 @@ COLORS = {"inside": "#0072BD", "outside": "#D95319", "gamma": "k", "search": "#7
           "a": "#0072BD", "b": "#D95319"}
 
 
-def _save(fig, path: Path) -> Path:
+def warm_up_figures() -> threading.Thread:
+    """Import matplotlib and draw a throw-away figure with the fonts and the mathtext the
+    campaign's figures use, in a thread, while the runs go on (their loops run without the
+    GIL): the first figure otherwise pays for it after the last run. Join before plotting."""
+    def draw():
+        try:
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=(2.0, 1.5))
+            ax = fig.subplots()
+            ax.plot([0.0, 1.0], [0.0, 1.0], label=r"$\rho$ in P, $\gamma$, $H_\infty$")
+            ax.set_xlabel(r"$\|z\|_2 / \|w\|_2$")
+            ax.legend(fontsize=7)
+            fig.tight_layout()
+            _save(fig, None)
+        except Exception:       # only a head start: the figures report their own errors
+            pass
+
+    thread = threading.Thread(target=draw, name="lpvfmu-figures-warm-up", daemon=True)
+    thread.start()
+    return thread
+
+
+def _save(fig, path: Path | None) -> Path | None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
+    if path is None:            # the warm-up: drawn, not kept
+        fig.savefig(io.BytesIO(), format="png", dpi=120)
+        return None
     with atomic_output(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=120)
     return path
@@ -393,10 +420,26 @@ def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *
     return _save(fig, path)
 
 
+def _with_unit(text: str, names, units: Mapping[str, str]) -> str:
+    """'text [unit]' when every one of `names` has that unit (else the units per name)."""
+    found = [units.get(n) or "" for n in names]
+    if found and len(set(found)) == 1 and found[0]:
+        return f"{text} [{found[0]}]"
+    if any(found):
+        return f"{text} [" + ", ".join(f"{n}: {u or '-'}" for n, u in zip(names, found)) + "]"
+    return text
+
+
 def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
-                    output_names, control_names, scheduling_names) -> Path:
-    """y (with r), u and rho (P shaded) of the worst case's runs a (and b)."""
+                    output_names, control_names, scheduling_names,
+                    units: Mapping[str, str] | None = None,
+                    scheduling_maps: Sequence[str] | None = None) -> Path:
+    """y (with r), u and rho (P shaded) of the worst case's runs a (and b); units: the model's
+    unit per output and control input name, scheduling_maps: rho_k = map(y) as text (rho's
+    unit is its map's)."""
     from matplotlib.figure import Figure
+
+    units = dict(units or {})
 
     t = traj["time"]
     members = [m for m in ("a", "b") if m in traj]
@@ -424,11 +467,13 @@ def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
                          label=f"{name}_a - {name}_b")
             axes[3].plot(t, a["r"][:, i] - b["r"][:, i], color="k", lw=0.9, ls="--",
                          label="r_a - r_b")
-        axes[3].set_ylabel("difference a - b")
+        axes[3].set_ylabel(_with_unit("difference a - b", output_names, units))
         axes[2].set_xlabel("")
-    axes[0].set_ylabel("output")
-    axes[1].set_ylabel("control input")
-    axes[2].set_ylabel(r"scheduling $\rho$")
+    axes[0].set_ylabel(_with_unit("output", output_names, units))
+    axes[1].set_ylabel(_with_unit("control input", control_names, units))
+    axes[2].set_ylabel("scheduling " + (", ".join(f"{n} = {m}" for n, m in
+                                                  zip(scheduling_names, scheduling_maps))
+                                        if scheduling_maps else "rho"))
     axes[-1].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
