@@ -289,7 +289,8 @@ def _compiled_sampled_data(plant, controller, pl: _Plant, grid, r_all, d_all, x,
 
 
 def references_for(controller):
-    """(sampled_data_reference, continuous_reference) of the controller's class."""
+    """(sampled_data_reference, continuous_reference) of the controller's class (a `--sampled`
+    controller's: reference_sampled.py, runs.py picks it)."""
     if getattr(controller, "kind", None) == "injection":
         return sampled_data_reference, continuous_reference
     return ref.sampled_data_reference, ref.continuous_reference
