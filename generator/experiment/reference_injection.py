@@ -50,10 +50,13 @@ class _Plant:
                      np.zeros(self.ny), np.zeros(self.ny * self.nx), np.zeros(max(n_rho, 1))]
         self._ptrs = [_ptr(a) for a in (self._x, self._u, *self._buf)]
         self._adv = [_ptr(a) for a in (self._x, self._u, self._x1, self._stats)]
-        # the controller's constant matrices for the kernel's li2x loops (row-major copies)
-        Ak, Bv, Ck, Dv = controller.gains()
+        # the controller's constant matrices for the kernel's li2x loops (row-major copies);
+        # reference_sampled.py uses the plant's functions alone
         self.nc = controller.n_states
-        self.mats = [np.ascontiguousarray(M, dtype=float) for M in (Ak, Bv, Ck, Dv)]
+        self.mats = None
+        if getattr(controller, "kind", None) != "injection":
+            return
+        self.mats = [np.ascontiguousarray(M, dtype=float) for M in controller.gains()]
         self.Bd = np.zeros((self.nu, max(self.fn.nd, 1)))
         self.Bd[:, :self.fn.nd] = self.fn.Bd
         nz = self.nx + self.nc
