@@ -261,6 +261,58 @@ def velocity_verdict(design: str, gamma: float, rows: Sequence[Mapping], search:
             "sampled_data_norm": sd, "text": text}
 
 
+def sampled_design_verdict(design: str, gamma: float, rows: Sequence[Mapping], search: dict | None,
+                           sampled: Mapping, kind: str = "velocity") -> dict:
+    """The verdict of a `--sampled` design (synthesis/sampled.py): gamma bounds the HELD ratio of
+    its kind (the loop the FMU runs: u held, exact energy) for any rho_n in P, so every held
+    ratio in scope (campaign + search) is judged against gamma; the interpolated ratio (the
+    continuous-time loop with u interpolated, which this controller is not designed for) is
+    reported beside it."""
+    unit = "pairs" if kind == "incremental" else "runs"
+    vel = [r for r in rows if r["kind"] == kind and r.get("complete")
+           and _finite_number(r.get("ratio"))]
+    applying = [r for r in vel if r.get("guarantee_applies")]
+    held = [(r["ratio"], r) for r in applying]
+    interp = [r["ratio_u_interpolated"] for r in applying
+              if _finite_number(r.get("ratio_u_interpolated"))]
+    s_in = bool(search and search.get("best_ratio") is not None and search.get("best_rho_in_P")
+                and search.get("kind", kind) == kind)
+    if s_in:
+        held.append((search.get("best_ratio_held", search["best_ratio"]), {"source": "search", **search}))
+        if _finite_number(search.get("best_ratio_u_interpolated")):
+            interp.append(search["best_ratio_u_interpolated"])
+    top = max(held, key=lambda p: p[0], default=None)
+    exceeded, parts = [], []
+    h = sampled["h"]
+    if top is not None:
+        ok = top[0] <= gamma * (1 + GAMMA_RTOL)
+        parts.append(f"{kind}, u held (the sampled-data loop at h = {h:g} s, the guarantee): max "
+                     f"{top[0]:.4g} = {top[0] / gamma:.3f} gamma over {len(applying)} {unit} in "
+                     f"scope{' + search' if s_in else ''} ({'respects' if ok else 'EXCEEDS'} gamma)")
+        if not ok:
+            exceeded.append(f"gamma exceeded by {top[0] / gamma - 1:+.1%} by a held {kind} ratio; "
+                            f"{_cause(top[1])}")
+    else:
+        parts.append(f"no {kind} run with rho in P: nothing judged")
+    if interp:
+        parts.append(f"u interpolated (not the loop this controller is designed for): max "
+                     f"{max(interp):.4g} = {max(interp) / gamma:.3f} gamma")
+    if sampled.get("frozen_lifted_norm"):
+        parts.append(f"frozen-rho lifted norm of the deployed controller {sampled['frozen_lifted_norm']:.4g}")
+    respects = not exceeded and top is not None
+    head = (f"{design} (gamma = {gamma:.4g}, sampled-data design at h = {h:g} s, {kind} bound for "
+            f"any sequence rho_n in P): the measured held {kind} ratio "
+            f"{'respects' if respects else 'EXCEEDS' if exceeded else 'was not measured against'} "
+            f"gamma (tolerance {GAMMA_RTOL:.0%})")
+    return {"respects_gamma": respects, "passed": respects, "guarantee_tested": top is not None,
+            "exceeded": exceeded,
+            "max_velocity_ratio_u_interpolated": max(interp) if interp else None,
+            "max_velocity_ratio_held": top[0] if top else None,
+            "max_velocity_ratio_held_frozen_rho": None,
+            "sampled_data_norm": gamma, "sampled_design": True,
+            "text": head + "; " + "; ".join(parts + exceeded)}
+
+
 def _cause(row: Mapping) -> str:
     """The measured cause of an excess: sampling share, rate of rho, rho leaving P."""
     held, interp = row.get("ratio") or row.get("best_ratio_held"), \
@@ -368,10 +420,26 @@ def plot_ratio_distribution(rows: Sequence[Mapping], gamma: float, path: Path, *
     return _save(fig, path)
 
 
+def _with_unit(text: str, names, units: Mapping[str, str]) -> str:
+    """'text [unit]' when every one of `names` has that unit (else the units per name)."""
+    found = [units.get(n) or "" for n in names]
+    if found and len(set(found)) == 1 and found[0]:
+        return f"{text} [{found[0]}]"
+    if any(found):
+        return f"{text} [" + ", ".join(f"{n}: {u or '-'}" for n, u in zip(names, found)) + "]"
+    return text
+
+
 def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
-                    output_names, control_names, scheduling_names) -> Path:
-    """y (with r), u and rho (P shaded) of the worst case's runs a (and b)."""
+                    output_names, control_names, scheduling_names,
+                    units: Mapping[str, str] | None = None,
+                    scheduling_maps: Sequence[str] | None = None) -> Path:
+    """y (with r), u and rho (P shaded) of the worst case's runs a (and b); units: the model's
+    unit per output and control input name, scheduling_maps: rho_k = map(y) as text (rho's
+    unit is its map's)."""
     from matplotlib.figure import Figure
+
+    units = dict(units or {})
 
     t = traj["time"]
     members = [m for m in ("a", "b") if m in traj]
@@ -399,11 +467,13 @@ def plot_worst_case(traj: Mapping, lower, upper, path: Path, *, title: str,
                          label=f"{name}_a - {name}_b")
             axes[3].plot(t, a["r"][:, i] - b["r"][:, i], color="k", lw=0.9, ls="--",
                          label="r_a - r_b")
-        axes[3].set_ylabel("difference a - b")
+        axes[3].set_ylabel(_with_unit("difference a - b", output_names, units))
         axes[2].set_xlabel("")
-    axes[0].set_ylabel("output")
-    axes[1].set_ylabel("control input")
-    axes[2].set_ylabel(r"scheduling $\rho$")
+    axes[0].set_ylabel(_with_unit("output", output_names, units))
+    axes[1].set_ylabel(_with_unit("control input", control_names, units))
+    axes[2].set_ylabel("scheduling " + (", ".join(f"{n} = {m}" for n, m in
+                                                  zip(scheduling_names, scheduling_maps))
+                                        if scheduling_maps else "rho"))
     axes[-1].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
