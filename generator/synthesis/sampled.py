@@ -69,7 +69,7 @@ from ..lpv.genplant import GeneralizedPlant
 from .guarantee import Guarantee, SampledDataFigure, _seconds, _vector
 from .hinf import closed_loop
 from .lifting import discrete_hinf_norm, lift_generalized_plant
-from .lmi import CLARABEL_SETTINGS
+from .lmi import CLARABEL_SETTINGS, PILOT_SETTINGS
 from .options import SynthesisOptions, default_grid_points
 from .verify import Check
 
@@ -301,7 +301,7 @@ def _solve_lmis(plants, points, lower, upper, degree, options: SynthesisOptions,
     Dhs = [cp.Variable((nu, ny)) for _ in range(K)]
     scale = max(1.0, max(np.abs(P["A"]).max() for P in plants))
     eps = STRICTNESS * scale
-    constraints = []
+    cones = []                        # each >= 0
     for P, rho in zip(plants, points):
         b = chebyshev_basis(rho, lower, upper, degree)
         Ah = sum(float(bj) * V for bj, V in zip(b, Ahs))
@@ -309,16 +309,35 @@ def _solve_lmis(plants, points, lower, upper, degree, options: SynthesisOptions,
         Ch = sum(float(bj) * V for bj, V in zip(b, Chs))
         Dh = sum(float(bj) * V for bj, V in zip(b, Dhs))
         M = delta_brl(P, X, Y, Ah, Bh, Ch, Dh, gamma, h)
-        constraints.append(-M - eps * np.eye(M.shape[0]) >> 0)
+        cones.append(-M - eps * np.eye(M.shape[0]))
     beta = options.coupling
-    constraints.append(cp.bmat([[X, beta * np.eye(n)], [beta * np.eye(n), Y]]) >> 0)
-    prob = cp.Problem(cp.Minimize(gamma), constraints)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
-        except cp.error.SolverError as exc:
-            raise SynthesisError(f"{where}: the LMI solver (clarabel) failed: {exc}") from None
+    cones.append(cp.bmat([[X, beta * np.eye(n)], [beta * np.eye(n), Y]]))
+
+    def solve(scalings, settings):
+        constraints = [(F if d is None else cp.multiply(np.outer(d, d), F)) >> 0
+                       for F, d in zip(cones, scalings)]
+        prob = cp.Problem(cp.Minimize(gamma), constraints)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                prob.solve(solver=cp.CLARABEL, **settings)
+            except cp.error.SolverError as exc:
+                raise SynthesisError(f"{where}: the LMI solver (clarabel) failed: {exc}") from None
+        return prob
+
+    # a pilot solve (loose tolerance) measures the scale of every LMI's rows; the final solve
+    # sees each LMI congruence-scaled to a unit diagonal near the optimum (as lmi.py does:
+    # without it gamma came out 3.6x too high at h = 30 us, where the weight pole of 8e4 rad/s
+    # reappears in the delta form)
+    pilot = solve([None] * len(cones), PILOT_SETTINGS)
+    scalings = [None] * len(cones)
+    if pilot.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.USER_LIMIT) and X.value is not None:
+        scalings = []
+        for F in cones:
+            diag = np.abs(np.diagonal(F.value))
+            top = diag.max()
+            scalings.append(None if not top > 0 else 1.0 / np.sqrt(np.maximum(diag, 1e-10 * top)))
+    prob = solve(scalings, CLARABEL_SETTINGS)
     if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         raise InfeasibleError(f"{where}: the sampled-data LMI problem is infeasible (solver "
                               f"status '{prob.status}'): no controller at this step size achieves "
