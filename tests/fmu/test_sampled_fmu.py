@@ -99,3 +99,27 @@ def test_description_says_sampled_and_claims_no_incremental_gain(sampled_fmu):
     assert "sampled-data design at h = 0.001 s" in md.description
     assert "velocity gain on the one-step difference" in md.description
     assert "incremental" not in md.description.lower()
+
+
+def test_fmi3_fmu_equals_the_python_controller(designs, duffing, tmp_path):
+    from fmpy.fmi3 import FMU3Slave
+    _, realized, _ = designs.get("li2", sampled=True, step_size=H, check=False)
+    path = build_controller_fmu(realized, duffing, tmp_path / "c3.fmu", fmi_version=3)
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
+    fmu.instantiate()
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    r, y = _signals()
+    state, worst, scale = np.zeros(realized.n_states), 0.0, 0.0
+    for k in range(STEPS // 2):
+        fmu.setFloat64([vr["r"], vr["y"]], [float(r[k]), float(y[k])])
+        u = fmu.getFloat64([vr["u"]])[0]
+        fmu.doStep(k * H, H)
+        u_py, state = realized.step(state, np.array([r[k] - y[k]]), np.array([y[k] ** 2]))
+        worst, scale = max(worst, abs(u - u_py[0])), max(scale, abs(u_py[0]))
+    fmu.terminate()
+    fmu.freeInstance()
+    assert worst <= 1e-12 * scale, worst / scale
