@@ -77,6 +77,10 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     fmpy = check_engine(engine) == "fmpy"
     # argument errors before anything is written; every signal parsed here, once
     reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
+    h = getattr(getattr(controller, "incremental", None), "step_size", None)
+    if getattr(controller, "kind", None) == "sampled" and abs(step_size - h) > 1e-9 * h:
+        raise RunOptionError("step_size", f"the controller was synthesized for the sampled-data "
+                             f"loop at h = {h:g} s and runs at that step only", f"{step_size:g}")
     check_output_folder(out_dir)
     conns, ref_names, dist_names = wiring or closed_loop_connections(plant_fmu, controller_fmu)
     ref_sigs = _signals_by_input(reference, ref_names, _reference_inputs(plant), "reference")

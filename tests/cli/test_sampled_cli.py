@@ -56,3 +56,20 @@ def test_synthesize_sampled_writes_a_sampled_json(capsys, tmp_path):
     assert "incremental" not in data["guarantee"].lower()
     inc, realized = load_controller_json(path)
     assert inc.sha256 == data["controller_sha256"] and realized.kind == "sampled"
+
+
+def test_simulate_at_another_step_is_refused_before_anything_runs(capsys, tmp_path, designs,
+                                                                  duffing, built_fmu):
+    from generator.fmu.build import build_controller_fmu
+    from generator.interop.controller_json import write_controller_json
+    inc, realized, report = designs.get("li2", sampled=True, step_size=1e-3, check=False)
+    ctrl = build_controller_fmu(realized, duffing, tmp_path / "duffing_li2_controller.fmu")
+    write_controller_json(ctrl.with_suffix(".json"), inc, duffing, report.generalized_plant, None)
+    out = tmp_path / "run"
+    assert main(["simulate", "--plant", str(built_fmu("plant", 2)), "--controller", str(ctrl),
+                 "--step-size", "5e-4", "--stop-time", "1", "--out", str(out),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["lpvfmu: error: --step-size 0.0005: the controller was synthesized for the "
+                   "sampled-data loop at h = 0.001 s and runs at that step only"], err
+    assert not out.exists()
