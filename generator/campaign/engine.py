@@ -228,8 +228,11 @@ class Engine:
         bar.update(len(results), self.n_workers())
         futures = self._submit(list(todo.values()))
         attempts = {k: 0 for k in todo}
-        # results gathered as the futures finish (no round trip to the scheduler per result)
-        queue = as_completed(list(futures), with_results=True, raise_errors=False)
+        # results gathered as the futures finish (no round trip to the scheduler per result),
+        # on this client's event loop (as_completed defaults to the default client's: with
+        # several clients in a process their comms would be written from the wrong thread)
+        queue = as_completed(list(futures), loop=self.client.loop, with_results=True,
+                             raise_errors=False)
         try:
             for fut, value in queue:
                 key = futures.pop(fut)
