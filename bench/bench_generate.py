@@ -1,14 +1,15 @@
-"""Benchmark of `lpvfmu generate` (no arguments: built-in Duffing, both designs, default preset,
-FMI 2, the paper's experiment with its 4 co-simulated runs and their reference simulations).
+"""Benchmark of `lpvfmu generate` (no arguments: built-in Duffing, every design it declares,
+default preset, FMI 2, the paper's experiment with its 6 co-simulated runs, their reference
+simulations, the figures and the report page).
 
 Prints, as medians over repeats (each repeat a fresh Python process, as a user runs it):
   * the wall time of `python -m generator generate --out DIR`, its CPU time (user + system: on a
     machine shared with other jobs the wall time follows the load, the CPU time much less) and
     its exit code;
-  * with --phases: where that time goes (imports, synthesis, verification, FMU builds, the
-    co-simulations, each reference simulation, figures, the rest), measured in a child process
-    that wraps the pipeline's stage functions with timers and runs the same `generate`.
-Target: <= 8 s wall on the 2-core machine, every check of today (exit code 0).
+  * with --phases: where that wall time goes (imports, the designs, FMU builds, the experiment's
+    runs, figures, the report page, the rest), measured in a child process that wraps the
+    pipeline's stage functions with timers and runs the same `generate`.
+Target (issue 17): <= 10 s wall on the 2-core machine, every check of today (exit code 0).
 
     PYTHONPATH=. python bench/bench_generate.py [--repeats 3] [--phases]
 """
@@ -31,20 +32,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # (module, attribute, phase): the stage functions `generate` calls, looked up at call time
 PHASES = (
-    ("generator.synthesis.design", "generalized_plant", "synthesis"),
-    ("generator.synthesis.design", "synthesize", "synthesis"),
-    ("generator.synthesis.design", "build_controller", "synthesis"),
-    ("generator.synthesis.design", "verify", "verification"),
-    ("generator.workflow", "build_plant_fmu", "fmu builds"),
-    ("generator.workflow", "build_controller_fmu", "fmu builds"),
-    ("generator.workflow", "write_controller_json", "controller json"),
-    ("generator.experiment.runs", "cosimulate", "co-simulation"),
-    ("generator.experiment.reference", "sampled_data_reference", "sampled-data reference"),
-    ("generator.experiment.reference", "continuous_reference", "continuous reference"),
-    ("generator.experiment.reference_injection", "sampled_data_reference",
-     "sampled-data reference (li2x)"),
-    ("generator.experiment.reference_injection", "continuous_reference",
-     "continuous reference (li2x)"),
+    # the designs run in worker processes (one per core): their synthesis and verification are
+    # timed together, as the wall time of all of them
+    ("generator.synthesis.design", "design_controllers", "synthesis + verification"),
+    ("generator.experiment.runner", "run_cases", "experiment runs (co-simulation + references)"),
+    ("generator.workflow", "build_fmus", "fmu builds + controller json"),
     ("generator.experiment.paper", "paper_figures", "experiment figures"),
     ("generator.cli", "_write_report", "report page"),
 )
@@ -128,11 +120,11 @@ def main(argv=None) -> int:
                 phases.append(json.loads(proc.stdout.strip().splitlines()[-1])["phases"])
     print(f"lpvfmu generate: median {statistics.median(walls):.2f} s wall over {len(walls)} runs "
           f"({', '.join(f'{w:.2f}' for w in walls)}), median {statistics.median(cpus):.2f} s CPU, "
-          f"exit codes {codes} (target <= 8 s wall, exit 0)")
+          f"exit codes {codes} (target <= 10 s wall, exit 0)")
     if phases:
         print("phases (median over the runs, seconds, in one process):")
         for name in phases[0]:
-            print(f"  {name:<26} {statistics.median(p.get(name, 0.0) for p in phases):7.2f}")
+            print(f"  {name:<46} {statistics.median(p.get(name, 0.0) for p in phases):7.2f}")
     return 0
 
 

@@ -573,8 +573,13 @@ def exact_gateaux_check(realized: RealizedInjection, t_end: float = 3.0, dt: flo
     rho = np.column_stack([np.broadcast_to(p, (len(ts),)) for p in psi(*y.T)])
     d_in = np.hstack([dr, dy])
     b_fd = dv @ Bv.T
-    Bk = np.array([inc.matrices(q)[1] for q in rho])
-    Dk = np.array([inc.matrices(q)[3] for q in rho])
+    # B_k(rho), D_k(rho) at every sample at once (affine in rho: the same sums as Affine's)
+    def along(M: Affine, fixed: np.ndarray) -> np.ndarray:
+        out = np.broadcast_to(M.terms[0], (len(rho),) + M.shape).copy()
+        for k, T in enumerate(M.terms[1:]):
+            out += rho[:, k, None, None] * T
+        return np.concatenate([np.broadcast_to(fixed, (len(rho),) + fixed.shape), out], axis=2)
+    Bk, Dk = along(inc.By, inc.Br), along(inc.Dy, inc.Dr)
     b_dk = np.einsum("kij,kj->ki", Bk, d_in)
     M = np.zeros((3 * n, 3 * n))
     M[:n, :n], M[:n, n:2 * n], M[n:2 * n, 2 * n:] = Ak, np.eye(n), np.eye(n)
