@@ -79,7 +79,7 @@ CACHE_ENV = "LPVFMU_CACHE_DIR"
 
 
 def object_cache_dir() -> Path | None:
-    """Where compiled component-independent objects (the FMI wrappers) are kept:
+    """Where compiled objects (the FMI wrappers, the components' cores, by content) are kept:
     $LPVFMU_CACHE_DIR (empty: no cache), else $XDG_CACHE_HOME/lpvfmu/objects, else
     ~/.cache/lpvfmu/objects."""
     override = os.environ.get(CACHE_ENV)
@@ -195,8 +195,8 @@ def compile_binary(sources_dir: Path, source_files, target: Path, shared_sources
     Sources listed in `shared_sources` do not depend on the component (the FMI wrapper, a
     controller's zoh.c): their object comes from the user cache (object_cache_dir) when it holds
     one for this compiler and target, these flags and these exact sources and included headers.
-    The component's own sources are then compiled and linked in one compiler call; on a cache
-    miss the missing objects are compiled at the same time, into the cache. A cached object that
+    The component's own sources are cached the same way (by content: a repeated design compiles
+    nothing); the missing objects are compiled in parallel, into the cache, then linked. A cached object that
     does not link is dropped from the cache and compiled again. The library is stripped."""
     platform = host_target() if platform == NATIVE else platform
     target = Path(target)
@@ -233,10 +233,23 @@ def _compile_binary(comp: _Compilation, sources_dir: Path, source_files, target:
         if command is not None:
             jobs.append((name, command))
             pending.append((obj, Path(command[-1])))
-    hits = [obj for obj in objects if obj not in {final for final, _ in pending}]
+    # the component's own sources (its model core) are cached by content too: a generate that
+    # repeats a design (same model, options, gamma and matrices) compiles nothing; they are
+    # linked under their own names in their own place, cached or not (the same link)
     own_objects = [f"{Path(name).stem}.o" for name in own]
-    jobs += [(name, comp.command(*comp.compile_flags, *include, "-c", f"{comp.SOURCES}/{name}", "-o", obj))
-             for name, obj in zip(own, own_objects)]
+    own_cached = []                              # (cached object, its link name)
+    for name, link_name in zip(own, own_objects):
+        obj, command = _shared_object(comp, include, sources_dir, name)
+        if obj == comp.work / (Path(name).stem + ".shared.o"):     # no cache: compile in place
+            jobs.append((name, comp.command(*comp.compile_flags, *include, "-c",
+                                            f"{comp.SOURCES}/{name}", "-o", link_name)))
+            continue
+        own_cached.append((obj, link_name))
+        if command is not None:
+            jobs.append((name, command))
+            pending.append((obj, Path(command[-1])))
+    hits = [obj for obj in objects + [o for o, _ in own_cached]
+            if obj not in {final for final, _ in pending}]
     try:
         results = _run_compiler(jobs, cwd=comp.work)
         for (_, code, _), (final, written) in zip(results, pending):
@@ -245,6 +258,8 @@ def _compile_binary(comp: _Compilation, sources_dir: Path, source_files, target:
         for name, code, out in results:
             if code != 0:
                 raise BuildError(f"compiling {name} of {target.stem}{comp.label} failed: {_first_error(out)}")
+        for obj, link_name in own_cached:
+            shutil.copyfile(obj, comp.work / link_name)
         linked = []
         for obj, name in zip(objects, shared):
             linked.append(f"{Path(name).stem}.shared.o")

@@ -207,10 +207,13 @@ def test_unwritable_target_folder_is_a_build_error(tmp_path, duffing):
         build_plant_fmu(duffing, blocker / "plant.fmu")
 
 
-# ---- the object cache of the component-independent sources ----------------------------------------
+# ---- the object cache (the component-independent sources, and the components' cores) ---------------
 
-def _cache_entries(cache):
-    return sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
+def _cache_entries(cache, *, cores: bool = False):
+    """The cached objects: of the component-independent sources, or (cores) of the components'
+    model.c (cached by content: one per distinct component)."""
+    names = sorted(p.name for p in cache.iterdir()) if cache.is_dir() else []
+    return [n for n in names if n.startswith("model-") == cores]
 
 
 @pytest.mark.slow
@@ -231,6 +234,12 @@ def test_wrapper_and_kernel_objects_are_cached_and_reused(tmp_path, monkeypatch,
     build_gain_fmu(tmp_path / "gain3.fmu", fmi_version=3)                 # the FMI logic is version-independent
     assert [e.split("-")[0] for e in _cache_entries(cache) if not e.startswith("zoh-")] == \
         ["fmi2Functions", "fmi3Functions", "fmi_common"]
+    # one core object per distinct model.c (its key is its content), none for a repeated build
+    cores = len(_cache_entries(cache, cores=True))
+    assert 5 <= cores <= 6         # plant, gain (FMI 2; FMI 3 if its core differs), 3 controllers
+    build_controller_fmu(controller_of("li2"), duffing, tmp_path / "li2_again.fmu", fmi_version=2)
+    assert len(_cache_entries(cache, cores=True)) == cores
+    assert (tmp_path / "li2_again.fmu").read_bytes() == (tmp_path / "li2.fmu").read_bytes()
     for name in ("plant", "gain", "l2", "li2", "stiff_li2"):
         assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
 
@@ -284,5 +293,6 @@ def test_concurrent_builds_share_an_empty_cache(tmp_path, monkeypatch):
         t.join()
     assert errors == []
     assert len(_cache_entries(cache)) == 2              # the adapter and the FMI logic
+    assert len(_cache_entries(cache, cores=True)) == 1  # the four builds' one core
     for i in range(4):
         assert validate_fmu(str(tmp_path / f"gain{i}.fmu")) == []
