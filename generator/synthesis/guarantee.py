@@ -179,8 +179,10 @@ class Guarantee:
             return ""
         held = ("the plant's Jacobian frozen over each step at the controller's rho_n" if
                 self.kind != "l2_gain" else "the plant's rho frozen over each step at rho_n")
-        return (f"the LMIs hold for the lifted LPV loop with {held}; the plant's rho varies within a step (an O(h |d rho/dt|) gap the "
-                f"LMIs do not cover; the campaign measures it)")
+        return (f"the LMIs hold for the lifted LPV loop with {held} and u_n computed from y_n "
+                f"of the same step (the Gauss-Seidel exchange; Jacobi adds a step of delay the "
+                f"design does not include); the plant's rho varies within a step (an "
+                f"O(h |d rho/dt|) gap the LMIs do not cover; the campaign measures it)")
 
     def rate_text(self) -> str:
         if self.rate_scope == "any" and self.step is not None:
