@@ -19,7 +19,6 @@ reference's span, for every output; `rho_inside_P`, no communication step with r
 
 from __future__ import annotations
 
-import os
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..cores import idle_cores
 from ..designs import Design
 from ..errors import SimulationError
 from ..files import write_json
@@ -84,13 +84,6 @@ class RunOutcome:
     error: str | None
 
 
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
 def _run_task(task: RunTask, plant: Plant, controller: RealizedController,
               progress: bool | None) -> RunOutcome:
     try:
@@ -110,8 +103,8 @@ def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, 
               extra=None) -> list[RunOutcome]:
     """Every case of `plan` for every design of `controllers` into exp_dir/<design>_<case>/.
 
-    The runs are independent: with `workers` > 1 (None: one per available core, at most one
-    per run) they run in that many processes; each run's numbers do not depend on where it
+    The runs are independent: with `workers` > 1 (None: one per idle core, cores.idle_cores,
+    at most one per run) they run in that many processes; each run's numbers do not depend on where it
     ran (tests/test_experiment.py compares the trajectories byte for byte). `extra(design, case)`: fields added to each report. Returns the outcomes in the order
     designs x cases."""
     window = plan.stop_time * WINDOW_FRACTION if window is None else window
@@ -121,7 +114,7 @@ def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, 
                      dict(extra(design, case) if extra else {"design": design, "case": case.name}))
              for design in controllers for case in plan.cases]
     if workers is None:
-        workers = min(len(tasks), available_cores(), MAX_WORKERS)
+        workers = min(len(tasks), idle_cores(), MAX_WORKERS)
     if workers <= 1 or len(tasks) <= 1:
         return [_run_task(t, plant, controllers[t.design], progress) for t in tasks]
     with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:

@@ -235,21 +235,19 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     """`design_controller` for each of `designs`: {design: (inc, realized, report)} in the order
     given, the same objects and numbers as one call after the other.
 
-    With more than one design and `workers` != 1 (None: one per core, at most one per design)
-    the designs run in worker processes (forked: the imports are the parent's), the costlier
+    With more than one design and `workers` != 1 (None: one per idle core, cores.idle_cores;
+    at most one per design) the designs run in worker processes (forked: the imports are the
+    parent's), the costlier
     class first (li2x's alternating LMIs): on the 2-core machine the three designs of the
     built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
     as it was raised in the worker; its warnings are issued here, in the order of the designs."""
-    import os
     import warnings
     from concurrent.futures import ProcessPoolExecutor
 
+    from ..cores import idle_cores
+
     designs = list(designs)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    workers = min(len(designs), cores) if workers is None else min(workers, len(designs))
+    workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
     if workers <= 1:
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
     costly = sorted(designs, key=lambda d: DESIGNS[d].structure != "injection"
