@@ -50,7 +50,7 @@ from ..sim.master import MAX_RUN_MEMORY, check_options, exchange_layout, last_lo
 from ..sim.master import cosimulate as fmpy_cosimulate
 from ..sim.plan import DEFAULT_MODE, SetInputs
 from ..sim.results import CoSimResult
-from ..sim.signals import Signal, parse_signal, time_grid
+from ..sim.signals import Signal, parse_signal, step_sizes, time_grid
 
 #: the engines of `lpvfmu simulate/campaign --engine`: the compiled one and the fmpy master
 ENGINES = ("c", "fmpy")
@@ -250,7 +250,7 @@ class EngineSession:
             for i, (inst, name) in enumerate(lay.start_keys):
                 starts[j, i] = float(parameters[f"{inst}.{name}"])
         times = np.ascontiguousarray(grid[:-1])
-        steps = np.diff(grid)
+        steps = step_sizes(grid, float(step_size))
         rec_steps = np.asarray(record_steps, dtype=_LONG)
         rec = np.zeros((n_runs, len(record_steps), n_slots))
         finals = np.zeros((n_runs, max(1, len(lay.end_vars))))

@@ -44,7 +44,7 @@ from .fmi import FmuInstance, FmuVariableInfo, inspect_fmu
 from .options import RunOptions
 from .plan import DEFAULT_MODE, GetOutputs, exchange_plan, split_key
 from .results import CoSimResult
-from .signals import Signal, parse_signal, time_grid
+from .signals import Signal, parse_signal, step_sizes, time_grid
 
 #: the most memory the step tables and the record of one run may take (bytes): per step the
 #: time, the step and one sample per signal as Python floats (~32 bytes each), per record one
@@ -196,7 +196,7 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     grid = time_grid(float(start_time), float(stop_time), float(step_size))
     n_steps = len(grid) - 1
     times = grid[:-1].tolist()
-    steps = np.diff(grid).tolist()
+    steps = step_sizes(grid, float(step_size)).tolist()
     record_steps = list(range(0, n_steps + 1, record_every))
     if record_steps[-1] != n_steps:
         record_steps.append(n_steps)

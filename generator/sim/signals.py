@@ -218,3 +218,13 @@ def time_grid(start_time: float, stop_time: float, step_size: float) -> np.ndarr
     if stop_time - t[-1] > 1e-9 * step_size:
         t = np.append(t, stop_time)
     return t
+
+
+def step_sizes(grid: np.ndarray, step_size: float) -> np.ndarray:
+    """doStep's h for each step of `grid` (time_grid's): exactly step_size, the last step shorter
+    where the span is not a multiple. Not np.diff(grid): (k + 1) h - k h varies in its last bits
+    with k, so a run delayed by whole steps would see other step sizes and differ in round-off."""
+    steps = np.full(len(grid) - 1, float(step_size))
+    if len(steps) and grid[-1] - grid[-2] < step_size * (1 - 1e-9):
+        steps[-1] = grid[-1] - grid[-2]
+    return steps

@@ -1,6 +1,7 @@
 """The velocity ratio (campaign/tasks.py): of an LTI loop it is the H-infinity norm for a sine at
-the peak frequency; through the FMUs the time-shift pair's second run is the first delayed (to
-round-off, 1e-13: not bit for bit), so one run gives the pair; the smooth class starts at rest."""
+the peak frequency; through the FMUs the time-shift pair's second run is the first delayed, bit
+for bit (the master passes the same h to every doStep), so one run gives the pair; the smooth
+class starts at rest."""
 
 import os
 import subprocess
@@ -61,11 +62,11 @@ def test_time_shift_pair_is_the_first_run_delayed_bit_for_bit(any_rate_li2, tmp_
     for k in (1, 20):
         b = simulate(cfg, delayed(r, k), delayed(d, k))
         assert a.complete and b.complete
-        # not bit for bit (measured: 3e-15 relative on y, 6e-15 on u; the absolute time t_n
-        # enters the master and the plant's solver), round-off only
+        # bit for bit: every doStep gets the same h (sim.signals.step_sizes), and the absolute
+        # time t_n enters neither FMU's arithmetic
         for name in ("y", "u"):
             first, second = delayed(getattr(a, name), k), getattr(b, name)
-            assert np.abs(second - first).max() <= 1e-13 * np.abs(first).max(), (k, name)
+            assert np.abs(first).max() > 0 and np.array_equal(second, first), (k, name)
     v = velocity_metrics(cfg, a)
     assert set(v) == {1, 20} and all(np.isfinite(m["ratio"]) for m in v.values())
 

@@ -117,8 +117,11 @@ def test_signal_source_outputs_equal_the_masters_signals(tmp_path, version):
     path = ex.build_signal_source_fmu(tmp_path / "s.fmu", channels, fmi_version=version,
                                       experiment=ex.Experiment(stop_time=2.5, step_size=0.01))
     res = cosimulate({"s": path}, [], stop_time=2.5, step_size=0.01)
+    # the FMU's own time: the start, then t_k + h after doStep(t_k, h) (the master passes the
+    # same h every step, so this differs from the grid's t_k+1 = (k + 1) h in the last bits)
+    fmu_time = np.concatenate([[0.0], res.time[:-1] + 0.01])
     for ch in channels:
-        expected = ch.signal(res.time)
+        expected = ch.signal(fmu_time)
         tol = 1e-14 if ch.signal.kind == "sine" else 0.0
         np.testing.assert_allclose(res[f"s.{ch.name}"], expected, rtol=0, atol=tol,
                                    err_msg=ch.name)
