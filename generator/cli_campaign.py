@@ -34,8 +34,9 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--design", choices=DESIGN_NAMES, default=DEFAULT_DESIGN, help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--pairs", type=int, default=DEFAULT_PAIRS,
                    help=f"random signal pairs (default {DEFAULT_PAIRS})")
-    p.add_argument("--workers", type=int, help="local worker processes (default: CPU count); "
-                   "with --scheduler: wait for this many workers")
+    p.add_argument("--workers", type=int, help="local workers (default: CPU count; threads "
+                   "with --engine c, processes with fmpy); with --scheduler: wait for this many "
+                   "workers")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
     p.add_argument("--search", nargs="?", const="guaranteed", default=None, metavar="KIND",
@@ -109,7 +110,11 @@ def format_summary(s: dict) -> str:
                      f"{_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
                      f"{_f(k['max_ratio_all']):>9} {k['count_rho_in_P_above_gamma']:>12}")
     sd = s.get("sampled_data_norm")
-    if sd:
+    if sd and sd.get("sampled_design"):
+        lines.append(f"sampled-data design at h = {sd['h']:g} s: gamma {sd['max']:.4g} bounds the held "
+                     f"ratios (any rho_n in P); the deployed controller's frozen-rho lifted norm "
+                     f"{sd['frozen_lifted_norm']:.4g} at rho = {sd['at_rho']}")
+    elif sd:
         lines.append(f"sampled-data norm at h = {sd['h']:g} s (frozen rho, FMU's ZOH; bound of the "
                      f"held ratios at frozen rho): max {sd['max']:.4g} at rho = {sd['at_rho']}")
     for text in (s.get("verdict") or {}).get("not_guaranteed", {}).values():

@@ -35,6 +35,7 @@ from .tasks import install_fmus
 
 SCHEDULER_TIMEOUT = 10.0       # s to connect to an existing scheduler
 WORKERS_TIMEOUT = 60.0         # s to wait for the requested number of its workers
+WORKERS_POLL = 0.5             # s between the run loop's questions for the worker count
 MAX_RESUBMISSIONS = 3          # per task, after the scheduler's own retries (KilledWorker)
 TASKS_DIR = "tasks"
 
@@ -133,11 +134,20 @@ class Engine:
         self.client, self.cluster, self.kind, self.address = client, cluster, kind, address
         self.cached = self.computed = self.resubmitted = 0
         self.max_workers = self.n_workers()
+        self.worker_processes = True         # False: a local cluster of threads
 
     @classmethod
     def start(cls, *, workers: int | None, scheduler: str | None,
-              files: Mapping[str, tuple[str, bytes]]) -> "Engine":
-        """Raises CampaignError (nothing started) for an unreachable scheduler."""
+              files: Mapping[str, tuple[str, bytes]], processes: bool = True) -> "Engine":
+        """Raises CampaignError (nothing started) for an unreachable scheduler.
+
+        processes=False (a local cluster only): the workers are threads of this process. That
+        is what the compiled engine wants: its loop runs without the GIL, the threads share the
+        imported modules and start in a fraction of a second, and a crash inside an FMU is
+        still caught per thread (cosim_runner.c). What threads give up is the isolation of an
+        uncatchable failure (SIGKILL, memory exhaustion): it ends the campaign's process, where
+        a worker process would be restarted; the finished tasks are cached, so a rerun resumes.
+        The fmpy master (its FMI 2 logger is process-global) keeps processes."""
         from distributed import Client, LocalCluster
 
         if scheduler:
@@ -162,11 +172,14 @@ class Engine:
         else:
             # one thread per worker process: the co-simulation master runs one run at a time;
             # the scheduler's HTTP server starts anyway: on a free loopback port, not on 8787
+            # (threads talk through dask's in-process transport: no host to bind)
+            where = {"host": "127.0.0.1"} if processes else {}
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   threads_per_worker=1, processes=processes, **where,
                                    dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
             client = Client(cluster)
             engine = cls(client, cluster, "local", cluster.scheduler_address)
+            engine.worker_processes = processes
         try:
             client.register_plugin(FmuFiles(files))
         except Exception:
@@ -174,6 +187,14 @@ class Engine:
             raise
         engine.max_workers = engine.n_workers()
         return engine
+
+    def _workers_now(self) -> int:
+        """n_workers() at most every WORKERS_POLL s: each asks the scheduler (a round trip), and
+        asking per finished task cost more than the task on a busy machine."""
+        now = time.monotonic()
+        if now - getattr(self, "_polled", (-math.inf, 0))[0] >= WORKERS_POLL:
+            self._polled = (now, self.n_workers())
+        return self._polled[1]
 
     def n_workers(self) -> int:
         try:
@@ -184,7 +205,8 @@ class Engine:
     def describe(self) -> dict:
         return {"kind": self.kind, "scheduler": self.address, "workers": self.max_workers,
                 "tasks_cached": self.cached, "tasks_computed": self.computed,
-                "tasks_resubmitted": self.resubmitted}
+                "tasks_resubmitted": self.resubmitted,
+                "workers_are": "processes" if self.worker_processes else "threads"}
 
     def run(self, tasks: Sequence[Task], cache: ResultCache | None, *, progress: bool,
             label: str) -> dict[str, dict]:
@@ -204,11 +226,12 @@ class Engine:
                 todo[t.key] = t
         bar = Progress(len(results) + len(todo), label, progress)
         bar.update(len(results), self.n_workers())
-        futures = {self.client.submit(t.func, *t.args, key=t.key): t.key for t in todo.values()}
+        futures = self._submit(list(todo.values()))
         attempts = {k: 0 for k in todo}
-        queue = as_completed(list(futures))
+        # results gathered as the futures finish (no round trip to the scheduler per result)
+        queue = as_completed(list(futures), with_results=True, raise_errors=False)
         try:
-            for fut in queue:
+            for fut, value in queue:
                 key = futures.pop(fut)
                 if fut.status == "error":
                     exc = fut.exception()
@@ -232,15 +255,15 @@ class Engine:
                 if fut.status == "cancelled":
                     raise CampaignError(f"{label}: the scheduler cancelled the tasks (lost the "
                                         f"connection?); rerun to resume")
-                value = fut.result()
                 fut.release()
                 if key not in results:           # one result per key, whoever delivered it
                     results[key] = value
                     self.computed += 1
                     if cache is not None:
                         cache.put(key, value)
-                self.max_workers = max(self.max_workers, self.n_workers())
-                bar.update(len(results), self.n_workers())
+                n = self._workers_now()
+                self.max_workers = max(self.max_workers, n)
+                bar.update(len(results), n)
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"{label}: lost the Dask scheduler ({_reason(exc)}); rerun to "
                                 f"resume from the finished tasks") from None
@@ -249,6 +272,22 @@ class Engine:
             for fut in futures:
                 fut.cancel()
         return results
+
+    def _submit(self, tasks: Sequence[Task]) -> dict:
+        """future -> task key; the tasks of one function (and number of arguments) go in one
+        client.map call, a graph each, instead of one submission per task."""
+        groups: dict[tuple, list[Task]] = {}
+        for t in tasks:
+            groups.setdefault((t.func, len(t.args)), []).append(t)
+        futures = {}
+        for (func, n_args), group in groups.items():
+            if not n_args:
+                futures.update({self.client.submit(func, key=t.key): t.key for t in group})
+                continue
+            columns = [[t.args[i] for t in group] for i in range(n_args)]
+            for t, fut in zip(group, self.client.map(func, *columns, key=[t.key for t in group])):
+                futures[fut] = t.key
+        return futures
 
     def compute(self, func: Callable, *args):
         """One uncached task on the cluster (e.g. the trajectories of the worst case)."""

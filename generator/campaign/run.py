@@ -49,10 +49,12 @@ from .report import (
     CampaignSummary,
     campaign_columns,
     campaign_rows,
+    sampled_design_verdict,
     summarize_kind,
     velocity_rows,
     velocity_verdict,
     verdict,
+    warm_up_figures,
     write_csv,
 )
 from .search import (
@@ -106,7 +108,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     design : 'l2' or 'li2'.
     pairs : number of random signal pairs (each: two runs from rest, two 'gain' rows and one
         'incremental' row of campaign.csv).
-    workers : local worker processes (default: the CPU count); with `scheduler`, the number
+    workers : local workers (default: the CPU count): threads of this process with engine 'c'
+        (its loop runs without the GIL), processes with 'fmpy'; with `scheduler`, the number
         of the cluster's workers to wait for (default: at least one).
     scheduler : address of an existing Dask scheduler (tcp://HOST:PORT); None: a LocalCluster.
     search : also run the worst-case search (differential evolution, at most `search_budget`
@@ -161,7 +164,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
         check_output_folder(out)      # writable (a full disk, a read-only file system) before the runs
     except LpvFmuError as exc:
         raise CampaignOptionError("out_dir", str(exc)) from None
-    engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files)
+    # the compiled engine runs its loops without the GIL: worker threads (engine.Engine.start)
+    engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files,
+                          processes=inputs.config.engine != "c")
     try:
         return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
                          search_kind=search_kind,
@@ -201,6 +206,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
               search_kind: str | None = None,
               seed: int, progress: bool, t_start: float) -> CampaignResult:
     cfg = inputs.config
+    warm_figures = warm_up_figures()
     cache = ResultCache(out / TASKS_DIR)
     fingerprint = config_fingerprint(inputs)
     specs = [random_pair(cfg.signals, seed, i) for i in range(pairs)]
@@ -251,7 +257,11 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None:
         engine_check = engine_difference(engine, cfg, worst)
         worst["summary"]["engine_check"] = engine_check
-    if inputs.guarantee_kinds == ("velocity",):
+    if (inputs.sampled or {}).get("sampled_design"):
+        # --sampled (issue 17): gamma bounds the held ratios of the loop the FMU runs
+        decision = sampled_design_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
+                                          inputs.sampled, kind=inputs.guarantee_kinds[0])
+    elif inputs.guarantee_kinds == ("velocity",):
         decision = velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                     inputs.rate_scope, inputs.sampled, inputs.config)
     elif inputs.guarantee_kinds == ("gain",) and inputs.sampled:
@@ -280,6 +290,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     decision["not_guaranteed"] = {
         k: f"{k} ratio: not guaranteed by this realization ({inputs.record.kind})"
         for k in KINDS if k not in inputs.guarantee_kinds} if inputs.record else {}
+    warm_figures.join()
     files += figures(engine, inputs, rows, worst, search_summary, out)
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     record = CampaignSummary(

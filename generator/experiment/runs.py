@@ -28,6 +28,8 @@ from ..synthesis.realization import RealizedController
 from .metrics import closed_loop_metrics, step_of
 from .reference import compare
 from .reference_injection import references_for
+from .reference_sampled import NO_CONTINUOUS
+from .reference_sampled import sampled_data_reference as sampled_design_reference
 from .scenario import WINDOW
 
 
@@ -75,6 +77,10 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     fmpy = check_engine(engine) == "fmpy"
     # argument errors before anything is written; every signal parsed here, once
     reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
+    h = getattr(getattr(controller, "incremental", None), "step_size", None)
+    if getattr(controller, "kind", None) == "sampled" and abs(step_size - h) > 1e-9 * h:
+        raise RunOptionError("step_size", f"the controller was synthesized for the sampled-data "
+                             f"loop at h = {h:g} s and runs at that step only", f"{step_size:g}")
     check_output_folder(out_dir)
     conns, ref_names, dist_names = wiring or closed_loop_connections(plant_fmu, controller_fmu)
     ref_sigs = _signals_by_input(reference, ref_names, _reference_inputs(plant), "reference")
@@ -132,13 +138,18 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
-        sampled_data_reference, continuous_reference = references_for(controller)
+        if getattr(controller, "kind", None) == "sampled":    # --sampled: no continuous one
+            sampled_data_reference, continuous_reference = sampled_design_reference, None
+        else:
+            sampled_data_reference, continuous_reference = references_for(controller)
         sampled = sampled_data_reference(plant, controller, reference=ref_list,
                                          disturbance=dist_list, stop_time=stop_time,
                                          step_size=step_size, timing=mode)
         report["wall_time"]["sampled_data_reference"] = _time.perf_counter() - t1
         report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
-        if continuous:
+        if continuous and continuous_reference is None:       # a --sampled controller
+            report["continuous_reference_note"] = NO_CONTINUOUS
+        elif continuous:
             t2 = _time.perf_counter()
             try:
                 cont = continuous_reference(plant, controller, reference=ref_list,
