@@ -8,8 +8,7 @@ Kept rather than python-control's `norm(sys, 'inf')` (bench/bench_hinf.py, the 8
 closed loops of order 8): without slycot, control's scipy fallback under-estimated these norms by
 up to 3.7 % (a check that passes on an under-estimate is no check); with slycot (SLICOT AB13DD) it
 agrees with this module to 1e-7 and is faster (0.5 ms against 2.3 ms a norm), but that is ~0.15 s
-of a verification and would add a compiled dependency. python-control draws the report's
-frequency responses (generator/report/frozen.py).
+of a verification and would add a compiled dependency.
 """
 
 from __future__ import annotations
@@ -21,6 +20,17 @@ def sigma_max(A, B, C, D, w: float) -> float:
     n = A.shape[0]
     G = C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D
     return float(np.linalg.svd(G, compute_uv=False)[0])
+
+
+def _sigma_max_at(A, B, C, D, ws) -> list[float]:
+    """sigma_max at every frequency of ws, as sigma_max one by one (the same LAPACK calls per
+    frequency, batched: a tenth of the Python overhead)."""
+    ws = np.asarray(ws, dtype=float)
+    if ws.size == 0:
+        return []
+    n = A.shape[0]
+    G = C @ np.linalg.solve(1j * ws[:, None, None] * np.eye(n) - A, B) + D
+    return np.linalg.svd(G, compute_uv=False)[:, 0].tolist()
 
 
 def _hamiltonian(A, B, C, D, gamma):
@@ -41,8 +51,7 @@ def hinf_norm(A, B, C, D, rtol: float = 1e-6, max_iter: int = 60) -> tuple[float
     # initial lower bound: D, DC gain, and the frequencies of the poles
     cands = [0.0] + [abs(p) for p in eigs if abs(p) > 0]
     lb, w_peak = float(np.linalg.svd(D, compute_uv=False)[0]) if D.size else 0.0, float("inf")
-    for w in cands:
-        s = sigma_max(A, B, C, D, w)
+    for w, s in zip(cands, _sigma_max_at(A, B, C, D, cands)):
         if s > lb:
             lb, w_peak = s, w
     if lb == 0.0:
@@ -59,8 +68,8 @@ def hinf_norm(A, B, C, D, rtol: float = 1e-6, max_iter: int = 60) -> tuple[float
             return float(lb), float(w_peak)
         mids = 0.5 * (ws[:-1] + ws[1:]) if ws.size > 1 else ws
         improved = False
-        for w in np.concatenate([mids, ws]):
-            s = sigma_max(A, B, C, D, w)
+        trial = np.concatenate([mids, ws])
+        for w, s in zip(trial, _sigma_max_at(A, B, C, D, trial)):
             if s > lb * (1 + rtol):
                 lb, w_peak, improved = s, w, True
         if not improved:
