@@ -69,12 +69,14 @@ from ..lpv.genplant import GeneralizedPlant
 from .guarantee import Guarantee, SampledDataFigure, _seconds, _vector
 from .hinf import closed_loop
 from .lifting import discrete_hinf_norm, lift_generalized_plant
-from .lmi import CLARABEL_SETTINGS, PILOT_SETTINGS
+from .lmi import PILOT_ATTEMPTS, SOLVER_ATTEMPTS
 from .options import SynthesisOptions, default_grid_points
 from .verify import Check
 
-#: degree (per scheduling axis) of the Chebyshev polynomials of A^, B^, C^, D^
-VARIABLE_DEGREE = 2
+#: degree (per scheduling axis) of the Chebyshev polynomials of A^, B^, C^, D^ (Duffing at 1 ms:
+#: gamma 1.8406 / 1.8300 / 1.8301 / 1.8299 at degree 0 / 1 / 2 / 3; the solve time grows with
+#: the number of terms, (degree + 1)^n_rho: coupled Duffing 100 s per solve at degree 2)
+VARIABLE_DEGREE = 1
 #: the fit of the deployed A_k, B_k, C_k, D_k(rho): relative error bound and the largest degree
 FIT_RTOL = 1e-10
 FIT_MAX_DEGREE = 40
@@ -314,6 +316,7 @@ def _solve_lmis(plants, points, lower, upper, degree, options: SynthesisOptions,
     cones.append(cp.bmat([[X, beta * np.eye(n)], [beta * np.eye(n), Y]]))
 
     def solve(scalings, settings):
+        """The cvxpy problem solved with `settings`, or None when clarabel fails."""
         constraints = [(F if d is None else cp.multiply(np.outer(d, d), F)) >> 0
                        for F, d in zip(cones, scalings)]
         prob = cp.Problem(cp.Minimize(gamma), constraints)
@@ -321,23 +324,36 @@ def _solve_lmis(plants, points, lower, upper, degree, options: SynthesisOptions,
             warnings.simplefilter("ignore")
             try:
                 prob.solve(solver=cp.CLARABEL, **settings)
-            except cp.error.SolverError as exc:
-                raise SynthesisError(f"{where}: the LMI solver (clarabel) failed: {exc}") from None
+            except cp.error.SolverError:
+                return None
         return prob
 
     # a pilot solve (loose tolerance) measures the scale of every LMI's rows; the final solve
     # sees each LMI congruence-scaled to a unit diagonal near the optimum (as lmi.py does:
     # without it gamma came out 3.6x too high at h = 30 us, where the weight pole of 8e4 rad/s
     # reappears in the delta form)
-    pilot = solve([None] * len(cones), PILOT_SETTINGS)
     scalings = [None] * len(cones)
-    if pilot.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.USER_LIMIT) and X.value is not None:
+    for settings in PILOT_ATTEMPTS:
+        pilot = solve(scalings, settings)
+        if pilot is not None:
+            break
+    if pilot is not None and pilot.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.USER_LIMIT) \
+            and X.value is not None:
         scalings = []
         for F in cones:
             diag = np.abs(np.diagonal(F.value))
             top = diag.max()
             scalings.append(None if not top > 0 else 1.0 / np.sqrt(np.maximum(diag, 1e-10 * top)))
-    prob = solve(scalings, CLARABEL_SETTINGS)
+    # the final solve: lmi.py's attempts in order (clarabel's KKT factorization needs a raised
+    # static regularization for some well-posed problems) until one reaches a solution
+    prob = None
+    for settings in SOLVER_ATTEMPTS:
+        prob = solve(scalings, settings)
+        if prob is not None and prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.INFEASIBLE):
+            break
+    if prob is None:
+        raise SynthesisError(f"{where}: the LMI solver (clarabel) stopped with a numerical error "
+                             f"in every attempt")
     if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         raise InfeasibleError(f"{where}: the sampled-data LMI problem is infeasible (solver "
                               f"status '{prob.status}'): no controller at this step size achieves "
