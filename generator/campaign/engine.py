@@ -294,7 +294,13 @@ class Engine:
 
     def compute(self, func: Callable, *args):
         """One uncached task on the cluster (e.g. the trajectories of the worst case)."""
-        fut = self.client.submit(func, *args, pure=False)
+        return self.result(self.submit(func, *args))
+
+    def submit(self, func: Callable, *args):
+        """An uncached task started on the cluster; its value: `result`."""
+        return self.client.submit(func, *args, pure=False)
+
+    def result(self, fut):
         try:
             return fut.result()
         except Exception as exc:

@@ -67,7 +67,14 @@ from .search import (
 )
 from .signals import random_pair
 from .tasks import VELOCITY_SHIFTS, evaluate_pair, evaluate_velocity
-from .worst import engine_difference, figures, finer_step_check, path_check, worst_case
+from .worst import (
+    engine_difference,
+    figures,
+    finer_step_check,
+    path_check,
+    start_worst_runs,
+    worst_case,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,10 +260,9 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     if worst is not None and worst["rho_in_P"] and worst["kind"] == "incremental":
         path = path_check(engine, inputs, fingerprint, worst, cache, progress)
         worst["summary"]["path"] = path
-    engine_check = None
-    if worst is not None:
-        engine_check = engine_difference(engine, cfg, worst)
-        worst["summary"]["engine_check"] = engine_check
+    # the worst case's engine check and figure runs go on while the verdict is decided and
+    # the ratio distribution drawn (figures); collected below
+    started = start_worst_runs(engine, cfg, worst) if worst is not None else None
     if (inputs.sampled or {}).get("sampled_design"):
         # --sampled (issue 17): gamma bounds the held ratios of the loop the FMU runs
         decision = sampled_design_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
@@ -291,7 +297,11 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
         k: f"{k} ratio: not guaranteed by this realization ({inputs.record.kind})"
         for k in KINDS if k not in inputs.guarantee_kinds} if inputs.record else {}
     warm_figures.join()
-    files += figures(engine, inputs, rows, worst, search_summary, out)
+    files += figures(engine, inputs, rows, worst, search_summary, out, started)
+    engine_check = None
+    if worst is not None:
+        engine_check = engine_difference(engine, cfg, worst, started)
+        worst["summary"]["engine_check"] = engine_check
     per_run = [r["sim_time"] for r in rows if r["kind"] == "gain" and r.get("complete")]
     record = CampaignSummary(
         inputs=inputs, seed=seed, pairs=pairs, kinds=kinds,

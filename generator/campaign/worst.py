@@ -44,10 +44,26 @@ def worst_case(inputs: CampaignInputs, specs, kinds, search_res,
     return cand
 
 
-def engine_difference(engine: Engine, cfg, worst: dict) -> dict:
+def start_worst_runs(engine: Engine, cfg, worst: dict) -> dict:
+    """The worst case's last runs started on the workers, so that they run while the client
+    draws the ratio distribution: the engine check (`engine_difference`) and the trajectories
+    of its figure (`figures`)."""
+    if worst["pair"] is not None:
+        check = engine.submit(compare_engines, cfg, worst["pair"])
+        traj = engine.submit(trajectories, cfg, worst["pair"])
+    else:
+        check = engine.submit(compare_engines, cfg, None, worst["vector"], worst["noise_seed"])
+        traj = engine.submit(trajectories, cfg, None, worst["vector"], worst["noise_seed"],
+                             4000, bool(worst.get("smooth")))
+    return {"check": check, "trajectories": traj}
+
+
+def engine_difference(engine: Engine, cfg, worst: dict, started: dict | None = None) -> dict:
     """The worst case's runs again through the compiled engine and the fmpy master (whichever
     ran the campaign): identical bits, else their largest difference."""
     try:
+        if started is not None:
+            return engine.result(started["check"])
         if worst["pair"] is not None:
             return engine.compute(compare_engines, cfg, worst["pair"])
         return engine.compute(compare_engines, cfg, None, worst["vector"], worst["noise_seed"])
@@ -107,7 +123,7 @@ def path_check(engine: Engine, inputs: CampaignInputs, fingerprint: str, worst: 
 
 
 def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
-            out: Path) -> list[Path]:
+            out: Path, started: dict | None = None) -> list[Path]:
     cfg = inputs.config
     title = (f"{inputs.plant.name} {inputs.design.name} ({inputs.preset}, lyapunov "
              f"{inputs.options.get('lyapunov')}, points {inputs.options.get('points')}): "
@@ -117,7 +133,9 @@ def figures(engine: Engine, inputs: CampaignInputs, rows, worst, search_summary,
                                      frozen_max=inputs.frozen.get("max_peak"))]
     if worst is None:
         return files
-    if worst["pair"] is not None:
+    if started is not None:
+        traj = engine.result(started["trajectories"])
+    elif worst["pair"] is not None:
         traj = engine.compute(trajectories, cfg, worst["pair"])
     else:
         traj = engine.compute(trajectories, cfg, None, worst["vector"], worst["noise_seed"],
