@@ -319,8 +319,28 @@ def _failing_instance(exc: BaseException, instances: Mapping[str, FmuInstance]) 
     return who
 
 
+def _direct(fmu, name: str):
+    """The FMI function `name` of an fmpy FMU object as the loop calls it: fmpy's ctypes
+    function itself, without its two Python frames per call (about half of a step's cost), when
+    no FMI call logger is set (fmpy's method otherwise). The loop checks the status as fmpy does
+    (`_status_error`)."""
+    raw = getattr(fmu, "_functions", {}).get(name)
+    if raw is None or getattr(fmu, "fmiCallLogger", None) is not None:
+        return getattr(fmu, name)
+    return raw
+
+
+def _status_error(self, name: str, status: int):
+    """fmpy's error for an FMI status above warning. `self`, the fmpy FMU object, is a local
+    of this frame: `_failing_instance` finds the instance in the traceback, as for fmpy's own."""
+    from fmpy.fmi1 import FMICallException
+
+    raise FMICallException(function=name, status=status)
+
+
 def _bind_plan(plan, instances, comps, sources, slot, values):
-    """Prebind the fmpy low-level calls of the plan to ctypes arrays (views of `values`)."""
+    """Prebind the FMI calls of the plan (fmpy's ctypes functions, `_direct`) to ctypes arrays
+    (views of `values`)."""
     from fmpy.fmi3 import fmi3Boolean, fmi3Float64
 
     dbl = ctypes.c_double
@@ -338,25 +358,25 @@ def _bind_plan(plan, instances, comps, sources, slot, values):
         f = inst.fmu
         c = f.component
         if isinstance(op, GetOutputs):
-            call, args = ((f.fmi2GetReal, (c, vrs, n, view)) if comp.fmi_major == 2 else
-                          (f.fmi3GetFloat64, (c, vrs, n, view, n)))
+            fname, args = (("fmi2GetReal", (c, vrs, n, view)) if comp.fmi_major == 2 else
+                           ("fmi3GetFloat64", (c, vrs, n, view, n)))
             copies = ()
         else:
-            call, args = ((f.fmi2SetReal, (c, vrs, n, view)) if comp.fmi_major == 2 else
-                          (f.fmi3SetFloat64, (c, vrs, n, view, n)))
+            fname, args = (("fmi2SetReal", (c, vrs, n, view)) if comp.fmi_major == 2 else
+                           ("fmi3SetFloat64", (c, vrs, n, view, n)))
             copies = tuple((slot[k], slot[sources[k]]) for k in keys if k in sources)
-        stages.append((copies, call, args))
+        stages.append((copies, _direct(f, fname), args, f, fname))
     dosteps, flags = [], []
     for name, inst in instances.items():
         f = inst.fmu
         if comps[name].fmi_major == 2:
-            dosteps.append((f.fmi2DoStep, f.component, (1,)))
+            dosteps.append((_direct(f, "fmi2DoStep"), f.component, (1,), f, "fmi2DoStep"))
         else:
             event, term, early, last = fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64()
             inst._step_out = (event, term, early, last)    # keep them alive
-            dosteps.append((f.fmi3DoStep, f.component,
+            dosteps.append((_direct(f, "fmi3DoStep"), f.component,
                             (fmi3Boolean(True), ctypes.byref(event), ctypes.byref(term),
-                             ctypes.byref(early), ctypes.byref(last))))
+                             ctypes.byref(early), ctypes.byref(last)), f, "fmi3DoStep"))
             flags.append((term, name))
     return stages, dosteps, flags
 
@@ -375,16 +395,18 @@ def _stepping_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, re
     val_addr = ctypes.addressof(values)
     # in plan order: signal feeds, then per stage the copies of connected values followed by
     # the stage's get/set call
-    calls = [(call, args) for _, call, args in stages]
-    copy_groups = [cs for cs, _, _ in stages]
+    calls = [(call, args, fmu, fname) for _, call, args, fmu, fname in stages]
+    copy_groups = [cs for cs, *_ in stages]
 
     def exchange(k):
         for slot_idx, samples in feed_samples:
             values[slot_idx] = samples[k]
-        for group, (call, args) in zip(copy_groups, calls):
+        for group, (call, args, fmu, fname) in zip(copy_groups, calls):
             for dst, src in group:
                 values[dst] = values[src]
-            call(*args)
+            status = call(*args)
+            if status > 1:                  # above fmiWarning (FMI 2 and 3)
+                _status_error(fmu, fname, status)
 
     def run(k0, k1, n_rec, last):
         next_rec = record_steps[n_rec]
@@ -397,8 +419,10 @@ def _stepping_loop(stages, dosteps, term_flags, feed_samples, *, values, rec, re
                     n_rec += 1
                     next_rec = record_steps[n_rec]
                 t, h = times[k], steps[k]
-                for fn, comp, extra in dosteps:
-                    fn(comp, t, h, *extra)
+                for fn, comp, extra, fmu, fname in dosteps:
+                    status = fn(comp, t, h, *extra)
+                    if status > 1:
+                        _status_error(fmu, fname, status)
                 for flag, who in term_flags:
                     if flag.value:
                         raise TerminateRequested(who)
