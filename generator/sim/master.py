@@ -330,7 +330,7 @@ def _direct(fmu, name: str):
     return raw
 
 
-def _status_error(self, name: str, status: int):
+def _status_error(self, name: str, status: int):  # noqa: ARG001 (self: see below)
     """fmpy's error for an FMI status above warning. `self`, the fmpy FMU object, is a local
     of this frame: `_failing_instance` finds the instance in the traceback, as for fmpy's own."""
     from fmpy.fmi1 import FMICallException
