@@ -123,3 +123,34 @@ def test_fmi3_fmu_equals_the_python_controller(designs, duffing, tmp_path):
     fmu.terminate()
     fmu.freeInstance()
     assert worst <= 1e-12 * scale, worst / scale
+
+
+def test_no_output_of_a_sampled_design_claims_an_incremental_gain(designs, duffing):
+    """The CLI lines, the FMU's sources and description and the JSON of li2 / l2 --sampled
+    (velocity_gain / l2_gain records) say nothing of an incremental gain."""
+    import dataclasses
+    import io
+    import json
+    import re
+
+    from generator.cli import print_design
+    from generator.fmu.controller_sources import generate_controller_sources
+    from generator.interop.controller_json import controller_to_json
+    from generator.synthesis.sampled import verify_sampled, with_sampled_verification
+
+    claim = re.compile(r"incremental[\s_-]*(l2|l_?i2)?[\s_-]*(gain|stab|perform)|"
+                       r"\bl_?i2[\s_-]*(gain|stab|perform)", re.IGNORECASE)
+    for design in ("li2", "l2"):
+        inc, realized, report = designs.get(design, sampled=True, step_size=H, check=False)
+        ver = verify_sampled(report.generalized_plant, realized)
+        inc, realized, ver = with_sampled_verification(inc, ver)
+        assert inc.guarantee.kind != "incremental_gain" and inc.guarantee.step == H
+        cli = io.StringIO()
+        print_design(dataclasses.replace(report, verification=ver), inc, file=cli)
+        files = generate_controller_sources(realized, duffing, fmi_version=2).files
+        data = controller_to_json(inc, duffing, report.generalized_plant, ver)
+        for where, text in {"CLI": cli.getvalue(), "modelDescription.xml": files["modelDescription.xml"],
+                            "C": "\n".join(v for k, v in files.items() if k.endswith(".c")),
+                            "JSON": json.dumps(data)}.items():
+            assert not claim.search(text), (design, where, claim.search(text))
+        assert "sampled-data loop at h = 1 ms" in cli.getvalue()
