@@ -17,9 +17,13 @@ session (Duffing: ~1.5 s per design, an li2 verification ~3 s, one FMU ~1 s): te
 `designs` fixture for a controller by model, design, preset and option overrides, and the
 `built_fmu` fixture for the Duffing plant, gain and controller FMUs (FMI 2 and 3).
 
-No pytest-xdist: its workers are separate processes, each with its own session, so this
-cache would be built once per worker (the duplicate syntheses and FMU builds it removes), and
-the campaign tests start their own Dask scheduler and workers on the same 2 cores.
+pytest-xdist (pyproject.toml: ``-n auto --dist loadfile``): one worker process per core, each
+test file whole on one worker, so a file's module fixtures are built once. Each worker has its
+own session and so its own cache: the shared designs and FMUs (~20 s of CPU) are built once per
+worker, a small price beside the second core: the tests are single-threaded, and the first
+Windows cross-compile of zig's MinGW C library (2-3 min with a cold cache, as in CI) now
+overlaps the other tests. ``-n 0`` runs in one process (a debugger, ``-x``). The campaign
+tests start their own Dask workers on the same cores.
 
 Markers: ``needs_cc``, ``needs_cmake``, ``needs_wine``, ``needs_qemu`` skip a test, with the
 reason printed (``-rs``), when the tool is absent; ``slow`` marks what a developer's run
