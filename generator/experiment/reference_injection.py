@@ -3,11 +3,12 @@ x_k' = Ak x_k + Bv v, u = Ck x_k + Dv v, v = [r; y; G(y)], constant matrices.
 
 The same two references as reference.py, with its solvers and tolerances: (a) continuous, LSODA
 on the loop (plant and controller together); (b) sampled-data, the plant between samples with u
-held (the reference kernel's Gragg-Bulirsch-Stoer integrator through `ref_plant_advance`, or
-scipy's DOP853 without a compiler) and the controller by its exact zero-order hold (scipy's
-expm, once: A_k is constant). The plant's functions come from the reference kernel's
-`ref_plant` (or lambdified sympy); the controller's from the controller object. Nothing is
-shared with the FMU's C.
+held (the reference kernel's Gragg-Bulirsch-Stoer integrator) and the controller by its exact
+zero-order hold (scipy's expm, once per step length: A_k is constant). With a compiler both
+loops run in the reference kernel (templates/reference/closed_loop.c.j2: ref_inj_sampled_data,
+ref_inj_rhs, ref_inj_jac, with G(y) printed by sympy; ~0.05 s for 20 s at 1 ms, the Python loop
+took 1-3 s); without one, or with engine='python', in Python (lambdified sympy, scipy's DOP853;
+tests/experiment/test_reference.py compares the two). Nothing is shared with the FMU's C.
 """
 
 from __future__ import annotations
