@@ -299,3 +299,26 @@ def test_unknown_engine_is_one_clear_error(capsys, tmp_path):
         lines = err.strip().splitlines()
         assert len(lines) == 1 and "--engine" in lines[0] and "'gpu'" in lines[0], err
         assert not out_dir.exists()
+
+
+def test_runner_compiles_for_windows_with_its_loadlibrary_branch(tmp_path):
+    """The runner's Windows side (LoadLibrary, no pthread or signal handlers) is C that compiles:
+    cross-compiled with zig for x86_64-windows-gnu, as strictly as on the host (it is not run:
+    the tests have no Windows Python to load it)."""
+    import subprocess
+
+    from generator.fmu.build import fmi_headers_dir
+    from generator.fmu.codegen import template_path
+    from generator.fmu.platforms import zig_executable
+
+    zig = zig_executable()
+    if zig is None:
+        pytest.skip("needs zig (pip install ziglang)")
+    source = template_path(engine_c.SOURCE)
+    assert "LoadLibrary" in Path(source).read_text()
+    out = tmp_path / "cosim_runner.o"
+    proc = subprocess.run([zig, "cc", "-target", "x86_64-windows-gnu", "-std=c99", "-O2", "-Wall",
+                           "-Wextra", "-Werror", "-I", str(fmi_headers_dir()), "-c", str(source),
+                           "-o", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes()[:2] == b"\x64\x86"        # a COFF object for x86-64 (IMAGE_FILE_MACHINE_AMD64)
