@@ -31,7 +31,9 @@ def compile_driver(name: str, out_dir: Path, target: Target | None = None, extra
     if target is None:
         command, suffix, os_name = system_compiler(), "", "linux" if sys.platform.startswith("linux") else "other"
     else:
-        command = [zig_executable(), "cc", "-target", target.zig_target]
+        # -s as the FMUs are linked (platforms.py): zig builds its C library once per set of
+        # such options, and a second, unstripped MinGW build would cost the first Wine test 2 min
+        command = [zig_executable(), "cc", "-target", target.zig_target, "-s"]
         suffix, os_name = (".exe" if target.os == "windows" else ""), target.os
     exe = Path(out_dir) / f"{name}-{target.name if target else 'native'}{suffix}"
     libs = ["-ldl", "-lm"] if os_name == "linux" else ["-lm"]
