@@ -98,15 +98,18 @@ class Cluster:
                                 cwd=self.tmp, start_new_session=True)
 
     def close(self):
-        for p in self.workers + [self.scheduler]:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in self.workers + [self.scheduler]:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+        # the workers first, while their scheduler still answers: a worker stopped together
+        # with it waits out its comm timeouts (20 s) before it exits
+        for group in (self.workers, [self.scheduler]):
+            for p in group:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGTERM)
+            for p in group:
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
         for log in self.logs:
             log.close()
 
