@@ -231,3 +231,25 @@ def test_report_on_a_damaged_controller_json(tmp_path, capsys):
     line = _user_error(capsys, ["report", str(tmp_path)])
     assert "duffing_li2_controller.json:2: invalid JSON" in line
     assert not (tmp_path / REPORT_NAME).exists() and not (tmp_path / "design").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("design", ["l2", "li2", "li2x"])
+def test_frequency_responses_are_python_controls(generated, design):
+    """report.frozen.frequency_response (one batched numpy solve, for speed) equals
+    python-control's frequency_response of the same state-space loop: the frozen weighted
+    closed loop and the controller, at every shown rho, on the page's frequency grid."""
+    import control
+
+    from generator.report.frozen import frequency_grid, frequency_response
+
+    data = _controllers(generated)[design]
+    omega = frequency_grid(data["samples"])
+    for x in data["samples"][::10]:
+        P = {k: np.atleast_2d(np.array(v, dtype=float)) for k, v in x["plant"].items()}
+        K = [np.atleast_2d(np.array(x["controller"][k], dtype=float)) for k in ("Ak", "Bk", "Ck", "Dk")]
+        for mats in (closed_loop(P, *K), K):
+            ours = np.moveaxis(frequency_response(*mats, omega), 0, -1)     # (out, in, n_omega)
+            theirs = control.frequency_response(control.ss(*mats), omega, squeeze=False).complex
+            assert theirs.shape == ours.shape
+            np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-12 * np.abs(theirs).max())
