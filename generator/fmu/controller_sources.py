@@ -164,24 +164,10 @@ def controller_context(controller: RealizedController, plant: Plant,
                           description=f"control input {name} before the actuator limits [{lim.min:g}, "
                                       f"{lim.max:g}] ({name} is this value saturated)")
             unsat.append(dict(name=v.name, c_name=v.c_name, index=i))
-    rho = [dict(entry) for entry in arith["rho"]]
-    for i, (entry, expr) in enumerate(zip(rho, inc.scheduling_maps)):
-        name = entry["name"]
-        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      dependencies=deps,
-                      description=f"scheduling variable {name} = {expr} (raw value; the controller uses it "
-                                  f"clipped to [{inc.lower[i]:g}, {inc.upper[i]:g}])")
-        entry.update(c_name=v.c_name)
-    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
-              description="number of communication steps with a scheduling value outside its range")
     state_labels = ([f"x~_k[{i + 1}]" for i in range(inc.order)] + [f"x^_k[{i + 1}]" for i in range(arith["n_u"])]
                     if controller.primal_form else [f"x_k[{i + 1}]" for i in range(n_x)])
-    xk_start = []
-    for i in range(n_x):
-        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed", initial="exact", start=0.0,
-                      description=f"initial controller state {state_labels[i]}")
-        xk_start.append(dict(c_name=v.c_name))
+    outputs, xk_start = _scheduling_and_state_variables(table, inc, measured, state_labels, clipped=True)
+    rho = [dict(entry, c_name=out["c_name"]) for entry, out in zip(arith["rho"], outputs)]
 
     form = "primal form K of the incremental controller (Li2)" if controller.primal_form \
         else "LPV controller dK (L2)"
@@ -242,22 +228,11 @@ def injection_context(controller, plant: Plant, model_source: str | None = None)
     _, controls = _measured_and_control_variables(table, measured, inc.output_names, units, starts,
                                                   "Ck x + Dv [r; y; G(y)]")
     names = {m["name"]: m["c_local"] for m in measured}
-    rho = []
-    for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
-        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      dependencies=deps,
-                      description=f"scheduling variable {name} = {expr} (outside [{inc.lower[i]:g}, "
-                                  f"{inc.upper[i]:g}] the guarantee does not apply)")
-        rho.append(dict(name=name, c_name=v.c_name,
-                        expression=c_expression(expr, names, f"{where}: scheduling map of {name}")))
-    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
-              description="number of communication steps with a scheduling value outside its range")
-    xk_start = []
-    for i in range(n_k):
-        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed",
-                      initial="exact", start=0.0, description=f"initial controller state x_k[{i + 1}]")
-        xk_start.append(dict(c_name=v.c_name))
+    outputs, xk_start = _scheduling_and_state_variables(
+        table, inc, measured, [f"x_k[{i + 1}]" for i in range(n_k)], clipped=False)
+    rho = [dict(name=out["name"], c_name=out["c_name"],
+                expression=c_expression(out["map"], names, f"{where}: scheduling map of {out['name']}"))
+           for out in outputs]
     channels = [dict(expression=c_expression(ch.antiderivative, names, f"{where}: antiderivative of {ch.name}"),
                      comment=f"G = int_0 {ch.name} d(c'y), c = {ch.direction.tolist()}")
                 for ch in inc.channels]
@@ -314,22 +289,11 @@ def sampled_context(controller, plant: Plant, model_source: str | None = None) -
            else "Ck(rho) x + Dk(rho) (r - y)")
     _, controls = _measured_and_control_variables(table, measured, inc.output_names, units, starts, law)
     names = {m["name"]: m["c_local"] for m in measured}
-    rho = []
-    for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
-        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
-        v = table.add(name, causality="output", variability="continuous", initial="calculated",
-                      dependencies=deps,
-                      description=f"scheduling variable {name} = {expr} (raw value; the controller uses it "
-                                  f"clipped to [{inc.lower[i]:g}, {inc.upper[i]:g}])")
-        rho.append(dict(name=name, c_name=v.c_name,
-                        expression=c_expression(expr, names, f"{where}: scheduling map of {name}")))
-    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
-              description="number of communication steps with a scheduling value outside its range")
-    xk_start = []
-    for i, label in enumerate(controller.state_labels()):
-        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed",
-                      initial="exact", start=0.0, description=f"initial controller state {label}")
-        xk_start.append(dict(c_name=v.c_name))
+    outputs, xk_start = _scheduling_and_state_variables(table, inc, measured, controller.state_labels(),
+                                                        clipped=True)
+    rho = [dict(name=out["name"], c_name=out["c_name"],
+                expression=c_expression(out["map"], names, f"{where}: scheduling map of {out['name']}"))
+           for out in outputs]
     fit = inc.fit
     index = multi_indices(n_rho, fit.degree)
     lower = [c_double(v) for v in np.atleast_1d(inc.lower)] or ["0.0"]
@@ -404,6 +368,31 @@ def _units_and_starts(plant: Plant) -> tuple[dict, dict]:
     units = {o.name: o.unit for o in plant.outputs}
     units.update({u.name: u.unit for u in plant.inputs})
     return units, {o.name: o.start for o in plant.outputs}
+
+
+def _scheduling_and_state_variables(table: VariableTable, inc, measured: list[dict], state_labels,
+                                    *, clipped: bool) -> tuple[list[dict], list[dict]]:
+    """Every controller FMU's scheduling outputs (raw values, each depending on the measured
+    outputs its map reads), the clipping counter and the initial-state parameters, in this order
+    (their value references). `clipped`: the controller clips rho to P (li2x does not: outside P
+    the guarantee does not apply). Returns ({name, c_name, map} per rho, {c_name} per state)."""
+    outputs = []
+    for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
+        deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
+        box = f"[{inc.lower[i]:g}, {inc.upper[i]:g}]"
+        note = (f"raw value; the controller uses it clipped to {box}" if clipped
+                else f"outside {box} the guarantee does not apply")
+        v = table.add(name, causality="output", variability="continuous", initial="calculated",
+                      dependencies=deps, description=f"scheduling variable {name} = {expr} ({note})")
+        outputs.append(dict(name=name, c_name=v.c_name, map=expr))
+    table.add("rho_clipped", type="int32", causality="output", variability="discrete", initial="calculated",
+              description="number of communication steps with a scheduling value outside its range")
+    xk_start = []
+    for i, label in enumerate(state_labels):
+        v = table.add(controller_state_start_name(i), causality="parameter", variability="fixed",
+                      initial="exact", start=0.0, description=f"initial controller state {label}")
+        xk_start.append(dict(c_name=v.c_name))
+    return outputs, xk_start
 
 
 def _measured_and_control_variables(table: VariableTable, measured: list[dict], output_names,
