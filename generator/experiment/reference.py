@@ -330,6 +330,19 @@ def _signals(sig, n: int, what: str) -> tuple[Signal, ...]:
     return tuple(parse_signal(sig, name=what) for _ in range(n))
 
 
+def _sampled_inputs(plant: Plant, reference, disturbance, n_y: int, n_d: int, start_time: float,
+                    stop_time: float, step_size: float, x0):
+    """What every sampled-data reference starts from: the communication grid, the reference and
+    disturbance samples on it (n x n_y, n x n_d) and the plant's initial state."""
+    refs = _signals(reference, n_y, "reference")
+    dists = _signals(disturbance, n_d, "disturbance")
+    grid = time_grid(start_time, stop_time, step_size)
+    n = len(grid)
+    r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
+    d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
+    return grid, r_all, d_all, _initial_plant_state(plant, x0)
+
+
 def _initial_plant_state(plant: Plant, x0) -> np.ndarray:
     if x0 is None:
         return np.array([s.start for s in plant.states], dtype=float)
@@ -509,13 +522,9 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
         raise SimulationError("a li2x controller's references are reference_injection.py's "
                               "(reference_injection.references_for picks them)")
     fn = _LoopFunctions(plant, controller)
-    refs = _signals(reference, fn.ny, "reference")
-    dists = _signals(disturbance, fn.nd, "disturbance")
-    grid = time_grid(start_time, stop_time, step_size)
+    grid, r_all, d_all, x = _sampled_inputs(plant, reference, disturbance, fn.ny, fn.nd, start_time,
+                                            stop_time, step_size, x0)
     n = len(grid)
-    r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
-    d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
-    x = _initial_plant_state(plant, x0)
     compiled, engine_used = _compiled_loop(plant, controller, engine)
     if compiled is not None:
         wall0 = _time.perf_counter()

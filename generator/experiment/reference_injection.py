@@ -208,13 +208,9 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
     pl = _Plant(plant, controller, engine)
     Ak, Bv, Ck, Dv = controller.gains()
     Bd = pl.fn.Bd
-    refs = ref._signals(reference, pl.ny, "reference")
-    dists = ref._signals(disturbance, pl.fn.nd, "disturbance")
-    grid = time_grid(start_time, stop_time, step_size)
+    grid, r_all, d_all, x = ref._sampled_inputs(plant, reference, disturbance, pl.ny, pl.fn.nd,
+                                                start_time, stop_time, step_size, x0)
     n = len(grid)
-    r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
-    d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
-    x = ref._initial_plant_state(plant, x0)
     if pl.lib is not None:
         return _compiled_sampled_data(plant, controller, pl, grid, r_all, d_all, x, timing,
                                       rtol, atol, step_size)

@@ -15,7 +15,6 @@ import numpy as np
 from ..errors import SimulationError
 from ..model.plant import Plant
 from ..sim.plan import DEFAULT_MODE, EXCHANGE_MODES
-from ..sim.signals import time_grid
 from . import reference as ref
 from .reference_injection import _Plant, _result
 
@@ -39,13 +38,9 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
                               f"run's step is {step_size:g} s")
     pl = _Plant(plant, controller, engine)
     Bd = pl.fn.Bd
-    refs = ref._signals(reference, pl.ny, "reference")
-    dists = ref._signals(disturbance, pl.fn.nd, "disturbance")
-    grid = time_grid(start_time, stop_time, step_size)
+    grid, r_all, d_all, x = ref._sampled_inputs(plant, reference, disturbance, pl.ny, pl.fn.nd,
+                                                start_time, stop_time, step_size, x0)
     n = len(grid)
-    r_all = np.column_stack([s(grid) for s in refs]) if refs else np.zeros((n, 0))
-    d_all = np.column_stack([s(grid) for s in dists]) if dists else np.zeros((n, 0))
-    x = ref._initial_plant_state(plant, x0)
     xc = np.zeros(controller.n_states)
     states = np.zeros((n, pl.nx + len(xc)))
     y_rec, u_rec = np.zeros((n, pl.ny)), np.zeros((n, pl.nu))
