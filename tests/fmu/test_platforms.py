@@ -509,10 +509,19 @@ def test_aarch64_binary_under_qemu_equals_native(kind, fmi_version, drivers_dir,
 
 @pytest.fixture(scope="module")
 def wine_prefix(work_dir):
-    """A private Wine prefix for this test module; its wineserver is stopped at the end."""
+    """A private Wine prefix for this test module, created here with one persistent
+    wineserver (stopped at the end). Otherwise each `wine` call starts its own server, which
+    inherits the call's stdout/stderr pipes and holds them open until it exits, idle, ~3 s
+    later: every run waited ~2.5 s for the end of its output (measured: 2.5 s per run, 0.04 s
+    with the server). The prefix's own processes (wineboot starts services.exe, ...) live as
+    long as the server: they are started here, without the tests' pipes."""
     prefix = Path(tempfile.mkdtemp(prefix="lpvfmu-wine-", dir=work_dir))
+    server, env = tools.wineserver(), dict(os.environ, WINEPREFIX=str(prefix), WINEDEBUG="-all")
+    quiet = {"stdin": subprocess.DEVNULL, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    if server and tools.wine():
+        subprocess.run([server, "-p"], env=env, timeout=60, **quiet)
+        subprocess.run([tools.wine(), "wineboot", "--init"], env=env, timeout=300, **quiet)
     yield prefix
-    server = tools.wineserver()
     if server:
         subprocess.run([server, "-k"], env=dict(os.environ, WINEPREFIX=str(prefix)), timeout=60,
                        capture_output=True)
