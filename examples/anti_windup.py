@@ -4,10 +4,14 @@ law of the model file (`[inputs.u] max = 8, anti_windup = "clamp" | "back_calcul
 
 Per design and law: the FMUs (plant and controller saturate u), the co-simulation (fmpy), the
 sampled-data reference simulation (with the same limits and law) and the metrics: overshoot,
-settling time (2 % band), max |e| over the last 5 s, time saturated, max u. Prints the README's
-table (markdown) and draws examples/figures/duffing_anti_windup.png.
+settling time (2 % band), max |e| over the last 5 s, time saturated, max u; and the same loop
+without the limit ("no limit"), the yardstick of what the limit and the law change. Prints the
+README's table (markdown) and draws examples/figures/duffing_anti_windup.png.
 
-    PYTHONPATH=$PWD python examples/anti_windup.py [--out DIR] [--designs li2,l2]
+--sweep runs the sampled-data reference alone (no FMUs) over other limits, steps and
+disturbances, per design and law, and prints that table (docs/model_reference.md quotes it).
+
+    PYTHONPATH=$PWD python examples/anti_windup.py [--out DIR] [--designs li2,l2] [--sweep]
 """
 
 from __future__ import annotations
@@ -20,8 +24,10 @@ from pathlib import Path
 
 import generator as lpv
 from generator.experiment.runs import run_closed_loop
+from generator.sim.options import RunOptions
 
 LAWS = ("clamp", "back_calculation", "none")
+NO_LIMIT = "no limit"
 U_MAX = 8.0
 REFERENCE = "step:0:0.5:5"
 DISTURBANCE = 6.0
@@ -29,18 +35,23 @@ STOP_TIME, STEP_SIZE = 20.0, 1e-3
 FIGURE = Path(__file__).resolve().parent / "figures" / "duffing_anti_windup.png"
 
 
-def limited_duffing(law: str):
-    """The built-in Duffing with u <= U_MAX and the anti-windup `law` (a model dict)."""
+def limited_duffing(law: str, u_max: float = U_MAX, reference: str = REFERENCE,
+                    disturbance: float = DISTURBANCE):
+    """The built-in Duffing with u <= u_max and the anti-windup `law`, or without a limit for
+    law NO_LIMIT (a model)."""
     data = copy.deepcopy(lpv.builtin_model().to_dict())
-    data["inputs"]["u"].update(max=U_MAX, anti_windup=law)
-    data["experiment"] = {"stop_time": STOP_TIME, "step_size": STEP_SIZE, "reference": REFERENCE,
-                          "cases": {"d6": {"disturbance": f"constant:{DISTURBANCE:g}"}}}
-    return lpv.model_from_dict(data, source=f"built-in Duffing, u <= {U_MAX:g} N, {law}")
+    if law != NO_LIMIT:
+        data["inputs"]["u"].update(max=u_max, anti_windup=law)
+    data["experiment"] = {"stop_time": STOP_TIME, "step_size": STEP_SIZE, "reference": reference,
+                          "cases": {"d6": {"disturbance": f"constant:{disturbance:g}"}}}
+    limit = "no limit" if law == NO_LIMIT else f"u <= {u_max:g} N, {law}"
+    return lpv.model_from_dict(data, source=f"built-in Duffing, {limit}")
 
 
-def run(out: Path, designs: list[str]) -> dict:
+def run(out: Path, designs: list[str], laws=LAWS + (NO_LIMIT,), stop_time: float = STOP_TIME) -> dict:
+    """(design, law) -> (report, CoSimResult) of the co-simulation in `out`/<law>/<design>_d6."""
     results = {}
-    for law in LAWS:
+    for law in laws:
         plant = limited_duffing(law)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -49,21 +60,69 @@ def run(out: Path, designs: list[str]) -> dict:
         for design in designs:
             report, result = run_closed_loop(
                 built.plant_fmu, built.controller_fmus[design], out / law / f"{design}_d6",
-                reference=REFERENCE, disturbance=DISTURBANCE, stop_time=STOP_TIME,
-                step_size=STEP_SIZE, plant=plant, controller=designed[design][1], progress=False,
-                continuous=False)
+                reference=REFERENCE, disturbance=DISTURBANCE,
+                options=RunOptions(stop_time=stop_time, step_size=STEP_SIZE), plant=plant,
+                controller=designed[design][1], progress=False, continuous=False)
             results[design, law] = (report, result)
     return results
+
+
+#: (max u [N], reference step [m], disturbance [N]) of the sweep; the first is the example's
+SWEEP = ((U_MAX, 0.5, DISTURBANCE), (U_MAX, 0.3, DISTURBANCE), (U_MAX, 0.5, 0.0),
+         (10.0, 0.5, DISTURBANCE), (12.0, 0.5, DISTURBANCE), (6.0, 0.3, 0.0))
+
+
+def reference_metrics(designed, law: str, u_max: float = U_MAX, step: float = 0.5,
+                      disturbance: float = DISTURBANCE) -> dict | None:
+    """The metrics of the sampled-data reference (no FMUs) of a design's loop with u <= u_max
+    and `law` (designed: design_controller's (incremental, realized, report)); None when the
+    plant's integration fails (the loop diverged)."""
+    from generator.errors import SimulationError
+    from generator.experiment.metrics import closed_loop_metrics
+    from generator.experiment.reference import sampled_data_reference
+
+    inc, controller = designed[0], designed[1]
+    reference = f"step:0:{step:g}:5"
+    plant = limited_duffing(law, u_max, reference, disturbance)
+    try:
+        res = sampled_data_reference(plant, controller, reference=reference, disturbance=disturbance,
+                                     stop_time=STOP_TIME, step_size=STEP_SIZE)
+    except SimulationError:
+        return None
+    return closed_loop_metrics(res.time, res.r, res.y, res.u, res.rho_raw, lower=inc.lower,
+                               upper=inc.upper, step=(0.0, step, 5.0))
+
+
+def sweep(designs: list[str]) -> str:
+    """reference_metrics per design, scenario (SWEEP) and law: overshoot / max |e| over the last
+    5 s (markdown). One synthesis per design: the limits do not enter the design."""
+    laws = (NO_LIMIT,) + LAWS
+    lines = ["| design | max u | step | d | " + " | ".join(laws) + " |", "|" + "---|" * (4 + len(laws))]
+    for design in designs:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            designed = lpv.design_controller(lpv.builtin_model(), design, check=False)
+        for u_max, step, dist in SWEEP:
+            cells = []
+            for law in laws:
+                m = reference_metrics(designed, law, u_max, step, dist)
+                cells.append("diverged (integration failed)" if m is None else
+                             f"{m['overshoot_percent']:.1f} % / {m['max_abs_e_last']:.1e} m")
+            lines.append(f"| {design} | {u_max:g} N | {step:g} m | {dist:g} N | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def table(results: dict) -> str:
     lines = ["| design | anti-windup | overshoot | settling time | max \\|e\\| last 5 s | time saturated "
              "| max u | \\|Δy\\| sampled-data reference |", "|" + "---|" * 8]
-    for (design, law), (report, _) in results.items():
+    designs = list(dict.fromkeys(design for design, _ in results))
+    for (design, law), (report, _) in sorted(results.items(), key=lambda kv: designs.index(kv[0][0])):
         m, dev = report["metrics"], report["deviation"]["sampled_data"]
         settle = "not settled" if m["settling_time"] is None else f"{m['settling_time']:.2f} s"
+        saturated = m.get("time_saturated")
+        saturated = "–" if saturated is None else f"{saturated:.2f} s"
         lines.append(f"| {design} | {law} | {m['overshoot_percent']:.1f} % | {settle} | "
-                     f"{m['max_abs_e_last']:.2e} m | {m['time_saturated']:.2f} s | {m['u_max']:.3g} N | "
+                     f"{m['max_abs_e_last']:.2e} m | {saturated} | {m['u_max']:.3g} N | "
                      f"{dev['max_abs_dy']:.1e} m |")
     return "\n".join(lines)
 
@@ -73,7 +132,9 @@ def figure(results: dict, design: str, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for law in LAWS:
+    for law in LAWS + (NO_LIMIT,):
+        if (design, law) not in results:
+            continue
         _, res = results[design, law]
         ax_y.plot(res.time, res["plant.y"], label=law)
         ax_u.plot(res.time, res["controller.u"], label=f"u ({law})")
@@ -96,8 +157,13 @@ def main(argv=None) -> int:
     parser.add_argument("--out", help="output folder (default: a temporary one)")
     parser.add_argument("--designs", default="li2,l2")
     parser.add_argument("--figure", default=str(FIGURE))
+    parser.add_argument("--sweep", action="store_true", help="the reference over other limits, "
+                        "steps and disturbances instead (no FMUs)")
     args = parser.parse_args(argv)
     designs = args.designs.split(",")
+    if args.sweep:
+        print(sweep(designs))
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         results = run(Path(args.out or tmp), designs)
         print(table(results))
