@@ -76,6 +76,12 @@ def timed(fn, *args, repeats: int = 3, **kwargs):
 
 
 def main() -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", nargs="?", type=Path, help="controller JSONs (default: both Duffing "
+                        "designs, synthesized here)")
+    args = parser.parse_args()
     import control as ct
 
     try:
@@ -86,7 +92,7 @@ def main() -> int:
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, load "
           f"{os.getloadavg()[0]:.1f}; python {platform.python_version()}, control {ct.__version__}"
           f"{', slycot installed' if 'slycot' in methods else ', no slycot'}")
-    loops = list(loops_from_json(Path(sys.argv[1])) if len(sys.argv) > 1 else loops_synthesized())
+    loops = list(loops_from_json(args.folder) if args.folder else loops_synthesized())
     times = {"hinf.py": [], **{m: [] for m in methods}}
     worst = {m: 0.0 for m in methods}
     worst_sweep = {"hinf.py": -np.inf, **{m: -np.inf for m in methods}}

@@ -40,10 +40,16 @@ def timed(fn, *args):
 
 
 def main() -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", nargs="?", help="an existing `lpvfmu generate` output (default: "
+                        "one is generated first)")
+    args = parser.parse_args()
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; python {platform.python_version()}")
-    if len(sys.argv) > 1:
-        folder = Path(sys.argv[1])
+    if args.folder:
+        folder = Path(args.folder)
     else:
         folder = Path(tempfile.mkdtemp(prefix="bench_report_"))
         _, wall, _ = timed(lambda: subprocess.run(

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import platform
-import sys
 import time
 
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -21,10 +20,15 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from generator import builtin_model, design_controller  # noqa: E402
 
-STEPS = tuple(float(a) for a in sys.argv[1:]) or (1e-3, 3e-4, 1e-4, 3e-5)
+STEPS = (1e-3, 3e-4, 1e-4, 3e-5)
 
 
 def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("steps", nargs="*", type=float, metavar="H", help=f"step sizes (default {STEPS})")
+    steps = tuple(parser.parse_args().steps) or STEPS
     plant = builtin_model()
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cpus, load "
           f"{os.getloadavg()[0]:.1f}")
@@ -32,16 +36,16 @@ def main() -> None:
     for label, design, opts in (("li2 default", "li2", {}),
                                 ("li2 any rate", "li2", {"lyapunov": "constant", "points": "vertices"}),
                                 ("l2 default", "l2", {})):
-        inc, _, rep = design_controller(plant, design, step_size=STEPS[0], advice_steps=STEPS, **opts)
+        inc, _, rep = design_controller(plant, design, step_size=steps[0], advice_steps=steps, **opts)
         continuous[label] = (inc.gamma, dict(rep.verification.sampled.advice))
     print("continuous designs: gamma, and the sampled-data norm at each h (lifting.py)")
     for label, (g, adv) in continuous.items():
-        print(f"  {label:<13} gamma {g:.4f}  " + "  ".join(f"h={h:g}: {adv[h]:.4f}" for h in STEPS))
+        print(f"  {label:<13} gamma {g:.4f}  " + "  ".join(f"h={h:g}: {adv[h]:.4f}" for h in steps))
     print("sampled-data designs (--sampled):")
     print(f"  {'design':<6} {'h':>7} {'gamma':>8} {'iters':>5} {'solve s':>8} {'fit deg':>7} "
           f"{'fit err':>8} {'lifted max':>10} {'verified':>8}")
     for design in ("li2", "l2"):
-        for h in STEPS:
+        for h in steps:
             t = time.perf_counter()
             inc, _, rep = design_controller(plant, design, sampled=True, step_size=h)
             s, v = inc.synthesis, rep.verification
