@@ -35,12 +35,17 @@ from generator.sim.master import cosimulate as fmpy_cosimulate
 
 
 @pytest.fixture(scope="module")
-def loops(tmp_path_factory) -> dict[int, Path]:
-    """FMI version -> a folder with the Duffing plant and both controllers."""
+def loops(tmp_path_factory, designs) -> dict[int, Path]:
+    """FMI version -> a folder with the Duffing plant and both controllers (FMUs and JSON):
+    what `lpvfmu generate --no-check --fmi N` writes for them, by the library call it makes,
+    from the session's verified designs (tests/synthesis shares them) instead of a second
+    synthesis and verification per FMI version."""
+    from generator.workflow import build_fmus
+    designed = {d: designs.get(d) for d in ("l2", "li2")}
     out = {}
     for fmi in (2, 3):
-        folder = tmp_path_factory.mktemp(f"engine_fmi{fmi}")
-        assert main(["generate", "--no-check", "--fmi", str(fmi), "--out", str(folder)]) == 0
+        folder = tmp_path_factory.mktemp(f"engine_fmi{fmi}") / "fmus"
+        build_fmus(designs.plant(), designed, folder, fmi_version=fmi)
         out[fmi] = folder
     return out
 
@@ -214,7 +219,26 @@ def test_crash_inside_an_fmu_is_a_failed_run_and_the_process_goes_on(tmp_path):
     assert good.complete
 
 
+@pytest.fixture
+def forked_workers():
+    """Dask worker processes forked from one forkserver that has imported distributed and the
+    campaign's task module (as dask's own test suite does): a new worker costs ~0.1 s instead
+    of the ~2.8 s of a fresh interpreter importing them (spawn, the default). The kill test
+    below starts five workers. What is tested (the task's outcome, the worker's death and the
+    resubmissions) does not depend on how the process was started."""
+    import multiprocessing
+
+    import dask
+    from distributed.utils import get_mp_context
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        get_mp_context()           # distributed sets its own preload list once: extend it after
+        multiprocessing.get_context("forkserver").set_forkserver_preload(
+            ["distributed", "generator.campaign.tasks", "generator.campaign.engine"])
+        yield
+
+
 @pytest.mark.slow
+@pytest.mark.usefixtures("forked_workers")
 def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
     """Through the campaign's task function and engine: an FMU error and an FMU crash on a
     worker give finished tasks with failed runs (the FMU's message, the signal); the worker
@@ -246,6 +270,7 @@ def test_failed_tasks_on_a_dask_worker_report_the_fmu_and_the_signal(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("forked_workers")
 def test_a_task_that_keeps_killing_its_worker_stops_the_campaign(tmp_path):
     """SIGKILL cannot be caught: the worker dies, the task is resubmitted a bounded number of
     times, then one CampaignError names it (no endless loop)."""
