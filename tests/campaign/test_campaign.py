@@ -86,13 +86,21 @@ class Cluster:
         self.scheduler = self._spawn("scheduler", [str(DASK), "scheduler", "--host", "127.0.0.1",
                                                    "--port", str(self.port), "--no-dashboard"])
         _wait_port(self.port)
-        self.workers = [self._spawn(f"worker{i}", [
+        self.workers = [self._worker(i) for i in range(n_workers)]
+
+    def _worker(self, i: int):
+        return self._spawn(f"worker{i}", [
             str(DASK), "worker", self.address, "--nthreads", "1", "--nworkers", "1",
             "--no-nanny", "--no-dashboard", "--name", f"w{i}",
-            "--local-directory", str(tmp / f"w{i}")]) for i in range(n_workers)]
+            "--local-directory", str(self.tmp / f"w{i}")])
+
+    def revive(self) -> None:
+        """Start again the workers an earlier test killed (the campaign waits for them)."""
+        self.workers = [self._worker(i) if p.poll() is not None else p
+                        for i, p in enumerate(self.workers)]
 
     def _spawn(self, name, cmd):
-        log = open(self.tmp / f"{name}.log", "w")
+        log = open(self.tmp / f"{name}.log", "a")
         self.logs.append(log)
         return subprocess.Popen(cmd, env=ENV, stdout=log, stderr=subprocess.STDOUT,
                                 cwd=self.tmp, start_new_session=True)
@@ -114,11 +122,20 @@ class Cluster:
             log.close()
 
 
-@pytest.fixture
-def cluster(tmp_path):
-    c = Cluster(tmp_path)
+@pytest.fixture(scope="module")
+def _module_cluster(tmp_path_factory):
+    c = Cluster(tmp_path_factory.mktemp("cluster"))
     yield c
     c.close()
+
+
+@pytest.fixture
+def cluster(_module_cluster):
+    """The module's cluster, shared by its tests: its three processes (each importing dask,
+    the workers the campaign's modules at their first task) start once, not once per test.
+    A worker killed by a test is started again for the next one."""
+    _module_cluster.revive()
+    return _module_cluster
 
 
 def _read_csv(path: Path) -> list[dict]:
