@@ -360,17 +360,21 @@ def test_same_inputs_give_the_same_bytes_with_or_without_cache(kind, fmi_version
 
 
 @needs_zig
-def test_arm64_darwin_binary_does_not_depend_on_zig_cache_or_link(tmp_path, monkeypatch, duffing):
+def test_arm64_darwin_binary_does_not_depend_on_zig_cache_or_link(tmp_path, monkeypatch, duffing, all_platforms):
     """zig's arm64 Mach-O linker leaves uninitialized indirect-symbol entries and hashes them
-    into the UUID (generator.fmu.shared_library.normalize_macho_image): with two fresh zig caches
-    (fresh links, other paths for every intermediate file) the FMU is still the same bytes."""
-    fmus = []
-    for k in range(2):
-        monkeypatch.setenv("ZIG_GLOBAL_CACHE_DIR", str(tmp_path / f"zig{k}"))
-        monkeypatch.setenv(CACHE_ENV, str(tmp_path / f"objects{k}"))
-        fmus.append(build_plant_fmu(duffing, tmp_path / f"out{k}" / "p.fmu", fmi_version=3,
-                                    platforms="aarch64-darwin").read_bytes())
-    assert fmus[0] == fmus[1]
+    into the UUID (generator.fmu.shared_library.normalize_macho_image): built with a fresh zig
+    cache and a fresh object cache (a fresh link, other paths for every intermediate file), the
+    dylib is the same bytes as the module's, linked in the session's zig cache (the module's
+    build is the second build: a second fresh cache would cost another ~5 s build of zig's
+    compiler_rt for aarch64-macos for the same comparison)."""
+    session = all_platforms.binaries("plant", 3)["aarch64-darwin"].read_bytes()    # default caches
+    monkeypatch.setenv("ZIG_GLOBAL_CACHE_DIR", str(tmp_path / "zig"))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "objects"))
+    fmu = build_plant_fmu(duffing, tmp_path / "out" / "p.fmu", fmi_version=3, platforms="aarch64-darwin")
+    assert (tmp_path / "zig").is_dir() and any((tmp_path / "objects").iterdir())     # fresh caches, used
+    with zipfile.ZipFile(fmu) as zf:
+        name, = [n for n in zf.namelist() if n.startswith("binaries/aarch64-darwin/")]
+        assert zf.read(name) == session
 
 
 @needs_zig
