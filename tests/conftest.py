@@ -45,6 +45,53 @@ import pytest  # noqa: E402
 from testkit import load_example  # noqa: E402
 from testkit.tools import NEEDS  # noqa: E402
 
+#: --dist loadfile with two amendments (pytest_xdist_make_scheduler below):
+#: * test files that share an expensive session fixture run as one unit, on one worker, so it
+#:   is built once (each worker has its own session): tests/report's `generate` + campaign
+#:   (~10 s), the sampled li2 design of the sampled-data files (~3 s);
+#: * the files measured to take longest start first (longest processing time first), so that
+#:   no long file starts last while the other worker idles; then xdist's own order (the most
+#:   tests first). test_platforms.py leads: with a cold zig cache its first Windows build
+#:   compiles zig's MinGW C library (~2 min of one core), which the other worker overlaps.
+XDIST_GROUPS = {"tests/report/": "tests/report",
+                "tests/fmu/test_sampled_fmu.py": "sampled", "tests/cli/test_sampled_cli.py": "sampled",
+                "tests/experiment/test_sampled_reference.py": "sampled",
+                "tests/synthesis/test_sampled_design.py": "sampled"}
+XDIST_FIRST = ("tests/fmu/test_platforms.py", "tests/e2e/test_examples.py", "tests/campaign/test_campaign.py",
+               "tests/fmu/test_fuzz.py", "tests/interop/test_engine_c.py", "tests/interop/test_export.py",
+               "tests/fmu/test_fmu_behaviour.py", "tests/report", "tests/experiment/test_reference.py",
+               "tests/interop/test_export_c.py", "tests/experiment/test_saturation_runs.py",
+               "tests/fmu/test_fmu_build.py", "tests/experiment/test_experiment.py")
+
+
+class _LongestFirst(dict):
+    """xdist's work queue (scope -> tests); its scheduler takes the next unit with
+    popitem(last=False): here the first of XDIST_FIRST still queued, else the oldest."""
+
+    def popitem(self, last=True):
+        if last or not self:
+            return super().popitem()
+        ranked = [k for k in XDIST_FIRST if k in self]
+        key = ranked[0] if ranked else next(iter(self))
+        return key, self.pop(key)
+
+
+def pytest_xdist_make_scheduler(config, log):
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class Scheduling(LoadFileScheduling):
+        def __init__(self, config, log=None):
+            super().__init__(config, log)
+            self.workqueue = _LongestFirst()
+
+        def _split_scope(self, nodeid):
+            path = nodeid.split("::", 1)[0]
+            return next((group for prefix, group in XDIST_GROUPS.items() if path.startswith(prefix)), path)
+
+    return Scheduling(config, log)
+
 
 def pytest_configure(config):
     for name, (_, reason) in NEEDS.items():
