@@ -47,6 +47,14 @@ class Fuzz:
     def __init__(self, work: Path, built_fmu):
         self.work, self.built_fmu = work, built_fmu
         self._runs = {}
+        self._libraries = {}
+
+    def library(self, kind: str, fmi_version: int) -> Path:
+        """The FMU's sources compiled with ASan + UBSan (~1.7 s), once for all its runs."""
+        key = (kind, fmi_version)
+        if key not in self._libraries:
+            self._libraries[key] = instrumented_library(self.built_fmu(kind, fmi_version), self.work)
+        return self._libraries[key]
 
     @functools.cached_property
     def fuzzer(self) -> Path:
@@ -61,7 +69,7 @@ class Fuzz:
         if key not in self._runs:
             fmu = self.built_fmu(kind, fmi_version)
             if instrumented:
-                library = instrumented_library(fmu, self.work)
+                library = self.library(kind, fmi_version)
             else:                              # the binary as shipped in the FMU
                 with zipfile.ZipFile(fmu) as zf:
                     name, = [n for n in zf.namelist() if n.startswith("binaries/")]
@@ -117,7 +125,7 @@ def test_shipped_binaries_survive_the_fuzzer(kind, fmi_version, fuzz):
 
 def test_fuzzer_is_reproducible_from_its_seed(built_fmu, fuzz):
     fmu = built_fmu("li2", 3)
-    library = instrumented_library(fmu, fuzz.work)
+    library = fuzz.library("li2", 3)
     a, b = (run_fuzzer(fuzz.fuzzer, library, fuzz_arguments(fmu), 5, 3000) for _ in range(2))
     c = run_fuzzer(fuzz.fuzzer, library, fuzz_arguments(fmu), 6, 3000)
     assert a.stdout == b.stdout and a.summary["checksum"] == b.summary["checksum"]
