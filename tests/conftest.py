@@ -13,17 +13,19 @@ tests/test_architecture.py stays at the root, it is about the whole tree. pytest
 * basenames stay unique across the tree all the same (``-k`` and ``--durations`` read better).
 
 The cache: every synthesis and every FMU build of the suite's shared objects runs once per
-session (Duffing: ~1.5 s per design, an li2 verification ~3 s, one FMU ~1 s): tests ask the
+session (measured: a Duffing design 0.1-0.3 s, an li2 verification 0.3 s, a sampled-data design
+3 s, the 10-state chain's 2-3 s, one FMU 0.05-0.9 s with the object cache warm): tests ask the
 `designs` fixture for a controller by model, design, preset and option overrides, and the
 `built_fmu` fixture for the Duffing plant, gain and controller FMUs (FMI 2 and 3).
 
 pytest-xdist (pyproject.toml: ``-n auto --dist loadfile``): one worker process per core, each
 test file whole on one worker, so a file's module fixtures are built once. Each worker has its
-own session and so its own cache: the shared designs and FMUs (~20 s of CPU) are built once per
-worker, a small price beside the second core: the tests are single-threaded, and the first
-Windows cross-compile of zig's MinGW C library (2-3 min with a cold cache, as in CI) now
-overlaps the other tests. ``-n 0`` runs in one process (a debugger, ``-x``). The campaign
-tests start their own Dask workers on the same cores.
+own session and so its own cache: what both workers' files use is built once per worker (a few
+seconds), and files that share an expensive one run as one unit (XDIST_GROUPS below). The
+longest files start first (XDIST_FIRST): the first Windows cross-compile of zig's MinGW C
+library (~2 min of one core with a cold cache, as in CI) overlaps the other worker's tests.
+``-n 0`` runs in one process (a debugger, ``-x``). The campaign tests start their own Dask
+workers on the same cores.
 
 Markers: ``needs_cc``, ``needs_cmake``, ``needs_wine``, ``needs_qemu`` skip a test, with the
 reason printed (``-rs``), when the tool is absent; ``slow`` marks what a developer's run

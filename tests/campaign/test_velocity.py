@@ -3,10 +3,6 @@ the peak frequency; through the FMUs the time-shift pair's second run is the fir
 for bit (the master passes the same h to every doStep), so one run gives the pair; the smooth
 class starts at rest."""
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 import scipy.signal
@@ -35,16 +31,16 @@ def test_velocity_ratio_of_an_lti_loop_is_its_hinf_norm_at_the_peak():
     assert v["ratio_u_interpolated"] == pytest.approx(peak, rel=0.01)
 
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
 @pytest.fixture(scope="module")
-def any_rate_li2(tmp_path_factory):
-    out = tmp_path_factory.mktemp("velocity_fmus")
-    env = {**os.environ, "PYTHONPATH": ROOT, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-m", "generator", "generate", "--design", "li2", "--lyapunov",
-                    "constant", "--points", "vertices", "--no-check", "--out", str(out)],
-                   check=True, env=env, cwd=out, stdout=subprocess.DEVNULL, timeout=600)
+def any_rate_li2(tmp_path_factory, designs):
+    """What `lpvfmu generate --design li2 --lyapunov constant --points vertices --no-check`
+    writes (the plant FMU, the li2 controller's FMU and JSON), by the library call it makes,
+    from the session's verified design (tests/campaign/test_campaign.py shares it)."""
+    from generator.workflow import build_fmus
+    out = tmp_path_factory.mktemp("velocity_fmus") / "fmus"
+    designed = {"li2": designs.get("li2", "default", lyapunov="constant", points="vertices")}
+    assert designed["li2"][2].verification.passed
+    build_fmus(designs.plant(), designed, out)
     return out
 
 
