@@ -78,6 +78,7 @@ class _LongestFirst(dict):
         return key, self.pop(key)
 
 
+@pytest.hookimpl(optionalhook=True)        # a pytest-xdist hook: no error without xdist
 def pytest_xdist_make_scheduler(config, log):
     if config.getvalue("dist") != "loadfile":
         return None
