@@ -87,7 +87,10 @@ def pytest_xdist_make_scheduler(config, log):
     class Scheduling(LoadFileScheduling):
         def __init__(self, config, log=None):
             super().__init__(config, log)
-            self.workqueue = _LongestFirst()
+            # xdist 3.5-3.9 keep the queue in `workqueue` (an OrderedDict); another layout keeps
+            # xdist's own order (slower, never wrong)
+            if isinstance(getattr(self, "workqueue", None), dict) and not self.workqueue:
+                self.workqueue = _LongestFirst()
 
         def _split_scope(self, nodeid):
             path = nodeid.split("::", 1)[0]
