@@ -29,7 +29,8 @@ from generator.sim.options import RunOptions
 LAWS = ("clamp", "back_calculation", "none")
 NO_LIMIT = "no limit"
 U_MAX = 8.0
-REFERENCE = "step:0:0.5:5"
+STEP_HEIGHT, STEP_TIME = 0.5, 5.0                 # m, s: the reference step 0 -> 0.5 m at 5 s
+REFERENCE = f"step:0:{STEP_HEIGHT:g}:{STEP_TIME:g}"
 DISTURBANCE = 6.0
 STOP_TIME, STEP_SIZE = 20.0, 1e-3
 FIGURE = Path(__file__).resolve().parent / "figures" / "duffing_anti_windup.png"
@@ -68,11 +69,11 @@ def run(out: Path, designs: list[str], laws=LAWS + (NO_LIMIT,), stop_time: float
 
 
 #: (max u [N], reference step [m], disturbance [N]) of the sweep; the first is the example's
-SWEEP = ((U_MAX, 0.5, DISTURBANCE), (U_MAX, 0.3, DISTURBANCE), (U_MAX, 0.5, 0.0),
-         (10.0, 0.5, DISTURBANCE), (12.0, 0.5, DISTURBANCE), (6.0, 0.3, 0.0))
+SWEEP = ((U_MAX, STEP_HEIGHT, DISTURBANCE), (U_MAX, 0.3, DISTURBANCE), (U_MAX, STEP_HEIGHT, 0.0),
+         (10.0, STEP_HEIGHT, DISTURBANCE), (12.0, STEP_HEIGHT, DISTURBANCE), (6.0, 0.3, 0.0))
 
 
-def reference_metrics(designed, law: str, u_max: float = U_MAX, step: float = 0.5,
+def reference_metrics(designed, law: str, u_max: float = U_MAX, step: float = STEP_HEIGHT,
                       disturbance: float = DISTURBANCE) -> dict | None:
     """The metrics of the sampled-data reference (no FMUs) of a design's loop with u <= u_max
     and `law` (designed: design_controller's (incremental, realized, report)); None when the
@@ -82,7 +83,7 @@ def reference_metrics(designed, law: str, u_max: float = U_MAX, step: float = 0.
     from generator.experiment.reference import sampled_data_reference
 
     inc, controller = designed[0], designed[1]
-    reference = f"step:0:{step:g}:5"
+    reference = f"step:0:{step:g}:{STEP_TIME:g}"
     plant = limited_duffing(law, u_max, reference, disturbance)
     try:
         res = sampled_data_reference(plant, controller, reference=reference, disturbance=disturbance,
@@ -90,12 +91,13 @@ def reference_metrics(designed, law: str, u_max: float = U_MAX, step: float = 0.
     except SimulationError:
         return None
     return closed_loop_metrics(res.time, res.r, res.y, res.u, res.rho_raw, lower=inc.lower,
-                               upper=inc.upper, step=(0.0, step, 5.0))
+                               upper=inc.upper, step=(0.0, step, STEP_TIME))
 
 
 def sweep(designs: list[str]) -> str:
     """reference_metrics per design, scenario (SWEEP) and law: overshoot / max |e| over the last
-    5 s (markdown). One synthesis per design: the limits do not enter the design."""
+    5 s (markdown). One synthesis per design: the limits enter the design only as the guarantee
+    record's text, which the reference does not read."""
     laws = (NO_LIMIT,) + LAWS
     lines = ["| design | max u | step | d | " + " | ".join(laws) + " |", "|" + "---|" * (4 + len(laws))]
     for design in designs:
@@ -143,7 +145,7 @@ def figure(results: dict, design: str, path: Path) -> None:
     ax_y.set_ylabel("y [m]")
     ax_u.set_ylabel("u [N]")
     ax_u.set_xlabel("t [s]")
-    ax_y.set_title(f"Duffing {design}, u <= {U_MAX:g} N, 0.5 m step, 6 N disturbance")
+    ax_y.set_title(f"Duffing {design}, u <= {U_MAX:g} N, {STEP_HEIGHT:g} m step, {DISTURBANCE:g} N disturbance")
     ax_y.legend(loc="lower right")
     ax_u.legend(loc="lower right", fontsize=8)
     fig.tight_layout()

@@ -134,6 +134,7 @@ class Engine:
         self.client, self.cluster, self.kind, self.address = client, cluster, kind, address
         self.cached = self.computed = self.resubmitted = 0
         self.max_workers = self.n_workers()
+        self._polled = (time.monotonic(), self.max_workers)     # _workers_now's last answer
         self.worker_processes = True         # False: a local cluster of threads
 
     @classmethod
@@ -192,7 +193,7 @@ class Engine:
         """n_workers() at most every WORKERS_POLL s: each asks the scheduler (a round trip), and
         asking per finished task cost more than the task on a busy machine."""
         now = time.monotonic()
-        if now - getattr(self, "_polled", (-math.inf, 0))[0] >= WORKERS_POLL:
+        if now - self._polled[0] >= WORKERS_POLL:
             self._polled = (now, self.n_workers())
         return self._polled[1]
 
