@@ -18,28 +18,16 @@ import time
 import warnings
 from pathlib import Path
 
-from . import (
-    DEFAULT_DESIGN,
-    DEFAULT_FMI_VERSION,
-    DEFAULT_MODE,
-    DEFAULT_PRESET,
-    DEFAULT_STEP_SIZE,
-    DEFAULT_STOP_TIME,
-    DESIGN_NAMES,
-    ENGINES,
-    EXCHANGE_MODES,
-    EXPORT_KINDS,
-    FMI_VERSIONS,
-    LYAPUNOV_CHOICES,
-    PAPER,
-    POINT_CHOICES,
-    PRESETS,
-    WINDOW,
-    LpvFmuError,
-    OptionError,
-    UsageError,
-    __version__,
-)
+from . import __version__
+from .designs import DEFAULT_DESIGN, DESIGN_NAMES
+from .errors import LpvFmuError, OptionError, UsageError
+from .experiment.scenario import PAPER, WINDOW
+from .fmu.versions import DEFAULT_FMI_VERSION, FMI_VERSIONS
+from .interop.engine_c import ENGINES
+from .interop.exports import EXPORT_KINDS
+from .model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
+from .sim.plan import DEFAULT_MODE, EXCHANGE_MODES
+from .synthesis.options import DEFAULT_PRESET, LYAPUNOV_CHOICES, POINT_CHOICES, PRESETS
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
@@ -123,7 +111,7 @@ def _sampled_step(args, plant) -> float | None:
 
 
 def _load_plant(model: str | None):
-    from . import builtin_model, load_model
+    from .model.loader import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
 
 
@@ -172,7 +160,7 @@ def _check_run(args) -> None:
     """The run's options as one `RunOptions` (args.run_options: what `simulate` and `export`
     pass on). generate: the model's [experiment] decides, its plan builds them; given options
     are checked here with the default of the other, before the model is read."""
-    from . import RunOptions
+    from .sim.options import RunOptions
     args.run_options = None
     if args.step_size is None and args.stop_time is None:
         return
@@ -186,7 +174,7 @@ def _check_run(args) -> None:
 
 
 def _check_signal(option: str, text: str) -> None:
-    from . import parse_signal
+    from .sim.signals import parse_signal
     try:
         parse_signal(text, name=option)
     except LpvFmuError as exc:
@@ -194,7 +182,7 @@ def _check_signal(option: str, text: str) -> None:
 
 
 def _check_out_folder(out: str) -> None:
-    from . import check_output_folder
+    from .files import check_output_folder
     try:
         check_output_folder(out)
     except LpvFmuError as exc:
@@ -211,7 +199,8 @@ def _check_options(args) -> None:
         _check_signal("--reference", args.reference)
         _check_signal("--disturbance", args.disturbance)
     if args.command == "export":
-        from . import check_target, default_target
+        from .interop.exports import default_target
+        from .interop.loop import check_target
         _check_signal("--reference", args.reference)
         _check_signal("--disturbance", args.disturbance)
         target = args.out if args.out is not None else default_target(args.kind, args.model,
@@ -226,7 +215,8 @@ def _check_options(args) -> None:
 
 
 def cmd_synthesize(args) -> int:
-    from . import design_controller, write_controller_json
+    from .interop.controller_json import write_controller_json
+    from .synthesis.design import design_controller
     plant = _load_plant(args.model)
     sampled = {"sampled": True, "step_size": _sampled_step(args, plant)} if args.sampled else {}
     inc, _, report = design_controller(plant, args.design, args.preset,
@@ -240,14 +230,12 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from . import (
-        build_fmus,
-        check_platforms,
-        design_controllers,
-        experiment_plan,
-        run_model_experiment,
-    )
     from .cli_tables import format_experiment_summary
+    from .experiment.cases import experiment_plan
+    from .experiment.job import run_model_experiment
+    from .fmu.platforms import check_platforms
+    from .synthesis.design import design_controllers
+    from .workflow import build_fmus
 
     platforms = check_platforms(args.platforms, args.fmi)     # before the synthesis
     plant = _load_plant(args.model)
@@ -258,7 +246,7 @@ def cmd_generate(args) -> int:
                else (args.design,))
     sampled = {}
     if args.sampled:
-        from . import SAMPLED_DESIGNS
+        from .synthesis.design import SAMPLED_DESIGNS
         sampled = {"sampled": True, "step_size": _sampled_step(args, plant)}
         skipped = [d for d in designs if d not in SAMPLED_DESIGNS]
         if args.design == "both" and skipped:
@@ -301,7 +289,7 @@ def cmd_generate(args) -> int:
 
 
 def _write_report(folder) -> None:
-    from . import write_report
+    from .report import write_report
     t = time.perf_counter()
     written = write_report(folder)
     print(f"wrote {written.page} ({time.perf_counter() - t:.2f} s; figures in "
@@ -314,7 +302,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from . import simulate
+    from .experiment.runs import simulate
     out = Path(args.out)
     report = simulate(args.plant, args.controller, out, reference=args.reference,
                       disturbance=args.disturbance, options=args.run_options, model=args.model,
@@ -336,7 +324,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from . import export_loop
+    from .interop.exports import export_loop
     if args.step_size is None and args.kind != "c":     # c: the controller FMU's step
         args.step_size = DEFAULT_STEP_SIZE
     path = export_loop(args.kind, fmus_dir=args.fmus, model=args.model, design=args.design,

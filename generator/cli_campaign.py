@@ -7,16 +7,10 @@ import argparse
 import logging
 import math
 
-from . import (
-    DEFAULT_DESIGN,
-    DEFAULT_PAIRS,
-    DEFAULT_SAMPLES,
-    DEFAULT_SEARCH_BUDGET,
-    DEFAULT_STEP_SIZE,
-    DEFAULT_STOP_TIME,
-    DESIGN_NAMES,
-    ENGINES,
-)
+from .campaign.options import DEFAULT_PAIRS, DEFAULT_SAMPLES, DEFAULT_SEARCH_BUDGET
+from .designs import DEFAULT_DESIGN, DESIGN_NAMES
+from .interop.engine_c import ENGINES
+from .model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 
 
 def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
@@ -72,7 +66,7 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
 def campaign_command(args) -> int:
     """Run the campaign of `args`; print the verdict. Exit code 1 when the measured gain
     exceeds gamma where the guarantee applies, else 0."""
-    from . import run_campaign
+    from .campaign.run import run_campaign
 
     # a lost worker is part of the plan: dask's own warnings would drown the verdict
     logging.getLogger("distributed").setLevel(logging.ERROR)
@@ -86,7 +80,7 @@ def campaign_command(args) -> int:
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
                        out_dir=args.out, progress=not args.no_progress, engine=args.engine)
     print(format_summary(res.summary))
-    from . import write_report
+    from .report import write_report
     page = write_report(args.out).page
     print(f"wrote {', '.join(str(p) for p in res.files)}, {page}")
     return 1 if res.passed is False else 0

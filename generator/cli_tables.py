@@ -3,7 +3,8 @@ experiment's of `generate`; the campaign's are in cli_campaign.py)."""
 
 from __future__ import annotations
 
-from . import TRACK_TOL, checks_state, deviations
+from .experiment.runner import checks_state, deviations
+from .experiment.scenario import TRACK_TOL
 
 
 def _opt(v, spec: str) -> str:

@@ -10,15 +10,21 @@ their values.
 from __future__ import annotations
 
 import hashlib
+import html
 import json
 from dataclasses import dataclass, field
 from pathlib import PurePath
-from typing import Mapping
+from typing import Mapping, NamedTuple, Sequence
 
+import numpy as np
 import sympy as sp
 
+from ..errors import OptionError
 from .experiment import Experiment
 from .expressions import expression_to_text
+
+#: the width a one-screen repr keeps its lines to
+REPR_WIDTH = 100
 
 
 def source_name(source: str | None) -> str:
@@ -164,9 +170,53 @@ class DesignSpec:
     embedding: Mapping[str, sp.Expr] = field(default_factory=dict)
 
 
+class Jacobian(NamedTuple):
+    """The plant's own Jacobians at one point: x' ~ A dx + B du, y ~ C dx + D du (D = 0:
+    y = h2(x) does not read u). Unpacks as (A, B, C, D), e.g. `control.ss(*plant.jacobian(x, u))`."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+
+
+def shorten(text: str, width: int = REPR_WIDTH) -> str:
+    """`text` cut to `width` characters, with an ellipsis where it was cut."""
+    return text if len(text) <= width else text[:width - 3] + "..."
+
+
 @dataclass(frozen=True)
 class Plant:
-    """A nonlinear plant x' = f(x, u), y = h2(x), with its weights, wiring and designs."""
+    """A nonlinear plant x' = f(x, u), y = h2(x), as its model file says it: the equations,
+    the weights and wiring of the generalized plant, and the designs it declares.
+
+    Attributes
+    ----------
+    name, description, source : str
+        The model's name, its description and where it was read from.
+    parameters : mapping of str to float
+        The parameters' values (the expressions keep them as symbols).
+    states, inputs, disturbances, outputs : tuple
+        The variables, in the model file's order (`Variable`, `Input` with its actuator limits,
+        `Disturbance`, `Output` with its expression h2).
+    derivatives : tuple of sympy expressions
+        f(x, u), one per state.
+    wiring : Wiring
+        The weights W1, W2, W3 of the generalized plant.
+    designs : mapping of str to DesignSpec
+        The designs the model declares (e.g. 'l2', 'li2', 'li2x'), with their scheduling:
+        iterate over it to design every one (`for d in plant.designs`).
+    experiment : Experiment or None
+        The model's [experiment] table.
+
+    Examples
+    --------
+    >>> import generator as lpv
+    >>> plant = lpv.builtin_model()
+    >>> list(plant.designs)
+    ['l2', 'li2', 'li2x']
+    >>> A, B, C, D = plant.jacobian([0.0, 0.0], [0.0])
+    """
 
     name: str
     description: str
@@ -198,6 +248,93 @@ class Plant:
     @property
     def y(self) -> tuple[sp.Symbol, ...]:
         return tuple(self.symbol(v.name) for v in self.outputs)
+
+    def jacobian(self, x: Sequence[float] | Mapping[str, float],
+                 u: Sequence[float] | Mapping[str, float]) -> Jacobian:
+        """The Jacobians of the plant itself (not of the generalized plant, which adds the
+        weights) at the state `x` and control input `u`: A = df/dx, B = df/du, C = dh2/dx, D = 0.
+
+        Parameters
+        ----------
+        x, u : sequence of float or mapping of name to float
+            The point, in the model's order of states and control inputs (or by name).
+
+        Returns
+        -------
+        Jacobian
+            (A, B, C, D) as float arrays, n_x x n_x, n_x x n_u, n_y x n_x, n_y x n_u.
+
+        Raises
+        ------
+        OptionError
+            `x` or `u` of the wrong length, with an unknown name or a value that is not finite.
+        """
+        point = {**self._point("x", x, self.states), **self._point("u", u, self.inputs)}
+        f, h2 = self.f, self.h2
+        mats = (f.jacobian(self.x), f.jacobian(self.u), h2.jacobian(self.x))
+        A, B, C = (np.array(m.subs(point).evalf(), dtype=float).reshape(m.shape) for m in mats)
+        return Jacobian(A, B, C, np.zeros((len(self.outputs), len(self.inputs))))
+
+    def _point(self, what: str, given, variables) -> dict:
+        names = [v.name for v in variables]
+        if isinstance(given, Mapping):
+            unknown = sorted(set(given) - set(names))
+            missing = [n for n in names if n not in given]
+            if unknown or missing:
+                raise OptionError(what, f"expected values of {', '.join(names)}"
+                                  + (f"; unknown {', '.join(unknown)}" if unknown else "")
+                                  + (f"; missing {', '.join(missing)}" if missing else ""))
+            values = [given[n] for n in names]
+        else:
+            values = list(np.atleast_1d(np.asarray(given, dtype=object)).reshape(-1))
+        try:
+            values = [float(v) for v in values]
+        except (TypeError, ValueError):
+            raise OptionError(what, "expected numbers", repr(given)) from None
+        if len(values) != len(names) or not all(np.isfinite(values)):
+            raise OptionError(what, f"expected {len(names)} finite number(s) "
+                              f"({', '.join(names)})", repr(given))
+        return {self.symbol(n): v for n, v in zip(names, values)}
+
+    def _summary(self) -> list[tuple[str, str]]:
+        """(label, text) rows of the one-screen repr and of the notebook's table."""
+        def names(vs, unit=True):
+            return ", ".join(v.name + (f" [{v.unit}]" if unit and v.unit else "") for v in vs) or "-"
+
+        limits = "; ".join(f"{n}: {lim.min:g} <= {n} <= {lim.max:g}" + (
+            f", |d{n}/dt| <= {lim.rate_max:g}" if lim.rate_max else "")
+            for n, lim in self.input_limits.items())
+        rows = [("states", names(self.states)), ("inputs", names(self.inputs)),
+                ("disturbances", ", ".join(f"{d.name} (adds to {d.adds_to})"
+                                           for d in self.disturbances) or "-"),
+                ("outputs", ", ".join(f"{o.name} = {expression_to_text(o.expression)}"
+                                      for o in self.outputs)),
+                ("parameters", ", ".join(f"{k} = {v:g}" for k, v in self.parameters.items()) or "-")]
+        if limits:
+            rows.append(("actuator limits", limits))
+        rows += [(f"{v.name}'", expression_to_text(e)) for v, e in
+                 zip(self.states, self.derivatives)][:4]
+        if len(self.states) > 4:
+            rows.append(("", f"... ({len(self.states) - 4} more states)"))
+        rows.append(("designs", ", ".join(
+            f"{d} (scheduling {', '.join(s.name for s in spec.scheduling)})"
+            for d, spec in self.designs.items()) or "-"))
+        return rows
+
+    def __repr__(self) -> str:
+        head = f"Plant {self.name!r} from {self.source_name}" + (
+            f": {self.description}" if self.description else "")
+        lines = [shorten(head)] + [shorten(f"  {label:<16}{text}") for label, text in self._summary()]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><th style='text-align:left'>{html.escape(label)}</th>"
+                       f"<td style='text-align:left'><code>{html.escape(text)}</code></td></tr>"
+                       for label, text in self._summary())
+        return (f"<div><b>Plant {html.escape(self.name)}</b> from "
+                f"<code>{html.escape(self.source_name)}</code>"
+                f"{': ' + html.escape(self.description) if self.description else ''}"
+                f"<table>{rows}</table></div>")
 
     def numeric(self, expr: sp.Expr) -> sp.Expr:
         """`expr` with the parameters replaced by their values."""

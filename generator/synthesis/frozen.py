@@ -1,0 +1,124 @@
+"""A designed controller frozen at one scheduling point rho: its LTI matrices and its closed loop
+with the generalized plant, for any controller class.
+
+One function per operation: the public objects (generator/api.py), and anything else that asks
+"what is this controller at rho", call these and never look at which class they hold.
+
+* `frozen_controller`: the synthesized dK(rho), the LTI system that the LMIs certify. For l2
+  that is the controller itself; the li2 FMU runs its primal realization K, whose frozen
+  transfer function is the same (verify.py checks K(jw) = dK(jw)) with one integrator more per
+  control input; li2x's dK reads [r; y] (injection.py); a `--sampled` controller is
+  discrete-time at its step h, in shift form (sampled.py).
+* `frozen_closed_loop`: the lower LFT of the generalized plant at rho with that controller,
+  w -> z; its H-infinity norm is what the verification compares with gamma (the lifted
+  discrete-time loop of a `--sampled` controller, w~ -> z~).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import OptionError
+from ..lpv.genplant import GeneralizedPlant
+from .hinf import closed_loop
+from .injection import measurement
+from .sampled import lifted_plant_at
+
+#: how far outside [lower, upper] a rho may be (relative to the width) and still count as inside
+_RANGE_TOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class FrozenSystem:
+    """An LTI system x' = A x + B u, y = C x + D u (dt None) or x+ = A x + B u (dt = h > 0),
+    with the names of its inputs, outputs and states."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float | None
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    states: tuple[str, ...]
+
+    @property
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D)."""
+        return self.A, self.B, self.C, self.D
+
+    @property
+    def poles(self) -> np.ndarray:
+        """The eigenvalues of A (continuous: Re < 0 is stable; discrete: |z| < 1)."""
+        return np.linalg.eigvals(self.A) if self.A.size else np.zeros(0, complex)
+
+
+def checked_rho(controller, rho) -> np.ndarray:
+    """`rho` as a float vector of the controller's scheduling dimension inside [lower, upper];
+    OptionError('rho') naming the range otherwise (outside it no LMI holds)."""
+    inc = controller.incremental
+    lower, upper = np.asarray(inc.lower, float), np.asarray(inc.upper, float)
+    try:
+        vec = np.atleast_1d(np.asarray(rho, dtype=float)).reshape(-1)
+    except (TypeError, ValueError):
+        raise OptionError("rho", f"expected {len(lower)} number(s) "
+                          f"({', '.join(inc.scheduling_names)})", repr(rho)) from None
+    names = ", ".join(inc.scheduling_names)
+    if vec.shape != lower.shape or not np.all(np.isfinite(vec)):
+        raise OptionError("rho", f"expected {len(lower)} finite number(s) ({names})", repr(rho))
+    slack = _RANGE_TOL * np.maximum(upper - lower, 1.0)
+    if np.any(vec < lower - slack) or np.any(vec > upper + slack):
+        box = " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(lower, upper))
+        raise OptionError("rho", f"outside the scheduling range {box} of ({names}), where the "
+                          f"synthesis holds", np.array2string(vec, separator=", "))
+    return np.clip(vec, lower, upper)
+
+
+def _controller_inputs(controller) -> tuple[str, ...]:
+    inc = controller.incremental
+    ys = tuple(inc.input_names)
+    if getattr(controller, "kind", None) == "injection":      # li2x reads [r; y]
+        refs = tuple(f"r_{y}" if len(ys) > 1 else "r" for y in ys)
+        return refs + ys
+    return tuple(f"e_{y}" if len(ys) > 1 else "e" for y in ys)
+
+
+def frozen_controller(controller, rho) -> FrozenSystem:
+    """The controller's dK at the frozen `rho` (module docstring), inputs e = r - y (li2x:
+    [r; y]), outputs the control inputs."""
+    rho = checked_rho(controller, rho)
+    inc = controller.incremental
+    kind = getattr(controller, "kind", None)
+    if kind == "sampled":
+        A, B, C, D = inc.shift_matrices(rho)
+        dt = float(inc.step_size)
+    else:
+        A, B, C, D = inc.matrices(rho)
+        dt = None
+    return FrozenSystem(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float),
+                        np.asarray(D, float), dt, _controller_inputs(controller),
+                        tuple(inc.output_names), tuple(f"x_k[{i + 1}]" for i in range(A.shape[0])))
+
+
+def frozen_closed_loop(gp: GeneralizedPlant, controller, rho) -> FrozenSystem:
+    """The generalized plant at `rho` closed with `frozen_controller` (lower LFT), w -> z:
+    states [generalized plant's; controller's]. For a `--sampled` controller the lifted
+    discrete-time loop at its step h (inputs and outputs the lifted w~, z~)."""
+    k = frozen_controller(controller, rho)
+    rho = checked_rho(controller, rho)
+    kind = getattr(controller, "kind", None)
+    if kind == "sampled":
+        P = lifted_plant_at(gp, rho, k.dt)
+        A, B, C, D = closed_loop(P, *k.matrices)
+        return FrozenSystem(A, B, C, D, k.dt, tuple(f"w~[{i + 1}]" for i in range(B.shape[1])),
+                            tuple(f"z~[{i + 1}]" for i in range(C.shape[0])),
+                            tuple(f"x~[{i + 1}]" for i in range(A.shape[0] - len(k.states)))
+                            + k.states)
+    P = dict(gp.at(rho))
+    if kind == "injection":
+        P["C2"], P["D21"] = measurement(gp)
+    A, B, C, D = closed_loop(P, *k.matrices)
+    return FrozenSystem(A, B, C, D, None, tuple(gp.w_names), tuple(gp.z_names),
+                        tuple(gp.state_names) + k.states)
