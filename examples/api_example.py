@@ -1,6 +1,6 @@
 """The main job through the library API instead of the CLI.
 
-Synthesizes the L2 and Li2 controllers of a model (default: the built-in Duffing oscillator),
+Synthesizes every controller a model declares (default: the built-in Duffing oscillator),
 builds the FMUs into OUT, co-simulates the closed loop of each controller with a constant
 input disturbance and prints what the paper's figures show: tracking error and scheduling
 range.
@@ -25,22 +25,19 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     plant = lpv.load_model(args.model) if args.model else lpv.builtin_model()
-    # the model's own experiment (the built-in Duffing's is the paper's), its first reference
-    plan = lpv.experiment_plan(plant, stop_time=args.stop_time)
-    reference = plan.cases[0].reference
-    designed = {}
-    for design in lpv.DESIGNS:
-        incremental, realized, report = lpv.design_controller(plant, design, preset="default")
-        designed[design] = (incremental, realized, report)
-        print(f"{design}: gamma = {incremental.gamma:.4f}, verification "
-              f"{'passed' if report.verification.passed else 'FAILED'}")
+    # every design the model declares, synthesized and verified
+    designed = {d: lpv.design_controller(plant, d, preset="default") for d in plant.designs}
+    for design, controller in designed.items():
+        print(f"{design}: gamma = {controller.gamma:.4f}, verification "
+              f"{'passed' if controller.verification.passed else 'FAILED'}")
 
+    # the FMUs of all of them, then one run each: the model's own experiment (the built-in
+    # Duffing's is the paper's), its first reference, with a constant input disturbance
     built = lpv.build_fmus(plant, designed, args.out, fmi_version=2)
-    for design, fmu in built.controller_fmus.items():
-        report = lpv.simulate(built.plant_fmu, fmu, Path(args.out) / f"run_{design}",
-                              reference=reference, disturbance=args.disturbance,
-                              stop_time=plan.stop_time, step_size=plan.step_size, progress=False)
-        m, dev = report["metrics"], report["deviation"]["sampled_data"]
+    for design in built.controller_fmus:
+        run = designed[design].simulate(Path(args.out) / f"run_{design}", fmus=built,
+                                        stop_time=args.stop_time, disturbance=args.disturbance)
+        m, dev = run.metrics, run.deviation["sampled_data"]
         print(f"{design}, d_in = {args.disturbance:g}: max |e| over the last 5 s = "
               f"{m['max_abs_e_last']:.3g}, max rho = {m['max_rho']:.3g}, "
               f"co-simulation vs sampled-data reference {dev['max_abs_dy']:.2g}")

@@ -50,7 +50,8 @@ def build_fmus(plant: Plant,
     plant : Plant
         The model (`generator.load_model`).
     designed : mapping
-        design -> the (incremental, realized, report) triple of `generator.design_controller`.
+        design -> a `generator.Controller` (`generator.design_controller`) or the stage triple
+        (incremental, realized, report) it unpacks as.
     out_dir : path
         Output folder (created if needed); all files appear together or none does.
     fmi_version : {2, 3}
@@ -63,6 +64,7 @@ def build_fmus(plant: Plant,
     GeneratedSet
     """
     out_dir = Path(out_dir)
+    designed = {d: tuple(t) for d, t in designed.items()}
     stems = {d: f"{plant.name}_{d}_controller" for d in designed}
     with staged_folder(out_dir) as stage:
         # the plant first: its C comes from the user's equations, the likelier one to fail

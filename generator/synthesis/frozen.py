@@ -44,6 +44,10 @@ class FrozenSystem:
     outputs: tuple[str, ...]
     states: tuple[str, ...]
 
+    def __iter__(self):
+        # unpacks as (A, B, C, D)
+        return iter(self.matrices)
+
     @property
     def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, C, D)."""
@@ -102,23 +106,32 @@ def frozen_controller(controller, rho) -> FrozenSystem:
                         tuple(inc.output_names), tuple(f"x_k[{i + 1}]" for i in range(A.shape[0])))
 
 
-def frozen_closed_loop(gp: GeneralizedPlant, controller, rho) -> FrozenSystem:
-    """The generalized plant at `rho` closed with `frozen_controller` (lower LFT), w -> z:
-    states [generalized plant's; controller's]. For a `--sampled` controller the lifted
-    discrete-time loop at its step h (inputs and outputs the lifted w~, z~)."""
-    k = frozen_controller(controller, rho)
+def frozen_generalized_plant(gp: GeneralizedPlant, controller, rho) -> dict[str, np.ndarray]:
+    """The generalized plant at `rho` as the controller's closed loop uses it: A, B1, B2, C1,
+    C2, D11, D12, D21, D22, with C2, D21 of the measurement the controller reads (li2x: [r; y],
+    injection.measurement); for a `--sampled` controller the lifted plant at its step h."""
     rho = checked_rho(controller, rho)
     kind = getattr(controller, "kind", None)
     if kind == "sampled":
-        P = lifted_plant_at(gp, rho, k.dt)
-        A, B, C, D = closed_loop(P, *k.matrices)
+        return lifted_plant_at(gp, rho, float(controller.incremental.step_size))
+    P = dict(gp.at(rho))
+    if kind == "injection":
+        P["C2"], P["D21"] = measurement(gp)
+        P["D22"] = np.zeros((P["C2"].shape[0], P["B2"].shape[1]))
+    return P
+
+
+def frozen_closed_loop(gp: GeneralizedPlant, controller, rho) -> FrozenSystem:
+    """`frozen_generalized_plant` closed with `frozen_controller` (lower LFT), w -> z: states
+    [generalized plant's; controller's]. For a `--sampled` controller the lifted discrete-time
+    loop at its step h (inputs and outputs the lifted w~, z~)."""
+    k = frozen_controller(controller, rho)
+    P = frozen_generalized_plant(gp, controller, rho)
+    A, B, C, D = closed_loop(P, *k.matrices)
+    if k.dt is not None:
         return FrozenSystem(A, B, C, D, k.dt, tuple(f"w~[{i + 1}]" for i in range(B.shape[1])),
                             tuple(f"z~[{i + 1}]" for i in range(C.shape[0])),
                             tuple(f"x~[{i + 1}]" for i in range(A.shape[0] - len(k.states)))
                             + k.states)
-    P = dict(gp.at(rho))
-    if kind == "injection":
-        P["C2"], P["D21"] = measurement(gp)
-    A, B, C, D = closed_loop(P, *k.matrices)
     return FrozenSystem(A, B, C, D, None, tuple(gp.w_names), tuple(gp.z_names),
                         tuple(gp.state_names) + k.states)
