@@ -36,12 +36,10 @@ _API = {
     "GeneralizedPlant": "generator.api",
     "Simulation": "generator.api",
     "simulate": "generator.api",
-    "DESIGNS": "generator.designs",
     # the main job's files and what is made from them
     "build_fmus": "generator.workflow",
     "load_controller_json": "generator.interop.controller_json",
     "run_model_experiment": "generator.experiment.job",
-    "run_paper_experiment": "generator.experiment.paper",
     "export_loop": "generator.interop.exports",
     "run_campaign": "generator.campaign.run",
     "write_report": "generator.report",

@@ -90,22 +90,27 @@ class GeneralizedPlant:
 
     @property
     def states(self) -> tuple[str, ...]:
+        """The states: the embedding's, then the weights' (x_W1_i, x_W2_i, x_W3_i)."""
         return tuple(self.stage.state_names)
 
     @property
     def w(self) -> tuple[str, ...]:
+        """The exogenous inputs: references r_<y>, input disturbances d_i_<u>."""
         return tuple(self.stage.w_names)
 
     @property
     def z(self) -> tuple[str, ...]:
+        """The performance outputs: W1 e per measured output, W2 u per control input."""
         return tuple(self.stage.z_names)
 
     @property
     def u(self) -> tuple[str, ...]:
+        """The control inputs."""
         return tuple(self.controller.incremental.output_names)
 
     @property
     def e(self) -> tuple[str, ...]:
+        """What the controller reads: e = r - y (li2x: r and y)."""
         return _frozen.frozen_controller(self.controller, self._middle()).inputs
 
     @property
@@ -546,6 +551,11 @@ class Simulation:
         """A matplotlib figure of the run, one axes per signal group: the references with the
         outputs, the control inputs, the scheduling variables (default), or one axes per
         name in `columns`.
+
+        Parameters
+        ----------
+        columns : sequence of str, optional
+            Names of `columns` to draw, one axes each.
 
         Returns
         -------

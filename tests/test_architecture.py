@@ -32,8 +32,8 @@ ALLOWED = {
 FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs", "generator.cores",
               "generator.__init__"}
 TOP = {"generator.cli", "generator.cli_campaign", "generator.cli_tables", "generator.workflow",
-       "generator.__main__"}
-#: the CLI layer: argparse and printing, through the public API (generator/__init__.py) only
+       "generator.api", "generator.__main__"}
+#: the CLI layer: argparse and printing over the library's functions
 CLI = {"generator.cli", "generator.cli_campaign", "generator.cli_tables"}
 
 
@@ -153,14 +153,16 @@ def test_no_argparse_below_the_cli():
     assert users == [], f"argparse below the CLI layer: {users}"
 
 
-def test_the_cli_imports_only_the_public_api():
-    """cli.py, cli_campaign.py and cli_tables.py import from `generator` (its __init__'s API) and each other,
-    never from a stage module."""
+def test_the_cli_imports_no_private_name():
+    """cli.py, cli_campaign.py and cli_tables.py import the library's functions and constants
+    from the modules that define them (the public API, generator.__all__, is for users and
+    holds none of the CLI's plumbing), never a module's private `_name`."""
     bad = []
     for module in CLI:
-        for dep in imports_of(_FILES[module], module):
-            if dep not in {"generator"} | CLI:
-                bad.append(f"{module} imports {dep}")
+        for node in ast.walk(ast.parse(_FILES[module].read_text())):
+            if isinstance(node, ast.ImportFrom):
+                bad += [f"{module} imports {node.module or '.'}.{a.name}" for a in node.names
+                        if a.name.startswith("_") and a.name != "__version__"]
     assert not bad, "\n".join(bad)
 
 

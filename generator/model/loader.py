@@ -143,7 +143,12 @@ def load_model(path) -> Plant:
 
 
 def builtin_model() -> Plant:
-    """The built-in default model: the paper's Duffing oscillator (generator/model/duffing.toml)."""
+    """The built-in default model: the paper's Duffing oscillator (generator/model/duffing.toml).
+
+    Returns
+    -------
+    Plant
+    """
     resource = importlib.resources.files("generator.model").joinpath(f"{BUILTIN_MODEL_NAME}.toml")
     return _load_text(resource.read_bytes(), f"<builtin:{BUILTIN_MODEL_NAME}>")
 
@@ -152,6 +157,22 @@ def model_from_dict(data: dict, source: str = "<dict>") -> Plant:
     """Build a Plant from a dict with the layout of the TOML file (the Python API).
 
     Expressions are strings (or numbers) as in the file; the validation is the same.
+
+    Parameters
+    ----------
+    data : dict
+        The model, e.g. `plant.to_dict()` of another plant, changed.
+    source : str
+        How messages and generated files name the model.
+
+    Returns
+    -------
+    Plant
+
+    Raises
+    ------
+    ModelError
+        Naming the field that is wrong.
     """
     if not isinstance(data, Mapping):
         raise ModelError(f"expected a dict, got {type(data).__name__}", source=source)

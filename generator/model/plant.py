@@ -235,18 +235,22 @@ class Plant:
     # -- symbols ---------------------------------------------------------------------------
     @staticmethod
     def symbol(name: str) -> sp.Symbol:
+        """The real sympy symbol a model's expressions use for `name`."""
         return sp.Symbol(name, real=True)
 
     @property
     def x(self) -> tuple[sp.Symbol, ...]:
+        """The states' symbols."""
         return tuple(self.symbol(v.name) for v in self.states)
 
     @property
     def u(self) -> tuple[sp.Symbol, ...]:
+        """The control inputs' symbols."""
         return tuple(self.symbol(v.name) for v in self.inputs)
 
     @property
     def y(self) -> tuple[sp.Symbol, ...]:
+        """The measured outputs' symbols."""
         return tuple(self.symbol(v.name) for v in self.outputs)
 
     def jacobian(self, x: Sequence[float] | Mapping[str, float],
