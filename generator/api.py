@@ -161,7 +161,9 @@ class GeneralizedPlant:
                 ("w (exogenous)", ", ".join(self.w)), ("z (performance)", ", ".join(self.z)),
                 ("u (control)", ", ".join(self.u)), ("e (measured)", ", ".join(self.e)),
                 ("equations", "x' = A x + B1 w + B2 u; z = C1 x + D11 w + D12 u; "
-                              "e = C2 x + D21 w (e = r - y: C2 = -C)")]
+                              "e = C2 x + D21 w"),
+                ("note", "e = r - y, so C2 = -C of the embedding (the plant's own: "
+                         "Plant.jacobian)")]
 
     def __repr__(self) -> str:
         return _text(self._rows(), f"GeneralizedPlant of design {self.stage.design} "

@@ -75,7 +75,7 @@ def checked_rho(controller, rho) -> np.ndarray:
     slack = _RANGE_TOL * np.maximum(upper - lower, 1.0)
     if np.any(vec < lower - slack) or np.any(vec > upper + slack):
         box = " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(lower, upper))
-        raise OptionError("rho", f"outside the scheduling range {box} of ({names}), where the "
+        raise OptionError("rho", f"outside the scheduling range {box} of {names}, where the "
                           f"synthesis holds", np.array2string(vec, separator=", "))
     return np.clip(vec, lower, upper)
 

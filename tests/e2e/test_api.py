@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import re
 import subprocess
 import sys
@@ -12,11 +13,72 @@ from testkit import ROOT
 import generator
 
 
+def _documented_members(cls) -> dict:
+    """The public methods and properties `cls` defines itself (or inherits from a class of
+    ours), not the dataclass fields (documented in the class's Attributes section)."""
+    fields = set(getattr(cls, "__dataclass_fields__", {}))
+    out = {}
+    for klass in cls.__mro__:
+        if not klass.__module__.startswith("generator"):
+            continue
+        for name, value in vars(klass).items():
+            if not name.startswith("_") and name not in fields and name not in out \
+                    and (callable(value) or isinstance(value, (property, staticmethod, classmethod))):
+                out[name] = value
+    return out
+
+
+def _takes_parameters(func) -> bool:
+    func = getattr(func, "__func__", func)
+    try:
+        params = inspect.signature(func).parameters
+    except (TypeError, ValueError):
+        return False
+    return any(p not in ("self", "cls") for p in params)
+
+
+def test_the_public_api_is_at_most_twenty_names():
+    assert len(generator.__all__) <= 20, generator.__all__
+    assert len(set(generator.__all__)) == len(generator.__all__)
+    # the CLI's plumbing stays in its modules
+    for internal in ("checks_state", "deviations", "TRACK_TOL", "WINDOW", "check_output_folder",
+                     "check_target", "PRESETS", "EXCHANGE_MODES"):
+        assert internal not in generator.__all__
+        with pytest.raises(AttributeError):
+            getattr(generator, internal)
+
+
 def test_every_public_name_resolves_and_is_documented():
+    """numpydoc: every public name has a docstring; a function that takes parameters has its
+    Parameters and Returns sections; a class documents every public method and property, and
+    a method that takes parameters has its Parameters section."""
+    missing = []
     for name in generator.__all__:
         obj = getattr(generator, name)
-        if callable(obj) and name != "__version__":
-            assert (obj.__doc__ or "").strip(), f"generator.{name} has no docstring"
+        if name == "__version__":
+            assert re.fullmatch(r"\d+\.\d+\.\d+", obj)
+            continue
+        doc = inspect.getdoc(obj) or ""
+        if not doc.strip() or (not inspect.isclass(obj) and doc == inspect.getdoc(type(obj))):
+            missing.append(f"{name}: no docstring")
+            continue
+        if inspect.isfunction(obj) and _takes_parameters(obj):
+            missing += [f"{name}: no {s} section" for s in ("Parameters", "Returns")
+                        if f"{s}\n---" not in doc]
+        if inspect.isclass(obj):
+            for member, value in _documented_members(obj).items():
+                target = value.fget if isinstance(value, property) else value
+                mdoc = inspect.getdoc(target) or ""
+                if not mdoc.strip():
+                    missing.append(f"{name}.{member}: no docstring")
+                elif not isinstance(value, property) and _takes_parameters(target) \
+                        and member not in _ONE_LINE_METHODS and "Parameters\n---" not in mdoc:
+                    missing.append(f"{name}.{member}: no Parameters section")
+    assert not missing, "\n".join(missing)
+
+
+#: methods whose one argument the one-line docstring names (a Parameters section would repeat it)
+_ONE_LINE_METHODS = {"symbol", "numeric", "scheduling_in_states"}
 
 
 def test_unknown_attribute_is_an_attribute_error():
