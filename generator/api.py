@@ -396,12 +396,14 @@ class Controller:
     def _rows(self) -> list[tuple[str, str]]:
         inc = self.incremental
         g = self.guarantee
+        k = self.frozen(self._middle())
         rows = [("gamma", f"{self.gamma:.6g}"),
                 ("guarantee", f"{g.kind}: {g.claim()}"),
                 ("scheduling", ", ".join(f"{n} in [{lo:g}, {hi:g}]"
                                          for n, (lo, hi) in self.scheduling.items()) or "none"),
-                ("signals", f"{', '.join(self.frozen(self._middle()).inputs)} -> "
-                            f"{', '.join(inc.output_names)}; {self.realized.n_states} states"),
+                ("signals", f"{', '.join(k.inputs)} -> {', '.join(inc.output_names)}; "
+                            f"{self.realized.n_states} states" + (
+                                "" if k.dt is None else f"; discrete time, h = {k.dt:g} s")),
                 ("synthesis", f"preset {self.report.preset}, {self.report.synthesis.status}")]
         ver = self.verification
         if ver is None:
@@ -564,7 +566,7 @@ class Simulation:
         matplotlib.figure.Figure
         """
         _needs("matplotlib", "plot")
-        from matplotlib.figure import Figure   # no pyplot: no global state, no GUI backend
+        from matplotlib.figure import Figure  # no pyplot: no global state, no GUI backend
 
         groups = [[c] for c in columns] if columns is not None else self._groups()
         fig = Figure(figsize=(8, 2.2 * len(groups)), layout="constrained")

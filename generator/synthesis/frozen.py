@@ -58,6 +58,34 @@ class FrozenSystem:
         """The eigenvalues of A (continuous: Re < 0 is stable; discrete: |z| < 1)."""
         return np.linalg.eigvals(self.A) if self.A.size else np.zeros(0, complex)
 
+    def _rows(self) -> list[tuple[str, str]]:
+        poles = self.poles
+        if self.dt is None:
+            time, margin = "continuous time", (f"max Re(pole) {poles.real.max():.4g}"
+                                                 if poles.size else "no poles")
+        else:
+            time, margin = f"discrete time, dt = {self.dt:g} s", (
+                f"max |pole| {np.abs(poles).max():.9f}" if poles.size else "no poles")
+        shown = ", ".join(f"{p:.4g}" for p in sorted(poles, key=lambda p: (p.real, p.imag))[:4])
+        return [("time", time), ("inputs", ", ".join(self.inputs)),
+                ("outputs", ", ".join(self.outputs)),
+                ("states", f"{len(self.states)}: " + ", ".join(self.states[:6])
+                 + (", ..." if len(self.states) > 6 else "")),
+                ("poles", f"{margin}; {shown}" + (", ..." if len(poles) > 4 else "")),
+                ("matrices", "A {}x{}, B {}x{}, C {}x{}, D {}x{}: unpack as A, B, C, D".format(
+                    *self.A.shape, *self.B.shape, *self.C.shape, *self.D.shape))]
+
+    def __repr__(self) -> str:
+        lines = ["FrozenSystem"] + [f"  {k:<10}{v}" for k, v in self._rows()]
+        return "\n".join(line if len(line) <= 100 else line[:97] + "..." for line in lines)
+
+    def _repr_html_(self) -> str:
+        import html
+        body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
+                       for k, v in self._rows())
+        return f"<div><b>Frozen LTI system</b><table>{body}</table></div>"
+
 
 def checked_rho(controller, rho) -> np.ndarray:
     """`rho` as a float vector of the controller's scheduling dimension inside [lower, upper];

@@ -109,7 +109,7 @@ def test_a_sampled_controller_is_discrete_at_its_step(sampled):
 
 @pytest.mark.parametrize("design", ["l2", "li2", "li2x"])
 def test_closed_loop_is_the_lft_python_control_builds_and_gamma_bounds_it(controllers, design):
-    control = pytest.importorskip("control")
+    pytest.importorskip("control")
     ctrl = controllers[design]
     for rho in _rhos(ctrl):
         loop = ctrl.closed_loop(rho)
@@ -158,6 +158,10 @@ def test_every_object_prints_on_one_screen(controllers, sampled, designs):
         text = repr(ctrl)
         _short(text)
         _short(repr(ctrl.generalized_plant))
+        rho = _rhos(ctrl)[1]
+        for system in (ctrl.frozen(rho), ctrl.closed_loop(rho)):
+            _short(repr(system))
+            assert "poles" in system._repr_html_()
         assert f"{ctrl.gamma:.6g}" in text and ctrl.guarantee.kind in text
         page = ctrl._repr_html_()
         assert f"{ctrl.gamma:.6g}" in page and ctrl.guarantee.kind in page
