@@ -38,8 +38,9 @@ def _needs(package: str, what: str):
     try:
         return importlib.import_module(package)
     except ImportError:
-        pip = {"control": "control", "pandas": "pandas", "matplotlib": "matplotlib"}[package]
-        raise ImportError(f"{what} needs the optional package '{pip}' (pip install {pip})") from None
+        # the import name is the distribution's for the three packages asked for here
+        raise ImportError(f"{what} needs the optional package '{package}' "
+                          f"(pip install {package})") from None
 
 
 def _state_space(system: _frozen.FrozenSystem, name: str):
@@ -177,7 +178,7 @@ class GeneralizedPlant:
 class Controller:
     """A designed controller: synthesized, realized and (unless check=False) verified.
 
-    Made by `generator.design_controller`. It unpacks as the stage triple
+    Made by `generator.design_controller`. It unpacks (and indexes) as the stage triple
     ``incremental, realized, report = controller`` that `build_fmus` and the stage functions
     take.
 
@@ -205,8 +206,16 @@ class Controller:
     realized: object
     report: DesignReport
 
+    # the stage triple, for code written against design_controller's tuple: unpacking and
+    # indexing (controller[1] is the realized controller) work as they did
     def __iter__(self):
         return iter((self.incremental, self.realized, self.report))
+
+    def __getitem__(self, index):
+        return (self.incremental, self.realized, self.report)[index]
+
+    def __len__(self) -> int:
+        return 3
 
     @property
     def design(self) -> str:

@@ -212,3 +212,4 @@ def test_the_controller_unpacks_as_the_stage_triple(controllers):
     inc, realized, report = controllers["li2"]
     assert inc.gamma == controllers["li2"].gamma and report.verification.passed
     assert realized.incremental is inc
+    assert controllers["li2"][1] is realized and len(controllers["li2"]) == 3
