@@ -375,7 +375,7 @@ class Controller:
         reference, disturbance : Signal, str, float or sequence, optional
             Default: the first case of the model's [experiment] (else the default step).
         stop_time, step_size : float, optional
-            Default: the model's experiment.
+            Default: the model's experiment (the step of a `--sampled` design: its own h).
         fmi_version : {2, 3}, optional
         engine : {'fmpy', 'c'}
 
@@ -387,6 +387,9 @@ class Controller:
         from .fmu.versions import DEFAULT_FMI_VERSION
         from .workflow import build_fmus
 
+        if step_size is None:
+            # a --sampled design runs at the step it was synthesized for (its record says it)
+            step_size = self.guarantee.step
         plan = experiment_plan(self.plant, stop_time=stop_time, step_size=step_size)
         case = plan.cases[0]
         run_dir = Path(out_dir)

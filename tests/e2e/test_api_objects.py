@@ -107,6 +107,13 @@ def test_a_sampled_controller_is_discrete_at_its_step(sampled):
     assert np.abs(loop.poles).max() < 1.0          # the lifted loop is stable
 
 
+def test_a_sampled_controller_simulates_at_its_own_step(sampled, tmp_path):
+    run = sampled.simulate(tmp_path / "out", stop_time=6.0)
+    assert run.report["step_size"] == pytest.approx(0.01) and len(run.time) == 601
+    assert run.deviation["sampled_data"]["max_abs_dy"] <= 1e-7
+    assert run.metrics["step_height"] == pytest.approx(0.3)
+
+
 @pytest.mark.parametrize("design", ["l2", "li2", "li2x"])
 def test_closed_loop_is_the_lft_python_control_builds_and_gamma_bounds_it(controllers, design):
     pytest.importorskip("control")
@@ -182,6 +189,7 @@ def test_a_simulation_as_arrays_a_dataframe_and_a_figure(controllers, tmp_path):
     assert run.metrics["step_height"] == pytest.approx(0.3)
     assert run.deviation["sampled_data"]["max_abs_dy"] <= 1e-7
     _short(repr(run))
+    assert "max_abs_e_last" in run._repr_html_()
     with pytest.raises(KeyError, match="no column 'v'"):
         run["v"]
     fig = run.plot()
