@@ -24,9 +24,9 @@ import numpy as np
 
 from .errors import LpvFmuError, OptionError
 from .model.plant import Plant, shorten
+from .synthesis import design as _design
 from .synthesis import frozen as _frozen
 from .synthesis.design import DesignReport
-from .synthesis.design import design_controller as _design_stages
 
 #: at most this many verification lines in a repr (the rest: `.verification.checks()`)
 _REPR_CHECKS = 6
@@ -477,7 +477,8 @@ def design_controller(plant: Plant, design: str | None = None, preset: str | Non
     from .designs import DEFAULT_DESIGN
     from .synthesis.options import DEFAULT_PRESET
 
-    incremental, realized, report = _design_stages(
+    # looked up at call time: the stage function stays the one source (and what a test patches)
+    incremental, realized, report = _design.design_controller(
         plant, DEFAULT_DESIGN if design is None else design,
         DEFAULT_PRESET if preset is None else preset, **options)
     return Controller(plant, incremental, realized, report)
