@@ -120,6 +120,17 @@ class DesignReport:
     synthesis_time: float       # wall time of embedding + generalized plant + LMIs
     verification_time: float
 
+    def __repr__(self) -> str:
+        verdict = "not verified" if self.verification is None else (
+            "verification passed" if self.verification.passed else "verification FAILED")
+        lines = [f"DesignReport of {self.design} (preset {self.preset}): gamma = "
+                 f"{self.synthesis.gamma:.6g}, {verdict}",
+                 f"  synthesis       {self.synthesis.status}",
+                 f"  time            synthesis {self.synthesis_time:.2f} s, verification "
+                 f"{self.verification_time:.2f} s",
+                 "  fields          generalized_plant, synthesis, verification"]
+        return "\n".join(line if len(line) <= 100 else line[:97] + "..." for line in lines)
+
 
 def with_verification(inc: IncrementalController, verification: Verification
                       ) -> tuple[IncrementalController, RealizedController]:

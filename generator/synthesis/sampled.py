@@ -71,7 +71,7 @@ from .hinf import closed_loop
 from .lifting import discrete_hinf_norm, lift_generalized_plant
 from .lmi import PILOT_ATTEMPTS, SOLVER_ATTEMPTS
 from .options import SynthesisOptions, default_grid_points
-from .verify import Check
+from .verify import Check, checks_html, checks_text
 
 #: degree (per scheduling axis) of the Chebyshev polynomials of A^, B^, C^, D^ (Duffing at 1 ms:
 #: gamma 1.8406 / 1.8300 / 1.8301 / 1.8299 at degree 0 / 1 / 2 / 3; the solve time grows with
@@ -573,6 +573,14 @@ class SampledVerification:
     @property
     def passed(self) -> bool:
         return all(c.state != "fail" for c in self.checks())
+
+    def __repr__(self) -> str:
+        return checks_text(f"Sampled-data verification on {self.points} points", self.checks(),
+                           self.passed)
+
+    def _repr_html_(self) -> str:
+        return checks_html(f"Sampled-data verification on {self.points} points", self.checks(),
+                           self.passed)
 
     def to_json(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k != "sampled"}

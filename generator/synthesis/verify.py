@@ -56,6 +56,25 @@ class Check:
         return cls(name, measured, "info" if passed is None else "pass" if passed else "fail")
 
 
+def checks_text(title: str, checks: list[Check], passed: bool, width: int = 100) -> str:
+    """A verification on one screen: its verdict, then one line per check (cut to `width`)."""
+    lines = [f"{title}: {'passed' if passed else 'FAILED'}"]
+    for c in checks:
+        line = f"  {c.state:<5} {c.name}: {c.measured}"
+        lines.append(line if len(line) <= width else line[:width - 3] + "...")
+    return "\n".join(lines)
+
+
+def checks_html(title: str, checks: list[Check], passed: bool) -> str:
+    """The same as a table (a notebook's rendering)."""
+    import html
+    rows = "".join(f"<tr><td>{html.escape(c.state)}</td><td style='text-align:left'>"
+                   f"{html.escape(c.name)}</td><td style='text-align:left'>"
+                   f"{html.escape(c.measured)}</td></tr>" for c in checks)
+    return (f"<div><b>{html.escape(title)}: {'passed' if passed else 'FAILED'}</b>"
+            f"<table>{rows}</table></div>")
+
+
 @dataclass
 class Verification:
     gamma: float
@@ -128,6 +147,12 @@ class Verification:
         ] + ([] if self.sampled is None else [
             Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
             Check("step size", self.sampled.advice_text(), "info")])
+
+    def __repr__(self) -> str:
+        return checks_text(f"Verification on {self.points} points", self.checks(), self.passed)
+
+    def _repr_html_(self) -> str:
+        return checks_html(f"Verification on {self.points} points", self.checks(), self.passed)
 
     def to_json(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k not in ("rows", "sampled")}

@@ -165,6 +165,12 @@ def test_every_object_prints_on_one_screen(controllers, sampled, designs):
         text = repr(ctrl)
         _short(text)
         _short(repr(ctrl.generalized_plant))
+        # what a notebook user reaches from the controller prints on one screen too
+        _short(repr(ctrl.verification))
+        _short(repr(ctrl.report))
+        assert repr(ctrl.verification).startswith(
+            ("Verification", "Sampled-data verification")) and "passed" in repr(ctrl.report)
+        assert all(c.state in ctrl.verification._repr_html_() for c in ctrl.verification.checks())
         rho = _rhos(ctrl)[1]
         for system in (ctrl.frozen(rho), ctrl.closed_loop(rho)):
             _short(repr(system))
