@@ -184,6 +184,13 @@ def test_every_object_prints_on_one_screen(controllers, sampled, designs):
             assert check.state in page and check.name.split(" ")[0] in page
 
 
+def test_an_unverified_controller_says_so(designs):
+    ctrl = Controller(designs.plant(), *designs.get("l2", check=False))
+    assert ctrl.verification is None
+    _short(repr(ctrl))
+    assert "not run (check=False)" in repr(ctrl) and "not verified" in repr(ctrl.report)
+
+
 def test_a_simulation_as_arrays_a_dataframe_and_a_figure(controllers, tmp_path):
     run = controllers["li2"].simulate(tmp_path / "out", stop_time=8.0)
     assert run.report["complete"] and run.columns[:2] == ("r", "d_in")
