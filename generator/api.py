@@ -125,7 +125,8 @@ class GeneralizedPlant:
 
     def frozen(self, rho) -> dict[str, np.ndarray]:
         """The nine matrices at the frozen `rho`, named as in the paper: A, B1, B2, C1, C2,
-        D11, D12, D21, D22 (C2, D21 those of the measurement the controller reads).
+        D11, D12, D21, D22 (C2, D21 those of the measurement the controller reads; for a
+        `--sampled` controller the lifted discrete-time plant at its step h).
 
         Parameters
         ----------
@@ -140,7 +141,8 @@ class GeneralizedPlant:
 
     def to_control(self, rho):
         """The frozen generalized plant as a `control.StateSpace` (python-control), inputs
-        [w; u], outputs [z; e]: `P.lft(controller.to_control(rho))` is the closed loop.
+        [w; u], outputs [z; e]: `P.lft(controller.to_control(rho))` is the closed loop
+        (discrete-time, lifted, for a `--sampled` controller).
 
         Parameters
         ----------
@@ -150,12 +152,8 @@ class GeneralizedPlant:
         -------
         control.StateSpace
         """
-        P = self.frozen(rho)
-        system = _frozen.FrozenSystem(
-            P["A"], np.hstack([P["B1"], P["B2"]]), np.vstack([P["C1"], P["C2"]]),
-            np.block([[P["D11"], P["D12"]], [P["D21"], P["D22"]]]), None,
-            self.w + self.u, self.z + self.e, self.states)
-        return _state_space(system, "generalized_plant")
+        return _state_space(_frozen.generalized_plant_system(self.stage, self.controller, rho),
+                            "generalized_plant")
 
     def _rows(self) -> list[tuple[str, str]]:
         return [("embedding", self.embedding), ("states", ", ".join(self.states)),

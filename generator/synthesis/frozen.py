@@ -149,6 +149,25 @@ def frozen_generalized_plant(gp: GeneralizedPlant, controller, rho) -> dict[str,
     return P
 
 
+def generalized_plant_system(gp: GeneralizedPlant, controller, rho) -> FrozenSystem:
+    """`frozen_generalized_plant` as one system, inputs [w; u], outputs [z; e] (the lifted
+    w~, z~ and dt = h of a `--sampled` controller), named."""
+    P = frozen_generalized_plant(gp, controller, rho)
+    k = frozen_controller(controller, rho)
+    nu = P["B2"].shape[1]
+    A, B = P["A"], np.hstack([P["B1"], P["B2"]])
+    C = np.vstack([P["C1"], P["C2"]])
+    D = np.block([[P["D11"], P["D12"]],
+                  [P["D21"], P.get("D22", np.zeros((P["C2"].shape[0], nu)))]])
+    if k.dt is None:
+        w, z, states = tuple(gp.w_names), tuple(gp.z_names), tuple(gp.state_names)
+    else:
+        w = tuple(f"w~[{i + 1}]" for i in range(P["B1"].shape[1]))
+        z = tuple(f"z~[{i + 1}]" for i in range(P["C1"].shape[0]))
+        states = tuple(f"x~[{i + 1}]" for i in range(A.shape[0]))
+    return FrozenSystem(A, B, C, D, k.dt, w + k.outputs, z + k.inputs, states)
+
+
 def frozen_closed_loop(gp: GeneralizedPlant, controller, rho) -> FrozenSystem:
     """`frozen_generalized_plant` closed with `frozen_controller` (lower LFT), w -> z: states
     [generalized plant's; controller's]. For a `--sampled` controller the lifted discrete-time

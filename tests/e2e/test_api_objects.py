@@ -105,6 +105,11 @@ def test_a_sampled_controller_is_discrete_at_its_step(sampled):
     np.testing.assert_allclose(theirs, ours, rtol=1e-9, atol=1e-12 * np.abs(ours).max())
     loop = sampled.closed_loop(1.0)
     assert np.abs(loop.poles).max() < 1.0          # the lifted loop is stable
+    lifted = sampled.generalized_plant.to_control(1.0)
+    assert lifted.dt == pytest.approx(0.01)
+    theirs = lifted.lft(sys)
+    np.testing.assert_allclose(np.sort_complex(theirs.poles()), np.sort_complex(loop.poles),
+                               rtol=1e-7, atol=1e-9)
 
 
 def test_a_sampled_controller_simulates_at_its_own_step(sampled, tmp_path):
