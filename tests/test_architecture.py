@@ -29,7 +29,7 @@ ALLOWED = {
     "top": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
             "report", "campaign"},
 }
-FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs", "generator.cores",
+FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs", "generator.cores", "generator.lazy",
               "generator.__init__"}
 TOP = {"generator.cli", "generator.cli_campaign", "generator.cli_tables", "generator.workflow",
        "generator.__main__"}

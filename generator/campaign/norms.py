@@ -25,10 +25,10 @@ interpolated linearly instead: the smooth signal the samples come from.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +39,6 @@ class ExactFilterNorm:
     Q: np.ndarray         # (n + 2, n + 2): int over one step of z^2 = xi_k^T Q xi_k
     order: int
     h: float
-    filters: tuple = ()   # per input g_j of x_k+1 = A x_k + g_k: (num (n, n + 1), den)
 
     @classmethod
     def of(cls, a, b, c, d, h: float) -> "ExactFilterNorm":
@@ -67,11 +66,19 @@ class ExactFilterNorm:
         for _ in range(doublings):
             Q = Q + E22.T @ Q @ E22
             E22 = E22 @ E22
-        A = E22[:n, :n]
-        # transfer functions from each entry of g to every state (strictly proper: a delay)
-        filters = tuple(scipy.signal.ss2tf(A, np.eye(n)[:, j:j + 1], np.eye(n), np.zeros((n, 1)))
-                        for j in range(n))
-        return cls(phi=E22[:n], Q=0.5 * (Q + Q.T), order=n, h=float(h), filters=filters)
+        return cls(phi=E22[:n], Q=0.5 * (Q + Q.T), order=n, h=float(h))
+
+    @cached_property
+    def filters(self) -> tuple:
+        """Per input g_j of x_k+1 = A x_k + g_k: the transfer functions (num (n, n + 1), den)
+        to every state (strictly proper: a delay). Computed where the norms are evaluated (a
+        campaign's workers), so that a process that only builds the norms does not import
+        scipy.signal (0.5-0.9 s)."""
+        import scipy.signal
+        n = self.order
+        A = self.phi[:, :n]
+        return tuple(scipy.signal.ss2tf(A, np.eye(n)[:, j:j + 1], np.eye(n), np.zeros((n, 1)))
+                     for j in range(n))
 
     def squared_norm(self, v: np.ndarray, s: np.ndarray | None = None) -> float:
         """int_0^{N h} z^2 dt for v_k, s_k on the N steps (s = None: v held constant)."""
@@ -87,6 +94,7 @@ class ExactFilterNorm:
     def _states(self, v: np.ndarray, s: np.ndarray) -> np.ndarray:
         """x_k, k = 0..N-1 from x_0 = 0: x_k+1 = A x_k + g_k, as IIR filters (no Python loop)."""
         n = self.order
+        import scipy.signal
         g = self.phi[:, n:n + 1] * v + self.phi[:, n + 1:n + 2] * s          # (n, N)
         x = np.zeros((len(v), n))
         for j, (num, den) in enumerate(self.filters):

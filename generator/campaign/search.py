@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.optimize
-from scipy.stats import qmc
+import scipy  # scipy.optimize, scipy.stats: loaded on first use (a search), 0.8 s of imports
 
 from .engine import Engine, ResultCache, Task, task_key
 from .signals import PairSpec
@@ -129,8 +128,8 @@ def worst_case_search(engine: Engine, cfg: RunConfig, fingerprint: str, kind: st
     res = SearchResult(kind=kind, budget=budget, population=population,
                        generations=generations, noise_seeds=noise)
     lo, hi = np.array(bounds).T
-    sampler = qmc.LatinHypercube(d=dim, seed=np.random.default_rng([int(seed), 7]))
-    init = qmc.scale(sampler.random(population), lo, hi)
+    sampler = scipy.stats.qmc.LatinHypercube(d=dim, seed=np.random.default_rng([int(seed), 7]))
+    init = scipy.stats.qmc.scale(sampler.random(population), lo, hi)
     start = [np.asarray(p, float) for p in probes] + [s[0] for s in seeds]
     n_seeded = min(len(start), int(SEEDED_SHARE * population))
     for i in range(n_seeded):

@@ -34,8 +34,7 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 import numpy as np
-import scipy.integrate
-import scipy.linalg
+import scipy.linalg  # scipy.integrate: loaded by scipy on first use, not by importing this module
 import sympy as sp
 
 from ..errors import BuildError, SimulationError

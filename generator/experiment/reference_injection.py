@@ -17,7 +17,7 @@ import ctypes
 import time as _time
 
 import numpy as np
-import scipy.integrate
+import scipy  # scipy.integrate: loaded by scipy on first use, not by importing this module
 import sympy as sp
 
 from ..errors import BuildError, SimulationError

@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-import scipy.optimize
+import scipy  # scipy.optimize: loaded by scipy on first use, not by importing this module
 import sympy as sp
 
 from ..model.plant import Plant

@@ -49,11 +49,11 @@ import time
 import warnings
 from dataclasses import dataclass, field
 
-import cvxpy as cp
 import numpy as np
 import sympy as sp
 
 from ..errors import ModelError, SynthesisError
+from ..lazy import lazy_module
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
 from ..model.expressions import ALLOWED_FUNCTIONS
@@ -61,6 +61,10 @@ from ..model.plant import Plant
 from .guarantee import guarantee_of
 from .lmi import CLARABEL_SETTINGS, bounded_real_lmi, synthesize
 from .options import SynthesisOptions
+
+#: cvxpy is imported on first use: a module that only reads these types (the controller JSON, a
+#: campaign) does not pay for the solver stack
+cp = lazy_module("cvxpy")
 
 #: stop the alternation when gamma decreases by less than this (relative), or after ALT_MAX_ITER
 ALT_RTOL = 2e-3

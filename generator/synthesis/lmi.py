@@ -58,17 +58,21 @@ import time
 import warnings
 from dataclasses import asdict, dataclass
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg
 import scipy.sparse
 
 from ..errors import InfeasibleError, SynthesisError
+from ..lazy import lazy_module
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
 from .options import MAX_LMI_BYTES, SynthesisOptions, default_grid_points
 from .realization import Decision, IncrementalController
 from .solvability import check_generalized_plant, time_scales
+
+#: cvxpy is imported on first use: a module that only reads these types (the controller JSON, a
+#: campaign) does not pay for the solver stack
+cp = lazy_module("cvxpy")
 
 # one thread: the KKT systems are small, a second thread only adds overhead (on a loaded 2-core
 # machine clarabel took 0.65 s instead of 1.2 s for the Duffing, same iterations and result).
@@ -120,13 +124,14 @@ def _t(M):
     return np.swapaxes(M, -1, -2) if isinstance(M, np.ndarray) else M.T
 
 
-def bounded_real_lmi(P: dict, X, Y, Ah, Bh, Ch, Dh, gamma, dX, dY, bmat=cp.bmat,
+def bounded_real_lmi(P: dict, X, Y, Ah, Bh, Ch, Dh, gamma, dX, dY, bmat=None,
                       plant_terms=True):
     """The bounded-real LMI matrix of the module docstring at one (rho, rho_dot); with numpy
     arrays and bmat=np.block it evaluates a solution (verify.py). The decision arguments may also be
     stacks (k, p, q) of numpy matrices: then it returns the stack of the k LMI matrices. With
     plant_terms=False the terms without a decision variable (A', B1', C1, D11) are left out: the
     LMI's linear part, which synthesize() evaluates on stacks of basis matrices."""
+    bmat = cp.bmat if bmat is None else bmat
     A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12",
                                                        "D21"))
     nw, nz = B1.shape[1], C1.shape[0]

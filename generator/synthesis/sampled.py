@@ -59,12 +59,12 @@ import time
 import warnings
 from dataclasses import dataclass, field, replace
 
-import cvxpy as cp
 import numpy as np
 import sympy as sp
 
 from ..designs import Design
 from ..errors import InfeasibleError, SynthesisError
+from ..lazy import lazy_module
 from ..lpv.genplant import GeneralizedPlant
 from .guarantee import Guarantee, SampledDataFigure, _seconds, _vector
 from .hinf import closed_loop
@@ -72,6 +72,10 @@ from .lifting import discrete_hinf_norm, lift_generalized_plant
 from .lmi import PILOT_ATTEMPTS, SOLVER_ATTEMPTS
 from .options import SynthesisOptions, default_grid_points
 from .verify import Check
+
+#: cvxpy is imported on first use: a module that only reads these types (the controller JSON, a
+#: campaign) does not pay for the solver stack
+cp = lazy_module("cvxpy")
 
 #: degree (per scheduling axis) of the Chebyshev polynomials of A^, B^, C^, D^ (Duffing at 1 ms:
 #: gamma 1.8406 / 1.8300 / 1.8301 / 1.8299 at degree 0 / 1 / 2 / 3; the solve time grows with
@@ -205,7 +209,7 @@ def delta_plant(lifted: dict, h: float) -> dict[str, np.ndarray]:
             "D12": lifted["D12"] / s, "D21": lifted["D21"] * s}
 
 
-def delta_brl(P, X, Y, Ah, Bh, Ch, Dh, gamma, h: float, bmat=cp.bmat):
+def delta_brl(P, X, Y, Ah, Bh, Ch, Dh, gamma, h: float, bmat=None):
     """The LMI matrix (< 0) of the discrete bounded-real lemma in delta form, after the
     congruence diag(Pi, I, I, Pi) (module docstring): with the closed loop x+ = x + h (Acl x +
     Bcl w^), z~ = sqrt(h) (Ccl x + Dcl w^) and P~ > 0,
@@ -217,6 +221,7 @@ def delta_brl(P, X, Y, Ah, Bh, Ch, Dh, gamma, h: float, bmat=cp.bmat):
 
     which is the scaled discrete BRL [Acl_d Bcl_d]' P [..] + [C D]'[C D]/g - diag(P, g I) < 0
     divided by h (exact), its last block the Schur complement of h G' P G."""
+    bmat = cp.bmat if bmat is None else bmat
     A, B1, B2, C1, C2, D11, D12, D21 = (P[k] for k in ("A", "B1", "B2", "C1", "C2", "D11", "D12",
                                                        "D21"))
     n, nw, nz = A.shape[0], B1.shape[1], C1.shape[0]

@@ -19,7 +19,6 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import ODEintWarning, odeint
 
 from ..lpv.genplant import GeneralizedPlant
 from ..model.experiment import DEFAULT_STEP_SIZE
@@ -234,6 +233,7 @@ def gateaux_check(realized: RealizedController, t_end: float = 3.0) -> tuple[flo
     # LSODA switches to BDF on the stiff (fast-pole) stretches: 10x cheaper than Radau here.
     # Through odeint, which steps in Fortran (solve_ivp's 'LSODA' is the same solver driven
     # step by step from Python); the values at ts by the solver's interpolation in both.
+    from scipy.integrate import ODEintWarning, odeint  # only a verification needs it
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ODEintWarning)          # reported below
         Z, info = odeint(rhs, z0, np.concatenate([[0.0], ts]), Dfun=jac, tfirst=True,
