@@ -320,9 +320,11 @@ class Plant:
                  zip(self.states, self.derivatives)][:4]
         if len(self.states) > 4:
             rows.append(("", f"... ({len(self.states) - 4} more states)"))
-        rows.append(("designs", ", ".join(
-            f"{d} (scheduling {', '.join(s.name for s in spec.scheduling)})"
-            for d, spec in self.designs.items()) or "-"))
+        rows += [(f"design {d}", "; ".join(
+            f"{s.name} = {expression_to_text(s.map)} in [{s.lower:g}, {s.upper:g}]"
+            for s in spec.scheduling) or "no scheduling") for d, spec in self.designs.items()]
+        if not self.designs:
+            rows.append(("designs", "none declared"))
         return rows
 
     def __repr__(self) -> str:

@@ -45,7 +45,9 @@ def _rhos(ctrl):
 def test_plant_declares_its_designs_and_the_readme_loop_covers_them(designs):
     plant = designs.plant("pendulum")
     assert list(plant.designs) == ["l2", "li2"]     # what pendulum.toml declares
-    assert "designs" in repr(plant) and "l2" in repr(plant)
+    # each declared design with its own scheduling map and range
+    assert "design l2" in repr(plant) and "rho = sinc(y) in [0.664997, 1]" in repr(plant)
+    assert "rho = cos(y) in [0.0707372, 1]" in repr(plant)
 
 
 def test_the_jacobian_is_the_plants_own(duffing):
