@@ -52,7 +52,12 @@ __all__ = ["__version__", *_API]
 def __getattr__(name: str):
     if name in _API:
         import importlib
-        # not cached here: the defining module stays the one source (a test that patches
-        # generator.synthesis.design.design_controller patches what the CLI calls)
+        # not cached here: the defining module stays the one source (a test that patches it
+        # patches what `generator.<name>` gives)
         return getattr(importlib.import_module(_API[name]), name)
     raise AttributeError(f"module 'generator' has no attribute '{name}'")
+
+
+def __dir__() -> list[str]:
+    # what a notebook's completion offers: the public names (the stage packages stay importable)
+    return sorted(__all__)

@@ -40,6 +40,7 @@ def _takes_parameters(func) -> bool:
 def test_the_public_api_is_at_most_twenty_names():
     assert len(generator.__all__) <= 20, generator.__all__
     assert len(set(generator.__all__)) == len(generator.__all__)
+    assert dir(generator) == sorted(generator.__all__)     # what completion offers
     # the CLI's plumbing stays in its modules
     for internal in ("checks_state", "deviations", "TRACK_TOL", "WINDOW", "check_output_folder",
                      "check_target", "PRESETS", "EXCHANGE_MODES"):
