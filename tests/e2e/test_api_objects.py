@@ -236,6 +236,13 @@ def test_build_fmu_and_export_c_write_what_the_cli_writes(controllers, tmp_path)
         ["duffing_l2.c", "duffing_l2.h", "duffing_l2_zoh.c", "duffing_l2_zoh.h", "main.c"]
 
 
+def test_export_c_of_a_design_it_does_not_cover_is_refused_with_the_reason(controllers, tmp_path):
+    from generator.errors import ExportError
+    with pytest.raises(ExportError, match="covers the l2 and li2 designs"):
+        controllers["li2x"].export_c(tmp_path / "c")
+    assert not (tmp_path / "c").exists()
+
+
 def test_the_controller_unpacks_as_the_stage_triple(controllers):
     inc, realized, report = controllers["li2"]
     assert inc.gamma == controllers["li2"].gamma and report.verification.passed
