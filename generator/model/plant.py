@@ -171,8 +171,9 @@ class DesignSpec:
 
 
 class Jacobian(NamedTuple):
-    """The plant's own Jacobians at one point: x' ~ A dx + B du, y ~ C dx + D du (D = 0:
-    y = h2(x) does not read u). Unpacks as (A, B, C, D), e.g. `control.ss(*plant.jacobian(x, u))`."""
+    """The plant's own Jacobians at one point (x, u): a deviation (dx, du) from it moves as
+    dx' = A dx + B du, dy = C dx + D du to first order (D = 0: y = h2(x) does not read u).
+    Unpacks as (A, B, C, D), e.g. `control.ss(*plant.jacobian(x, u))`."""
 
     A: np.ndarray
     B: np.ndarray
