@@ -1,4 +1,4 @@
-"""lpvfmu: the command line. Sub-commands are verbs: synthesize, generate, simulate, export, report.
+"""lpvfmu: the command line. Sub-commands are verbs: check, synthesize, generate, simulate, export, report.
 
 This module owns argparse and every line printed; it calls the library (`generator`'s public
 API) with explicit keyword arguments. User errors (LpvFmuError, a bad command line, an OS error
@@ -225,9 +225,59 @@ def _check_options(args) -> None:
             raise UsageError(f"--out {exc}") from None
 
 
+_CLASS_LABELS = (("measured", "measured outputs"), ("unmeasured", "unmeasured states"),
+                 ("inputs", "control inputs"), ("references", "references"),
+                 ("disturbances", "disturbances"))
+
+
+def format_analysis(analysis) -> str:
+    """The plant analysis as `lpvfmu check` prints it."""
+    lines = [f"model {analysis.model} ({analysis.source})"]
+    for d in analysis.designs:
+        verdict = "applies" if d.applies else f"does NOT apply ({len(d.reasons)} reason" + \
+            ("s)" if len(d.reasons) > 1 else ")")
+        lines.append(f"design {d.design.name} ({d.form} embedding): {verdict}")
+        deps = d.dependencies
+        classes = [f"{label} {', '.join(getattr(deps, key))}" for key, label in _CLASS_LABELS
+                   if getattr(deps, key)]
+        lines.append(f"  depends on: {'; '.join(classes) if classes else 'nothing (a linear plant)'}")
+        for e in d.entries:
+            lines.append(f"    {e.key} = {e.expression}  [{', '.join(e.variables)}]")
+        if d.operating_point is not None:
+            op = d.operating_point
+            lines.append(f"  operating point ({'declared' if op.declared else 'computed'}): "
+                         + ", ".join(f"{n} = {v:.6g}" for n, v in op.states + op.inputs))
+        for k, r in enumerate(d.reasons, 1):
+            lines.append(f"  {k}. {r.problem}")
+            lines.append(f"     fix: {r.fix}")
+    return "\n".join(lines)
+
+
+def _analysis(plant, designs):
+    from .lpv.analysis import analyze
+    return analyze(plant, designs)
+
+
+def cmd_check(args) -> int:
+    import json
+    plant = _load_plant(args.model)
+    analysis = _analysis(plant, None)
+    if args.json:
+        print(json.dumps(analysis.to_dict(), indent=2))
+    else:
+        print(format_analysis(analysis))
+    failing = [d.design.name for d in analysis.designs if not d.applies]
+    if failing:
+        print(f"lpvfmu: error: {analysis.source}: design(s) {', '.join(failing)} do not apply "
+              f"(every reason and its fix above)", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_synthesize(args) -> int:
     from . import design_controller, write_controller_json
     plant = _load_plant(args.model)
+    _analysis(plant, (args.design,)).require()
     sampled = {"sampled": True, "step_size": _sampled_step(args, plant)} if args.sampled else {}
     inc, _, report = design_controller(plant, args.design, args.preset,
                                        advice_steps=args.sampled_steps, **sampled,
@@ -265,6 +315,7 @@ def cmd_generate(args) -> int:
             designs = tuple(d for d in designs if d in SAMPLED_DESIGNS)
             print(f"note: --sampled: {', '.join(skipped)} skipped (no sampled-data synthesis for "
                   f"it: see --design {skipped[0]} --sampled)")
+    _analysis(plant, designs).require()
     ok = True
     # every design synthesized and verified before anything is written (in worker processes,
     # one per core: the designs are independent)
@@ -354,6 +405,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"lpvfmu {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+
+    p = sub.add_parser("check", help="analyze a model: what each design needs, whether it applies",
+                       description="The plant analysis, before any synthesis: per declared design "
+                       "the variables its embedding depends on (measured outputs, unmeasured "
+                       "states, control inputs, references, disturbances), whether it applies and "
+                       "every reason it does not, each with its fix. Exit 0 when every design "
+                       "applies, 2 otherwise; writes nothing.")
+    p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
+    p.add_argument("--json", action="store_true", help="print the analysis as JSON")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("synthesize", help="synthesize and verify one controller; write its JSON",
                        description="Synthesize the L2 (primal) or Li2 (incremental) LPV controller of a "

@@ -41,6 +41,19 @@ class EmbeddingError(LpvFmuError):
     """An LPV embedding that does not reproduce the plant (names the matrix entry)."""
 
 
+class PlantAnalysisError(LpvFmuError):
+    """Declared designs that do not apply to the model (lpv/analysis.py): every reason of every
+    such design in one line, each with the change of the model file that removes it."""
+
+    def __init__(self, source: str, failing):
+        self.source, self.failing = source, tuple(failing)
+        parts = []
+        for d in self.failing:
+            reasons = "; ".join(f"({k}) {r.text()}" for k, r in enumerate(d.reasons, 1))
+            parts.append(f"design '{d.design.name}' does not apply: {reasons}")
+        super().__init__(f"{source}: " + " | ".join(parts) + " (lpvfmu check shows the analysis)")
+
+
 class SynthesisError(LpvFmuError):
     """LMI synthesis failed (infeasible, solver failure, unsupported option)."""
 
