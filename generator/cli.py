@@ -254,8 +254,8 @@ def format_analysis(analysis) -> str:
 
 
 def _analysis(plant, designs):
-    from .lpv.analysis import analyze
-    return analyze(plant, designs)
+    from . import analyze_plant
+    return analyze_plant(plant, designs)
 
 
 def cmd_check(args) -> int:

@@ -19,7 +19,7 @@ for the primal (L2) embedding, the plant has an equilibrium at the origin of its
 is collected, each with the change of the model file that removes it.
 
 `dependencies(plant, design)` returns one design's classification alone (what an automatic
-choice of the scheduling needs); `analyze(plant)` returns the whole `PlantAnalysis`.
+choice of the scheduling needs); `analyze_plant(plant)` returns the whole `PlantAnalysis`.
 """
 
 from __future__ import annotations
@@ -423,7 +423,7 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
 
 
-def analyze(plant: Plant, designs=None) -> PlantAnalysis:
+def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
     """The analysis of every declared design of `plant` (or of the names in `designs`), in
     the registry's order."""
     from ..designs import DESIGN_NAMES
