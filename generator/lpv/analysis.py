@@ -270,32 +270,32 @@ def _operating_point(plant: Plant, x: np.ndarray, u: np.ndarray, declared: bool)
                           tuple((o.name, v) for o, v in zip(plant.outputs, y)), declared)
 
 
-def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None]:
+def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None, bool]:
     """The L2 design's equilibrium: f = 0 at the origin of its coordinates (the declared
     operating point, else x = 0, u = 0). Values that are not finite there are left to the
-    embedding, which names the field."""
+    embedding, which names the field (the third value is False then)."""
     point = dict(getattr(plant, "operating_point", None) or {})
     at = {s: point.get(s.name, 0.0) for s in plant.x + plant.u}
     where = ", ".join(f"{s} = {_number(v)}" for s, v in at.items()) if point else "x = 0, u = 0"
     bad = []
-    for i, fi in enumerate(plant.f):
+    for i, fi in enumerate(list(plant.f) + list(plant.h2)):
         value = sp.sympify(fi).subs(at)
         if not (value.is_number and value.is_finite and value.is_real):
-            return [], None
-        if abs(float(value)) > EQUILIBRIUM_TOL:
+            return [], None, False
+        if i < len(plant.x) and abs(float(value)) > EQUILIBRIUM_TOL:
             bad.append(f"der({plant.states[i].name}) = {_number(float(value))}")
     if point:
         x = np.array([point.get(s.name, 0.0) for s in plant.states])
         u = np.array([point.get(s.name, 0.0) for s in plant.inputs])
         op = _operating_point(plant, x, u, declared=True)
         if not bad:
-            return [], op
+            return [], op, True
         return [Reason(f"the declared operating point is not an equilibrium: {', '.join(bad)} "
                        f"at {where}",
                        "correct `[model] operating_point` so that every derivative is 0 there",
-                       "model.operating_point")], op
+                       "model.operating_point")], op, True
     if not bad:
-        return [], None
+        return [], None, True
     found = _equilibrium(plant)
     problem = (f"the L2 design needs an equilibrium at the origin of its coordinates, but "
                f"{', '.join(bad)} at {where}")
@@ -304,13 +304,13 @@ def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None]:
                                 "rewrite the model in coordinates where one is the origin, "
                                 "declare `[model] operating_point = { ... }`, or use the "
                                 "incremental designs (li2, li2x), which need none",
-                       "model.operating_point")], None
+                       "model.operating_point")], None, True
     op = _operating_point(plant, *found, declared=False)
     point_text = ", ".join(f"{n} = {_number(v)}" for n, v in op.states + op.inputs)
     return [Reason(problem, f"f(x*, u*) = 0 at {point_text} (computed): declare "
                             f"`[model] operating_point = {op.toml()}` (the design then works "
                             f"in x - x*, u - u*; the FMUs keep physical units)",
-                   "model.operating_point")], op
+                   "model.operating_point")], op, True
 
 
 def _map_hint(plant: Plant, expr: sp.Expr, measuring: dict[str, list[str]]) -> str | None:
@@ -410,16 +410,18 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     """The analysis of one declared design (see the module's docstring)."""
     form = design.embedding
     reasons: list[Reason] = []
-    op = None
+    op, finite = None, True
     if form == "primal":
-        reasons, op = _primal_reasons(plant)
+        reasons, op, finite = _primal_reasons(plant)
     raw = _entries(plant, _shift_of(plant) if form == "primal" else {})
     deps, entries = _classify(plant, raw)
     dep_reasons = _dependency_reasons(plant, design, entries, deps)
     reasons += dep_reasons
     blocked = set(deps.unmeasured) | set(deps.inputs)
     measurable = [e for e in raw if not {s.name for s in sp.sympify(e[3]).free_symbols} & blocked]
-    reasons += _reproduction_reasons(plant, design, spec, measurable, _measuring_outputs(plant))
+    if finite:
+        reasons += _reproduction_reasons(plant, design, spec, measurable,
+                                         _measuring_outputs(plant))
     return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
 
 

@@ -22,6 +22,7 @@ import sympy as sp
 
 from ..designs import Design, design_of
 from ..errors import EmbeddingError, ModelError
+from ..model.expressions import expression_to_text as text
 from ..model.loader import field_error
 from ..model.plant import DesignSpec, Plant
 from .affine import Affine
@@ -121,6 +122,12 @@ def _gauss_legendre_factor(plant: Plant, expr: sp.Expr):
     return factor
 
 
+def _factor_text(expr: sp.Expr) -> str:
+    """A primal factorization entry as the messages write it (the model file's syntax for the
+    integrand; l the integration variable)."""
+    return f"int_0^1 ({text(expr)})(l x, l u) dl"
+
+
 def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSpec]:
     """The registered design and the model's declaration of it: the one place a design name
     becomes the pair every stage takes (LpvFmuError for an unknown design, ModelError when the
@@ -147,7 +154,7 @@ def _user_entry(plant: Plant, design: Design, key: str, expr: sp.Expr, rho: tupl
     for r in rho:
         c = sp.diff(e, r)
         if c.free_symbols:
-            raise ModelError(f"embedding entry is not affine in the scheduling variables: {expr}",
+            raise ModelError(f"embedding entry is not affine in the scheduling variables: {text(expr)}",
                              source=plant.source, field=f"designs.{design.name}.embedding.{key}")
         coeffs.append(float(c))
     return np.array(coeffs)
@@ -183,9 +190,6 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
                 raise EmbeddingError(
                     f"{plant.source}: the L2 design needs an equilibrium at the origin, but {what} is "
                     f"{float(at_zero):.6g} at x = 0, u = 0")
-        lam = sp.Symbol("lambda_", real=True)
-        scale = {s: lam * s for s in plant.x + plant.u}
-
         def entry_function(expr):
             return _gauss_legendre_factor(plant, expr)
     else:
@@ -202,7 +206,7 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
         field = f"designs.{design.name}.scheduling.{s.name}.map"
         for basis, pts in ((basis_fit, fit_pts), (basis_check, check_pts)):
             _require_finite(plant, basis[:, 1 + k], pts, field,
-                            f"scheduling variable {s.name} = {psi_x[k]}")
+                            f"scheduling variable {s.name} = {text(psi_x[k])}")
 
     matrices: dict[str, list[np.ndarray]] = {}
     check_entries = {}
@@ -212,8 +216,8 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
         key = f"{paper}[{i},{j}]"
         fun = entry_function(expr)
         field = _equation_field(plant, name, i)
-        label = (f"the Jacobian entry {key} = {expr}" if form == "incremental"
-                 else f"the factorization entry {key} = int_0^1 ({expr})(l x, l u) dl")
+        label = (f"the Jacobian entry {key} = {text(expr)}" if form == "incremental"
+                 else f"the factorization entry {key} = {_factor_text(expr)}")
         target_check = fun(check_pts)
         _require_finite(plant, target_check, check_pts, field, label)
         if key in user:
@@ -246,7 +250,7 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
                 ", ".join(sched.names) + " reproduces it"
             raise EmbeddingError(
                 f"{plant.source}: design '{design.name}' ({form} embedding): entry {key} = "
-                f"{sp.sstr(expr if form == 'incremental' else sp.Integral(expr.subs(scale), (lam, 0, 1)))}"
+                f"{text(expr) if form == 'incremental' else _factor_text(expr)}"
                 f" is not reproduced: {what} (max deviation {dev:.3g} on {CHECK_SAMPLES} samples)")
         shape = {"Abar": (nx, nx), "Bbar2": (nx, nu), "Cbar2": (len(plant.y), nx)}[name]
         mats = matrices.setdefault(paper, [np.zeros(shape) for _ in range(1 + sched.n_rho)])

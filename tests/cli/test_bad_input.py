@@ -63,6 +63,10 @@ def snapshot(folder: Path) -> dict:
             for p in sorted(folder.rglob("*"))}
 
 
+#: words of sympy's own printing that no message may show (the model file's syntax only)
+SYMPY_INTERNALS = re.compile(r"Integral|lambda_|Piecewise|Symbol\(")
+
+
 def assert_user_error(capsys, argv, pattern: str, out_dir: Path, *, code: int = 2,
                       prefix: str = "lpvfmu: error: ") -> str:
     """Run the CLI; check the contract; return the error line."""
@@ -75,6 +79,7 @@ def assert_user_error(capsys, argv, pattern: str, out_dir: Path, *, code: int = 
     assert rc == code, (rc, out, err)
     assert len(lines) == 1 and lines[0].startswith(prefix), err
     assert re.search(pattern, lines[0]), (pattern, lines[0])
+    assert not SYMPY_INTERNALS.search(out + err), (out, err)
     assert out_dir.exists() == existed and snapshot(out_dir) == before, \
         f"{out_dir} changed: {sorted(snapshot(out_dir))}"
     return lines[0]

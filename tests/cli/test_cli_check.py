@@ -1,0 +1,105 @@
+"""`lpvfmu check`: the analysis printed (and as JSON), exit 0 / 2, nothing written; the same
+analysis refuses a synthesis with every reason in one line."""
+
+import json
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from testkit import EXAMPLES
+
+from generator.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+WALLS = """
+[model]
+name = "walls"
+[parameters]
+k = 0.072
+[states.x1]
+derivative = "k*(1 - x1)*exp(x2) - x1"
+[states.x2]
+derivative = "-x2 + 0.5*x1*exp(x2) + u**3 + u"
+[inputs.u]
+[outputs.y]
+expression = "x2"
+[generalized_plant]
+W1 = 1.0
+W2 = 1.0
+[designs.l2]
+scheduling = { rho = { map = "y**2", range = [0.0, 2.0] } }
+[designs.li2]
+scheduling = { rho = { map = "exp(y)", range = [0.5, 2.0] } }
+"""
+
+
+def test_check_of_the_builtin_model(capsys):
+    assert main(["check"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    for design in ("l2", "li2", "li2x"):
+        assert f"design {design} " in out
+    assert out.count(": applies") == 3 and "depends on: measured outputs y" in out
+
+
+def test_check_lists_every_reason_at_once(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    model = tmp_path / "walls.toml"
+    model.write_text(WALLS)
+    assert main(["check", str(model)]) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("lpvfmu: error: ") and str(model) in lines[0]
+    assert "x1 is not measured" in out and "control input u enters nonlinearly" in out
+    assert "needs an equilibrium at the origin" in out and "operating_point = {" in out
+    assert out.count("fix: ") >= 5
+    for word in ("Integral", "lambda_", "Piecewise", "Symbol("):
+        assert word not in out + err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["walls.toml"]    # nothing written
+
+
+def test_check_json(capsys, tmp_path):
+    model = tmp_path / "walls.toml"
+    model.write_text(WALLS)
+    assert main(["check", str(model), "--json"]) == 2
+    data = json.loads(capsys.readouterr().out)
+    assert data["applies"] is False
+    l2 = next(d for d in data["designs"] if d["design"] == "l2")
+    assert l2["dependencies"]["unmeasured_states"] == ["x1"]
+    assert l2["dependencies"]["control_inputs"] == ["u"]
+    assert len(l2["reasons"]) == 5 and all(r["fix"] for r in l2["reasons"])
+    assert l2["operating_point"]["declared"] is False
+
+
+def test_synthesize_refuses_with_every_reason_in_one_line(capsys, tmp_path):
+    model = tmp_path / "walls.toml"
+    model.write_text(WALLS)
+    out_dir = tmp_path / "out"
+    assert main(["synthesize", str(model), "--design", "li2", "--out", str(out_dir)]) == 2
+    _, err = capsys.readouterr()
+    (line,) = err.strip().splitlines()
+    assert "design 'li2' does not apply: (1) x1 is not measured" in line
+    assert "(2) control input u" in line and not out_dir.exists()
+
+
+def test_check_of_every_example_passes(capsys):
+    for model in sorted(EXAMPLES.glob("*.toml")):
+        assert main(["check", str(model)]) == 0, capsys.readouterr()
+        tomllib.loads(model.read_text())
+
+
+def test_check_is_fast():
+    """The whole process on the built-in model (imports included): no cvxpy, no synthesis."""
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "generator", "check"], cwd=ROOT,
+                          capture_output=True, text=True, check=True)
+    elapsed = time.perf_counter() - start
+    assert "applies" in done.stdout
+    probe = subprocess.run([sys.executable, "-c", "import sys; from generator.cli import main; "
+                            "main(['check']); print('cvxpy' in sys.modules)"], cwd=ROOT,
+                           capture_output=True, text=True, check=True)
+    assert probe.stdout.strip().endswith("False")
+    assert elapsed < 3.0, elapsed      # 1.5 s target on an idle machine; margin for a loaded one

@@ -1,0 +1,102 @@
+"""The plant analysis (lpv/analysis.py): the classification of what each design's embedding
+depends on, every reason a design does not apply, and the fixes in the model file's syntax."""
+
+import numpy as np
+import pytest
+import sympy as sp
+from testkit import EXAMPLE_MODELS, load_example
+
+from generator.errors import PlantAnalysisError
+from generator.lpv.analysis import analyze_plant, dependencies
+from generator.model import builtin_model, model_from_dict
+
+#: a reactor-like plant: the Jacobian depends on x1 (not measured) and on u (an input), and
+#: der(x1) = 0.072 at the origin
+WALLS = {
+    "model": {"name": "walls"},
+    "parameters": {"k": 0.072},
+    "states": {"x1": {"derivative": "k*(1 - x1)*exp(x2) - x1"},
+               "x2": {"derivative": "-x2 + 0.5*x1*exp(x2) + u**3 + u"}},
+    "inputs": {"u": {}},
+    "outputs": {"y": {"expression": "x2"}},
+    "generalized_plant": {"W1": 1.0, "W2": 1.0},
+    "designs": {"l2": {"scheduling": {"rho": {"map": "y**2", "range": [0.0, 2.0]}}},
+                "li2": {"scheduling": {"rho": {"map": "exp(y)", "range": [0.5, 2.0]}}}},
+}
+
+
+def test_duffing_applies_for_every_design():
+    analysis = analyze_plant(builtin_model())
+    assert analysis.applies
+    assert [d.design.name for d in analysis.designs] == ["l2", "li2", "li2x"]
+    for d in analysis.designs:
+        assert d.dependencies.measured == ("y",)
+        assert not (d.dependencies.unmeasured or d.dependencies.inputs)
+        assert [e.key for e in d.entries] == ["A[1,0]"] and d.entries[0].variables == ("x1",)
+    analysis.require()          # nothing raised
+
+
+@pytest.mark.parametrize("model", EXAMPLE_MODELS)
+def test_every_example_applies(model):
+    assert analyze_plant(load_example(model)).applies
+
+
+def test_every_reason_at_once_with_its_fix():
+    analysis = analyze_plant(model_from_dict(WALLS))
+    assert not analysis.applies
+    l2, li2 = analysis.of("l2"), analysis.of("li2")
+    for d in (l2, li2):
+        assert d.dependencies.measured == ("y",)
+        assert d.dependencies.unmeasured == ("x1",)
+        assert d.dependencies.inputs == ("u",)
+    texts = [r.text() for r in l2.reasons]
+    # the three walls in one analysis, each with its fix in the model file's syntax
+    assert any("x1 is not measured" in t and "`[outputs.x1_m]`" in t and "`tracked = false`" in t
+               for t in texts), texts
+    assert any("control input u enters nonlinearly" in t and "B2[1,0]" in t for t in texts), texts
+    eq = next(r for r in l2.reasons if "equilibrium" in r.problem)
+    assert "der(x1) = 0.072 at x = 0, u = 0" in eq.problem
+    assert "`[model] operating_point = {" in eq.fix and "(computed)" in eq.fix
+    # the computed operating point is an equilibrium
+    op = l2.operating_point
+    plant = model_from_dict(WALLS)
+    at = dict(zip(plant.x + plant.u, [v for _, v in op.states + op.inputs]))
+    assert np.max(np.abs(np.array(plant.f.subs(at), dtype=float))) < 1e-8
+    # li2 needs no equilibrium; its exp(y) map reproduces the entries of measured variables
+    assert not any("equilibrium" in r.problem for r in li2.reasons)
+    assert not any("not affine" in r.problem for r in li2.reasons)
+    assert len(li2.reasons) == 2
+    with pytest.raises(PlantAnalysisError) as info:
+        analysis.require()
+    message = str(info.value)
+    assert "design 'l2'" in message and "design 'li2'" in message and "(5)" in message
+
+
+def test_a_scheduling_that_misses_an_entry_names_the_map_that_would():
+    data = {**WALLS, "states": {"x1": {"derivative": "x2"},
+                                "x2": {"derivative": "-sin(x1) - x2 + u"}},
+            "outputs": {"y": {"expression": "2*x1 + 1"}},
+            "designs": {"li2": {"scheduling": {"rho": {"map": "y**2", "range": [0.0, 2.0]}}}}}
+    li2 = analyze_plant(model_from_dict(data)).of("li2")
+    (reason,) = li2.reasons
+    assert "A[1,0] = -cos(x1)" in reason.problem and "not affine" in reason.problem
+    # x1 = (y - 1)/2 from the output: the map that would schedule the entry, parsed back
+    hint = reason.fix.split('map = "')[1].split('"')[0]
+    y = sp.Symbol("y", real=True)
+    assert sp.simplify(sp.sympify(hint, locals={"y": y}) + sp.cos((y - 1) / 2)) == 0
+
+
+def test_a_declared_operating_point_that_is_no_equilibrium_is_refused():
+    data = {**WALLS, "model": {"name": "walls", "operating_point": {"x1": 0.0, "x2": 0.0, "u": 0.0}}}
+    try:
+        plant = model_from_dict(data)
+    except Exception:           # the loader has no operating point yet
+        pytest.skip("no [model] operating_point")
+    l2 = analyze_plant(plant).of("l2")
+    assert any("declared operating point is not an equilibrium" in r.problem for r in l2.reasons)
+
+
+def test_dependencies_of_one_design_for_the_scheduling():
+    deps, entries = dependencies(model_from_dict(WALLS), "li2")
+    assert deps.unmeasured == ("x1",) and deps.inputs == ("u",)
+    assert {e.key: e.variables for e in entries}["A[0,1]"] == ("x1", "x2")
