@@ -181,6 +181,8 @@ def default_case(plant: Plant, stop_time: float) -> tuple[RunCase, str]:
     step_at = DEFAULT_STEP_AT * stop_time
     refs, parts = [], []
     for out, expr, rng in zip(plant.outputs, plant.h2, output_ranges(plant)):
+        if not out.tracked:     # a measured-only output has no reference
+            continue
         y0 = float(expr.subs(subs_x))
         if rng is None:
             height, why = 1.0, "a unit step: the start values put a scheduling variable outside P"

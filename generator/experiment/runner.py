@@ -263,7 +263,8 @@ def rho_inside(m: dict) -> bool:
 def _figures(plant: Plant, plan: ExperimentPlan, outcomes: Sequence[RunOutcome],
              exp_dir: Path) -> list[Path]:
     y_names = [o.name for o in plant.outputs]
-    outputs = [(f"plant.{o.name}", _label(o), f"controller.{reference_input_name(o.name, len(y_names))}")
+    outputs = [(f"plant.{o.name}", _label(o),
+                f"controller.{reference_input_name(o.name, len(y_names))}" if o.tracked else None)
                for o in plant.outputs]
     inputs = [(f"controller.{u.name}", _label(u)) for u in plant.inputs]
     figs = []

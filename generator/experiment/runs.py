@@ -32,6 +32,9 @@ from .reference_sampled import NO_CONTINUOUS
 from .reference_sampled import sampled_data_reference as sampled_design_reference
 from .scenario import WINDOW
 
+#: the reference of a measured-only output in the reference simulations (it has no input)
+ZERO_SIGNAL = parse_signal(0.0)
+
 
 def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
     """CSV header (the model's names) -> recorded key. Order: the signals (r, d_in), the
@@ -126,16 +129,24 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         lower, upper = controller.incremental.lower, controller.incremental.upper
     # each measured output with its reference, in the order the controller reads them
     y_names = [k.split(".", 1)[1] for k in ys]
-    r_names = [reference_input_name(y, len(y_names)) for y in y_names]
-    if not set(r_names) <= set(ref_names):
+    # the tracked outputs: those with a reference input (a measured-only output has none)
+    tracked = [(y, reference_input_name(y, len(y_names))) for y in y_names
+               if reference_input_name(y, len(y_names)) in ref_names]
+    r_names = [r for _, r in tracked]
+    if not tracked or len(r_names) != len(ref_names):
         raise SimulationError(f"the controller's reference inputs {', '.join(ref_names)} are "
-                              f"not {', '.join(r_names)} (one per measured output)")
-    report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names], ys, us, rhos,
+                              f"not one per tracked output of {', '.join(y_names)}")
+    report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names],
+                                    [f"plant.{y}" for y, _ in tracked], us, rhos,
                                     [ref_sigs[r] for r in r_names], lower, upper, window)
     if unsat:
         report["metrics"]["time_saturated"] = time_saturated(result, us)
     if plant is not None and controller is not None:
-        ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
+        # one reference per measured output, 0 for a measured-only one (e = -y: what the
+        # controller reads for it)
+        n_y = len(plant.outputs)
+        ref_list = [ref_sigs[reference_input_name(o.name, n_y)] if o.tracked else ZERO_SIGNAL
+                    for o in plant.outputs]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
         if getattr(controller, "kind", None) == "sampled":    # --sampled: no continuous one
@@ -190,7 +201,7 @@ def _reference_inputs(plant: Plant | None) -> list[str] | None:
     if plant is None:
         return None
     names = [o.name for o in plant.outputs]
-    return [reference_input_name(y, len(names)) for y in names]
+    return [reference_input_name(o.name, len(names)) for o in plant.outputs if o.tracked]
 
 
 def _parsed(given, what: str) -> Signal | tuple[Signal, ...]:

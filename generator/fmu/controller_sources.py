@@ -134,6 +134,18 @@ def controller_math_context(controller: RealizedController,
                 rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""')
 
 
+def _reference_variable(table: VariableTable, plant: Plant, name: str, n_e: int, units) -> dict:
+    """The reference input of measured output `name` (its template entries r_name, r_c_name,
+    r_start); a measured-only output (`tracked = false`) has none: its r stays 0, so the
+    controller reads e = -y for it, the measurement of the generalized plant."""
+    if not next((o.tracked for o in plant.outputs if o.name == name), True):
+        return dict(r_name=None, r_c_name=None, r_start="0.0")
+    rname = reference_input_name(name, n_e)
+    vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
+                     unit=units.get(name, ""), description=f"reference for {name}")
+    return dict(r_name=rname, r_c_name=vr_r.c_name, r_start="0.0")
+
+
 def controller_context(controller: RealizedController, plant: Plant,
                        model_source: str | None = None) -> tuple[dict, VariableTable]:
     """Template context and variables of the controller FMU."""
@@ -149,10 +161,7 @@ def controller_context(controller: RealizedController, plant: Plant,
     table = VariableTable()
     measured = [dict(entry) for entry in arith["measured"]]
     for entry in measured:
-        rname = reference_input_name(entry["name"], n_e)
-        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
-                         unit=units.get(entry["name"], ""), description=f"reference for {entry['name']}")
-        entry.update(r_name=rname, r_c_name=vr_r.c_name, r_start="0.0")
+        entry.update(_reference_variable(table, plant, entry["name"], n_e, units))
     input_names, controls = _measured_and_control_variables(table, measured, inc.output_names, units,
                                                             starts, "C x + D (r - y)")
     unsat = []
@@ -220,11 +229,9 @@ def injection_context(controller, plant: Plant, model_source: str | None = None)
     table = VariableTable()
     measured = []
     for name in inc.input_names:
-        rname = reference_input_name(name, n_e)
-        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
-                         unit=units.get(name, ""), description=f"reference for {name}")
+        ref = _reference_variable(table, plant, name, n_e, units)
         measured.append(dict(name=name, c_local=c_local(name, where), used=name in map_symbols,
-                             used_g=name in g_symbols, r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
+                             used_g=name in g_symbols, **ref))
     _, controls = _measured_and_control_variables(table, measured, inc.output_names, units, starts,
                                                   "Ck x + Dv [r; y; G(y)]")
     names = {m["name"]: m["c_local"] for m in measured}
@@ -280,11 +287,9 @@ def sampled_context(controller, plant: Plant, model_source: str | None = None) -
     table = VariableTable()
     measured = []
     for name in inc.input_names:
-        rname = reference_input_name(name, n_e)
-        vr_r = table.add(rname, causality="input", variability="continuous", start=0.0,
-                         unit=units.get(name, ""), description=f"reference for {name}")
+        ref = _reference_variable(table, plant, name, n_e, units)
         measured.append(dict(name=name, c_local=c_local(name, where), used=name in map_symbols,
-                             r_name=rname, r_c_name=vr_r.c_name, r_start="0.0"))
+                             **ref))
     law = ("u_prev + Ck(rho) v + Dk(rho) (e - e_prev), e = r - y" if inc.velocity
            else "Ck(rho) x + Dk(rho) (r - y)")
     _, controls = _measured_and_control_variables(table, measured, inc.output_names, units, starts, law)
@@ -405,7 +410,7 @@ def _measured_and_control_variables(table: VariableTable, measured: list[dict], 
         vy = table.add(name, causality="input", variability="continuous", start=float(starts.get(name, 0.0)),
                        unit=units.get(name, ""), description=f"measured output {name} of the plant")
         entry.update(y_c_name=vy.c_name, y_start=c_double(starts.get(name, 0.0)))
-    input_names = tuple(m["r_name"] for m in measured) + tuple(m["name"] for m in measured)
+    input_names = tuple(m["r_name"] for m in measured if m["r_name"]) + tuple(m["name"] for m in measured)
     controls = []
     for name in output_names:
         v = table.add(name, causality="output", variability="continuous", initial="calculated",

@@ -116,6 +116,12 @@ def generalized_plant(plant: Plant, design: Design, declaration: DesignSpec,
                          field="generalized_plant.wiring")
     lpv = lpv or embed(plant, design, declaration)
     ny, nu, nx = len(plant.outputs), len(plant.inputs), len(plant.states)
+    # a measured-only output (tracked = false) is a measurement, not a performance output: no
+    # W1 row in z; its channel of w is the measurement's noise n (e = n - y), which keeps D21
+    # of full row rank
+    tracked = [i for i, o in enumerate(plant.outputs) if o.tracked]
+    nt = len(tracked)
+    T = np.eye(ny)[tracked]                     # tracked rows of e = r - y
     A1, B1w, C1w, D1w = _blockdiag([realize_weight(t) for t in plant.wiring.W1])
     A2, B2w, C2w, D2w = _blockdiag([realize_weight(t) for t in plant.wiring.W2])
     A3, B3w, C3w, D3w = _blockdiag([realize_weight(t) for t in plant.wiring.W3])
@@ -131,25 +137,25 @@ def generalized_plant(plant: Plant, design: Design, declaration: DesignSpec,
         A = np.zeros((n, n))
         A[:nx, :nx] = Ap
         A[:nx, i3:] = Bp @ C3w
-        A[i1:i2, :nx] = -B1w @ Cp
+        A[i1:i2, :nx] = -B1w @ T @ Cp
         A[i1:i2, i1:i2] = const * A1
         A[i2:i3, i2:i3] = const * A2
         A[i3:, i3:] = const * A3
         B1 = np.zeros((n, ny + nu))
         B1[:nx, ny:] = Bp @ D3w
-        B1[i1:i2, :ny] = const * B1w
+        B1[i1:i2, :ny] = const * B1w @ T
         B1[i3:, ny:] = const * B3w
         B2 = np.zeros((n, nu))
         B2[:nx] = Bp
         B2[i2:i3] = const * B2w
-        C1 = np.zeros((ny + nu, n))
-        C1[:ny, :nx] = -D1w @ Cp
-        C1[:ny, i1:i2] = const * C1w
-        C1[ny:, i2:i3] = const * C2w
-        D11 = np.zeros((ny + nu, ny + nu))
-        D11[:ny, :ny] = const * D1w
-        D12 = np.zeros((ny + nu, nu))
-        D12[ny:] = const * D2w
+        C1 = np.zeros((nt + nu, n))
+        C1[:nt, :nx] = -D1w @ T @ Cp
+        C1[:nt, i1:i2] = const * C1w
+        C1[nt:, i2:i3] = const * C2w
+        D11 = np.zeros((nt + nu, ny + nu))
+        D11[:nt, :ny] = const * D1w @ T
+        D12 = np.zeros((nt + nu, nu))
+        D12[nt:] = const * D2w
         C2 = np.zeros((ny, n))
         C2[:, :nx] = -Cp
         D21 = np.zeros((ny, ny + nu))
@@ -163,6 +169,7 @@ def generalized_plant(plant: Plant, design: Design, declaration: DesignSpec,
     unames = [v.name for v in plant.inputs]
     states = tuple([s.name for s in plant.states] + [f"x_W1_{i}" for i in range(n1)]
                    + [f"x_W2_{i}" for i in range(n2)] + [f"x_W3_{i}" for i in range(n3)])
-    w_names = tuple([f"r_{y}" for y in ynames] + [f"d_i_{u}" for u in unames])
-    z_names = tuple([f"W1_e_{y}" for y in ynames] + [f"W2_{u}" for u in unames])
+    w_names = tuple([f"r_{o.name}" if o.tracked else f"n_{o.name}" for o in plant.outputs]
+                    + [f"d_i_{u}" for u in unames])
+    z_names = tuple([f"W1_e_{ynames[i]}" for i in tracked] + [f"W2_{u}" for u in unames])
     return GeneralizedPlant(design, lpv, **mats, state_names=states, w_names=w_names, z_names=z_names)

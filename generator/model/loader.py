@@ -87,7 +87,7 @@ _INPUT_KEYS = ("start", "unit", "description", "min", "max", "rate_max", "anti_w
 _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
 
 
-_OUTPUT_KEYS = ("expression", "unit", "description")
+_OUTPUT_KEYS = ("expression", "tracked", "unit", "description")
 
 
 _GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
@@ -406,12 +406,21 @@ class _Loader:
             expr = self.expression(entry["expression"], namespace, field)
             self.uses(expr, field, ("parameters", "states"), self.output_hint)
             self.finite_after_substitution(expr, field)
-            outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr))
+            tracked = entry.get("tracked", True)
+            if not isinstance(tracked, bool):
+                raise self.error(f"outputs.{var.name}.tracked",
+                                 f"expected true or false, got {_describe(tracked)}")
+            outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr,
+                                  tracked=tracked))
+        if not any(o.tracked for o in outputs):
+            raise self.error("outputs", "every output has `tracked = false`: at least one output "
+                                        "must be tracked (have a reference)")
 
-        counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs)}
+        counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs),
+                  "tracked": sum(o.tracked for o in outputs)}
         wiring = self.wiring(data.get("generalized_plant"), counts)
         designs = self.designs(data.get("designs"), namespace, counts)
-        experiment = self.experiment(data.get("experiment"), [o.name for o in outputs],
+        experiment = self.experiment(data.get("experiment"), [o.name for o in outputs if o.tracked],
                                      [d.name for d in disturbances])
         return Plant(name=name, description=description, source=self.source,
                      parameters=parameters, states=tuple(v for v, _ in states),
@@ -501,7 +510,7 @@ class _Loader:
             raise self.error("generalized_plant.wiring",
                              f"unknown wiring '{kind}' (supported: {', '.join(WIRINGS)})")
         weights = {}
-        for key, count, per in (("W1", counts["outputs"], "measured output"),
+        for key, count, per in (("W1", counts["tracked"], "tracked output"),
                                 ("W2", counts["inputs"], "control input"),
                                 ("W3", counts["inputs"], "control input")):
             field = f"generalized_plant.{key}"
@@ -668,7 +677,7 @@ class _Loader:
             raise self.error("experiment.step_size", f"step size {step_size:g} s is longer than "
                                                      f"the stop time {stop_time:g} s")
         reference = self.signals(table["reference"], "experiment.reference", outputs,
-                                 "measured output")
+                                 "tracked output")
         disturbance = self.signals(table.get("disturbance", 0.0), "experiment.disturbance",
                                    disturbances, "disturbance input", default="disturbance" not in table)
         if "cases" not in table:
@@ -695,7 +704,7 @@ class _Loader:
             entry = self.table(entry, field)
             self.check_keys(entry, _CASE_KEYS, field)
             ref = (self.signals(entry["reference"], f"{field}.reference", outputs,
-                                "measured output") if "reference" in entry else reference)
+                                "tracked output") if "reference" in entry else reference)
             dist = (self.signals(entry["disturbance"], f"{field}.disturbance", disturbances,
                                  "disturbance input") if "disturbance" in entry else disturbance)
             cases.append(ExperimentCase(name, ref, dist))

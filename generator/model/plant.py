@@ -113,9 +113,12 @@ class ParameterBounds:
 
 @dataclass(frozen=True)
 class Output(Variable):
-    """A measured output y_i = h2_i(x)."""
+    """A measured output y_i = h2_i(x). `tracked`: it has a reference and a tracking weight
+    (W1); a measured-only output (`tracked = false`) is fed back and may be scheduled on, but
+    has neither."""
 
     expression: sp.Expr = sp.S.Zero
+    tracked: bool = True
 
 
 @dataclass(frozen=True)
@@ -134,7 +137,7 @@ class TransferFunction:
 class Wiring:
     """How the generalized plant is built. Only the paper's 'tracking' wiring exists so far:
     w = [r; d_i], z = [W1 e; W2 u], controller input e = r - y, plant input u + W3 d_i.
-    W1 has one filter per measured output, W2 and W3 one per control input."""
+    W1 has one filter per tracked output, W2 and W3 one per control input."""
 
     kind: str
     W1: tuple[TransferFunction, ...]
@@ -199,6 +202,11 @@ class Plant:
     def y(self) -> tuple[sp.Symbol, ...]:
         return tuple(self.symbol(v.name) for v in self.outputs)
 
+    @property
+    def tracked_outputs(self) -> tuple[Output, ...]:
+        """The outputs with a reference and a tracking weight (`tracked = true`, the default)."""
+        return tuple(o for o in self.outputs if o.tracked)
+
     def numeric(self, expr: sp.Expr) -> sp.Expr:
         """`expr` with the parameters replaced by their values."""
         return sp.sympify(expr).subs({self.symbol(k): v for k, v in self.parameters.items()})
@@ -237,7 +245,9 @@ class Plant:
             "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
             "outputs": {o.name: {"expression": text(o.expression),
                                  **{k: getattr(o, k) for k in ("unit", "description")
-                                    if getattr(o, k)}} for o in self.outputs},
+                                    if getattr(o, k)},
+                                 **({} if o.tracked else {"tracked": False})}
+                        for o in self.outputs},
             "generalized_plant": {"wiring": self.wiring.kind, "W1": weights(self.wiring.W1),
                                   "W2": weights(self.wiring.W2), "W3": weights(self.wiring.W3)},
             "designs": {d: {"scheduling": {s.name: {"map": text(s.map),

@@ -171,23 +171,28 @@ def analyse(data: dict) -> FrozenAnalysis:
 
     samples = data["samples"]
     ny, nu = len(data["inputs"]), len(data["outputs"])
+    # the tracked outputs: a measured-only one (tracked = false) has no W1 row in z and its w
+    # channel is a measurement noise, not a reference
+    outputs = (data.get("model_definition") or {}).get("outputs") or {}
+    tr = [i for i, y in enumerate(data["inputs"]) if (outputs.get(y) or {}).get("tracked", True)]
+    nt = len(tr)
     sch = data["scheduling"]
     states = loop_states(samples)
     omega = frequency_grid(samples)
     P0, _ = _mats(samples[0])
     # the weights: W1 = r -> z1 with u = 0; W2 = u -> z2 (no dependence on rho)
-    W1r = frequency_response(P0["A"], P0["B1"][:, :ny], P0["C1"][:ny], P0["D11"][:ny, :ny], omega)
-    W2r = frequency_response(P0["A"], P0["B2"], P0["C1"][ny:], P0["D12"][ny:], omega)
-    W1d = np.array([W1r[:, i, i] for i in range(ny)])        # (ny, n_omega)
+    W1r = frequency_response(P0["A"], P0["B1"][:, tr], P0["C1"][:nt], P0["D11"][:nt][:, tr], omega)
+    W2r = frequency_response(P0["A"], P0["B2"], P0["C1"][nt:], P0["D12"][nt:], omega)
+    W1d = np.array([W1r[:, i, i] for i in range(nt)])        # (nt, n_omega)
     W2d = np.array([W2r[:, i, i] for i in range(nu)])
     points, n_in = [], None
     for i in shown_samples(samples, sch["lower"], sch["upper"]):
         P, K = _mats(samples[i])
         n_in = K[1].shape[1]
         Tzw = frequency_response(*closed_loop(P, *K), omega)
-        S = Tzw[:, :ny, :ny] / W1d.T[:, :, None]
-        KS = Tzw[:, ny:ny + nu, :ny] / W2d.T[:, :, None]
-        T = np.eye(ny) - S
+        S = Tzw[:, :nt][:, :, tr] / W1d.T[:, :, None]
+        KS = Tzw[:, nt:nt + nu][:, :, tr] / W2d.T[:, :, None]
+        T = np.eye(nt) - S
         Kr = np.moveaxis(frequency_response(*K, omega), 0, -1)     # (nu, n_in, n_omega)
         points.append(FrozenPoint(rho=tuple(samples[i]["rho"]), sv_S=_sv(S), sv_KS=_sv(KS),
                                   sv_T=_sv(T), K_mag=np.abs(Kr),

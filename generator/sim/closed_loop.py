@@ -169,7 +169,9 @@ def closed_loop_connections(plant_fmu: str | Path, controller_fmu: str | Path
     if not measured or not controls:
         raise not_a_loop("no " + ("measured output" if not measured else "control input")
                          + " is connected")
-    if sorted(refs) != sorted(reference_inputs(measured)):
+    # a measured-only output (tracked = false in the model) has no reference input
+    expected = reference_inputs(measured)
+    if not refs or any(r not in expected for r in refs):
         raise not_a_loop(f"the controller's reference inputs are {', '.join(refs) or '-'}, "
                          f"expected {', '.join(reference_inputs(measured))} for the measured "
                          f"outputs {', '.join(measured)}")

@@ -47,7 +47,8 @@ def time_scales(gp: GeneralizedPlant, rho) -> tuple[float, float]:
 def _labels(gp: GeneralizedPlant, name: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """(row names, column names) of the matrix `name` of the generalized plant."""
     ny = gp.C2.shape[0]
-    e = tuple("e_" + w.removeprefix("r_") for w in gp.w_names[:ny])
+    # r_<y> (tracked) or n_<y> (a measured-only output's noise): the controller's input e_<y>
+    e = tuple("e_" + w[2:] for w in gp.w_names[:ny])
     u = tuple(w.removeprefix("d_i_") for w in gp.w_names[ny:])
     rows = {"A": gp.state_names, "B": gp.state_names, "C1": gp.z_names, "D1": gp.z_names}
     cols = {"A": gp.state_names, "C": gp.state_names, "B1": gp.w_names, "D11": gp.w_names,
@@ -77,11 +78,12 @@ def _check_entries(gp: GeneralizedPlant) -> None:
 
 def _check_tracking_inputs(gp: GeneralizedPlant) -> None:
     ny, nu = gp.C2.shape[0], gp.B2.shape[1]
-    if ny <= nu:
+    nt = gp.C1.shape[0] - nu            # the tracked outputs: the W1 rows of z
+    if nt <= nu:
         return
     idx = [i for i, s in enumerate(gp.state_names) if s.startswith("x_W1_")]
     A, B1, C1, D11 = (getattr(gp, m).terms[0] for m in ("A", "B1", "C1", "D11"))
-    Aw, Bw, Cw, Dw = A[np.ix_(idx, idx)], B1[idx, :ny], C1[:ny, idx], D11[:ny, :ny]
+    Aw, Bw, Cw, Dw = A[np.ix_(idx, idx)], B1[idx, :ny], C1[:nt, idx], D11[:nt, :ny]
     bound = 0.0
     for w in np.concatenate([[0.0], np.logspace(-6, 6, 121)]):
         try:
@@ -92,7 +94,7 @@ def _check_tracking_inputs(gp: GeneralizedPlant) -> None:
     if bound > TRACKING_GAMMA_LIMIT:
         # feasible, but only with a gamma that makes the design meaningless
         raise SynthesisError(
-            f"design '{gp.design.name}': {ny} measured outputs but only {nu} control input(s): the "
+            f"design '{gp.design.name}': {nt} tracked outputs but only {nu} control input(s): the "
             f"tracking errors of all outputs cannot be made small together, every controller has "
             f"gamma >= {bound:.3g} with these W1 weights; use as many control inputs as measured "
             f"outputs (or lower W1)")

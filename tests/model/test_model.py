@@ -327,7 +327,7 @@ BAD = {
     "empty num": (_set(("generalized_plant", "W2"), {"num": [], "den": [1.0]}),
                   "generalized_plant.W2.num", "non-empty list"),
     "too many W1": (_set(("generalized_plant", "W1"), [1.0, 2.0]), "generalized_plant.W1",
-                    "wrong number of weights: 2 given, expected one per measured output (1)"),
+                    "wrong number of weights: 2 given, expected one per tracked output (1)"),
     "too few W2": (_set(("generalized_plant", "W2"), []), "generalized_plant.W2",
                    "wrong number of weights: 0 given, expected one per control input (1)"),
     "unknown wiring": (_set(("generalized_plant", "wiring"), "feedforward"), "generalized_plant.wiring",
@@ -499,10 +499,10 @@ BAD_EXPERIMENT = {
                                  "step size 30 s is longer than the stop time 20 s"),
     "reference list too long": (_set(("experiment", "reference"), ["step:0:0.3:5", "constant:0"]),
                                 "experiment.reference", "wrong number of signals: 2 given, "
-                                "expected one per measured output (y), or a single signal"),
+                                "expected one per tracked output (y), or a single signal"),
     "reference list too short, two outputs": (
         lambda data: (_two_outputs(data), _set(("experiment", "reference"), ["constant:1"])(data)),
-        "experiment.reference", "1 given, expected one per measured output (y, v)"),
+        "experiment.reference", "1 given, expected one per tracked output (y, v)"),
     "case disturbance list empty": (_set(("experiment", "cases", "d6", "disturbance"), []),
                                     "experiment.cases.d6.disturbance",
                                     "wrong number of signals: 0 given, expected one per "
