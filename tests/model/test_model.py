@@ -98,6 +98,11 @@ def test_cubic_pendulum_example_has_two_scheduling_variables():
         assert rho2.lower == pytest.approx(lower, abs=1e-15) and rho2.upper == 1.0
 
 
+#: the output region an example's comments state, where it is not |y| <= bound
+EXAMPLE_REGIONS = {"reactor": {"T": (0.5, 2.0), "c": (0.05, 0.5)},
+                   "unbalanced_disk": {"theta": (-0.3, 2.9)}}
+
+
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.name)
 def test_every_example_loads_and_ranges_cover_the_maps(path):
     plant = load_model(path)
@@ -105,8 +110,10 @@ def test_every_example_loads_and_ranges_cover_the_maps(path):
     # every map stays inside its range on the output interval the comments state (|y| <= bound
     # for every measured output)
     bound = 1.5 if plant.name in ("pendulum", "inverted_pendulum") else math.sqrt(2)
-    axis = bound * np.linspace(-1.0, 1.0, 401 if len(plant.y) == 1 else 41)
-    grid = [g.ravel() for g in np.meshgrid(*[axis] * len(plant.y))]
+    points = 401 if len(plant.y) == 1 else 41
+    region = EXAMPLE_REGIONS.get(plant.name, {})
+    axes = [np.linspace(*region.get(y.name, (-bound, bound)), points) for y in plant.y]
+    grid = [g.ravel() for g in np.meshgrid(*axes)]
     for design, spec in plant.designs.items():
         for s in spec.scheduling:
             f = sp.lambdify(plant.y, plant.numeric(s.map), modules="numpy")

@@ -64,9 +64,16 @@ def test_a_plant_output_named_like_a_reference_input_is_an_error(monkeypatch):
         connect(monkeypatch, plant, MIMO_CONTROLLER)
 
 
-def test_a_missing_reference_input_is_an_error(monkeypatch):
+def test_an_output_without_reference_input_is_measured_only(monkeypatch):
+    # y2 measured, not tracked (`tracked = false`): fed back, no reference input
     controller = fmu("m_li2_controller", inputs=("r_y1", "y1", "y2"), outputs=("u",))
-    with pytest.raises(SimulationError, match=r"reference inputs are r_y1, expected r_y1, r_y2"):
+    conns, refs, _ = connect(monkeypatch, MIMO_PLANT, controller)
+    assert refs == ["r_y1"] and ("plant.y2", "controller.y2") in conns
+
+
+def test_a_controller_without_any_reference_input_is_an_error(monkeypatch):
+    controller = fmu("m_li2_controller", inputs=("y1", "y2"), outputs=("u",))
+    with pytest.raises(SimulationError, match=r"reference inputs are -, expected r_y1, r_y2"):
         connect(monkeypatch, MIMO_PLANT, controller)
 
 

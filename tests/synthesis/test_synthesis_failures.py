@@ -97,7 +97,7 @@ def test_two_outputs_with_one_input(no_solver):
         synthesize(gp, preset_options("default"))
     text = one_line(info)
     # W1's gain at 0 rad/s is 2.506 / 2.506e-4 = 1e4: the bound sigma_2(diag(W1, W1)) = 1e4
-    match = re.search(r"2 measured outputs but only 1 control input.* gamma >= ([0-9.e+]+)", text)
+    match = re.search(r"2 tracked outputs but only 1 control input.* gamma >= ([0-9.e+]+)", text)
     assert match and float(match.group(1)) == pytest.approx(1e4, rel=1e-3)
 
 
