@@ -14,6 +14,7 @@ from generator.cli_tables import format_experiment_summary
 from generator.experiment.cases import experiment_plan
 from generator.experiment.job import run_model_experiment
 from generator.model import load_model
+from generator.sim.closed_loop import closed_loop_connections
 from generator.workflow import build_fmus
 
 
@@ -92,3 +93,30 @@ def test_mass_chain_ten_states(designs, tmp_path):
     assert all(v["rho_inside_P"] for v in verdicts(summary).values())
     # 12 states in the generalized plant; gamma measured 0.861 (l2) and 0.917 (li2)
     assert all(0.0 < g < 1.5 for g in summary["gamma"].values()), summary["gamma"]
+
+
+@pytest.mark.slow
+def test_unbalanced_disk_swings_near_the_top_within_its_limits(designs, tmp_path):
+    summary = run_example(designs, "unbalanced_disk", tmp_path)
+    assert set(verdicts(summary)) == {"l2_d0", "l2_d02", "li2_d0", "li2_d02"}
+    assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
+    for run in summary["runs"]:
+        assert run["checks"]["u_within_limits"]
+        # the angle reached and held is 2.6 rad: sin(2.6) m g l of the 1.5 N m is needed
+        assert run["metrics"]["max_abs_e_last"] <= 0.02 * 2.6
+
+
+@pytest.mark.slow
+def test_reactor_tracks_its_temperature_with_the_conversion_measured_only(designs, tmp_path):
+    summary = run_example(designs, "reactor", tmp_path)
+    assert set(verdicts(summary)) == {"li2_d0", "li2_d02"}
+    assert all(v == {"tracks": True, "rho_inside_P": True} for v in verdicts(summary).values())
+    run = next(r for r in summary["runs"] if r["case"] == "d0")
+    assert run["reference_signal"] == "step:1.0499:1.4:2"
+    header = (tmp_path / "experiment" / "li2_d0" / "trajectory.csv").read_text().split("\n")[0]
+    columns = header.split(",")
+    # one reference (the temperature's); the conversion c goes plant -> controller
+    assert "r_T" in columns and "r_c" not in columns and "c" in columns
+    conns, refs, _ = closed_loop_connections(tmp_path / "reactor_plant.fmu",
+                                             tmp_path / "reactor_li2_controller.fmu")
+    assert refs == ["r_T"] and ("plant.c", "controller.c") in conns

@@ -100,7 +100,7 @@ def test_cubic_pendulum_example_has_two_scheduling_variables():
 
 #: the output region an example's comments state, where it is not |y| <= bound
 EXAMPLE_REGIONS = {"reactor": {"T": (0.5, 2.0), "c": (0.05, 0.5)},
-                   "unbalanced_disk": {"theta": (-0.3, 2.9)}}
+                   "unbalanced_disk": {"y": (-0.3, 3.1)}}
 
 
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.name)
