@@ -34,16 +34,16 @@ from ..errors import PlantAnalysisError
 from ..model.expressions import expression_to_text
 from ..model.plant import DesignSpec, Plant
 from .embedding import (
+    EQUILIBRIUM_TOL,
     FIT_SAMPLES,
     REL_TOL,
     _evaluate,
     _gauss_legendre_factor,
     _lambdify,
     _samples,
+    operating_shift,
 )
 
-#: |f(x*, u*)| below this is an equilibrium (the embedding's own round-off scale)
-EQUILIBRIUM_TOL = 1e-9
 #: the analysis checks each entry's fit on these many fresh samples (fewer than embed's final
 #: check: it only has to tell "reproduced" from "not", fast)
 ANALYSIS_CHECK_SAMPLES = 600
@@ -103,7 +103,7 @@ class OperatingPoint:
 
     def toml(self) -> str:
         """The point as the model file declares it."""
-        return "{ " + ", ".join(f"{n} = {_number(v)}" for n, v in self.states + self.inputs) + " }"
+        return "{ " + ", ".join(f"{n} = {v:.10g}" for n, v in self.states + self.inputs) + " }"
 
 
 @dataclass(frozen=True)
@@ -202,7 +202,7 @@ def dependencies(plant: Plant, design: str | Design) -> tuple[Dependencies, tupl
     """The classification of the variables the embedding of `design` depends on, and its
     non-constant entries (what an automatic scheduling starts from)."""
     resolved = design if isinstance(design, Design) else design_of(design)
-    shift = _shift_of(plant) if resolved.embedding == "primal" else {}
+    shift = operating_shift(plant) if resolved.embedding == "primal" else {}
     return _classify(plant, _entries(plant, shift))
 
 
@@ -227,12 +227,6 @@ def _classify(plant: Plant, entries) -> tuple[Dependencies, tuple[EntryDependenc
                          disturbances=tuple(d.name for d in plant.disturbances
                                             if d.adds_to in inputs)),
             tuple(listed))
-
-
-def _shift_of(plant: Plant) -> dict:
-    """x -> x + x*, u -> u + u* for the declared operating point (empty without one)."""
-    point = getattr(plant, "operating_point", None) or {}
-    return {plant.symbol(n): plant.symbol(n) + v for n, v in point.items() if v != 0.0}
 
 
 def _equilibrium(plant: Plant) -> tuple[np.ndarray, np.ndarray] | None:
@@ -274,7 +268,7 @@ def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None, 
     """The L2 design's equilibrium: f = 0 at the origin of its coordinates (the declared
     operating point, else x = 0, u = 0). Values that are not finite there are left to the
     embedding, which names the field (the third value is False then)."""
-    point = dict(getattr(plant, "operating_point", None) or {})
+    point = dict(plant.operating_point)
     at = {s: point.get(s.name, 0.0) for s in plant.x + plant.u}
     where = ", ".join(f"{s} = {_number(v)}" for s, v in at.items()) if point else "x = 0, u = 0"
     bad = []
@@ -332,7 +326,9 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
     """Entries of measured variables that no affine function of the declared scheduling
     reproduces (the fit of `embedding.embed`, on fewer samples); user-given entries and
     values that are not finite are left to the embedding."""
-    psi = plant.scheduling_in_states(spec)
+    shift = operating_shift(plant) if design.embedding == "primal" else {}
+    # the physical maps at x* + (x - x*): the samples are of the shifted coordinates
+    psi = plant.scheduling_in_states(spec).subs(shift, simultaneous=True)
     fit_pts = _samples(plant, FIT_SAMPLES, seed=1)
     check_pts = _samples(plant, ANALYSIS_CHECK_SAMPLES, seed=3)
     bases = []
@@ -342,7 +338,6 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
     if not all(np.all(np.isfinite(b)) for b in bases):
         return []
     reasons = []
-    shift = _shift_of(plant) if design.embedding == "primal" else {}
     for key, _, matrix, expr in entries:
         if key in spec.embedding or not sp.sympify(expr).free_symbols:
             continue
@@ -363,7 +358,7 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
         row = int(key.split("[")[1].split(",")[0])
         text = expression_to_text(expr)
         if shift:
-            text = f"{text} (in x - x*, u - u*)"
+            text = f"{text} (in the coordinates x - x*, u - u*)"
         # a map hint only for the Jacobians: a primal entry is the integral of the Jacobian
         hint = _map_hint(plant, expr, measuring) if design.embedding != "primal" else None
         names = ", ".join(s.name for s in spec.scheduling)
@@ -413,8 +408,9 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     op, finite = None, True
     if form == "primal":
         reasons, op, finite = _primal_reasons(plant)
-    raw = _entries(plant, _shift_of(plant) if form == "primal" else {})
-    deps, entries = _classify(plant, raw)
+    # the entries shown in the model's own coordinates; the fit in those of the embedding
+    deps, entries = _classify(plant, _entries(plant, {}))
+    raw = _entries(plant, operating_shift(plant) if form == "primal" else {})
     dep_reasons = _dependency_reasons(plant, design, entries, deps)
     reasons += dep_reasons
     blocked = set(deps.unmeasured) | set(deps.inputs)

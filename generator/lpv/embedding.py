@@ -15,6 +15,7 @@ checked on a fresh, denser sample set against the plant itself (primal) or its J
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,9 @@ SAMPLE_HALF_WIDTH = 2.0
 FIT_SAMPLES = 400
 CHECK_SAMPLES = 4000
 REL_TOL = 1e-8
+#: |f(x*, u*)| up to which a declared operating point is an equilibrium (a point printed with 10
+#: significant digits by `lpvfmu check` is one)
+EQUILIBRIUM_TOL = 1e-9
 _GAUSS_NODES = 24       # Gauss-Legendre nodes of the factorization integral (exact to degree 47)
 
 
@@ -128,6 +132,32 @@ def _factor_text(expr: sp.Expr) -> str:
     return f"int_0^1 ({text(expr)})(l x, l u) dl"
 
 
+def operating_shift(plant: Plant) -> dict:
+    """x -> x + x*, u -> u + u* for the model's [model] operating_point (empty without one): the
+    primal (L2) embedding works in x - x*, u - u*, where the operating point is the origin."""
+    return {plant.symbol(n): plant.symbol(n) + v for n, v in plant.operating_point.items()
+            if v != 0.0}
+
+
+def control_offset(plant: Plant, design: Design) -> np.ndarray:
+    """u*: what the controller of `design` adds to its output, so that the FMUs keep physical
+    units (the primal embedding's coordinates are u - u*; zero for the incremental designs,
+    which need no operating point)."""
+    point = plant.operating_point if design.embedding == "primal" else {}
+    return np.array([float(point.get(v.name, 0.0)) for v in plant.inputs])
+
+
+def _shifted(plant: Plant, shift: dict) -> Plant:
+    """The plant in the coordinates x - x*, u - u*: f(x + x*, u + u*), h2(x + x*) - h2(x*)."""
+    at = {s: e - s for s, e in shift.items()}
+    outputs = tuple(dataclasses.replace(o, expression=o.expression.subs(shift, simultaneous=True)
+                                        - plant.numeric(o.expression).subs(at))
+                    for o in plant.outputs)
+    return dataclasses.replace(
+        plant, derivatives=tuple(e.subs(shift, simultaneous=True) for e in plant.derivatives),
+        outputs=outputs)
+
+
 def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSpec]:
     """The registered design and the model's declaration of it: the one place a design name
     becomes the pair every stage takes (LpvFmuError for an unknown design, ModelError when the
@@ -169,27 +199,33 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
     form = design.embedding
     sched = _scheduling(plant, declaration)
     rho_syms = tuple(plant.symbol(n) for n in sched.names)
+    # the primal embedding about the declared operating point: the plant in x - x*, u - u*;
+    # the scheduling maps stay those of the physical outputs (the controller computes them)
+    shift = operating_shift(plant) if form == "primal" else {}
+    physical, plant = plant, (_shifted(plant, shift) if shift else plant)
     inc = incremental_form(plant)
     nx, nu = len(plant.x), len(plant.u)
 
     # psi(h2(x)) as numeric functions of the samples
-    psi_x = plant.scheduling_in_states(declaration)
+    psi_x = physical.scheduling_in_states(declaration).subs(shift, simultaneous=True)
     psi_funs = [_lambdify(plant, p) for p in psi_x]
 
     if form == "primal":
         zero = {s: 0 for s in plant.x + plant.u}
+        origin = ("x - x* = 0, u - u* = 0 (the operating point)" if shift
+                  else "x = 0, u = 0")
         for i, fi in enumerate(list(plant.f) + list(plant.h2)):
             what = f"der({plant.states[i].name})" if i < nx else f"output {plant.outputs[i - nx].name}"
             at_zero = sp.sympify(fi).subs(zero)
             if not (at_zero.is_number and at_zero.is_finite and at_zero.is_real):
                 raise field_error(plant, _equation_field(plant, "Abar" if i < nx else "Cbar2",
                                                          i if i < nx else i - nx),
-                                  f"{what} is {at_zero} at x = 0, u = 0 (the L2 design needs "
+                                  f"{what} is {at_zero} at {origin} (the L2 design needs "
                                   f"an equilibrium at the origin)")
-            if abs(float(at_zero)) > 1e-12:
+            if abs(float(at_zero)) > (EQUILIBRIUM_TOL if shift else 1e-12):
                 raise EmbeddingError(
                     f"{plant.source}: the L2 design needs an equilibrium at the origin, but {what} is "
-                    f"{float(at_zero):.6g} at x = 0, u = 0")
+                    f"{float(at_zero):.6g} at {origin}")
         def entry_function(expr):
             return _gauss_legendre_factor(plant, expr)
     else:

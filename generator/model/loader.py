@@ -74,7 +74,7 @@ _TOP_KEYS = ("model", "parameters", "states", "inputs", "disturbances", "outputs
              "generalized_plant", "designs", "experiment")
 
 
-_MODEL_KEYS = ("name", "description")
+_MODEL_KEYS = ("name", "description", "operating_point")
 _PARAMETER_KEYS = ("value", "min", "max", "positive")
 
 
@@ -416,6 +416,7 @@ class _Loader:
             raise self.error("outputs", "every output has `tracked = false`: at least one output "
                                         "must be tracked (have a reference)")
 
+        point = self.operating_point(model.get("operating_point"), self.state_names, input_names)
         counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs),
                   "tracked": sum(o.tracked for o in outputs)}
         wiring = self.wiring(data.get("generalized_plant"), counts)
@@ -426,7 +427,23 @@ class _Loader:
                      parameters=parameters, states=tuple(v for v, _ in states),
                      inputs=tuple(v for v, _ in inputs), disturbances=tuple(disturbances),
                      derivatives=tuple(derivatives), outputs=tuple(outputs), wiring=wiring,
-                     designs=designs, experiment=experiment, parameter_bounds=bounds)
+                     designs=designs, experiment=experiment, parameter_bounds=bounds,
+                     operating_point=point)
+
+    def operating_point(self, value, states: list[str], inputs: list[str]) -> dict[str, float]:
+        """`[model] operating_point = { x1 = 0.07, u = -0.02 }`: states and control inputs by
+        name (absent ones 0)."""
+        if value is None:
+            return {}
+        table = self.table(value, "model.operating_point")
+        point = {}
+        for key, number in table.items():
+            field = f"model.operating_point.{key}"
+            if key not in states and key not in inputs:
+                raise self.error(field, f"'{key}' is neither a state nor a control input (states: "
+                                        f"{', '.join(states)}; control inputs: {', '.join(inputs)})")
+            point[key] = self.number(number, field)
+        return point
 
     def actuator_limits(self, entry: Mapping, field: str, used: bool, used_inputs) -> ActuatorLimits | None:
         """min, max, rate_max, anti_windup, tracking_time of [inputs.<name>] (None: no limit)."""

@@ -184,6 +184,9 @@ class Plant:
     designs: Mapping[str, DesignSpec]
     experiment: Experiment | None = None   # the [experiment] table, if the file has one
     parameter_bounds: Mapping[str, ParameterBounds] = field(default_factory=dict)  # declared ranges
+    #: [model] operating_point: x*, u* by name (absent names 0) with f(x*, u*) = 0, the origin
+    #: of the L2 design's coordinates (empty: the origin itself)
+    operating_point: Mapping[str, float] = field(default_factory=dict)
 
     # -- symbols ---------------------------------------------------------------------------
     @staticmethod
@@ -234,7 +237,9 @@ class Plant:
 
         text = expression_to_text
         return {
-            "model": {"name": self.name, "description": self.description},
+            "model": {"name": self.name, "description": self.description,
+                      **({"operating_point": dict(self.operating_point)}
+                         if self.operating_point else {})},
             "parameters": {k: ({"value": v, **self.parameter_bounds[k].to_dict()}
                                if k in self.parameter_bounds else v)
                            for k, v in self.parameters.items()},
