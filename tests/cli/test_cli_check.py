@@ -91,15 +91,21 @@ def test_check_of_every_example_passes(capsys):
         tomllib.loads(model.read_text())
 
 
-def test_check_is_fast():
-    """The whole process on the built-in model (imports included): no cvxpy, no synthesis."""
+def _seconds(argv) -> tuple[float, str]:
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "generator", "check"], cwd=ROOT,
-                          capture_output=True, text=True, check=True)
-    elapsed = time.perf_counter() - start
-    assert "applies" in done.stdout
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, check=True)
+    return time.perf_counter() - start, done.stdout
+
+
+def test_check_is_fast():
+    """The whole process on the built-in model (imports included): no cvxpy, no synthesis.
+    0.9 s on an idle machine (the target is 1.5 s); measured against an interpreter that only
+    imports numpy and sympy, so that a loaded machine does not fail it."""
+    elapsed, out = _seconds([sys.executable, "-m", "generator", "check"])
+    baseline, _ = _seconds([sys.executable, "-c", "import numpy, sympy"])
+    assert "applies" in out
     probe = subprocess.run([sys.executable, "-c", "import sys; from generator.cli import main; "
                             "main(['check']); print('cvxpy' in sys.modules)"], cwd=ROOT,
                            capture_output=True, text=True, check=True)
     assert probe.stdout.strip().endswith("False")
-    assert elapsed < 3.0, elapsed      # 1.5 s target on an idle machine; margin for a loaded one
+    assert elapsed < 2.0 * baseline + 0.5, (elapsed, baseline)
