@@ -113,6 +113,8 @@ class _LoopFunctions:
         self._ysyms, self._maps = scheduling_maps_in_outputs(plant, controller)
         self.lower = np.asarray(inc.lower, float)
         self.upper = np.asarray(inc.upper, float)
+        # u* of the operating point: the controller's output offset (0 without one)
+        self.u0 = np.array(getattr(inc, "u_offset", ()) or np.zeros(self.nu), dtype=float)
         self._ss_cache: tuple | None = None
 
     # lambdified on first use: the compiled engine needs none of them
@@ -260,6 +262,12 @@ def _compiled_loop(plant: Plant, controller: RealizedController, engine: str):
         raise SimulationError(f"unknown reference engine '{engine}' (one of {', '.join(ENGINES)})")
     if engine == "python":
         return None, "python"
+    if getattr(controller.incremental, "u_offset", ()):
+        # the kernel's controller has no output offset: the Python loop runs it
+        if engine == "compiled":
+            raise SimulationError("reference kernel: a controller with an operating point's "
+                                  "offset u* runs in the Python reference only")
+        return None, "python (the controller has an operating point's offset u*)"
     cached = _LOOPS.get(controller)
     if cached is not None and cached[0] is plant:
         return cached[1], "compiled"
@@ -286,7 +294,7 @@ class _PythonLoop:
         y = fn.h(x)
         A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
         e = r - y
-        u = C @ xc + D @ e
+        u = C @ xc + D @ e + fn.u0
         if not self.actuators.active:
             return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
         v, u = u, self.actuators.saturate(u, u, 0.0)
@@ -298,7 +306,7 @@ class _PythonLoop:
         x, xc = z[:fn.nx], z[fn.nx:]
         y = fn.h(x)
         A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
-        u = C @ xc + D @ (r - y)
+        u = C @ xc + D @ (r - y) + fn.u0
         fx, fu = fn.jac(x, u + fn.Bd @ d)
         hx = fn.hx(x)
         return np.block([[fx - fu @ D @ hx, fu @ C], [-B @ hx, A]])
@@ -489,7 +497,7 @@ def _assemble(kind, fn: _LoopFunctions, t, states, r, d, *, names, stats, y=None
         actuators = _Actuators(fn.plant, fn.controller)
         for k in range(len(t)):
             A, B, C, D = fn.state_space(rho[k])
-            u[k] = C @ xc[k] + D @ e[k]
+            u[k] = C @ xc[k] + D @ e[k] + fn.u0
             if actuators.active:
                 u[k] = actuators.saturate(u[k], u[k], 0.0)
     return ReferenceResult(kind, np.asarray(t, float), x, xc, y, u, r, d, e, rho_raw, rho,
@@ -555,10 +563,10 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
         e = r_all[k] - y
         if timing == "gauss-seidel":
             A, B, C, D = fn.state_space(rho)
-            u = C @ xc + D @ e
+            u = C @ xc + D @ e + fn.u0
         else:
             A, B, C, D = fn.state_space(rho_prev)
-            u = C @ xc + D @ e_prev
+            u = C @ xc + D @ e_prev + fn.u0
             A, B, C, D = fn.state_space(rho)
         if actuators.active:
             u = actuators.saturate(u, u_prev, h_prev)
@@ -586,7 +594,7 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
             zoh_cache[key] = zoh(A, B, h)
         Phi, Gamma = zoh_cache[key]
         if actuators.active:        # the controller's doStep: at this step's inputs (Jacobi too)
-            v = C @ xc + D @ e
+            v = C @ xc + D @ e + fn.u0
             u_now = actuators.saturate(v, u_prev, h_prev)
             xc = actuators.anti_windup(C, xc, Phi @ xc + Gamma @ e, v, u_now, h)
             u_prev, h_prev = u_now, h

@@ -131,7 +131,8 @@ def controller_math_context(controller: RealizedController,
                 primal_form=controller.primal_form, measured=measured,
                 measured_used=any(m["used"] for m in measured), rho=rho, matrices=matrices,
                 rho_lower=", ".join(lower), rho_upper=", ".join(upper),
-                rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""')
+                rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""',
+                u_offset=", ".join(c_double(v) for v in inc.u_offset) if inc.u_offset else None)
 
 
 def _reference_variable(table: VariableTable, plant: Plant, name: str, n_e: int, units) -> dict:

@@ -264,6 +264,7 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
                      "Ahat": d.Ahat.to_json(), "Chat": d.Chat.to_json(), "Bhat": d.Bhat.tolist(),
                      "Dhat": d.Dhat.tolist(), "A": inc.A.to_json(), "B2": inc.B2.to_json(),
                      "C2": inc.C2.to_json(), "Bk": inc.Bk.tolist(), "Dk": inc.Dk.tolist()},
+        **({"u_offset": list(inc.u_offset)} if inc.u_offset else {}),
         "realization": {"form": "primal" if primal else "incremental",
                         "formula": PRIMAL_FORMULA if primal else "dK(rho) as is"},
         "verification": verification.to_json() if verification else None,
@@ -347,7 +348,8 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
             input_names=tuple(data["inputs"]), output_names=tuple(data["outputs"]),
             decision=decision, A=_affine(dec["A"], (n, n)), B2=_affine(dec["B2"], (n, nu)),
             C2=_affine(dec["C2"], (ny, n)), Bk=np.array(dec["Bk"], float).reshape(n, ny),
-            Dk=np.array(dec["Dk"], float).reshape(nu, ny), solver=data.get("solver", {}))
+            Dk=np.array(dec["Dk"], float).reshape(nu, ny), solver=data.get("solver", {}),
+            u_offset=tuple(float(v) for v in data.get("u_offset", ())))
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise LpvFmuError(f"{source}: not a controller JSON of lpvfmu ({type(exc).__name__}: {exc})") from None
     _check_finite(inc, source)

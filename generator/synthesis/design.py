@@ -8,9 +8,11 @@ import time
 from dataclasses import dataclass, replace
 from typing import Sequence
 
+import numpy as np
+
 from ..designs import DEFAULT_DESIGN, DESIGNS, Design
 from ..errors import SampledOptionError, SynthesisError
-from ..lpv.embedding import resolve_design
+from ..lpv.embedding import control_offset, resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
@@ -190,6 +192,11 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     t0 = time.perf_counter()
     design, declaration = resolve_design(plant, design)
     if sampled:
+        if np.any(control_offset(plant, design)):
+            raise SampledOptionError("sampled", f"{plant.source}: field 'model.operating_point': "
+                                     f"the sampled-data controller has no output offset u* yet: "
+                                     f"synthesize '{design.name}' about the operating point "
+                                     f"without --sampled")
         h = check_sampled(design, step_size, overrides)
         return _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
     options = preset_options(preset, **overrides)
@@ -207,6 +214,9 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     inc = build_controller(gp, result, preset=preset,
                            input_names=[o.name for o in plant.outputs],
                            output_names=[v.name for v in plant.inputs])
+    offset = control_offset(plant, design)
+    if np.any(offset):
+        inc = replace(inc, u_offset=tuple(float(v) for v in offset))
     if plant.input_limits:
         inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
     realized = realize(inc)

@@ -64,6 +64,9 @@ class IncrementalController:
     Bk: np.ndarray
     Dk: np.ndarray
     solver: dict = field(default_factory=dict)
+    #: u* of the model's operating point (l2 about it): the controller outputs u* + dK's output,
+    #: so that the FMUs keep physical units (empty: no offset)
+    u_offset: tuple[float, ...] = ()
 
     @property
     def n_rho(self) -> int:
@@ -88,6 +91,8 @@ class IncrementalController:
         for a in arrays + [d.Bhat, d.Dhat, self.Bk, self.Dk, self.lower, self.upper]:
             a = np.ascontiguousarray(a, dtype=np.float64)
             h.update(repr(a.shape).encode() + a.tobytes())
+        if self.u_offset:       # only then: a controller without one keeps its identity
+            h.update(repr(tuple(float(v) for v in self.u_offset)).encode())
         return h.hexdigest()
 
     def matrices(self, rho) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
