@@ -88,10 +88,7 @@ def test_a_scheduling_that_misses_an_entry_names_the_map_that_would():
 
 def test_a_declared_operating_point_that_is_no_equilibrium_is_refused():
     data = {**WALLS, "model": {"name": "walls", "operating_point": {"x1": 0.0, "x2": 0.0, "u": 0.0}}}
-    try:
-        plant = model_from_dict(data)
-    except Exception:           # the loader has no operating point yet
-        pytest.skip("no [model] operating_point")
+    plant = model_from_dict(data)
     l2 = analyze_plant(plant).of("l2")
     assert any("declared operating point is not an equilibrium" in r.problem for r in l2.reasons)
 
