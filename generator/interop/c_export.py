@@ -60,8 +60,10 @@ def default_step_size(fmus_dir: Path, model: str, design: str) -> float:
 
 def c_library_files(controller: RealizedController, *, model: str, step_size: float,
                     source: str | None = None, json_name: str = "",
-                    limits: Mapping[str, ActuatorLimits] | None = None) -> dict[str, str]:
-    """The export's files (name -> text) for `controller` with the fixed step `step_size`."""
+                    limits: Mapping[str, ActuatorLimits] | None = None,
+                    measured_only: tuple[str, ...] = ()) -> dict[str, str]:
+    """The export's files (name -> text) for `controller` with the fixed step `step_size`;
+    `measured_only`: the outputs with `tracked = false` (their r is 0)."""
     import math
     if not (math.isfinite(step_size) and step_size > 0):
         raise ExportOptionError("step_size", "the step period must be positive and finite",
@@ -87,7 +89,9 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
             controller, f"Standalone C99 library of the {model} {inc.design.name} controller "
                         f"(lpvfmu export c, h = {c_double(step_size)} s)", source, module=__name__),
         step_size=c_double(step_size),
-        input_doc="measured outputs " + ", ".join(inc.input_names) + " and their references",
+        input_doc="measured outputs " + ", ".join(inc.input_names) + " and their references"
+                  + (f" (0 for the measured-only {', '.join(measured_only)}: not tracked)"
+                     if measured_only else ""),
         output_doc="control inputs " + ", ".join(inc.output_names),
         rho_list=", ".join(f"{n} = {e}" for n, e in zip(inc.scheduling_names, inc.scheduling_maps)) or "none",
         state_doc=", ".join(states),
@@ -145,12 +149,16 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
     limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
     if realized.incremental.design.name != design:
         raise ExportError(f"{json_path}: holds the design '{realized.incremental.design.name}', not '{design}'")
-    source = json.loads(json_path.read_text()).get("source")
+    record = json.loads(json_path.read_text())
+    source = record.get("source")
+    outputs = (record.get("model_definition") or {}).get("outputs") or {}
+    measured_only = tuple(y for y, o in outputs.items() if isinstance(o, dict)
+                          and o.get("tracked", True) is False)
     if source:
         source = Path(str(source)).name       # no path of the build machine in the sources
     h = step_size if step_size is not None else default_step_size(fmus_dir, model, design)
     files = c_library_files(realized, model=model, step_size=h, source=source, json_name=json_path.name,
-                            limits=limits)
+                            limits=limits, measured_only=measured_only)
     with staged_folder(out_dir) as staging:
         for name, text in files.items():
             (staging / name).write_text(text)
