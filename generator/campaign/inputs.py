@@ -127,7 +127,9 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
     check_controller_record(ctrl_comp, raw, ctrl_json)
 
     conns, refs, dists = closed_loop_connections(plant_fmu, ctrl_fmu)
-    outputs = tuple(f"plant.{n}" for n in inc.input_names)
+    # the outputs of z's W1 rows: the tracked ones (a measured-only output has no W1, no r)
+    tracked = {o.name for o in plant.tracked_outputs}
+    outputs = tuple(f"plant.{n}" for n in inc.input_names if n in tracked)
     controls = tuple(f"controller.{n}" for n in inc.output_names)
     scheduling = tuple(f"controller.{n}" for n in inc.scheduling_names)
     sources = {s for s, _ in conns}
@@ -137,9 +139,9 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
     for n in inc.scheduling_names:
         if n not in ctrl_comp.variables or ctrl_comp.variables[n].causality != "output":
             raise CampaignError(f"{ctrl_fmu}: no scheduling output '{n}'")
-    if len(refs) != len(plant.outputs):
+    if len(refs) != len(plant.tracked_outputs):
         raise CampaignError(f"{ctrl_fmu}: {len(refs)} reference inputs for "
-                            f"{len(plant.outputs)} measured outputs")
+                            f"{len(plant.tracked_outputs)} tracked outputs")
 
     dmap, d_bounds = _disturbance_map(plant, dists, disturbance_max)
     r_bounds = _reference_bounds(plant, declaration, inc.lower, inc.upper, reference_max)
@@ -390,7 +392,10 @@ def output_half_range(plant: Plant, declaration: DesignSpec, lower, upper) -> tu
 def _reference_bounds(plant: Plant, declaration: DesignSpec, lower, upper, given) -> tuple[float, ...]:
     half = output_half_range(plant, declaration, lower, upper)
     default = []
-    for name, c in zip((o.name for o in plant.outputs), half):
+    for out, c in zip(plant.outputs, half):
+        name = out.name
+        if not out.tracked:         # a measured-only output has no reference
+            continue
         if c == 0.0:
             raise CampaignError(f"{plant.source}: the scheduling map of design '{declaration.name}' leaves "
                                 f"P already at {name} = 0: no signal keeps rho in P")
