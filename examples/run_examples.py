@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 MODELS = ("duffing", "pendulum", "cubic_pendulum", "inverted_pendulum", "coupled_duffing",
-          "mass_chain")
+          "mass_chain", "unbalanced_disk", "reactor")
 DESIGNS = ("l2", "li2")
 HEADER = ("| model | γ l2 | γ li2 | run | checks | tracks | ρ in P | overshoot | settling "
           "| max \\|e\\| last quarter | \\|Δy\\| sampled-data | \\|Δy\\| continuous |")
