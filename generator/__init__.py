@@ -28,7 +28,7 @@ _API = {
     "builtin_model": "generator.model.loader",
     "model_from_dict": "generator.model.loader",
     "Plant": "generator.model.plant",
-    "analyze_plant": "generator.lpv.analysis",
+    "analyze_plant": "generator.synthesis.applicability",
     "DESIGNS": "generator.designs",
     "design_controller": "generator.synthesis.design",
     "design_controllers": "generator.synthesis.design",

@@ -1,0 +1,39 @@
+"""The plant analysis with the rules of the controller classes: `lpv/analysis.py` decides what
+every embedding needs (measured variables, the declared scheduling, an equilibrium for the
+primal one); a controller class may need more of the model, and its rule is added here (li2x:
+each scheduled gain integrable along one combination of the outputs, synthesis/injection.py).
+This is the analysis `lpvfmu check`, `synthesize` and `generate` run (`analyze_plant`)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from ..errors import ModelError
+from ..lpv.analysis import DesignAnalysis, PlantAnalysis, Reason
+from ..lpv.analysis import analyze_plant as analyze_embeddings
+from ..model.plant import Plant
+from .injection import integrable_channels
+
+
+def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]:
+    design = analysis.design
+    if design.structure != "injection":
+        return ()
+    try:
+        integrable_channels(plant, design, plant.designs[design.name])
+    except ModelError as exc:
+        return (Reason(exc.detail.removeprefix("li2x: "),
+                       f"schedule each variable of design '{design.name}' on one output or one "
+                       f"combination c'y of the outputs (a map such as \"cos(y)\"), or use li2 "
+                       f"(the same embedding, any map; docs/li2x.md)", exc.field or
+                       f"designs.{design.name}.scheduling"),)
+    return ()
+
+
+def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
+    """Every declared design of `plant` (or those named in `designs`): the classification of
+    what its embedding depends on and every reason it does not apply, with its fix
+    (docs/model_reference.md, Plant analysis)."""
+    analysis = analyze_embeddings(plant, designs)
+    return replace(analysis, designs=tuple(
+        replace(d, reasons=d.reasons + _class_reasons(plant, d)) for d in analysis.designs))
