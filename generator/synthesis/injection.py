@@ -132,6 +132,11 @@ def integrable_channels(plant: Plant, design, declaration=None,
             raise ModelError(f"li2x: no closed-form antiderivative of {s.name} = {text(s.map)} along "
                              f"c'y", source=plant.source, field=where)
         G_y = Gt.subs(t, cy)
+        if G_y.has(sp.Piecewise):       # a case distinction: not writable in the grammar
+            raise ModelError(f"li2x: the antiderivative of {s.name} = {text(s.map)} along c'y is "
+                             f"piecewise (one formula per case of a parameter's value), which "
+                             f"the model grammar cannot write, so the controller cannot compute it",
+                             source=plant.source, field=where)
         # the FMU's C, the JSON and the references print G with the model grammar's functions
         allowed = set(ALLOWED_FUNCTIONS.values())
         foreign = sorted({str(f.func) for f in G_y.atoms(sp.Function) if f.func not in allowed})

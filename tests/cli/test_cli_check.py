@@ -109,3 +109,14 @@ def test_check_is_fast():
                            capture_output=True, text=True, check=True)
     assert probe.stdout.strip().endswith("False")
     assert elapsed < 2.0 * baseline + 0.5, (elapsed, baseline)
+
+
+def test_generate_refuses_before_any_synthesis_writing_nothing(capsys, tmp_path):
+    model = tmp_path / "walls.toml"
+    model.write_text(WALLS)
+    out_dir = tmp_path / "out"
+    assert main(["generate", str(model), "--no-check", "--out", str(out_dir)]) == 2
+    out, err = capsys.readouterr()
+    (line,) = err.strip().splitlines()
+    assert "design 'l2' does not apply" in line and "design 'li2' does not apply" in line
+    assert "synthesis" not in out and not out_dir.exists()
