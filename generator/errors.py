@@ -49,7 +49,8 @@ class PlantAnalysisError(LpvFmuError):
         self.source, self.failing = source, tuple(failing)
         parts = []
         for d in self.failing:
-            reasons = "; ".join(f"({k}) {r.text()}" for k, r in enumerate(d.reasons, 1))
+            reasons = "; ".join(f"({k}) field '{r.field}': {r.text()}"
+                                for k, r in enumerate(d.reasons, 1))
             parts.append(f"design '{d.design.name}' does not apply: {reasons}")
         super().__init__(f"{source}: " + " | ".join(parts) + " (lpvfmu check shows the analysis)")
 

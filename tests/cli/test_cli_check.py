@@ -81,8 +81,8 @@ def test_synthesize_refuses_with_every_reason_in_one_line(capsys, tmp_path):
     assert main(["synthesize", str(model), "--design", "li2", "--out", str(out_dir)]) == 2
     _, err = capsys.readouterr()
     (line,) = err.strip().splitlines()
-    assert "design 'li2' does not apply: (1) x1 is not measured" in line
-    assert "(2) control input u" in line and not out_dir.exists()
+    assert "design 'li2' does not apply: (1) field 'states.x1': x1 is not measured" in line
+    assert "(2) field 'inputs.u': control input u" in line and not out_dir.exists()
 
 
 def test_check_of_every_example_passes(capsys):
