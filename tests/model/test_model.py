@@ -229,7 +229,7 @@ BAD = {
     "unknown scheduling key": (_scheduling(rnge=[0, 1]), "designs.l2.scheduling.rho.rnge",
                                "(did you mean 'range'?)"),
     "unknown key, no near one": (_set(("model", "colour"), "red"), "model.colour",
-                                 "unknown key 'colour' (allowed: name, description)"),
+                                 "unknown key 'colour' (allowed: name, description, operating_point)"),
     # missing fields
     "missing derivative": (_delete("states", "x2", "derivative"), "states.x2.derivative",
                            "missing required field"),
