@@ -12,7 +12,7 @@ from ..errors import ModelError
 from ..lpv.analysis import DesignAnalysis, PlantAnalysis, Reason
 from ..lpv.analysis import analyze_plant as analyze_embeddings
 from ..model.plant import Plant
-from .injection import integrable_channels
+from .channels import integrable_channels
 
 
 def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]:

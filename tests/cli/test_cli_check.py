@@ -2,9 +2,9 @@
 analysis refuses a synthesis with every reason in one line."""
 
 import json
+import resource
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -91,24 +91,26 @@ def test_check_of_every_example_passes(capsys):
         tomllib.loads(model.read_text())
 
 
-def _seconds(argv) -> tuple[float, str]:
-    start = time.perf_counter()
+def _cpu_seconds(argv) -> tuple[float, str]:
+    """User + system CPU time of a child process (a loaded machine stretches the wall time)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, check=True)
-    return time.perf_counter() - start, done.stdout
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), done.stdout
 
 
 def test_check_is_fast():
-    """The whole process on the built-in model (imports included): no cvxpy, no synthesis.
-    0.9 s on an idle machine (the target is 1.5 s); measured against an interpreter that only
-    imports numpy and sympy, so that a loaded machine does not fail it."""
-    elapsed, out = _seconds([sys.executable, "-m", "generator", "check"])
-    baseline, _ = _seconds([sys.executable, "-c", "import numpy, sympy"])
+    """The whole process on the built-in model (imports included; no cvxpy, no synthesis, no
+    LMI stack): about 1.0 s of CPU (0.9 s wall on an idle machine), the target 1.5 s."""
+    cpu, out = min((_cpu_seconds([sys.executable, "-m", "generator", "check"]) for _ in range(2)),
+                   key=lambda r: r[0])
     assert "applies" in out
     probe = subprocess.run([sys.executable, "-c", "import sys; from generator.cli import main; "
-                            "main(['check']); print('cvxpy' in sys.modules)"], cwd=ROOT,
+                            "main(['check']); print('cvxpy' in sys.modules, "
+                            "'generator.synthesis.lmi' in sys.modules)"], cwd=ROOT,
                            capture_output=True, text=True, check=True)
-    assert probe.stdout.strip().endswith("False")
-    assert elapsed < 2.0 * baseline + 0.5, (elapsed, baseline)
+    assert probe.stdout.strip().endswith("False False")
+    assert cpu < 1.5, cpu
 
 
 def test_generate_refuses_before_any_synthesis_writing_nothing(capsys, tmp_path):
