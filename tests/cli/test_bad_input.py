@@ -664,3 +664,19 @@ def test_mat_file_maps_are_parsed_not_evaluated(designs, tmp_path, monkeypatch):
     monkeypatch.setattr(matexport, "read_controller_mat", lambda _p: broken)
     with pytest.raises(LpvFmuError, match=r"c\.mat: not a controller \.mat file of lpvfmu"):
         matexport.load_incremental_controller(path)
+
+
+# the plant analysis: a model whose Jacobian depends on an unmeasured state and on a control
+# input, with no equilibrium at the origin -- refused by check, synthesize and generate alike
+WALLS = edit('derivative = "(-k1*x1 - k2*x1**3 - d*x2 + u)/m"',
+             'derivative = "(-k1*x1 - k2*x1**3 - d*x2**3 + u**3 + 1)/m"')
+
+
+@pytest.mark.parametrize("command", [["check"], ["synthesize", *CHEAP], ["generate", "--no-check"]])
+def test_analysis_refusal_is_one_line_in_the_model_files_words(capsys, tmp_path, command):
+    model = tmp_path / "model.toml"
+    model.write_text(WALLS)
+    out_dir = tmp_path / "out"
+    argv = [command[0], model, *command[1:]] + (["--out", out_dir] if command[0] != "check" else [])
+    line = assert_user_error(capsys, argv, r"do not apply|does not apply", out_dir)
+    assert str(model) in line
