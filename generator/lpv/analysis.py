@@ -37,6 +37,7 @@ from .embedding import (
     EQUILIBRIUM_TOL,
     FIT_SAMPLES,
     REL_TOL,
+    _equation_field,
     _evaluate,
     _gauss_legendre_factor,
     _lambdify,
@@ -178,9 +179,9 @@ def _measuring_outputs(plant: Plant) -> dict[str, list[str]]:
     return out
 
 
-def _entries(plant: Plant, shift: dict) -> list[tuple[str, int, int, sp.Expr]]:
-    """(paper key, row, matrix, expression) of every entry: the Jacobians (incremental) or the
-    factorization's integrands at the shifted coordinates (primal)."""
+def _entries(plant: Plant, shift: dict) -> list[tuple[str, int, str, sp.Expr]]:
+    """(key, row, matrix, expression) of every Jacobian entry (of the incremental form; for the
+    primal embedding the factorization's integrands), in the coordinates `shift` gives."""
     x, u = sp.Matrix(plant.x), sp.Matrix(plant.u)
     f, h2 = plant.f, plant.h2
     if shift:
@@ -191,11 +192,6 @@ def _entries(plant: Plant, shift: dict) -> list[tuple[str, int, int, sp.Expr]]:
             for j in range(M.cols):
                 out.append((f"{paper}[{i},{j}]", i, paper, M[i, j]))
     return out
-
-
-def _entry_field(plant: Plant, matrix: str, row: int) -> str:
-    return (f"states.{plant.states[row].name}.derivative" if matrix in ("A", "B2")
-            else f"outputs.{plant.outputs[row].name}.expression")
 
 
 def dependencies(plant: Plant, design: str | Design) -> tuple[Dependencies, tuple[EntryDependency, ...]]:
@@ -370,7 +366,7 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
                f"variables, or give the entry as `[designs.{design.name}.embedding] "
                f"\"{key}\" = \"...\"`")
         what = "its factorization entry" if design.embedding == "primal" else "it"
-        reasons.append(Reason(f"{key} = {text} (from {_entry_field(plant, matrix, row)}) is not "
+        reasons.append(Reason(f"{key} = {text} (from {_equation_field(plant, matrix, row)}) is not "
                               f"affine in the scheduling variables ({names}): no affine function "
                               f"of them reproduces {what}", fix,
                               f"designs.{design.name}.scheduling"))
