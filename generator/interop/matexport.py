@@ -170,6 +170,8 @@ def controller_mat_struct(controller: IncrementalController, *, model: str,
         "options_json": json.dumps(controller.options, default=str, sort_keys=True),
         "solver_json": json.dumps(controller.solver, default=str, sort_keys=True),
     }
+    if controller.u_offset:     # the operating point's u*: the controller outputs u* + K's output
+        struct["u_offset"] = np.asarray(controller.u_offset, dtype=float).reshape(-1, 1)
     if realized.primal_form:
         struct["grid"]["K"] = {
             name: _sample(lambda rho, k=k: realized.state_space(rho)[k], axes)
@@ -298,4 +300,6 @@ def _controller_of_struct(s: dict, path: str) -> IncrementalController:
         input_names=y_names, output_names=_strings(s["outputs"]), decision=decision,
         A=_affine_from_3d(gp["A"]), B2=_affine_from_3d(gp["B2"]), C2=_affine_from_3d(gp["C2"]),
         Bk=mat2d(s["Bk"]).reshape(-1, n_y), Dk=mat2d(s["Dk"]).reshape(n_u, n_y),
-        solver=json.loads(s["solver_json"]))
+        solver=json.loads(s["solver_json"]),
+        u_offset=(tuple(float(v) for v in np.asarray(s["u_offset"], dtype=float).ravel())
+                  if "u_offset" in s else ()))

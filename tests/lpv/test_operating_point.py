@@ -12,6 +12,7 @@ from generator.errors import ModelError
 from generator.experiment.cases import experiment_plan
 from generator.experiment.job import run_model_experiment
 from generator.interop.controller_json import load_controller_json
+from generator.interop.matexport import load_incremental_controller, write_controller_mat
 from generator.lpv.analysis import analyze_plant
 from generator.lpv.embedding import control_offset, embed, resolve_design
 from generator.model import model_from_dict
@@ -103,8 +104,10 @@ def test_the_l2_loop_holds_the_operating_point_and_tracks_about_it(tmp_path):
     inc, _, report = designed["l2"]
     assert report.verification.passed and inc.u_offset == (2.0,)
     built = build_fmus(plant, designed, tmp_path)
-    loaded, _ = load_controller_json(tmp_path / "offset_l2_controller.json")
+    loaded, realized = load_controller_json(tmp_path / "offset_l2_controller.json")
     assert loaded.u_offset == (2.0,) and loaded.sha256 == inc.sha256
+    mat = write_controller_mat(tmp_path / "k.mat", loaded, model="offset", realized=realized)
+    assert load_incremental_controller(mat).u_offset == (2.0,)
     summary = run_model_experiment(plant, experiment_plan(plant), built.fmus(), built.controllers,
                                    tmp_path, progress=False)
     assert summary["passed"]
