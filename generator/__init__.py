@@ -30,6 +30,7 @@ _API = {
     "load_model": "generator.model.loader",
     "builtin_model": "generator.model.loader",
     "model_from_dict": "generator.model.loader",
+    "analyze_plant": "generator.synthesis.applicability",
     # a design, its result objects and a run
     "design_controller": "generator.api",
     "Controller": "generator.api",
