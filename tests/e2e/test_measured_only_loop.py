@@ -49,11 +49,12 @@ def test_c_export_documents_the_zero_reference_and_compiles(reactor_fmus, tmp_pa
 
 
 def test_simulate_feeds_the_conversion_back_and_tracks_the_temperature(reactor_fmus, tmp_path):
-    report = simulate(reactor_fmus / "reactor_plant.fmu", reactor_fmus / "reactor_li2_controller.fmu",
-                      tmp_path / "run", reference=REFERENCE, disturbance=0.0, stop_time=12.0,
-                      step_size=1e-3, progress=False)
-    assert report["metrics"]["max_abs_e_last"] < 0.02 * (1.4 - 1.0499)
+    run = simulate(reactor_fmus / "reactor_plant.fmu", reactor_fmus / "reactor_li2_controller.fmu",
+                   tmp_path / "run", reference=REFERENCE, disturbance=0.0, stop_time=12.0,
+                   step_size=1e-3, progress=False)
+    assert run.metrics["max_abs_e_last"] < 0.02 * (1.4 - 1.0499)
     # the sampled-data reference (r = 0 for c, as the controller reads it) agrees
-    assert report["deviation"]["sampled_data"]["max_abs_dy"] < 1e-9
+    assert run.deviation["sampled_data"]["max_abs_dy"] < 1e-9
     header = (tmp_path / "run" / "trajectory.csv").read_text().split("\n")[0].split(",")
+    assert list(run.columns) == header[1:]
     assert "r_T" in header and "r_c" not in header and "c" in header
