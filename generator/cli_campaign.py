@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import sys
 
 from . import (
     DEFAULT_DESIGN,
@@ -64,6 +65,10 @@ def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=ENGINES, default="c",
                    help="co-simulation engine of the runs: c (compiled, default) or fmpy (the "
                         "reference master); the worst case is re-run through both")
+    p.add_argument("--run-timeout", type=float, metavar="SECONDS",
+                   help="the watchdog: wall-clock seconds a run may take before it is stopped "
+                        "and recorded as failed (default: from the run's length and the step "
+                        "cost measured before the campaign, at least 10 s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=campaign_command)
     return p
@@ -84,11 +89,16 @@ def campaign_command(args) -> int:
                        parameters=args.parameters, samples=args.samples, seed=args.seed,
                        stop_time=args.stop_time, step_size=args.step_size,
                        reference_max=args.reference_max, disturbance_max=args.disturbance_max,
-                       out_dir=args.out, progress=not args.no_progress, engine=args.engine)
+                       out_dir=args.out, progress=not args.no_progress, engine=args.engine,
+                       run_timeout=args.run_timeout)
     print(format_summary(res.summary))
     from . import write_report
     page = write_report(args.out).page
     print(f"wrote {', '.join(str(p) for p in res.files)}, {page}")
+    if res.summary["verdict"].get("judged") is False:
+        # no verdict without evidence: the failed runs and the first error, on stderr too
+        print(f"lpvfmu: campaign {res.summary['verdict']['text']}", file=sys.stderr)
+        return 1
     return 1 if res.passed is False else 0
 
 
@@ -102,10 +112,11 @@ def format_summary(s: dict) -> str:
              f"{s['options'].get('lyapunov')}, points {s['options'].get('points')}): gamma = "
              f"{s['gamma']:.4g}, {s['pairs']} pairs, T = {s['horizon']:g} s, "
              f"h = {s['step_size']:g} s",
-             f"{'kind':<12} {'count':>6} {'rho in P':>8} {'max in P':>9} {'/gamma':>7} "
-             f"{'max all':>9} {'> gamma in P':>12}"]
+             f"{'kind':<12} {'count':>6} {'failed':>6} {'rho in P':>8} {'max in P':>9} "
+             f"{'/gamma':>7} {'max all':>9} {'> gamma in P':>12}"]
     for kind, k in s["kinds"].items():
-        lines.append(f"{kind:<12} {k['count']:>6} {k['count_rho_in_P']:>8} "
+        failed = k['count'] - k.get('complete', k['count'])
+        lines.append(f"{kind:<12} {k['count']:>6} {failed:>6} {k['count_rho_in_P']:>8} "
                      f"{_f(k['max_ratio_rho_in_P']):>9} "
                      f"{_f(k['max_ratio_rho_in_P_over_gamma'], '.3f'):>7} "
                      f"{_f(k['max_ratio_all']):>9} {k['count_rho_in_P_above_gamma']:>12}")

@@ -60,12 +60,15 @@ class SimulationError(LpvFmuError):
 class IncompleteSimulation(SimulationError):
     """The run stopped early (an FMU error mid-run); `partial` holds what was recorded
     (a `generator.sim.results.CoSimResult`); `crash_signal`: the signal number when the FMU
-    crashed inside the compiled engine (interop/engine_c.py), else None."""
+    crashed inside the compiled engine (interop/engine_c.py), else None; `timed_out`: the run
+    was stopped by the watchdog (its wall-clock limit)."""
 
-    def __init__(self, message: str, partial, crash_signal: int | None = None):
+    def __init__(self, message: str, partial, crash_signal: int | None = None,
+                 timed_out: bool = False):
         super().__init__(message)
         self.partial = partial
         self.crash_signal = crash_signal
+        self.timed_out = timed_out
 
 
 class UsageError(LpvFmuError):

@@ -37,6 +37,7 @@ SCHEDULER_TIMEOUT = 10.0       # s to connect to an existing scheduler
 WORKERS_TIMEOUT = 60.0         # s to wait for the requested number of its workers
 WORKERS_POLL = 0.5             # s between the run loop's questions for the worker count
 MAX_RESUBMISSIONS = 3          # per task, after the scheduler's own retries (KilledWorker)
+ALLOWED_FAILURES = 1           # the scheduler's retries of a task that killed its worker (local)
 TASKS_DIR = "tasks"
 
 
@@ -175,9 +176,17 @@ class Engine:
             # the scheduler's HTTP server starts anyway: on a free loopback port, not on 8787
             # (threads talk through dask's in-process transport: no host to bind)
             where = {"host": "127.0.0.1"} if processes else {}
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=processes, **where,
-                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+            import dask
+            # a task whose run kills its worker (an FMU crash, the watchdog) is retried once:
+            # the retry finds the run's journal entry and records it as failed (faults.py)
+            # (a lower setting of the caller's is kept)
+            allowed = min(ALLOWED_FAILURES, int(dask.config.get(
+                "distributed.scheduler.allowed-failures", ALLOWED_FAILURES)))
+            with dask.config.set({"distributed.scheduler.allowed-failures": allowed}):
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=processes, **where,
+                                       dashboard_address="127.0.0.1:0",
+                                       silence_logs=logging.ERROR)
             client = Client(cluster)
             engine = cls(client, cluster, "local", cluster.scheduler_address)
             engine.worker_processes = processes

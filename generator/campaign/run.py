@@ -10,6 +10,8 @@ DIR/tasks/ holds one result per task key so that a rerun resumes).
 from __future__ import annotations
 
 import dataclasses
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,7 @@ from .engine import (
     environment_note,
     task_key,
 )
+from .faults import RunGuard, check_fmus, check_run_timeout, default_run_timeout, evidence_gap
 from .inputs import CampaignInputs, load_inputs
 from .montecarlo import ParameterRange, montecarlo_columns, parse_parameter_ranges, run_montecarlo
 from .options import (
@@ -66,7 +69,7 @@ from .search import (
     worst_case_search,
 )
 from .signals import random_pair
-from .tasks import VELOCITY_SHIFTS, evaluate_pair, evaluate_velocity
+from .tasks import VELOCITY_SHIFTS, evaluate_pair, evaluate_velocity, install_fmus, local_fmu
 from .worst import (
     engine_difference,
     figures,
@@ -105,7 +108,8 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                  stop_time: float = DEFAULT_STOP_TIME, step_size: float = DEFAULT_STEP_SIZE,
                  reference_max: float | Sequence[float] | None = None,
                  disturbance_max: float | Sequence[float] | None = None,
-                 out_dir: str | Path, progress: bool = True, engine: str = "c") -> CampaignResult:
+                 out_dir: str | Path, progress: bool = True, engine: str = "c",
+                 run_timeout: float | None = None) -> CampaignResult:
     """Measure the closed loop's gains through the FMUs in `fmus_dir`.
 
     Parameters
@@ -133,6 +137,9 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     engine : 'c' (the compiled co-simulation engine, interop/engine_c.py) or 'fmpy' (the
         master of sim/master.py); the worst case is re-run through both and their difference
         recorded (summary.json "engine_check").
+    run_timeout : the watchdog: wall-clock seconds a run may take before it is stopped and
+        recorded as failed; None: derived from the run's length and the step cost measured in
+        the check before the campaign (faults.default_run_timeout).
 
     Returns
     -------
@@ -161,6 +168,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
                       f"({', '.join(inputs.guarantee_kinds)} ratio), not the {search_kind} ratio: "
                       f"that one is not guaranteed by this realization (search without a kind)",
             search_kind)
+    run_timeout = check_run_timeout(run_timeout)
     inputs = dataclasses.replace(inputs, config=dataclasses.replace(inputs.config, engine=engine))
     ranges = parse_parameter_ranges(parameters, inputs.plant.parameters,
                                     bounds=inputs.plant.parameter_bounds)
@@ -171,16 +179,38 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
         check_output_folder(out)      # writable (a full disk, a read-only file system) before the runs
     except LpvFmuError as exc:
         raise CampaignOptionError("out_dir", str(exc)) from None
-    # the compiled engine runs its loops without the GIL: worker threads (engine.Engine.start)
-    engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files,
-                          processes=inputs.config.engine != "c")
+    # every FMU loaded, instantiated and run at rest once here (a broken binary: one error
+    # naming it, before any worker starts); the step cost it measures sizes the watchdog
+    cfg = inputs.config
+    step_cost = check_fmus(_local_fmus(inputs), list(cfg.connections),
+                           list(cfg.reference_inputs + cfg.disturbance_inputs),
+                           step_size=cfg.signals.step_size, engine=cfg.engine)
+    n_steps = int(round(cfg.signals.stop_time / cfg.signals.step_size))
+    timeout = run_timeout or default_run_timeout(n_steps, step_cost)
+    journal = tempfile.mkdtemp(prefix="lpvfmu-runs-") if cfg.engine == "fmpy" else None
+    inputs = dataclasses.replace(inputs, config=dataclasses.replace(
+        cfg, guard=RunGuard(timeout=timeout, journal=journal)))
     try:
-        return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
-                         search_kind=search_kind,
-                         search_budget=search_budget, samples=samples, seed=seed,
-                         progress=progress, t_start=t_start)
+        # the compiled engine runs its loops without the GIL: worker threads (Engine.start)
+        engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files,
+                              processes=inputs.config.engine != "c")
+        try:
+            return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
+                             search_kind=search_kind,
+                             search_budget=search_budget, samples=samples, seed=seed,
+                             progress=progress, t_start=t_start)
+        finally:
+            engine.close()
     finally:
-        engine.close()
+        if journal:
+            shutil.rmtree(journal, ignore_errors=True)
+
+
+def _local_fmus(inputs: CampaignInputs) -> dict[str, str]:
+    """The campaign's FMUs as files of this process (the workers get them by the plugin)."""
+    install_fmus(inputs.files)
+    cfg = inputs.config
+    return {"plant": str(local_fmu(cfg.plant_fmu)), "controller": str(local_fmu(cfg.controller_fmu))}
 
 
 def _check_counts(**values) -> None:
@@ -293,6 +323,9 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     else:
         decision = verdict(inputs.design, inputs.gamma, kinds, search_summary,
                            inputs.guarantee_kinds, inputs.rate_scope, finer, path)
+    gap = evidence_gap(rows, inputs.guarantee_kinds)
+    if gap is not None:                  # too few completed runs: no verdict either way
+        decision = gap | {"design": decision.get("design", inputs.design.name)}
     decision["not_guaranteed"] = {
         k: f"{k} ratio: not guaranteed by this realization ({inputs.record.kind})"
         for k in KINDS if k not in inputs.guarantee_kinds} if inputs.record else {}

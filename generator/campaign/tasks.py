@@ -26,6 +26,7 @@ from ..errors import SimulationError
 from ..interop.engine_c import check_engine, cosimulate_batch
 from ..sim.master import cosimulate
 from ..sim.signals import Signal
+from .faults import RunGuard, RunJournal, name_fmus, run_id
 from .norms import PerformanceNorms
 from .signals import PairSpec, SignalClass
 
@@ -81,6 +82,7 @@ class RunConfig:
     parameters: Mapping[str, float] = field(default_factory=dict)   # nominal plant parameters
     engine: str = "c"                   # "c": the compiled engine (batches); "fmpy": the master
     unsaturated: tuple[str, ...] = ()   # "controller.u_unsat" of a model with actuator limits
+    guard: RunGuard = RunGuard()        # the watchdog and the fmpy engine's run journal
 
 
 @dataclass
@@ -133,29 +135,48 @@ def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray
         signals = {k: _table(t, r[:, i], k) for i, k in enumerate(cfg.reference_inputs)}
         signals.update({k: _table(t, d[:, i], k) for i, k in enumerate(cfg.disturbance_inputs)})
         inputs.append(signals)
+    guard = cfg.guard
     t0 = time.perf_counter()
     if engine == "c":          # thread-safe: a session per thread (interop/engine_c.py)
         results = cosimulate_batch(fmus, list(cfg.connections), [(s, params) for s in inputs],
-                                   stop_time=stop, step_size=h, record=record)
+                                   stop_time=stop, step_size=h, record=record,
+                                   timeout=guard.timeout)
     else:
+        journal = RunJournal(guard.journal) if guard.journal else None
         with _RUN_LOCK:        # the master's FMI 2 logger is process-global: one run at a time
             results = []
-            for signals in inputs:
+            for (r, d), signals in zip(samples, inputs):
+                ident = run_id(cfg.plant_fmu, cfg.controller_fmu, r, d, sorted(params.items()),
+                               stop, h, sorted(record))
+                died = journal.previous_death(ident) if journal else None
+                if died:              # an earlier attempt of this run killed its worker
+                    results.append(_RunDied(died))
+                    continue
                 try:
-                    results.append(cosimulate(fmus, list(cfg.connections), stop_time=stop,
-                                              step_size=h, signals=signals, parameters=params,
-                                              record=record, progress=False))
+                    if journal is None:
+                        results.append(_fmpy_run(fmus, cfg, stop, h, signals, params, record))
+                    else:
+                        with journal.running(ident, guard.timeout):
+                            results.append(_fmpy_run(fmus, cfg, stop, h, signals, params,
+                                                     record))
                 except SimulationError as exc:
                     results.append(exc)
     elapsed = (time.perf_counter() - t0) / len(samples)
+    names = {"plant": Path(fmus["plant"]).name, "controller": Path(fmus["controller"]).name}
     runs = []
     for (r, d), res in zip(samples, results):
         run = Run(r=r, d=d, sim_time=elapsed)
+        if isinstance(res, _RunDied):        # nothing recorded: the process that ran it died
+            run.error = f"the run of {names['plant']} and {names['controller']} {res.message}"
+            run.y, run.u, run.rho = (np.zeros((0, len(k))) for k in
+                                     (cfg.outputs, cfg.controls, cfg.scheduling))
+            runs.append(run)
+            continue
         if isinstance(res, Exception):
             partial = getattr(res, "partial", None)
             if partial is None:
                 raise res                 # bad wiring or FMU: not a property of this signal
-            res, run.error = partial, str(res)
+            res, run.error = partial, name_fmus(str(res), names)
         else:
             run.complete = True
 
@@ -171,6 +192,18 @@ def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray
         run.clipped = float(max(clipped)) if clipped else None
         runs.append(run)
     return runs
+
+
+@dataclass(frozen=True)
+class _RunDied:
+    """A run whose earlier attempt killed its worker process (the fmpy engine's journal)."""
+
+    message: str
+
+
+def _fmpy_run(fmus, cfg: RunConfig, stop: float, h: float, signals, params, record):
+    return cosimulate(fmus, list(cfg.connections), stop_time=stop, step_size=h, signals=signals,
+                      parameters=params, record=record, progress=False)
 
 
 def compare_engines(cfg: RunConfig, pair: PairSpec | None, x=None, noise_seed: int = 0) -> dict:

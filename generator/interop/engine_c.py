@@ -21,7 +21,10 @@ Failures are reported as the fmpy master reports them: bad input and initializat
 are SimulationError, an FMU error mid-run is IncompleteSimulation with the partial trajectory
 and the FMU's last log message. A crash inside an FMU call (SIGSEGV, SIGBUS, SIGFPE, SIGILL,
 SIGABRT) is caught in the process that runs the loop and reported the same way, naming the
-signal (`IncompleteSimulation.crash_signal`); the crashed instances are abandoned.
+signal (`IncompleteSimulation.crash_signal`); the crashed instances are abandoned. With a
+`timeout` (seconds of wall-clock time per run), a run over it is interrupted by the runner's
+watchdog (SIGVTALRM sent to the thread that runs it, POSIX) and reported the same way: an
+IncompleteSimulation naming the FMU, the call and the time it reached, `timed_out` true.
 
     >>> res = cosimulate({"plant": "p.fmu", "controller": "c.fmu"}, conns, stop_time=20,
     ...                  step_size=1e-3, signals={"controller.r": "step:0:1:1"})  # doctest: +SKIP
@@ -55,7 +58,8 @@ from ..sim.signals import Signal, parse_signal, step_sizes, time_grid
 #: the engines of `lpvfmu simulate/campaign --engine`: the compiled one and the fmpy master
 ENGINES = ("c", "fmpy")
 SOURCE = "runner/cosim_runner.c"
-_OUTCOMES = {0: "ok", 1: "init", 2: "failed", 3: "terminated", 4: "crashed", 5: "memory"}
+_OUTCOMES = {0: "ok", 1: "init", 2: "failed", 3: "terminated", 4: "crashed", 5: "memory",
+             6: "timed out"}
 #: type codes of the values read at the end (cosim_runner.c)
 _FINAL_TYPES = {(2, "Real"): 0, (2, "Integer"): 1, (2, "Enumeration"): 1, (2, "Boolean"): 2,
                 (3, "Float64"): 0, (3, "Int32"): 1, (3, "Boolean"): 2, (3, "Int64"): 3,
@@ -98,7 +102,7 @@ def runner_library() -> ctypes.CDLL:
         "lpv_runner_fmu": (i, [vp, i, i, s, s, s, s, i]),
         "lpv_runner_plan": (i, [vp, i, ip, ip, ip, ip, up, ip, ip, ip]),
         "lpv_runner_io": (i, [vp, i, ip, i, ip, up, i, ip, up, ip]),
-        "lpv_runner_run": (i, [vp, i, l, dp, dp, d, d, dp, dp, l, lp, dp, dp, lp]),
+        "lpv_runner_run": (i, [vp, i, l, dp, dp, d, d, dp, dp, l, lp, dp, dp, lp, d]),
         "lpv_runner_message": (s, [vp, i]),
         "lpv_runner_log": (s, [vp, i, i]),
         "lpv_runner_counts": (None, [vp, i, lp]),
@@ -224,7 +228,7 @@ class EngineSession:
         shutil.rmtree(self.unzip_root, ignore_errors=True)
 
     def run(self, runs: Sequence[tuple[Mapping, Mapping]], *, stop_time: float, step_size: float,
-            start_time: float, record_every: int) -> list:
+            start_time: float, record_every: int, timeout: float | None = None) -> list:
         """Every run (signals, parameters) -> CoSimResult or the exception the master would
         raise (SimulationError, IncompleteSimulation)."""
         lay = self.layout
@@ -260,7 +264,8 @@ class EngineSession:
         self.lib.lpv_runner_run(self.ptr, n_runs, n_steps, _ptr(times, dbl), _ptr(steps, dbl),
                                 float(start_time), float(stop_time), _ptr(feeds, dbl),
                                 _ptr(starts, dbl), len(record_steps), _ptr(rec_steps, lng),
-                                _ptr(rec, dbl), _ptr(finals, dbl), _ptr(status, lng))
+                                _ptr(rec, dbl), _ptr(finals, dbl), _ptr(status, lng),
+                                float(timeout or 0.0))
         loop_time = (_time.perf_counter() - loop0) / max(1, n_runs)
         names = list(lay.comps)
         out = []
@@ -274,7 +279,7 @@ class EngineSession:
             if kind == "init":
                 out.append(SimulationError(message + last_log(logs[who])))
                 continue
-            if kind == "crashed" and not status[j, 5]:
+            if kind in ("crashed", "timed out") and not status[j, 5]:
                 out.append(SimulationError(f"{who}: initialization failed: {message}"))
                 continue
             if kind == "memory":
@@ -292,6 +297,9 @@ class EngineSession:
                 error = (f"{who} crashed at t = {grid[min(k, n_steps)]:.10g} s: {message}"
                          f"{last_log(logs[who])}")
                 k_done = k
+            elif kind == "timed out":
+                error = f"{who} timed out at t = {grid[min(k, n_steps)]:.10g} s: {message}"
+                k_done = k
             values = {key: rec[j, :n_rec, lay.slot[key]].copy() for key in lay.rec_keys}
             final = {v.key: float(finals[j, i]) for i, v in enumerate(lay.end_vars)} \
                 if kind == "ok" else {}
@@ -305,8 +313,9 @@ class EngineSession:
             if error is None:
                 out.append(result)
             else:
-                out.append(IncompleteSimulation(error, result,
-                                                crash_signal=code if kind == "crashed" else None))
+                out.append(IncompleteSimulation(
+                    error, result, crash_signal=code if kind in ("crashed", "timed out") else None,
+                    timed_out=kind == "timed out"))
         return out
 
 
@@ -362,11 +371,13 @@ def cosimulate_batch(fmus: Mapping[str, str | Path], connections: Sequence[tuple
                      stop_time: float, step_size: float, start_time: float = 0.0,
                      mode: str = DEFAULT_MODE, record_interval: float | None = None,
                      record: Sequence[str] | None = None,
-                     read_at_end: Sequence[str] | None = None) -> list:
+                     read_at_end: Sequence[str] | None = None,
+                     timeout: float | None = None) -> list:
     """Several runs of one wiring, each (signals, parameters) with the same keys: a list of
     CoSimResult, or for a run that fails the exception the master raises for it
     (SimulationError, IncompleteSimulation), in the order of `runs`. Raises SimulationError for
-    bad input (before anything runs)."""
+    bad input (before anything runs). `timeout`: wall-clock seconds per run (the watchdog;
+    None: none)."""
     record_every = check_options(fmus, mode, step_size, start_time, stop_time, record_interval)
     if not runs:
         return []
@@ -378,7 +389,8 @@ def cosimulate_batch(fmus: Mapping[str, str | Path], connections: Sequence[tuple
     session = _session(fmus, connections, sig0, par0, record, read_at_end, mode)
     with session.lock:
         return session.run([(s or {}, p or {}) for s, p in runs], stop_time=stop_time,
-                           step_size=step_size, start_time=start_time, record_every=record_every)
+                           step_size=step_size, start_time=start_time, record_every=record_every,
+                           timeout=timeout)
 
 
 def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, str]], *,
@@ -387,14 +399,16 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
                parameters: Mapping[str, float] | None = None,
                mode: str = DEFAULT_MODE, record_interval: float | None = None,
                record: Sequence[str] | None = None, progress: bool | None = None,
-               read_at_end: Sequence[str] | None = None) -> CoSimResult:
+               read_at_end: Sequence[str] | None = None,
+               timeout: float | None = None) -> CoSimResult:
     """`sim.master.cosimulate` run by the compiled engine (same arguments, same result, same
-    errors); `progress` is accepted and ignored (a run takes milliseconds)."""
+    errors); `progress` is accepted and ignored (a run takes milliseconds); `timeout`: the
+    run's wall-clock limit in seconds (the watchdog; None: none)."""
     del progress
     res = cosimulate_batch(fmus, connections, [(signals or {}, parameters or {})],
                            stop_time=stop_time, step_size=step_size, start_time=start_time,
                            mode=mode, record_interval=record_interval, record=record,
-                           read_at_end=read_at_end)[0]
+                           read_at_end=read_at_end, timeout=timeout)[0]
     if isinstance(res, Exception):
         raise res
     return res

@@ -23,6 +23,10 @@
  * (SIGSEGV, SIGBUS, SIGFPE, SIGILL, SIGABRT) inside an FMU call is caught on POSIX systems:
  * the run reports the signal, the instances of the crashed call are abandoned (never called
  * again, their memory is not freed) and the next run instantiates fresh ones.
+ *
+ * Watchdog: with a timeout, a watchdog thread gives every run that many seconds of wall-clock
+ * time; a run over it is interrupted by WATCHDOG_SIGNAL sent to the running thread (an FMU
+ * looping inside doStep never returns), caught like a crash and reported as timed out.
  */
 #ifndef _WIN32
 #define _XOPEN_SOURCE 700
@@ -31,12 +35,14 @@
 #ifndef _WIN32
 #include <pthread.h>
 #endif
+#include <errno.h>
 #include <setjmp.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "fmi2FunctionTypes.h"
 #include "fmi3FunctionTypes.h"
@@ -65,7 +71,7 @@ static void *library_symbol(library_t lib, const char *name) { return dlsym(lib,
 
 /* outcome of a run (status[0]) */
 enum { RUN_OK = 0, RUN_INIT_FAILED = 1, RUN_FAILED = 2, RUN_TERMINATED = 3, RUN_CRASHED = 4,
-       RUN_NO_MEMORY = 5 };
+       RUN_NO_MEMORY = 5, RUN_TIMED_OUT = 6 };
 /* instance states */
 enum { INST_NONE = 0, INST_READY = 1, INST_RUNNING = 2, INST_TERMINATED = 3, INST_FAILED = 4 };
 /* types of the values read at the end */
@@ -466,6 +472,7 @@ static void terminate_instance(Fmu *f) {
 static const int crash_signals[N_CRASH_SIGNALS] = {SIGSEGV, SIGBUS, SIGFPE, SIGILL, SIGABRT};
 static __thread sigjmp_buf *crash_target;
 static struct sigaction previous[N_CRASH_SIGNALS];
+static struct sigaction previous_watchdog;
 static __thread char *alternate_stack;
 /* The handlers are process-wide, the jump targets per thread: threads running batches at the
  * same time (a campaign's worker threads) share one installation, counted under a mutex; the
@@ -473,9 +480,14 @@ static __thread char *alternate_stack;
 static pthread_mutex_t crash_mutex = PTHREAD_MUTEX_INITIALIZER;
 static int crash_users;
 
+/* SIGVTALRM: neither Python nor pytest-timeout uses it, so no handler of theirs is replaced */
+#define WATCHDOG_SIGNAL SIGVTALRM
+
 static void on_crash(int sig) {
     int i;
     if (crash_target) siglongjmp(*crash_target, sig);
+    /* a watchdog signal that arrives after its run ended: nothing to interrupt */
+    if (sig == WATCHDOG_SIGNAL) return;
     /* not inside a run of this thread: restore the previous handlers, the fault repeats there */
     for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &previous[i], NULL);
 }
@@ -499,17 +511,101 @@ static void catch_crashes(void) {
     action.sa_flags = SA_ONSTACK | SA_NODEFER;
     sigemptyset(&action.sa_mask);
     pthread_mutex_lock(&crash_mutex);
-    if (crash_users++ == 0)
+    if (crash_users++ == 0) {
         for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &action, &previous[i]);
+        sigaction(WATCHDOG_SIGNAL, &action, &previous_watchdog);
+    }
     pthread_mutex_unlock(&crash_mutex);
 }
 
 static void release_crashes(void) {
     int i;
     pthread_mutex_lock(&crash_mutex);
-    if (--crash_users == 0)
+    if (--crash_users == 0) {
         for (i = 0; i < N_CRASH_SIGNALS; i++) sigaction(crash_signals[i], &previous[i], NULL);
+        sigaction(WATCHDOG_SIGNAL, &previous_watchdog, NULL);
+    }
     pthread_mutex_unlock(&crash_mutex);
+}
+
+/* ---- the watchdog: one thread per batch, re-armed for every run ------------------------------ */
+
+typedef struct {
+    pthread_mutex_t mutex;
+    pthread_cond_t cond;
+    pthread_t target;             /* the thread running the batch */
+    struct timespec deadline;
+    int armed, fired, done;
+} Watchdog;
+
+static void *watch(void *arg) {
+    Watchdog *w = (Watchdog *)arg;
+    pthread_mutex_lock(&w->mutex);
+    while (!w->done) {
+        if (!w->armed) {
+            pthread_cond_wait(&w->cond, &w->mutex);
+            continue;
+        }
+        if (pthread_cond_timedwait(&w->cond, &w->mutex, &w->deadline) == ETIMEDOUT && w->armed) {
+            /* under the mutex: the run cannot disarm (and end) between the test and the kill */
+            w->armed = 0;
+            w->fired = 1;
+            pthread_kill(w->target, WATCHDOG_SIGNAL);
+        }
+    }
+    pthread_mutex_unlock(&w->mutex);
+    return NULL;
+}
+
+static int watchdog_start(Watchdog *w) {
+    memset(w, 0, sizeof *w);
+    w->target = pthread_self();
+    if (pthread_mutex_init(&w->mutex, NULL) != 0) return 0;
+    {
+        pthread_condattr_t attr;
+        pthread_condattr_init(&attr);
+        pthread_condattr_setclock(&attr, CLOCK_MONOTONIC);   /* immune to clock changes */
+        if (pthread_cond_init(&w->cond, &attr) != 0) return 0;
+        pthread_condattr_destroy(&attr);
+    }
+    return 1;
+}
+
+static void watchdog_arm(Watchdog *w, double seconds) {
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    pthread_mutex_lock(&w->mutex);
+    w->deadline.tv_sec = now.tv_sec + (time_t)seconds;
+    w->deadline.tv_nsec = now.tv_nsec + (long)((seconds - (double)(time_t)seconds) * 1e9);
+    if (w->deadline.tv_nsec >= 1000000000L) {
+        w->deadline.tv_sec += 1;
+        w->deadline.tv_nsec -= 1000000000L;
+    }
+    w->armed = 1;
+    w->fired = 0;
+    pthread_cond_signal(&w->cond);
+    pthread_mutex_unlock(&w->mutex);
+}
+
+/* whether the watchdog fired for the run that just ended */
+static int watchdog_disarm(Watchdog *w) {
+    int fired;
+    pthread_mutex_lock(&w->mutex);
+    w->armed = 0;
+    fired = w->fired;
+    pthread_cond_signal(&w->cond);
+    pthread_mutex_unlock(&w->mutex);
+    return fired;
+}
+
+static void watchdog_stop(Watchdog *w, pthread_t thread) {
+    pthread_mutex_lock(&w->mutex);
+    w->done = 1;
+    pthread_cond_signal(&w->cond);
+    pthread_mutex_unlock(&w->mutex);
+    pthread_join(thread, NULL);
+    pthread_cond_destroy(&w->cond);
+    pthread_mutex_destroy(&w->mutex);
 }
 #endif
 
@@ -697,6 +793,7 @@ static const char *signal_name(int sig) {
     case SIGFPE: return "SIGFPE";
     case SIGILL: return "SIGILL";
     case SIGABRT: return "SIGABRT";
+    case SIGVTALRM: return "SIGVTALRM";
     default: break;
     }
 #endif
@@ -725,12 +822,18 @@ static int guarded_run(Runner *r, RunArgs *a) {
 /* Run n_runs runs. Per run i: feeds + i * n_feeds * (n_steps + 1), starts + i * n_starts,
  * rec + i * n_records * n_slots, finals + i * n_finals, status + i * 6 (outcome, records
  * written, step reached, FMU index, FMI status or signal number, stepping started); lpv_runner_message
- * and lpv_runner_log give its message and each FMU's log. Returns the number of runs done. */
+ * and lpv_runner_log give its message and each FMU's log. timeout > 0: the wall-clock seconds
+ * each run may take (the watchdog; POSIX only). Returns the number of runs done. */
 RUNNER_EXPORT int lpv_runner_run(Runner *r, int n_runs, long n_steps, const double *times, const double *steps,
                                  double t_start, double t_stop, const double *feeds, const double *starts,
                                  long n_records, const long *record_steps, double *rec, double *finals,
-                                 long *status) {
+                                 long *status, double timeout) {
     int run, i;
+#ifndef _WIN32
+    Watchdog dog;
+    pthread_t dog_thread;
+    int watching = 0;
+#endif
     for (run = 0; run < r->n_runs; run++) free(r->messages[run]);
     for (run = 0; run < r->n_runs * r->n_fmus; run++) free(r->logs[run]);
     free(r->messages);
@@ -742,6 +845,13 @@ RUNNER_EXPORT int lpv_runner_run(Runner *r, int n_runs, long n_steps, const doub
     r->n_runs = n_runs;
 #ifndef _WIN32
     catch_crashes();
+    if (timeout > 0 && watchdog_start(&dog)) {
+        watching = pthread_create(&dog_thread, NULL, watch, &dog) == 0;
+        if (!watching) {
+            pthread_cond_destroy(&dog.cond);
+            pthread_mutex_destroy(&dog.mutex);
+        }
+    }
 #endif
     for (run = 0; run < n_runs; run++) {
         RunArgs a;
@@ -773,7 +883,24 @@ RUNNER_EXPORT int lpv_runner_run(Runner *r, int n_runs, long n_steps, const doub
         r->at_record = 0;
         r->at_fmu = 0;
         r->at_call = "";
+#ifndef _WIN32
+        if (watching) watchdog_arm(&dog, timeout);
+#endif
         outcome = guarded_run(r, &a);
+#ifndef _WIN32
+        if (watching && watchdog_disarm(&dog) && outcome == -WATCHDOG_SIGNAL) {
+            a.status[0] = RUN_TIMED_OUT;
+            a.status[3] = r->at_fmu;
+            a.status[4] = WATCHDOG_SIGNAL;
+            snprintf(a.message, MESSAGE_SIZE, "stopped by the watchdog (%s) after %g s of wall-clock time in %s",
+                     signal_name(WATCHDOG_SIGNAL), timeout, r->at_call);
+            for (i = 0; i < r->n_fmus; i++) {   /* interrupted mid-call: abandoned as after a crash */
+                r->fmus[i].component = NULL;
+                r->fmus[i].state = INST_NONE;
+            }
+            outcome = RUN_TIMED_OUT;
+        }
+#endif
         if (outcome < 0) {
             int sig = -outcome;
             outcome = RUN_CRASHED;
@@ -802,6 +929,7 @@ RUNNER_EXPORT int lpv_runner_run(Runner *r, int n_runs, long n_steps, const doub
         }
     }
 #ifndef _WIN32
+    if (watching) watchdog_stop(&dog, dog_thread);
     release_crashes();
 #endif
     return n_runs;
