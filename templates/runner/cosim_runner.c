@@ -833,6 +833,8 @@ RUNNER_EXPORT int lpv_runner_run(Runner *r, int n_runs, long n_steps, const doub
     Watchdog dog;
     pthread_t dog_thread;
     int watching = 0;
+#else
+    (void)timeout;                /* no watchdog on Windows: a looping FMU is not interrupted */
 #endif
     for (run = 0; run < r->n_runs; run++) free(r->messages[run]);
     for (run = 0; run < r->n_runs * r->n_fmus; run++) free(r->logs[run]);
