@@ -8,14 +8,21 @@ controller JSON it measured. Everything is read here, once; the page is built fr
 
 from __future__ import annotations
 
-import csv
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..designs import DESIGN_NAMES, DESIGNS
 from ..errors import LpvFmuError, ReportError
 from ..model.plant import Plant
+from .validate import (
+    check_campaign,
+    check_controller,
+    check_experiment,
+    check_regular_file,
+    read_campaign_csv,
+)
 
 CONTROLLER_GLOB = "*_controller.json"
 CONTROLLER_FORMAT = 1
@@ -71,6 +78,7 @@ class ReportSources:
 
 
 def _read_json(path: Path) -> dict:
+    check_regular_file(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
@@ -87,11 +95,15 @@ def _read_json(path: Path) -> dict:
 def _controller(path: Path) -> ControllerRecord | None:
     """The controller JSON at `path`, or None if it is not one of ours (another *_controller.json)."""
     data = _read_json(path)
-    if data.get("format") != CONTROLLER_FORMAT or data.get("design") not in DESIGNS:
+    design = data.get("design")
+    if data.get("format") != CONTROLLER_FORMAT or not (isinstance(design, str) or "model" in data):
+        return None
+    if isinstance(design, str) and design not in DESIGNS:
         return None
     for field in ("model", "gamma", "scheduling", "samples", "inputs", "outputs"):
         if field not in data:
             raise ReportError(f"{path}: field '{field}' missing (not a controller JSON of lpvfmu)")
+    check_controller(data, path)
     return ControllerRecord(path, data)
 
 
@@ -101,10 +113,9 @@ def _is_campaign(summary: dict) -> bool:
 
 def _campaign_rows(folder: Path) -> list[dict]:
     path = folder / "campaign.csv"
-    if not path.is_file():
+    if not os.path.lexists(path):
         return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
+    return read_campaign_csv(path)
 
 
 def _load_model(source: str) -> Plant | str:
@@ -131,9 +142,10 @@ def read_sources(folder: str | Path) -> ReportSources:
     summary_path = folder / "summary.json"
     campaign = None
     controller_paths = sorted(folder.glob(CONTROLLER_GLOB))
-    if summary_path.is_file():
+    if os.path.lexists(summary_path):
         summary = _read_json(summary_path)
         if _is_campaign(summary):
+            check_campaign(summary, summary_path)
             campaign = CampaignRecord(folder, summary, _campaign_rows(folder))
             named = (summary.get("fmus") or {}).get("controller_json")
             controller_paths = [Path(named)] if named and Path(named).is_file() else []
@@ -149,8 +161,10 @@ def read_sources(folder: str | Path) -> ReportSources:
             models[r.model] = _load_model(str(r.data.get("source", "")))
     experiment = None
     exp_summary = folder / "experiment" / "summary.json"
-    if campaign is None and exp_summary.is_file():
-        experiment = ExperimentRecord(exp_summary.parent, _read_json(exp_summary))
+    if campaign is None and os.path.lexists(exp_summary):
+        data = _read_json(exp_summary)
+        check_experiment(data, exp_summary)
+        experiment = ExperimentRecord(exp_summary.parent, data)
     return ReportSources(folder=folder, kind="campaign" if campaign else "generate",
                          controllers=tuple(records), models=models, experiment=experiment,
                          campaign=campaign)
