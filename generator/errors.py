@@ -128,3 +128,12 @@ class SampledOptionError(OptionError, SynthesisError):
 
 class ReportError(LpvFmuError):
     """A folder `lpvfmu report` cannot build a page from (nothing of ours in it, a damaged file)."""
+
+
+class ReportFieldError(ReportError):
+    """A field of a file `lpvfmu report` reads fails its schema (report/validate.py): `field`
+    (a path like 'samples[3].rho[0]') and `problem`; the file is named where it is caught."""
+
+    def __init__(self, field: str, problem: str):
+        super().__init__(f"field '{field}': {problem}")
+        self.field, self.problem = field, problem

@@ -57,11 +57,20 @@ def atomic_output(path: str | Path, *, suffix: str = ".tmp") -> Iterator[Path]:
         yield Path(tmp)
         os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
+    except OSError as exc:
+        # a full disk or a quota mid-write: named with the file and its folder, the old file kept
+        _discard(tmp, created)
+        raise LpvFmuError(f"{path}: cannot write into '{path.parent}' "
+                          f"({exc.strerror or exc})") from None
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        _remove_empty(created)
+        _discard(tmp, created)
         raise
+
+
+def _discard(tmp: str, created) -> None:
+    if os.path.exists(tmp):
+        os.unlink(tmp)
+    _remove_empty(created)
 
 
 def write_zip(root: Path, target: Path) -> None:

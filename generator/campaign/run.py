@@ -175,6 +175,7 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise CampaignOptionError("out_dir", f"'{out}' exists and is not a folder")
+    _refuse_generate_folder(out)
     try:
         check_output_folder(out)      # writable (a full disk, a read-only file system) before the runs
     except LpvFmuError as exc:
@@ -204,6 +205,20 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     finally:
         if journal:
             shutil.rmtree(journal, ignore_errors=True)
+
+
+def _refuse_generate_folder(out: Path) -> None:
+    """A campaign never writes into a `generate` folder (its FMUs, controller JSON, experiment
+    and report.html): its page and summary.json would take the place of the generate report."""
+    if not out.is_dir():
+        return
+    generated = sorted(p.name for p in out.glob("*_controller.json")) + \
+        (["experiment/summary.json"] if (out / "experiment" / "summary.json").exists() else [])
+    if generated:
+        raise CampaignOptionError(
+            "out_dir", f"'{out}' holds the output of 'lpvfmu generate' ({generated[0]}): the "
+                       f"campaign's report.html and summary.json would replace its report; "
+                       f"write the campaign into a folder of its own", str(out))
 
 
 def _local_fmus(inputs: CampaignInputs) -> dict[str, str]:

@@ -19,18 +19,12 @@ import stat
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from ..errors import ReportError
+from ..errors import ReportError, ReportFieldError
 
 #: the longest campaign.csv field the report reads (the csv module's own default limit)
 CSV_FIELD_LIMIT = 131072
 #: the largest file the report reads (a controller JSON of a fine grid is a few MB)
 MAX_FILE_BYTES = 256 * 1024 ** 2
-
-
-class _Bad(Exception):
-    def __init__(self, field: str, problem: str):
-        super().__init__(field, problem)
-        self.field, self.problem = field, problem
 
 
 def _kind(v) -> str:
@@ -39,7 +33,7 @@ def _kind(v) -> str:
                                     else type(v).__name__)
 
 
-# ---- the schema: a spec is a function (value, field) -> None that raises _Bad ----------------
+# ---- the schema: a spec is a function (value, field) -> None that raises ReportFieldError ----------------
 
 Spec = Callable[[Any, str], None]
 
@@ -51,31 +45,31 @@ def _is_number(v) -> bool:
 def FINITE(v, field: str) -> None:
     """A finite number (the page computes with it)."""
     if not _is_number(v):
-        raise _Bad(field, f"expected a number, got {_kind(v)}")
+        raise ReportFieldError(field, f"expected a number, got {_kind(v)}")
     if not math.isfinite(v):
-        raise _Bad(field, f"not finite ({v})")
+        raise ReportFieldError(field, f"not finite ({v})")
 
 
 def NUMBER(v, field: str) -> None:
     """A number, NaN and infinity allowed (the page only prints it, as "n/a")."""
     if not _is_number(v):
-        raise _Bad(field, f"expected a number, got {_kind(v)}")
+        raise ReportFieldError(field, f"expected a number, got {_kind(v)}")
 
 
 def STRING(v, field: str) -> None:
     if not isinstance(v, str):
-        raise _Bad(field, f"expected a string, got {_kind(v)}")
+        raise ReportFieldError(field, f"expected a string, got {_kind(v)}")
 
 
 def BOOLEAN(v, field: str) -> None:
     if not isinstance(v, bool):
-        raise _Bad(field, f"expected true or false, got {_kind(v)}")
+        raise ReportFieldError(field, f"expected true or false, got {_kind(v)}")
 
 
 def SCALAR(v, field: str) -> None:
     """A string, number, boolean or null (printed as it is)."""
     if not (v is None or isinstance(v, (str, bool)) or _is_number(v)):
-        raise _Bad(field, f"expected a string, number or boolean, got {_kind(v)}")
+        raise ReportFieldError(field, f"expected a string, number or boolean, got {_kind(v)}")
 
 
 def ANY(v, field: str) -> None:
@@ -92,7 +86,7 @@ def optional(spec: Spec) -> Spec:
 def list_of(spec: Spec) -> Spec:
     def check(v, field):
         if not isinstance(v, list):
-            raise _Bad(field, f"expected a list, got {_kind(v)}")
+            raise ReportFieldError(field, f"expected a list, got {_kind(v)}")
         for i, x in enumerate(v):
             spec(x, f"{field}[{i}]")
     return check
@@ -101,7 +95,7 @@ def list_of(spec: Spec) -> Spec:
 def map_of(spec: Spec) -> Spec:
     def check(v, field):
         if not isinstance(v, dict):
-            raise _Bad(field, f"expected an object, got {_kind(v)}")
+            raise ReportFieldError(field, f"expected an object, got {_kind(v)}")
         for k, x in v.items():
             spec(x, f"{field}.{k}")
     return check
@@ -120,11 +114,11 @@ def obj(required: Mapping[str, Spec], optional_fields: Mapping[str, Spec] | None
     """An object with `required` fields and `optional_fields` (absent or null)."""
     def check(v, field):
         if not isinstance(v, dict):
-            raise _Bad(field, f"expected an object, got {_kind(v)}")
+            raise ReportFieldError(field, f"expected an object, got {_kind(v)}")
         prefix = f"{field}." if field else ""
         for name, spec in required.items():
             if name not in v:
-                raise _Bad(f"{prefix}{name}", "missing")
+                raise ReportFieldError(f"{prefix}{name}", "missing")
             spec(v[name], f"{prefix}{name}")
         for name, spec in (optional_fields or {}).items():
             if v.get(name) is not None:
@@ -135,7 +129,7 @@ def obj(required: Mapping[str, Spec], optional_fields: Mapping[str, Spec] | None
 def _check(data, spec: Spec, path: Path) -> None:
     try:
         spec(data, "")
-    except _Bad as bad:
+    except ReportFieldError as bad:
         raise ReportError(f"{path}: field '{bad.field}': {bad.problem}") from None
 
 

@@ -115,3 +115,20 @@ def test_evidence_rule():
 def test_default_watchdog_from_the_run_length_and_step_cost():
     assert default_run_timeout(10_000, 1e-6) == 10.0                 # the floor
     assert default_run_timeout(10_000, 1e-4) == pytest.approx(50.0)  # 50 x 1 s
+
+
+def test_a_campaign_into_a_generate_folder_is_refused_and_the_folder_kept(good, tmp_path,
+                                                                         capsys):
+    """--out = --fmus (or any folder holding a generate output) would put the campaign's page
+    in place of the generate report: refused before any run, nothing written."""
+    folder = tmp_path / "gen"
+    shutil.copytree(good, folder)
+    (folder / "report.html").write_text("<html>the generate page</html>")
+    before = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    code = main(["campaign", "--fmus", str(folder), "--design", "li2", "--pairs", "1",
+                 "--no-progress", "--out", str(folder)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("lpvfmu: error: --out"), err
+    assert "output of 'lpvfmu generate'" in err[0] and "duffing_li2_controller.json" in err[0]
+    assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
