@@ -114,3 +114,21 @@ def test_a_fifo_is_refused_not_opened(generate_copy, capsys):
 def test_campaign_csv_without_its_columns(campaign_copy, capsys):
     (campaign_copy / "campaign.csv").write_text("a,b\n1,2\n")
     _refused(capsys, campaign_copy, "campaign.csv", "column 'kind' missing")
+
+
+def test_a_full_disk_names_the_file_and_folder(generate_copy, capsys, monkeypatch):
+    """ENOSPC while the page is written: one line with the page and its folder, the old page
+    kept, no temporary file left."""
+    import errno
+
+    real = Path.write_text
+
+    def full(self, *a, **k):
+        if self.name.startswith(".report.html."):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, *a, **k)
+    monkeypatch.setattr(Path, "write_text", full)
+    line = _refused(capsys, generate_copy, "report.html", f"'{generate_copy}'",
+                    "No space left on device")
+    assert "cannot write into" in line
+    assert not list(generate_copy.glob(".report.html.*"))
