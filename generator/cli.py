@@ -475,9 +475,13 @@ def _message(exc: LpvFmuError) -> str:
 
 
 def main(argv=None) -> int:
+    from .cores import install_interrupt_handlers, restore_interrupt_handlers
+    from .errors import Terminated
+
     warnings.formatwarning = _one_line_warning
-    parser = build_parser()
+    previous = install_interrupt_handlers()      # SIGINT, SIGTERM: one line, 130 / 143
     try:
+        parser = build_parser()
         args = parser.parse_args(argv)
         _check_options(args)
         with warnings.catch_warnings():
@@ -490,9 +494,14 @@ def main(argv=None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lpvfmu: error: {_one_line(where + (exc.strerror or str(exc)))}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("lpvfmu: terminated (SIGTERM); the outputs are as before or complete", file=sys.stderr)
+        return Terminated.exit_code
     except KeyboardInterrupt:
-        print("lpvfmu: interrupted", file=sys.stderr)
+        print("lpvfmu: interrupted (SIGINT); the outputs are as before or complete", file=sys.stderr)
         return 130
+    finally:
+        restore_interrupt_handlers(previous)
 
 
 if __name__ == "__main__":

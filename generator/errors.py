@@ -137,3 +137,10 @@ class ReportFieldError(ReportError):
     def __init__(self, field: str, problem: str):
         super().__init__(f"field '{field}': {problem}")
         self.field, self.problem = field, problem
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C is (cores.install_interrupt_handlers): the
+    command stops with one line and exit status 143 (128 + SIGTERM)."""
+
+    exit_code = 143

@@ -20,14 +20,13 @@ reference's span, for every output; `rho_inside_P`, no communication step with r
 from __future__ import annotations
 
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..cores import idle_cores
+from ..cores import WorkerPool, idle_cores
 from ..designs import Design
 from ..errors import SimulationError
 from ..files import write_json
@@ -117,7 +116,7 @@ def run_cases(plant: Plant, fmus: Mapping[str, Path], controllers: Mapping[str, 
         workers = min(len(tasks), idle_cores(), MAX_WORKERS)
     if workers <= 1 or len(tasks) <= 1:
         return [_run_task(t, plant, controllers[t.design], progress) for t in tasks]
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+    with WorkerPool(min(workers, len(tasks))) as pool:   # an interrupt kills the workers
         futures = [pool.submit(_run_task, t, plant, controllers[t.design], False) for t in tasks]
         return [f.result() for f in futures]
 

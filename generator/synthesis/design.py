@@ -242,9 +242,8 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
     as it was raised in the worker; its warnings are issued here, in the order of the designs."""
     import warnings
-    from concurrent.futures import ProcessPoolExecutor
 
-    from ..cores import idle_cores
+    from ..cores import WorkerPool, idle_cores
 
     designs = list(designs)
     workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
@@ -252,7 +251,7 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
     costly = sorted(designs, key=lambda d: DESIGNS[d].structure != "injection"
                     if d in DESIGNS else True)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with WorkerPool(workers) as pool:         # an interrupt kills the workers, never waits
         futures = {d: pool.submit(_design_task, plant, d, preset, kwargs) for d in costly}
         done = {}
         try:

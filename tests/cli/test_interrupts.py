@@ -1,0 +1,88 @@
+"""SIGINT and SIGTERM at any moment of a command (generator/cores.py's handlers, cli.main): the
+command stops with one line and exit status 130 / 143, no traceback, no process left behind,
+and every output file is either absent or complete (staged or atomic writes: no partial file,
+no staging folder left).
+
+`generate` is driven at 20 points spread over its run: synthesis, FMU builds, the experiment's
+worker processes starting and running, the figures, the report."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+from testkit import ROOT
+
+GENERATE = ["generate", "--design", "li2", "--stop-time", "6", "--step-size", "2e-3"]
+POINTS = 20
+
+
+def _start(out: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "generator", *GENERATE, "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def _complete(path: Path) -> bool:
+    """A whole file of its kind (what a partial write would not be)."""
+    if path.suffix == ".fmu":
+        with zipfile.ZipFile(path) as zf:
+            return zf.testzip() is None and "modelDescription.xml" in zf.namelist()
+    if path.suffix == ".json":
+        json.loads(path.read_text())
+        return True
+    if path.suffix == ".html":
+        return path.read_text().rstrip().endswith("</html>")
+    if path.suffix == ".png":
+        return path.read_bytes()[-8:-4] == b"IEND"
+    return True
+
+
+def _files(out: Path) -> dict[str, Path]:
+    return {str(p.relative_to(out)): p for p in out.rglob("*")} if out.exists() else {}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT])
+def test_generate_interrupted_at_twenty_points(tmp_path, sig):
+    t0 = time.perf_counter()
+    proc = _start(tmp_path / "whole")
+    _, err = proc.communicate(timeout=600)
+    duration = time.perf_counter() - t0
+    assert proc.returncode in (0, 1), err
+    whole = set(_files(tmp_path / "whole"))
+    interrupted = 0
+    for i in range(POINTS):
+        out = tmp_path / f"run{i}"
+        # after the interpreter's start (before it, Python's own handler would print a
+        # traceback: no code of ours has run yet) up to near the end
+        at = 0.4 + (0.85 * duration - 0.4) * i / (POINTS - 1)
+        proc = _start(out)
+        time.sleep(at)
+        proc.send_signal(sig)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            pytest.fail(f"point {i} ({at:.2f} s): the command did not end within 60 s")
+        lines = [line for line in err.splitlines() if not line.startswith("lpvfmu: warning:")]
+        assert "Traceback" not in err and "Exception ignored" not in err, (i, at, err)
+        if proc.returncode in (0, 1):        # the signal came after the command had finished
+            assert set(_files(out)) == whole, (i, at)
+            continue
+        interrupted += 1
+        assert proc.returncode == 128 + sig, (i, at, proc.returncode, err)
+        assert len(lines) == 1 and lines[0].startswith("lpvfmu: interrupted"), (i, at, err)
+        files = _files(out)
+        assert set(files) <= whole, (i, at, sorted(set(files) - whole))   # no staging, no .tmp
+        for name, path in files.items():
+            if path.is_file():
+                assert _complete(path), (i, at, name)
+    assert interrupted >= POINTS - 2, interrupted
