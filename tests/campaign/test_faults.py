@@ -132,3 +132,25 @@ def test_a_campaign_into_a_generate_folder_is_refused_and_the_folder_kept(good, 
     assert code == 2 and len(err) == 1 and err[0].startswith("lpvfmu: error: --out"), err
     assert "output of 'lpvfmu generate'" in err[0] and "duffing_li2_controller.json" in err[0]
     assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
+
+
+def test_a_controller_whose_binary_is_a_text_file_is_one_error_before_any_run(good, tmp_path,
+                                                                              capsys):
+    import zipfile
+    folder = tmp_path / "fmus"
+    shutil.copytree(good, folder)
+    fmu = folder / CONTROLLER
+    with zipfile.ZipFile(fmu) as zf:
+        entries = {n: zf.read(n) for n in zf.namelist()}
+    binary = next(n for n in entries if n.startswith("binaries/"))
+    entries[binary] = b"not a shared library\n"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        for n, data in entries.items():
+            zf.writestr(n, data)
+    capsys.readouterr()
+    code = main(["campaign", "--fmus", str(folder), "--design", "li2", "--pairs", "1",
+                 "--no-progress", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("lpvfmu: error: "), err
+    assert "check before the campaign" in err[0] and f"controller ({CONTROLLER})" in err[0], err
+    assert not (tmp_path / "out" / "summary.json").exists()

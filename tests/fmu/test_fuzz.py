@@ -39,15 +39,38 @@ pytestmark = [pytest.mark.slow, pytest.mark.needs_cc]
 
 SEEDS = tuple(range(1, 11))
 CALLS = 10_000                 # per seed: 10^5 calls per FMU
-FMUS = [(kind, v) for v in (2, 3) for kind in ("plant", "l2", "li2")]
+#: the plant and every controller class: l2/li2 (the LPV core), li2x (the injection core) and
+#: li2 with --sampled (the sampled-data core), each in FMI 2 and FMI 3
+FMUS = [(kind, v) for v in (2, 3) for kind in ("plant", "l2", "li2", "li2x", "li2_sampled")]
+#: the sampled-data design's step (the FMU runs at this h only)
+SAMPLED_STEP = 1e-3
 
 class Fuzz:
     """The sanitized fuzzer and its runs on the session's FMUs, each built or run once per module."""
 
-    def __init__(self, work: Path, built_fmu):
-        self.work, self.built_fmu = work, built_fmu
+    def __init__(self, work: Path, built_fmu, designs):
+        self.work, self._session_fmu, self.designs = work, built_fmu, designs
         self._runs = {}
         self._libraries = {}
+        self._own = {}
+
+    def built_fmu(self, kind: str, fmi_version: int) -> Path:
+        """The session's FMU of `kind`, or (li2x, li2_sampled) one built here from the
+        session's design."""
+        if kind not in ("li2x", "li2_sampled"):
+            return self._session_fmu(kind, fmi_version)
+        key = (kind, fmi_version)
+        if key not in self._own:
+            from generator.fmu.build import build_controller_fmu
+            if kind == "li2x":
+                realized = self.designs.get("li2x", check=False)[1]
+            else:
+                realized = self.designs.get("li2", sampled=True, step_size=SAMPLED_STEP,
+                                            check=False)[1]
+            self._own[key] = build_controller_fmu(realized, self.designs.plant(),
+                                                  self.work / f"{kind}_fmi{fmi_version}.fmu",
+                                                  fmi_version=fmi_version)
+        return self._own[key]
 
     def library(self, kind: str, fmi_version: int) -> Path:
         """The FMU's sources compiled with ASan + UBSan (~1.7 s), once for all its runs."""
@@ -83,8 +106,8 @@ class Fuzz:
 
 
 @pytest.fixture(scope="module")
-def fuzz(built_fmu, work_dir) -> Fuzz:
-    return Fuzz(Path(tempfile.mkdtemp(prefix="lpvfmu-fuzz-", dir=work_dir)), built_fmu)
+def fuzz(built_fmu, work_dir, designs) -> Fuzz:
+    return Fuzz(Path(tempfile.mkdtemp(prefix="lpvfmu-fuzz-", dir=work_dir)), built_fmu, designs)
 
 
 def _no_sanitizer_report(runs):
