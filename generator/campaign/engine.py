@@ -317,12 +317,20 @@ class Engine:
             raise _user_error(exc) from None
 
     def close(self) -> None:
-        for thing in (self.client, self.cluster):
-            if thing is not None:
-                try:
-                    thing.close()
-                except Exception:  # closing after a lost scheduler: nothing left to do
-                    pass
+        # closing after an interrupt or a worker death, dask logs its workers' state changes
+        # with tracebacks: none of them is the user's business at that point
+        quiet = logging.getLogger("distributed")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)
+        try:
+            for thing in (self.client, self.cluster):
+                if thing is not None:
+                    try:
+                        thing.close()
+                    except Exception:  # closing after a lost scheduler: nothing left to do
+                        pass
+        finally:
+            quiet.setLevel(level)
 
 
 def _worker_died(exc) -> bool:

@@ -19,6 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..cores import deferred_interrupts
 from ..designs import DEFAULT_DESIGN, Design
 from ..errors import CampaignOptionError, LpvFmuError
 from ..files import check_output_folder, write_json
@@ -191,18 +192,21 @@ def run_campaign(*, model: str | Path | None = None, fmus_dir: str | Path = "fmu
     journal = tempfile.mkdtemp(prefix="lpvfmu-runs-") if cfg.engine == "fmpy" else None
     inputs = dataclasses.replace(inputs, config=dataclasses.replace(
         cfg, guard=RunGuard(timeout=timeout, journal=journal)))
+    engine = None
     try:
-        # the compiled engine runs its loops without the GIL: worker threads (Engine.start)
-        engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files,
-                              processes=inputs.config.engine != "c")
-        try:
-            return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
-                             search_kind=search_kind,
-                             search_budget=search_budget, samples=samples, seed=seed,
-                             progress=progress, t_start=t_start)
-        finally:
-            engine.close()
+        # the compiled engine runs its loops without the GIL: worker threads (Engine.start);
+        # a Ctrl-C while the cluster starts waits for it to be up (a half-started cluster
+        # cannot be closed cleanly), then stops the campaign
+        with deferred_interrupts():
+            engine = Engine.start(workers=workers, scheduler=scheduler, files=inputs.files,
+                                  processes=inputs.config.engine != "c")
+        return _campaign(engine, inputs, ranges, out, pairs=pairs, search=search,
+                         search_kind=search_kind,
+                         search_budget=search_budget, samples=samples, seed=seed,
+                         progress=progress, t_start=t_start)
     finally:
+        if engine is not None:
+            engine.close()
         if journal:
             shutil.rmtree(journal, ignore_errors=True)
 
