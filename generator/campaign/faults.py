@@ -147,8 +147,9 @@ class RunJournal:
         self.folder = Path(folder)
 
     def previous_death(self, ident: str) -> str | None:
-        """Why an earlier attempt of this run died, or None (no entry, or one of a live
-        process: the same run on another worker at the same time)."""
+        """Why an earlier attempt of this run died (a fault inside the FMU, the watchdog), or
+        None: no entry, the entry of a live process (the same run on another worker at the
+        same time), or a process killed from outside without a fault of its own."""
         entry = self.folder / f"{ident}.json"
         try:
             note = json.loads(entry.read_text())
@@ -168,8 +169,9 @@ class RunJournal:
         sig = next((s for k, s in _FATAL_NAMES.items() if k in text), None)
         if sig:
             return f"crashed with {sig}: its worker process died and was replaced"
-        return ("its worker process died without a Python fault (killed by a signal it cannot "
-                "catch, e.g. SIGKILL when out of memory) and was replaced")
+        # killed from outside (SIGKILL, a lost machine): not the run's fault, so it runs again;
+        # a run that keeps killing its worker ends in the engine's bounded resubmission
+        return None
 
     @contextmanager
     def running(self, ident: str, timeout: float | None) -> Iterator[None]:
