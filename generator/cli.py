@@ -475,11 +475,7 @@ def _message(exc: LpvFmuError) -> str:
 
 
 def main(argv=None) -> int:
-    from .cores import install_interrupt_handlers, restore_interrupt_handlers
-    from .errors import Terminated
-
     warnings.formatwarning = _one_line_warning
-    previous = install_interrupt_handlers()      # SIGINT, SIGTERM: one line, 130 / 143
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -494,14 +490,12 @@ def main(argv=None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lpvfmu: error: {_one_line(where + (exc.strerror or str(exc)))}", file=sys.stderr)
         return 2
-    except Terminated:
-        print("lpvfmu: terminated (SIGTERM); the outputs are as before or complete", file=sys.stderr)
-        return Terminated.exit_code
-    except KeyboardInterrupt:
-        print("lpvfmu: interrupted (SIGINT); the outputs are as before or complete", file=sys.stderr)
-        return 130
-    finally:
-        restore_interrupt_handlers(previous)
+    except KeyboardInterrupt as exc:
+        # Ctrl-C, or SIGTERM raised as its subclass with exit_code 143 (__main__ installs the
+        # handlers: generator/cores.py)
+        code = getattr(exc, "exit_code", 130)
+        print("lpvfmu: terminated" if code == 143 else "lpvfmu: interrupted", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

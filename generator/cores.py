@@ -34,7 +34,7 @@ def idle_cores() -> int:
 
 # ---- interrupts and worker processes ----------------------------------------------------------
 #
-# SIGINT and SIGTERM stop a command with one line (cli.main): the handler below raises
+# SIGINT and SIGTERM stop a command with one line (cli.main prints it): the handler below raises
 # KeyboardInterrupt or errors.Terminated in the main thread. Two moments must not be hit by it:
 # the fork of a worker process (an exception raised inside the interpreter's fork hooks is
 # printed and swallowed, and the command ran on) and the cleanup after the first signal (a
@@ -59,8 +59,8 @@ def _on_signal(signum, frame) -> None:  # noqa: ARG001 (the signal module's sign
 
 
 def install_interrupt_handlers() -> dict:
-    """SIGINT and SIGTERM through `_on_signal` (main thread only); returns the previous
-    handlers for `restore_interrupt_handlers`."""
+    """SIGINT and SIGTERM through `_on_signal` (main thread only; `python -m generator` does it
+    before anything else); returns the previous handlers."""
     import signal
     import threading
 
@@ -68,12 +68,6 @@ def install_interrupt_handlers() -> dict:
         return {}
     _STATE.update(depth=0, pending=None, interrupted=False)
     return {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-
-
-def restore_interrupt_handlers(previous: dict) -> None:
-    import signal
-    for s, handler in previous.items():
-        signal.signal(s, handler)
 
 
 class deferred_interrupts:

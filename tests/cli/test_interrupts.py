@@ -86,3 +86,17 @@ def test_generate_interrupted_at_twenty_points(tmp_path, sig):
             if path.is_file():
                 assert _complete(path), (i, at, name)
     assert interrupted >= POINTS - 2, interrupted
+
+
+@pytest.mark.slow
+def test_sigterm_is_one_line_and_status_143(tmp_path):
+    out = tmp_path / "out"
+    proc = _start(out)
+    time.sleep(3.0)                           # in the synthesis or the FMU builds
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines() == ["lpvfmu: terminated"], err
+    for path in _files(out).values():
+        if path.is_file():
+            assert _complete(path), path
