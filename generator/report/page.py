@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
+from ..errors import ReportError
 from ..files import atomic_output
 from ..model.expressions import expression_to_text
 from ..model.plant import Plant
@@ -392,8 +393,14 @@ def write_report(folder: str | Path) -> WrittenReport:
     >>> write_report("fmus").page                                  # doctest: +SKIP
     PosixPath('fmus/report.html')
     """
-    sources = read_sources(folder)
-    html, pngs = render_page(sources)
+    sources = read_sources(folder)           # every input checked (report/validate.py)
+    try:
+        html, pngs = render_page(sources)
+    except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
+        # a combination of values the checks do not cover (shapes that do not fit): still
+        # one line, nothing written, the old page kept
+        raise ReportError(f"{sources.folder}: the files' content does not make a page "
+                          f"({type(exc).__name__}: {exc}); regenerate the folder") from None
     written = []
     for name, png in pngs:
         path = sources.folder / DESIGN_FOLDER / name

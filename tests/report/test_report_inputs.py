@@ -132,3 +132,10 @@ def test_a_full_disk_names_the_file_and_folder(generate_copy, capsys, monkeypatc
                     "No space left on device")
     assert "cannot write into" in line
     assert not list(generate_copy.glob(".report.html.*"))
+
+
+def test_matrices_of_the_wrong_shape(generate_copy, capsys):
+    """Values each well-typed and finite that do not fit together: still one line."""
+    _edit_json(generate_copy / CONTROLLER,
+               lambda d: d["samples"][0]["plant"].update(A=[[1.0, 2.0, 3.0]]))
+    _refused(capsys, generate_copy, str(generate_copy))
