@@ -159,9 +159,10 @@ class RunJournal:
         if not isinstance(pid, int) or pid == os.getpid() or _alive(pid):
             return None
         if note.get("timed_out"):
-            return (f"stopped by the watchdog after {note['timeout']:g} s of wall-clock time "
-                    f"(its worker process killed with SIGKILL and replaced; the time reached "
-                    f"is not known in the fmpy engine)")
+            at = note.get("reached")
+            where = f"at t = {at:.10g} s " if isinstance(at, (int, float)) else ""
+            return (f"timed out {where}(stopped by the watchdog after {note['timeout']:g} s of "
+                    f"wall-clock time; its worker process killed with SIGKILL and replaced)")
         try:
             text = (self.folder / f"{ident}.fault").read_text(errors="replace")
         except OSError:
@@ -187,7 +188,8 @@ class RunJournal:
         timer = None
         if timeout:
             def expire():
-                entry.write_text(json.dumps(note | {"timed_out": True}))
+                entry.write_text(json.dumps(note | {"timed_out": True,
+                                                    "reached": _time_reached()}))
                 os.kill(os.getpid(), signal.SIGKILL)
             timer = threading.Timer(timeout, expire)
             timer.daemon = True
@@ -206,6 +208,24 @@ class RunJournal:
                     p.unlink()
                 except OSError:
                     pass
+
+
+def _time_reached() -> float | None:
+    """The communication point the fmpy master's loop is at (sim/master.py: its `run` closure's
+    step k on its time grid), read from the running thread's frame; None if not found."""
+    import sys
+
+    for frame in sys._current_frames().values():
+        while frame is not None:
+            code = frame.f_code
+            if code.co_name == "run" and code.co_filename.endswith("master.py"):
+                k, times = frame.f_locals.get("k"), frame.f_locals.get("times")
+                try:
+                    return float(times[k])
+                except (TypeError, IndexError, KeyError, ValueError):
+                    return None
+            frame = frame.f_back
+    return None
 
 
 # ---- no verdict without evidence -----------------------------------------------------------

@@ -61,8 +61,8 @@ def test_a_faulty_controller_ends_the_campaign_not_judged(good, designs, control
     assert CONTROLLER in v["first_error"]
     expected = {"loop": "watchdog", "crash": "SIGSEGV"}[fault]
     assert expected in v["first_error"], v["first_error"]
-    if engine == "c":          # the compiled engine knows where the run was
-        assert "at t = 0.5" in v["first_error"]
+    if engine == "c" or fault == "loop":     # where the run was (fmpy: not after a crash)
+        assert "at t = 0.5" in v["first_error"], v["first_error"]
     err = captured.err.strip().splitlines()
     assert err[-1].startswith("lpvfmu: campaign not judged: 3 of 3 runs failed")
     assert "Traceback" not in captured.err
