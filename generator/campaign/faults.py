@@ -36,6 +36,10 @@ from typing import Iterator, Mapping, Sequence
 import numpy as np
 
 from ..errors import CampaignError, CampaignOptionError, SimulationError
+from ..interop.engine_c import name_fmus
+
+__all__ = ["RunGuard", "RunJournal", "check_fmus", "check_run_timeout", "default_run_timeout",
+           "evidence_gap", "name_fmus", "run_id"]
 
 #: share of the runs that must complete for a verdict (fewer: "not judged"); a tenth of the
 #: runs lost would already bias the sample towards the signals the FMUs survive
@@ -85,37 +89,26 @@ def default_run_timeout(n_steps: int, step_cost: float) -> float:
 
 def check_fmus(fmus: Mapping[str, str | Path], connections, inputs: Sequence[str], *,
                step_size: float, engine: str) -> float:
-    """Load, instantiate and run the FMUs once in this process, at rest for PROBE_STEPS steps
-    (the compiled engine catches a crash or a loop there); CampaignError naming the FMU if that
-    fails. Returns the measured wall-clock cost of one step in `engine`."""
-    from ..interop.engine_c import cosimulate as c_cosimulate
+    """The FMUs loaded, instantiated and run at rest once in this process
+    (engine_c.check_fmus_at_rest: a crash or a loop is caught there); CampaignError naming
+    the FMU if that fails. Returns the measured wall-clock cost of one step in `engine`."""
+    from ..interop.engine_c import check_fmus_at_rest
     from ..sim.master import cosimulate as fmpy_cosimulate
 
-    stop = PROBE_STEPS * step_size
-    names = {k: Path(v).name for k, v in fmus.items()}
-    kw = dict(stop_time=stop, step_size=step_size, signals={k: 0.0 for k in inputs})
     try:
-        t0 = time.perf_counter()
-        c_cosimulate(fmus, connections, timeout=PROBE_TIMEOUT, **kw)
-        cost = (time.perf_counter() - t0) / PROBE_STEPS
+        cost = check_fmus_at_rest(fmus, connections, inputs, step_size=step_size,
+                                  steps=PROBE_STEPS, timeout=PROBE_TIMEOUT)
         if engine == "fmpy":
             # the same calls already ran at rest through the compiled engine: safe here
             t0 = time.perf_counter()
-            fmpy_cosimulate(fmus, connections, progress=False, **kw)
+            fmpy_cosimulate(fmus, connections, stop_time=PROBE_STEPS * step_size,
+                            step_size=step_size, signals={k: 0.0 for k in inputs},
+                            progress=False)
             cost = (time.perf_counter() - t0) / PROBE_STEPS
     except SimulationError as exc:
-        raise CampaignError(f"the FMUs fail the check before the campaign ({PROBE_STEPS} steps "
-                            f"at rest): {name_fmus(str(exc), names)}") from None
+        raise CampaignError(str(exc).replace("before their runs", "before the campaign", 1)) \
+            from None
     return cost
-
-
-def name_fmus(message: str, names: Mapping[str, str]) -> str:
-    """A run's error with the FMU's file name after its instance name ('controller crashed' ->
-    'controller (duffing_li2_controller.fmu) crashed')."""
-    for inst, name in names.items():
-        if message.startswith(f"{inst} ") or message.startswith(f"{inst}:"):
-            return f"{inst} ({name}){message[len(inst):]}"
-    return message
 
 
 # ---- the fmpy engine's journal -------------------------------------------------------------

@@ -412,3 +412,38 @@ def cosimulate(fmus: Mapping[str, str | Path], connections: Sequence[tuple[str, 
     if isinstance(res, Exception):
         raise res
     return res
+
+
+# ---- the check of FMUs before their runs -----------------------------------------------------
+
+#: steps at rest of `check_fmus_at_rest`, and its wall-clock limit (s)
+CHECK_STEPS = 200
+CHECK_TIMEOUT = 30.0
+
+
+def name_fmus(message: str, names: Mapping[str, str]) -> str:
+    """A run's error with the FMU's file name after its instance name ('controller crashed' ->
+    'controller (duffing_li2_controller.fmu) crashed')."""
+    for inst, name in names.items():
+        if message.startswith(f"{inst} ") or message.startswith(f"{inst}:"):
+            return f"{inst} ({name}){message[len(inst):]}"
+    return message
+
+
+def check_fmus_at_rest(fmus: Mapping[str, str | Path], connections, inputs: Sequence[str], *,
+                       step_size: float, steps: int = CHECK_STEPS,
+                       timeout: float = CHECK_TIMEOUT) -> float:
+    """Load, instantiate and run the FMUs of a wiring once in this process, at rest (every
+    input in `inputs` 0) for `steps` steps, through this engine (a crash or a loop inside an
+    FMU is caught, not fatal): a broken binary, a binary of another platform or a model
+    description that does not match is a SimulationError naming the FMU file. Returns the
+    measured wall-clock cost of one step."""
+    names = {k: Path(v).name for k, v in fmus.items()}
+    t0 = _time.perf_counter()
+    try:
+        cosimulate(fmus, connections, stop_time=steps * step_size, step_size=step_size,
+                   signals={k: 0.0 for k in inputs}, timeout=timeout)
+    except SimulationError as exc:
+        raise SimulationError(f"the FMUs fail the check before their runs ({steps} steps at "
+                              f"rest): {name_fmus(str(exc), names)}") from None
+    return (_time.perf_counter() - t0) / steps

@@ -57,8 +57,38 @@ def find_loop_fmus(folder: str | Path, model: str, design: str | Design) -> Loop
             versions.append(inspect_fmu(path, instance).fmi_major)
         except LpvFmuError as exc:
             raise ExportError(str(exc)) from None
+    _check_loop(plant, controller)
     return LoopFmus(model, design, plant, controller,
                     folder / f"{model}_{design.name}_controller.json", versions[0], versions[1])
+
+
+def _check_loop(plant: Path, controller: Path) -> None:
+    """Both FMUs loaded, instantiated and run at rest once here before they are packed: a
+    broken binary is one error naming the FMU, not an export that fails where it is used."""
+    import zipfile
+
+    import fmpy
+
+    from ..sim.closed_loop import closed_loop_connections
+    from .engine_c import check_fmus_at_rest
+
+    fmus = {PLANT_INSTANCE: plant, CONTROLLER_INSTANCE: controller}
+    for path in fmus.values():
+        # an FMU built for other platforms only (--platforms win64) is packed unchecked: it
+        # cannot run here
+        with zipfile.ZipFile(path) as zf:
+            if not any(n.startswith((f"binaries/{fmpy.platform}/", f"binaries/{fmpy.platform_tuple}/"))
+                       for n in zf.namelist()):
+                return
+    try:
+        connections, refs, dists = closed_loop_connections(plant, controller)
+        experiment = inspect_fmu(controller, CONTROLLER_INSTANCE).model_description.defaultExperiment
+        h = float(experiment.stepSize) if experiment is not None and experiment.stepSize else 1e-3
+        inputs = [f"{CONTROLLER_INSTANCE}.{n}" for n in refs] + \
+            [f"{PLANT_INSTANCE}.{n}" for n in dists]
+        check_fmus_at_rest(fmus, connections, inputs, step_size=h)
+    except LpvFmuError as exc:
+        raise ExportError(str(exc)) from None
 
 
 def check_target(path: str | Path) -> Path:

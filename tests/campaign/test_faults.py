@@ -18,7 +18,9 @@ from generator.campaign.faults import MIN_COMPLETED_SHARE, default_run_timeout, 
 from generator.cli import main
 
 CONTROLLER = "duffing_li2_controller.fmu"
-WATCHDOG = 2.0          # s: --run-timeout of the tests (a run takes ~0.05 s here)
+#: s: --run-timeout of the tests per engine (a run takes ~0.01 s in C, ~0.3 s through fmpy
+#: here; the margin is for a loaded machine)
+WATCHDOG = {"c": 1.0, "fmpy": 5.0}
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +43,7 @@ def _campaign(fmus: Path, out: Path, engine: str, pairs: int, capsys):
     t0 = time.perf_counter()
     code = main(["campaign", "--fmus", str(fmus), "--design", "li2", "--stop-time", "2",
                  "--pairs", str(pairs), "--workers", "2", "--engine", engine, "--no-progress",
-                 "--run-timeout", str(WATCHDOG), "--out", str(out)])
+                 "--run-timeout", str(WATCHDOG[engine]), "--out", str(out)])
     elapsed = time.perf_counter() - t0
     captured = capsys.readouterr()
     return code, elapsed, captured, json.loads((out / "summary.json").read_text())
@@ -72,7 +74,7 @@ def test_a_faulty_controller_ends_the_campaign_not_judged(good, designs, control
     # ends within twice the watchdog per run a worker ran in turn (+ start-up: the cluster,
     # the check before the runs, the figures); the fmpy engine also restarts a worker per run
     per_worker = 2 if engine == "c" else 3
-    assert elapsed < 2 * WATCHDOG * per_worker + (15 if engine == "c" else 40), elapsed
+    assert elapsed < 2 * WATCHDOG[engine] * per_worker + (15 if engine == "c" else 40), elapsed
 
 
 @pytest.mark.parametrize("engine", ["c", pytest.param("fmpy", marks=pytest.mark.slow)])
