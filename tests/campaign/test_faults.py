@@ -83,7 +83,7 @@ def test_one_looping_run_of_many_is_failed_and_the_rest_judged(good, designs, co
     claim = tmp_path / "claim"
     claim.write_text("the first run past t = 0.5 s that renames this file loops")
     fmus = _faulty(good, designs, controller_of, tmp_path, "loop", claim=claim)
-    code, elapsed, captured, s = _campaign(fmus, tmp_path / "out", engine, 10, capsys)
+    code, elapsed, captured, s = _campaign(fmus, tmp_path / "out", engine, 6, capsys)
     assert not claim.exists()                 # one run took it
     v = s["verdict"]
     assert v.get("judged", True) is not False and v["respects_gamma"] is True, v["text"]
