@@ -174,8 +174,8 @@ def simulate_runs(cfg: RunConfig, samples: Sequence[tuple[np.ndarray, np.ndarray
             continue
         if isinstance(res, Exception):
             partial = getattr(res, "partial", None)
-            if partial is None:
-                raise res                 # bad wiring or FMU: not a property of this signal
+            if partial is None:           # bad wiring or FMU: not a property of this signal
+                raise SimulationError(name_fmus(str(res), names)) from None
             res, run.error = partial, name_fmus(str(res), names)
         else:
             run.complete = True
