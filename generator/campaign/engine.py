@@ -186,7 +186,10 @@ class Engine:
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                        threads_per_worker=1, processes=processes, **where,
                                        dashboard_address="127.0.0.1:0",
-                                       silence_logs=logging.ERROR)
+                                       # the workers' own logs (heartbeats lost while the
+                                       # cluster closes, "Compute Failed" with a traceback)
+                                       # say nothing the campaign does not report itself
+                                       silence_logs=logging.CRITICAL)
             client = Client(cluster)
             engine = cls(client, cluster, "local", cluster.scheduler_address)
             engine.worker_processes = processes

@@ -100,3 +100,54 @@ def test_sigterm_is_one_line_and_status_143(tmp_path):
     for path in _files(out).values():
         if path.is_file():
             assert _complete(path), path
+
+
+@pytest.fixture(scope="module")
+def fmus(designs, tmp_path_factory) -> Path:
+    from generator.workflow import build_fmus
+    out = tmp_path_factory.mktemp("interrupts") / "fmus"
+    build_fmus(designs.plant(), {"li2": designs.get("li2")}, out)
+    return out
+
+
+def _campaign(fmus: Path, out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "generator", "campaign", "--fmus", str(fmus), "--design", "li2",
+         "--pairs", "6", "--stop-time", "3", "--workers", "2", "--engine", "fmpy",
+         "--no-progress", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+@pytest.mark.slow
+def test_campaign_interrupted_ends_in_one_line(fmus, tmp_path):
+    """SIGINT to a campaign of the fmpy engine (worker processes) at three points of its run:
+    the check before the runs, the cluster's start, the runs: one line, 130, the files
+    complete."""
+    t0 = time.perf_counter()
+    whole = _campaign(fmus, tmp_path / "whole")
+    _, err = whole.communicate(timeout=600)
+    duration = time.perf_counter() - t0
+    assert whole.returncode in (0, 1), err
+    interrupted = 0
+    for i, share in enumerate((0.1, 0.3, 0.5)):
+        out = tmp_path / f"camp{i}"
+        proc = _campaign(fmus, out)
+        time.sleep(share * duration)
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=90)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            pytest.fail(f"{share:.0%} of the run: the campaign did not end within 90 s of SIGINT")
+        assert "Traceback" not in err, err
+        if proc.returncode in (0, 1):         # it had finished (a machine faster than before)
+            continue
+        interrupted += 1
+        assert proc.returncode == 130, (proc.returncode, err)
+        lines = [line for line in err.splitlines() if not line.startswith("lpvfmu: warning:")]
+        assert lines == ["lpvfmu: interrupted"], err
+        for path in _files(out).values():
+            if path.is_file() and path.suffix in (".json", ".png", ".html"):
+                assert _complete(path), path
+    assert interrupted >= 2, interrupted
