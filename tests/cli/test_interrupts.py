@@ -66,7 +66,10 @@ def test_generate_interrupted_at_twenty_points(tmp_path, sig):
         at = 0.4 + (0.85 * duration - 0.4) * i / (POINTS - 1)
         proc = _start(out)
         time.sleep(at)
-        proc.send_signal(sig)
+        running = proc.poll() is None         # a machine faster than for the first run: ended
+        if running:
+            proc.send_signal(sig)
+        sent = time.perf_counter()
         try:
             _, err = proc.communicate(timeout=60)
         except subprocess.TimeoutExpired:
@@ -74,8 +77,11 @@ def test_generate_interrupted_at_twenty_points(tmp_path, sig):
             pytest.fail(f"point {i} ({at:.2f} s): the command did not end within 60 s")
         lines = [line for line in err.splitlines() if not line.startswith("lpvfmu: warning:")]
         assert "Traceback" not in err and "Exception ignored" not in err, (i, at, err)
-        if proc.returncode in (0, 1):        # the signal came after the command had finished
-            assert set(_files(out)) == whole, (i, at)
+        if not running or proc.returncode in (0, 1):
+            # ended before the signal, or it landed after the command's work (its exit):
+            # never a signal that let the command run on
+            assert time.perf_counter() - sent < 1.0, (i, at, "the interrupt was swallowed")
+            assert proc.returncode in (0, 1) and set(_files(out)) == whole, (i, at)
             continue
         interrupted += 1
         assert proc.returncode == 128 + sig, (i, at, proc.returncode, err)
@@ -85,7 +91,8 @@ def test_generate_interrupted_at_twenty_points(tmp_path, sig):
         for name, path in files.items():
             if path.is_file():
                 assert _complete(path), (i, at, name)
-    assert interrupted >= POINTS - 2, interrupted
+    # every signal sent to a running command stopped it (asserted above); most points did
+    assert interrupted >= POINTS * 3 // 4, interrupted
 
 
 @pytest.mark.slow
