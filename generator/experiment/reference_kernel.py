@@ -50,6 +50,8 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 class _Printer(C99CodePrinter):
     """sympy's C99 printer with pi and e as literals (strict C99 has no M_PI)."""
 
+    math_macros: dict = {}      # nor M_SQRT2, M_LN2, M_PI_2, ... (sympy's defaults)
+
     def _print_Pi(self, expr):  # noqa: ARG002
         return repr(float(sp.pi))
 

@@ -124,6 +124,10 @@ class _CPrinter(C99CodePrinter):
     """C99 printer with products for small integer powers and literal constants (no M_PI,
     which strict C99 does not define)."""
 
+    # sympy writes sqrt(2), log(2), pi/2, ... as math.h macros (M_SQRT2, M_LN2, M_PI_2) that
+    # strict C99 does not define: with none, they are printed as calls and literals
+    math_macros: dict = {}
+
     def _print_Pow(self, expr):
         base, exp = expr.as_base_exp()
         if exp.is_Integer and 2 <= int(exp) <= 4:

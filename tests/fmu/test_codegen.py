@@ -52,6 +52,38 @@ def test_c_expression_prints_powers_functions_and_constants():
         c_expression(y + x1, {"y": "y"}, "scheduling map")
 
 
+def test_c_expression_writes_no_math_h_macros():
+    """sqrt(2), log(2), pi/2, 1/sqrt(2) are math.h macros in sympy's C99 printer (M_SQRT2, ...),
+    which strict C99 does not define: a tank's sqrt(2*g*h) did not compile."""
+    from generator.experiment.reference_kernel import _Printer
+
+    y = sp.Symbol("y", real=True)
+    for expr in (sp.sqrt(2) * y, y / sp.sqrt(2), sp.log(2) * y, sp.log(10) * y, sp.pi / 2 * y,
+                 2 / sp.sqrt(sp.pi) * y, y / sp.pi):
+        for text in (c_expression(expr, {"y": "y"}, "t"), _Printer().doprint(expr)):
+            assert "M_" not in text, text
+            assert abs(eval(text.replace("sqrt", "math.sqrt").replace("log", "math.log"),   # noqa: S307
+                            {"math": math, "y": 0.7}) - float(expr.subs(y, 0.7))) < 1e-15
+
+
+def test_plant_with_sqrt2_compiles(tmp_path):
+    """A Torricelli tank (sqrt(2 g h): sympy pulls out sqrt(2)) builds with the strict flags."""
+    from generator.fmu.build import build_plant_fmu
+    from generator.model import model_from_dict
+
+    tank = model_from_dict({
+        "model": {"name": "tank"}, "parameters": {"a": 0.1, "g": 9.81},
+        "states": {"hs": {"derivative": "q - a*sqrt(2*g*(hs + 2.5))", "start": -1.5}},
+        "inputs": {"q": {}}, "outputs": {"y": {"expression": "hs + 2.5"}},
+        "generalized_plant": {"W1": 1.0, "W2": 1.0},
+        "designs": {"li2": {"scheduling": {"rho": {"map": "1/sqrt(y)", "range": [0.4, 1.6]}}}},
+    })
+    src = generate_plant_sources(tank, 2)
+    assert "M_SQRT2" not in src.files["sources/model.c"]
+    fmu = build_plant_fmu(tank, tmp_path / "tank_plant.fmu")
+    assert fmu.is_file()
+
+
 def test_generated_identifiers_are_prefixed_so_model_names_cannot_collide():
     """Value references are vr_<name> (vrn<vr>_... for names that are no C identifier: never a
     vr_ name), the equations' locals v_<name>: no model name reaches C bare."""
