@@ -298,12 +298,13 @@ def _a(word: str) -> str:
 
 
 def last_log(log: Sequence[str]) -> str:
-    """The last error (else the last message) of an instance's log, as the master appends it
-    to a failure's message."""
+    """The first error (else the last message) of an instance's log, as the master appends it
+    to a failure's message: the first says why (a non-finite rho, a solver that gave up), the
+    later ones only that the instance is in the error state since."""
     if not log:
         return ""
     errors = [m for m in log if not m.startswith(("[OK]", "[WARNING]"))]
-    return f" (FMU log: {(errors or log)[-1]})"
+    return f" (FMU log: {errors[0] if errors else log[-1]})"
 
 
 def _failing_instance(exc: BaseException, instances: Mapping[str, FmuInstance]) -> str | None:

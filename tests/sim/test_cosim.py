@@ -299,6 +299,18 @@ def test_bad_options(built):
         _loop({"plant": fmus["plant2"], "controller": fmus["li2_2"]}, stop_time=0.0)
 
 
+def test_failure_message_quotes_the_first_error_of_the_log():
+    """The cause (a non-finite rho) comes first; the later errors only say that the instance is
+    in the error state, which told a user nothing."""
+    from generator.sim.master import last_log
+
+    log = ["[OK] fmi2Instantiate: c", "[WARNING] clipped",
+           "[ERROR] logStatusError: the scheduling map gives a non-finite rho",
+           "[ERROR] logStatusError: fmi2GetReal: cannot evaluate q; the instance is in the error state"]
+    assert last_log(log) == " (FMU log: [ERROR] logStatusError: the scheduling map gives a non-finite rho)"
+    assert last_log(log[:2]) == " (FMU log: [WARNING] clipped)" and last_log([]) == ""
+
+
 @pytest.mark.parametrize("v", [2, 3])
 def test_fmu_error_mid_run_keeps_the_partial_trajectory(built, v):
     _, _, fmus = built
