@@ -107,13 +107,22 @@ def _campaign_rows(folder: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-def _load_model(source: str) -> Plant | str:
-    """The model a controller JSON names (its 'source'), or why it cannot be shown."""
-    from ..model.loader import BUILTIN_MODEL_NAME, builtin_model, load_model
+def _load_model(data: dict) -> Plant | str:
+    """The model of a controller JSON `data`: the file its 'source' names, else (the JSON holds
+    the file's name only, so the file is rarely found from another folder) the model written
+    into the JSON ('model_definition', without [experiment]); or why it cannot be shown."""
+    from ..model.loader import BUILTIN_MODEL_NAME, builtin_model, load_model, model_from_dict
 
+    source = str(data.get("source", ""))
     if source == f"<builtin:{BUILTIN_MODEL_NAME}>":
         return builtin_model()
+    definition = data.get("model_definition")
     if not Path(source).is_file():
+        if isinstance(definition, dict):
+            try:
+                return model_from_dict(definition, source=source)
+            except LpvFmuError as exc:
+                return str(exc)
         return f"the model file '{source}' named by the controller JSON is not there"
     try:
         return load_model(source)
@@ -146,7 +155,7 @@ def read_sources(folder: str | Path) -> ReportSources:
     models: dict = {}
     for r in records:
         if r.model not in models:
-            models[r.model] = _load_model(str(r.data.get("source", "")))
+            models[r.model] = _load_model(r.data)
     experiment = None
     exp_summary = folder / "experiment" / "summary.json"
     if campaign is None and exp_summary.is_file():

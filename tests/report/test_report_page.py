@@ -193,6 +193,22 @@ def test_report_command_rebuilds_the_page(generated, tmp_path, capsys):
         (generated / REPORT_NAME).read_text().replace(named, "<code>copy</code>", 1)
 
 
+def test_model_shown_from_the_json_when_its_file_is_elsewhere(generated, tmp_path):
+    """The controller JSON names its model file by name only: from any other folder the report
+    showed 'not there' for every model file of a user's own; it shows the model the JSON holds."""
+    from generator.model import builtin_model
+    from generator.report.sources import read_sources
+
+    for path in generated.glob("*_controller.json"):
+        data = json.loads(path.read_text())
+        data["source"] = "my_duffing.toml"                  # not in the working folder
+        (tmp_path / path.name).write_text(json.dumps(data))
+    model = read_sources(tmp_path).models["duffing"]
+    assert not isinstance(model, str), model
+    assert model.to_dict() == {k: v for k, v in builtin_model().to_dict().items() if k != "experiment"}
+    assert model.source == "my_duffing.toml"
+
+
 @pytest.mark.slow
 def test_campaign_writes_its_page(campaigned):
     page = _parse(campaigned / REPORT_NAME)
