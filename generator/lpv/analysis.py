@@ -30,17 +30,19 @@ import numpy as np
 import sympy as sp
 
 from ..designs import Design, design_of
-from ..errors import PlantAnalysisError
+from ..errors import ModelError, PlantAnalysisError
 from ..model.expressions import expression_to_text
 from ..model.plant import DesignSpec, Plant
 from .embedding import (
     EQUILIBRIUM_TOL,
     FIT_SAMPLES,
     REL_TOL,
+    SAMPLE_HALF_WIDTH,
     _equation_field,
     _evaluate,
     _gauss_legendre_factor,
     _lambdify,
+    _require_finite,
     _samples,
     operating_shift,
 )
@@ -373,6 +375,37 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
     return reasons
 
 
+def _sample_reasons(plant: Plant, design: Design, spec: DesignSpec, entries) -> list[Reason]:
+    """The first scheduling map or entry that is not finite on the embedding's samples (the
+    message `embedding.embed` refuses it with): `check` must not say "applies" to a model that
+    `generate` then refuses."""
+    shift = operating_shift(plant) if design.embedding == "primal" else {}
+    psi = plant.scheduling_in_states(spec).subs(shift, simultaneous=True)
+    pts = _samples(plant, FIT_SAMPLES, seed=1)
+    try:
+        for s, p in zip(spec.scheduling, psi):
+            _require_finite(plant, _evaluate(_lambdify(plant, p), pts), pts,
+                            f"designs.{design.name}.scheduling.{s.name}.map",
+                            f"scheduling variable {s.name} = {expression_to_text(p)}")
+        for key, _, matrix, expr in entries:
+            if key in spec.embedding or not sp.sympify(expr).free_symbols:
+                continue
+            row = int(key.split("[")[1].split(",")[0])
+            if design.embedding == "primal":
+                values = _gauss_legendre_factor(plant, expr)(pts)
+            else:
+                values = _evaluate(_lambdify(plant, expr), pts)
+            _require_finite(plant, values, pts, _equation_field(plant, matrix, row),
+                            f"the {design.name} embedding's {key} = {expression_to_text(expr)}")
+    except ModelError as exc:
+        return [Reason(exc.detail, f"the equations and maps must be finite and real for every "
+                                   f"state and input in [-{SAMPLE_HALF_WIDTH:g}, "
+                                   f"{SAMPLE_HALF_WIDTH:g}]: write the states in coordinates "
+                                   f"where they are finite there (a level h > 0 as h = h0 + dh, with "
+                                   f"`expression = \"dh + h0\"` for its output)", exc.field)]
+    return []
+
+
 def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDependency, ...],
                         deps: Dependencies) -> list[Reason]:
     reasons = []
@@ -412,8 +445,9 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     blocked = set(deps.unmeasured) | set(deps.inputs)
     measurable = [e for e in raw if not {s.name for s in sp.sympify(e[3]).free_symbols} & blocked]
     if finite:
-        reasons += _reproduction_reasons(plant, design, spec, measurable,
-                                         _measuring_outputs(plant))
+        samples = _sample_reasons(plant, design, spec, raw)
+        reasons += samples or _reproduction_reasons(plant, design, spec, measurable,
+                                                    _measuring_outputs(plant))
     return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
 
 

@@ -97,3 +97,26 @@ def test_dependencies_of_one_design_for_the_scheduling():
     deps, entries = dependencies(model_from_dict(WALLS), "li2")
     assert deps.unmeasured == ("x1",) and deps.inputs == ("u",)
     assert {e.key: e.variables for e in entries}["A[0,1]"] == ("x1", "x2")
+
+
+def test_a_model_not_finite_on_the_samples_does_not_apply():
+    """A Torricelli tank, sqrt(h): `check` said "applies" and `generate` then refused the
+    model on the embedding's samples; the analysis gives generate's reason, with a fix."""
+    tank = {"model": {"name": "tank"}, "parameters": {"a": 0.1, "g": 9.81},
+            "states": {"h": {"derivative": "q - a*sqrt(2*g*h)", "start": 1.0}},
+            "inputs": {"q": {}}, "outputs": {"y": {"expression": "h"}},
+            "generalized_plant": {"W1": 1.0, "W2": 1.0},
+            "designs": {"li2": {"scheduling": {"rho": {"map": "1/sqrt(y)", "range": [0.5, 1.5]}}}}}
+    (reason,) = analyze_plant(model_from_dict(tank)).of("li2").reasons
+    assert reason.field == "designs.li2.scheduling.rho.map"
+    assert "is nan at h = " in reason.problem and "h = h0 + dh" in reason.fix
+    # the same entry written where it is finite (h = dh + 2.5) applies
+    tank["states"] = {"dh": {"derivative": "q - a*sqrt(2*g*(dh + 2.5))", "start": -1.5}}
+    tank["outputs"] = {"y": {"expression": "dh + 2.5"}}
+    assert analyze_plant(model_from_dict(tank)).applies
+    # an entry (not the map) that is not finite: its equation's field
+    tank["states"] = {"h": {"derivative": "q - a*sqrt(2*g*h)", "start": 1.0}}
+    tank["outputs"] = {"y": {"expression": "h"}}
+    tank["designs"]["li2"]["scheduling"]["rho"]["map"] = "y"
+    (reason,) = analyze_plant(model_from_dict(tank)).of("li2").reasons
+    assert reason.field == "states.h.derivative" and "A[0,0]" in reason.problem
