@@ -8,6 +8,7 @@ import math
 from typing import Mapping, Sequence
 
 import numpy as np
+import sympy as sp
 
 from .. import __version__
 from ..errors import BuildError
@@ -370,10 +371,20 @@ def generate_gain_sources(fmi_version: int = DEFAULT_FMI_VERSION, name: str = "g
 
 
 def _units_and_starts(plant: Plant) -> tuple[dict, dict]:
-    """The unit of every plant input and output, and the start value of every output."""
+    """The unit of every plant input and output, and the start value of every output: h2 at
+    the plant's start states, the value the plant FMU gives first (with 0 instead, a map
+    like 1/sqrt(y) of a tank's level is not finite before the first input is set)."""
     units = {o.name: o.unit for o in plant.outputs}
     units.update({u.name: u.unit for u in plant.inputs})
-    return units, {o.name: o.start for o in plant.outputs}
+    at_start = {x: s.start for x, s in zip(plant.x, plant.states)}
+    starts = {}
+    for o, h in zip(plant.outputs, plant.h2):
+        try:
+            value = float(sp.sympify(h).subs(at_start))
+        except (TypeError, ValueError):         # not a real number there: keep the default
+            value = o.start
+        starts[o.name] = value if math.isfinite(value) else o.start
+    return units, starts
 
 
 def _scheduling_and_state_variables(table: VariableTable, inc, measured: list[dict], state_labels,

@@ -137,6 +137,22 @@ def test_controller_sources_name_matrices_as_in_the_paper(design, duffing, contr
     assert sum(n.startswith("xk0_") for n in names) == realized.n_states
 
 
+@pytest.mark.parametrize("design", ["l2", "li2"])
+def test_controller_measured_input_starts_at_the_plants_first_output(design, duffing, controller_of):
+    """The controller's y input starts at h2(x_start), the plant FMU's first output (it was 0:
+    a tank's li2 controller with rho = 1/sqrt(y), simulated alone, failed before its first step)."""
+    from generator.model import model_from_dict
+
+    data = duffing.to_dict()
+    data["states"]["x1"]["start"] = 0.4
+    moved = model_from_dict(data)
+    xml = generate_controller_sources(controller_of(design), moved, 2).files["modelDescription.xml"]
+    (y_var,) = re.findall(r'<ScalarVariable name="y".*?</ScalarVariable>', xml, flags=re.S)
+    assert 'start="0.4"' in y_var, y_var
+    xml0 = generate_controller_sources(controller_of(design), duffing, 2).files["modelDescription.xml"]
+    assert 'start="0.0"' in re.findall(r'<ScalarVariable name="y".*?</ScalarVariable>', xml0, flags=re.S)[0]
+
+
 def test_generated_sources_are_deterministic(duffing, controller_of):
     realized = controller_of("li2")
     a = generate_controller_sources(realized, duffing, 3)
