@@ -210,6 +210,7 @@ class _Loader:
         self.lines = text.splitlines() if text is not None else None
         self._header_cache: tuple[dict[str, int], list[int]] | None = None
         self.kinds: dict[str, tuple[str, str]] = {}  # name -> (kind, field) for duplicates
+        self.state_readers: dict[str, str] = {}        # state -> the first output y = state
         self.parameters: dict[str, float] = {}
         self.state_names: list[str] = []
         self.output_names: list[str] = []
@@ -412,6 +413,8 @@ class _Loader:
                                  f"expected true or false, got {_describe(tracked)}")
             outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr,
                                   tracked=tracked))
+            if expr.is_Symbol:              # the output that reads a state, for the map's hint
+                self.state_readers.setdefault(expr.name, var.name)
         if not any(o.tracked for o in outputs):
             raise self.error("outputs", "every output has `tracked = false`: at least one output "
                                         "must be tracked (have a reference)")
@@ -619,10 +622,13 @@ class _Loader:
             for symbol in sorted(expr.free_symbols, key=lambda s: s.name):
                 kind = self.kinds[symbol.name][0]
                 if kind not in ("outputs", "parameters"):
+                    reader = self.state_readers.get(symbol.name)
+                    hint = (f": output '{reader}' reads it, write the map in '{reader}'" if reader
+                            else "")
                     raise self.error(f"{sfield}.map", f"scheduling map uses '{symbol.name}', which "
                                                       f"is not a measured output (the controller "
                                                       f"can only compute maps of measured "
-                                                      f"outputs and parameters)")
+                                                      f"outputs and parameters){hint}")
                 measured |= kind == "outputs"
             if not measured:
                 raise self.error(f"{sfield}.map", "scheduling map uses no measured output "
