@@ -242,13 +242,21 @@ def _equilibrium(plant: Plant) -> tuple[np.ndarray, np.ndarray] | None:
     def residual_jac(z):
         return np.asarray(jac(*z), dtype=float).reshape(nx, -1)
 
-    z0 = np.zeros(nx + len(plant.u))
+    n = nx + len(plant.u)
+    # from the origin first; where f's Jacobian is singular there (a magnet's force k u^2: no
+    # first-order move of u changes f at u = 0) the solver cannot leave it, so a few fixed
+    # starts follow; the first feasible solution wins
+    rng = np.random.default_rng(0)
+    starts = [np.zeros(n), np.full(n, 0.5), np.full(n, -0.5), *rng.uniform(-1.0, 1.0, (4, n))]
     with np.errstate(all="ignore"):
-        res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
-                       constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
-                       options={"maxiter": 200, "ftol": 1e-14})
-        z = res.x
-        if not (np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL):
+        for z0 in starts:
+            res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
+                           constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
+                           options={"maxiter": 200, "ftol": 1e-14})
+            z = res.x
+            if np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL:
+                break
+        else:
             return None
     z[np.abs(z) < 1e-12] = 0.0
     return z[:nx], z[nx:]

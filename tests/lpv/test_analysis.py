@@ -120,3 +120,23 @@ def test_a_model_not_finite_on_the_samples_does_not_apply():
     tank["designs"]["li2"]["scheduling"]["rho"]["map"] = "y"
     (reason,) = analyze_plant(model_from_dict(tank)).of("li2").reasons
     assert reason.field == "states.h.derivative" and "A[0,0]" in reason.problem
+
+
+def test_an_equilibrium_the_origin_start_cannot_reach_is_found():
+    """A levitated mass, der(v) = 1 - u**2: f's Jacobian in u vanishes at the origin, so the
+    solver started there stayed and the analysis said "no equilibrium was found"; it is u = +-1."""
+    lev = {"model": {"name": "lev"},
+           "states": {"z": {"derivative": "v"}, "v": {"derivative": "1 - u**2"}},
+           "inputs": {"u": {}}, "outputs": {"y": {"expression": "z"}},
+           "generalized_plant": {"W1": 1.0, "W2": 1.0},
+           "designs": {"l2": {"scheduling": {"rho": {"map": "y", "range": [-1.0, 1.0]}}}}}
+    l2 = analyze_plant(model_from_dict(lev)).of("l2")
+    (reason,) = [r for r in l2.reasons if "equilibrium" in r.problem]
+    assert "(computed)" in reason.fix and "no equilibrium" not in reason.fix
+    op = l2.operating_point
+    plant = model_from_dict(lev)
+    at = dict(zip(plant.x + plant.u, [v for _, v in op.states + op.inputs]))
+    assert np.max(np.abs(np.array(plant.f.subs(at), dtype=float))) < 1e-8
+    # the nearest equilibrium: z = v = 0, u = +-1
+    assert abs(dict(op.inputs)["u"]) == pytest.approx(1.0, abs=1e-6)
+    assert dict(op.states) == pytest.approx({"z": 0.0, "v": 0.0}, abs=1e-6)
