@@ -327,6 +327,20 @@ def _map_hint(plant: Plant, expr: sp.Expr, measuring: dict[str, list[str]]) -> s
     return expression_to_text(sp.sympify(expr).subs(sub, simultaneous=True))
 
 
+def _polynomial_factor(plant: Plant, expr: sp.Expr) -> sp.Expr | None:
+    """int_0^1 expr(l x, l u) dl (the primal factorization's entry) in closed form where the
+    integrand is a polynomial in l, else None."""
+    lam = sp.Dummy("lam")
+    scaled = sp.expand(sp.sympify(expr).subs({s: lam * s for s in plant.x + plant.u},
+                                              simultaneous=True))
+    if not scaled.is_polynomial(lam):
+        return None
+    factor = sp.expand(sp.integrate(scaled, (lam, 0, 1)))
+    # an affine function of rho covers an offset and a scale: the map needs neither
+    varying = factor - factor.as_coeff_Add()[0]
+    return varying.as_coeff_Mul()[1] if varying.is_Mul else varying
+
+
 def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entries,
                           measuring) -> list[Reason]:
     """Entries of measured variables that no affine function of the declared scheduling
@@ -365,8 +379,13 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
         text = expression_to_text(expr)
         if shift:
             text = f"{text} (in the coordinates x - x*, u - u*)"
-        # a map hint only for the Jacobians: a primal entry is the integral of the Jacobian
-        hint = _map_hint(plant, expr, measuring) if design.embedding != "primal" else None
+        # a primal entry is the integral of the Jacobian: hinted where it has a closed form
+        # (polynomial) and is written in the physical states (no operating point)
+        if design.embedding != "primal":
+            hint = _map_hint(plant, expr, measuring)
+        else:
+            factor = None if shift else _polynomial_factor(plant, expr)
+            hint = _map_hint(plant, factor, measuring) if factor is not None else None
         names = ", ".join(s.name for s in spec.scheduling)
         new = "rho" if "rho" not in {s.name for s in spec.scheduling} else "rho_new"
         fix = (f"add a scheduling variable, e.g. `[designs.{design.name}.scheduling.{new}] "

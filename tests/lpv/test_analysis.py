@@ -140,3 +140,21 @@ def test_an_equilibrium_the_origin_start_cannot_reach_is_found():
     # the nearest equilibrium: z = v = 0, u = +-1
     assert abs(dict(op.inputs)["u"]) == pytest.approx(1.0, abs=1e-6)
     assert dict(op.states) == pytest.approx({"z": 0.0, "v": 0.0}, abs=1e-6)
+
+
+def test_a_primal_entry_that_is_missed_gets_the_map_of_its_factor():
+    """Van der Pol, l2 scheduled on y**2 only: the factor of -2 mu x1 x2 - 1 is -(2 mu/3) x1 x2 - 1,
+    so the hint is the map y*v (an affine function of rho covers the offset and the scale);
+    the fix said only "add a scheduling variable whose map makes A[1,0] affine"."""
+    vdp = {"model": {"name": "vdp"}, "parameters": {"mu": 0.5},
+           "states": {"x1": {"derivative": "x2"}, "x2": {"derivative": "mu*(1 - x1**2)*x2 - x1 + u"}},
+           "inputs": {"u": {}},
+           "outputs": {"y": {"expression": "x1"}, "v": {"expression": "x2", "tracked": False}},
+           "generalized_plant": {"W1": 1.0, "W2": 1.0},
+           "designs": {"l2": {"scheduling": {"rho2": {"map": "y**2", "range": [0.0, 1.0]}}}}}
+    (reason,) = analyze_plant(model_from_dict(vdp)).of("l2").reasons
+    assert "A[1,0]" in reason.problem
+    hint = reason.fix.split('map = "')[1].split('"')[0]
+    assert sp.sympify(hint) == sp.sympify("v*y"), reason.fix
+    vdp["designs"]["l2"]["scheduling"]["rho1"] = {"map": hint, "range": [-1.0, 1.0]}
+    assert analyze_plant(model_from_dict(vdp)).applies
