@@ -241,6 +241,9 @@ def format_analysis(analysis) -> str:
         classes = [f"{label} {', '.join(getattr(deps, key))}" for key, label in _CLASS_LABELS
                    if getattr(deps, key)]
         lines.append(f"  depends on: {'; '.join(classes) if classes else 'nothing (a linear plant)'}")
+        if d.entries and d.form == "primal":      # the entries shown are not the factor's
+            lines.append(f"  (entries of the Jacobian; the {d.design.name} factorization "
+                         f"integrates each along the segment from the origin of its coordinates)")
         for e in d.entries:
             lines.append(f"    {e.key} = {e.expression}  [{', '.join(e.variables)}]")
         if d.operating_point is not None:

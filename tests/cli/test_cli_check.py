@@ -43,6 +43,8 @@ def test_check_of_the_builtin_model(capsys):
     for design in ("l2", "li2", "li2x"):
         assert f"design {design} " in out
     assert out.count(": applies") == 3 and "depends on: measured outputs y" in out
+    # the primal design's entries are the Jacobian's, which its factorization integrates: said
+    assert out.count("(entries of the Jacobian; the l2 factorization integrates each") == 1
 
 
 def test_check_lists_every_reason_at_once(capsys, tmp_path, monkeypatch):
