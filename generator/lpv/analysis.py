@@ -30,17 +30,19 @@ import numpy as np
 import sympy as sp
 
 from ..designs import Design, design_of
-from ..errors import PlantAnalysisError
+from ..errors import ModelError, PlantAnalysisError
 from ..model.expressions import expression_to_text
 from ..model.plant import DesignSpec, Plant
 from .embedding import (
     EQUILIBRIUM_TOL,
     FIT_SAMPLES,
     REL_TOL,
+    SAMPLE_HALF_WIDTH,
     _equation_field,
     _evaluate,
     _gauss_legendre_factor,
     _lambdify,
+    _require_finite,
     _samples,
     operating_shift,
 )
@@ -240,13 +242,21 @@ def _equilibrium(plant: Plant) -> tuple[np.ndarray, np.ndarray] | None:
     def residual_jac(z):
         return np.asarray(jac(*z), dtype=float).reshape(nx, -1)
 
-    z0 = np.zeros(nx + len(plant.u))
+    n = nx + len(plant.u)
+    # from the origin first; where f's Jacobian is singular there (a magnet's force k u^2: no
+    # first-order move of u changes f at u = 0) the solver cannot leave it, so a few fixed
+    # starts follow; the first feasible solution wins
+    rng = np.random.default_rng(0)
+    starts = [np.zeros(n), np.full(n, 0.5), np.full(n, -0.5), *rng.uniform(-1.0, 1.0, (4, n))]
     with np.errstate(all="ignore"):
-        res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
-                       constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
-                       options={"maxiter": 200, "ftol": 1e-14})
-        z = res.x
-        if not (np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL):
+        for z0 in starts:
+            res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
+                           constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
+                           options={"maxiter": 200, "ftol": 1e-14})
+            z = res.x
+            if np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL:
+                break
+        else:
             return None
     z[np.abs(z) < 1e-12] = 0.0
     return z[:nx], z[nx:]
@@ -317,6 +327,20 @@ def _map_hint(plant: Plant, expr: sp.Expr, measuring: dict[str, list[str]]) -> s
     return expression_to_text(sp.sympify(expr).subs(sub, simultaneous=True))
 
 
+def _polynomial_factor(plant: Plant, expr: sp.Expr) -> sp.Expr | None:
+    """int_0^1 expr(l x, l u) dl (the primal factorization's entry) in closed form where the
+    integrand is a polynomial in l, else None."""
+    lam = sp.Dummy("lam")
+    scaled = sp.expand(sp.sympify(expr).subs({s: lam * s for s in plant.x + plant.u},
+                                              simultaneous=True))
+    if not scaled.is_polynomial(lam):
+        return None
+    factor = sp.expand(sp.integrate(scaled, (lam, 0, 1)))
+    # an affine function of rho covers an offset and a scale: the map needs neither
+    varying = factor - factor.as_coeff_Add()[0]
+    return varying.as_coeff_Mul()[1] if varying.is_Mul else varying
+
+
 def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entries,
                           measuring) -> list[Reason]:
     """Entries of measured variables that no affine function of the declared scheduling
@@ -355,8 +379,13 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
         text = expression_to_text(expr)
         if shift:
             text = f"{text} (in the coordinates x - x*, u - u*)"
-        # a map hint only for the Jacobians: a primal entry is the integral of the Jacobian
-        hint = _map_hint(plant, expr, measuring) if design.embedding != "primal" else None
+        # a primal entry is the integral of the Jacobian: hinted where it has a closed form
+        # (polynomial) and is written in the physical states (no operating point)
+        if design.embedding != "primal":
+            hint = _map_hint(plant, expr, measuring)
+        else:
+            factor = None if shift else _polynomial_factor(plant, expr)
+            hint = _map_hint(plant, factor, measuring) if factor is not None else None
         names = ", ".join(s.name for s in spec.scheduling)
         new = "rho" if "rho" not in {s.name for s in spec.scheduling} else "rho_new"
         fix = (f"add a scheduling variable, e.g. `[designs.{design.name}.scheduling.{new}] "
@@ -371,6 +400,37 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
                               f"of them reproduces {what}", fix,
                               f"designs.{design.name}.scheduling"))
     return reasons
+
+
+def _sample_reasons(plant: Plant, design: Design, spec: DesignSpec, entries) -> list[Reason]:
+    """The first scheduling map or entry that is not finite on the embedding's samples (the
+    message `embedding.embed` refuses it with): `check` must not say "applies" to a model that
+    `generate` then refuses."""
+    shift = operating_shift(plant) if design.embedding == "primal" else {}
+    psi = plant.scheduling_in_states(spec).subs(shift, simultaneous=True)
+    pts = _samples(plant, FIT_SAMPLES, seed=1)
+    try:
+        for s, p in zip(spec.scheduling, psi):
+            _require_finite(plant, _evaluate(_lambdify(plant, p), pts), pts,
+                            f"designs.{design.name}.scheduling.{s.name}.map",
+                            f"scheduling variable {s.name} = {expression_to_text(p)}")
+        for key, _, matrix, expr in entries:
+            if key in spec.embedding or not sp.sympify(expr).free_symbols:
+                continue
+            row = int(key.split("[")[1].split(",")[0])
+            if design.embedding == "primal":
+                values = _gauss_legendre_factor(plant, expr)(pts)
+            else:
+                values = _evaluate(_lambdify(plant, expr), pts)
+            _require_finite(plant, values, pts, _equation_field(plant, matrix, row),
+                            f"the {design.name} embedding's {key} = {expression_to_text(expr)}")
+    except ModelError as exc:
+        return [Reason(exc.detail, f"the equations and maps must be finite and real for every "
+                                   f"state and input in [-{SAMPLE_HALF_WIDTH:g}, "
+                                   f"{SAMPLE_HALF_WIDTH:g}]: write the states in coordinates "
+                                   f"where they are finite there (a level h > 0 as h = h0 + dh, with "
+                                   f"`expression = \"dh + h0\"` for its output)", exc.field)]
+    return []
 
 
 def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDependency, ...],
@@ -412,8 +472,9 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     blocked = set(deps.unmeasured) | set(deps.inputs)
     measurable = [e for e in raw if not {s.name for s in sp.sympify(e[3]).free_symbols} & blocked]
     if finite:
-        reasons += _reproduction_reasons(plant, design, spec, measurable,
-                                         _measuring_outputs(plant))
+        samples = _sample_reasons(plant, design, spec, raw)
+        reasons += samples or _reproduction_reasons(plant, design, spec, measurable,
+                                                    _measuring_outputs(plant))
     return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
 
 
