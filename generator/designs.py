@@ -73,3 +73,22 @@ def design_of(name: str, where: str | None = None) -> Design:
     except (KeyError, TypeError):
         prefix = f"{where}: " if where else ""
         raise LpvFmuError(f"{prefix}unknown design {name!r} (designs are {', '.join(DESIGN_NAMES)})") from None
+
+
+def input_scheduling_refusal(design: Design) -> str | None:
+    """Why the controller of `design` cannot compute a scheduling map of its own control inputs
+    u without an algebraic loop (None: it can). The one place this rule is written; the loader
+    applies it to every declared map before any synthesis (docs/guarantees.md)."""
+    if design.structure == "injection":
+        # li2x: u = C_k x + D_r r + Phi_D(y), Phi_D the antiderivative of the scheduled gain on
+        # c'y; a gain scheduled on u has no such antiderivative (docs/li2x.md)
+        return (f"design '{design.name}' schedules only its gains on y and integrates them "
+                f"(u = C_k x + D_r r + Phi_D(y)); a map of u has no antiderivative in y, so "
+                f"its controller would not be the exact realization: schedule on outputs only")
+    if design.primal_realization:
+        # li2: u = x^_k + D_k e with D_k constant; rho enters A_k, C_k only, so the FMU forms u
+        # first and then rho(y, u) for the state's step
+        return None
+    return (f"design '{design.name}' outputs u = C_k(rho) x_k + D_k e, so a map of u would make "
+            f"u depend on itself through rho (an algebraic loop): schedule on outputs only, or "
+            f"use design 'li2'")

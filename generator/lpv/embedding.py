@@ -15,7 +15,7 @@ checked on a fresh, denser sample set against the plant itself (primal) or its J
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import sympy as sp
@@ -25,6 +25,7 @@ from ..errors import EmbeddingError, ModelError
 from ..model.loader import field_error
 from ..model.plant import DesignSpec, Plant
 from .affine import Affine
+from .autoschedule import AutoScheduling, check_on_region, choose_scheduling
 from .incremental import incremental_form
 
 #: box of the random samples of every state and input (the identities hold everywhere;
@@ -71,6 +72,7 @@ class LPVModel:
     B2: Affine
     C2: Affine
     check: dict                        # what was checked and the largest deviation
+    auto: AutoScheduling | None = None  # the automatic scheduling and its check on the region
 
 
 def _lambdify(plant: Plant, expr):
@@ -127,10 +129,32 @@ def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSp
     model does not declare it)."""
     resolved = design if isinstance(design, Design) else design_of(design)
     try:
-        return resolved, plant.designs[resolved.name]
+        spec = plant.designs[resolved.name]
     except KeyError:
         raise ModelError(f"the model has no design '{resolved.name}' (has: {', '.join(plant.designs)})",
                          source=plant.source, field="designs") from None
+    if spec.auto and spec.chosen is None:
+        # `scheduling = "auto"`: chosen once per model and design, then passed on in the spec
+        choice = automatic_scheduling(plant, resolved)
+        spec = replace(spec, scheduling=choice.variables, chosen=choice)
+    return resolved, spec
+
+
+_AUTO_CACHE: dict[tuple[str, str], AutoScheduling] = {}
+
+
+def automatic_scheduling(plant: Plant, design: str | Design) -> AutoScheduling:
+    """The scheduling `scheduling = "auto"` gives `design` on `plant` (lpv/autoschedule.py), with
+    its embedding check on the operating region; what `lpvfmu check` shows before synthesis."""
+    resolved = design if isinstance(design, Design) else design_of(design)
+    key = (plant.sha256, resolved.name)
+    if key not in _AUTO_CACHE:
+        choice = choose_scheduling(plant, resolved)
+        spec = replace(plant.designs.get(resolved.name, DesignSpec(resolved.name, ())),
+                       scheduling=choice.variables, chosen=None, auto=False)
+        lpv = embed(plant, resolved, spec)
+        _AUTO_CACHE[key] = check_on_region(plant, choice, lpv)
+    return _AUTO_CACHE[key]
 
 
 def _scheduling(plant: Plant, spec: DesignSpec) -> Scheduling:
@@ -260,6 +284,8 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
                    {"samples": CHECK_SAMPLES, "max_relative_deviation": float(worst)})
     if form == "primal":
         _check_primal(plant, lpv, check_pts, basis_check)
+    if declaration.chosen is not None:
+        lpv = replace(lpv, auto=declaration.chosen)
     return lpv
 
 

@@ -23,7 +23,7 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from ..designs import DESIGN_NAMES
+from ..designs import DESIGN_NAMES, design_of, input_scheduling_refusal
 from ..errors import ModelError
 from .experiment import (
     DEFAULT_STEP_SIZE,
@@ -78,16 +78,17 @@ _MODEL_KEYS = ("name", "description")
 _PARAMETER_KEYS = ("value", "min", "max", "positive")
 
 
-_STATE_KEYS = ("derivative", "start", "unit", "description")
+_STATE_KEYS = ("derivative", "start", "unit", "description", "range")
 
 
-_INPUT_KEYS = ("start", "unit", "description", "min", "max", "rate_max", "anti_windup", "tracking_time")
+_INPUT_KEYS = ("start", "unit", "description", "min", "max", "rate_max", "anti_windup", "tracking_time",
+               "range")
 
 
 _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
 
 
-_OUTPUT_KEYS = ("expression", "unit", "description")
+_OUTPUT_KEYS = ("expression", "unit", "description", "range")
 
 
 _GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
@@ -396,7 +397,7 @@ class _Loader:
             self.finite_after_substitution(expr, field)
             derivatives.append(expr)
         used = {s.name for e in derivatives for s in e.free_symbols}
-        inputs = [(Input(v.name, v.start, v.unit, v.description,
+        inputs = [(Input(v.name, v.start, v.unit, v.description, range=v.range,
                          limits=self.actuator_limits(entry, f"inputs.{v.name}", v.name in used,
                                                      sorted(n for n in input_names if n in used))), entry)
                   for v, entry in inputs]
@@ -406,7 +407,8 @@ class _Loader:
             expr = self.expression(entry["expression"], namespace, field)
             self.uses(expr, field, ("parameters", "states"), self.output_hint)
             self.finite_after_substitution(expr, field)
-            outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr))
+            outputs.append(Output(var.name, var.start, var.unit, var.description, range=var.range,
+                                  expression=expr))
 
         counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs)}
         wiring = self.wiring(data.get("generalized_plant"), counts)
@@ -470,7 +472,9 @@ class _Loader:
             start = self.number(entry.get("start", 0.0), f"{field}.start")
             unit = self.printable(entry.get("unit", ""), f"{field}.unit")
             description = self.printable(entry.get("description", ""), f"{field}.description")
-            out.append((Variable(var_name, start, unit, description), entry))
+            # the operating region of automatic scheduling (docs/model_reference.md)
+            region = self.range(entry["range"], f"{field}.range") if "range" in entry else None
+            out.append((Variable(var_name, start, unit, description, range=region), entry))
         return out
 
     def uses(self, expr: sp.Expr, field: str, allowed_kinds: tuple[str, ...], hint) -> None:
@@ -575,10 +579,22 @@ class _Loader:
         field = f"designs.{design}"
         table = self.table(value, field)
         self.check_keys(table, _DESIGN_KEYS, field)
-        scheduling_table = self.table(table.get("scheduling"), f"{field}.scheduling")
+        raw = table.get("scheduling", "auto")
+        if raw == "auto":
+            # the tool chooses the scheduling from the embedding (lpv/autoschedule.py); entries
+            # written by the user would need names of scheduling variables not chosen yet
+            if table.get("embedding"):
+                raise self.error(f"{field}.embedding", "embedding entries need a declared "
+                                                       "scheduling (this design's is \"auto\")")
+            return DesignSpec(design, (), {}, auto=True)
+        if isinstance(raw, str):
+            raise self.error(f"{field}.scheduling", f"expected a table of scheduling variables "
+                                                    f"or \"auto\", got {raw!r}")
+        scheduling_table = self.table(raw, f"{field}.scheduling")
         if not scheduling_table:
             raise self.error(f"{field}.scheduling", "at least one scheduling variable is required")
         scheduling = []
+        refusal = input_scheduling_refusal(design_of(design))
         for name, entry in scheduling_table.items():
             sfield = f"{field}.scheduling.{name}"
             self.name(name, "scheduling", sfield)
@@ -592,12 +608,16 @@ class _Loader:
             measured = False
             for symbol in sorted(expr.free_symbols, key=lambda s: s.name):
                 kind = self.kinds[symbol.name][0]
-                if kind not in ("outputs", "parameters"):
+                if kind == "inputs" and refusal:
+                    raise self.error(f"{sfield}.map", f"scheduling map uses '{symbol.name}', which "
+                                                      f"is not a measured output: {refusal}")
+                if kind not in ("outputs", "parameters", "inputs"):
                     raise self.error(f"{sfield}.map", f"scheduling map uses '{symbol.name}', which "
                                                       f"is not a measured output (the controller "
                                                       f"can only compute maps of measured "
-                                                      f"outputs and parameters)")
-                measured |= kind == "outputs"
+                                                      f"outputs, its own control inputs and "
+                                                      f"parameters)")
+                measured |= kind in ("outputs", "inputs")
             if not measured:
                 raise self.error(f"{sfield}.map", "scheduling map uses no measured output "
                                                   "(a constant scheduling variable)")

@@ -38,6 +38,8 @@ class Variable:
     start: float = 0.0
     unit: str = ""
     description: str = ""
+    #: [lo, hi] of the operating region (automatic scheduling samples it); None: not given
+    range: tuple[float, float] | None = None
 
 
 #: the anti-windup laws of an actuator limit (docs/model_reference.md, [inputs.<name>])
@@ -144,7 +146,9 @@ class Wiring:
 
 @dataclass(frozen=True)
 class SchedulingVariable:
-    """rho_i = map(y) on the interval [lower, upper]; the map uses measured outputs only."""
+    """rho_i = map(y, u) on the interval [lower, upper]; the map uses measured outputs and, for
+    the designs whose controller output does not depend on rho (`designs.input_scheduling_refusal`),
+    control inputs: the controller computes it from its own u."""
 
     name: str
     map: sp.Expr
@@ -162,6 +166,11 @@ class DesignSpec:
     name: str
     scheduling: tuple[SchedulingVariable, ...]
     embedding: Mapping[str, sp.Expr] = field(default_factory=dict)
+    #: `scheduling = "auto"` (or no scheduling): the tool chooses it (lpv/autoschedule.py);
+    #: `scheduling` is then empty here and filled in by `lpv.embedding.resolve_design`
+    auto: bool = False
+    #: the lpv stage's choice (lpv.autoschedule.AutoScheduling) once made, else None
+    chosen: object = None
 
 
 @dataclass(frozen=True)
@@ -219,6 +228,8 @@ class Plant:
             out = dict(extra)
             out.update({k: getattr(v, k) for k in ("start", "unit", "description")
                         if getattr(v, k) != Variable.__dataclass_fields__[k].default})
+            if v.range is not None:
+                out["range"] = list(v.range)
             return out
 
         def weights(tfs: tuple[TransferFunction, ...]) -> list[dict]:
@@ -237,12 +248,14 @@ class Plant:
             "disturbances": {v.name: variable(v, adds_to=v.adds_to) for v in self.disturbances},
             "outputs": {o.name: {"expression": text(o.expression),
                                  **{k: getattr(o, k) for k in ("unit", "description")
-                                    if getattr(o, k)}} for o in self.outputs},
+                                    if getattr(o, k)},
+                                 **({"range": list(o.range)} if o.range is not None else {})}
+                        for o in self.outputs},
             "generalized_plant": {"wiring": self.wiring.kind, "W1": weights(self.wiring.W1),
                                   "W2": weights(self.wiring.W2), "W3": weights(self.wiring.W3)},
-            "designs": {d: {"scheduling": {s.name: {"map": text(s.map),
-                                                    "range": [s.lower, s.upper]}
-                                           for s in spec.scheduling},
+            "designs": {d: {"scheduling": "auto" if spec.auto else
+                            {s.name: {"map": text(s.map), "range": [s.lower, s.upper]}
+                             for s in spec.scheduling},
                             "embedding": {k: text(e) for k, e in spec.embedding.items()}}
                         for d, spec in self.designs.items()},
             **({"experiment": self.experiment.to_dict()} if self.experiment is not None else {}),
