@@ -154,6 +154,9 @@ def print_design(report, inc, file=None) -> None:
     """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
     print(f"design {inc.design.name}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
+    auto = getattr(report.generalized_plant.lpv, "auto", None)
+    if auto is not None:
+        print(auto.summary(), file=file)
     print(f"guarantee: {inc.guarantee.text(with_sampled=False)}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",
           file=file)

@@ -108,6 +108,15 @@ def controller_math_context(controller: RealizedController,
     measured = [dict(name=name, c_local=c_local(name, where), used=name in map_symbols)
                 for name in inc.input_names]
     names = {m["name"]: m["c_local"] for m in measured}
+    # a map of the controller's own control inputs: li2 forms u = x^_k + D_k e (no rho in it)
+    # and then rho; any other realization would close an algebraic loop
+    controls = [dict(name=name, c_local=c_local(name, where), index=i)
+                for i, name in enumerate(inc.output_names) if name in map_symbols]
+    if controls and not controller.primal_form:
+        raise BuildError(f"{where}: its scheduling map uses the control input "
+                         f"'{controls[0]['name']}', but its output depends on rho (an algebraic "
+                         f"loop): only the li2 realization (u = x^_k + D_k e) computes it")
+    names.update({c["name"]: c["c_local"] for c in controls})
     rho = [dict(name=name, expression=c_expression(expr, names, f"{where}: scheduling map of {name}"))
            for name, expr in zip(inc.scheduling_names, inc.scheduling_maps)]
     d = inc.decision
@@ -130,6 +139,7 @@ def controller_math_context(controller: RealizedController,
                 n_x=controller.n_states,
                 primal_form=controller.primal_form, measured=measured,
                 measured_used=any(m["used"] for m in measured), rho=rho, matrices=matrices,
+                scheduled_controls=controls,
                 rho_lower=", ".join(lower), rho_upper=", ".join(upper),
                 rho_names=", ".join(c_string(name) for name in inc.scheduling_names) or '""')
 
@@ -277,6 +287,9 @@ def sampled_context(controller, plant: Plant, model_source: str | None = None) -
                     controller_generated_names(inc.input_names, n_x))
     units, starts = _units_and_starts(plant)
     map_symbols = set().union(*(symbol_names(e) for e in inc.scheduling_maps)) if inc.scheduling_maps else set()
+    if map_symbols & set(inc.output_names):
+        raise BuildError(f"{where}: a --sampled controller schedules on measured outputs only, but "
+                         f"its map uses the control input '{sorted(map_symbols & set(inc.output_names))[0]}'")
     table = VariableTable()
     measured = []
     for name in inc.input_names:
@@ -379,6 +392,9 @@ def _scheduling_and_state_variables(table: VariableTable, inc, measured: list[di
     outputs = []
     for i, (name, expr) in enumerate(zip(inc.scheduling_names, inc.scheduling_maps)):
         deps = tuple(m["name"] for m in measured if m["name"] in symbol_names(expr))
+        if set(inc.output_names) & symbol_names(expr):
+            # a map of u = x^_k + D_k (r - y) reads every reference and measured input
+            deps = tuple(n for m in measured for n in (m.get("r_name"), m["name"]) if n)
         box = f"[{inc.lower[i]:g}, {inc.upper[i]:g}]"
         note = (f"raw value; the controller uses it clipped to {box}" if clipped
                 else f"outside {box} the guarantee does not apply")

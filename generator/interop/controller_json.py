@@ -93,6 +93,7 @@ def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) ->
         "realization": {"form": "injection", "formula": INJECTION_FORMULA},
         "verification": verification.to_json() if verification else None,
         "samples": samples,
+        **auto_scheduling_json(gp),
     }
 
 
@@ -270,7 +271,15 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "samples": samples,
         **({"actuator_limits": {name: lim.to_dict() for name, lim in plant.input_limits.items()}}
            if plant.input_limits else {}),
+        **auto_scheduling_json(gp),
     }
+
+
+def auto_scheduling_json(gp: GeneralizedPlant) -> dict:
+    """`auto_scheduling` (the variables, P, the region and the embedding check) for a design
+    whose scheduling the tool chose (`scheduling = "auto"`); nothing otherwise."""
+    auto = getattr(gp.lpv, "auto", None)
+    return {"auto_scheduling": auto.to_dict()} if auto is not None else {}
 
 
 def actuator_limits_from_json(data: dict, source: str = "<json>") -> dict[str, ActuatorLimits]:
