@@ -110,7 +110,16 @@ class _LoopFunctions:
         for j, dist in enumerate(plant.disturbances):
             self.Bd[unames.index(dist.adds_to), j] = 1.0
         # scheduling maps are written in the measured outputs; match their symbols by name
-        self._ysyms, self._maps = scheduling_maps_in_outputs(plant, controller)
+        # (and, for li2, in its own control inputs: u = x^_k + D_k e is formed before rho)
+        self._ysyms, self._maps = scheduling_maps_in_outputs(plant, controller, with_inputs=True)
+        inputs = {v.name for v in plant.inputs}
+        self.schedules_on_u = any(inputs & {s.name for s in sp.sympify(m).free_symbols}
+                                  for m in self._maps)
+        if not self.schedules_on_u:     # the symbols of psi: the outputs only
+            self._ysyms = self._ysyms[:self.ny]
+        if self.schedules_on_u and not controller.primal_form:
+            raise SimulationError(f"controller {inc.design.name}: its scheduling map uses a control "
+                                  f"input, but its output depends on rho (an algebraic loop)")
         self.lower = np.asarray(inc.lower, float)
         self.upper = np.asarray(inc.upper, float)
         self._ss_cache: tuple | None = None
@@ -157,8 +166,27 @@ class _LoopFunctions:
     def hx(self, x) -> np.ndarray:
         return np.array(self._hx(*x.tolist()), dtype=float).reshape(self.ny, self.nx)
 
-    def psi(self, y) -> np.ndarray:
-        return np.array(self._psi(*y.tolist()), dtype=float).reshape(-1)
+    def psi(self, y, u=None) -> np.ndarray:
+        """rho before clipping at the outputs y and (maps of u) the controller's output u."""
+        args = y.tolist() + (np.asarray(u, float).tolist() if self.schedules_on_u else [])
+        return np.array(self._psi(*args), dtype=float).reshape(-1)
+
+    @functools.cached_property
+    def _output_map(self):
+        # the primal form's u = [0 I] x_c + D_k e: C and D do not depend on rho
+        _, _, C, D = self.controller.state_space(np.array(self.lower))
+        return C, D
+
+    def scheduled_u(self, xc, e, actuators, u_prev=None, h_prev=0.0):
+        """The u a map of the control inputs reads (saturated as the controller outputs it);
+        None when the maps use outputs only."""
+        if not self.schedules_on_u:
+            return None
+        C, D = self._output_map
+        u = C @ xc + D @ e
+        if actuators.active:
+            u = actuators.saturate(u, u if u_prev is None else u_prev, h_prev)
+        return u
 
     def state_space(self, rho: np.ndarray):
         """(A, B, C, D) at rho, reusing the last evaluation when rho repeats (e.g. clipped)."""
@@ -284,8 +312,9 @@ class _PythonLoop:
         fn = self.fn
         x, xc = z[:fn.nx], z[fn.nx:]
         y = fn.h(x)
-        A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
         e = r - y
+        A, B, C, D = fn.state_space(np.clip(fn.psi(y, fn.scheduled_u(xc, e, self.actuators)),
+                                            fn.lower, fn.upper))
         u = C @ xc + D @ e
         if not self.actuators.active:
             return np.concatenate([fn.f(x, u + fn.Bd @ d), A @ xc + B @ e])
@@ -297,7 +326,8 @@ class _PythonLoop:
         fn = self.fn
         x, xc = z[:fn.nx], z[fn.nx:]
         y = fn.h(x)
-        A, B, C, D = fn.state_space(np.clip(fn.psi(y), fn.lower, fn.upper))
+        A, B, C, D = fn.state_space(np.clip(fn.psi(y, fn.scheduled_u(xc, r - y, self.actuators)),
+                                            fn.lower, fn.upper))
         u = C @ xc + D @ (r - y)
         fx, fu = fn.jac(x, u + fn.Bd @ d)
         hx = fn.hx(x)
@@ -480,10 +510,12 @@ def _assemble(kind, fn: _LoopFunctions, t, states, r, d, *, names, stats, y=None
     x, xc = states[:, :nx], states[:, nx:]
     if y is None:
         y = np.array([fn.h(xi) for xi in x]).reshape(len(t), fn.ny)
-    if rho_raw is None:
-        rho_raw = np.array([fn.psi(yi) for yi in y]).reshape(len(t), -1)
-    rho = np.clip(rho_raw, fn.lower, fn.upper)
     e = r - y
+    if rho_raw is None:
+        sat = _Actuators(fn.plant, fn.controller)
+        rho_raw = np.array([fn.psi(yi, fn.scheduled_u(xi, ei, sat))
+                            for yi, xi, ei in zip(y, xc, e)]).reshape(len(t), -1)
+    rho = np.clip(rho_raw, fn.lower, fn.upper)
     if u is None:
         u = np.zeros((len(t), fn.nu))
         actuators = _Actuators(fn.plant, fn.controller)
@@ -547,12 +579,14 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
     nfev = 0
     # Jacobi: the controller's held inputs from the previous exchange
     e_prev = np.zeros(fn.ny)
-    rho_prev = np.clip(fn.psi(np.zeros(fn.ny)), fn.lower, fn.upper)
+    rho_prev = np.clip(fn.psi(np.zeros(fn.ny), fn.scheduled_u(xc, e_prev, actuators, u_prev, h_prev)),
+                       fn.lower, fn.upper)
     for k in range(n):
         y = fn.h(x)
-        rho_raw = fn.psi(y)
-        rho = np.clip(rho_raw, fn.lower, fn.upper)
         e = r_all[k] - y
+        # the controller's rho at this exchange: its inputs now and (maps of u) the u it forms
+        rho_raw = fn.psi(y, fn.scheduled_u(xc, e, actuators, u_prev, h_prev))
+        rho = np.clip(rho_raw, fn.lower, fn.upper)
         if timing == "gauss-seidel":
             A, B, C, D = fn.state_space(rho)
             u = C @ xc + D @ e

@@ -81,11 +81,16 @@ def _c(printer, expr) -> str:
     return " ".join(line.strip() for line in printer.doprint(sp.sympify(expr)).splitlines())
 
 
-def scheduling_maps_in_outputs(plant: Plant, controller: RealizedController):
+def scheduling_maps_in_outputs(plant: Plant, controller: RealizedController, *,
+                               with_inputs: bool = False):
     """(output symbols, psi with numeric parameters): the controller's scheduling maps, written
-    in the measured outputs, matched to the plant's outputs by name."""
+    in the measured outputs, matched to the plant's outputs by name. `with_inputs`: the maps
+    may also use the control inputs (li2 schedules on its own u), whose symbols follow the
+    outputs' in the returned list."""
     inc = controller.incremental
     ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
+    if with_inputs:
+        ysyms.update({v.name: sp.Symbol(v.name, real=True) for v in plant.inputs})
     maps = []
     for m in inc.scheduling_maps:
         m = sp.sympify(m)
@@ -101,6 +106,10 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
     """The C of the kernel for this plant and the controller's scheduling maps."""
     x, u = list(plant.x), list(plant.u)
     nx, nu, ny = len(x), len(u), len(plant.outputs)
+    inputs = {v.name for v in plant.inputs}
+    if any(inputs & {str(s) for s in sp.sympify(m).free_symbols} for m in controller.incremental.scheduling_maps):
+        # the kernel's loop forms rho before u; the Python loop forms u first (reference.py)
+        raise BuildError("the scheduling map uses a control input: the Python reference loop runs")
     ysyms, maps = scheduling_maps_in_outputs(plant, controller)
     f = plant.f
     h2 = plant.h2
