@@ -11,7 +11,10 @@ Prints, as medians over repeats (each repeat a fresh Python process, as a user r
     pipeline's stage functions with timers and runs the same `generate`.
 Target (issue 17): <= 10 s wall on the 2-core machine, every check of today (exit code 0).
 
-    PYTHONPATH=. python bench/bench_generate.py [--repeats 3] [--phases]
+    PYTHONPATH=. python bench/bench_generate.py [--repeats 3] [--phases] [--model FILE]
+
+--model FILE times `generate FILE` (every design the file declares, its [experiment]) instead
+of the built-in Duffing; the Duffing's 10 s target does not apply to it.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ PHASES = (
 )
 
 
-def child(out_dir: str) -> None:
+def child(out_dir: str, model: list[str]) -> None:
     """Run `generate` once with timers around the stage functions; print the phases as JSON."""
     t_start = time.perf_counter()
     import importlib
@@ -73,7 +76,7 @@ def child(out_dir: str) -> None:
     import contextlib
     import io
     with contextlib.redirect_stdout(io.StringIO()):
-        code = cli.main(["generate", "--out", out_dir])
+        code = cli.main(["generate", *model, "--out", out_dir])
     t_end = time.perf_counter()
     totals["imports"] = t_imported - t_start
     totals["rest"] = (t_end - t_start) - sum(totals.values())
@@ -85,10 +88,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--phases", action="store_true", help="also the per-phase breakdown")
+    ap.add_argument("--model", help="model file to generate (default: the built-in Duffing)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    model = [str(Path(args.model).resolve())] if args.model else []
     if args.child:
-        child(args.child)
+        child(args.child, model)
         return 0
 
     print(f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
@@ -101,7 +106,7 @@ def main(argv=None) -> int:
             out = Path(tmp) / f"run{i}"
             t0 = time.perf_counter()
             r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            proc = subprocess.run([sys.executable, "-m", "generator", "generate", "--out", str(out)],
+            proc = subprocess.run([sys.executable, "-m", "generator", "generate", *model, "--out", str(out)],
                                   cwd=ROOT, env=env, capture_output=True, text=True)
             walls.append(time.perf_counter() - t0)
             r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -112,7 +117,8 @@ def main(argv=None) -> int:
             if proc.returncode not in (0, 1):
                 print(proc.stderr[-2000:])
             if args.phases:
-                proc = subprocess.run([sys.executable, __file__, "--child", str(out) + "_p"],
+                proc = subprocess.run([sys.executable, __file__, "--child", str(out) + "_p",
+                                       *(["--model", args.model] if args.model else [])],
                                       cwd=ROOT, env=env, capture_output=True, text=True)
                 if proc.returncode != 0:
                     print(proc.stderr[-2000:])
@@ -120,7 +126,7 @@ def main(argv=None) -> int:
                 phases.append(json.loads(proc.stdout.strip().splitlines()[-1])["phases"])
     print(f"lpvfmu generate: median {statistics.median(walls):.2f} s wall over {len(walls)} runs "
           f"({', '.join(f'{w:.2f}' for w in walls)}), median {statistics.median(cpus):.2f} s CPU, "
-          f"exit codes {codes} (target <= 10 s wall, exit 0)")
+          f"exit codes {codes}" + (f" ({args.model})" if args.model else " (target <= 10 s wall, exit 0)"))
     if phases:
         print("phases (median over the runs, seconds, in one process):")
         for name in phases[0]:

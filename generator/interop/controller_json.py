@@ -342,7 +342,8 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
         dec, sch = data["decision"], data["scheduling"]
         n = len(dec["X"][0])
         nu, ny = len(data["outputs"]), len(data["inputs"])
-        allowed = {name: Plant.symbol(name) for name in data["inputs"]}
+        # the maps read the measured outputs and (li2 scheduled on u) the controller's outputs
+        allowed = {name: Plant.symbol(name) for name in (*data["inputs"], *data["outputs"])}
         maps = tuple(parse_expression(m, allowed, source=source, field=f"scheduling.maps[{i}]")
                      for i, m in enumerate(sch["maps"]))
         decision = Decision(X=_affine(dec["X"], (n, n)), Y=_affine(dec["Y"], (n, n)),

@@ -277,7 +277,8 @@ def _controller_of_struct(s: dict, path: str) -> IncrementalController:
     for name in y_names:
         if reserved_name_problem(name):
             raise LpvFmuError(f"{path}: scheduling.map_arguments: {reserved_name_problem(name)}")
-    symbols = {n: sp.Symbol(n, real=True) for n in y_names}
+    # the maps read the measured outputs and (li2 scheduled on u) the controller's outputs
+    symbols = {n: sp.Symbol(n, real=True) for n in (*y_names, *_strings(s["outputs"]))}
     maps = tuple(parse_expression(m, symbols, source=path, field=f"scheduling.maps[{i}]")
                  for i, m in enumerate(_strings(sch["maps"])))
 
