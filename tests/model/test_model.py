@@ -237,8 +237,9 @@ BAD = {
     "missing den": (_set(("generalized_plant", "W2"), {"num": [1.0]}), "generalized_plant.W2.den",
                     "missing required field"),
     "missing designs": (_delete("designs"), "designs", "missing required field"),
-    "missing scheduling": (_delete("designs", "li2", "scheduling"), "designs.li2.scheduling",
-                           "missing required field"),
+    # a design without scheduling is `scheduling = "auto"` (tests/lpv/test_autoschedule.py)
+    "scheduling neither table nor auto": (_set(("designs", "li2", "scheduling"), "automatic"),
+                                          "designs.li2.scheduling", 'or "auto", got \'automatic\''),
     "missing range": (_set(("designs", "l2", "scheduling", "rho"), {"map": "y"}),
                       "designs.l2.scheduling.rho.range", "missing required field"),
     # wrong types
