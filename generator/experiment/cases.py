@@ -138,6 +138,8 @@ def output_ranges(plant: Plant) -> list[tuple[float | None, float | None] | None
     checks = []
     for spec in plant.designs.values():
         for s in spec.scheduling:
+            if not plant.numeric(s.map).free_symbols <= set(y_syms):
+                continue    # a map of the control inputs (li2) does not bound y by itself
             fun = sp.lambdify(y_syms, plant.numeric(s.map), modules="numpy")
             checks.append((fun, s.lower, s.upper))
 

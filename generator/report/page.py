@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..files import atomic_output
+from ..lpv.embedding import automatic_scheduling
 from ..model.expressions import expression_to_text
 from ..model.plant import Plant
 from .figures import bode_figure, poles_figure, sensitivity_figure
@@ -95,9 +96,10 @@ def model_context(name: str, plant: Plant | str) -> dict:
         "weights": [{"name": f"{w}[{i}]", "tf": _tf_text(tf)}
                     for w in ("W1", "W2", "W3") for i, tf in enumerate(getattr(plant.wiring, w))],
         "wiring": plant.wiring.kind,
-        "scheduling": [{"design": d, "name": s.name, "map": expression_to_text(s.map),
-                        "lower": f"{s.lower:g}", "upper": f"{s.upper:g}"}
-                       for d, spec in plant.designs.items() for s in spec.scheduling],
+        "scheduling": [{"design": d + (" (auto)" if spec.auto else ""), "name": s.name,
+                        "map": expression_to_text(s.map), "lower": f"{s.lower:g}", "upper": f"{s.upper:g}"}
+                       for d, spec in plant.designs.items()
+                       for s in (automatic_scheduling(plant, d).variables if spec.auto else spec.scheduling)],
     }
 
 
