@@ -38,6 +38,10 @@ CHECK_SAMPLES = 4000
 RANGE_MARGIN = 0.05
 #: the embedding check's bound on the relative deviation of every entry
 CHECK_TOL = 1e-9
+#: the most variables a chosen scheduling may have for a synthesis: the LMIs are imposed on
+#: at least 2^n points of P and the verification evaluates 11^n (4: 14641 points, minutes; 5:
+#: 161051, hours); more is refused before any synthesis, with the count and why it is minimal
+MAX_AUTO_VARIABLES = 4
 #: an entry is in the span of the chosen ones when its least-squares residual is below this
 #: fraction of its own size on the samples
 SPAN_TOL = 1e-9
@@ -84,6 +88,19 @@ class AutoScheduling:
         for v in self.variables:
             lines.append(f"  {v.name} = {expression_to_text(v.map)}  in [{v.lower:.6g}, {v.upper:.6g}]")
         return "\n".join(lines)
+
+
+def too_many_variables(plant: Plant, choice: AutoScheduling) -> str | None:
+    """Why `choice` cannot be synthesized (None: it can): more than MAX_AUTO_VARIABLES."""
+    n = len(choice.variables)
+    if n <= MAX_AUTO_VARIABLES:
+        return None
+    return (f"{plant.source}: design '{choice.design}': automatic scheduling needs {n} scheduling "
+            f"variables ({', '.join(v.name for v in choice.variables)}): the non-constant entries "
+            f"of the embedding span {n} functions on the region besides the constant, so no exact "
+            f"affine embedding has fewer; the LMI and verification grids grow as 2^{n} and 11^{n} "
+            f"points, beyond the {MAX_AUTO_VARIABLES} variables synthesized here: make fewer terms "
+            f"of the equations depend on the states and inputs")
 
 
 def _measured_substitution(plant: Plant) -> dict:

@@ -25,7 +25,7 @@ from ..errors import EmbeddingError, ModelError
 from ..model.loader import field_error
 from ..model.plant import DesignSpec, Plant
 from .affine import Affine
-from .autoschedule import AutoScheduling, check_on_region, choose_scheduling
+from .autoschedule import AutoScheduling, check_on_region, choose_scheduling, too_many_variables
 from .incremental import incremental_form
 
 #: box of the random samples of every state and input (the identities hold everywhere;
@@ -136,6 +136,9 @@ def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSp
     if spec.auto and spec.chosen is None:
         # `scheduling = "auto"`: chosen once per model and design, then passed on in the spec
         choice = automatic_scheduling(plant, resolved)
+        problem = too_many_variables(plant, choice)
+        if problem:
+            raise EmbeddingError(problem)
         spec = replace(spec, scheduling=choice.variables, chosen=choice)
     return resolved, spec
 

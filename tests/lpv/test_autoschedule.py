@@ -2,6 +2,7 @@
 range P over the operating region, the embedding check; user scheduling still wins; scheduling
 maps on control inputs accepted where the controller computes them without a loop."""
 
+import dataclasses
 import tomllib
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 import sympy as sp
 from testkit import EXAMPLES
 
+from generator.designs import design_of
 from generator.errors import EmbeddingError, ModelError
 from generator.lpv.autoschedule import CHECK_TOL, RANGE_MARGIN
 from generator.lpv.embedding import automatic_scheduling, embed, resolve_design
@@ -97,7 +99,11 @@ def test_two_link_arm_choice_reproduces_the_jacobian():
     assert 1 <= len(choice.variables) <= 8
     assert all(v.map.free_symbols <= allowed for v in choice.variables)
     assert any(v.map.free_symbols & set(plant.u) for v in choice.variables)   # on the torques
-    design, spec = resolve_design(plant, "li2")
+    # 8 variables: refused for synthesis before any LMI, with the count (the rank is minimal)
+    with pytest.raises(EmbeddingError, match="needs 8 scheduling variables"):
+        resolve_design(plant, "li2")
+    design = design_of("li2")
+    spec = dataclasses.replace(plant.designs["li2"], scheduling=choice.variables, chosen=choice)
     lpv = embed(plant, design, spec)
     rng = np.random.default_rng(7)
     box = {n: (lo, hi) for n, lo, hi, _ in choice.region}
