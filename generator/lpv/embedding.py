@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import sympy as sp
 
-from ..designs import Design, design_of
+from ..designs import Design, design_of, input_scheduling_refusal
 from ..errors import EmbeddingError, ModelError
 from ..model.loader import field_error
 from ..model.plant import DesignSpec, Plant
@@ -137,6 +137,14 @@ def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSp
         # `scheduling = "auto"`: chosen once per model and design, then passed on in the spec
         choice = automatic_scheduling(plant, resolved)
         problem = too_many_variables(plant, choice)
+        on_inputs = sorted({s.name for v in choice.variables for s in v.map.free_symbols
+                            if s in plant.u})
+        refusal = input_scheduling_refusal(resolved)
+        if on_inputs and refusal and not problem:
+            # the same rule as for a declared map (designs.input_scheduling_refusal)
+            problem = (f"{plant.source}: design '{resolved.name}': its embedding depends on the "
+                       f"control input {on_inputs[0]}, so automatic scheduling would schedule on "
+                       f"it: {refusal}")
         if problem:
             raise EmbeddingError(problem)
         spec = replace(spec, scheduling=choice.variables, chosen=choice)

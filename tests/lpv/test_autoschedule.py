@@ -89,6 +89,18 @@ def test_input_maps_only_where_no_algebraic_loop(design, accepted):
             model_from_dict(data)
 
 
+def test_auto_refuses_input_scheduling_for_l2_and_li2x():
+    """The Jacobian depends on u: li2 gets a map of u, li2x is refused with the reason."""
+    data = _duffing(li2={"scheduling": "auto"}, li2x={"scheduling": "auto"})
+    data["states"]["x2"]["derivative"] = "(-k1*x1 - k2*x1**3 - d*x2 + u + 0.2*x1*u)/m"
+    data["inputs"]["u"]["range"] = [-3.0, 3.0]
+    plant = model_from_dict(data)
+    _, spec = resolve_design(plant, "li2")
+    assert any(plant.symbol("u") in s.map.free_symbols for s in spec.scheduling)
+    with pytest.raises(EmbeddingError, match="depends on the control input u.*integrates"):
+        resolve_design(plant, "li2x")
+
+
 def test_two_link_arm_choice_reproduces_the_jacobian():
     """The arm's Jacobian (q2, both velocities, both torques): a basis of its nonlinear entries,
     every one a map of outputs and inputs; dense samples of the region reproduce every
