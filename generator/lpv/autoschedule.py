@@ -9,7 +9,7 @@ simplest entries first, each stripped of its additive constant and numeric facto
 embedding is affine in few variables, and each variable is one entry (up to scale) where it can.
 
 P is the box of the variables' values on dense samples of the operating region (a grid of every
-axis plus random points and every corner), widened by `RANGE_MARGIN` of its width on each side:
+axis, which holds every corner, plus random points), widened by `RANGE_MARGIN` of its width on each side:
 a certificate by sampling, not interval arithmetic; the controller clips rho to P, so a value
 beyond P is a stated, counted event of the run, never a silent one. The embedding check
 evaluates the embedding at psi of `CHECK_SAMPLES` fresh samples of the region and compares it
@@ -69,7 +69,7 @@ class AutoScheduling:
             "variables": [{"name": v.name, "map": expression_to_text(v.map),
                            "range": [v.lower, v.upper]} for v in self.variables],
             "region": [{"name": n, "range": [lo, hi], "from": src} for n, lo, hi, src in self.region],
-            "range_method": (f"dense sampling ({self.samples} points: grid, random, corners) "
+            "range_method": (f"dense sampling ({self.samples} points: a grid with the corners, random) "
                              f"widened by {RANGE_MARGIN:g} of the width on each side"),
             "sampled_lower": list(self.sampled_lower), "sampled_upper": list(self.sampled_upper),
             "entries": [{"entry": k, "expression": e} for k, e in self.entries],
@@ -152,12 +152,11 @@ def _region_samples(box, n_random: int, seed: int, grid: bool) -> np.ndarray:
     hi = np.array([b[2] for b in box])
     rng = np.random.default_rng(seed)
     parts = [rng.uniform(lo, hi, size=(n_random, len(box)))]
-    if grid:
+    if grid and 2 ** len(box) <= GRID_MAX:
+        # the grid's axes include their ends, so the grid holds every corner of the box
         per_axis = max(2, min(GRID_PER_AXIS, int(GRID_MAX ** (1.0 / len(box)))))
         axes = [np.linspace(a, b, per_axis) for a, b in zip(lo, hi)]
         parts.append(np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(box), -1).T)
-        if 2 ** len(box) <= GRID_MAX:
-            parts.append(np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(len(box), -1).T)
     return np.vstack(parts)
 
 
@@ -176,6 +175,18 @@ def _normalized(expr: sp.Expr) -> sp.Expr:
     return rest if coeff != 0 else expr
 
 
+_PAPER_NAMES = {"Abar": "A", "Bbar2": "B2", "Cbar2": "C2"}
+
+
+def _entries(plant: Plant, design: Design) -> list[tuple[str, sp.Expr]]:
+    """(key 'A[i,j]', expression) of every entry of the design's embedding: the Jacobians
+    (incremental) or the exact factorization (primal)."""
+    inc = incremental_form(plant)
+    if design.embedding == "primal":
+        return _primal_entries(plant, inc)
+    return [(f"{_PAPER_NAMES[n]}[{i},{j}]", sp.sympify(e)) for n, i, j, e in inc.entries()]
+
+
 def _primal_entries(plant: Plant, inc) -> list[tuple[str, sp.Expr]]:
     """The exact factorization's entries int_0^1 J(l x, l u) dl in closed form: only where the
     integrand is a polynomial in l (sympy integrates it exactly); EmbeddingError otherwise."""
@@ -183,7 +194,7 @@ def _primal_entries(plant: Plant, inc) -> list[tuple[str, sp.Expr]]:
     scale = {s: lam * s for s in plant.x + plant.u}
     out = []
     for name, i, j, expr in inc.entries():
-        key = f"{ {'Abar': 'A', 'Bbar2': 'B2', 'Cbar2': 'C2'}[name]}[{i},{j}]"
+        key = f"{_PAPER_NAMES[name]}[{i},{j}]"
         integrand = sp.expand(sp.sympify(expr).subs(scale))
         if not integrand.is_polynomial(lam):
             raise EmbeddingError(
@@ -213,12 +224,7 @@ def choose_scheduling(plant: Plant, design: Design) -> AutoScheduling:
 
     Raises ModelError when a range of the region is missing, EmbeddingError when an entry
     depends on a state no output measures (or, for the primal embedding, is not polynomial)."""
-    inc = incremental_form(plant)
-    if design.embedding == "primal":
-        entries = _primal_entries(plant, inc)
-    else:
-        entries = [(f"{ {'Abar': 'A', 'Bbar2': 'B2', 'Cbar2': 'C2'}[n]}[{i},{j}]", sp.sympify(e))
-                   for n, i, j, e in inc.entries()]
+    entries = _entries(plant, design)
     nonconst = [(k, e) for k, e in entries if e.free_symbols]
     measured = _measured_substitution(plant)
     unmeasured = sorted({s.name for _, e in nonconst for s in e.free_symbols
@@ -270,11 +276,8 @@ def check_on_region(plant: Plant, choice: AutoScheduling, lpv) -> AutoScheduling
     """`choice` with its embedding check: the LPV model `lpv` at psi of fresh samples of the
     region against the embedding's entries there, relative to each entry's largest magnitude;
     EmbeddingError naming the entry beyond CHECK_TOL."""
-    inc = incremental_form(plant)
     design = lpv.design
-    entries = (_primal_entries(plant, inc) if design.embedding == "primal" else
-               [(f"{ {'Abar': 'A', 'Bbar2': 'B2', 'Cbar2': 'C2'}[n]}[{i},{j}]", sp.sympify(e))
-                for n, i, j, e in inc.entries()])
+    entries = _entries(plant, design)
     by_name = {s.name: s for s in plant.x + plant.u}
     box = [(by_name[n], lo, hi) for n, lo, hi, _ in choice.region]
     syms = [b[0] for b in box]
