@@ -106,11 +106,15 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
     """The C of the kernel for this plant and the controller's scheduling maps."""
     x, u = list(plant.x), list(plant.u)
     nx, nu, ny = len(x), len(u), len(plant.outputs)
-    inputs = {v.name for v in plant.inputs}
-    if any(inputs & {str(s) for s in sp.sympify(m).free_symbols} for m in controller.incremental.scheduling_maps):
-        # the kernel's loop forms rho before u; the Python loop forms u first (reference.py)
-        raise BuildError("the scheduling map uses a control input: the Python reference loop runs")
-    ysyms, maps = scheduling_maps_in_outputs(plant, controller)
+    ysyms, maps = scheduling_maps_in_outputs(plant, controller, with_inputs=True)
+    usyms = ysyms[ny:]
+    # li2 scheduled on its own u: the kernel forms u = x^_k + Dk e, then rho (scheduling_u)
+    psi_on_u = any(set(usyms) & m.free_symbols for m in maps)
+    if psi_on_u and not controller.primal_form:
+        raise BuildError("a scheduling map of the control inputs needs the li2 (primal) realization")
+    psi_names = {s: f"y_[{i}]" for i, s in enumerate(ysyms[:ny])}
+    if psi_on_u:
+        psi_names |= {s: f"uc_[{i}]" for i, s in enumerate(usyms)}
     f = plant.f
     h2 = plant.h2
     xu_names = {s: f"x_[{i}]" for i, s in enumerate(x)} | {s: f"u_[{i}]" for i, s in enumerate(u)}
@@ -126,8 +130,8 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
             [f"fx_[{i}]" for i in range(nx * nx)] + [f"fu_[{i}]" for i in range(nx * nu)], xu_names),
         "h_code": _assignments(list(h2), [f"y_[{i}]" for i in range(ny)], x_names),
         "hx_code": _assignments(list(hx), [f"hx_[{i}]" for i in range(ny * nx)], x_names),
-        "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))],
-                                 {s: f"y_[{i}]" for i, s in enumerate(ysyms)}),
+        "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))], psi_names),
+        "psi_on_u": psi_on_u,
         "limits": _limits_context(plant, controller),
         "injection": _injection_context(plant, controller),
     }
