@@ -191,6 +191,13 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     design, declaration = resolve_design(plant, design)
     if sampled:
         h = check_sampled(design, step_size, overrides)
+        on_inputs = sorted({s.name for v in declaration.scheduling for s in v.map.free_symbols
+                            if s in plant.u})
+        if on_inputs:
+            # its difference-equation core schedules on y only; refused before the synthesis
+            raise SampledOptionError("sampled", f"{plant.source}: design {design.name}'s scheduling "
+                                     f"uses the control input {on_inputs[0]}: a --sampled controller "
+                                     f"schedules on measured outputs only")
         return _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
     options = preset_options(preset, **overrides)
     if design.structure == "injection":

@@ -10,6 +10,7 @@ import pytest
 import sympy as sp
 from testkit import EXAMPLES
 
+from generator.errors import SampledOptionError
 from generator.fmu.build import build_fmu
 from generator.fmu.controller_sources import generate_controller_sources
 from generator.model import model_from_dict
@@ -51,3 +52,9 @@ def test_fmu_schedules_on_the_u_it_outputs(tmp_path):
         expected = np.broadcast_to(fun(res["y"], res["u"]), res["u"].shape)
         # the FMU's raw rho at each output point is psi(y, u) of that point's y and u
         assert np.max(np.abs(res[name] - expected)) <= 1e-12 * (1.0 + np.max(np.abs(expected)))
+
+
+def test_sampled_controller_refuses_a_map_of_u_before_synthesis():
+    """The --sampled core schedules on y only: refused before any LMI work, naming the input."""
+    with pytest.raises(SampledOptionError, match="uses the control input u"):
+        design_controller(_plant(), "li2", "default", sampled=True, step_size=1e-3)
