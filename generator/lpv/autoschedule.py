@@ -26,6 +26,7 @@ import sympy as sp
 
 from ..designs import Design
 from ..errors import EmbeddingError, ModelError
+from ..model.expressions import expression_to_text
 from ..model.plant import DesignSpec, Plant, SchedulingVariable
 from .incremental import incremental_form
 
@@ -64,7 +65,6 @@ class AutoScheduling:
 
     def to_dict(self) -> dict:
         """The JSON record (the controller JSON's `auto_scheduling`)."""
-        from ..model.expressions import expression_to_text
         return {
             "variables": [{"name": v.name, "map": expression_to_text(v.map),
                            "range": [v.lower, v.upper]} for v in self.variables],
@@ -80,7 +80,6 @@ class AutoScheduling:
 
     def summary(self) -> str:
         """One line per variable, for the CLI."""
-        from ..model.expressions import expression_to_text
         lines = [f"design {self.design}: scheduling chosen automatically ({len(self.variables)} "
                  f"variable{'s' if len(self.variables) != 1 else ''}, embedding reproduced to "
                  f"{self.max_relative_deviation:.1e} relative on {self.check_samples} samples "
