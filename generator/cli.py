@@ -246,6 +246,8 @@ def format_analysis(analysis) -> str:
         lines.append(f"  depends on: {'; '.join(classes) if classes else 'nothing (a linear plant)'}")
         for e in d.entries:
             lines.append(f"    {e.key} = {e.expression}  [{', '.join(e.variables)}]")
+        if getattr(d, "auto", None) is not None:     # scheduling = "auto": the tool's choice
+            lines.extend("  " + line for line in d.auto.summary().splitlines())
         if d.operating_point is not None:
             op = d.operating_point
             lines.append(f"  operating point ({'declared' if op.declared else 'computed'}): "

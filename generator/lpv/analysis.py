@@ -24,15 +24,17 @@ choice of the scheduling needs); `analyze_plant(plant)` returns the whole `Plant
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
 
-from ..designs import Design, design_of
-from ..errors import PlantAnalysisError
+from ..designs import Design, design_of, input_scheduling_refusal
+from ..errors import LpvFmuError, PlantAnalysisError
 from ..model.expressions import expression_to_text
 from ..model.plant import DesignSpec, Plant
+from .autoschedule import AutoScheduling, too_many_variables
 from .embedding import (
     EQUILIBRIUM_TOL,
     FIT_SAMPLES,
@@ -42,6 +44,7 @@ from .embedding import (
     _gauss_legendre_factor,
     _lambdify,
     _samples,
+    automatic_scheduling,
     operating_shift,
 )
 
@@ -118,6 +121,7 @@ class DesignAnalysis:
     entries: tuple[EntryDependency, ...]
     reasons: tuple[Reason, ...]
     operating_point: OperatingPoint | None = None     # primal form only
+    auto: AutoScheduling | None = None                # `scheduling = "auto"`: the tool's choice
 
     @property
     def applies(self) -> bool:
@@ -131,7 +135,8 @@ class DesignAnalysis:
                 "reasons": [{"problem": r.problem, "fix": r.fix, "field": r.field}
                             for r in self.reasons],
                 **({"operating_point": self.operating_point.to_dict()}
-                   if self.operating_point is not None else {})}
+                   if self.operating_point is not None else {}),
+                **({"auto_scheduling": self.auto.to_dict()} if self.auto is not None else {})}
 
 
 @dataclass(frozen=True)
@@ -374,7 +379,9 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
 
 
 def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDependency, ...],
-                        deps: Dependencies) -> list[Reason]:
+                        deps: Dependencies, scheduled_inputs: frozenset = frozenset()) -> list[Reason]:
+    """The unmeasured states and the control inputs the entries depend on; an input a map of
+    the design's scheduling reads (li2: designs.input_scheduling_refusal) is no reason."""
     reasons = []
     for state in deps.unmeasured:
         keys = ", ".join(e.key for e in entries if state in e.variables)
@@ -386,14 +393,22 @@ def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDepend
             f"\"{state}\"`{unit_line} and `tracked = false` (measured and fed back, not "
             f"tracked), then schedule on it", f"states.{state}"))
     for name in deps.inputs:
+        if name in scheduled_inputs:
+            continue
         keys = ", ".join(e.key for e in entries if name in e.variables)
+        actuator = (f"model the actuator as a state: `[states.{name}] derivative = \"({name}_cmd - "
+                    f"{name})/tau\"` with a new `[inputs.{name}_cmd]` and a `tau` parameter, and "
+                    f"measure it with `[outputs.{name}_m]`, `expression = \"{name}\"`, "
+                    f"`tracked = false`")
+        if input_scheduling_refusal(design) is None:
+            # li2 computes rho from its own u (docs/guarantees.md, scheduling on control inputs)
+            actuator = (f"schedule on it: a map of {name} (the controller computes it from its "
+                        f"own output), or `scheduling = \"auto\"` with the operating region's "
+                        f"`range` fields; or {actuator}")
         reasons.append(Reason(
             f"control input {name} enters nonlinearly: the {design.name} embedding's {keys} "
             f"depends on it, and a scheduling map of the outputs cannot follow it",
-            f"model the actuator as a state: `[states.{name}] derivative = \"({name}_cmd - "
-            f"{name})/tau\"` with a new `[inputs.{name}_cmd]` and a `tau` parameter, and measure "
-            f"it with `[outputs.{name}_m]`, `expression = \"{name}\"`, `tracked = false`",
-            f"inputs.{name}"))
+            actuator, f"inputs.{name}"))
     return reasons
 
 
@@ -407,14 +422,30 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     # the entries shown in the model's own coordinates; the fit in those of the embedding
     deps, entries = _classify(plant, _entries(plant, {}))
     raw = _entries(plant, operating_shift(plant) if form == "primal" else {})
-    dep_reasons = _dependency_reasons(plant, design, entries, deps)
+    auto = None
+    if spec.auto:
+        # `scheduling = "auto"`: the tool's choice is the scheduling analysed (or why none is)
+        problem = None
+        try:
+            auto = automatic_scheduling(plant, design)
+            problem = too_many_variables(plant, auto)
+        except LpvFmuError as exc:
+            problem = str(exc)
+        if problem:
+            return DesignAnalysis(design, form, deps, entries, (Reason(
+                problem, "give the fields it names, or declare the design's scheduling",
+                f"designs.{design.name}.scheduling"),), op, auto)
+        spec = dataclasses.replace(spec, scheduling=auto.variables, chosen=auto)
+    scheduled = frozenset(s.name for v in spec.scheduling for s in v.map.free_symbols
+                          if s in plant.u) if input_scheduling_refusal(design) is None else frozenset()
+    dep_reasons = _dependency_reasons(plant, design, entries, deps, scheduled)
     reasons += dep_reasons
-    blocked = set(deps.unmeasured) | set(deps.inputs)
+    blocked = set(deps.unmeasured) | (set(deps.inputs) - scheduled)
     measurable = [e for e in raw if not {s.name for s in sp.sympify(e[3]).free_symbols} & blocked]
     if finite:
         reasons += _reproduction_reasons(plant, design, spec, measurable,
                                          _measuring_outputs(plant))
-    return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
+    return DesignAnalysis(design, form, deps, entries, tuple(reasons), op, auto)
 
 
 def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:

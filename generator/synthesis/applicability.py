@@ -20,7 +20,10 @@ def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]
     if design.structure != "injection":
         return ()
     try:
-        integrable_channels(plant, design, plant.designs[design.name])
+        spec = plant.designs[design.name]
+        if spec.auto and analysis.auto is not None:    # the tool's choice is what is synthesized
+            spec = replace(spec, scheduling=analysis.auto.variables)
+        integrable_channels(plant, design, spec)
     except ModelError as exc:
         return (Reason(exc.detail.removeprefix("li2x: "),
                        f"schedule each variable of design '{design.name}' on one output or one "

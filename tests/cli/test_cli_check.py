@@ -87,6 +87,14 @@ def test_synthesize_refuses_with_every_reason_in_one_line(capsys, tmp_path):
 
 def test_check_of_every_example_passes(capsys):
     for model in sorted(EXAMPLES.glob("*.toml")):
+        if model.name == "two_link_arm.toml":
+            # the automatic scheduling's minimal 8 variables: refused, with the count
+            # (examples/README.md); it shows the choice before the reason
+            assert main(["check", str(model)]) == 2
+            out = capsys.readouterr().out
+            assert "scheduling chosen automatically (8 variables" in out
+            assert "needs 8 scheduling variables" in out
+            continue
         assert main(["check", str(model)]) == 0, capsys.readouterr()
         tomllib.loads(model.read_text())
 

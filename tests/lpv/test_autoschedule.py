@@ -131,3 +131,22 @@ def test_two_link_arm_choice_reproduces_the_jacobian():
         for model, target in ((lpv.A(rho), jac(*z)), (lpv.B2(rho), jac_u(*z))):
             target = np.asarray(target, float)
             assert np.max(np.abs(model - target)) <= 1e-9 * np.max(np.abs(target))
+
+
+def test_analysis_accepts_li2_scheduled_on_u_and_shows_the_automatic_choice():
+    """lpvfmu check's analysis: an li2 map of u answers the input's dependence (no reason);
+    a map of y only still lists it, with the fix naming the map of u; auto shows the choice."""
+    from generator.synthesis.applicability import analyze_plant
+    data = _duffing(li2={"scheduling": {"rho1": {"map": "y", "range": [-1, 1]},
+                                        "rho2": {"map": "0.2*u - 15*y**2", "range": [-16, 2]}}})
+    data["states"]["x2"]["derivative"] = "(-k1*x1 - k2*x1**3 - d*x2 + u + 0.2*x1*u)/m"
+    assert analyze_plant(model_from_dict(data)).applies
+    data["designs"]["li2"]["scheduling"] = {"rho": {"map": "y**2", "range": [0, 2]}}
+    (reason,) = [r for r in analyze_plant(model_from_dict(data)).of("li2").reasons
+                 if "control input u" in r.problem]
+    assert "a map of u" in reason.fix
+    data["designs"]["li2"] = {"scheduling": "auto"}
+    data["inputs"]["u"]["range"] = [-3.0, 3.0]
+    d = analyze_plant(model_from_dict(data)).of("li2")
+    assert d.applies and d.auto is not None and len(d.auto.variables) == 2
+    assert d.to_dict()["auto_scheduling"]["embedding_check"]["passed"]
