@@ -310,7 +310,8 @@ BAD = {
                          "scheduling map uses 'x2', which is not a measured output"),
     "map uses a measured state": (_scheduling(map="x1**2"), "designs.l2.scheduling.rho.map",
                                   "not a measured output (the controller can only compute maps "
-                                  "of measured outputs and parameters): output 'y' reads it, "
+                                  "of measured outputs, its own control inputs and parameters): "
+                                  "output 'y' reads it, "
                                   "write the map in 'y'"),
     "map uses an input": (_scheduling(map="y + u"), "designs.l2.scheduling.rho.map",
                           "scheduling map uses 'u', which is not a measured output"),
