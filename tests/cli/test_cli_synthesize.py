@@ -125,7 +125,8 @@ BAD_MODELS = {
                               "W2 = { num = [1.0, 10.0, 800.0], den = [1.0, 8.0e4] }"),
                         r"improper weight: numerator degree 2 > denominator degree 1"),
     "unschedulable Jacobian": (_edit("- d*x2 + u", "- d*x2 - x2**3 + u"),
-                               r"entry A\[1,1\] .*not reproduced"),
+                               r"x2 is not measured, but the l2 embedding's A\[1,1\] depends on it: "
+                               r"declare an output that reads it"),
     "infeasible": (_edit('[inputs.u]', '[states.x3]\nderivative = "x3"\n\n[inputs.u]'),
                    r"not stabilizable at rho = \[0\]: its mode at s = 1 \(mostly state 'x3'\)"),
 }
