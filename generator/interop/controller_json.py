@@ -93,6 +93,7 @@ def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) ->
         "realization": {"form": "injection", "formula": INJECTION_FORMULA},
         "verification": verification.to_json() if verification else None,
         "samples": samples,
+        **auto_scheduling_json(gp),
     }
 
 
@@ -271,7 +272,15 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "samples": samples,
         **({"actuator_limits": {name: lim.to_dict() for name, lim in plant.input_limits.items()}}
            if plant.input_limits else {}),
+        **auto_scheduling_json(gp),
     }
+
+
+def auto_scheduling_json(gp: GeneralizedPlant) -> dict:
+    """`auto_scheduling` (the variables, P, the region and the embedding check) for a design
+    whose scheduling the tool chose (`scheduling = "auto"`); nothing otherwise."""
+    auto = getattr(gp.lpv, "auto", None)
+    return {"auto_scheduling": auto.to_dict()} if auto is not None else {}
 
 
 def actuator_limits_from_json(data: dict, source: str = "<json>") -> dict[str, ActuatorLimits]:
@@ -334,7 +343,8 @@ def controller_from_json(data: dict, source: str = "<json>") -> tuple[Incrementa
         dec, sch = data["decision"], data["scheduling"]
         n = len(dec["X"][0])
         nu, ny = len(data["outputs"]), len(data["inputs"])
-        allowed = {name: Plant.symbol(name) for name in data["inputs"]}
+        # the maps read the measured outputs and (li2 scheduled on u) the controller's outputs
+        allowed = {name: Plant.symbol(name) for name in (*data["inputs"], *data["outputs"])}
         maps = tuple(parse_expression(m, allowed, source=source, field=f"scheduling.maps[{i}]")
                      for i, m in enumerate(sch["maps"]))
         decision = Decision(X=_affine(dec["X"], (n, n)), Y=_affine(dec["Y"], (n, n)),

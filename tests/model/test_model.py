@@ -244,8 +244,9 @@ BAD = {
     "missing den": (_set(("generalized_plant", "W2"), {"num": [1.0]}), "generalized_plant.W2.den",
                     "missing required field"),
     "missing designs": (_delete("designs"), "designs", "missing required field"),
-    "missing scheduling": (_delete("designs", "li2", "scheduling"), "designs.li2.scheduling",
-                           "missing required field"),
+    # a design without scheduling is `scheduling = "auto"` (tests/lpv/test_autoschedule.py)
+    "scheduling neither table nor auto": (_set(("designs", "li2", "scheduling"), "automatic"),
+                                          "designs.li2.scheduling", 'or "auto", got \'automatic\''),
     "missing range": (_set(("designs", "l2", "scheduling", "rho"), {"map": "y"}),
                       "designs.l2.scheduling.rho.range", "missing required field"),
     # wrong types
@@ -309,7 +310,8 @@ BAD = {
                          "scheduling map uses 'x2', which is not a measured output"),
     "map uses a measured state": (_scheduling(map="x1**2"), "designs.l2.scheduling.rho.map",
                                   "not a measured output (the controller can only compute maps "
-                                  "of measured outputs and parameters): output 'y' reads it, "
+                                  "of measured outputs, its own control inputs and parameters): "
+                                  "output 'y' reads it, "
                                   "write the map in 'y'"),
     "map uses an input": (_scheduling(map="y + u"), "designs.l2.scheduling.rho.map",
                           "scheduling map uses 'u', which is not a measured output"),
