@@ -545,8 +545,8 @@ def _message(exc: LpvFmuError) -> str:
 
 def main(argv=None) -> int:
     warnings.formatwarning = _one_line_warning
-    parser = build_parser()
     try:
+        parser = build_parser()
         args = parser.parse_args(argv)
         _check_options(args)
         with warnings.catch_warnings():
@@ -559,9 +559,12 @@ def main(argv=None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lpvfmu: error: {_one_line(where + (exc.strerror or str(exc)))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("lpvfmu: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Ctrl-C, or SIGTERM raised as its subclass with exit_code 143 (__main__ installs the
+        # handlers: generator/cores.py)
+        code = getattr(exc, "exit_code", 130)
+        print("lpvfmu: terminated" if code == 143 else "lpvfmu: interrupted", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":
