@@ -74,12 +74,15 @@ class SimulationError(LpvFmuError):
 class IncompleteSimulation(SimulationError):
     """The run stopped early (an FMU error mid-run); `partial` holds what was recorded
     (a `generator.sim.results.CoSimResult`); `crash_signal`: the signal number when the FMU
-    crashed inside the compiled engine (interop/engine_c.py), else None."""
+    crashed inside the compiled engine (interop/engine_c.py), else None; `timed_out`: the run
+    was stopped by the watchdog (its wall-clock limit)."""
 
-    def __init__(self, message: str, partial, crash_signal: int | None = None):
+    def __init__(self, message: str, partial, crash_signal: int | None = None,
+                 timed_out: bool = False):
         super().__init__(message)
         self.partial = partial
         self.crash_signal = crash_signal
+        self.timed_out = timed_out
 
 
 class UsageError(LpvFmuError):
@@ -139,3 +142,19 @@ class SampledOptionError(OptionError, SynthesisError):
 
 class ReportError(LpvFmuError):
     """A folder `lpvfmu report` cannot build a page from (nothing of ours in it, a damaged file)."""
+
+
+class ReportFieldError(ReportError):
+    """A field of a file `lpvfmu report` reads fails its schema (report/validate.py): `field`
+    (a path like 'samples[3].rho[0]') and `problem`; the file is named where it is caught."""
+
+    def __init__(self, field: str, problem: str):
+        super().__init__(f"field '{field}': {problem}")
+        self.field, self.problem = field, problem
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C is (cores.install_interrupt_handlers): the
+    command stops with one line and exit status 143 (128 + SIGTERM)."""
+
+    exit_code = 143

@@ -8,14 +8,21 @@ controller JSON it measured. Everything is read here, once; the page is built fr
 
 from __future__ import annotations
 
-import csv
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..designs import DESIGN_NAMES, DESIGNS
 from ..errors import LpvFmuError, ReportError
 from ..model.plant import Plant
+from .validate import (
+    check_campaign,
+    check_controller,
+    check_experiment,
+    check_regular_file,
+    read_campaign_csv,
+)
 
 CONTROLLER_GLOB = "*_controller.json"
 CONTROLLER_FORMAT = 1
@@ -71,6 +78,7 @@ class ReportSources:
 
 
 def _read_json(path: Path) -> dict:
+    check_regular_file(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
@@ -87,11 +95,15 @@ def _read_json(path: Path) -> dict:
 def _controller(path: Path) -> ControllerRecord | None:
     """The controller JSON at `path`, or None if it is not one of ours (another *_controller.json)."""
     data = _read_json(path)
-    if data.get("format") != CONTROLLER_FORMAT or data.get("design") not in DESIGNS:
+    design = data.get("design")
+    if data.get("format") != CONTROLLER_FORMAT or not (isinstance(design, str) or "model" in data):
+        return None
+    if isinstance(design, str) and design not in DESIGNS:
         return None
     for field in ("model", "gamma", "scheduling", "samples", "inputs", "outputs"):
         if field not in data:
             raise ReportError(f"{path}: field '{field}' missing (not a controller JSON of lpvfmu)")
+    check_controller(data, path)
     return ControllerRecord(path, data)
 
 
@@ -101,19 +113,27 @@ def _is_campaign(summary: dict) -> bool:
 
 def _campaign_rows(folder: Path) -> list[dict]:
     path = folder / "campaign.csv"
-    if not path.is_file():
+    if not os.path.lexists(path):
         return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
+    return read_campaign_csv(path)
 
 
-def _load_model(source: str) -> Plant | str:
-    """The model a controller JSON names (its 'source'), or why it cannot be shown."""
-    from ..model.loader import BUILTIN_MODEL_NAME, builtin_model, load_model
+def _load_model(data: dict) -> Plant | str:
+    """The model of a controller JSON `data`: the file its 'source' names, else (the JSON holds
+    the file's name only, so the file is rarely found from another folder) the model written
+    into the JSON ('model_definition', without [experiment]); or why it cannot be shown."""
+    from ..model.loader import BUILTIN_MODEL_NAME, builtin_model, load_model, model_from_dict
 
+    source = str(data.get("source", ""))
     if source == f"<builtin:{BUILTIN_MODEL_NAME}>":
         return builtin_model()
+    definition = data.get("model_definition")
     if not Path(source).is_file():
+        if isinstance(definition, dict):
+            try:
+                return model_from_dict(definition, source=source)
+            except LpvFmuError as exc:
+                return str(exc)
         return f"the model file '{source}' named by the controller JSON is not there"
     try:
         return load_model(source)
@@ -131,9 +151,10 @@ def read_sources(folder: str | Path) -> ReportSources:
     summary_path = folder / "summary.json"
     campaign = None
     controller_paths = sorted(folder.glob(CONTROLLER_GLOB))
-    if summary_path.is_file():
+    if os.path.lexists(summary_path):
         summary = _read_json(summary_path)
         if _is_campaign(summary):
+            check_campaign(summary, summary_path)
             campaign = CampaignRecord(folder, summary, _campaign_rows(folder))
             named = (summary.get("fmus") or {}).get("controller_json")
             controller_paths = [Path(named)] if named and Path(named).is_file() else []
@@ -146,11 +167,13 @@ def read_sources(folder: str | Path) -> ReportSources:
     models: dict = {}
     for r in records:
         if r.model not in models:
-            models[r.model] = _load_model(str(r.data.get("source", "")))
+            models[r.model] = _load_model(r.data)
     experiment = None
     exp_summary = folder / "experiment" / "summary.json"
-    if campaign is None and exp_summary.is_file():
-        experiment = ExperimentRecord(exp_summary.parent, _read_json(exp_summary))
+    if campaign is None and os.path.lexists(exp_summary):
+        data = _read_json(exp_summary)
+        check_experiment(data, exp_summary)
+        experiment = ExperimentRecord(exp_summary.parent, data)
     return ReportSources(folder=folder, kind="campaign" if campaign else "generate",
                          controllers=tuple(records), models=models, experiment=experiment,
                          campaign=campaign)

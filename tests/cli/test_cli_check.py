@@ -43,6 +43,8 @@ def test_check_of_the_builtin_model(capsys):
     for design in ("l2", "li2", "li2x"):
         assert f"design {design} " in out
     assert out.count(": applies") == 3 and "depends on: measured outputs y" in out
+    # the primal design's entries are the Jacobian's, which its factorization integrates: said
+    assert out.count("(entries of the Jacobian; the l2 factorization integrates each") == 1
 
 
 def test_check_lists_every_reason_at_once(capsys, tmp_path, monkeypatch):
@@ -87,6 +89,14 @@ def test_synthesize_refuses_with_every_reason_in_one_line(capsys, tmp_path):
 
 def test_check_of_every_example_passes(capsys):
     for model in sorted(EXAMPLES.glob("*.toml")):
+        if model.name == "two_link_arm.toml":
+            # the automatic scheduling's minimal 8 variables: refused, with the count
+            # (examples/README.md); it shows the choice before the reason
+            assert main(["check", str(model)]) == 2
+            out = capsys.readouterr().out
+            assert "scheduling chosen automatically (8 variables" in out
+            assert "needs 8 scheduling variables" in out
+            continue
         assert main(["check", str(model)]) == 0, capsys.readouterr()
         tomllib.loads(model.read_text())
 
