@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -36,7 +37,10 @@ def _env() -> dict:
 
 
 def run_once(args: list[str], cwd: Path) -> tuple[float, float, int]:
-    """(wall s, CPU s of the process and its children, exit code) of one fresh process."""
+    """(wall s, CPU s of the process and its children, exit code) of one fresh process, into a
+    fresh --out folder (a campaign resumes from the task results of an old one)."""
+    if "--out" in args:
+        shutil.rmtree(args[args.index("--out") + 1], ignore_errors=True)
     before = os.times()
     t0 = time.perf_counter()
     proc = subprocess.run(args, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
@@ -51,6 +55,8 @@ def run_once(args: list[str], cwd: Path) -> tuple[float, float, int]:
 
 def import_cost(args: list[str], cwd: Path) -> float:
     """Seconds spent importing (the top-level entries of -X importtime), one run."""
+    if "--out" in args:
+        shutil.rmtree(args[args.index("--out") + 1], ignore_errors=True)
     proc = subprocess.run([args[0], "-X", "importtime", *args[1:]], cwd=cwd, env=_env(),
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     total_us = 0
