@@ -147,7 +147,7 @@ def _overrides(args) -> dict:
             "grid_points": args.grid_points, "coupling": args.coupling}
 
 
-_MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
+_MARK = {"pass": "pass", "fail": "FAIL", "info": "info", "warn": "warn"}
 
 
 def print_design(report, inc, file=None) -> None:

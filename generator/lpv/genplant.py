@@ -16,6 +16,7 @@ import scipy.linalg
 from ..designs import Design
 from ..errors import ModelError
 from ..model.plant import DesignSpec, Plant, TransferFunction
+from ..model.weights import crossover_frequency
 from .affine import Affine
 from .embedding import LPVModel, embed
 
@@ -40,6 +41,9 @@ class GeneralizedPlant:
     state_names: tuple[str, ...]
     w_names: tuple[str, ...]
     z_names: tuple[str, ...]
+    #: the highest frequency (rad/s) where a tracking weight W1 crosses 1: the closed-loop
+    #: bandwidth the weights ask for (None when no W1 crosses 1)
+    bandwidth: float | None = None
 
     @property
     def order(self) -> int:
@@ -165,4 +169,6 @@ def generalized_plant(plant: Plant, design: Design, declaration: DesignSpec,
                    + [f"x_W2_{i}" for i in range(n2)] + [f"x_W3_{i}" for i in range(n3)])
     w_names = tuple([f"r_{y}" for y in ynames] + [f"d_i_{u}" for u in unames])
     z_names = tuple([f"W1_e_{y}" for y in ynames] + [f"W2_{u}" for u in unames])
-    return GeneralizedPlant(design, lpv, **mats, state_names=states, w_names=w_names, z_names=z_names)
+    crossings = [w for w in map(crossover_frequency, plant.wiring.W1) if w is not None]
+    return GeneralizedPlant(design, lpv, **mats, state_names=states, w_names=w_names, z_names=z_names,
+                            bandwidth=max(crossings, default=None))

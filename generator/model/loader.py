@@ -51,6 +51,7 @@ from .plant import (
     Variable,
     Wiring,
 )
+from .weights import SPEC_KEYS, bandwidth_weights, makeweight, spec_problem
 
 BUILTIN_MODEL_NAME = "duffing"
 
@@ -90,7 +91,7 @@ _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
 _OUTPUT_KEYS = ("expression", "unit", "description")
 
 
-_GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
+_GENPLANT_KEYS = ("wiring", "bandwidth", "W1", "W2", "W3")
 
 
 _WEIGHT_KEYS = ("num", "den")
@@ -501,12 +502,25 @@ class _Loader:
             raise self.error("generalized_plant.wiring",
                              f"unknown wiring '{kind}' (supported: {', '.join(WIRINGS)})")
         weights = {}
+        derived = {}
+        if "bandwidth" in table:
+            # W1 and W2 from a target closed-loop bandwidth (model/weights.py); a W1 or W2
+            # written beside it wins: the bandwidth only fills what is left out
+            bandwidth = self.number(table["bandwidth"], "generalized_plant.bandwidth")
+            if not (math.isfinite(bandwidth) and bandwidth > 0):
+                raise self.error("generalized_plant.bandwidth", f"the target closed-loop "
+                                 f"bandwidth must be a frequency > 0 (rad/s), got {bandwidth:g}")
+            derived = dict(zip(("W1", "W2"), bandwidth_weights(bandwidth)))
         for key, count, per in (("W1", counts["outputs"], "measured output"),
                                 ("W2", counts["inputs"], "control input"),
                                 ("W3", counts["inputs"], "control input")):
             field = f"generalized_plant.{key}"
+            if key not in table and key in derived:
+                weights[key] = (derived[key],) * count
+                continue
             if key not in table and key != "W3":
-                raise self.error(field, "missing required field")
+                raise self.error(field, "missing required field (or give "
+                                        "generalized_plant.bandwidth to derive W1 and W2)")
             spec = table.get(key, 1.0)  # W3 defaults to 1: d_i is the physical disturbance
             if isinstance(spec, (list, tuple)):
                 if len(spec) != count:
@@ -523,6 +537,8 @@ class _Loader:
             num, den = [self.number(value, field)], [1.0]
         else:
             table = self.table(value, field)
+            if any(k in table for k in SPEC_KEYS):
+                return self.weight_spec(table, field)
             self.check_keys(table, _WEIGHT_KEYS, field)
             num, den = (self.coefficients(table.get(k), f"{field}.{k}") for k in _WEIGHT_KEYS)
         if den[0] == 0.0:
@@ -542,6 +558,29 @@ class _Loader:
                                                  f"the closed right half plane (weights must be "
                                                  f"stable)")
         return TransferFunction(tuple(num), tuple(den))
+
+    def weight_spec(self, table: Mapping, field: str) -> TransferFunction:
+        """A weight written as makeweight's specification (model/weights.py)."""
+        mixed = [k for k in _WEIGHT_KEYS if k in table]
+        if mixed:
+            raise self.error(f"{field}.{mixed[0]}", f"a weight is either num/den or a "
+                                                    f"specification ({', '.join(SPEC_KEYS[:3])}), "
+                                                    f"not both")
+        self.check_keys(table, SPEC_KEYS, field)
+        for key in SPEC_KEYS[:3]:
+            if key not in table:
+                raise self.error(f"{field}.{key}", f"missing required field (a weight by "
+                                                   f"specification gives {', '.join(SPEC_KEYS[:3])})")
+        dc, wc, hf = (self.number(table[k], f"{field}.{k}") for k in SPEC_KEYS[:3])
+        mag = self.number(table.get("crossover_gain", 1.0), f"{field}.crossover_gain")
+        order = table.get("order", 1)
+        if isinstance(order, bool) or not isinstance(order, numbers.Integral):
+            raise self.error(f"{field}.order", f"expected an integer, got {_describe(order)}")
+        problem = spec_problem(dc, wc, hf, mag, int(order))
+        if problem:
+            key = next((k for k in SPEC_KEYS if problem.startswith(k)), None)
+            raise self.error(f"{field}.{key}" if key else field, problem)
+        return makeweight(dc, wc, hf, mag, int(order))
 
     def coefficients(self, value, field: str) -> list[float]:
         if value is None:

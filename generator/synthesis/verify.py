@@ -40,11 +40,15 @@ GATEAUX_ODE_ATOL = 1e-12
 GATEAUX_SAFETY = 10.0         # global over local error: measured 4e-4..2e-3 x rtol x conditioning
 EXACT_GATEAUX_TOL = 1e-6      # li2x: the Gateaux derivative of K against dK (issue 17)
 LMI_REL_TOL = 1e-6            # li2x: the LMIs' largest eigenvalue on the fine grid, relative
+#: a controller pole faster than this multiple of the bandwidth W1 asks for is warned about: it
+#: comes from the weights, not from the loop's needs, and it sets the FMU's step (docs/weights.md)
+FAST_POLE_RATIO = 100.0
 
 
 @dataclass(frozen=True)
 class Check:
-    """One line of the verification: its name, what was measured, and 'pass', 'fail' or 'info'."""
+    """One line of the verification: its name, what was measured, and 'pass', 'fail', 'info' or
+    'warn' (a measured figure outside what is advisable; it does not fail the design)."""
 
     name: str
     measured: str
@@ -76,6 +80,7 @@ class Verification:
     sampled: SampledDataFigure | None = None    # the loop as the FMU runs it at step h (lifting.py)
     structure: str = "lpv"           # 'injection' for li2x (synthesis/injection.py)
     exact_gateaux_max_rel: float | None = None   # li2x: |dK response - Gateaux derivative of K|
+    bandwidth: float | None = None   # where W1 crosses 1 (rad/s; GeneralizedPlant.bandwidth)
 
     @property
     def passed(self) -> bool:
@@ -105,7 +110,7 @@ class Verification:
                      None if self.gateaux_max_rel is None else self.gateaux_max_rel <= self.gateaux_tol),
             Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
                   f"{_fmt(self.fastest_pole_rho)}", "info"),
-        ] + ([] if self.sampled is None else [
+        ] + self._pole_warning() + ([] if self.sampled is None else [
             Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
             Check("step size", self.sampled.advice_text(), "info")])
 
@@ -125,12 +130,25 @@ class Verification:
                      else self.exact_gateaux_max_rel <= EXACT_GATEAUX_TOL),
             Check("fastest controller pole", f"{self.fastest_pole:.4g} rad/s (A_k constant)",
                   "info"),
-        ] + ([] if self.sampled is None else [
+        ] + self._pole_warning() + ([] if self.sampled is None else [
             Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
             Check("step size", self.sampled.advice_text(), "info")])
 
+    def _pole_warning(self) -> list[Check]:
+        """A 'warn' line when the fastest controller pole is more than FAST_POLE_RATIO times the
+        bandwidth W1 asks for (nothing otherwise: the line above already gives the pole)."""
+        if not self.bandwidth or -self.fastest_pole <= FAST_POLE_RATIO * self.bandwidth:
+            return []
+        return [Check(f"controller pole within {FAST_POLE_RATIO:g}x the W1 crossover",
+                      f"fastest pole {self.fastest_pole:.4g} rad/s = "
+                      f"{-self.fastest_pole / self.bandwidth:.0f}x the {self.bandwidth:.3g} rad/s "
+                      f"where |W1| crosses 1: the weights (likely W2's roll-off) ask for it, and "
+                      f"the FMU's step must resolve it; weights for this plant: docs/weights.md",
+                      "warn")]
+
     def to_json(self) -> dict:
-        d = {k: v for k, v in self.__dict__.items() if k not in ("rows", "sampled")}
+        # the bandwidth reaches the file only through the warning's line, where it matters
+        d = {k: v for k, v in self.__dict__.items() if k not in ("rows", "sampled", "bandwidth")}
         d["sampled"] = None if self.sampled is None else self.sampled.to_json()
         d["passed"] = self.passed
         d["checks"] = [{"check": c.name, "measured": c.measured, "state": c.state}
@@ -306,7 +324,7 @@ def verify(gp: GeneralizedPlant, realized: RealizedController,
                         lmi_max_eig_rel=float(lmi_worst), lmi_max_eig_rho=list(map(float, lmi_rho)),
                         bk_max_rel=bk_worst, tf_max_rel=tf, gateaux_max_rel=gat, gateaux_tol=gat_tol,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, fastest_rho)),
-                        slowest_closed_loop_pole=slowest_cl, rows=rows,
+                        slowest_closed_loop_pole=slowest_cl, rows=rows, bandwidth=gp.bandwidth,
                         sampled=sampled_data_figure(
                             gp, realized, step_size, grid=grid, advice_grid=grid[::ADVICE_STRIDE],
                             advice_steps=ADVICE_STEPS if advice_steps is None else advice_steps))
@@ -364,6 +382,7 @@ def verify_injection(gp: GeneralizedPlant, realized: RealizedInjection,
                         bk_max_rel=0.0, tf_max_rel=None, gateaux_max_rel=None,
                         fastest_pole=fastest, fastest_pole_rho=list(map(float, grid[0])),
                         slowest_closed_loop_pole=slowest, rows=rows, structure="injection",
+                        bandwidth=gp.bandwidth,
                         exact_gateaux_max_rel=exact_gateaux_check(realized),
                         sampled=sampled_data_figure(
                             _MeasuringRY(gp), realized, step_size, grid=grid,
