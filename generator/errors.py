@@ -49,6 +49,17 @@ class InfeasibleError(SynthesisError):
     """The LMI problem is infeasible."""
 
 
+class SolverTroubleError(SynthesisError):
+    """The LMI solver reached no solution (numerical trouble, iteration limit): the problem's
+    conditioning, not a proof of infeasibility. `diagnosis` is the message without its remedies,
+    `outcome` a few words of what the solver did (synthesis/remedies.py composes both)."""
+
+    def __init__(self, message: str, diagnosis: str = "", outcome: str = ""):
+        super().__init__(message)
+        self.diagnosis = diagnosis or message
+        self.outcome = outcome or message
+
+
 class BuildError(LpvFmuError):
     """C compilation or FMU packaging failed."""
 

@@ -15,9 +15,10 @@ from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..model.plant import Plant
 from .injection import RealizedInjection, build_injection_controller, integrable_channels
-from .lmi import SynthesisResult, build_controller, synthesize
+from .lmi import SynthesisResult, build_controller
 from .options import DEFAULT_PRESET, default_grid_points, preset_options
 from .realization import IncrementalController, RealizedController, realize
+from .remedies import synthesize_with_remedies
 from .sampled import build_sampled_controller, verify_sampled, with_sampled_verification
 from .verify import Verification, verify
 
@@ -200,21 +201,34 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
                                  design, preset, check, t0, channels,
                                  DEFAULT_STEP_SIZE if step_size is None else step_size)
     gp = generalized_plant(plant, design, declaration)
+    h = DEFAULT_STEP_SIZE if step_size is None else step_size
+    timing = {}
+
+    def finish(result):
+        """The realized and (check=True) verified controller of a synthesis result; a remedy's
+        result is refused when its verification fails."""
+        inc = build_controller(gp, result, preset=preset,
+                               input_names=[o.name for o in plant.outputs],
+                               output_names=[v.name for v in plant.inputs])
+        if plant.input_limits:
+            inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
+        realized = realize(inc)
+        timing["t1"] = time.perf_counter()
+        ver = verify(gp, realized, h, advice_steps=advice_steps) if check else None
+        if ver is not None:
+            inc, realized = with_verification(inc, ver)
+        failed = [] if ver is None else [c.name for c in ver.checks() if c.state == "fail"]
+        return (inc, realized, ver), (f"its verification failed ({'; '.join(failed)})"
+                                      if failed else None)
+
     try:
-        result = synthesize(gp, options)
+        # remedies run only after a failure: a synthesis that succeeds is the one asked for
+        result, (inc, realized, ver), _ = synthesize_with_remedies(
+            gp, options, fixed=frozenset(k for k, v in overrides.items() if v is not None),
+            accept=finish)
     except SynthesisError as exc:
         raise type(exc)(f"{plant.source}: {exc}") from None
-    inc = build_controller(gp, result, preset=preset,
-                           input_names=[o.name for o in plant.outputs],
-                           output_names=[v.name for v in plant.inputs])
-    if plant.input_limits:
-        inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
-    realized = realize(inc)
-    t1 = time.perf_counter()
-    ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,
-                 advice_steps=advice_steps) if check else None
-    if ver is not None:
-        inc, realized = with_verification(inc, ver)
+    t1 = timing["t1"]
     t2 = time.perf_counter()
     return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
 

@@ -63,7 +63,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from ..errors import InfeasibleError, SynthesisError
+from ..errors import InfeasibleError, SolverTroubleError, SynthesisError
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
 from .options import MAX_LMI_BYTES, SynthesisOptions, default_grid_points
@@ -514,10 +514,11 @@ class _LmiProblem:
             fewer = max(2, (options.grid_points or default_grid_points(gp.n_rho)) // 2)
             hints.append(f"fewer grid points (--grid-points {fewer})")
         hints.append("weights with poles closer to the plant's time scales")
-        return SynthesisError(
-            f"design '{gp.design.name}': the LMI solver (clarabel) {what}: the problem is badly "
-            f"conditioned (the generalized plant's time scales span {slow:.2g} to {fast:.2g} "
-            f"rad/s, {self.layout.size} decision variables); try " + ", or ".join(hints))
+        diagnosis = (f"design '{gp.design.name}': the LMI solver (clarabel) {what}: the problem "
+                     f"is badly conditioned (the generalized plant's time scales span {slow:.2g} "
+                     f"to {fast:.2g} rad/s, {self.layout.size} decision variables)")
+        return SolverTroubleError(diagnosis + "; try " + ", or ".join(hints), diagnosis=diagnosis,
+                                  outcome=f"the solver {what}")
 
     # ------------------------------------------------------------------ the solution
     def decision(self, z: np.ndarray) -> Decision:
