@@ -142,8 +142,9 @@ class Verification:
         return [Check(f"controller pole within {FAST_POLE_RATIO:g}x the W1 crossover",
                       f"fastest pole {self.fastest_pole:.4g} rad/s = "
                       f"{-self.fastest_pole / self.bandwidth:.0f}x the {self.bandwidth:.3g} rad/s "
-                      f"where |W1| crosses 1: the weights (likely W2's roll-off) ask for it, and "
-                      f"the FMU's step must resolve it; weights for this plant: docs/weights.md",
+                      f"where |W1| crosses 1: faster than the loop asks for, it comes from the "
+                      f"weights (W2's roll-off, usually) and sets the step the sampled-data "
+                      f"figure needs; weights for this plant: docs/weights.md",
                       "warn")]
 
     def to_json(self) -> dict:
