@@ -49,6 +49,11 @@ class InfeasibleError(SynthesisError):
     """The LMI problem is infeasible."""
 
 
+class LmiInfeasibleError(InfeasibleError):
+    """The solver's certificate that the LMIs have no solution for the options used (not a
+    property of the plant alone: another option may remove it, synthesis/remedies.py)."""
+
+
 class SolverTroubleError(SynthesisError):
     """The LMI solver reached no solution (numerical trouble, iteration limit): the problem's
     conditioning, not a proof of infeasibility. `diagnosis` is the message without its remedies,

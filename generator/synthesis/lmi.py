@@ -63,7 +63,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from ..errors import InfeasibleError, SolverTroubleError, SynthesisError
+from ..errors import LmiInfeasibleError, SolverTroubleError, SynthesisError
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
 from .options import MAX_LMI_BYTES, SynthesisOptions, default_grid_points
@@ -279,7 +279,7 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     status = prob.status
     iterations = int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        raise InfeasibleError(
+        raise LmiInfeasibleError(
             f"design '{gp.design.name}': the LMI problem is infeasible (solver status '{status}'): no "
             f"controller achieves the LMIs with options {asdict(options)} (the generalized plant "
             f"is stabilizable and detectable: the weights ask for more than the plant can do, or "

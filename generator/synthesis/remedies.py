@@ -11,7 +11,7 @@ numerical trouble of the solver (`SolverTroubleError`, the problem's conditionin
     2. half the grid points per axis (fewer LMI blocks);
     3. a constant Lyapunov matrix (fewer decision variables; covers any rate of rho);
     4. the grid's corners only, 2 points per axis (most of P is then left to the verification).
-an infeasible problem (`InfeasibleError`, a certificate for those options):
+an infeasible problem (`LmiInfeasibleError`, a certificate for those options):
     1. no coupling margin, beta = 1 (the margin tightens the LMIs);
     2. Y affine in rho, frozen rho (the least conservative Lyapunov choice), where a constant one
        was used with no rate bound.
@@ -28,7 +28,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, replace
 
-from ..errors import InfeasibleError, SolverTroubleError, SynthesisError
+from ..errors import LmiInfeasibleError, SolverTroubleError, SynthesisError
 from ..lpv.genplant import GeneralizedPlant
 from .lmi import SynthesisResult, synthesize
 from .options import SynthesisOptions, default_grid_points
@@ -65,7 +65,7 @@ class Attempt:
 
 
 def _outcome(exc: SynthesisError) -> str:
-    if isinstance(exc, InfeasibleError):
+    if isinstance(exc, LmiInfeasibleError):
         return "infeasible"
     if isinstance(exc, SolverTroubleError):
         return exc.outcome
@@ -93,7 +93,7 @@ def candidate_remedies(error: SynthesisError, gp: GeneralizedPlant,
             out.append(Remedy("lyapunov", "constant", "a constant Lyapunov matrix"))
         if options.points == "grid" and 2 < max(2, _grid(options, gp.n_rho) // 2):
             out.append(Remedy("grid_points", 2, "the grid's corners only"))
-    elif isinstance(error, InfeasibleError):
+    elif isinstance(error, LmiInfeasibleError):
         if options.coupling > 1.0:
             out.append(Remedy("coupling", 1.0, "no coupling margin"))
         if options.lyapunov == "constant" and options.rate_bound == 0.0:
@@ -103,7 +103,7 @@ def candidate_remedies(error: SynthesisError, gp: GeneralizedPlant,
 
 def model_remedies(error: SynthesisError) -> list[str]:
     """What only a change of the model file can try (never tried by the tool)."""
-    if isinstance(error, InfeasibleError):
+    if isinstance(error, LmiInfeasibleError):
         return ["weights that ask for less (a lower bandwidth, or W1's dc_gain; docs/weights.md)",
                 "a smaller scheduling range"]
     return ["weights with poles closer to the plant's time scales (W1/W2 by specification "
@@ -147,7 +147,7 @@ def synthesize_with_remedies(gp: GeneralizedPlant, options: SynthesisOptions,
     """
     try:
         result = synthesize(gp, options)
-    except (SolverTroubleError, InfeasibleError) as exc:
+    except (SolverTroubleError, LmiInfeasibleError) as exc:
         first = exc
     else:
         return result, accept(result)[0], ()

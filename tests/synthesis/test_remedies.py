@@ -7,10 +7,15 @@ import warnings
 import pytest
 from testkit import DATA
 
-from generator.errors import SolverTroubleError, SynthesisError
+from generator.errors import (
+    InfeasibleError,
+    LmiInfeasibleError,
+    SolverTroubleError,
+    SynthesisError,
+)
 from generator.lpv.embedding import resolve_design
 from generator.lpv.genplant import generalized_plant
-from generator.model import load_model
+from generator.model import load_model, model_from_dict
 from generator.synthesis.design import design_controller
 from generator.synthesis.lmi import synthesize
 from generator.synthesis.options import preset_options
@@ -136,3 +141,33 @@ def test_a_synthesis_that_succeeds_runs_once_with_its_own_options(designs):
     assert attempts == ()
     assert result.options == report.synthesis.options
     assert result.gamma == pytest.approx(report.synthesis.gamma, rel=1e-12)
+
+
+def test_an_infeasible_lmi_problem_tries_no_coupling_margin(stiff_gp, monkeypatch):
+    """The solver's infeasibility certificate with a coupling margin: the margin is dropped
+    (remedy 1 of an infeasible problem), and its result is used."""
+    import generator.synthesis.remedies as remedies
+
+    class Result:
+        gamma = 2.5
+
+    def solver(gp, options):
+        if options.coupling > 1.0:
+            raise LmiInfeasibleError("design 'li2': the LMI problem is infeasible")
+        return Result()
+    monkeypatch.setattr(remedies, "synthesize", solver)
+    with pytest.warns(RuntimeWarning, match=r"failed \(infeasible\); tried coupling = 1 -> "
+                                            r"gamma = 2.5: the controller uses coupling = 1"):
+        result, _, attempts = synthesize_with_remedies(stiff_gp, preset_options("default"))
+    assert isinstance(result, Result) and [a.remedy.setting for a in attempts] == ["coupling = 1"]
+
+
+def test_a_plant_no_controller_stabilizes_is_refused_without_remedies():
+    """Not stabilizable is a property of the model, found before any LMI: no remedy runs and the
+    message stays the one that names the state."""
+    plant = load_model(STIFF)
+    data = plant.to_dict()
+    data["states"]["x3"] = {"derivative": "x3"}
+    with pytest.raises(InfeasibleError) as err:
+        design_controller(model_from_dict(data), "li2")
+    assert "not stabilizable" in str(err.value) and "tried" not in str(err.value)
