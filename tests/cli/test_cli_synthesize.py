@@ -61,10 +61,14 @@ def test_paper_preset_on_the_builtin_model(capsys, tmp_path, design):
     assert 0.92 * PAPER_GAMMA[design] <= gamma <= PAPER_GAMMA[design]
     assert "guarantee: " in out and "verification on 41 scheduling points" in out
     assert "FAIL" not in out and re.search(r"info fastest frozen controller pole +-[0-9.e+]+ rad/s", out)
-    # the printout is honest: every check line is pass, FAIL or info, none reads 'ok'
+    # the printout is honest: every check line is pass, FAIL, info or warn, none reads 'ok'
     lines = out.split("scheduling points")[1].splitlines()[1:]
     states = [line.split()[0] for line in lines if line.startswith("  ")]
-    assert states and set(states) <= {"pass", "info"} and " ok " not in out
+    assert states and set(states) <= {"pass", "info", "warn"} and " ok " not in out
+    # the paper's options (no coupling margin) put a controller pole near -2.5e5 rad/s, far above
+    # the 2.9 rad/s where W1 crosses 1: the verification says so (the default preset does not)
+    assert re.search(r"warn controller pole within 100x the W1 crossover +fastest pole "
+                     r"-2\.[56][0-9]*e\+05 rad/s = [0-9]+x the 2\.9 rad/s", out)
     path = out_dir / f"duffing_{design}_controller.json"
     assert f"wrote {path}" in out
     data = json.loads(path.read_text())
