@@ -32,6 +32,7 @@ from ..errors import LmiInfeasibleError, SolverTroubleError, SynthesisError
 from ..lpv.genplant import GeneralizedPlant
 from .lmi import SynthesisResult, synthesize
 from .options import SynthesisOptions, default_grid_points
+from .solvability import time_scales
 
 #: the most syntheses tried after a failed one (each costs one synthesis' time)
 MAX_REMEDIES = 4
@@ -101,13 +102,15 @@ def candidate_remedies(error: SynthesisError, gp: GeneralizedPlant,
     return out
 
 
-def model_remedies(error: SynthesisError) -> list[str]:
+def model_remedies(error: SynthesisError, gp: GeneralizedPlant) -> list[str]:
     """What only a change of the model file can try (never tried by the tool)."""
     if isinstance(error, LmiInfeasibleError):
         return ["weights that ask for less (a lower bandwidth, or W1's dc_gain; docs/weights.md)",
                 "a smaller scheduling range"]
-    return ["weights with poles closer to the plant's time scales (W1/W2 by specification "
-            "from the plant's bandwidth; docs/weights.md)"]
+    sched = gp.lpv.scheduling
+    slow, fast = time_scales(gp, 0.5 * (sched.lower + sched.upper))
+    return [f"weights whose poles span fewer decades (the generalized plant's time scales span "
+            f"{slow:.2g} to {fast:.2g} rad/s; docs/weights.md)", "a smaller scheduling range"]
 
 
 def _accept_any(result: SynthesisResult):
@@ -172,7 +175,7 @@ def synthesize_with_remedies(gp: GeneralizedPlant, options: SynthesisOptions,
         return result, value, tuple(attempts)
     untried = [f"{r.setting} ({r.why}; not tried: you set {r.field})" for r in candidates
                if r not in tried]
-    untried += model_remedies(first)
+    untried += model_remedies(first, gp)
     diagnosis = first.diagnosis if isinstance(first, SolverTroubleError) else (
         f"design '{gp.design.name}': the LMI problem is infeasible with {_options_text(options)}")
     done = (f"; tried {_attempts_text(attempts)}, none gave a controller" if attempts

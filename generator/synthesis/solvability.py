@@ -24,6 +24,10 @@ MARGINAL_REL = 1e-14
 #: [A - s I, B2] (or [A - s I; C2]) with a smallest singular value below RANK_REL * its norm is
 #: rank deficient
 RANK_REL = 1e-9
+#: eigenvalues within EIG_CLUSTER_REL (relative) of a mode form its eigenspace; a mode whose
+#: eigenspace C (or B2') maps with a smallest singular value above SEEN_REL * |C| is seen
+EIG_CLUSTER_REL = 1e-6
+SEEN_REL = 1e-6
 #: the tracking bound above which a plant with fewer inputs than outputs is refused
 TRACKING_GAMMA_LIMIT = 10.0
 
@@ -119,7 +123,7 @@ def _check_pbh(gp: GeneralizedPlant, rho) -> None:
         # stabilizability: a left null vector w of [A - s I, B2]: w' A = s w', w' B2 = 0
         ctrb = np.hstack([shifted, B2])
         U, sv, _ = np.linalg.svd(ctrb)
-        if sv[-1] <= RANK_REL * max(1.0, sv[0]):
+        if sv[-1] <= RANK_REL * max(1.0, sv[0]) and not _eigenspace_seen(A.T, s, B2.T):
             state = gp.state_names[int(np.argmax(np.abs(U[:, -1])))]
             raise InfeasibleError(
                 f"design '{gp.design.name}': the generalized plant is not stabilizable{at}: its mode at "
@@ -128,12 +132,27 @@ def _check_pbh(gp: GeneralizedPlant, rho) -> None:
         # detectability: a right null vector v of [A - s I; C2]: A v = s v, C2 v = 0
         obsv = np.vstack([shifted, C2])
         _, sv, Vh = np.linalg.svd(obsv)
-        if sv[-1] <= RANK_REL * max(1.0, sv[0]):
+        if sv[-1] <= RANK_REL * max(1.0, sv[0]) and not _eigenspace_seen(A, s, C2):
             state = gp.state_names[int(np.argmax(np.abs(Vh[-1])))]
             raise InfeasibleError(
                 f"design '{gp.design.name}': the generalized plant is not detectable{at}: its mode at "
                 f"s = {_fmt(s)} (mostly state '{state}') is not seen in the measured error(s), so "
                 f"no controller makes the closed loop stable{_weight_hint(state)}")
+
+
+def _eigenspace_seen(A: np.ndarray, s: complex, C: np.ndarray) -> bool:
+    """Whether C sees every direction of A's eigenspace at s (the PBH eigenvector test: no
+    eigenvector v with C v = 0), with a margin. It confirms the singular-value test above, whose
+    tolerance is relative to |A|: with weights that span many decades (a W2 pole at 1e6 rad/s, a
+    W1 pole at 1e-2 rad/s) a plant mode at s = 0 next to W1's unseen pole passes under it while
+    C sees that mode plainly."""
+    lam, V = np.linalg.eig(A)
+    near = np.abs(lam - s) <= EIG_CLUSTER_REL * max(1.0, abs(s))
+    if not near.any():
+        return False
+    Vs = V[:, near] / np.linalg.norm(V[:, near], axis=0)
+    seen = np.linalg.svd(C @ Vs, compute_uv=False)
+    return bool(seen.size == Vs.shape[1] and seen[-1] > SEEN_REL * max(np.linalg.norm(C, 2), 1e-300))
 
 
 def _fmt(s: complex) -> str:

@@ -89,6 +89,20 @@ def test_weight_with_an_integrator_names_the_weight(no_solver, duffing_plant):
     assert "not detectable" in text and "x_W1_0" in text and "weight W1" in text
 
 
+def test_a_seen_plant_mode_beside_an_unseen_weight_pole_is_detectable(no_solver):
+    """A plant integrator (s = 0 at rho = 0) next to W1's slow pole, with W2's pole at 1e6 rad/s:
+    the singular-value test alone, relative to |A|, called the integrator undetectable; the
+    eigenvector test sees it in e. The W1 state itself stays unseen (it is a performance filter)."""
+    data = tomllib.loads((ROOT / "tests" / "data" / "stiff_disk.toml").read_text())
+    gp_table = data["generalized_plant"]
+    del gp_table["W1"], gp_table["W2"]
+    gp_table["bandwidth"] = 100.0
+    plant = model_from_dict(data)
+    gp = generalized_plant(plant, *resolve_design(plant, "li2"))
+    assert np.min(np.abs(np.linalg.eigvals(gp.A([0.0])))) < 1e-12       # the integrator
+    check_generalized_plant(gp, np.array([[0.0], [1.0]]))
+
+
 def test_two_outputs_with_one_input(no_solver):
     data = edited(outputs={"y2": {"expression": "x2"}})
     loaded = model_from_dict(data)
