@@ -112,6 +112,7 @@ class SynthesisResult:
     setup_time: float
     iterations: int = 0         # of the final solve (the pilot's are not counted)
     formulation: str = "full"   # 'eliminated' (A^ by the projection lemma) or 'full'
+    remedies: tuple[str, ...] = ()   # after a failed synthesis: what each tried remedy gave
 
 
 def _t(M):
@@ -599,4 +600,5 @@ def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, preset: s
         upper=sched.upper.copy(), input_names=tuple(input_names), output_names=tuple(output_names),
         decision=d, A=gp.A, B2=gp.B2, C2=gp.C2, Bk=Bk, Dk=Dk,
         solver={"status": result.status, "solve_time": result.solve_time,
-                "setup_time": result.setup_time, "lmi_points": result.points.tolist()})
+                "setup_time": result.setup_time, "lmi_points": result.points.tolist()}
+        | ({"remedies": list(result.remedies)} if result.remedies else {}))

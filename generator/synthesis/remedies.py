@@ -163,6 +163,9 @@ def synthesize_with_remedies(gp: GeneralizedPlant, options: SynthesisOptions,
         except SynthesisError as exc:
             attempts.append(Attempt(remedy, _outcome(exc), False))
             continue
+        result = replace(result, remedies=tuple(
+            f"{a.remedy.setting} -> {a.outcome}" for a in attempts) + (
+            f"{remedy.setting} -> gamma = {result.gamma:.4g} (used)",))
         value, problem = accept(result)
         if problem:
             attempts.append(Attempt(remedy, f"gamma = {result.gamma:.4g}, but {problem}", False))

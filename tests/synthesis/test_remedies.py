@@ -1,6 +1,7 @@
 """Remedies of a failed synthesis (synthesis/remedies.py) on a plant whose first solve fails:
 tests/data/stiff_disk.toml (a 100 rad/s disk with the Duffing's weights)."""
 
+import dataclasses
 import re
 import warnings
 
@@ -95,6 +96,9 @@ def test_each_old_hint_now_ends_with_a_verified_controller(overrides, used):
         return
     assert f"the controller uses {used}" in messages
     assert report.verification.passed
+    # the controller's record says which remedies ran and what each gave
+    assert inc.solver["remedies"][-1].startswith(f"{used} -> gamma = ")
+    assert all(" -> " in r for r in inc.solver["remedies"])
     assert "any rate of rho" in inc.guarantee.text()  # the constant Lyapunov matrix's guarantee
 
 
@@ -148,8 +152,10 @@ def test_an_infeasible_lmi_problem_tries_no_coupling_margin(stiff_gp, monkeypatc
     (remedy 1 of an infeasible problem), and its result is used."""
     import generator.synthesis.remedies as remedies
 
+    @dataclasses.dataclass(frozen=True)
     class Result:
-        gamma = 2.5
+        gamma: float = 2.5
+        remedies: tuple = ()
 
     def solver(gp, options):
         if options.coupling > 1.0:
@@ -160,6 +166,7 @@ def test_an_infeasible_lmi_problem_tries_no_coupling_margin(stiff_gp, monkeypatc
                                             r"gamma = 2.5: the controller uses coupling = 1"):
         result, _, attempts = synthesize_with_remedies(stiff_gp, preset_options("default"))
     assert isinstance(result, Result) and [a.remedy.setting for a in attempts] == ["coupling = 1"]
+    assert result.remedies == ("coupling = 1 -> gamma = 2.5 (used)",)
 
 
 def test_a_plant_no_controller_stabilizes_is_refused_without_remedies():
