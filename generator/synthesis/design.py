@@ -175,7 +175,10 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
         plant, discrete-time LMIs, the velocity form on the difference operator); l2 and li2.
     **overrides
         Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
-        grid_points, coupling); None leaves a field as the preset has it.
+        grid_points, coupling); None leaves a field as the preset has it. After a failed LMI
+        solve (designs l2, li2) the remedies of `synthesis.remedies` vary the fields not given
+        here, in a stated order, and a remedy counts only when its controller passes the
+        verification (with check=False: when its LMIs are solved).
 
     Returns
     -------

@@ -62,6 +62,14 @@ def test_makeweight_meets_its_three_gains(dc, freq, hf, mag, order):
     assert crossover_frequency(w, mag) == pytest.approx(freq, rel=1e-9)
 
 
+def test_crossover_of_a_weight_that_does_not_cross_is_none():
+    from generator.model import TransferFunction
+
+    assert crossover_frequency(TransferFunction((2.0,), (1.0,))) is None           # static
+    assert crossover_frequency(TransferFunction((2.0, 4.0), (1.0, 1.0))) is None   # 2 .. 4
+    assert crossover_frequency(makeweight(0.1, 3.0, 20.0), 0.5) < 3.0              # rising
+
+
 def test_first_order_is_the_closed_form():
     """(g_inf s + g0 b) / (s + b), b = freq sqrt((m^2 - g_inf^2) / (g0^2 - m^2)), by hand."""
     b = 10.0 * math.sqrt((1.0 - 0.01) / (1e4 - 1.0))
