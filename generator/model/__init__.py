@@ -9,7 +9,7 @@ _NAMES = {
     "model_from_dict": "loader",
     "DesignSpec": "plant", "Disturbance": "plant", "Output": "plant", "Plant": "plant",
     "SchedulingVariable": "plant", "TransferFunction": "plant", "Variable": "plant",
-    "Wiring": "plant",
+    "Wiring": "plant", "makeweight": "weights",
 }
 
 __all__ = sorted(_NAMES)
