@@ -172,22 +172,23 @@ def synthesize_with_remedies(gp: GeneralizedPlant, options: SynthesisOptions,
             continue
         attempts.append(Attempt(remedy, f"gamma = {result.gamma:.4g}", True))
         warnings.warn(
-            f"design '{gp.design.name}': the synthesis with {_options_text(options)} failed "
+            f"design '{gp.design.name}': the synthesis with {_options_text(options, gp.n_rho)} failed "
             f"({_outcome(first)}); tried {_attempts_text(attempts)}: the controller uses "
             f"{remedy.setting}", RuntimeWarning, stacklevel=2)
         return result, value, tuple(attempts)
-    untried = [f"{r.setting} ({r.why}; not tried: you set {r.field})" for r in candidates
-               if r not in tried]
+    untried = [f"{r.setting} ({r.why}; not tried: "
+               f"{'you set ' + r.field if r.field in fixed else 'beyond the remedies bound'})"
+               for r in candidates if r not in tried]
     untried += model_remedies(first, gp)
     diagnosis = first.diagnosis if isinstance(first, SolverTroubleError) else (
-        f"design '{gp.design.name}': the LMI problem is infeasible with {_options_text(options)}")
+        f"design '{gp.design.name}': the LMI problem is infeasible with {_options_text(options, gp.n_rho)}")
     done = (f"; tried {_attempts_text(attempts)}, none gave a controller" if attempts
             else "; no remedy left for the tool to try")
     raise type(first)(f"{diagnosis}{done}; still to try: " + "; ".join(untried))
 
 
-def _options_text(options: SynthesisOptions) -> str:
-    grid = f"grid_points {options.grid_points or 'default'}" if options.points == "grid" else \
+def _options_text(options: SynthesisOptions, n_rho: int) -> str:
+    grid = f"grid_points {_grid(options, n_rho)}" if options.points == "grid" else \
         "points 'vertices'"
     return f"coupling {options.coupling:g}, {grid}, lyapunov '{options.lyapunov}'"
 
