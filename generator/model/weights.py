@@ -22,10 +22,11 @@ The first-order section with g0 = dc_gain, m = crossover_gain, g_inf = hf_gain i
 which needs the gains strictly ordered: g0 < m < g_inf (a rising weight, e.g. W2) or
 g0 > m > g_inf (a falling one, e.g. W1).
 
-From a target closed-loop bandwidth wb (rad/s) the tracking wiring's two weights follow the
-Duffing's shape (docs/weights.md says why):
+From a target closed-loop bandwidth wb (rad/s) the tracking wiring's two weights are
+(docs/weights.md says why, with the measurements that chose them):
     W1 = makeweight(1e4, [wb, 1], 0.5)   |S| <= 1e-4 at DC, crosses 1 near wb, peak <= 2;
-    W2 = makeweight(0.01, [1000 wb, 1], 10)   control effort penalized from about 10 wb up.
+    W2 = makeweight(0.01, [100 wb, 1], 10)   its zero near wb, |W2| = 1 at 100 wb, its roll-off
+                                             pole near 1000 wb.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ MAX_ORDER = 8
 
 #: the weights derived from a bandwidth wb: (dc_gain, crossover / wb, hf_gain) of W1 and W2
 BANDWIDTH_W1 = (1e4, 1.0, 0.5)
-BANDWIDTH_W2 = (0.01, 1000.0, 10.0)
+BANDWIDTH_W2 = (0.01, 100.0, 10.0)
 
 
 def spec_problem(dc_gain: float, crossover: float, hf_gain: float, crossover_gain: float = 1.0,

@@ -93,13 +93,17 @@ def test_a_seen_plant_mode_beside_an_unseen_weight_pole_is_detectable(no_solver)
     """A plant integrator (s = 0 at rho = 0) next to W1's slow pole, with W2's pole at 1e6 rad/s:
     the singular-value test alone, relative to |A|, called the integrator undetectable; the
     eigenvector test sees it in e. The W1 state itself stays unseen (it is a performance filter)."""
+    from generator.synthesis.solvability import RANK_REL
+
     data = tomllib.loads((ROOT / "tests" / "data" / "stiff_disk.toml").read_text())
-    gp_table = data["generalized_plant"]
-    del gp_table["W1"], gp_table["W2"]
-    gp_table["bandwidth"] = 100.0
+    data["generalized_plant"].update(W1={"dc_gain": 1e4, "crossover": 100.0, "hf_gain": 0.5},
+                                     W2={"dc_gain": 0.01, "crossover": 1e5, "hf_gain": 10.0})
     plant = model_from_dict(data)
     gp = generalized_plant(plant, *resolve_design(plant, "li2"))
-    assert np.min(np.abs(np.linalg.eigvals(gp.A([0.0])))) < 1e-12       # the integrator
+    A, C2 = gp.A([0.0]), gp.C2([0.0])
+    assert np.min(np.abs(np.linalg.eigvals(A))) < 1e-12                 # the integrator
+    sv = np.linalg.svd(np.vstack([A, C2]), compute_uv=False)
+    assert sv[-1] <= RANK_REL * sv[0]             # what the singular-value test alone concluded
     check_generalized_plant(gp, np.array([[0.0], [1.0]]))
 
 
