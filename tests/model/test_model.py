@@ -98,6 +98,11 @@ def test_cubic_pendulum_example_has_two_scheduling_variables():
         assert rho2.lower == pytest.approx(lower, abs=1e-15) and rho2.upper == 1.0
 
 
+#: the output region an example's comments state, where it is not |y| <= bound
+EXAMPLE_REGIONS = {"reactor": {"T": (0.5, 2.0), "c": (0.05, 0.5)},
+                   "unbalanced_disk": {"y": (-0.3, 3.1)}}
+
+
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.name)
 def test_every_example_loads_and_ranges_cover_the_maps(path):
     plant = load_model(path)
@@ -105,8 +110,10 @@ def test_every_example_loads_and_ranges_cover_the_maps(path):
     # every map stays inside its range on the output interval the comments state (|y| <= bound
     # for every measured output)
     bound = 1.5 if plant.name in ("pendulum", "inverted_pendulum") else math.sqrt(2)
-    axis = bound * np.linspace(-1.0, 1.0, 401 if len(plant.y) == 1 else 41)
-    grid = [g.ravel() for g in np.meshgrid(*[axis] * len(plant.y))]
+    points = 401 if len(plant.y) == 1 else 41
+    region = EXAMPLE_REGIONS.get(plant.name, {})
+    axes = [np.linspace(*region.get(y.name, (-bound, bound)), points) for y in plant.y]
+    grid = [g.ravel() for g in np.meshgrid(*axes)]
     for design, spec in plant.designs.items():
         for s in spec.scheduling:
             f = sp.lambdify(plant.y, plant.numeric(s.map), modules="numpy")
@@ -222,7 +229,7 @@ BAD = {
     "unknown scheduling key": (_scheduling(rnge=[0, 1]), "designs.l2.scheduling.rho.rnge",
                                "(did you mean 'range'?)"),
     "unknown key, no near one": (_set(("model", "colour"), "red"), "model.colour",
-                                 "unknown key 'colour' (allowed: name, description)"),
+                                 "unknown key 'colour' (allowed: name, description, operating_point)"),
     # missing fields
     "missing derivative": (_delete("states", "x2", "derivative"), "states.x2.derivative",
                            "missing required field"),
@@ -327,7 +334,7 @@ BAD = {
     "empty num": (_set(("generalized_plant", "W2"), {"num": [], "den": [1.0]}),
                   "generalized_plant.W2.num", "non-empty list"),
     "too many W1": (_set(("generalized_plant", "W1"), [1.0, 2.0]), "generalized_plant.W1",
-                    "wrong number of weights: 2 given, expected one per measured output (1)"),
+                    "wrong number of weights: 2 given, expected one per tracked output (1)"),
     "too few W2": (_set(("generalized_plant", "W2"), []), "generalized_plant.W2",
                    "wrong number of weights: 0 given, expected one per control input (1)"),
     "unknown wiring": (_set(("generalized_plant", "wiring"), "feedforward"), "generalized_plant.wiring",
@@ -499,10 +506,10 @@ BAD_EXPERIMENT = {
                                  "step size 30 s is longer than the stop time 20 s"),
     "reference list too long": (_set(("experiment", "reference"), ["step:0:0.3:5", "constant:0"]),
                                 "experiment.reference", "wrong number of signals: 2 given, "
-                                "expected one per measured output (y), or a single signal"),
+                                "expected one per tracked output (y), or a single signal"),
     "reference list too short, two outputs": (
         lambda data: (_two_outputs(data), _set(("experiment", "reference"), ["constant:1"])(data)),
-        "experiment.reference", "1 given, expected one per measured output (y, v)"),
+        "experiment.reference", "1 given, expected one per tracked output (y, v)"),
     "case disturbance list empty": (_set(("experiment", "cases", "d6", "disturbance"), []),
                                     "experiment.cases.d6.disturbance",
                                     "wrong number of signals: 0 given, expected one per "
