@@ -37,6 +37,7 @@ SCHEDULER_TIMEOUT = 10.0       # s to connect to an existing scheduler
 WORKERS_TIMEOUT = 60.0         # s to wait for the requested number of its workers
 WORKERS_POLL = 0.5             # s between the run loop's questions for the worker count
 MAX_RESUBMISSIONS = 3          # per task, after the scheduler's own retries (KilledWorker)
+ALLOWED_FAILURES = 1           # the scheduler's retries of a task that killed its worker (local)
 TASKS_DIR = "tasks"
 
 
@@ -175,9 +176,20 @@ class Engine:
             # the scheduler's HTTP server starts anyway: on a free loopback port, not on 8787
             # (threads talk through dask's in-process transport: no host to bind)
             where = {"host": "127.0.0.1"} if processes else {}
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=processes, **where,
-                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+            import dask
+            # a task whose run kills its worker (an FMU crash, the watchdog) is retried once:
+            # the retry finds the run's journal entry and records it as failed (faults.py)
+            # (a lower setting of the caller's is kept)
+            allowed = min(ALLOWED_FAILURES, int(dask.config.get(
+                "distributed.scheduler.allowed-failures", ALLOWED_FAILURES)))
+            with dask.config.set({"distributed.scheduler.allowed-failures": allowed}):
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=processes, **where,
+                                       dashboard_address="127.0.0.1:0",
+                                       # the workers' own logs (heartbeats lost while the
+                                       # cluster closes, "Compute Failed" with a traceback)
+                                       # say nothing the campaign does not report itself
+                                       silence_logs=logging.CRITICAL)
             client = Client(cluster)
             engine = cls(client, cluster, "local", cluster.scheduler_address)
             engine.worker_processes = processes
@@ -308,12 +320,20 @@ class Engine:
             raise _user_error(exc) from None
 
     def close(self) -> None:
-        for thing in (self.client, self.cluster):
-            if thing is not None:
-                try:
-                    thing.close()
-                except Exception:  # closing after a lost scheduler: nothing left to do
-                    pass
+        # closing after an interrupt or a worker death, dask logs its workers' state changes
+        # with tracebacks: none of them is the user's business at that point
+        quiet = logging.getLogger("distributed")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)
+        try:
+            for thing in (self.client, self.cluster):
+                if thing is not None:
+                    try:
+                        thing.close()
+                    except Exception:  # closing after a lost scheduler: nothing left to do
+                        pass
+        finally:
+            quiet.setLevel(level)
 
 
 def _worker_died(exc) -> bool:

@@ -16,17 +16,18 @@ checked on a fresh, denser sample set against the plant itself (primal) or its J
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import sympy as sp
 
-from ..designs import Design, design_of
+from ..designs import Design, design_of, input_scheduling_refusal
 from ..errors import EmbeddingError, ModelError
 from ..model.expressions import expression_to_text as text
 from ..model.loader import field_error
 from ..model.plant import DesignSpec, Plant
 from .affine import Affine
+from .autoschedule import AutoScheduling, check_on_region, choose_scheduling, too_many_variables
 from .incremental import incremental_form
 
 #: box of the random samples of every state and input (the identities hold everywhere;
@@ -76,6 +77,7 @@ class LPVModel:
     B2: Affine
     C2: Affine
     check: dict                        # what was checked and the largest deviation
+    auto: AutoScheduling | None = None  # the automatic scheduling and its check on the region
 
 
 def _lambdify(plant: Plant, expr):
@@ -164,10 +166,43 @@ def resolve_design(plant: Plant, design: str | Design) -> tuple[Design, DesignSp
     model does not declare it)."""
     resolved = design if isinstance(design, Design) else design_of(design)
     try:
-        return resolved, plant.designs[resolved.name]
+        spec = plant.designs[resolved.name]
     except KeyError:
         raise ModelError(f"the model has no design '{resolved.name}' (has: {', '.join(plant.designs)})",
                          source=plant.source, field="designs") from None
+    if spec.auto and spec.chosen is None:
+        # `scheduling = "auto"`: chosen once per model and design, then passed on in the spec
+        choice = automatic_scheduling(plant, resolved)
+        problem = too_many_variables(plant, choice)
+        on_inputs = sorted({s.name for v in choice.variables for s in v.map.free_symbols
+                            if s in plant.u})
+        refusal = input_scheduling_refusal(resolved)
+        if on_inputs and refusal and not problem:
+            # the same rule as for a declared map (designs.input_scheduling_refusal)
+            problem = (f"{plant.source}: design '{resolved.name}': its embedding depends on the "
+                       f"control input {on_inputs[0]}, so automatic scheduling would schedule on "
+                       f"it: {refusal}")
+        if problem:
+            raise EmbeddingError(problem)
+        spec = replace(spec, scheduling=choice.variables, chosen=choice)
+    return resolved, spec
+
+
+_AUTO_CACHE: dict[tuple[str, str], AutoScheduling] = {}
+
+
+def automatic_scheduling(plant: Plant, design: str | Design) -> AutoScheduling:
+    """The scheduling `scheduling = "auto"` gives `design` on `plant` (lpv/autoschedule.py), with
+    its embedding check on the operating region; what `lpvfmu check` shows before synthesis."""
+    resolved = design if isinstance(design, Design) else design_of(design)
+    key = (plant.sha256, resolved.name)
+    if key not in _AUTO_CACHE:
+        choice = choose_scheduling(plant, resolved)
+        spec = replace(plant.designs.get(resolved.name, DesignSpec(resolved.name, ())),
+                       scheduling=choice.variables, chosen=None, auto=False)
+        lpv = embed(plant, resolved, spec)
+        _AUTO_CACHE[key] = check_on_region(plant, choice, lpv)
+    return _AUTO_CACHE[key]
 
 
 def _scheduling(plant: Plant, spec: DesignSpec) -> Scheduling:
@@ -300,6 +335,8 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
                    {"samples": CHECK_SAMPLES, "max_relative_deviation": float(worst)})
     if form == "primal":
         _check_primal(plant, lpv, check_pts, basis_check)
+    if declaration.chosen is not None:
+        lpv = replace(lpv, auto=declaration.chosen)
     return lpv
 
 

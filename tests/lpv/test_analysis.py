@@ -97,3 +97,64 @@ def test_dependencies_of_one_design_for_the_scheduling():
     deps, entries = dependencies(model_from_dict(WALLS), "li2")
     assert deps.unmeasured == ("x1",) and deps.inputs == ("u",)
     assert {e.key: e.variables for e in entries}["A[0,1]"] == ("x1", "x2")
+
+
+def test_a_model_not_finite_on_the_samples_does_not_apply():
+    """A Torricelli tank, sqrt(h): `check` said "applies" and `generate` then refused the
+    model on the embedding's samples; the analysis gives generate's reason, with a fix."""
+    tank = {"model": {"name": "tank"}, "parameters": {"a": 0.1, "g": 9.81},
+            "states": {"h": {"derivative": "q - a*sqrt(2*g*h)", "start": 1.0}},
+            "inputs": {"q": {}}, "outputs": {"y": {"expression": "h"}},
+            "generalized_plant": {"W1": 1.0, "W2": 1.0},
+            "designs": {"li2": {"scheduling": {"rho": {"map": "1/sqrt(y)", "range": [0.5, 1.5]}}}}}
+    (reason,) = analyze_plant(model_from_dict(tank)).of("li2").reasons
+    assert reason.field == "designs.li2.scheduling.rho.map"
+    assert "is nan at h = " in reason.problem and "h = h0 + dh" in reason.fix
+    # the same entry written where it is finite (h = dh + 2.5) applies
+    tank["states"] = {"dh": {"derivative": "q - a*sqrt(2*g*(dh + 2.5))", "start": -1.5}}
+    tank["outputs"] = {"y": {"expression": "dh + 2.5"}}
+    assert analyze_plant(model_from_dict(tank)).applies
+    # an entry (not the map) that is not finite: its equation's field
+    tank["states"] = {"h": {"derivative": "q - a*sqrt(2*g*h)", "start": 1.0}}
+    tank["outputs"] = {"y": {"expression": "h"}}
+    tank["designs"]["li2"]["scheduling"]["rho"]["map"] = "y"
+    (reason,) = analyze_plant(model_from_dict(tank)).of("li2").reasons
+    assert reason.field == "states.h.derivative" and "A[0,0]" in reason.problem
+
+
+def test_an_equilibrium_the_origin_start_cannot_reach_is_found():
+    """A levitated mass, der(v) = 1 - u**2: f's Jacobian in u vanishes at the origin, so the
+    solver started there stayed and the analysis said "no equilibrium was found"; it is u = +-1."""
+    lev = {"model": {"name": "lev"},
+           "states": {"z": {"derivative": "v"}, "v": {"derivative": "1 - u**2"}},
+           "inputs": {"u": {}}, "outputs": {"y": {"expression": "z"}},
+           "generalized_plant": {"W1": 1.0, "W2": 1.0},
+           "designs": {"l2": {"scheduling": {"rho": {"map": "y", "range": [-1.0, 1.0]}}}}}
+    l2 = analyze_plant(model_from_dict(lev)).of("l2")
+    (reason,) = [r for r in l2.reasons if "equilibrium" in r.problem]
+    assert "(computed)" in reason.fix and "no equilibrium" not in reason.fix
+    op = l2.operating_point
+    plant = model_from_dict(lev)
+    at = dict(zip(plant.x + plant.u, [v for _, v in op.states + op.inputs]))
+    assert np.max(np.abs(np.array(plant.f.subs(at), dtype=float))) < 1e-8
+    # the nearest equilibrium: z = v = 0, u = +-1
+    assert abs(dict(op.inputs)["u"]) == pytest.approx(1.0, abs=1e-6)
+    assert dict(op.states) == pytest.approx({"z": 0.0, "v": 0.0}, abs=1e-6)
+
+
+def test_a_primal_entry_that_is_missed_gets_the_map_of_its_factor():
+    """Van der Pol, l2 scheduled on y**2 only: the factor of -2 mu x1 x2 - 1 is -(2 mu/3) x1 x2 - 1,
+    so the hint is the map y*v (an affine function of rho covers the offset and the scale);
+    the fix said only "add a scheduling variable whose map makes A[1,0] affine"."""
+    vdp = {"model": {"name": "vdp"}, "parameters": {"mu": 0.5},
+           "states": {"x1": {"derivative": "x2"}, "x2": {"derivative": "mu*(1 - x1**2)*x2 - x1 + u"}},
+           "inputs": {"u": {}},
+           "outputs": {"y": {"expression": "x1"}, "v": {"expression": "x2", "tracked": False}},
+           "generalized_plant": {"W1": 1.0, "W2": 1.0},
+           "designs": {"l2": {"scheduling": {"rho2": {"map": "y**2", "range": [0.0, 1.0]}}}}}
+    (reason,) = analyze_plant(model_from_dict(vdp)).of("l2").reasons
+    assert "A[1,0]" in reason.problem
+    hint = reason.fix.split('map = "')[1].split('"')[0]
+    assert sp.sympify(hint) == sp.sympify("v*y"), reason.fix
+    vdp["designs"]["l2"]["scheduling"]["rho1"] = {"map": hint, "range": [-1.0, 1.0]}
+    assert analyze_plant(model_from_dict(vdp)).applies
