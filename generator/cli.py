@@ -249,16 +249,37 @@ def format_analysis(analysis) -> str:
         if d.operating_point is not None:
             op = d.operating_point
             lines.append(f"  operating point ({'declared' if op.declared else 'computed'}): "
-                         + ", ".join(f"{n} = {v:.6g}" for n, v in op.states + op.inputs))
+                         + ", ".join(f"{n} = {v:.6g}" for n, v in op.states + op.inputs)
+                         + (f" ({op.chosen})" if op.chosen else ""))
         for k, r in enumerate(d.reasons, 1):
             lines.append(f"  {k}. {r.problem}")
             lines.append(f"     fix: {r.fix}")
     return "\n".join(lines)
 
 
+def _operating_outputs(plant) -> dict[str, float] | None:
+    """The tracked outputs' values at the experiment's operating point: the final value of
+    each reference of its first case (a sine's offset), None without an [experiment] or
+    where a reference cannot be read (its own check reports that, with the field)."""
+    from .errors import LpvFmuError
+    from .sim.signals import parse_signal
+
+    if plant.experiment is None:
+        return None
+    out = {}
+    for output, spec in zip(plant.tracked_outputs, plant.experiment.cases[0].reference):
+        try:
+            signal = parse_signal(spec.text, name=spec.field)
+        except (LpvFmuError, OSError, ValueError):
+            return None
+        out[output.name] = (signal.params[2] if signal.kind == "sine"
+                            else float(signal(plant.experiment.stop_time)))
+    return out
+
+
 def _analysis(plant, designs):
     from . import analyze_plant
-    return analyze_plant(plant, designs)
+    return analyze_plant(plant, designs, _operating_outputs(plant))
 
 
 def cmd_check(args) -> int:

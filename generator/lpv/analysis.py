@@ -24,7 +24,7 @@ choice of the scheduling needs); `analyze_plant(plant)` returns the whole `Plant
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import sympy as sp
@@ -99,10 +99,12 @@ class OperatingPoint:
     inputs: tuple[tuple[str, float], ...]
     outputs: tuple[tuple[str, float], ...]
     declared: bool
+    chosen: str = ""      # a computed point: which equilibrium it is and why
 
     def to_dict(self) -> dict:
         return {"states": dict(self.states), "inputs": dict(self.inputs),
-                "outputs": dict(self.outputs), "declared": self.declared}
+                "outputs": dict(self.outputs), "declared": self.declared,
+                **({"chosen": self.chosen} if self.chosen else {})}
 
     def toml(self) -> str:
         """The point as the model file declares it."""
@@ -227,20 +229,26 @@ def _classify(plant: Plant, entries) -> tuple[Dependencies, tuple[EntryDependenc
             tuple(listed))
 
 
-def _equilibrium(plant: Plant) -> tuple[np.ndarray, np.ndarray] | None:
+def _equilibrium(plant: Plant, target: dict[str, float] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
     """An equilibrium f(x*, u*) = 0 near the origin (the smallest |(x, u)| the solver finds
-    from the origin), or None when none is found."""
+    from the origin), with the outputs named in `target` at their values, or None when none
+    is found."""
     from scipy.optimize import minimize
 
     nx = len(plant.x)
-    fun = sp.lambdify(plant.x + plant.u, list(plant.f), modules="numpy")
-    jac = sp.lambdify(plant.x + plant.u, plant.f.jacobian(plant.x + plant.u), modules="numpy")
+    target = target or {}
+    h2 = {o.name: e for o, e in zip(plant.outputs, plant.h2)}
+    conditions = sp.Matrix(list(plant.f) + [h2[n] - v for n, v in target.items()])
+    fun = sp.lambdify(plant.x + plant.u, list(conditions), modules="numpy")
+    jac = sp.lambdify(plant.x + plant.u, conditions.jacobian(plant.x + plant.u),
+                      modules="numpy")
 
     def residual(z):
         return np.asarray(fun(*z), dtype=float).reshape(-1)
 
     def residual_jac(z):
-        return np.asarray(jac(*z), dtype=float).reshape(nx, -1)
+        return np.asarray(jac(*z), dtype=float).reshape(len(conditions), -1)
 
     n = nx + len(plant.u)
     # from the origin first; where f's Jacobian is singular there (a magnet's force k u^2: no
@@ -248,16 +256,26 @@ def _equilibrium(plant: Plant) -> tuple[np.ndarray, np.ndarray] | None:
     # starts follow; the first feasible solution wins
     rng = np.random.default_rng(0)
     starts = [np.zeros(n), np.full(n, 0.5), np.full(n, -0.5), *rng.uniform(-1.0, 1.0, (4, n))]
+
+    def solve(z0):
+        res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
+                       constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
+                       options={"maxiter": 200, "ftol": 1e-14})
+        z = res.x
+        feasible = np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL
+        return z if feasible else None
+
     with np.errstate(all="ignore"):
-        for z0 in starts:
-            res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
-                           constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
-                           options={"maxiter": 200, "ftol": 1e-14})
-            z = res.x
-            if np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL:
-                break
-        else:
+        z = next((z for z in map(solve, starts) if z is not None), None)
+        if z is None:
             return None
+        # of two equally near equilibria (a force k i^2 has one at each sign of i) the one
+        # with non-negative values is proposed: a current, a flow, a level usually are
+        if np.any(z < -1e-12):
+            mirror = solve(np.abs(z))
+            if (mirror is not None and np.all(mirror > -1e-12)
+                    and mirror @ mirror <= (z @ z) * (1 + 1e-6) + 1e-18):
+                z = mirror
     z[np.abs(z) < 1e-12] = 0.0
     return z[:nx], z[nx:]
 
@@ -270,10 +288,13 @@ def _operating_point(plant: Plant, x: np.ndarray, u: np.ndarray, declared: bool)
                           tuple((o.name, v) for o, v in zip(plant.outputs, y)), declared)
 
 
-def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None, bool]:
+def _primal_reasons(plant: Plant, target: dict[str, float] | None = None
+                    ) -> tuple[list[Reason], OperatingPoint | None, bool]:
     """The L2 design's equilibrium: f = 0 at the origin of its coordinates (the declared
     operating point, else x = 0, u = 0). Values that are not finite there are left to the
-    embedding, which names the field (the third value is False then)."""
+    embedding, which names the field (the third value is False then). Where neither is one,
+    the point proposed is the equilibrium with the tracked outputs at `target` (the
+    experiment's final reference values), else the one nearest the origin."""
     point = dict(plant.operating_point)
     at = {s: point.get(s.name, 0.0) for s in plant.x + plant.u}
     where = ", ".join(f"{s} = {_number(v)}" for s, v in at.items()) if point else "x = 0, u = 0"
@@ -296,7 +317,18 @@ def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None, 
                        "model.operating_point")], op, True
     if not bad:
         return [], None, True
-    found = _equilibrium(plant)
+    found, chosen = None, ""
+    if target:
+        found = _equilibrium(plant, target)
+        at_target = ", ".join(f"{n} = {_number(v)}" for n, v in target.items())
+        chosen = (f"the equilibrium at the experiment's operating point, its final reference "
+                  f"{at_target}" if found is not None else
+                  f"the equilibrium nearest the origin (none has {at_target}, the "
+                  f"experiment's final reference)")
+    if found is None:
+        found = _equilibrium(plant)
+        chosen = chosen or ("the equilibrium nearest the origin (the model declares no "
+                            "[experiment] reference to place it at)")
     problem = (f"the L2 design needs an equilibrium at the origin of its coordinates, but "
                f"{', '.join(bad)} at {where}")
     if found is None:
@@ -305,9 +337,9 @@ def _primal_reasons(plant: Plant) -> tuple[list[Reason], OperatingPoint | None, 
                                 "declare `[model] operating_point = { ... }`, or use the "
                                 "incremental designs (li2, li2x), which need none",
                        "model.operating_point")], None, True
-    op = _operating_point(plant, *found, declared=False)
+    op = replace(_operating_point(plant, *found, declared=False), chosen=chosen)
     point_text = ", ".join(f"{n} = {_number(v)}" for n, v in op.states + op.inputs)
-    return [Reason(problem, f"f(x*, u*) = 0 at {point_text} (computed): declare "
+    return [Reason(problem, f"f(x*, u*) = 0 at {point_text} (computed), {chosen}: declare "
                             f"`[model] operating_point = {op.toml()}` (the design then works "
                             f"in x - x*, u - u*; the FMUs keep physical units)",
                    "model.operating_point")], op, True
@@ -457,13 +489,15 @@ def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDepend
     return reasons
 
 
-def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnalysis:
-    """The analysis of one declared design (see the module's docstring)."""
+def analyze_design(plant: Plant, design: Design, spec: DesignSpec,
+                   target: dict[str, float] | None = None) -> DesignAnalysis:
+    """The analysis of one declared design (see the module's docstring); `target`: the
+    tracked outputs' operating values by name, where the L2 equilibrium proposed is placed."""
     form = design.embedding
     reasons: list[Reason] = []
     op, finite = None, True
     if form == "primal":
-        reasons, op, finite = _primal_reasons(plant)
+        reasons, op, finite = _primal_reasons(plant, target)
     # the entries shown in the model's own coordinates; the fit in those of the embedding
     deps, entries = _classify(plant, _entries(plant, {}))
     raw = _entries(plant, operating_shift(plant) if form == "primal" else {})
@@ -478,12 +512,14 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
 
 
-def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
+def analyze_plant(plant: Plant, designs=None, target: dict[str, float] | None = None
+                  ) -> PlantAnalysis:
     """The analysis of every declared design of `plant` (or of the names in `designs`), in
-    the registry's order."""
+    the registry's order. `target`: the tracked outputs' values at the experiment's operating
+    point (its final reference), where a proposed L2 equilibrium is placed."""
     from ..designs import DESIGN_NAMES
 
     chosen = [d for d in DESIGN_NAMES if d in plant.designs and (designs is None or d in designs)]
     return PlantAnalysis(plant.name, plant.source or "<model>",
-                         tuple(analyze_design(plant, design_of(d), plant.designs[d])
+                         tuple(analyze_design(plant, design_of(d), plant.designs[d], target)
                                for d in chosen))

@@ -30,10 +30,12 @@ def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]
     return ()
 
 
-def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
+def analyze_plant(plant: Plant, designs=None, target: dict[str, float] | None = None
+                  ) -> PlantAnalysis:
     """Every declared design of `plant` (or those named in `designs`): the classification of
     what its embedding depends on and every reason it does not apply, with its fix
-    (docs/model_reference.md, Plant analysis)."""
-    analysis = analyze_embeddings(plant, designs)
+    (docs/model_reference.md, Plant analysis). `target`: the tracked outputs' operating
+    values by name, where a proposed L2 equilibrium is placed."""
+    analysis = analyze_embeddings(plant, designs, target)
     return replace(analysis, designs=tuple(
         replace(d, reasons=d.reasons + _class_reasons(plant, d)) for d in analysis.designs))

@@ -8,6 +8,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
 from testkit import EXAMPLES
 
 from generator.cli import main
@@ -124,3 +125,55 @@ def test_generate_refuses_before_any_synthesis_writing_nothing(capsys, tmp_path)
     (line,) = err.strip().splitlines()
     assert "design 'l2' does not apply" in line and "design 'li2' does not apply" in line
     assert "synthesis" not in out and not out_dir.exists()
+
+
+BALL = """
+[model]
+name = "ball"
+[parameters]
+g = 9.81
+c = 4.9989e-3
+z0 = 0.01
+R = 2.0
+L = 0.1
+[states.z]
+derivative = "v"
+[states.v]
+derivative = "g - c*i**2/(z + z0)**2"
+[states.i]
+derivative = "(u - R*i)/L"
+[inputs.u]
+[outputs.y]
+expression = "z"
+[outputs.i_m]
+expression = "i"
+tracked = false
+[generalized_plant]
+W1 = 1.0
+W2 = 1.0
+[designs.l2]
+scheduling = { rho = { map = "y", range = [-0.005, 0.005] } }
+"""
+
+
+def _proposed_point(capsys, tmp_path, text: str) -> dict:
+    path = tmp_path / "ball.toml"
+    path.write_text(text)
+    assert main(["check", "--json", str(path)]) == 2
+    return json.loads(capsys.readouterr().out)["designs"][0]["operating_point"]
+
+
+def test_check_proposes_the_equilibrium_at_the_experiments_reference(capsys, tmp_path):
+    """A levitated ball: the equilibrium nearest the origin is the ball at the magnet
+    (z = -z0 + a few um, i ~ 0), which `check` proposed; with an [experiment] it is the one at
+    the reference's final value, z = 0.002 (i = sqrt(g/c)*(z + z0), the positive root)."""
+    op = _proposed_point(capsys, tmp_path, BALL + '[experiment]\nstop_time = 5.0\n'
+                                                  'reference = "step:0:0.002:1"\n')
+    assert op["states"]["z"] == pytest.approx(0.002, abs=1e-7)
+    assert op["states"]["i"] == pytest.approx((9.81 / 4.9989e-3) ** 0.5 * 0.012, rel=1e-5)
+    assert op["inputs"]["u"] == pytest.approx(2.0 * op["states"]["i"], rel=1e-6)
+    assert "final reference y = 0.002" in op["chosen"]
+    # without an [experiment]: the nearest to the origin, and it says so
+    near = _proposed_point(capsys, tmp_path, BALL)
+    assert near["states"]["z"] == pytest.approx(-0.01, abs=1e-4)
+    assert "nearest the origin" in near["chosen"]
