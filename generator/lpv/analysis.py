@@ -31,7 +31,7 @@ import sympy as sp
 
 from ..designs import Design, design_of
 from ..errors import ModelError, PlantAnalysisError
-from ..model.expressions import expression_to_text
+from ..model.expressions import expression_to_text as _exact_text
 from ..model.plant import DesignSpec, Plant
 from .embedding import (
     EQUILIBRIUM_TOL,
@@ -46,6 +46,16 @@ from .embedding import (
     _samples,
     operating_shift,
 )
+
+#: significant digits of the numbers in the expressions the analysis prints (a person reads
+#: them; a proposed map pasted back into the model file is as good to these digits)
+TEXT_DIGITS = 10
+
+
+def expression_to_text(expr: sp.Expr) -> str:
+    """`expr` in the model file's syntax with numbers to `TEXT_DIGITS` significant digits."""
+    return _exact_text(expr, TEXT_DIGITS)
+
 
 #: the analysis checks each entry's fit on these many fresh samples (fewer than embed's final
 #: check: it only has to tell "reproduced" from "not", fast)

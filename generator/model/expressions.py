@@ -265,10 +265,29 @@ class _GrammarPrinter(StrPrinter):
     def _print_Pi(self, expr):  # noqa: ARG002 (sympy's printer signature)
         return "(4*atan(1))"  # sympy evaluates atan(1) to pi/4, so this parses back to pi
 
+    def __init__(self, digits: int | None = None):
+        super().__init__()
+        self.digits = digits
+
     def _print_Float(self, expr):
-        return repr(float(expr))
+        value = float(expr)
+        if self.digits is None:
+            return repr(value)
+        short = f"{value:.{self.digits}g}"
+        return short if any(c in short for c in ".en") else short + ".0"   # stays a float
 
 
-def expression_to_text(expr: sp.Expr) -> str:
-    """`expr` as text of the model-file grammar; parse_expression reads it back."""
-    return _GrammarPrinter().doprint(expr)
+def expression_to_text(expr: sp.Expr, digits: int | None = None) -> str:
+    """`expr` as text of the model-file grammar; parse_expression reads it back.
+
+    Parameters
+    ----------
+    expr : sympy.Expr
+        The expression.
+    digits : int, optional
+        Significant digits of each number, for messages a person reads (``-0.4905*sqrt(2)``
+        rather than the ``-0.49050000000000005*sqrt(2)`` of a product's rounding). None
+        (the default, every file written) prints the shortest text that reads back the
+        same float, so a written expression round-trips exactly.
+    """
+    return _GrammarPrinter(digits).doprint(expr)

@@ -9,6 +9,7 @@ from testkit import EXAMPLE_MODELS, load_example
 from generator.errors import PlantAnalysisError
 from generator.lpv.analysis import analyze_plant, dependencies
 from generator.model import builtin_model, model_from_dict
+from generator.model.expressions import expression_to_text, parse_expression
 
 #: a reactor-like plant: the Jacobian depends on x1 (not measured) and on u (an input), and
 #: der(x1) = 0.072 at the origin
@@ -158,3 +159,32 @@ def test_a_primal_entry_that_is_missed_gets_the_map_of_its_factor():
     assert sp.sympify(hint) == sp.sympify("v*y"), reason.fix
     vdp["designs"]["l2"]["scheduling"]["rho1"] = {"map": hint, "range": [-1.0, 1.0]}
     assert analyze_plant(model_from_dict(vdp)).applies
+
+
+def test_check_prints_numbers_to_ten_digits_in_the_model_files_syntax():
+    """A Torricelli tank: the Jacobian's number was printed as -0.15660459763365828 (a float's
+    shortest repr after sympy's arithmetic); `check` prints it to 10 significant digits, and the
+    text still parses back to the entry (to those digits)."""
+    tank = {"model": {"name": "tank"}, "parameters": {"a": 0.1, "g": 9.81, "A": 1.0},
+            "states": {"h": {"derivative": "(u - a*sqrt(2*g*h))/A"}},
+            "inputs": {"u": {}}, "outputs": {"y": {"expression": "h"}},
+            "generalized_plant": {"W1": 1.0, "W2": 1.0},
+            "designs": {"li2": {"scheduling": {"rho": {"map": "y", "range": [0.5, 2.0]}}}}}
+    li2 = analyze_plant(model_from_dict(tank)).of("li2")
+    (entry,) = li2.entries
+    assert entry.expression == "-0.1566045976*sqrt(2)/sqrt(h)"
+    assert "-0.1566045976*sqrt(2)" in li2.reasons[0].problem
+    h = sp.Symbol("h")
+    exact = (-0.1 * sp.sqrt(2 * 9.81 * h)).diff(h)
+    parsed = parse_expression(entry.expression, {"h": h}, source="<test>", field="entry")
+    assert float(parsed.subs(h, 1.3)) == \
+        pytest.approx(float(exact.subs(h, 1.3)), rel=1e-9)
+
+
+def test_the_files_written_keep_the_exact_float():
+    """Only the analysis's text is shortened: the default printer (controller JSON, the
+    model written back) keeps the shortest repr that reads back the same float."""
+    x = sp.Symbol("x")
+    assert expression_to_text(sp.Float(-0.49050000000000005) * x) == "-0.49050000000000005*x"
+    assert expression_to_text(sp.Float(-0.49050000000000005) * x, 10) == "-0.4905*x"
+    assert expression_to_text(sp.Float(2.0) * x, 10) == "2.0*x"
