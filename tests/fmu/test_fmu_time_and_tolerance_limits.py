@@ -128,3 +128,27 @@ def test_steps_that_overflow_or_hide_behind_a_huge_h_are_refused(fmus, tmp_path,
         assert s.initialize(1e6) and s.step(1e6, 1e-3) and s.step(1e6 + 1e-3, 1e-3)
     finally:
         s.close()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_solver_failure_names_the_state_and_its_values(tmp_path, version):
+    """A draining tank, der(h) = u - a*sqrt(2 g h) with u = 0, empties at t = 2/(a sqrt(2 g)) =
+    4.515 s; past it sqrt(h < 0) is NaN and the solver's step shrinks to nothing. The log said
+    only "cannot meet its tolerance"; it names the state whose trial values are not finite,
+    why that is likely, and the states' values."""
+    from generator.model import model_from_dict
+    tank = {"model": {"name": "tank"}, "parameters": {"a": 0.1, "g": 9.81},
+            "states": {"h": {"derivative": "u - a*sqrt(2*g*h)", "start": 1.0}},
+            "inputs": {"u": {}}, "outputs": {"y": {"expression": "h"}},
+            "generalized_plant": {"W1": 1.0, "W2": 1.0},
+            "designs": {"li2": {"scheduling": {"rho": {"map": "y", "range": [0.5, 2.0]}}}}}
+    path = build_plant_fmu(model_from_dict(tank), tmp_path / "tank.fmu", fmi_version=version)
+    messages = []
+    with pytest.raises(Exception, match="DoStep"):
+        fmpy.simulate_fmu(str(path), stop_time=10.0, step_size=0.01,
+                          logger=lambda *args: messages.append(args[-1].decode()))
+    (message,) = [m for m in messages if "cannot meet its tolerance" in m]
+    empty = 2.0 / (0.1 * np.sqrt(2 * 9.81))
+    assert abs(float(message.split("t = ")[1].split(":")[0]) - empty) < 0.01
+    assert "not finite" in message and "of h;" in message
+    assert float(message.split("the states: h = ")[1]) == pytest.approx(0.0, abs=1e-9)
