@@ -198,6 +198,13 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
                                      f"synthesize '{design.name}' about the operating point "
                                      f"without --sampled")
         h = check_sampled(design, step_size, overrides)
+        on_inputs = sorted({s.name for v in declaration.scheduling for s in v.map.free_symbols
+                            if s in plant.u})
+        if on_inputs:
+            # its difference-equation core schedules on y only; refused before the synthesis
+            raise SampledOptionError("sampled", f"{plant.source}: design {design.name}'s scheduling "
+                                     f"uses the control input {on_inputs[0]}: a --sampled controller "
+                                     f"schedules on measured outputs only")
         return _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
     options = preset_options(preset, **overrides)
     if design.structure == "injection":
@@ -252,9 +259,8 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
     as it was raised in the worker; its warnings are issued here, in the order of the designs."""
     import warnings
-    from concurrent.futures import ProcessPoolExecutor
 
-    from ..cores import idle_cores
+    from ..cores import WorkerPool, idle_cores
 
     designs = list(designs)
     workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
@@ -262,7 +268,7 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
     costly = sorted(designs, key=lambda d: DESIGNS[d].structure != "injection"
                     if d in DESIGNS else True)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with WorkerPool(workers) as pool:         # an interrupt kills the workers, never waits
         futures = {d: pool.submit(_design_task, plant, d, preset, kwargs) for d in costly}
         done = {}
         try:
