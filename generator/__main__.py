@@ -9,6 +9,15 @@ code = None
 try:
     from .cli import main
     code = main()
+except ModuleNotFoundError as exc:
+    # a dependency not installed (while the modules load or in the command): one line
+    from .errors import MissingDependencyError
+
+    missing = MissingDependencyError.of(exc)
+    if missing is None:
+        raise
+    print(f"lpvfmu: error: {missing}", file=sys.stderr)
+    code = missing.exit_code
 except KeyboardInterrupt as exc:
     # outside the command (its own interrupts are handled by cli.main): while the modules
     # load, or after it returned (then its outputs are written and its status stands)

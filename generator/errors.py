@@ -101,6 +101,28 @@ class LibraryFormatError(BuildError):
     """The bytes are not a 64-bit little-endian ELF, PE or Mach-O shared library."""
 
 
+class MissingDependencyError(LpvFmuError):
+    """A third-party package the command needs is not installed (an environment problem, so one
+    line naming the package and its install command, not a traceback)."""
+
+    #: import name -> what pip installs it as, where they differ
+    PIP_NAMES = {"dask": "dask[distributed]", "distributed": "dask[distributed]",
+                 "yaml": "PyYAML", "PIL": "pillow"}
+
+    @classmethod
+    def of(cls, exc: ModuleNotFoundError) -> MissingDependencyError | None:
+        """The error for `exc`, or None where the missing module is one of lpvfmu's own (a
+        bug, which keeps its traceback) or has no name."""
+        package = (exc.name or "").split(".")[0]
+        if not package or package == __name__.split(".")[0]:
+            return None
+        pip = cls.PIP_NAMES.get(package, package)
+        pip = f'"{pip}"' if "[" in pip else pip       # brackets would be a shell's glob
+        return cls(f"the Python package '{package}' is not installed (this command needs it): "
+                   f"install it with `python -m pip install {pip}` (or all of lpvfmu's "
+                   f"dependencies: `python -m pip install -e .` in its source folder)")
+
+
 class TerminateRequested(Exception):
     """Control flow inside the co-simulation master, never seen by a user: an FMU asked to
     terminate (fmi3 `terminateSimulation`); the master records where and stops the run."""

@@ -331,3 +331,32 @@ def test_a_disk_that_fills_during_the_writes_is_named(tmp_path, monkeypatch):
             (stage / "a.txt").write_text("partial")
             raise OSError(errno.ENOSPC, "No space left on device")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("package", ["sympy", "numpy"])
+def test_a_missing_dependency_is_one_line_naming_it_and_its_install(tmp_path, package):
+    """`python -m generator` without a dependency gave an ImportError traceback; it is one
+    error line with the package and the pip command, exit 2 (numpy: while the CLI loads,
+    sympy: in the command)."""
+    import subprocess
+    import sys
+    run = ("import runpy, sys\n"
+           f"sys.modules[{package!r}] = None     # import {package} raises ModuleNotFoundError\n"
+           "sys.argv = ['lpvfmu', 'check']\n"
+           "runpy.run_module('generator', run_name='__main__')\n")
+    result = subprocess.run([sys.executable, "-c", run], cwd=ROOT, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    (line,) = result.stderr.splitlines()
+    assert line.startswith("lpvfmu: error: the Python package") and "Traceback" not in line
+    assert f"'{package}' is not installed" in line and f"python -m pip install {package}`" in line
+
+
+def test_a_missing_module_of_lpvfmu_itself_keeps_its_traceback():
+    """Only third-party packages are the environment's problem; a missing generator module is
+    a bug, reported as one."""
+    from generator.errors import MissingDependencyError
+    assert MissingDependencyError.of(ModuleNotFoundError("x", name="generator.lpv.gone")) is None
+    assert MissingDependencyError.of(ModuleNotFoundError("x")) is None
+    dask = MissingDependencyError.of(ModuleNotFoundError("x", name="distributed.client"))
+    assert 'pip install "dask[distributed]"' in str(dask)
