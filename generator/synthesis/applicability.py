@@ -33,7 +33,8 @@ def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]
     return ()
 
 
-def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
+def analyze_plant(plant: Plant, designs=None, target: dict[str, float] | None = None
+                  ) -> PlantAnalysis:
     """Every declared design of `plant` (or those named in `designs`): the classification of
     what its embedding depends on and every reason it does not apply, with its fix
     (docs/model_reference.md, Plant analysis); what `lpvfmu check` prints.
@@ -43,12 +44,15 @@ def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
     plant : Plant
     designs : sequence of str, optional
         The designs to analyse (default: every one the model declares).
+    target : dict of str to float, optional
+        The tracked outputs' operating values by name, where a proposed L2 equilibrium is
+        placed.
 
     Returns
     -------
     PlantAnalysis
         `.applies`, `.of(design)`, `.require()` (an error listing every reason), `.to_dict()`.
     """
-    analysis = analyze_embeddings(plant, designs)
+    analysis = analyze_embeddings(plant, designs, target)
     return replace(analysis, designs=tuple(
         replace(d, reasons=d.reasons + _class_reasons(plant, d)) for d in analysis.designs))
