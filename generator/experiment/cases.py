@@ -38,12 +38,14 @@ class RunCase:
 class ExperimentPlan:
     """What `generate` runs for every design: the cases, each run with `options` (horizon,
     step, exchange mode). `declared`: from the model's [experiment] (else the default);
-    `note`: how the default was chosen (printed by the CLI)."""
+    `note`: how the default was chosen (printed by the CLI); `max_excursion`: the model's
+    bound on the peak |e| after a reference change (None: runner.transient's default)."""
 
     options: RunOptions
     cases: tuple[RunCase, ...]
     declared: bool
     note: str | None = None
+    max_excursion: float | None = None
 
     @property
     def stop_time(self) -> float:
@@ -70,7 +72,7 @@ def experiment_plan(plant: Plant, *, stop_time: float | None = None,
     cases = tuple(RunCase(c.name, tuple(_parse(plant, s, base) for s in c.reference),
                           tuple(_parse(plant, s, base) for s in c.disturbance))
                   for c in exp.cases)
-    return ExperimentPlan(options, cases, declared=True)
+    return ExperimentPlan(options, cases, declared=True, max_excursion=exp.max_excursion)
 
 
 def _run_options(plant: Plant, stop_time, step_size, mode, model_stop, model_step) -> RunOptions:

@@ -1,4 +1,6 @@
-"""Metrics of a closed-loop run: overshoot, settling, tracking error, rho inside P, range of u.
+"""Metrics of a closed-loop run: the whole transient (overshoot, undershoot, the peak error
+after the reference changes, settling), the tracking error at the end, every scheduling
+variable's range and the time outside P, the range of u.
 """
 
 from __future__ import annotations
@@ -22,9 +24,23 @@ def step_of(signal: Signal) -> Step | None:
 
 
 def _step_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, step: Step | None) -> dict:
-    """Overshoot, settling time and peak-to-peak e after the step of one output (r, y: (N,))."""
-    out: dict = {"overshoot_percent": None, "settling_time": None, "step_height": None}
-    if step is None or not len(time):
+    """The transient of one output (r, y: (N,)) after its reference changes.
+
+    For a step: the overshoot (past the new value) and the undershoot (the wrong-way
+    excursion, below the old value for a step up) in % of the step, the 2 % settling time,
+    the peak-to-peak e after the step. For any reference: "peak_abs_e_after_change", max |e|
+    from the first sample where r differs from its start value (over the whole run when r
+    never changes): the size of the worst excursion, wherever it goes."""
+    out: dict = {"overshoot_percent": None, "undershoot_percent": None, "settling_time": None,
+                 "step_height": None, "peak_abs_e_after_change": None}
+    if not len(time):
+        return out
+    moved = np.nonzero(r != r[0])[0]
+    first = moved[0] if len(moved) else 0
+    if step is not None:
+        first = min(first, int(np.searchsorted(time, step[2] - 1e-12 * max(1.0, abs(step[2])))))
+    out["peak_abs_e_after_change"] = float(np.max(np.abs(r - y)[first:])) if first < len(time) else 0.0
+    if step is None:
         return out
     v0, v1, ts = step
     height = v1 - v0
@@ -34,6 +50,7 @@ def _step_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, step: Step | N
         return out
     yy, e = y[after], (r - y)[after]
     out["overshoot_percent"] = float(max(0.0, np.max((yy - v1) / height) * 100.0))
+    out["undershoot_percent"] = float(max(0.0, np.max((v0 - yy) / height) * 100.0))
     out["peak_to_peak_e_after_step"] = float(np.ptp(e))
     outside_band = np.abs(yy - v1) > SETTLING_BAND * abs(height)
     if not outside_band[-1]:                   # else not settled by the end of the run
@@ -46,14 +63,16 @@ def _step_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, step: Step | N
 def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray,
                         rho: np.ndarray, *, lower, upper,
                         step: Step | Sequence[Step | None] | None,
-                        window: float = WINDOW, output_names: Sequence[str] | None = None) -> dict:
+                        window: float = WINDOW, output_names: Sequence[str] | None = None,
+                        rho_names: Sequence[str] | None = None) -> dict:
     """The experiment's metrics; r, y: (N, ny), u: (N, nu), rho: (N, n_rho) raw values.
 
     `step`: the reference step of every output, or one per output (None: not a step). With
     several outputs every number is the worst over them (the largest overshoot, settling time,
     error; a settling time of None if one output does not settle) and "per_output" holds each
     output's own (keyed by `output_names`). "reference_span": max r - min r over the run, the
-    scale of the tracking verdicts (the step height for a step)."""
+    scale of the tracking verdicts (the step height for a step). "rho": the min and max of each
+    scheduling variable (keyed by `rho_names`, else its column index)."""
     time = np.asarray(time, float)
     r, y, u, rho = (np.atleast_2d(np.asarray(a, float).T).T for a in (r, y, u, rho))
     ny = y.shape[1]
@@ -76,7 +95,8 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
         return max(vals) if vals and all(v is not None for v in vals) else None
 
     out: dict = {}
-    for key in ("overshoot_percent", "settling_time", "peak_to_peak_e_after_step"):
+    for key in ("overshoot_percent", "undershoot_percent", "settling_time",
+                "peak_to_peak_e_after_step", "peak_abs_e_after_change"):
         if any(key in m for m in per):
             vals = [m[key] for m in per if m.get("step_height")]
             out[key] = (None if not vals or any(v is None for v in vals) else max(vals)) \
@@ -92,6 +112,9 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
         out["reference_span"] = worst("reference_span")
         out["max_rho"] = float(np.max(rho)) if rho.size else None
         out["min_rho"] = float(np.min(rho)) if rho.size else None
+        names = list(rho_names) if rho_names is not None else [str(i) for i in range(rho.shape[1])]
+        out["rho"] = {n: {"min": float(np.min(rho[:, k])), "max": float(np.max(rho[:, k]))}
+                      for k, n in enumerate(names)} if rho.size else {}
         outside = np.any((rho < np.asarray(lower)) | (rho > np.asarray(upper)), axis=1)
         dt = np.diff(time)
         out["time_rho_outside"] = float(np.sum(dt[outside[:-1]])) if len(dt) else 0.0

@@ -17,9 +17,10 @@ is keyed on the designs' `Design.incremental` and on the cases' disturbances (un
 both track; disturbed: the non-incremental loop oscillates with rho leaving P, the incremental
 one settles with rho inside P), not on design names or the 6 N.
 
-Metrics (of the co-simulation): overshoot in % of the step, 2 % settling time after the step
+Metrics (of the co-simulation): overshoot and undershoot (the wrong-way excursion) in % of the
+step, the peak |e| after the step, 2 % settling time after the step
 (time after which |y - r| stays within 2 % of the step height until the end), max |e| and
-peak-to-peak e over the last 5 s, max raw rho and the time rho spent outside P (a step counts
+peak-to-peak e over the last 5 s, min and max raw rho and the time rho spent outside P (a step counts
 when rho at its start is outside P: the controller holds rho over the step), range of u.
 """
 
@@ -38,7 +39,7 @@ from ..sim.plan import DEFAULT_MODE
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase, experiment_plan
 from .plots import plot_sensitivity, plot_time
-from .runner import DEFAULT_WORKERS, Judge, RunOutcome, fmt_optional, rho_inside, run_experiment
+from .runner import DEFAULT_WORKERS, Judge, RunOutcome, fmt_optional, rho_inside, run_experiment, transient
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
     OSCILLATION_P2P,
@@ -90,6 +91,7 @@ class PaperJudge(Judge):
             checks[f"continuous_max_dy<={CONTINUOUS_TOL_AT_1E4:g}"] = \
                 bool(ct["max_abs_dy"] <= CONTINUOUS_TOL_AT_1E4)
         report["checks"] = checks
+        report["transient"] = transient(report["metrics"])    # the figures the claim reads
 
     def figures(self, plant: Plant, plan: ExperimentPlan,
                 controllers: Mapping[str, RealizedController], outcomes: Sequence[RunOutcome],
@@ -167,6 +169,15 @@ def paper_figures(plant: Plant, plan: ExperimentPlan, controllers: Mapping[str, 
     return figs
 
 
+def _excursion(judged: dict) -> str:
+    """'peak |e| after the step 0.3 m (<= 0.6 m)' of a run's transient verdict."""
+    row = next(iter(judged["per_output"].values()), None)
+    if row is None or row["peak_abs_e_after_change"] is None:
+        return "peak |e| after the step n/a"
+    return (f"peak |e| after the step {row['peak_abs_e_after_change']:.3g} m "
+            f"({'<=' if row['within_bound'] else '>'} {row['bound']:.3g} m)")
+
+
 def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
     """The paper's claim, decided from the measured metrics of the runs (design name,
     disturbance in N) -> report: without disturbance every design tracks; with a disturbance
@@ -188,12 +199,15 @@ def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
             if mm is None:
                 continue
             tol = TRACK_TOL * abs(mm["step_height"] or 1.0)
-            ok = mm["max_abs_e_last"] <= tol
+            judged = transient(mm)
+            ok = bool(judged["tracks"])
             verdicts[f"{name}_tracks_without_disturbance"] = ok
             parts.append(f"{name}, 0 N: max|e| over the last {WINDOW:g} s = "
-                         f"{mm['max_abs_e_last']:.3g} m ({'<=' if ok else '>'} {tol:.3g} m), "
-                         f"overshoot {fmt_optional(mm['overshoot_percent'], '.1f')} %, settling "
-                         f"time {fmt_optional(mm['settling_time'], '.2f')} s")
+                         f"{mm['max_abs_e_last']:.3g} m ({'<=' if judged['settles'] else '>'} "
+                         f"{tol:.3g} m), overshoot {fmt_optional(mm['overshoot_percent'], '.1f')} %, "
+                         f"undershoot {fmt_optional(mm.get('undershoot_percent'), '.1f')} %, "
+                         f"{_excursion(judged)}, settling time "
+                         f"{fmt_optional(mm['settling_time'], '.2f')} s")
     for dist in (d for d in dists if d != 0):
         for name, design in designs.items():
             expected += 2
@@ -213,14 +227,15 @@ def assess_claim(runs: Mapping[tuple[str, float], dict]) -> dict:
                              f"{mm['max_rho']:.3g}, rho outside P for {mm['time_rho_outside']:.3g} s, "
                              f"u in [{mm['u_min']:.3g}, {mm['u_max']:.3g}] N")
             else:
-                tol = TRACK_TOL * abs(mm["step_height"] or 1.0)
-                settles = mm["settling_time"] is not None and mm["max_abs_e_last"] <= tol
+                judged = transient(mm)
+                settles = mm["settling_time"] is not None and bool(judged["tracks"])
                 verdicts[f"{name}_settles_with_{dist:g}N"] = settles
                 verdicts[f"{name}_rho_inside_P_with_{dist:g}N"] = inside
                 parts.append(f"{name}, {dist:g} N: settling time "
                              f"{fmt_optional(mm['settling_time'], '.2f')} s, max|e| over the last "
-                             f"{WINDOW:g} s = {mm['max_abs_e_last']:.3g} m, max rho = "
-                             f"{mm['max_rho']:.3g} ({'inside' if inside else 'outside'} P), u in "
+                             f"{WINDOW:g} s = {mm['max_abs_e_last']:.3g} m, {_excursion(judged)}, "
+                             f"rho in [{fmt_optional(mm.get('min_rho'), '.3g')}, {mm['max_rho']:.3g}] "
+                             f"({'inside' if inside else 'outside'} P), u in "
                              f"[{mm['u_min']:.3g}, {mm['u_max']:.3g}] N")
     kinds = {d.incremental for d in designs.values()}
     complete = (len(verdicts) == expected and kinds == {True, False}

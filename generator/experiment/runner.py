@@ -14,7 +14,10 @@ sampled-data reference within `SAMPLED_DATA_RTOL` of the output's scale (and, at
 with the continuous one within `CONTINUOUS_RTOL_AT_1E4`), unless rho left P: outside P the loop
 has no guarantee and may amplify the last bits, so its deviations are reported only. The
 verdicts (reported): `tracks`, max |e| over the last quarter of the run <= `TRACK_TOL` of the
-reference's span, for every output; `rho_inside_P`, no communication step with rho outside P.
+reference's span and the peak |e| after the reference changes <= `MAX_EXCURSION_FACTOR` times
+the span (or the model's `[experiment] max_excursion`), for every output (`transient`: the
+verdict in words, "settles after an excursion of ..." when only the bound fails);
+`rho_inside_P`, no communication step with rho outside P.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from .runs import run_closed_loop
 from .saturation import saturation_warnings
 from .scenario import (
     CONTINUOUS_RTOL_AT_1E4,
+    MAX_EXCURSION_FACTOR,
     SAMPLED_DATA_RTOL,
     TRACK_TOL,
     WINDOW_FRACTION,
@@ -144,7 +148,7 @@ class Judge:
 
     def check(self, report: dict, result: CoSimResult, plant: Plant, plan: ExperimentPlan,
               design: Design, case: RunCase) -> None:  # noqa: ARG002
-        add_checks(report, result, plant, plan.step_size)
+        add_checks(report, result, plant, plan.step_size, max_excursion=plan.max_excursion)
 
     def figures(self, plant: Plant, plan: ExperimentPlan,
                 controllers: Mapping[str, RealizedController], outcomes: Sequence[RunOutcome],  # noqa: ARG002
@@ -153,8 +157,13 @@ class Judge:
 
     def summary(self, plant: Plant, plan: ExperimentPlan, runs: list[dict]) -> dict:  # noqa: ARG002
         """The summary's fields of this kind of experiment."""
+        bound = (f"{plan.max_excursion:g} (the model's max_excursion)" if plan.max_excursion is not None
+                 else f"{MAX_EXCURSION_FACTOR:g} x the span")
         return {"model": plant.name, "source": plant.source_name,
+                "tracks_rule": f"max|e| over the last quarter <= {TRACK_TOL * 100:g} % of the "
+                               f"reference's span and peak |e| after the reference change <= {bound}",
                 "experiment": {"declared": plan.declared, "note": plan.note,
+                               "max_excursion": plan.max_excursion,
                                "stop_time": plan.stop_time, "step_size": plan.step_size,
                                "cases": {c.name: {"reference": [s.description for s in c.reference],
                                                   "disturbance": [s.description for s in c.disturbance]}
@@ -209,7 +218,8 @@ def output_scale(result: CoSimResult, outputs: Sequence[str], references: Sequen
                default=0.0)
 
 
-def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -> None:
+def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float, *,
+               max_excursion: float | None = None) -> None:
     """The checks (True/False; they decide the exit status) and verdicts (reported) of a
     completed run of any model's experiment, into rep["checks"] and rep["verdicts"]."""
     m = rep["metrics"]
@@ -236,22 +246,58 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -
         rep["checks_note"] = ("rho left P: the loop has no guarantee there, its deviations from "
                               "the references are reported, not checked")
     rep["checks"] = checks
-    rep["verdicts"] = {"tracks": tracks(m), "rho_inside_P": bool(inside)}
+    judged = transient(m, max_excursion)
+    rep["transient"] = judged
+    rep["verdicts"] = {"tracks": judged["tracks"], "rho_inside_P": bool(inside)}
 
 
-def tracks(m: dict) -> bool | None:
-    """max |e| over the last quarter <= TRACK_TOL of the reference's span, for every output
-    (an output with a constant reference: of the largest span); None if no reference moves."""
-    per = list((m.get("per_output") or {"": m}).values())
-    largest = max((p["reference_span"] for p in per), default=0.0)
+def transient(m: dict, max_excursion: float | None = None) -> dict:
+    """The verdict on the whole transient of a run from its metrics: per output, whether it
+    settles (max |e| over the final window <= TRACK_TOL of the reference's span) and whether
+    the peak |e| after the reference changes stays within the bound (`max_excursion`, in the
+    output's unit, else MAX_EXCURSION_FACTOR times the span); "tracks" is both, for every
+    output (None if no reference moves). "text": the verdict in words, with the figures."""
+    per = m.get("per_output") or {"": m}
+
+    def span_of(p):     # the reference's span over the run (the step's height if not recorded)
+        return p.get("reference_span") or abs(p.get("step_height") or 0.0)
+
+    largest = max((span_of(p) for p in per.values()), default=0.0)
     if largest <= 0.0:
-        return None
-    return all(p["max_abs_e_last"] <= TRACK_TOL * (p["reference_span"] or largest) for p in per)
+        return {"tracks": None, "settles": None, "within_bound": None, "per_output": {},
+                "text": "not judged: no reference moves"}
+    rows, words = {}, []
+    for name, p in per.items():
+        span = span_of(p) or largest
+        tol = TRACK_TOL * span
+        bound = MAX_EXCURSION_FACTOR * span if max_excursion is None else float(max_excursion)
+        peak = p.get("peak_abs_e_after_change")
+        row = {"settles": bool(p["max_abs_e_last"] <= tol), "tolerance": tol,
+               "peak_abs_e_after_change": peak, "bound": bound,
+               "within_bound": peak is None or bool(peak <= bound)}
+        rows[name] = row
+        who = f"{name}: " if name else ""
+        if not row["settles"]:
+            words.append(f"{who}does not settle: max|e| over the final window "
+                         f"{p['max_abs_e_last']:.3g} > {tol:.3g}")
+        elif not row["within_bound"]:
+            words.append(f"{who}settles after an excursion of {peak:.3g} (peak |e| after the "
+                         f"reference change; bound {bound:.3g})")
+    settled = all(r["settles"] for r in rows.values())
+    within = all(r["within_bound"] for r in rows.values())
+    return {"tracks": settled and within, "settles": settled, "within_bound": within,
+            "per_output": rows, "text": "; ".join(words) or "tracks"}
 
 
-def settles(m: dict) -> bool | None:
-    """Settled (2 % band after the step, until the end) and tracking at the end."""
-    t = tracks(m)
+def tracks(m: dict, max_excursion: float | None = None) -> bool | None:
+    """Settles within TRACK_TOL of the reference's span over the final window and the peak
+    |e| after the reference change stays within its bound, for every output (`transient`)."""
+    return transient(m, max_excursion)["tracks"]
+
+
+def settles(m: dict, max_excursion: float | None = None) -> bool | None:
+    """Settled (2 % band after the step, until the end) and tracking."""
+    t = tracks(m, max_excursion)
     return None if t is None else bool(t and m.get("settling_time") is not None)
 
 

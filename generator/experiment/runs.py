@@ -236,7 +236,8 @@ def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sigs: Sequence[Sign
     m = closed_loop_metrics(result.time, col(refs), col(ys), col(us), col(rhos),
                             lower=lower, upper=upper,
                             step=steps[0] if len(steps) == 1 else steps, window=window,
-                            output_names=[k.split(".", 1)[1] for k in ys])
+                            output_names=[k.split(".", 1)[1] for k in ys],
+                            rho_names=[k.split(".", 1)[1] for k in rhos])
     clipped = {k: v for k, v in result.final.items() if k.endswith("rho_clipped")}
     if clipped:
         m["rho_clipped_steps"] = int(max(clipped.values()))

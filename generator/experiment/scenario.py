@@ -44,6 +44,11 @@ CONTINUOUS_TOL_AT_1E4 = 1e-3     # m, acceptance (paper's experiment): vs refere
 SETTLING_BAND = 0.02             # 2 % of the step height
 WINDOW = 5.0                     # s, the last seconds for max |e| and peak-to-peak e
 TRACK_TOL = 0.02                 # "tracks": max |e| over the window <= 2 % of the step height
+#: "tracks" also needs the peak |e| after the reference changes <= this times the step (the
+#: reference's span): right after a step |e| is one step; a loop that swings the wrong way by
+#: more than one more step (or overshoots by more than 100 %) has not tracked, even if it
+#: settles in the end. A model's `[experiment] max_excursion` replaces the bound.
+MAX_EXCURSION_FACTOR = 2.0
 #: "large oscillations": peak-to-peak e after the step >= 3 step heights (a well-damped step
 #: response swings e by about one step height)
 OSCILLATION_P2P = 3.0

@@ -55,6 +55,9 @@ class Experiment:
     stop_time: float
     step_size: float
     cases: tuple[ExperimentCase, ...]
+    #: the largest peak |e| after a reference change of a run that "tracks", in the outputs'
+    #: units (None: twice the step, experiment/scenario.py MAX_EXCURSION_FACTOR)
+    max_excursion: float | None = None
 
     def to_dict(self) -> dict:
         """The table in the layout of the model file (each case with both of its signal lists)."""
@@ -62,7 +65,8 @@ class Experiment:
                 "reference": [s.text for s in self.cases[0].reference],
                 "cases": {c.name: {"reference": [s.text for s in c.reference],
                                    "disturbance": [s.text for s in c.disturbance]}
-                          for c in self.cases}}
+                          for c in self.cases},
+                **({"max_excursion": self.max_excursion} if self.max_excursion is not None else {})}
 
 
 def case_name_problem(name: object) -> str | None:

@@ -102,7 +102,7 @@ _DESIGN_KEYS = ("scheduling", "embedding")
 _SCHEDULING_KEYS = ("map", "range")
 
 
-_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases")
+_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases", "max_excursion")
 
 
 _CASE_KEYS = ("reference", "disturbance")
@@ -671,9 +671,11 @@ class _Loader:
                                  "measured output")
         disturbance = self.signals(table.get("disturbance", 0.0), "experiment.disturbance",
                                    disturbances, "disturbance input", default="disturbance" not in table)
+        excursion = (self.positive(table["max_excursion"], "experiment.max_excursion")
+                     if "max_excursion" in table else None)
         if "cases" not in table:
             return Experiment(stop_time, step_size,
-                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),))
+                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),), excursion)
         cases_table = self.table(table["cases"], "experiment.cases")
         if not cases_table:
             raise self.error("experiment.cases", "at least one case is required (or leave out "
@@ -699,7 +701,7 @@ class _Loader:
             dist = (self.signals(entry["disturbance"], f"{field}.disturbance", disturbances,
                                  "disturbance input") if "disturbance" in entry else disturbance)
             cases.append(ExperimentCase(name, ref, dist))
-        return Experiment(stop_time, step_size, tuple(cases))
+        return Experiment(stop_time, step_size, tuple(cases), excursion)
 
     def bounded_parameter(self, table: Mapping, field: str) -> tuple[float, ParameterBounds | None]:
         """`{ value = 1.0, min = 0.5, max = 2.0, positive = true }`: the value and its range."""
