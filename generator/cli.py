@@ -253,22 +253,24 @@ def cmd_generate(args) -> int:
     plant = _load_plant(args.model)
     # the experiment's signals and options checked before any synthesis
     plan = experiment_plan(plant, stop_time=args.stop_time, step_size=args.step_size)
-    # "both" (the default): every registered design the model declares
-    designs = (tuple(d for d in DESIGN_NAMES if d in plant.designs) if args.design == "both"
-               else (args.design,))
+    # "all" (the default): every registered design the model declares ("both": its old name)
+    every = args.design in ("all", "both")
+    if args.design == "both":
+        print("note: --design both means every design the model declares: --design all")
+    designs = tuple(d for d in DESIGN_NAMES if d in plant.designs) if every else (args.design,)
     sampled = {}
     if args.sampled:
         from . import SAMPLED_DESIGNS
         sampled = {"sampled": True, "step_size": _sampled_step(args, plant)}
         skipped = [d for d in designs if d not in SAMPLED_DESIGNS]
-        if args.design == "both" and skipped:
+        if every and skipped:
             designs = tuple(d for d in designs if d in SAMPLED_DESIGNS)
             print(f"note: --sampled: {', '.join(skipped)} skipped (no sampled-data synthesis for "
                   f"it: see --design {skipped[0]} --sampled)")
     ok = True
     # every design synthesized and verified before anything is written (in worker processes,
     # one per core: the designs are independent)
-    designed = design_controllers(plant, designs, args.preset,
+    designed = design_controllers(plant, designs, args.preset, skip_unsupported=every,
                                   **({"step_size": plan.step_size} | sampled),
                                   advice_steps=args.sampled_steps, **_overrides(args))
     for inc, _realized, report in designed.values():
@@ -375,7 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "model's experiment (its [experiment] table; the built-in Duffing's is the paper's) "
                        "through fmpy and compare with the reference simulations.")
     p.add_argument("model", nargs="?", help="model file (TOML); default: the built-in Duffing oscillator")
-    p.add_argument("--design", choices=DESIGN_NAMES + ("both",), default="both", help="default: both")
+    p.add_argument("--design", choices=DESIGN_NAMES + ("all", "both"), default="all",
+                   help="default: all (every design the model declares; 'both' is an alias)")
     p.add_argument("--fmi", type=int, choices=FMI_VERSIONS, default=DEFAULT_FMI_VERSION,
                    help=f"FMI version (default {DEFAULT_FMI_VERSION})")
     p.add_argument("--platforms", default="native", metavar="native|all|LIST",

@@ -77,6 +77,37 @@ def check_sampled(design: Design, step_size, overrides: dict) -> float:
     return float(step_size)
 
 
+def unsupported(plant: Plant, design: Design, *, sampled: bool = False) -> list[str]:
+    """Every reason the model's features and the options rule out `design`, each naming the
+    model file's field and the change that fixes it (empty: supported). Checked before any
+    synthesis: a refusal after the LMIs of every design costs the user their time for nothing."""
+    reasons = []
+    for name, lim in plant.input_limits.items():
+        key = "max" if math.isfinite(lim.max) else "min"
+        where = f"{plant.source}: field 'inputs.{name}.{key}'"
+        if design.structure == "injection":
+            reasons.append(f"{where}: actuator limits are implemented for the l2 and li2 controllers, "
+                           f"not for {design.name} (its exact realization keeps the plant's "
+                           f"nonlinearity in the controller; no anti-windup law keeps that exact "
+                           f"while u is held at a limit); fix: --design li2, or remove the limits "
+                           f"of [inputs.{name}]")
+        elif sampled:
+            reasons.append(f"{where}: actuator limits are not implemented for a --sampled "
+                           f"controller; fix: leave out --sampled, or remove the limits of "
+                           f"[inputs.{name}]")
+    return reasons
+
+
+def check_supported(plant: Plant, designs: Sequence[str | Design], *, sampled: bool = False) -> None:
+    """SynthesisError with every reason of `unsupported` for `designs`, before anything runs."""
+    reasons = []
+    for d in designs:
+        design = d if isinstance(d, Design) else resolve_design(plant, d)[0]
+        reasons += [r for r in unsupported(plant, design, sampled=sampled) if r not in reasons]
+    if reasons:
+        raise SynthesisError("; ".join(reasons))
+
+
 def _design_sampled(plant, design, declaration, preset, overrides, check, t0, h):
     """`--sampled` (sampled.py): the lifted plant's discrete LMIs, the velocity form."""
     gp = generalized_plant(plant, design, declaration)
@@ -189,6 +220,7 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     """
     t0 = time.perf_counter()
     design, declaration = resolve_design(plant, design)
+    check_supported(plant, [design], sampled=sampled)
     if sampled:
         h = check_sampled(design, step_size, overrides)
         return _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
@@ -231,7 +263,8 @@ def _design_task(plant: Plant, design: str, preset: str, kwargs: dict):
 
 
 def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAULT_PRESET, *,
-                       workers: int | None = None, **kwargs) -> dict:
+                       workers: int | None = None, skip_unsupported: bool = False,
+                       **kwargs) -> dict:
     """`design_controller` for each of `designs`: {design: (inc, realized, report)} in the order
     given, the same objects and numbers as one call after the other.
 
@@ -240,13 +273,25 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     parent's), the costlier
     class first (li2x's alternating LMIs): on the 2-core machine the three designs of the
     built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
-    as it was raised in the worker; its warnings are issued here, in the order of the designs."""
+    as it was raised in the worker; its warnings are issued here, in the order of the designs.
+    A design the model's features rule out (`unsupported`) is refused before any synthesis,
+    with every reason; with `skip_unsupported` it is left out instead, with a warning."""
     import warnings
     from concurrent.futures import ProcessPoolExecutor
 
     from ..cores import idle_cores
 
     designs = list(designs)
+    if skip_unsupported:        # "every design the model declares": those that can run it
+        kept = []
+        for d in designs:
+            reasons = unsupported(plant, resolve_design(plant, d)[0], sampled=bool(kwargs.get("sampled")))
+            if reasons:
+                warnings.warn(f"design {d} skipped: {'; '.join(reasons)}", stacklevel=2)
+            else:
+                kept.append(d)
+        designs = kept or designs       # none left: refused below, with every reason
+    check_supported(plant, designs, sampled=bool(kwargs.get("sampled")))   # every reason, at once
     workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
     if workers <= 1:
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
