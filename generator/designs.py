@@ -36,6 +36,10 @@ class Design:
     #: the controller class: 'lpv' (A_k(rho), ..., the change of variables of lmi.py) or
     #: 'injection' (A_k, C_k constant, rho only in the gains on y: synthesis/injection.py)
     structure: str = "lpv"
+    #: the anti-windup law of an actuator limit whose model gives none (model/plant.py
+    #: ANTI_WINDUP): the best of examples/anti_windup.py --sweep for this class
+    #: (docs/model_reference.md, "Which law")
+    default_anti_windup: str = "none"
 
     def __str__(self) -> str:
         # a design reads as its name wherever it is printed (file names, messages, C comments)
@@ -45,11 +49,16 @@ class Design:
 DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("l2", "L2 controller", embedding="primal", primal_realization=False,
            guarantee_kind="l2_gain", incremental=False,
-           color="#0072BD"),
+           # the sweep: back-calculation diverged in one of six Duffing cases and the modal
+           # clamp overshot more than none in all six; none never diverged
+           color="#0072BD", default_anti_windup="none"),
     Design("li2", "Li2 controller", embedding="incremental", primal_realization=True,
            # the paper's primal realization K: its Gateaux derivative is not dK, so gamma bounds
            # the velocity gain, not the incremental one (synthesis/guarantee.py)
-           guarantee_kind="velocity_gain", incremental=True, color="#D95319"),
+           guarantee_kind="velocity_gain", incremental=True, color="#D95319",
+           # the sweep: overshoots least in 5 of 6 Duffing cases and never spins the disk; clamp
+           # holds x^_k through the rise but not the fall it commands after (wrong-way swings)
+           default_anti_windup="back_calculation"),
     # scheduled output injection (synthesis/injection.py): A_k, C_k constant, rho only in the
     # gains on y, so the controller that runs has exactly dK as its Gateaux derivative and
     # gamma bounds the incremental L2 gain (paper Thm 1 without the gap of issue 16)

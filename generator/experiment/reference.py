@@ -181,7 +181,7 @@ class _Actuators:
         self.lower = np.array([lim.min for lim in per], dtype=float)
         self.upper = np.array([lim.max for lim in per], dtype=float)
         self.rate = np.array([lim.rate_max or 0.0 for lim in per], dtype=float)
-        self.law = [lim.anti_windup for lim in per]
+        self.law = [lim.law(controller.incremental.design) for lim in per]
         self.tracking_time = [lim.tracking_time for lim in per]
         if self.active:
             self.V, self.W = integrator_directions(controller)

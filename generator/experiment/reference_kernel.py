@@ -159,7 +159,7 @@ def _limits_context(plant: Plant, controller: RealizedController) -> dict | None
     return {"nc": controller.n_states, "lower": ", ".join(bound(v.min) for v in per),
             "upper": ", ".join(bound(v.max) for v in per),
             "rate": ", ".join(c_double(v.rate_max or 0.0) for v in per),
-            "law": ", ".join(law[v.anti_windup] for v in per),
+            "law": ", ".join(law[v.law(controller.incremental.design)] for v in per),
             "tracking_time": ", ".join(c_double(v.tracking_time) for v in per),
             "V": c_matrix(V), "W": c_matrix(W)}
 

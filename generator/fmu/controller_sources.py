@@ -82,13 +82,14 @@ def limits_context(controller: RealizedController, limits: Mapping[str, Actuator
     V, W = integrator_directions(controller)
     none = ActuatorLimits(anti_windup="none")
     per = [limits.get(name, none) for name in output_names]
+    laws = [v.law(controller.incremental.design) for v in per]
     law = {"none": "AW_NONE", "clamp": "AW_CLAMP", "back_calculation": "AW_BACK_CALCULATION"}
     return dict(lower=", ".join(_limit_literal(v.min) for v in per),
                 upper=", ".join(_limit_literal(v.max) for v in per),
                 rate=", ".join(c_double(v.rate_max or 0.0) for v in per),
-                law=", ".join(law[v.anti_windup] for v in per),
+                law=", ".join(law[v] for v in laws),
                 tracking_time=", ".join(c_double(v.tracking_time) for v in per),
-                back_calculation=any(v.anti_windup == "back_calculation" for v in per),
+                back_calculation="back_calculation" in laws,
                 V=c_matrix(V), W=c_matrix(W),
                 limited=[name for name in output_names if name in limits])
 

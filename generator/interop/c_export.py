@@ -96,7 +96,7 @@ def c_library_files(controller: RealizedController, *, model: str, step_size: fl
         unsat_list=[unsaturated_output_name(u) for u in limited],
         limits_doc="; ".join(f"{u} in [{limits[u].min:g}, {limits[u].max:g}]"
                              + (f", |du/dt| <= {limits[u].rate_max:g}" if limits[u].rate_max else "")
-                             + f", anti-windup {limits[u].anti_windup}" for u in limited),
+                             + f", anti-windup {limits[u].law(inc.design)}" for u in limited),
     )
     context = dict(component=component, p=p, P=P)
     files = {f"{p}.h": template("export/controller.h.j2").render(**context),

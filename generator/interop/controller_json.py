@@ -268,7 +268,8 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
                         "formula": PRIMAL_FORMULA if primal else "dK(rho) as is"},
         "verification": verification.to_json() if verification else None,
         "samples": samples,
-        **({"actuator_limits": {name: lim.to_dict() for name, lim in plant.input_limits.items()}}
+        **({"actuator_limits": {name: lim.resolved(inc.design).to_dict()
+                                for name, lim in plant.input_limits.items()}}
            if plant.input_limits else {}),
     }
 

@@ -439,7 +439,7 @@ class _Loader:
             rate = self.number(entry["rate_max"], f"{field}.rate_max")
             if rate <= 0:
                 raise self.error(f"{field}.rate_max", f"must be positive, got {rate:g}")
-        law = "clamp"
+        law = None      # the controller class's default (designs.Design.default_anti_windup)
         if "anti_windup" in entry:
             law = self.text(entry["anti_windup"], f"{field}.anti_windup")
             if law not in ANTI_WINDUP:
@@ -447,8 +447,9 @@ class _Loader:
                                                          f"{', '.join(repr(a) for a in ANTI_WINDUP)})")
         tracking = DEFAULT_TRACKING_TIME
         if "tracking_time" in entry:
-            if law != "back_calculation":
-                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\"")
+            if law not in ("back_calculation", None):
+                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\" "
+                                                           "(or the default law, where it is back_calculation)")
             tracking = self.number(entry["tracking_time"], f"{field}.tracking_time")
             if tracking <= 0:
                 raise self.error(f"{field}.tracking_time", f"must be positive, got {tracking:g}")

@@ -9,6 +9,7 @@ their values.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -42,6 +43,11 @@ class Variable:
 
 #: the anti-windup laws of an actuator limit (docs/model_reference.md, [inputs.<name>])
 ANTI_WINDUP = ("clamp", "back_calculation", "none")
+#: what each law does, in the guarantee record's words
+ANTI_WINDUP_MEANING = {
+    "clamp": "the integrator's step dropped while it drives u further past the limit",
+    "back_calculation": "the integrated output pulled back to the limit with time constant T_t",
+    "none": "the controller's state runs on as without the limit (it winds up)"}
 #: the back-calculation's tracking time constant T_t (s) when the model gives none
 DEFAULT_TRACKING_TIME = 0.05
 
@@ -52,13 +58,22 @@ class ActuatorLimits:
     |du/dt| <= rate_max, and the controller's anti-windup (ANTI_WINDUP): 'clamp' (conditional
     integration: while u saturates, the controller state's step along the direction that moves
     u further out is dropped), 'back_calculation' (the state is pulled along that direction by
-    (1 - exp(-h / tracking_time)) of the excess per step) or 'none'."""
+    (1 - exp(-h / tracking_time)) of the excess per step) or 'none'; None (not given): the
+    default of the controller class that runs (`law`)."""
 
     min: float = -float("inf")
     max: float = float("inf")
     rate_max: float | None = None
-    anti_windup: str = "clamp"
+    anti_windup: str | None = None
     tracking_time: float = DEFAULT_TRACKING_TIME
+
+    def law(self, design) -> str:
+        """The anti-windup law a controller of `design` (a designs.Design) applies."""
+        return self.anti_windup or design.default_anti_windup
+
+    def resolved(self, design) -> ActuatorLimits:
+        """These limits with the law of `design` written out (what its controller files store)."""
+        return dataclasses.replace(self, anti_windup=self.law(design))
 
     def saturate(self, u: float) -> float:
         return min(max(u, self.min), self.max)
@@ -67,8 +82,11 @@ class ActuatorLimits:
         out = {k: getattr(self, k) for k in ("min", "max") if abs(getattr(self, k)) != float("inf")}
         if self.rate_max is not None:
             out["rate_max"] = self.rate_max
-        out["anti_windup"] = self.anti_windup
-        if self.anti_windup == "back_calculation":
+        if self.anti_windup is not None:
+            out["anti_windup"] = self.anti_windup
+        if self.anti_windup in ("back_calculation", None) and self.tracking_time != DEFAULT_TRACKING_TIME:
+            out["tracking_time"] = self.tracking_time
+        elif self.anti_windup == "back_calculation":
             out["tracking_time"] = self.tracking_time
         return out
 

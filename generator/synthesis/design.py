@@ -13,7 +13,7 @@ from ..errors import SampledOptionError, SynthesisError
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
-from ..model.plant import Plant
+from ..model.plant import ANTI_WINDUP_MEANING, Plant
 from .injection import RealizedInjection, build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller, synthesize
 from .options import DEFAULT_PRESET, default_grid_points, preset_options
@@ -116,7 +116,7 @@ def _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
     options.validate(gp.n_rho)
     guarantee = options.guarantee(design, gp.n_rho).for_sampled(h)
     if plant.input_limits:
-        guarantee = guarantee.with_saturation(limits_text(plant))
+        guarantee = guarantee.with_saturation(limits_text(plant, design))
     try:
         inc, realized = build_sampled_controller(
             gp, options, h, preset=preset, input_names=[o.name for o in plant.outputs],
@@ -162,8 +162,9 @@ def with_verification(inc: IncrementalController, verification: Verification
     return inc, run(inc)
 
 
-def limits_text(plant: Plant) -> str:
-    """The model's actuator limits in words, e.g. 'u <= 8 N, anti-windup clamp'."""
+def limits_text(plant: Plant, design: Design) -> str:
+    """The model's actuator limits in words, with the law the controller of `design` applies
+    and what it does, e.g. 'u <= 8 N, anti-windup back_calculation (the class's default: ...)'."""
     parts = []
     for name, lim in plant.input_limits.items():
         unit = next((f" {v.unit}" for v in plant.inputs if v.name == name and v.unit), "")
@@ -172,7 +173,10 @@ def limits_text(plant: Plant) -> str:
                  f"{name} <= {lim.max:g}{unit}" if hi else f"{name} >= {lim.min:g}{unit}")
         if lim.rate_max:
             bound += f", |d{name}/dt| <= {lim.rate_max:g}"
-        parts.append(f"{bound}, anti-windup {lim.anti_windup}")
+        law = lim.law(design)
+        origin = "" if lim.anti_windup else f"the {design.name} default: "
+        tt = f", T_t = {lim.tracking_time:g} s" if law == "back_calculation" else ""
+        parts.append(f"{bound}, anti-windup {law} ({origin}{ANTI_WINDUP_MEANING[law]}{tt})")
     return "; ".join(parts)
 
 
@@ -240,7 +244,7 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
                            input_names=[o.name for o in plant.outputs],
                            output_names=[v.name for v in plant.inputs])
     if plant.input_limits:
-        inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
+        inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant, design)))
     realized = realize(inc)
     t1 = time.perf_counter()
     ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,

@@ -23,7 +23,11 @@ def _duffing(**limits):
 def test_limits_parsed_with_defaults():
     plant = model_from_dict(_duffing(max=8.0))
     lim = plant.input_limits["u"]
-    assert (lim.min, lim.max, lim.rate_max, lim.anti_windup) == (-math.inf, 8.0, None, "clamp")
+    # no law given: each controller class applies its own default (designs.py)
+    assert (lim.min, lim.max, lim.rate_max, lim.anti_windup) == (-math.inf, 8.0, None, None)
+    from generator.designs import DESIGNS
+    assert lim.law(DESIGNS["li2"]) == "back_calculation" and lim.law(DESIGNS["l2"]) == "none"
+    assert model_from_dict(_duffing(max=8.0, anti_windup="clamp")).input_limits["u"].law(DESIGNS["li2"]) == "clamp"
     both = model_from_dict(_duffing(min=-3, max=8, rate_max=100, anti_windup="back_calculation",
                                     tracking_time=0.2)).input_limits["u"]
     assert (both.min, both.max, both.rate_max, both.anti_windup, both.tracking_time) == \
@@ -43,7 +47,7 @@ def test_limits_parsed_with_defaults():
     (dict(max=8.0, anti_windup="windup"), "inputs.u.anti_windup", "unknown value 'windup'"),
     (dict(max=8.0, rate_max=0.0), "inputs.u.rate_max", "positive"),
     (dict(anti_windup="clamp"), "inputs.u.anti_windup", "needs a limit"),
-    (dict(max=8.0, tracking_time=0.1), "inputs.u.tracking_time", "back_calculation"),
+    (dict(max=8.0, anti_windup="clamp", tracking_time=0.1), "inputs.u.tracking_time", "back_calculation"),
     (dict(max=8.0, anti_windup="back_calculation", tracking_time=-1.0), "inputs.u.tracking_time", "positive"),
 ])
 def test_bad_limits_name_the_field(limits, field, words):
@@ -92,7 +96,11 @@ def test_steady_state_warning():
 def test_guarantee_says_not_while_saturated():
     from generator.synthesis.design import design_controller
     inc, _, _ = design_controller(model_from_dict(_duffing(max=8.0)), "li2", check=False)
-    assert "not while an actuator saturates (u <= 8 N, anti-windup clamp)" in inc.guarantee.text()
-    assert inc.guarantee.to_json()["saturation"] == "u <= 8 N, anti-windup clamp"
+    saturation = ("u <= 8 N, anti-windup back_calculation (the li2 default: the integrated output "
+                  "pulled back to the limit with time constant T_t, T_t = 0.05 s)")
+    assert f"not while an actuator saturates ({saturation})" in inc.guarantee.text()
+    assert inc.guarantee.to_json()["saturation"] == saturation
+    clamp, _, _ = design_controller(model_from_dict(_duffing(max=8.0, anti_windup="clamp")), "li2", check=False)
+    assert clamp.guarantee.to_json()["saturation"].startswith("u <= 8 N, anti-windup clamp (the integrator's")
     plain, _, _ = design_controller(builtin_model(), "li2", check=False)
     assert "saturates" not in plain.guarantee.text() and "saturation" not in plain.guarantee.to_json()
