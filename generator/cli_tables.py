@@ -129,9 +129,14 @@ def _notes(summary: dict) -> list[str]:
     if "info" in states:
         lines.append("info: no check applies (rho left P: the deviations are reported only)")
     for r in summary["runs"]:
-        note = r.get("continuous_reference_note")
-        if r.get("complete") and note:
-            lines.append(f"{_name(r)}: info: continuous reference {note}")
+        if not r.get("complete"):
+            continue
+        for key, what in (("sampled_data_reference_note", "sampled-data reference"),
+                          ("continuous_reference_note", "continuous reference")):
+            if r.get(key):
+                lines.append(f"{_name(r)}: info: {what} {r[key]}")
+        if r.get("checks_window_note"):
+            lines.append(f"{_name(r)}: info: {r['checks_window_note']}")
     return lines
 
 

@@ -49,6 +49,13 @@ from .reference_kernel import compiled_loop, scheduling_maps_in_outputs
 
 CONTINUOUS_RTOL = 1e-10
 CONTINUOUS_ATOL = 1e-12
+#: the continuous reference's budget: right-hand-side evaluations per simulated second. A
+#: smooth loop needs a few hundred (the disk's settling li2 run: 450/s; the Duffing's runs
+#: fewer); a loop held at an actuator limit, whose saturation and anti-windup switch at every
+#: step, made LSODA crawl for 8 s and then give up: past the budget (about 1 s of work per
+#: 20 s run with the compiled kernel) the reference stops with the reason, reported as its own
+#: failure (experiment/runs.py), never as the FMUs'
+CONTINUOUS_MAX_RHS_PER_SECOND = 5000
 PLANT_RTOL = 1e-12
 PLANT_ATOL = 1e-14
 #: 'compiled': the C kernel of reference_kernel.py; 'python': scipy and lambdified sympy (the
@@ -388,6 +395,7 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     edges = [float(start_time)] + breaks + [float(stop_time)]
     wall0 = _time.perf_counter()
     nfev = njev = nsteps = 0
+    budget = _Budget(CONTINUOUS_MAX_RHS_PER_SECOND * max(float(stop_time) - float(start_time), 1.0))
     states = np.zeros((len(t_eval), len(z)))
     sig_r = np.zeros((len(t_eval), fn.ny))
     sig_d = np.zeros((len(t_eval), fn.nd))
@@ -397,6 +405,7 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
         r_at, d_at = _segment_values(refs, a, b), _segment_values(dists, a, b)
 
         def rhs(t, z, r_at=r_at, d_at=d_at):
+            budget.spend(t)
             return loop.rhs(z, r_at(t), d_at(t))
 
         def jac(t, z, r_at=r_at, d_at=d_at):
@@ -410,6 +419,12 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
             else:
                 seg_states, z, seg_stats = _solve_ivp(rhs, jac, z, a, b, ts, method=method,
                                                       rtol=rtol, atol=atol)
+        except _BudgetSpent as spent:
+            raise SimulationError(
+                f"continuous reference: stopped at t = {spent.t:.4g} s after {budget.limit:.0f} "
+                f"right-hand-side evaluations ({CONTINUOUS_MAX_RHS_PER_SECOND} per simulated "
+                f"second): the loop switches (actuator limits, anti-windup) faster than the "
+                f"solver can follow") from None
         except (SimulationError, OverflowError, ZeroDivisionError, ValueError) as exc:
             # raised by the right-hand side (the kernel's, or math in the lambdified plant)
             if str(exc).startswith("continuous reference"):
@@ -435,6 +450,27 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     stats["wall_time"] = _time.perf_counter() - wall0
     return _assemble("continuous", fn, t_eval, states, sig_r, sig_d, names=_names(plant, controller),
                      stats=stats)
+
+
+class _BudgetSpent(Exception):
+    """The continuous reference's evaluation budget ran out at time t (caught in
+    continuous_reference; raised through the solver, which passes a callback's exception on)."""
+
+    def __init__(self, t: float):
+        super().__init__(t)
+        self.t = t
+
+
+class _Budget:
+    """Counts the right-hand side's evaluations against `limit`."""
+
+    def __init__(self, limit: float):
+        self.limit, self.used = limit, 0
+
+    def spend(self, t: float) -> None:
+        self.used += 1
+        if self.used > self.limit:
+            raise _BudgetSpent(float(t))
 
 
 def _lsoda(rhs, jac, z, a: float, b: float, ts, *, rtol: float, atol: float):
@@ -618,10 +654,13 @@ class Deviation:
 
 
 def compare(cosim: CoSimResult, ref: ReferenceResult, *, plant_instance: str = "plant",
-            controller_instance: str = "controller") -> Deviation:
+            controller_instance: str = "controller", until: float | None = None) -> Deviation:
     """max |dy| and max |du| of a co-simulation against a reference, on the co-simulation's
-    recorded times (the reference is interpolated linearly if its grid differs)."""
+    recorded times (the reference is interpolated linearly if its grid differs); with `until`,
+    over the samples at t <= until only."""
     t = cosim.time
+    if until is not None:
+        t = t[t <= until]
     if len(t) == 0:
         return Deviation(ref.kind, math.nan, math.nan, math.nan, math.nan, 0)
     same = len(ref.time) >= len(t) and np.allclose(ref.time[:len(t)], t, rtol=0, atol=1e-12)
@@ -632,7 +671,8 @@ def compare(cosim: CoSimResult, ref: ReferenceResult, *, plant_instance: str = "
     def worst(group: str, inst: str) -> tuple[float, float]:
         dev = np.zeros(len(t))
         for i, name in enumerate(ref.names[group]):
-            dev = np.maximum(dev, np.abs(cosim[f"{inst}.{name}"] - ref_on_grid(getattr(ref, group)[:, i])))
+            dev = np.maximum(dev, np.abs(cosim[f"{inst}.{name}"][:len(t)]
+                                         - ref_on_grid(getattr(ref, group)[:, i])))
         k = int(np.argmax(dev))
         return float(dev[k]), float(t[k])
 

@@ -211,10 +211,13 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
     return summary
 
 
-def output_scale(result: CoSimResult, outputs: Sequence[str], references: Sequence[str]) -> float:
-    """The size of a run's signals, the scale of its relative tolerances: max |r|, |y|."""
+def output_scale(result: CoSimResult, outputs: Sequence[str], references: Sequence[str], *,
+                 until: float | None = None) -> float:
+    """The size of a run's signals, the scale of its relative tolerances: max |r|, |y| (over
+    t <= until when given)."""
     keys = [f"plant.{y}" for y in outputs] + [f"controller.{r}" for r in references]
-    return max((float(np.max(np.abs(result[k]))) for k in keys if k in result.values),
+    n = len(result.time) if until is None else int(np.count_nonzero(result.time <= until))
+    return max((float(np.max(np.abs(result[k][:n]))) for k in keys if k in result.values and n),
                default=0.0)
 
 
@@ -225,8 +228,16 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float, *
     m = rep["metrics"]
     checks: dict = {}
     dev = rep.get("deviation") or {}
+    wound = rep.get("wound_up")
+    if wound is not None:       # compared where two correct implementations can agree
+        dev = rep.get("deviation_checked_until") or {}
+        rep["checks_window_note"] = (
+            f"the controller wound up at t = {wound['time']:.4g} s ({wound['input']}_unsat = "
+            f"{wound['u_unsat']:.3g}): beyond that u is decided by the rounding of its state, so "
+            f"the comparisons are checked on [0, {wound['time']:.4g}] s and reported after")
     y_names = [o.name for o in plant.outputs]
-    scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names])
+    scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names],
+                         until=None if wound is None else wound["time"])
     for name, lim in plant.input_limits.items():     # u within [min, max] at every sample
         key = f"controller.{name}"
         if key in result.values and len(result.time):
@@ -247,6 +258,9 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float, *
                               "the references are reported, not checked")
     rep["checks"] = checks
     judged = transient(m, max_excursion)
+    if wound is not None:
+        judged["text"] += (f"; the controller wound up ({wound['input']}_unsat up to "
+                           f"{m.get('max_abs_u_unsat', abs(wound['u_unsat'])):.3g})")
     rep["transient"] = judged
     rep["verdicts"] = {"tracks": judged["tracks"], "rho_inside_P": bool(inside)}
 

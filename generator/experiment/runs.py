@@ -30,7 +30,7 @@ from .reference import compare
 from .reference_injection import references_for
 from .reference_sampled import NO_CONTINUOUS
 from .reference_sampled import sampled_data_reference as sampled_design_reference
-from .scenario import WINDOW
+from .scenario import WINDOW, WOUND_UP_FACTOR
 
 
 def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
@@ -132,8 +132,12 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                               f"not {', '.join(r_names)} (one per measured output)")
     report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names], ys, us, rhos,
                                     [ref_sigs[r] for r in r_names], lower, upper, window)
+    wound = None
     if unsat:
         report["metrics"]["time_saturated"] = time_saturated(result, us)
+        report["metrics"]["max_abs_u_unsat"] = float(max(np.max(np.abs(result[k])) for k in unsat))
+        if plant is not None:
+            wound = wound_up(result, us, plant)
     if plant is not None and controller is not None:
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
@@ -142,11 +146,19 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
             sampled_data_reference, continuous_reference = sampled_design_reference, None
         else:
             sampled_data_reference, continuous_reference = references_for(controller)
-        sampled = sampled_data_reference(plant, controller, reference=ref_list,
-                                         disturbance=dist_list, stop_time=stop_time,
-                                         step_size=step_size, timing=mode)
+        cont = None
+        try:
+            sampled = sampled_data_reference(plant, controller, reference=ref_list,
+                                             disturbance=dist_list, stop_time=stop_time,
+                                             step_size=step_size, timing=mode)
+        except SimulationError as exc:
+            # the reference's own failure (its plant integration gave up on a loop that ran
+            # away): reported with the reason; the run has no sampled-data check then
+            sampled = None
+            report["sampled_data_reference_note"] = \
+                f"failed: {str(exc).removeprefix('sampled-data reference: ')}"
         report["wall_time"]["sampled_data_reference"] = _time.perf_counter() - t1
-        report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
+        report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()} if sampled else {}
         if continuous and continuous_reference is None:       # a --sampled controller
             report["continuous_reference_note"] = NO_CONTINUOUS
         elif continuous:
@@ -156,16 +168,20 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                                             disturbance=dist_list, stop_time=stop_time,
                                             t_eval=result.time)
             except SimulationError as exc:
-                # a loop held at an actuator limit: the continuous clamp law switches without end
-                # (LSODA gives up); the sampled-data reference is the check, this one is info
-                if not plant.input_limits:
-                    raise
+                # the reference's own failure (a loop held at an actuator limit switches without
+                # end; a stiff loop past the solver's budget): reported, not the FMUs' failure
                 cont = None
-                report["continuous_reference_note"] = f"not available with the loop saturated: {exc}"
+                report["continuous_reference_note"] = \
+                    f"failed: {str(exc).removeprefix('continuous reference: ')}"
             report["wall_time"]["continuous_reference"] = _time.perf_counter() - t2
             if cont is not None:
                 report["deviation"]["continuous"] = compare(result, cont).to_dict()
                 report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
+        if wound is not None:       # the comparisons as checked: before the wind-up
+            report["wound_up"] = wound
+            report["deviation_checked_until"] = {
+                kind: compare(result, ref, until=wound["time"]).to_dict()
+                for kind, ref in (("sampled_data", sampled), ("continuous", cont)) if ref is not None}
     else:
         report["deviation"] = None
         report["deviation_note"] = deviation_note or ("no reference simulations: no "
@@ -184,6 +200,23 @@ def time_saturated(result: CoSimResult, us: Sequence[str]) -> float:
         if f"{k}_unsat" in result.values:
             saturated |= result[k] != result[f"{k}_unsat"]
     return float(np.sum(np.diff(result.time)[saturated[:-1]]))
+
+
+def wound_up(result: CoSimResult, us: Sequence[str], plant: Plant) -> dict | None:
+    """The first sample at which some control input's unsaturated value exceeds
+    WOUND_UP_FACTOR times its actuator limit's size ({"time", "input", "u_unsat"}), else None."""
+    first = None
+    for k in us:
+        name = k.split(".", 1)[1]
+        lim = plant.input_limits.get(name)
+        if lim is None or f"{k}_unsat" not in result.values:
+            continue
+        size = max([abs(v) for v in (lim.min, lim.max) if np.isfinite(v)] + [1.0])
+        over = np.nonzero(np.abs(result[f"{k}_unsat"]) > WOUND_UP_FACTOR * size)[0]
+        if len(over) and (first is None or result.time[over[0]] < first["time"]):
+            first = {"time": float(result.time[over[0]]), "input": name,
+                     "u_unsat": float(result[f"{k}_unsat"][over[0]])}
+    return first
 
 
 def _reference_inputs(plant: Plant | None) -> list[str] | None:

@@ -53,6 +53,12 @@ MAX_EXCURSION_FACTOR = 2.0
 #: response swings e by about one step height)
 OSCILLATION_P2P = 3.0
 
+#: a controller "wound up": some control input's unsaturated value |u_unsat| beyond this times
+#: its actuator limit's size. From there on u's sign is decided by the rounding of a huge state
+#: (the disk's clamp run reached 1e95 V with u at +-10 V), so no two correct implementations
+#: agree: the comparisons are checked, at today's tolerances, on the samples before it only
+WOUND_UP_FACTOR = 1e12
+
 # Any other model's experiment: the same checks, relative to the size of its reference.
 #: the window of max |e| is the last quarter of the run (the paper's 5 s of 20 s)
 WINDOW_FRACTION = 0.25
