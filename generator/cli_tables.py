@@ -124,10 +124,11 @@ def _notes(summary: dict) -> list[str]:
                   for r in summary["runs"] if r.get("complete") and checks_state(r) == "FAIL"]
         lines.append("FAIL: a check of the co-simulation failed (" + "; ".join(failed) + ")")
     if "pass" in states:
-        lines.append("pass: the co-simulation agrees with the references within the tolerances, "
-                     "u within its limits")
+        lines.append("pass: every check of the run holds (the co-simulation agrees with the "
+                     "references within the tolerances; u within its limits, if any)")
     if "info" in states:
-        lines.append("info: no check applies (rho left P: the deviations are reported only)")
+        lines.append("info: no check applies to the run (rho left P, or a run the paper's loop "
+                     "amplifies: its deviations are reported only)")
     for r in summary["runs"]:
         if not r.get("complete"):
             continue

@@ -52,10 +52,10 @@ CONTINUOUS_ATOL = 1e-12
 #: the continuous reference's budget: right-hand-side evaluations per simulated second. A
 #: smooth loop needs a few hundred (the disk's settling li2 run: 450/s; the Duffing's runs
 #: fewer); a loop held at an actuator limit, whose saturation and anti-windup switch at every
-#: step, made LSODA crawl for 8 s and then give up: past the budget (about 1 s of work per
-#: 20 s run with the compiled kernel) the reference stops with the reason, reported as its own
-#: failure (experiment/runs.py), never as the FMUs'
-CONTINUOUS_MAX_RHS_PER_SECOND = 5000
+#: step, made LSODA crawl for 8 s and then give up: past the budget (40000 evaluations, about
+#: 0.6 s of work, per 20 s run with the compiled kernel) the reference stops with the reason,
+#: reported as its own failure (experiment/runs.py), never as the FMUs'
+CONTINUOUS_MAX_RHS_PER_SECOND = 2000
 PLANT_RTOL = 1e-12
 PLANT_ATOL = 1e-14
 #: 'compiled': the C kernel of reference_kernel.py; 'python': scipy and lambdified sympy (the
