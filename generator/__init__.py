@@ -37,6 +37,7 @@ _API = {
     "cosimulate": "generator.sim.master",
     "parse_signal": "generator.sim.signals",
     "simulate": "generator.experiment.runs",
+    "simulate_experiment": "generator.experiment.runs",
     "experiment_plan": "generator.experiment.cases",
     "run_paper_experiment": "generator.experiment.paper",
     "export_loop": "generator.interop.exports",

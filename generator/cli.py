@@ -193,6 +193,35 @@ def _check_signal(option: str, text: str) -> None:
         raise UsageError(str(exc)) from None
 
 
+def _named_signals(option: str, given: list[str] | None):
+    """The values of a repeatable signal option: None (not given), one signal for every input,
+    or {name: signal} from NAME=SIGNAL; each signal checked. Two for one name, two plain ones
+    or a plain one beside named ones: a UsageError naming both."""
+    if not given:
+        return None
+    plain, named = [], {}
+    for text in given:
+        name, sep, signal = text.partition("=")
+        if sep and name.strip().isidentifier():
+            name = name.strip()
+            if name in named:
+                raise UsageError(f"{option} {name}={named[name]} and {option} {text}: two "
+                                 f"signals for '{name}' (give one)")
+            _check_signal(f"{option} {name}", signal)
+            named[name] = signal
+        else:
+            _check_signal(option, text)
+            plain.append(text)
+    if len(plain) > 1:
+        raise UsageError(f"{option} {plain[0]} and {option} {plain[1]}: two signals for every "
+                         f"input (give one, or NAME=SIGNAL per input)")
+    if plain and named:
+        first = next(iter(named))
+        raise UsageError(f"{option} {plain[0]} and {option} {first}={named[first]}: one signal "
+                         f"for every input beside one for '{first}' (give NAME=SIGNAL for each)")
+    return named or plain[0]
+
+
 def _check_out_folder(out: str) -> None:
     from . import check_output_folder
     try:
@@ -208,8 +237,8 @@ def _check_options(args) -> None:
     if args.command in ("generate", "simulate", "export"):
         _check_run(args)
     if args.command == "simulate":
-        _check_signal("--reference", args.reference)
-        _check_signal("--disturbance", args.disturbance)
+        args.reference = _named_signals("--reference", args.reference)
+        args.disturbance = _named_signals("--disturbance", args.disturbance)
     if args.command == "export":
         from . import check_target, default_target
         _check_signal("--reference", args.reference)
@@ -316,25 +345,55 @@ def cmd_report(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from . import simulate
+    from . import simulate, simulate_experiment
     out = Path(args.out)
+    common = dict(model=args.model, progress=False if args.no_progress else None, engine=args.engine)
+    if args.reference is None and args.disturbance is None:
+        # no signal given: the experiment the controller's model declares
+        reports = simulate_experiment(args.plant, args.controller, out, case=args.case,
+                                      stop_time=args.stop_time, step_size=args.step_size,
+                                      mode=args.mode, **common)
+        for name, report in reports.items():
+            print(f"case {name}: reference {_described(report['reference_signal'])}, "
+                  f"disturbance {_described(report['disturbance_signal'])}, "
+                  f"{report['stop_time']:g} s, h = {report['step_size']:g} s")
+            _print_run(out / name, report)
+        return 0
+    # (args.run_options filled a missing horizon or step with the global default: here the
+    # model's experiment gives it)
     report = simulate(args.plant, args.controller, out, reference=args.reference,
-                      disturbance=args.disturbance, options=args.run_options, model=args.model,
-                      progress=False if args.no_progress else None, engine=args.engine)
+                      disturbance=args.disturbance, stop_time=args.stop_time,
+                      step_size=args.step_size, mode=args.mode, case=args.case, **common)
+    _print_run(out, report)
+    return 0
+
+
+def _described(signal) -> str:
+    return ", ".join(signal) if isinstance(signal, list) else str(signal)
+
+
+def _print_run(out: Path, report: dict) -> None:
     m = report["metrics"]
     print(f"wrote {out / 'trajectory.csv'} and {out / 'report.json'}")
-    print(f"max |e| over the last {WINDOW:g} s: {m.get('max_abs_e_last', float('nan')):.3g}, "
-          f"max rho: {m.get('max_rho')}, u in [{m.get('u_min')}, {m.get('u_max')}]")
+    def g(key):
+        v = m.get(key)
+        return "n/a" if v is None else f"{v:.4g}"
+
+    print(f"max |e| over the last {WINDOW:g} s: {g('max_abs_e_last')}, peak |e| after the "
+          f"reference change: {g('peak_abs_e_after_change')}, undershoot {g('undershoot_percent')} %, "
+          f"overshoot {g('overshoot_percent')} %, rho in [{g('min_rho')}, {g('max_rho')}], "
+          f"u in [{g('u_min')}, {g('u_max')}]")
     if "time_saturated" in m:       # a model with actuator limits
         print(f"time saturated: {m['time_saturated']:.3g} s (the guarantee's bound does not hold then)")
-    if report.get("continuous_reference_note"):
-        print(f"continuous reference: {report['continuous_reference_note']}")
+    for key, what in (("sampled_data_reference_note", "sampled-data reference"),
+                      ("continuous_reference_note", "continuous reference")):
+        if report.get(key):
+            print(f"info: {what} {report[key]}")
     for kind, d in (report.get("deviation") or {}).items():
         print(f"deviation from the {kind.replace('_', '-')} reference: max |dy| = "
               f"{d['max_abs_dy']:.3g}, max |du| = {d['max_abs_du']:.3g}")
     if report.get("deviation") is None and report.get("deviation_note"):
         print(report["deviation_note"])
-    return 0
 
 
 def cmd_export(args) -> int:
@@ -406,12 +465,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", required=True, help="controller FMU")
     p.add_argument("--model", help="model file of the controller for the reference simulations "
                                    "(default: the one its JSON names)")
-    p.add_argument("--stop-time", type=_positive("stop time"), default=DEFAULT_STOP_TIME)
-    p.add_argument("--step-size", type=_positive("step size"), default=DEFAULT_STEP_SIZE)
-    p.add_argument("--reference", default=PAPER.reference,
-                   help=f"reference signal: {_SIGNAL_HELP} (default {PAPER.reference})")
-    p.add_argument("--disturbance", default="constant:0",
-                   help="physical input disturbance d_in, same syntax (default constant:0)")
+    p.add_argument("--stop-time", type=_positive("stop time"),
+                   help="horizon (s; default: the model's experiment's)")
+    p.add_argument("--step-size", type=_positive("step size"),
+                   help="communication step (s; default: the model's experiment's)")
+    p.add_argument("--reference", action="append", metavar="[OUTPUT=]SIGNAL",
+                   help=f"reference signal: {_SIGNAL_HELP}; OUTPUT=SIGNAL for one measured "
+                        f"output (repeat it for each). Without --reference and --disturbance: "
+                        f"the experiment the controller's model declares (every case, or --case; "
+                        f"each into OUT/<case>/); what is not given comes from that case")
+    p.add_argument("--disturbance", action="append", metavar="[NAME=]SIGNAL",
+                   help="physical input disturbance, same syntax (NAME=SIGNAL for one "
+                        "disturbance input); default: the model's experiment's")
+    p.add_argument("--case", help="the case of the model's experiment to run (default: every "
+                                  "case, or the first when a signal is given)")
     p.add_argument("--mode", choices=EXCHANGE_MODES, default=DEFAULT_MODE)
     p.add_argument("--engine", choices=ENGINES, default="fmpy",
                    help="co-simulation engine: fmpy (the reference master, default) or c (the "

@@ -56,6 +56,8 @@ CONTINUOUS_ATOL = 1e-12
 #: 0.6 s of work, per 20 s run with the compiled kernel) the reference stops with the reason,
 #: reported as its own failure (experiment/runs.py), never as the FMUs'
 CONTINUOUS_MAX_RHS_PER_SECOND = 2000
+#: the same budget for solve_ivp's methods (Radau, BDF), which need about 10x the evaluations
+CONTINUOUS_MAX_RHS_PER_SECOND_SOLVE_IVP = 10 * CONTINUOUS_MAX_RHS_PER_SECOND
 PLANT_RTOL = 1e-12
 PLANT_ATOL = 1e-14
 #: 'compiled': the C kernel of reference_kernel.py; 'python': scipy and lambdified sympy (the
@@ -395,7 +397,9 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     edges = [float(start_time)] + breaks + [float(stop_time)]
     wall0 = _time.perf_counter()
     nfev = njev = nsteps = 0
-    budget = _Budget(CONTINUOUS_MAX_RHS_PER_SECOND * max(float(stop_time) - float(start_time), 1.0))
+    per_second = (CONTINUOUS_MAX_RHS_PER_SECOND if method == "LSODA"
+                  else CONTINUOUS_MAX_RHS_PER_SECOND_SOLVE_IVP)
+    budget = _Budget(per_second * max(float(stop_time) - float(start_time), 1.0))
     states = np.zeros((len(t_eval), len(z)))
     sig_r = np.zeros((len(t_eval), fn.ny))
     sig_d = np.zeros((len(t_eval), fn.nd))
@@ -422,8 +426,7 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
         except _BudgetSpent as spent:
             raise SimulationError(
                 f"continuous reference: stopped at t = {spent.t:.4g} s after {budget.limit:.0f} "
-                f"right-hand-side evaluations ({CONTINUOUS_MAX_RHS_PER_SECOND} per simulated "
-                f"second): the loop switches (actuator limits, anti-windup) faster than the "
+                f"right-hand-side evaluations ({per_second} per simulated second, {method}): the loop switches (actuator limits, anti-windup) faster than the "
                 f"solver can follow") from None
         except (SimulationError, OverflowError, ZeroDivisionError, ValueError) as exc:
             # raised by the right-hand side (the kernel's, or math in the lambdified plant)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import time as _time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -326,8 +327,11 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
     elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
         plant = builtin_model()
     if plant is None and model is None and isinstance(data.get("model_definition"), dict):
+        definition = dict(data["model_definition"])
+        if isinstance(data.get("model_experiment"), dict):     # not part of the identity
+            definition["experiment"] = data["model_experiment"]
         try:
-            held = model_from_dict(data["model_definition"], f"{controller_json}: model_definition")
+            held = model_from_dict(definition, f"{controller_json}: model_definition")
         except ModelError:
             held = None
         plant = held if held is not None and same(held) and sha else None
@@ -354,11 +358,12 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
 
 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
-             reference: Signal | str | float, disturbance: Signal | str | float,
+             reference: Signal | str | float | Mapping | None = None,
+             disturbance: Signal | str | float | Mapping | None = None,
              stop_time: float | None = None, step_size: float | None = None,
              mode: str = DEFAULT_MODE, options: RunOptions | None = None,
              model: str | Path | None = None, progress: bool | None = None,
-             engine: str = "fmpy") -> dict:
+             engine: str = "fmpy", case: str | None = None) -> dict:
     """Co-simulate a plant FMU and a controller FMU in closed loop; write
     out_dir/trajectory.csv and out_dir/report.json and return the report.
 
@@ -370,11 +375,13 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     ----------
     plant_fmu, controller_fmu : path
         The generated FMUs (their roles are checked from their variables).
-    reference, disturbance : Signal or str or float
-        Signals (`generator.sim.signals.parse_signal`): r of every controller reference input,
-        d_in of every plant disturbance input.
-    stop_time, step_size : float
-        Horizon and communication step (s).
+    reference, disturbance : Signal or str or float or mapping, optional
+        Signals (`generator.sim.signals.parse_signal`): one for every controller reference
+        input / plant disturbance input, or a mapping {measured output or disturbance name:
+        signal} for some of them. What is not given comes from `case` of the experiment the
+        controller's model declares (its `[experiment]`, else its default experiment).
+    stop_time, step_size : float, optional
+        Horizon and communication step (s); default: the model's experiment's.
     mode : {'gauss-seidel', 'jacobi'}
         Exchange mode of the master (`generator.sim.plan.EXCHANGE_MODES`).
     options : RunOptions, optional
@@ -383,18 +390,63 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
         The model file of the controller (must be the one its JSON names).
     engine : {'fmpy', 'c'}
         The co-simulation engine: the fmpy master (the reference) or the compiled one.
+    case : str, optional
+        The case of the model's experiment the signals not given come from (default: its
+        first). `simulate_experiment` runs every case.
 
     Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
     fails mid-run (the partial trajectory and a report saying so are written).
     """
+    loaded = _load_pair(plant_fmu, controller_fmu, model)
+    needs_plan = (reference is None or disturbance is None or isinstance(reference, Mapping)
+                  or isinstance(disturbance, Mapping) or options is None and
+                  (stop_time is None or step_size is None))
+    run_case, run_options = None, options
+    if needs_plan:
+        plan = _plan_of(loaded, stop_time, step_size, mode, options)
+        run_case = _case_of(plan, case)
+        run_options = options or plan.options
+    elif options is None:
+        run_options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode)
+    return _run_loaded(loaded, out_dir, reference, disturbance, run_options, run_case,
+                       progress=progress, engine=engine)
+
+
+def simulate_experiment(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
+                        case: str | None = None, stop_time: float | None = None,
+                        step_size: float | None = None, mode: str = DEFAULT_MODE,
+                        model: str | Path | None = None, progress: bool | None = None,
+                        engine: str = "fmpy") -> dict[str, dict]:
+    """The experiment the controller's model declares (every case, or `case`), each case
+    into out_dir/<case>/ (trajectory.csv, report.json, as `simulate`); `stop_time` /
+    `step_size` override the experiment's. Returns {case: report}."""
+    loaded = _load_pair(plant_fmu, controller_fmu, model)
+    plan = _plan_of(loaded, stop_time, step_size, mode, None)
+    cases = [_case_of(plan, case)] if case is not None else list(plan.cases)
+    return {c.name: _run_loaded(loaded, Path(out_dir) / c.name, None, None, plan.options, c,
+                                progress=progress, engine=engine)
+            for c in cases}
+
+
+@dataclass(frozen=True, eq=False)
+class _Pair:
+    """Two FMUs of a loop, their wiring, and the controller's model and synthesis result (None
+    without the controller JSON: `note` says so)."""
+
+    plant_fmu: Path
+    controller_fmu: Path
+    json_path: Path
+    wiring: tuple
+    plant: Plant | None
+    controller: RealizedController | None
+    note: str | None
+
+
+def _load_pair(plant_fmu, controller_fmu, model) -> _Pair:
     import json as _json
 
     from ..interop.controller_json import controller_from_json
 
-    if options is None:
-        options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode)
-    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
-    out = Path(out_dir)
     plant_fmu, ctrl_fmu = Path(plant_fmu), Path(controller_fmu)
     json_path = ctrl_fmu.with_suffix(".json")
     plant = controller = note = None
@@ -416,9 +468,67 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     else:
         note = (f"no controller JSON {json_path.name} beside the controller FMU: "
                 f"references skipped")
+    return _Pair(plant_fmu, ctrl_fmu, json_path, wiring, plant, controller, note)
+
+
+def _plan_of(loaded: _Pair, stop_time, step_size, mode, options):
+    """The experiment of the controller's model, with the given horizon and step."""
+    from .cases import experiment_plan
+    if loaded.plant is None:
+        raise RunOptionError("reference", f"without the controller JSON "
+                             f"{loaded.json_path.name} beside the controller FMU its model, and "
+                             f"so its experiment, is unknown: give the reference, the "
+                             f"disturbance, the stop time and the step size")
+    if options is not None:
+        stop_time, step_size, mode = options.stop_time, options.step_size, options.mode
+    return experiment_plan(loaded.plant, stop_time=stop_time, step_size=step_size, mode=mode)
+
+
+def _case_of(plan, name: str | None):
+    if name is None:
+        return plan.cases[0]
+    for c in plan.cases:
+        if c.name == name:
+            return c
+    raise RunOptionError("case", f"no case '{name}' in the model's experiment (its cases: "
+                                 f"{', '.join(c.name for c in plan.cases)})", name)
+
+
+def _per_name(given, names: Sequence[str], defaults: Sequence[Signal] | None, what: str,
+              field: str):
+    """The signal(s) of a run: `given` as is, or a mapping {name: signal} over `names` with
+    the rest from `defaults` (the case's), or the defaults when nothing is given."""
+    if given is None:
+        return tuple(defaults) if defaults is not None else None
+    if not isinstance(given, Mapping):
+        return given
+    unknown = [k for k in given if k not in names]
+    if unknown:
+        raise RunOptionError(field, f"no {what} '{unknown[0]}' in the model (its {what}s: "
+                                    f"{', '.join(names) or 'none'})", str(unknown[0]))
+    return tuple(parse_signal(given[n], name=f"{field} {n}") if n in given else defaults[k]
+                 for k, n in enumerate(names))
+
+
+def _run_loaded(loaded: _Pair, out_dir, reference, disturbance, options: RunOptions, case,
+                *, progress, engine) -> dict:
+    plant = loaded.plant
+    if plant is not None:
+        reference = _per_name(reference, [o.name for o in plant.outputs],
+                              case.reference if case else None, "measured output", "reference")
+        disturbance = _per_name(disturbance, [d.name for d in plant.disturbances],
+                                case.disturbance if case else None, "disturbance", "disturbance")
+    if reference is None or disturbance is None or isinstance(reference, Mapping) \
+            or isinstance(disturbance, Mapping):
+        raise RunOptionError("reference", "per-output signals and the model's experiment need "
+                                          "the controller JSON beside the controller FMU")
+    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
+    extra = {"controller_json": str(loaded.json_path) if loaded.controller else None}
+    if case is not None:
+        extra["case"] = case.name
     report, _ = run_closed_loop(
-        plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
-        options=options, plant=plant, controller=controller, progress=progress, wiring=wiring,
-        engine=engine,
-        extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
+        loaded.plant_fmu, loaded.controller_fmu, Path(out_dir), reference=reference,
+        disturbance=disturbance, options=options, plant=plant, controller=loaded.controller,
+        progress=progress, wiring=loaded.wiring, engine=engine, extra=extra,
+        deviation_note=loaded.note)
     return report

@@ -3,7 +3,9 @@
 Fields (format version 1):
   format, generator, model, source (the model file's name), model_sha256, controller_sha256
   (identities: Plant.sha256, IncrementalController.sha256), model_definition (the model as
-  Plant.to_dict() without [experiment], whose sha256 is model_sha256), design, preset, gamma, guarantee (its text),
+  Plant.to_dict() without [experiment], whose sha256 is model_sha256), model_experiment (the
+  model's [experiment], if it declares one: what `simulate` runs without signals), design,
+  preset, gamma, guarantee (its text),
   guarantee_record (synthesis/guarantee.py: kind, signal_class, rate_scope, rate_bound, region,
   time_domain, lmi_points, sampled_data {h, norm, advice, ...}, text), options, solver,
   scheduling: {names, maps (expressions of the measured outputs), lower, upper},
@@ -158,6 +160,7 @@ def _sampled_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> d
         "source": plant.source_name, "model_sha256": plant.sha256,
         "controller_sha256": inc.sha256,
         "model_definition": {k: v for k, v in plant.to_dict().items() if k != "experiment"},
+        **({"model_experiment": plant.experiment.to_dict()} if plant.experiment is not None else {}),
         "design": inc.design.name, "preset": inc.preset, "gamma": inc.gamma,
         "guarantee": inc.guarantee.text(), "guarantee_record": inc.guarantee.to_json(),
         "options": inc.options, "solver": inc.solver, "sampled": True,
@@ -248,6 +251,8 @@ def controller_to_json(inc: IncrementalController, plant: Plant, gp: Generalized
         "controller_sha256": inc.sha256,      # the FMUs' modelDescription (sim/closed_loop.py)
         # the model itself (Plant.to_dict without [experiment]): simulate rebuilds it from here
         "model_definition": {k: v for k, v in plant.to_dict().items() if k != "experiment"},
+        # and its experiment, which simulate runs when given no signals (not in the identity)
+        **({"model_experiment": plant.experiment.to_dict()} if plant.experiment is not None else {}),
         "design": inc.design.name,
         "preset": inc.preset,
         "gamma": inc.gamma,
