@@ -45,6 +45,12 @@ class Design:
         # a design reads as its name wherever it is printed (file names, messages, C comments)
         return self.name
 
+    @property
+    def legend(self) -> str:
+        """How figures and reports name the design: its name first (what the user types),
+        then the registry's label, e.g. 'li2x (Li2 controller, exact realization)'."""
+        return f"{self.name} ({self.label})"
+
 
 DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("l2", "L2 controller", embedding="primal", primal_realization=False,

@@ -28,7 +28,7 @@ def _design_series(res: CoSimResult, key: str, design: str, *, dashed: bool,
                    width: float = 1.3) -> Series:
     known = DESIGNS.get(design)
     return Series(res.time, res[key], hex_color(known.color if known else OTHER), width=width,
-                  dash="dash" if dashed else "solid", label=known.label if known else design)
+                  dash="dash" if dashed else "solid", label=known.legend if known else design)
 
 
 def plot_time(runs: Mapping[str, CoSimResult], key: str, path: Path, *, title: str,
