@@ -9,7 +9,10 @@ without the limit ("no limit"), the yardstick of what the limit and the law chan
 README's table (markdown) and draws examples/figures/duffing_anti_windup.png.
 
 --sweep runs the sampled-data reference alone (no FMUs) over other limits, steps and
-disturbances, per design and law, and prints that table (docs/model_reference.md quotes it).
+disturbances, per design and law, and prints that table (docs/model_reference.md quotes it);
+then the same for an unbalanced disk (tests/data/unbalanced_disk.toml: sin gravity, +-10 V),
+li2 steps that end near the upright, where the plant is unstable and a law that lets the
+controller wind up spins the disk the wrong way.
 
     PYTHONPATH=$PWD python examples/anti_windup.py [--out DIR] [--designs li2,l2] [--sweep]
 """
@@ -114,6 +117,56 @@ def sweep(designs: list[str]) -> str:
     return "\n".join(lines)
 
 
+DISK = Path(__file__).resolve().parents[1] / "tests" / "data" / "unbalanced_disk.toml"
+#: (limit [V], step [rad]) of the disk's rows: the 2.5 rad step (the model's experiment), a
+#: smaller one, one closer to the upright, and the 2.5 rad step with half the voltage
+DISK_SWEEP = ((10.0, 2.5), (10.0, 1.5), (10.0, 2.8), (5.0, 2.5))
+DISK_STEP_TIME, DISK_STOP_TIME = 1.0, 8.0
+
+
+def disk_metrics(designed, law: str, limit: float, step: float) -> dict | None:
+    """The disk's li2 loop (sampled-data reference) with +-limit V and `law`; None when the
+    plant's integration fails."""
+    from generator.errors import SimulationError
+    from generator.experiment.metrics import closed_loop_metrics
+    from generator.experiment.reference import sampled_data_reference
+
+    inc, controller = designed[0], designed[1]
+    data = copy.deepcopy(lpv.load_model(DISK).to_dict())
+    if law == NO_LIMIT:
+        data["inputs"]["u"] = {k: v for k, v in data["inputs"]["u"].items() if k in ("unit", "description")}
+    else:
+        data["inputs"]["u"].update(min=-limit, max=limit, anti_windup=law)
+    plant = lpv.model_from_dict(data, source=f"disk, {law}")
+    reference = f"step:0:{step:g}:{DISK_STEP_TIME:g}"
+    try:
+        res = sampled_data_reference(plant, controller, reference=reference, disturbance=0.0,
+                                     stop_time=DISK_STOP_TIME, step_size=STEP_SIZE)
+    except SimulationError:
+        return None
+    return closed_loop_metrics(res.time, res.r, res.y, res.u, res.rho_raw, lower=inc.lower,
+                               upper=inc.upper, step=(0.0, step, DISK_STEP_TIME))
+
+
+def disk_sweep() -> str:
+    """disk_metrics per scenario (DISK_SWEEP) and law: undershoot (the wrong-way swing) /
+    peak |e| after the step / max |e| over the last 5 s (markdown)."""
+    laws = (NO_LIMIT,) + LAWS
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        designed = lpv.design_controller(lpv.load_model(DISK), "li2", check=False)
+    lines = ["| design | limit | step | " + " | ".join(laws) + " |", "|" + "---|" * (3 + len(laws))]
+    for limit, step in DISK_SWEEP:
+        cells = []
+        for law in laws:
+            m = disk_metrics(designed, law, limit, step)
+            cells.append("diverged (integration failed)" if m is None else
+                         f"{m['undershoot_percent']:.0f} % / {m['peak_abs_e_after_change']:.3g} rad / "
+                         f"{m['max_abs_e_last']:.1e} rad")
+        lines.append(f"| li2 | ±{limit:g} V | {step:g} rad | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def table(results: dict) -> str:
     lines = ["| design | anti-windup | overshoot | settling time | max \\|e\\| last 5 s | time saturated "
              "| max u | \\|Δy\\| sampled-data reference |", "|" + "---|" * 8]
@@ -165,6 +218,9 @@ def main(argv=None) -> int:
     designs = args.designs.split(",")
     if args.sweep:
         print(sweep(designs))
+        print()
+        print("unbalanced disk: undershoot / peak |e| after the step / max |e| over the last 5 s")
+        print(disk_sweep())
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         results = run(Path(args.out or tmp), designs)

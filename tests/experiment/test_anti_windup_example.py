@@ -47,3 +47,21 @@ def test_example_runs_through_the_fmus(example, tmp_path):
     u = np.asarray(result["controller.u"])
     assert np.max(u) <= example.U_MAX < np.max(np.asarray(result["controller.u_unsat"]))
     assert (tmp_path / "clamp" / "li2_d6" / "trajectory.csv").is_file()
+
+
+def test_disk_rows_of_the_sweep(example):
+    """The disk-like case of the sweep (a step near the upright, +-10 V): clamp lets the li2
+    controller wind up and spins the disk the wrong way; the li2 default (back-calculation)
+    tracks within the excursion bound."""
+    import warnings
+
+    import generator as lpv
+    from generator.designs import DESIGNS
+    from generator.experiment.runner import transient
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        designed = lpv.design_controller(lpv.load_model(example.DISK), "li2", check=False)
+    clamp = example.disk_metrics(designed, "clamp", 10.0, 2.5)
+    default = example.disk_metrics(designed, DESIGNS["li2"].default_anti_windup, 10.0, 2.5)
+    assert clamp["peak_abs_e_after_change"] > 20.0 and transient(clamp)["tracks"] is False
+    assert default["peak_abs_e_after_change"] <= 2 * 2.5 and transient(default)["tracks"] is True
