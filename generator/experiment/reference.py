@@ -399,7 +399,7 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     nfev = njev = nsteps = 0
     per_second = (CONTINUOUS_MAX_RHS_PER_SECOND if method == "LSODA"
                   else CONTINUOUS_MAX_RHS_PER_SECOND_SOLVE_IVP)
-    budget = _Budget(per_second * max(float(stop_time) - float(start_time), 1.0))
+    budget = _Budget(per_second * max(float(stop_time) - float(start_time), 1.0), per_second, method)
     states = np.zeros((len(t_eval), len(z)))
     sig_r = np.zeros((len(t_eval), fn.ny))
     sig_d = np.zeros((len(t_eval), fn.nd))
@@ -423,11 +423,6 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
             else:
                 seg_states, z, seg_stats = _solve_ivp(rhs, jac, z, a, b, ts, method=method,
                                                       rtol=rtol, atol=atol)
-        except _BudgetSpent as spent:
-            raise SimulationError(
-                f"continuous reference: stopped at t = {spent.t:.4g} s after {budget.limit:.0f} "
-                f"right-hand-side evaluations ({per_second} per simulated second, {method}): the loop switches (actuator limits, anti-windup) faster than the "
-                f"solver can follow") from None
         except (SimulationError, OverflowError, ZeroDivisionError, ValueError) as exc:
             # raised by the right-hand side (the kernel's, or math in the lambdified plant)
             if str(exc).startswith("continuous reference"):
@@ -455,25 +450,21 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
                      stats=stats)
 
 
-class _BudgetSpent(Exception):
-    """The continuous reference's evaluation budget ran out at time t (caught in
-    continuous_reference; raised through the solver, which passes a callback's exception on)."""
-
-    def __init__(self, t: float):
-        super().__init__(t)
-        self.t = t
-
-
 class _Budget:
-    """Counts the right-hand side's evaluations against `limit`."""
+    """Counts the right-hand side's evaluations against `limit`; past it, a SimulationError
+    (raised through the solver, which passes a callback's exception on) naming the time."""
 
-    def __init__(self, limit: float):
-        self.limit, self.used = limit, 0
+    def __init__(self, limit: float, per_second: float, method: str):
+        self.limit, self.used, self.per_second, self.method = limit, 0, per_second, method
 
     def spend(self, t: float) -> None:
         self.used += 1
         if self.used > self.limit:
-            raise _BudgetSpent(float(t))
+            raise SimulationError(
+                f"continuous reference: stopped at t = {float(t):.4g} s after {self.limit:.0f} "
+                f"right-hand-side evaluations ({self.per_second:g} per simulated second, "
+                f"{self.method}): the loop switches (actuator limits, anti-windup) or runs away "
+                f"faster than the solver can follow")
 
 
 def _lsoda(rhs, jac, z, a: float, b: float, ts, *, rtol: float, atol: float):

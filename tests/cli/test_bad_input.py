@@ -328,7 +328,7 @@ OPTION_CASES = [
     ("opt-generate-stop-1e9", ["generate", "--stop-time", "1e9"],
      r"--stop-time 1e\+09 / --step-size 0\.001: .* communication steps, more than the limit"),
     ("opt-generate-fmi", ["generate", "--fmi", "4"], r"argument --fmi: invalid choice: 4"),
-    ("opt-generate-design", ["generate", "--design", "all"], r"argument --design: invalid choice"),
+    ("opt-generate-design", ["generate", "--design", "every"], r"argument --design: invalid choice"),
     ("opt-simulate-no-plant", ["simulate", "--controller", "c.fmu", "--out", "o"],
      r"the following arguments are required: --plant"),
     ("opt-simulate-no-out", ["simulate", "--plant", "p.fmu", "--controller", "c.fmu"],
@@ -384,7 +384,8 @@ def pendulum_set(designs, tmp_path_factory):
 def _sim(built, out, *extra, plant=None, controller=None):
     return ["simulate", "--plant", plant or built.plant_fmu,
             "--controller", controller or built.controller_fmus["li2"],
-            "--stop-time", "0.3", "--no-progress", "--out", out, *extra]
+            "--reference", "step:0:0.3:5", "--stop-time", "0.3", "--no-progress", "--out", out,
+            *extra]
 
 
 def test_fmu_swapped_plant_and_controller(capsys, tmp_path, pendulum_set):

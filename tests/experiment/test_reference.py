@@ -459,8 +459,9 @@ def test_a_diverging_loop_is_a_clear_error():
     t0 = time.perf_counter()
     with pytest.raises(SimulationError, match=r"plant integration failed on \[0\.\d+, 0\.\d+\] s"):
         sampled_data_reference(soft, ctrl, step_size=1e-3, **kw)
-    with pytest.raises(SimulationError, match=r"continuous reference on \[0, 0\.5\] s: the closed "
-                                              r"loop diverges"):
+    # (the derivatives turn non-finite, or the solver's evaluation budget runs out first)
+    with pytest.raises(SimulationError, match=r"continuous reference(?: on \[0, 0\.5\] s: the "
+                                              r"closed loop diverges|: stopped at t = 0\.\d+ s)"):
         continuous_reference(soft, ctrl, **kw)
     assert time.perf_counter() - t0 < 30
 
