@@ -232,15 +232,24 @@ def experiment_context(sources: ReportSources, y_unit: str = "", u_unit: str = "
             run |= {"checks_state": checks_state(r),
                     "checks": [{"name": k, "state": "pass" if v else "FAIL"}
                                for k, v in (r.get("checks") or {}).items()],
-                    "checks_note": r.get("checks_note"),
+                    "checks_note": "; ".join(n for n in (
+                        r.get("checks_note"), r.get("checks_window_note"),
+                        *(f"{what} {r[key]}" for key, what in (
+                            ("sampled_data_reference_note", "sampled-data reference"),
+                            ("continuous_reference_note", "continuous reference")) if r.get(key)),
+                        (r.get("transient") or {}).get("text") if (r.get("transient") or {}).get("text")
+                        not in (None, "tracks") else None) if n) or None,
                     "verdicts": {k: _YES.get(v, str(v)) for k, v in (r.get("verdicts") or {}).items()},
                     "metrics": dict([
                         ("overshoot [%]", num(m.get("overshoot_percent"), ".1f")),
+                        ("undershoot (wrong way) [%]", num(m.get("undershoot_percent"), ".1f")),
+                        (f"peak |e| after the reference change{yu}",
+                         num(m.get("peak_abs_e_after_change"), ".3g")),
                         ("settling time [s]", num(m.get("settling_time"), ".2f")),
                         (f"max |e| over the last window{yu}", num(m.get("max_abs_e_last"), ".3g")),
                         (f"peak-to-peak e over the last window{yu}",
                          num(m.get("peak_to_peak_e_last"), ".3g")),
-                        ("max rho", num(m.get("max_rho"), ".3g")),
+                        ("rho range", f"[{num(m.get('min_rho'), '.3g')}, {num(m.get('max_rho'), '.3g')}]"),
                         ("time rho outside P [s]", num(m.get("time_rho_outside"), ".3g")),
                         (f"u range{uu}", f"[{num(m.get('u_min'), '.3g')}, {num(m.get('u_max'), '.3g')}]"),
                         (f"max |dy| vs the sampled-data reference{yu}", num(db, ".2g")),
