@@ -84,9 +84,9 @@ class ActuatorLimits:
             out["rate_max"] = self.rate_max
         if self.anti_windup is not None:
             out["anti_windup"] = self.anti_windup
-        if self.anti_windup in ("back_calculation", None) and self.tracking_time != DEFAULT_TRACKING_TIME:
-            out["tracking_time"] = self.tracking_time
-        elif self.anti_windup == "back_calculation":
+        # T_t: always with back-calculation; with the default law only when it was given
+        if self.anti_windup == "back_calculation" or (
+                self.anti_windup is None and self.tracking_time != DEFAULT_TRACKING_TIME):
             out["tracking_time"] = self.tracking_time
         return out
 
