@@ -62,3 +62,22 @@ def test_cli_refuses_li2x_with_limits(tmp_path, capsys):
     assert code == 2 and len(err) == 1 and err[0].startswith("lpvfmu: error:"), err
     assert "inputs.u.max" in err[0] and "fix:" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_generate_all_skips_li2x_with_limits_and_both_is_an_alias(tmp_path, capsys):
+    """--design all (the default) on a model with limits that declares li2x: li2x is left out
+    with a warning naming the reason, the others are built; 'both' says it means 'all'."""
+    import warnings as _warnings
+    text = (EXAMPLES / "duffing.toml").read_text().replace('[inputs.u]\n', '[inputs.u]\nmax = 8.0\n', 1)
+    model = tmp_path / "limited.toml"
+    model.write_text(text)
+    with _warnings.catch_warnings(record=True) as caught:
+        _warnings.simplefilter("always")
+        code = main(["generate", str(model), "--design", "both", "--no-check", "--out", str(tmp_path / "out"),
+                     "--lyapunov", "constant", "--points", "vertices"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "note: --design both means every design the model declares: --design all" in out
+    assert any("design li2x skipped" in str(w.message) and "inputs.u.max" in str(w.message) for w in caught)
+    written = sorted(p.name for p in (tmp_path / "out").glob("*_controller.fmu"))
+    assert written == ["duffing_l2_controller.fmu", "duffing_li2_controller.fmu"]
