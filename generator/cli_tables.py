@@ -127,8 +127,8 @@ def _notes(summary: dict) -> list[str]:
         lines.append("pass: every check of the run holds (the co-simulation agrees with the "
                      "references within the tolerances; u within its limits, if any)")
     if "info" in states:
-        lines.append("info: no check applies to the run (rho left P, or a run the paper's loop "
-                     "amplifies: its deviations are reported only)")
+        lines.append("info: a comparison of the run is not checked (rho left P, a run the "
+                     "paper's loop amplifies, or a reference that failed: see below)")
     for r in summary["runs"]:
         if not r.get("complete"):
             continue

@@ -39,7 +39,16 @@ from ..sim.plan import DEFAULT_MODE
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase, experiment_plan
 from .plots import plot_sensitivity, plot_time
-from .runner import DEFAULT_WORKERS, Judge, RunOutcome, fmt_optional, rho_inside, run_experiment, transient
+from .runner import (
+    DEFAULT_WORKERS,
+    Judge,
+    RunOutcome,
+    fmt_optional,
+    rho_inside,
+    run_experiment,
+    transient,
+    unchecked_references,
+)
 from .scenario import (
     CONTINUOUS_TOL_AT_1E4,
     OSCILLATION_P2P,
@@ -91,6 +100,9 @@ class PaperJudge(Judge):
             checks[f"continuous_max_dy<={CONTINUOUS_TOL_AT_1E4:g}"] = \
                 bool(ct["max_abs_dy"] <= CONTINUOUS_TOL_AT_1E4)
         report["checks"] = checks
+        unchecked = unchecked_references(report, plan.step_size)
+        if unchecked and not sensitive:
+            report["unchecked"] = unchecked
         report["transient"] = transient(report["metrics"])    # the figures the claim reads
 
     def figures(self, plant: Plant, plan: ExperimentPlan,

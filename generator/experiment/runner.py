@@ -253,6 +253,9 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float, *
         if ct is not None and continuous_check_applies(step_size):
             tol = CONTINUOUS_RTOL_AT_1E4 * scale
             checks[f"continuous_max_dy<={tol:.3g}"] = bool(ct["max_abs_dy"] <= tol)
+        unchecked = unchecked_references(rep, step_size)
+        if unchecked:
+            rep["unchecked"] = unchecked
     else:
         rep["checks_note"] = ("rho left P: the loop has no guarantee there, its deviations from "
                               "the references are reported, not checked")
@@ -350,10 +353,24 @@ def fmt_optional(v, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
 
 
+def unchecked_references(rep: dict, step_size: float) -> list[str]:
+    """The references a run would be checked against that failed (their notes): the run's
+    comparison with them is not made, so its checks cannot read 'pass'."""
+    out = []
+    if rep.get("sampled_data_reference_note"):
+        out.append(f"sampled-data reference {rep['sampled_data_reference_note']}")
+    if rep.get("continuous_reference_note", "").startswith("failed") and continuous_check_applies(step_size):
+        out.append(f"continuous reference {rep['continuous_reference_note']}")
+    return out
+
+
 def checks_state(report: dict) -> str:
-    """'pass' / 'FAIL' for a run's checks; 'info' when no check applies (deviations reported only)."""
+    """'FAIL' if a check of the run fails; 'info' when no check applies (deviations reported
+    only) or a reference it would be checked against failed (`unchecked`); else 'pass'."""
     checks = report.get("checks", {})
-    return "info" if not checks else "pass" if all(checks.values()) else "FAIL"
+    if checks and not all(checks.values()):
+        return "FAIL"
+    return "info" if not checks or report.get("unchecked") else "pass"
 
 
 def deviations(report: dict) -> tuple[float | None, float | None]:

@@ -125,3 +125,40 @@ def test_disk_tracks_with_the_default_law(tmp_path):
     assert m["peak_abs_e_after_change"] <= 2 * 2.5
     assert "wound_up" not in run and all(run["checks"].values()), run["checks"]
     assert summary["passed"] is True
+
+
+def test_a_failed_reference_is_reported_as_its_own_failure(tmp_path, monkeypatch):
+    """A reference that fails (here made to) is an info note with its reason: no check of
+    the FMUs fails because of it and the run does not read 'pass' in its place."""
+    import generator as lpv
+    from generator.errors import SimulationError
+    from generator.experiment import runs
+    from generator.experiment.runner import add_checks, checks_state
+    from generator.sim.options import RunOptions
+    plant = load_model(DISK)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        designed = {"li2": lpv.design_controller(plant, "li2", check=False)}
+    built = lpv.build_fmus(plant, designed, tmp_path / "fmus")
+
+    def failing(*_a, **_k):
+        raise SimulationError("sampled-data reference: plant integration failed on [1, 1.001] s: made up")
+
+    def failing_continuous(*_a, **_k):
+        raise SimulationError("continuous reference: made up too")
+
+    monkeypatch.setattr(runs, "references_for", lambda controller: (failing, failing_continuous))
+    report, result = runs.run_closed_loop(
+        built.plant_fmu, built.controller_fmus["li2"], tmp_path / "run", reference="step:0:1:0.5",
+        disturbance=0.0, options=RunOptions(stop_time=2.0, step_size=1e-3), plant=plant,
+        controller=designed["li2"][1], progress=False)
+    assert report["complete"]
+    assert report["sampled_data_reference_note"] == "failed: plant integration failed on [1, 1.001] s: made up"
+    assert report["continuous_reference_note"] == "failed: made up too"
+    add_checks(report, result, plant, 1e-3)
+    assert not any(k.startswith(("sampled_data", "continuous")) for k in report["checks"])
+    # u within its limits is the one check made: the comparisons are not, so the run reads info
+    assert report["checks"] == {"u_within_limits": True}
+    assert report["unchecked"] == ["sampled-data reference failed: plant integration failed on "
+                                   "[1, 1.001] s: made up"]
+    assert checks_state(report) == "info"
