@@ -277,7 +277,7 @@ def transient(m: dict, max_excursion: float | None = None) -> dict:
     per = m.get("per_output") or {"": m}
 
     def span_of(p):     # the reference's span over the run (the step's height if not recorded)
-        return p.get("reference_span") or abs(p.get("step_height") or 0.0)
+        return p["reference_span"] if "reference_span" in p else abs(p.get("step_height") or 0.0)
 
     largest = max((span_of(p) for p in per.values()), default=0.0)
     if largest <= 0.0:
