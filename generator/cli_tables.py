@@ -128,7 +128,7 @@ def _notes(summary: dict) -> list[str]:
                      "references within the tolerances; u within its limits, if any)")
     if "info" in states:
         lines.append("info: a comparison of the run is not checked (rho left P, a run the "
-                     "paper's loop amplifies, or a reference that failed: see below)")
+                     "paper's loop amplifies, or a reference that failed)")
     for r in summary["runs"]:
         if not r.get("complete"):
             continue
