@@ -159,7 +159,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
             report["sampled_data_reference_note"] = \
                 f"failed: {str(exc).removeprefix('sampled-data reference: ')}"
         report["wall_time"]["sampled_data_reference"] = _time.perf_counter() - t1
-        report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()} if sampled else {}
+        report["deviation"] = ({"sampled_data": compare(result, sampled).to_dict()}
+                               if sampled is not None else {})
         if continuous and continuous_reference is None:       # a --sampled controller
             report["continuous_reference_note"] = NO_CONTINUOUS
         elif continuous:
