@@ -34,7 +34,6 @@ from . import (
     PAPER,
     POINT_CHOICES,
     PRESETS,
-    WINDOW,
     LpvFmuError,
     OptionError,
     UsageError,
@@ -379,12 +378,16 @@ def _print_run(out: Path, report: dict) -> None:
         v = m.get(key)
         return "n/a" if v is None else f"{v:.4g}"
 
-    print(f"max |e| over the last {WINDOW:g} s: {g('max_abs_e_last')}, peak |e| after the "
+    window = m.get("window") or [0.0, 0.0]
+    print(f"max |e| over the last {window[1] - window[0]:.3g} s: {g('max_abs_e_last')}, peak |e| after the "
           f"reference change: {g('peak_abs_e_after_change')}, undershoot {g('undershoot_percent')} %, "
           f"overshoot {g('overshoot_percent')} %, rho in [{g('min_rho')}, {g('max_rho')}], "
           f"u in [{g('u_min')}, {g('u_max')}]")
     if "time_saturated" in m:       # a model with actuator limits
         print(f"time saturated: {m['time_saturated']:.3g} s (the guarantee's bound does not hold then)")
+    judged = report.get("transient") or {}
+    if judged.get("text"):
+        print(f"verdict: {judged['text']}")
     for key, what in (("sampled_data_reference_note", "sampled-data reference"),
                       ("continuous_reference_note", "continuous reference")):
         if report.get(key):

@@ -10,7 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from ..sim.signals import Signal
-from .scenario import SETTLING_BAND, WINDOW
+from .scenario import MAX_EXCURSION_FACTOR, SETTLING_BAND, TRACK_TOL, WINDOW
 
 Step = tuple[float, float, float]
 
@@ -124,3 +124,41 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
         names = list(output_names) if output_names is not None else [str(i) for i in range(ny)]
         out["per_output"] = dict(zip(names, per))
     return out
+
+
+def transient(m: dict, max_excursion: float | None = None) -> dict:
+    """The verdict on the whole transient of a run from its metrics: per output, whether it
+    settles (max |e| over the final window <= TRACK_TOL of the reference's span) and whether
+    the peak |e| after the reference changes stays within the bound (`max_excursion`, in the
+    output's unit, else MAX_EXCURSION_FACTOR times the span); "tracks" is both, for every
+    output (None if no reference moves). "text": the verdict in words, with the figures."""
+    per = m.get("per_output") or {"": m}
+
+    def span_of(p):     # the reference's span over the run (the step's height if not recorded)
+        return p["reference_span"] if "reference_span" in p else abs(p.get("step_height") or 0.0)
+
+    largest = max((span_of(p) for p in per.values()), default=0.0)
+    if largest <= 0.0:
+        return {"tracks": None, "settles": None, "within_bound": None, "per_output": {},
+                "text": "not judged: no reference moves"}
+    rows, words = {}, []
+    for name, p in per.items():
+        span = span_of(p) or largest
+        tol = TRACK_TOL * span
+        bound = MAX_EXCURSION_FACTOR * span if max_excursion is None else float(max_excursion)
+        peak = p.get("peak_abs_e_after_change")
+        row = {"settles": bool(p["max_abs_e_last"] <= tol), "tolerance": tol,
+               "peak_abs_e_after_change": peak, "bound": bound,
+               "within_bound": peak is None or bool(peak <= bound)}
+        rows[name] = row
+        who = f"{name}: " if name else ""
+        if not row["settles"]:
+            words.append(f"{who}does not settle: max|e| over the final window "
+                         f"{p['max_abs_e_last']:.3g} > {tol:.3g}")
+        elif not row["within_bound"]:
+            words.append(f"{who}settles after an excursion of {peak:.3g} (peak |e| after the "
+                         f"reference change; bound {bound:.3g})")
+    settled = all(r["settles"] for r in rows.values())
+    within = all(r["within_bound"] for r in rows.values())
+    return {"tracks": settled and within, "settles": settled, "within_bound": within,
+            "per_output": rows, "text": "; ".join(words) or "tracks"}

@@ -41,6 +41,7 @@ from ..sim.results import CoSimResult
 from ..sim.signals import Signal
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase
+from .metrics import transient
 from .plots import plot_case
 from .runs import run_closed_loop
 from .saturation import saturation_warnings
@@ -266,44 +267,6 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float, *
                            f"{m.get('max_abs_u_unsat', abs(wound['u_unsat'])):.3g})")
     rep["transient"] = judged
     rep["verdicts"] = {"tracks": judged["tracks"], "rho_inside_P": bool(inside)}
-
-
-def transient(m: dict, max_excursion: float | None = None) -> dict:
-    """The verdict on the whole transient of a run from its metrics: per output, whether it
-    settles (max |e| over the final window <= TRACK_TOL of the reference's span) and whether
-    the peak |e| after the reference changes stays within the bound (`max_excursion`, in the
-    output's unit, else MAX_EXCURSION_FACTOR times the span); "tracks" is both, for every
-    output (None if no reference moves). "text": the verdict in words, with the figures."""
-    per = m.get("per_output") or {"": m}
-
-    def span_of(p):     # the reference's span over the run (the step's height if not recorded)
-        return p["reference_span"] if "reference_span" in p else abs(p.get("step_height") or 0.0)
-
-    largest = max((span_of(p) for p in per.values()), default=0.0)
-    if largest <= 0.0:
-        return {"tracks": None, "settles": None, "within_bound": None, "per_output": {},
-                "text": "not judged: no reference moves"}
-    rows, words = {}, []
-    for name, p in per.items():
-        span = span_of(p) or largest
-        tol = TRACK_TOL * span
-        bound = MAX_EXCURSION_FACTOR * span if max_excursion is None else float(max_excursion)
-        peak = p.get("peak_abs_e_after_change")
-        row = {"settles": bool(p["max_abs_e_last"] <= tol), "tolerance": tol,
-               "peak_abs_e_after_change": peak, "bound": bound,
-               "within_bound": peak is None or bool(peak <= bound)}
-        rows[name] = row
-        who = f"{name}: " if name else ""
-        if not row["settles"]:
-            words.append(f"{who}does not settle: max|e| over the final window "
-                         f"{p['max_abs_e_last']:.3g} > {tol:.3g}")
-        elif not row["within_bound"]:
-            words.append(f"{who}settles after an excursion of {peak:.3g} (peak |e| after the "
-                         f"reference change; bound {bound:.3g})")
-    settled = all(r["settles"] for r in rows.values())
-    within = all(r["within_bound"] for r in rows.values())
-    return {"tracks": settled and within, "settles": settled, "within_bound": within,
-            "per_output": rows, "text": "; ".join(words) or "tracks"}
 
 
 def tracks(m: dict, max_excursion: float | None = None) -> bool | None:

@@ -26,12 +26,12 @@ from ..sim.plan import DEFAULT_MODE
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
-from .metrics import closed_loop_metrics, step_of
+from .metrics import closed_loop_metrics, step_of, transient
 from .reference import compare
 from .reference_injection import references_for
 from .reference_sampled import NO_CONTINUOUS
 from .reference_sampled import sampled_data_reference as sampled_design_reference
-from .scenario import WINDOW, WOUND_UP_FACTOR
+from .scenario import WINDOW, WINDOW_FRACTION, WOUND_UP_FACTOR
 
 
 def trajectory_columns(result: CoSimResult, signal_keys) -> dict[str, str]:
@@ -54,7 +54,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                     progress: bool | None = None, continuous: bool = True,
                     extra: Mapping | None = None, deviation_note: str | None = None,
                     window: float = WINDOW, wiring=None,
-                    engine: str = "fmpy") -> tuple[dict, CoSimResult]:
+                    engine: str = "fmpy", transient_bound: float | None = None) -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
@@ -68,7 +68,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     the run's horizon, step and mode (validated where they were built); `wiring`: the loop's
     `closed_loop_connections` when the caller has them already.
     `engine`: 'fmpy' (the master of sim/master.py, the reference) or 'c' (the compiled engine,
-    interop/engine_c.py: the same trajectory, bit for bit).
+    interop/engine_c.py: the same trajectory, bit for bit). `transient_bound`: the model's
+    `max_excursion` of the verdict in words, report["transient"] (`metrics.transient`; an
+    experiment's judge decides it again with its plan).
 
     The two files are written together, when everything is computed (`_write_run`): an error
     before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
@@ -139,6 +141,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         report["metrics"]["max_abs_u_unsat"] = float(max(np.max(np.abs(result[k])) for k in unsat))
         if plant is not None:
             wound = wound_up(result, us, plant)
+    report["transient"] = transient(report["metrics"], transient_bound)
     if plant is not None and controller is not None:
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
@@ -531,5 +534,6 @@ def _run_loaded(loaded: _Pair, out_dir, reference, disturbance, options: RunOpti
         loaded.plant_fmu, loaded.controller_fmu, Path(out_dir), reference=reference,
         disturbance=disturbance, options=options, plant=plant, controller=loaded.controller,
         progress=progress, wiring=loaded.wiring, engine=engine, extra=extra,
-        deviation_note=loaded.note)
+        deviation_note=loaded.note, window=options.stop_time * WINDOW_FRACTION, transient_bound=(
+            plant.experiment.max_excursion if plant is not None and plant.experiment else None))
     return report
