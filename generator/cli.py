@@ -462,8 +462,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("simulate", help="co-simulate a plant FMU and a controller FMU with fmpy",
-                       description="Closed-loop co-simulation of the two FMUs; writes DIR/trajectory.csv "
-                       "and DIR/report.json (metrics and deviations from the reference simulations).")
+                       description="Closed-loop co-simulation of the two FMUs; writes OUT/trajectory.csv "
+                       "and OUT/report.json (metrics, the verdict, deviations from the reference "
+                       "simulations). Without --reference and --disturbance it runs the experiment "
+                       "of the controller's model, each case into OUT/<case>/.")
     p.add_argument("--plant", required=True, help="plant FMU")
     p.add_argument("--controller", required=True, help="controller FMU")
     p.add_argument("--model", help="model file of the controller for the reference simulations "
