@@ -74,7 +74,7 @@ _TOP_KEYS = ("model", "parameters", "states", "inputs", "disturbances", "outputs
              "generalized_plant", "designs", "experiment")
 
 
-_MODEL_KEYS = ("name", "description")
+_MODEL_KEYS = ("name", "description", "operating_point")
 _PARAMETER_KEYS = ("value", "min", "max", "positive")
 
 
@@ -87,7 +87,7 @@ _INPUT_KEYS = ("start", "unit", "description", "min", "max", "rate_max", "anti_w
 _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
 
 
-_OUTPUT_KEYS = ("expression", "unit", "description")
+_OUTPUT_KEYS = ("expression", "tracked", "unit", "description")
 
 
 _GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
@@ -406,18 +406,44 @@ class _Loader:
             expr = self.expression(entry["expression"], namespace, field)
             self.uses(expr, field, ("parameters", "states"), self.output_hint)
             self.finite_after_substitution(expr, field)
-            outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr))
+            tracked = entry.get("tracked", True)
+            if not isinstance(tracked, bool):
+                raise self.error(f"outputs.{var.name}.tracked",
+                                 f"expected true or false, got {_describe(tracked)}")
+            outputs.append(Output(var.name, var.start, var.unit, var.description, expression=expr,
+                                  tracked=tracked))
+        if not any(o.tracked for o in outputs):
+            raise self.error("outputs", "every output has `tracked = false`: at least one output "
+                                        "must be tracked (have a reference)")
 
-        counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs)}
+        point = self.operating_point(model.get("operating_point"), self.state_names, input_names)
+        counts = {"states": len(states), "inputs": len(inputs), "outputs": len(outputs),
+                  "tracked": sum(o.tracked for o in outputs)}
         wiring = self.wiring(data.get("generalized_plant"), counts)
         designs = self.designs(data.get("designs"), namespace, counts)
-        experiment = self.experiment(data.get("experiment"), [o.name for o in outputs],
+        experiment = self.experiment(data.get("experiment"), [o.name for o in outputs if o.tracked],
                                      [d.name for d in disturbances])
         return Plant(name=name, description=description, source=self.source,
                      parameters=parameters, states=tuple(v for v, _ in states),
                      inputs=tuple(v for v, _ in inputs), disturbances=tuple(disturbances),
                      derivatives=tuple(derivatives), outputs=tuple(outputs), wiring=wiring,
-                     designs=designs, experiment=experiment, parameter_bounds=bounds)
+                     designs=designs, experiment=experiment, parameter_bounds=bounds,
+                     operating_point=point)
+
+    def operating_point(self, value, states: list[str], inputs: list[str]) -> dict[str, float]:
+        """`[model] operating_point = { x1 = 0.07, u = -0.02 }`: states and control inputs by
+        name (absent ones 0)."""
+        if value is None:
+            return {}
+        table = self.table(value, "model.operating_point")
+        point = {}
+        for key, number in table.items():
+            field = f"model.operating_point.{key}"
+            if key not in states and key not in inputs:
+                raise self.error(field, f"'{key}' is neither a state nor a control input (states: "
+                                        f"{', '.join(states)}; control inputs: {', '.join(inputs)})")
+            point[key] = self.number(number, field)
+        return point
 
     def actuator_limits(self, entry: Mapping, field: str, used: bool, used_inputs) -> ActuatorLimits | None:
         """min, max, rate_max, anti_windup, tracking_time of [inputs.<name>] (None: no limit)."""
@@ -502,7 +528,7 @@ class _Loader:
             raise self.error("generalized_plant.wiring",
                              f"unknown wiring '{kind}' (supported: {', '.join(WIRINGS)})")
         weights = {}
-        for key, count, per in (("W1", counts["outputs"], "measured output"),
+        for key, count, per in (("W1", counts["tracked"], "tracked output"),
                                 ("W2", counts["inputs"], "control input"),
                                 ("W3", counts["inputs"], "control input")):
             field = f"generalized_plant.{key}"
@@ -669,7 +695,7 @@ class _Loader:
             raise self.error("experiment.step_size", f"step size {step_size:g} s is longer than "
                                                      f"the stop time {stop_time:g} s")
         reference = self.signals(table["reference"], "experiment.reference", outputs,
-                                 "measured output")
+                                 "tracked output")
         disturbance = self.signals(table.get("disturbance", 0.0), "experiment.disturbance",
                                    disturbances, "disturbance input", default="disturbance" not in table)
         excursion = (self.positive(table["max_excursion"], "experiment.max_excursion")
@@ -698,7 +724,7 @@ class _Loader:
             entry = self.table(entry, field)
             self.check_keys(entry, _CASE_KEYS, field)
             ref = (self.signals(entry["reference"], f"{field}.reference", outputs,
-                                "measured output") if "reference" in entry else reference)
+                                "tracked output") if "reference" in entry else reference)
             dist = (self.signals(entry["disturbance"], f"{field}.disturbance", disturbances,
                                  "disturbance input") if "disturbance" in entry else disturbance)
             cases.append(ExperimentCase(name, ref, dist))
