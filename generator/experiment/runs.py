@@ -529,8 +529,9 @@ def _run_loaded(loaded: _Pair, out_dir, reference, disturbance, options: RunOpti
                 *, progress, engine) -> dict:
     plant = loaded.plant
     if plant is not None:
-        reference = _per_name(reference, [o.name for o in plant.outputs],
-                              case.reference if case else None, "measured output", "reference")
+        # one reference per tracked output (a measured-only output has none)
+        reference = _per_name(reference, [o.name for o in plant.outputs if o.tracked],
+                              case.reference if case else None, "tracked output", "reference")
         disturbance = _per_name(disturbance, [d.name for d in plant.disturbances],
                                 case.disturbance if case else None, "disturbance", "disturbance")
     if reference is None or disturbance is None or isinstance(reference, Mapping) \

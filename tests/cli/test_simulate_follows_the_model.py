@@ -97,3 +97,20 @@ def test_an_unknown_output_is_refused(coupled_set, tmp_path, capsys):
     assert main(_sim(coupled_set, tmp_path / "run", "--reference", "y3=step:0:1:1")) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "y3" in err[0] and "y1, y2" in err[0]
+
+
+def test_a_measured_only_output_takes_no_reference(tmp_path_factory, designs, tmp_path, capsys):
+    """examples/reactor.toml: the conversion is measured, not tracked: simulate runs the
+    model's experiment and a reference for the untracked output is refused, naming the tracked."""
+    built = _built(tmp_path_factory, designs.plant("reactor"), "reactor")
+    assert main(_sim(built, tmp_path / "run", "--stop-time", "2")) == 0
+    cases = sorted(p.name for p in (tmp_path / "run").iterdir())
+    report = _report(tmp_path / "run" / cases[0])
+    assert report["complete"] and report["reference_signal"] == "step:1.0499:1.4:2"
+    capsys.readouterr()
+    plant = designs.plant("reactor")
+    untracked = next(o.name for o in plant.outputs if not o.tracked)
+    tracked = next(o.name for o in plant.outputs if o.tracked)
+    assert main(_sim(built, tmp_path / "bad", "--reference", f"{untracked}=step:0:1:1")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and untracked in err[0] and tracked in err[0], err
