@@ -55,9 +55,10 @@ class Design:
 DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("l2", "L2 controller", embedding="primal", primal_realization=False,
            guarantee_kind="l2_gain", incremental=False,
-           # the sweep: back-calculation diverged in one of six Duffing cases and the modal
-           # clamp overshot more than none in all six; none never diverged
-           color="#0072BD", default_anti_windup="none"),
+           # the sweep and the examples: the modal clamp settled in all eight cases (the six
+           # Duffing ones, where it overshoots more than none, and the disk example's two, where
+           # none does not settle with the 0.2 N m disturbance); back-calculation diverged in three
+           color="#0072BD", default_anti_windup="clamp"),
     Design("li2", "Li2 controller", embedding="incremental", primal_realization=True,
            # the paper's primal realization K: its Gateaux derivative is not dK, so gamma bounds
            # the velocity gain, not the incremental one (synthesis/guarantee.py)

@@ -26,7 +26,7 @@ def test_limits_parsed_with_defaults():
     # no law given: each controller class applies its own default (designs.py)
     assert (lim.min, lim.max, lim.rate_max, lim.anti_windup) == (-math.inf, 8.0, None, None)
     from generator.designs import DESIGNS
-    assert lim.law(DESIGNS["li2"]) == "back_calculation" and lim.law(DESIGNS["l2"]) == "none"
+    assert lim.law(DESIGNS["li2"]) == "back_calculation" and lim.law(DESIGNS["l2"]) == "clamp"
     assert model_from_dict(_duffing(max=8.0, anti_windup="clamp")).input_limits["u"].law(DESIGNS["li2"]) == "clamp"
     both = model_from_dict(_duffing(min=-3, max=8, rate_max=100, anti_windup="back_calculation",
                                     tracking_time=0.2)).input_limits["u"]
