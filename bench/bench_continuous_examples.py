@@ -37,6 +37,12 @@ def _models():
     yield "unbalanced_disk (clamp)", lpv.model_from_dict(data, source="disk, clamp")
 
 
+def _references(plant, case) -> list:
+    """One reference per measured output, 0 for a measured-only one (as experiment/runs.py)."""
+    tracked = iter(case.reference)
+    return [next(tracked) if o.tracked else 0.0 for o in plant.outputs]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--designs", default="l2,li2", help="designs to run where declared")
@@ -69,7 +75,7 @@ def main(argv=None) -> int:
                 for _ in range(2):      # the second call: the compiled kernel is cached
                     t0 = time.perf_counter()
                     try:
-                        ref = continuous(plant, controller, reference=list(case.reference),
+                        ref = continuous(plant, controller, reference=_references(plant, case),
                                          disturbance=list(case.disturbance), stop_time=plan.stop_time)
                         nfev = ref.stats.get("nfev")
                     except SimulationError as exc:
