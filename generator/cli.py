@@ -153,6 +153,9 @@ def print_design(report, inc, file=None) -> None:
     """The synthesis result and the verification table of one design."""
     file = file or sys.stdout
     print(f"design {inc.design.name}  preset {inc.preset}  gamma = {inc.gamma:.4f}", file=file)
+    auto = getattr(report.generalized_plant.lpv, "auto", None)
+    if auto is not None:
+        print(auto.summary(), file=file)
     print(f"guarantee: {inc.guarantee.text(with_sampled=False)}", file=file)
     print(f"synthesis: {report.synthesis_time:.2f} s (LMI solver status '{report.synthesis.status}')",
           file=file)
@@ -269,8 +272,13 @@ def format_analysis(analysis) -> str:
         classes = [f"{label} {', '.join(getattr(deps, key))}" for key, label in _CLASS_LABELS
                    if getattr(deps, key)]
         lines.append(f"  depends on: {'; '.join(classes) if classes else 'nothing (a linear plant)'}")
+        if d.entries and d.form == "primal":      # the entries shown are not the factor's
+            lines.append(f"  (entries of the Jacobian; the {d.design.name} factorization "
+                         f"integrates each along the segment from the origin of its coordinates)")
         for e in d.entries:
             lines.append(f"    {e.key} = {e.expression}  [{', '.join(e.variables)}]")
+        if getattr(d, "auto", None) is not None:     # scheduling = "auto": the tool's choice
+            lines.extend("  " + line for line in d.auto.summary().splitlines())
         if d.operating_point is not None:
             op = d.operating_point
             lines.append(f"  operating point ({'declared' if op.declared else 'computed'}): "
@@ -612,8 +620,8 @@ def _message(exc: LpvFmuError) -> str:
 
 def main(argv=None) -> int:
     warnings.formatwarning = _one_line_warning
-    parser = build_parser()
     try:
+        parser = build_parser()
         args = parser.parse_args(argv)
         _check_options(args)
         with warnings.catch_warnings():
@@ -626,9 +634,12 @@ def main(argv=None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lpvfmu: error: {_one_line(where + (exc.strerror or str(exc)))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("lpvfmu: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Ctrl-C, or SIGTERM raised as its subclass with exit_code 143 (__main__ installs the
+        # handlers: generator/cores.py)
+        code = getattr(exc, "exit_code", 130)
+        print("lpvfmu: terminated" if code == 143 else "lpvfmu: interrupted", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

@@ -24,24 +24,29 @@ choice of the scheduling needs); `analyze_plant(plant)` returns the whole `Plant
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
 
-from ..designs import Design, design_of
-from ..errors import PlantAnalysisError
+from ..designs import Design, design_of, input_scheduling_refusal
+from ..errors import LpvFmuError, ModelError, PlantAnalysisError
 from ..model.expressions import expression_to_text
 from ..model.plant import DesignSpec, Plant
+from .autoschedule import AutoScheduling, too_many_variables
 from .embedding import (
     EQUILIBRIUM_TOL,
     FIT_SAMPLES,
     REL_TOL,
+    SAMPLE_HALF_WIDTH,
     _equation_field,
     _evaluate,
     _gauss_legendre_factor,
     _lambdify,
+    _require_finite,
     _samples,
+    automatic_scheduling,
     operating_shift,
 )
 
@@ -118,6 +123,7 @@ class DesignAnalysis:
     entries: tuple[EntryDependency, ...]
     reasons: tuple[Reason, ...]
     operating_point: OperatingPoint | None = None     # primal form only
+    auto: AutoScheduling | None = None                # `scheduling = "auto"`: the tool's choice
 
     @property
     def applies(self) -> bool:
@@ -131,7 +137,8 @@ class DesignAnalysis:
                 "reasons": [{"problem": r.problem, "fix": r.fix, "field": r.field}
                             for r in self.reasons],
                 **({"operating_point": self.operating_point.to_dict()}
-                   if self.operating_point is not None else {})}
+                   if self.operating_point is not None else {}),
+                **({"auto_scheduling": self.auto.to_dict()} if self.auto is not None else {})}
 
 
 @dataclass(frozen=True)
@@ -240,13 +247,21 @@ def _equilibrium(plant: Plant) -> tuple[np.ndarray, np.ndarray] | None:
     def residual_jac(z):
         return np.asarray(jac(*z), dtype=float).reshape(nx, -1)
 
-    z0 = np.zeros(nx + len(plant.u))
+    n = nx + len(plant.u)
+    # from the origin first; where f's Jacobian is singular there (a magnet's force k u^2: no
+    # first-order move of u changes f at u = 0) the solver cannot leave it, so a few fixed
+    # starts follow; the first feasible solution wins
+    rng = np.random.default_rng(0)
+    starts = [np.zeros(n), np.full(n, 0.5), np.full(n, -0.5), *rng.uniform(-1.0, 1.0, (4, n))]
     with np.errstate(all="ignore"):
-        res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
-                       constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
-                       options={"maxiter": 200, "ftol": 1e-14})
-        z = res.x
-        if not (np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL):
+        for z0 in starts:
+            res = minimize(lambda z: float(z @ z), z0, jac=lambda z: 2 * z, method="SLSQP",
+                           constraints=[{"type": "eq", "fun": residual, "jac": residual_jac}],
+                           options={"maxiter": 200, "ftol": 1e-14})
+            z = res.x
+            if np.all(np.isfinite(z)) and np.max(np.abs(residual(z))) < EQUILIBRIUM_TOL:
+                break
+        else:
             return None
     z[np.abs(z) < 1e-12] = 0.0
     return z[:nx], z[nx:]
@@ -317,6 +332,20 @@ def _map_hint(plant: Plant, expr: sp.Expr, measuring: dict[str, list[str]]) -> s
     return expression_to_text(sp.sympify(expr).subs(sub, simultaneous=True))
 
 
+def _polynomial_factor(plant: Plant, expr: sp.Expr) -> sp.Expr | None:
+    """int_0^1 expr(l x, l u) dl (the primal factorization's entry) in closed form where the
+    integrand is a polynomial in l, else None."""
+    lam = sp.Dummy("lam")
+    scaled = sp.expand(sp.sympify(expr).subs({s: lam * s for s in plant.x + plant.u},
+                                              simultaneous=True))
+    if not scaled.is_polynomial(lam):
+        return None
+    factor = sp.expand(sp.integrate(scaled, (lam, 0, 1)))
+    # an affine function of rho covers an offset and a scale: the map needs neither
+    varying = factor - factor.as_coeff_Add()[0]
+    return varying.as_coeff_Mul()[1] if varying.is_Mul else varying
+
+
 def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entries,
                           measuring) -> list[Reason]:
     """Entries of measured variables that no affine function of the declared scheduling
@@ -355,8 +384,13 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
         text = expression_to_text(expr)
         if shift:
             text = f"{text} (in the coordinates x - x*, u - u*)"
-        # a map hint only for the Jacobians: a primal entry is the integral of the Jacobian
-        hint = _map_hint(plant, expr, measuring) if design.embedding != "primal" else None
+        # a primal entry is the integral of the Jacobian: hinted where it has a closed form
+        # (polynomial) and is written in the physical states (no operating point)
+        if design.embedding != "primal":
+            hint = _map_hint(plant, expr, measuring)
+        else:
+            factor = None if shift else _polynomial_factor(plant, expr)
+            hint = _map_hint(plant, factor, measuring) if factor is not None else None
         names = ", ".join(s.name for s in spec.scheduling)
         new = "rho" if "rho" not in {s.name for s in spec.scheduling} else "rho_new"
         fix = (f"add a scheduling variable, e.g. `[designs.{design.name}.scheduling.{new}] "
@@ -373,8 +407,41 @@ def _reproduction_reasons(plant: Plant, design: Design, spec: DesignSpec, entrie
     return reasons
 
 
+def _sample_reasons(plant: Plant, design: Design, spec: DesignSpec, entries) -> list[Reason]:
+    """The first scheduling map or entry that is not finite on the embedding's samples (the
+    message `embedding.embed` refuses it with): `check` must not say "applies" to a model that
+    `generate` then refuses."""
+    shift = operating_shift(plant) if design.embedding == "primal" else {}
+    psi = plant.scheduling_in_states(spec).subs(shift, simultaneous=True)
+    pts = _samples(plant, FIT_SAMPLES, seed=1)
+    try:
+        for s, p in zip(spec.scheduling, psi):
+            _require_finite(plant, _evaluate(_lambdify(plant, p), pts), pts,
+                            f"designs.{design.name}.scheduling.{s.name}.map",
+                            f"scheduling variable {s.name} = {expression_to_text(p)}")
+        for key, _, matrix, expr in entries:
+            if key in spec.embedding or not sp.sympify(expr).free_symbols:
+                continue
+            row = int(key.split("[")[1].split(",")[0])
+            if design.embedding == "primal":
+                values = _gauss_legendre_factor(plant, expr)(pts)
+            else:
+                values = _evaluate(_lambdify(plant, expr), pts)
+            _require_finite(plant, values, pts, _equation_field(plant, matrix, row),
+                            f"the {design.name} embedding's {key} = {expression_to_text(expr)}")
+    except ModelError as exc:
+        return [Reason(exc.detail, f"the equations and maps must be finite and real for every "
+                                   f"state and input in [-{SAMPLE_HALF_WIDTH:g}, "
+                                   f"{SAMPLE_HALF_WIDTH:g}]: write the states in coordinates "
+                                   f"where they are finite there (a level h > 0 as h = h0 + dh, with "
+                                   f"`expression = \"dh + h0\"` for its output)", exc.field)]
+    return []
+
+
 def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDependency, ...],
-                        deps: Dependencies) -> list[Reason]:
+                        deps: Dependencies, scheduled_inputs: frozenset = frozenset()) -> list[Reason]:
+    """The unmeasured states and the control inputs the entries depend on; an input a map of
+    the design's scheduling reads (li2: designs.input_scheduling_refusal) is no reason."""
     reasons = []
     for state in deps.unmeasured:
         keys = ", ".join(e.key for e in entries if state in e.variables)
@@ -386,14 +453,22 @@ def _dependency_reasons(plant: Plant, design: Design, entries: tuple[EntryDepend
             f"\"{state}\"`{unit_line} and `tracked = false` (measured and fed back, not "
             f"tracked), then schedule on it", f"states.{state}"))
     for name in deps.inputs:
+        if name in scheduled_inputs:
+            continue
         keys = ", ".join(e.key for e in entries if name in e.variables)
+        actuator = (f"model the actuator as a state: `[states.{name}] derivative = \"({name}_cmd - "
+                    f"{name})/tau\"` with a new `[inputs.{name}_cmd]` and a `tau` parameter, and "
+                    f"measure it with `[outputs.{name}_m]`, `expression = \"{name}\"`, "
+                    f"`tracked = false`")
+        if input_scheduling_refusal(design) is None:
+            # li2 computes rho from its own u (docs/guarantees.md, scheduling on control inputs)
+            actuator = (f"schedule on it: a map of {name} (the controller computes it from its "
+                        f"own output), or `scheduling = \"auto\"` with the operating region's "
+                        f"`range` fields; or {actuator}")
         reasons.append(Reason(
             f"control input {name} enters nonlinearly: the {design.name} embedding's {keys} "
             f"depends on it, and a scheduling map of the outputs cannot follow it",
-            f"model the actuator as a state: `[states.{name}] derivative = \"({name}_cmd - "
-            f"{name})/tau\"` with a new `[inputs.{name}_cmd]` and a `tau` parameter, and measure "
-            f"it with `[outputs.{name}_m]`, `expression = \"{name}\"`, `tracked = false`",
-            f"inputs.{name}"))
+            actuator, f"inputs.{name}"))
     return reasons
 
 
@@ -407,14 +482,31 @@ def analyze_design(plant: Plant, design: Design, spec: DesignSpec) -> DesignAnal
     # the entries shown in the model's own coordinates; the fit in those of the embedding
     deps, entries = _classify(plant, _entries(plant, {}))
     raw = _entries(plant, operating_shift(plant) if form == "primal" else {})
-    dep_reasons = _dependency_reasons(plant, design, entries, deps)
+    auto = None
+    if spec.auto:
+        # `scheduling = "auto"`: the tool's choice is the scheduling analysed (or why none is)
+        problem = None
+        try:
+            auto = automatic_scheduling(plant, design)
+            problem = too_many_variables(plant, auto)
+        except LpvFmuError as exc:
+            problem = str(exc)
+        if problem:
+            return DesignAnalysis(design, form, deps, entries, (Reason(
+                problem, "give the fields it names, or declare the design's scheduling",
+                f"designs.{design.name}.scheduling"),), op, auto)
+        spec = dataclasses.replace(spec, scheduling=auto.variables, chosen=auto)
+    scheduled = frozenset(s.name for v in spec.scheduling for s in v.map.free_symbols
+                          if s in plant.u) if input_scheduling_refusal(design) is None else frozenset()
+    dep_reasons = _dependency_reasons(plant, design, entries, deps, scheduled)
     reasons += dep_reasons
-    blocked = set(deps.unmeasured) | set(deps.inputs)
+    blocked = set(deps.unmeasured) | (set(deps.inputs) - scheduled)
     measurable = [e for e in raw if not {s.name for s in sp.sympify(e[3]).free_symbols} & blocked]
     if finite:
-        reasons += _reproduction_reasons(plant, design, spec, measurable,
-                                         _measuring_outputs(plant))
-    return DesignAnalysis(design, form, deps, entries, tuple(reasons), op)
+        samples = _sample_reasons(plant, design, spec, raw)
+        reasons += samples or _reproduction_reasons(plant, design, spec, measurable,
+                                                    _measuring_outputs(plant))
+    return DesignAnalysis(design, form, deps, entries, tuple(reasons), op, auto)
 
 
 def analyze_plant(plant: Plant, designs=None) -> PlantAnalysis:
