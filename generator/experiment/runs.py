@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import time as _time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -25,12 +26,12 @@ from ..sim.plan import DEFAULT_MODE
 from ..sim.results import CoSimResult
 from ..sim.signals import Signal, parse_signal
 from ..synthesis.realization import RealizedController
-from .metrics import closed_loop_metrics, step_of
+from .metrics import closed_loop_metrics, step_of, transient
 from .reference import compare
 from .reference_injection import references_for
 from .reference_sampled import NO_CONTINUOUS
 from .reference_sampled import sampled_data_reference as sampled_design_reference
-from .scenario import WINDOW
+from .scenario import WINDOW, WINDOW_FRACTION, WOUND_UP_FACTOR
 
 #: the reference of a measured-only output in the reference simulations (it has no input)
 ZERO_SIGNAL = parse_signal(0.0)
@@ -56,7 +57,7 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                     progress: bool | None = None, continuous: bool = True,
                     extra: Mapping | None = None, deviation_note: str | None = None,
                     window: float = WINDOW, wiring=None,
-                    engine: str = "fmpy") -> tuple[dict, CoSimResult]:
+                    engine: str = "fmpy", transient_bound: float | None = None) -> tuple[dict, CoSimResult]:
     """Co-simulate, compare with the references (when plant and controller are given), write
     out_dir/trajectory.csv and out_dir/report.json; returns (report, result). On a co-simulation
     failure the partial trajectory and a report with "complete": false are written and the
@@ -70,7 +71,9 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     the run's horizon, step and mode (validated where they were built); `wiring`: the loop's
     `closed_loop_connections` when the caller has them already.
     `engine`: 'fmpy' (the master of sim/master.py, the reference) or 'c' (the compiled engine,
-    interop/engine_c.py: the same trajectory, bit for bit).
+    interop/engine_c.py: the same trajectory, bit for bit). `transient_bound`: the model's
+    `max_excursion` of the verdict in words, report["transient"] (`metrics.transient`; an
+    experiment's judge decides it again with its plan).
 
     The two files are written together, when everything is computed (`_write_run`): an error
     before the first step, or Ctrl-C at any time, leaves `out_dir` as it was; the report holds
@@ -139,8 +142,13 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     report["metrics"] = _metrics_of(result, [f"controller.{r}" for r in r_names],
                                     [f"plant.{y}" for y, _ in tracked], us, rhos,
                                     [ref_sigs[r] for r in r_names], lower, upper, window)
+    wound = None
     if unsat:
         report["metrics"]["time_saturated"] = time_saturated(result, us)
+        report["metrics"]["max_abs_u_unsat"] = float(max(np.max(np.abs(result[k])) for k in unsat))
+        if plant is not None:
+            wound = wound_up(result, us, plant)
+    report["transient"] = transient(report["metrics"], transient_bound)
     if plant is not None and controller is not None:
         # one reference per measured output, 0 for a measured-only one (e = -y: what the
         # controller reads for it)
@@ -153,11 +161,20 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
             sampled_data_reference, continuous_reference = sampled_design_reference, None
         else:
             sampled_data_reference, continuous_reference = references_for(controller)
-        sampled = sampled_data_reference(plant, controller, reference=ref_list,
-                                         disturbance=dist_list, stop_time=stop_time,
-                                         step_size=step_size, timing=mode)
+        cont = None
+        try:
+            sampled = sampled_data_reference(plant, controller, reference=ref_list,
+                                             disturbance=dist_list, stop_time=stop_time,
+                                             step_size=step_size, timing=mode)
+        except SimulationError as exc:
+            # the reference's own failure (its plant integration gave up on a loop that ran
+            # away): reported with the reason; the run has no sampled-data check then
+            sampled = None
+            report["sampled_data_reference_note"] = \
+                f"failed: {str(exc).removeprefix('sampled-data reference: ')}"
         report["wall_time"]["sampled_data_reference"] = _time.perf_counter() - t1
-        report["deviation"] = {"sampled_data": compare(result, sampled).to_dict()}
+        report["deviation"] = ({"sampled_data": compare(result, sampled).to_dict()}
+                               if sampled is not None else {})
         if continuous and continuous_reference is None:       # a --sampled controller
             report["continuous_reference_note"] = NO_CONTINUOUS
         elif continuous:
@@ -167,16 +184,20 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
                                             disturbance=dist_list, stop_time=stop_time,
                                             t_eval=result.time)
             except SimulationError as exc:
-                # a loop held at an actuator limit: the continuous clamp law switches without end
-                # (LSODA gives up); the sampled-data reference is the check, this one is info
-                if not plant.input_limits:
-                    raise
+                # the reference's own failure (a loop held at an actuator limit switches without
+                # end; a stiff loop past the solver's budget): reported, not the FMUs' failure
                 cont = None
-                report["continuous_reference_note"] = f"not available with the loop saturated: {exc}"
+                report["continuous_reference_note"] = \
+                    f"failed: {str(exc).removeprefix('continuous reference: ')}"
             report["wall_time"]["continuous_reference"] = _time.perf_counter() - t2
             if cont is not None:
                 report["deviation"]["continuous"] = compare(result, cont).to_dict()
                 report["continuous_reference"] = {k: v for k, v in cont.stats.items()}
+        if wound is not None:       # the comparisons as checked: before the wind-up
+            report["wound_up"] = wound
+            report["deviation_checked_until"] = {
+                kind: compare(result, ref, until=wound["time"]).to_dict()
+                for kind, ref in (("sampled_data", sampled), ("continuous", cont)) if ref is not None}
     else:
         report["deviation"] = None
         report["deviation_note"] = deviation_note or ("no reference simulations: no "
@@ -195,6 +216,23 @@ def time_saturated(result: CoSimResult, us: Sequence[str]) -> float:
         if f"{k}_unsat" in result.values:
             saturated |= result[k] != result[f"{k}_unsat"]
     return float(np.sum(np.diff(result.time)[saturated[:-1]]))
+
+
+def wound_up(result: CoSimResult, us: Sequence[str], plant: Plant) -> dict | None:
+    """The first sample at which some control input's unsaturated value exceeds
+    WOUND_UP_FACTOR times its actuator limit's size ({"time", "input", "u_unsat"}), else None."""
+    first = None
+    for k in us:
+        name = k.split(".", 1)[1]
+        lim = plant.input_limits.get(name)
+        if lim is None or f"{k}_unsat" not in result.values:
+            continue
+        size = max([abs(v) for v in (lim.min, lim.max) if np.isfinite(v)] + [1.0])
+        over = np.nonzero(np.abs(result[f"{k}_unsat"]) > WOUND_UP_FACTOR * size)[0]
+        if len(over) and (first is None or result.time[over[0]] < first["time"]):
+            first = {"time": float(result.time[over[0]]), "input": name,
+                     "u_unsat": float(result[f"{k}_unsat"][over[0]])}
+    return first
 
 
 def _reference_inputs(plant: Plant | None) -> list[str] | None:
@@ -247,7 +285,8 @@ def _metrics_of(result: CoSimResult, refs, ys, us, rhos, ref_sigs: Sequence[Sign
     m = closed_loop_metrics(result.time, col(refs), col(ys), col(us), col(rhos),
                             lower=lower, upper=upper,
                             step=steps[0] if len(steps) == 1 else steps, window=window,
-                            output_names=[k.split(".", 1)[1] for k in ys])
+                            output_names=[k.split(".", 1)[1] for k in ys],
+                            rho_names=[k.split(".", 1)[1] for k in rhos])
     clipped = {k: v for k, v in result.final.items() if k.endswith("rho_clipped")}
     if clipped:
         m["rho_clipped_steps"] = int(max(clipped.values()))
@@ -303,8 +342,11 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
     elif source.startswith("<builtin:") and named == BUILTIN_MODEL_NAME:
         plant = builtin_model()
     if plant is None and model is None and isinstance(data.get("model_definition"), dict):
+        definition = dict(data["model_definition"])
+        if isinstance(data.get("model_experiment"), dict):     # not part of the identity
+            definition["experiment"] = data["model_experiment"]
         try:
-            held = model_from_dict(data["model_definition"], f"{controller_json}: model_definition")
+            held = model_from_dict(definition, f"{controller_json}: model_definition")
         except ModelError:
             held = None
         plant = held if held is not None and same(held) and sha else None
@@ -331,11 +373,12 @@ def _plant_of_controller(controller_json: Path, data: dict, model: str | Path | 
 
 
 def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
-             reference: Signal | str | float, disturbance: Signal | str | float,
+             reference: Signal | str | float | Mapping | None = None,
+             disturbance: Signal | str | float | Mapping | None = None,
              stop_time: float | None = None, step_size: float | None = None,
              mode: str = DEFAULT_MODE, options: RunOptions | None = None,
              model: str | Path | None = None, progress: bool | None = None,
-             engine: str = "fmpy") -> dict:
+             engine: str = "fmpy", case: str | None = None) -> dict:
     """Co-simulate a plant FMU and a controller FMU in closed loop; write
     out_dir/trajectory.csv and out_dir/report.json and return the report.
 
@@ -347,11 +390,13 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     ----------
     plant_fmu, controller_fmu : path
         The generated FMUs (their roles are checked from their variables).
-    reference, disturbance : Signal or str or float
-        Signals (`generator.sim.signals.parse_signal`): r of every controller reference input,
-        d_in of every plant disturbance input.
-    stop_time, step_size : float
-        Horizon and communication step (s).
+    reference, disturbance : Signal or str or float or mapping, optional
+        Signals (`generator.sim.signals.parse_signal`): one for every controller reference
+        input / plant disturbance input, or a mapping {measured output or disturbance name:
+        signal} for some of them. What is not given comes from `case` of the experiment the
+        controller's model declares (its `[experiment]`, else its default experiment).
+    stop_time, step_size : float, optional
+        Horizon and communication step (s); default: the model's experiment's.
     mode : {'gauss-seidel', 'jacobi'}
         Exchange mode of the master (`generator.sim.plan.EXCHANGE_MODES`).
     options : RunOptions, optional
@@ -360,18 +405,63 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
         The model file of the controller (must be the one its JSON names).
     engine : {'fmpy', 'c'}
         The co-simulation engine: the fmpy master (the reference) or the compiled one.
+    case : str, optional
+        The case of the model's experiment the signals not given come from (default: its
+        first). `simulate_experiment` runs every case.
 
     Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
     fails mid-run (the partial trajectory and a report saying so are written).
     """
+    loaded = _load_pair(plant_fmu, controller_fmu, model)
+    needs_plan = (reference is None or disturbance is None or isinstance(reference, Mapping)
+                  or isinstance(disturbance, Mapping) or options is None and
+                  (stop_time is None or step_size is None))
+    run_case, run_options = None, options
+    if needs_plan:
+        plan = _plan_of(loaded, stop_time, step_size, mode, options)
+        run_case = _case_of(plan, case)
+        run_options = options or plan.options
+    elif options is None:
+        run_options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode)
+    return _run_loaded(loaded, out_dir, reference, disturbance, run_options, run_case,
+                       progress=progress, engine=engine)
+
+
+def simulate_experiment(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | Path, *,
+                        case: str | None = None, stop_time: float | None = None,
+                        step_size: float | None = None, mode: str = DEFAULT_MODE,
+                        model: str | Path | None = None, progress: bool | None = None,
+                        engine: str = "fmpy") -> dict[str, dict]:
+    """The experiment the controller's model declares (every case, or `case`), each case
+    into out_dir/<case>/ (trajectory.csv, report.json, as `simulate`); `stop_time` /
+    `step_size` override the experiment's. Returns {case: report}."""
+    loaded = _load_pair(plant_fmu, controller_fmu, model)
+    plan = _plan_of(loaded, stop_time, step_size, mode, None)
+    cases = [_case_of(plan, case)] if case is not None else list(plan.cases)
+    return {c.name: _run_loaded(loaded, Path(out_dir) / c.name, None, None, plan.options, c,
+                                progress=progress, engine=engine)
+            for c in cases}
+
+
+@dataclass(frozen=True, eq=False)
+class _Pair:
+    """Two FMUs of a loop, their wiring, and the controller's model and synthesis result (None
+    without the controller JSON: `note` says so)."""
+
+    plant_fmu: Path
+    controller_fmu: Path
+    json_path: Path
+    wiring: tuple
+    plant: Plant | None
+    controller: RealizedController | None
+    note: str | None
+
+
+def _load_pair(plant_fmu, controller_fmu, model) -> _Pair:
     import json as _json
 
     from ..interop.controller_json import controller_from_json
 
-    if options is None:
-        options = RunOptions(stop_time=stop_time, step_size=step_size, mode=mode)
-    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
-    out = Path(out_dir)
     plant_fmu, ctrl_fmu = Path(plant_fmu), Path(controller_fmu)
     json_path = ctrl_fmu.with_suffix(".json")
     plant = controller = note = None
@@ -393,9 +483,69 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     else:
         note = (f"no controller JSON {json_path.name} beside the controller FMU: "
                 f"references skipped")
+    return _Pair(plant_fmu, ctrl_fmu, json_path, wiring, plant, controller, note)
+
+
+def _plan_of(loaded: _Pair, stop_time, step_size, mode, options):
+    """The experiment of the controller's model, with the given horizon and step."""
+    from .cases import experiment_plan
+    if loaded.plant is None:
+        raise RunOptionError("reference", f"without the controller JSON "
+                             f"{loaded.json_path.name} beside the controller FMU its model, and "
+                             f"so its experiment, is unknown: give the reference, the "
+                             f"disturbance, the stop time and the step size")
+    if options is not None:
+        stop_time, step_size, mode = options.stop_time, options.step_size, options.mode
+    return experiment_plan(loaded.plant, stop_time=stop_time, step_size=step_size, mode=mode)
+
+
+def _case_of(plan, name: str | None):
+    if name is None:
+        return plan.cases[0]
+    for c in plan.cases:
+        if c.name == name:
+            return c
+    raise RunOptionError("case", f"no case '{name}' in the model's experiment (its cases: "
+                                 f"{', '.join(c.name for c in plan.cases)})", name)
+
+
+def _per_name(given, names: Sequence[str], defaults: Sequence[Signal] | None, what: str,
+              field: str):
+    """The signal(s) of a run: `given` as is, or a mapping {name: signal} over `names` with
+    the rest from `defaults` (the case's), or the defaults when nothing is given."""
+    if given is None:
+        return tuple(defaults) if defaults is not None else None
+    if not isinstance(given, Mapping):
+        return given
+    unknown = [k for k in given if k not in names]
+    if unknown:
+        raise RunOptionError(field, f"no {what} '{unknown[0]}' in the model (its {what}s: "
+                                    f"{', '.join(names) or 'none'})", str(unknown[0]))
+    return tuple(parse_signal(given[n], name=f"{field} {n}") if n in given else defaults[k]
+                 for k, n in enumerate(names))
+
+
+def _run_loaded(loaded: _Pair, out_dir, reference, disturbance, options: RunOptions, case,
+                *, progress, engine) -> dict:
+    plant = loaded.plant
+    if plant is not None:
+        # one reference per tracked output (a measured-only output has none)
+        reference = _per_name(reference, [o.name for o in plant.outputs if o.tracked],
+                              case.reference if case else None, "tracked output", "reference")
+        disturbance = _per_name(disturbance, [d.name for d in plant.disturbances],
+                                case.disturbance if case else None, "disturbance", "disturbance")
+    if reference is None or disturbance is None or isinstance(reference, Mapping) \
+            or isinstance(disturbance, Mapping):
+        raise RunOptionError("reference", "per-output signals and the model's experiment need "
+                                          "the controller JSON beside the controller FMU")
+    reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
+    extra = {"controller_json": str(loaded.json_path) if loaded.controller else None}
+    if case is not None:
+        extra["case"] = case.name
     report, _ = run_closed_loop(
-        plant_fmu, ctrl_fmu, out, reference=reference, disturbance=disturbance,
-        options=options, plant=plant, controller=controller, progress=progress, wiring=wiring,
-        engine=engine,
-        extra={"controller_json": str(json_path) if controller else None}, deviation_note=note)
+        loaded.plant_fmu, loaded.controller_fmu, Path(out_dir), reference=reference,
+        disturbance=disturbance, options=options, plant=plant, controller=loaded.controller,
+        progress=progress, wiring=loaded.wiring, engine=engine, extra=extra,
+        deviation_note=loaded.note, window=options.stop_time * WINDOW_FRACTION, transient_bound=(
+            plant.experiment.max_excursion if plant is not None and plant.experiment else None))
     return report

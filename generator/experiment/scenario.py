@@ -44,9 +44,20 @@ CONTINUOUS_TOL_AT_1E4 = 1e-3     # m, acceptance (paper's experiment): vs refere
 SETTLING_BAND = 0.02             # 2 % of the step height
 WINDOW = 5.0                     # s, the last seconds for max |e| and peak-to-peak e
 TRACK_TOL = 0.02                 # "tracks": max |e| over the window <= 2 % of the step height
+#: "tracks" also needs the peak |e| after the reference changes <= this times the step (the
+#: reference's span): right after a step |e| is one step; a loop that swings the wrong way by
+#: more than one more step (or overshoots by more than 100 %) has not tracked, even if it
+#: settles in the end. A model's `[experiment] max_excursion` replaces the bound.
+MAX_EXCURSION_FACTOR = 2.0
 #: "large oscillations": peak-to-peak e after the step >= 3 step heights (a well-damped step
 #: response swings e by about one step height)
 OSCILLATION_P2P = 3.0
+
+#: a controller "wound up": some control input's unsaturated value |u_unsat| beyond this times
+#: its actuator limit's size. From there on u's sign is decided by the rounding of a huge state
+#: (the disk's clamp run reached 1e95 V with u at +-10 V), so no two correct implementations
+#: agree: the comparisons are checked, at today's tolerances, on the samples before it only
+WOUND_UP_FACTOR = 1e12
 
 # Any other model's experiment: the same checks, relative to the size of its reference.
 #: the window of max |e| is the last quarter of the run (the paper's 5 s of 20 s)

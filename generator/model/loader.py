@@ -104,7 +104,7 @@ _DESIGN_KEYS = ("scheduling", "embedding")
 _SCHEDULING_KEYS = ("map", "range")
 
 
-_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases")
+_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases", "max_excursion")
 
 
 _CASE_KEYS = ("reference", "disturbance")
@@ -470,7 +470,7 @@ class _Loader:
             rate = self.number(entry["rate_max"], f"{field}.rate_max")
             if rate <= 0:
                 raise self.error(f"{field}.rate_max", f"must be positive, got {rate:g}")
-        law = "clamp"
+        law = None      # the controller class's default (designs.Design.default_anti_windup)
         if "anti_windup" in entry:
             law = self.text(entry["anti_windup"], f"{field}.anti_windup")
             if law not in ANTI_WINDUP:
@@ -478,8 +478,9 @@ class _Loader:
                                                          f"{', '.join(repr(a) for a in ANTI_WINDUP)})")
         tracking = DEFAULT_TRACKING_TIME
         if "tracking_time" in entry:
-            if law != "back_calculation":
-                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\"")
+            if law not in ("back_calculation", None):
+                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\" "
+                                                           "(or the default law, where it is back_calculation)")
             tracking = self.number(entry["tracking_time"], f"{field}.tracking_time")
             if tracking <= 0:
                 raise self.error(f"{field}.tracking_time", f"must be positive, got {tracking:g}")
@@ -761,9 +762,11 @@ class _Loader:
                                  "tracked output")
         disturbance = self.signals(table.get("disturbance", 0.0), "experiment.disturbance",
                                    disturbances, "disturbance input", default="disturbance" not in table)
+        excursion = (self.positive(table["max_excursion"], "experiment.max_excursion")
+                     if "max_excursion" in table else None)
         if "cases" not in table:
             return Experiment(stop_time, step_size,
-                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),))
+                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),), excursion)
         cases_table = self.table(table["cases"], "experiment.cases")
         if not cases_table:
             raise self.error("experiment.cases", "at least one case is required (or leave out "
@@ -789,7 +792,7 @@ class _Loader:
             dist = (self.signals(entry["disturbance"], f"{field}.disturbance", disturbances,
                                  "disturbance input") if "disturbance" in entry else disturbance)
             cases.append(ExperimentCase(name, ref, dist))
-        return Experiment(stop_time, step_size, tuple(cases))
+        return Experiment(stop_time, step_size, tuple(cases), excursion)
 
     def bounded_parameter(self, table: Mapping, field: str) -> tuple[float, ParameterBounds | None]:
         """`{ value = 1.0, min = 0.5, max = 2.0, positive = true }`: the value and its range."""

@@ -15,7 +15,7 @@ from ..errors import SampledOptionError, SynthesisError
 from ..lpv.embedding import control_offset, resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
-from ..model.plant import Plant
+from ..model.plant import ANTI_WINDUP_MEANING, Plant
 from .injection import RealizedInjection, build_injection_controller, integrable_channels
 from .lmi import SynthesisResult, build_controller
 from .options import DEFAULT_PRESET, default_grid_points, preset_options
@@ -80,6 +80,37 @@ def check_sampled(design: Design, step_size, overrides: dict) -> float:
     return float(step_size)
 
 
+def unsupported(plant: Plant, design: Design, *, sampled: bool = False) -> list[str]:
+    """Every reason the model's features and the options rule out `design`, each naming the
+    model file's field and the change that fixes it (empty: supported). Checked before any
+    synthesis: a refusal after the LMIs of every design costs the user their time for nothing."""
+    reasons = []
+    for name, lim in plant.input_limits.items():
+        key = "max" if math.isfinite(lim.max) else "min"
+        where = f"{plant.source}: field 'inputs.{name}.{key}'"
+        if design.structure == "injection":
+            reasons.append(f"{where}: actuator limits are implemented for the l2 and li2 controllers, "
+                           f"not for {design.name} (its exact realization keeps the plant's "
+                           f"nonlinearity in the controller; no anti-windup law keeps that exact "
+                           f"while u is held at a limit); fix: --design li2, or remove the limits "
+                           f"of [inputs.{name}]")
+        elif sampled:
+            reasons.append(f"{where}: actuator limits are not implemented for a --sampled "
+                           f"controller; fix: leave out --sampled, or remove the limits of "
+                           f"[inputs.{name}]")
+    return reasons
+
+
+def check_supported(plant: Plant, designs: Sequence[str | Design], *, sampled: bool = False) -> None:
+    """SynthesisError with every reason of `unsupported` for `designs`, before anything runs."""
+    reasons = []
+    for d in designs:
+        design = d if isinstance(d, Design) else resolve_design(plant, d)[0]
+        reasons += [r for r in unsupported(plant, design, sampled=sampled) if r not in reasons]
+    if reasons:
+        raise SynthesisError("; ".join(reasons))
+
+
 def _design_sampled(plant, design, declaration, preset, overrides, check, t0, h):
     """`--sampled` (sampled.py): the lifted plant's discrete LMIs, the velocity form."""
     gp = generalized_plant(plant, design, declaration)
@@ -88,7 +119,7 @@ def _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
     options.validate(gp.n_rho)
     guarantee = options.guarantee(design, gp.n_rho).for_sampled(h)
     if plant.input_limits:
-        guarantee = guarantee.with_saturation(limits_text(plant))
+        guarantee = guarantee.with_saturation(limits_text(plant, design))
     try:
         inc, realized = build_sampled_controller(
             gp, options, h, preset=preset, input_names=[o.name for o in plant.outputs],
@@ -134,8 +165,9 @@ def with_verification(inc: IncrementalController, verification: Verification
     return inc, run(inc)
 
 
-def limits_text(plant: Plant) -> str:
-    """The model's actuator limits in words, e.g. 'u <= 8 N, anti-windup clamp'."""
+def limits_text(plant: Plant, design: Design) -> str:
+    """The model's actuator limits in words, with the law the controller of `design` applies
+    and what it does, e.g. 'u <= 8 N, anti-windup back_calculation (the class's default: ...)'."""
     parts = []
     for name, lim in plant.input_limits.items():
         unit = next((f" {v.unit}" for v in plant.inputs if v.name == name and v.unit), "")
@@ -144,7 +176,10 @@ def limits_text(plant: Plant) -> str:
                  f"{name} <= {lim.max:g}{unit}" if hi else f"{name} >= {lim.min:g}{unit}")
         if lim.rate_max:
             bound += f", |d{name}/dt| <= {lim.rate_max:g}"
-        parts.append(f"{bound}, anti-windup {lim.anti_windup}")
+        law = lim.law(design)
+        origin = "" if lim.anti_windup else f"the {design.name} default: "
+        tt = f", T_t = {lim.tracking_time:g} s" if law == "back_calculation" else ""
+        parts.append(f"{bound}, anti-windup {law} ({origin}{ANTI_WINDUP_MEANING[law]}{tt})")
     return "; ".join(parts)
 
 
@@ -195,6 +230,7 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     """
     t0 = time.perf_counter()
     design, declaration = resolve_design(plant, design)
+    check_supported(plant, [design], sampled=sampled)
     if sampled:
         if np.any(control_offset(plant, design)):
             raise SampledOptionError("sampled", f"{plant.source}: field 'model.operating_point': "
@@ -231,7 +267,7 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
         if np.any(offset):
             inc = replace(inc, u_offset=tuple(float(v) for v in offset))
         if plant.input_limits:
-            inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
+            inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant, design)))
         realized = realize(inc)
         timing["t1"] = time.perf_counter()
         ver = verify(gp, realized, h, advice_steps=advice_steps) if check else None
@@ -265,7 +301,8 @@ def _design_task(plant: Plant, design: str, preset: str, kwargs: dict):
 
 
 def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAULT_PRESET, *,
-                       workers: int | None = None, **kwargs) -> dict:
+                       workers: int | None = None, skip_unsupported: bool = False,
+                       **kwargs) -> dict:
     """`design_controller` for each of `designs`: {design: (inc, realized, report)} in the order
     given, the same objects and numbers as one call after the other.
 
@@ -274,12 +311,24 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     parent's), the costlier
     class first (li2x's alternating LMIs): on the 2-core machine the three designs of the
     built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
-    as it was raised in the worker; its warnings are issued here, in the order of the designs."""
+    as it was raised in the worker; its warnings are issued here, in the order of the designs.
+    A design the model's features rule out (`unsupported`) is refused before any synthesis,
+    with every reason; with `skip_unsupported` it is left out instead, with a warning."""
     import warnings
 
     from ..cores import WorkerPool, idle_cores
 
     designs = list(designs)
+    if skip_unsupported:        # "every design the model declares": those that can run it
+        kept = []
+        for d in designs:
+            reasons = unsupported(plant, resolve_design(plant, d)[0], sampled=bool(kwargs.get("sampled")))
+            if reasons:
+                warnings.warn(f"design {d} skipped: {'; '.join(reasons)}", stacklevel=2)
+            else:
+                kept.append(d)
+        designs = kept or designs       # none left: refused below, with every reason
+    check_supported(plant, designs, sampled=bool(kwargs.get("sampled")))   # every reason, at once
     workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
     if workers <= 1:
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
