@@ -14,7 +14,10 @@ sampled-data reference within `SAMPLED_DATA_RTOL` of the output's scale (and, at
 with the continuous one within `CONTINUOUS_RTOL_AT_1E4`), unless rho left P: outside P the loop
 has no guarantee and may amplify the last bits, so its deviations are reported only. The
 verdicts (reported): `tracks`, max |e| over the last quarter of the run <= `TRACK_TOL` of the
-reference's span, for every output; `rho_inside_P`, no communication step with rho outside P.
+reference's span and the peak |e| after the reference changes <= `MAX_EXCURSION_FACTOR` times
+the span (or the model's `[experiment] max_excursion`), for every output (`transient`: the
+verdict in words, "settles after an excursion of ..." when only the bound fails);
+`rho_inside_P`, no communication step with rho outside P.
 """
 
 from __future__ import annotations
@@ -37,11 +40,13 @@ from ..sim.results import CoSimResult
 from ..sim.signals import Signal
 from ..synthesis.realization import RealizedController
 from .cases import ExperimentPlan, RunCase
+from .metrics import transient
 from .plots import plot_case
 from .runs import run_closed_loop
 from .saturation import saturation_warnings
 from .scenario import (
     CONTINUOUS_RTOL_AT_1E4,
+    MAX_EXCURSION_FACTOR,
     SAMPLED_DATA_RTOL,
     TRACK_TOL,
     WINDOW_FRACTION,
@@ -143,7 +148,7 @@ class Judge:
 
     def check(self, report: dict, result: CoSimResult, plant: Plant, plan: ExperimentPlan,
               design: Design, case: RunCase) -> None:  # noqa: ARG002
-        add_checks(report, result, plant, plan.step_size)
+        add_checks(report, result, plant, plan.step_size, max_excursion=plan.max_excursion)
 
     def figures(self, plant: Plant, plan: ExperimentPlan,
                 controllers: Mapping[str, RealizedController], outcomes: Sequence[RunOutcome],  # noqa: ARG002
@@ -152,8 +157,13 @@ class Judge:
 
     def summary(self, plant: Plant, plan: ExperimentPlan, runs: list[dict]) -> dict:  # noqa: ARG002
         """The summary's fields of this kind of experiment."""
+        bound = (f"{plan.max_excursion:g} (the model's max_excursion)" if plan.max_excursion is not None
+                 else f"{MAX_EXCURSION_FACTOR:g} x the span")
         return {"model": plant.name, "source": plant.source_name,
+                "tracks_rule": f"max|e| over the last quarter <= {TRACK_TOL * 100:g} % of the "
+                               f"reference's span and peak |e| after the reference change <= {bound}",
                 "experiment": {"declared": plan.declared, "note": plan.note,
+                               "max_excursion": plan.max_excursion,
                                "stop_time": plan.stop_time, "step_size": plan.step_size,
                                "cases": {c.name: {"reference": [s.description for s in c.reference],
                                                   "disturbance": [s.description for s in c.disturbance]}
@@ -201,21 +211,33 @@ def run_experiment(plant: Plant, fmus: Mapping[str, Path],
     return summary
 
 
-def output_scale(result: CoSimResult, outputs: Sequence[str], references: Sequence[str]) -> float:
-    """The size of a run's signals, the scale of its relative tolerances: max |r|, |y|."""
+def output_scale(result: CoSimResult, outputs: Sequence[str], references: Sequence[str], *,
+                 until: float | None = None) -> float:
+    """The size of a run's signals, the scale of its relative tolerances: max |r|, |y| (over
+    t <= until when given)."""
     keys = [f"plant.{y}" for y in outputs] + [f"controller.{r}" for r in references]
-    return max((float(np.max(np.abs(result[k]))) for k in keys if k in result.values),
+    n = len(result.time) if until is None else int(np.count_nonzero(result.time <= until))
+    return max((float(np.max(np.abs(result[k][:n]))) for k in keys if k in result.values and n),
                default=0.0)
 
 
-def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -> None:
+def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float, *,
+               max_excursion: float | None = None) -> None:
     """The checks (True/False; they decide the exit status) and verdicts (reported) of a
     completed run of any model's experiment, into rep["checks"] and rep["verdicts"]."""
     m = rep["metrics"]
     checks: dict = {}
     dev = rep.get("deviation") or {}
+    wound = rep.get("wound_up")
+    if wound is not None:       # compared where two correct implementations can agree
+        dev = rep.get("deviation_checked_until") or {}
+        rep["checks_window_note"] = (
+            f"the controller wound up at t = {wound['time']:.4g} s ({wound['input']}_unsat = "
+            f"{wound['u_unsat']:.3g}): beyond that u is decided by the rounding of its state, so "
+            f"the comparisons are checked on [0, {wound['time']:.4g}] s and reported after")
     y_names = [o.name for o in plant.outputs]
-    scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names])
+    scale = output_scale(result, y_names, [reference_input_name(y, len(y_names)) for y in y_names],
+                         until=None if wound is None else wound["time"])
     for name, lim in plant.input_limits.items():     # u within [min, max] at every sample
         key = f"controller.{name}"
         if key in result.values and len(result.time):
@@ -231,26 +253,30 @@ def add_checks(rep: dict, result: CoSimResult, plant: Plant, step_size: float) -
         if ct is not None and continuous_check_applies(step_size):
             tol = CONTINUOUS_RTOL_AT_1E4 * scale
             checks[f"continuous_max_dy<={tol:.3g}"] = bool(ct["max_abs_dy"] <= tol)
+        unchecked = unchecked_references(rep, step_size)
+        if unchecked:
+            rep["unchecked"] = unchecked
     else:
         rep["checks_note"] = ("rho left P: the loop has no guarantee there, its deviations from "
                               "the references are reported, not checked")
     rep["checks"] = checks
-    rep["verdicts"] = {"tracks": tracks(m), "rho_inside_P": bool(inside)}
+    judged = transient(m, max_excursion)
+    if wound is not None:
+        judged["text"] += (f"; the controller wound up ({wound['input']}_unsat up to "
+                           f"{m.get('max_abs_u_unsat', abs(wound['u_unsat'])):.3g})")
+    rep["transient"] = judged
+    rep["verdicts"] = {"tracks": judged["tracks"], "rho_inside_P": bool(inside)}
 
 
-def tracks(m: dict) -> bool | None:
-    """max |e| over the last quarter <= TRACK_TOL of the reference's span, for every output
-    (an output with a constant reference: of the largest span); None if no reference moves."""
-    per = list((m.get("per_output") or {"": m}).values())
-    largest = max((p["reference_span"] for p in per), default=0.0)
-    if largest <= 0.0:
-        return None
-    return all(p["max_abs_e_last"] <= TRACK_TOL * (p["reference_span"] or largest) for p in per)
+def tracks(m: dict, max_excursion: float | None = None) -> bool | None:
+    """Settles within TRACK_TOL of the reference's span over the final window and the peak
+    |e| after the reference change stays within its bound, for every output (`transient`)."""
+    return transient(m, max_excursion)["tracks"]
 
 
-def settles(m: dict) -> bool | None:
-    """Settled (2 % band after the step, until the end) and tracking at the end."""
-    t = tracks(m)
+def settles(m: dict, max_excursion: float | None = None) -> bool | None:
+    """Settled (2 % band after the step, until the end) and tracking."""
+    t = tracks(m, max_excursion)
     return None if t is None else bool(t and m.get("settling_time") is not None)
 
 
@@ -290,10 +316,24 @@ def fmt_optional(v, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
 
 
+def unchecked_references(rep: dict, step_size: float) -> list[str]:
+    """The references a run would be checked against that failed (their notes): the run's
+    comparison with them is not made, so its checks cannot read 'pass'."""
+    out = []
+    if rep.get("sampled_data_reference_note"):
+        out.append(f"sampled-data reference {rep['sampled_data_reference_note']}")
+    if rep.get("continuous_reference_note", "").startswith("failed") and continuous_check_applies(step_size):
+        out.append(f"continuous reference {rep['continuous_reference_note']}")
+    return out
+
+
 def checks_state(report: dict) -> str:
-    """'pass' / 'FAIL' for a run's checks; 'info' when no check applies (deviations reported only)."""
+    """'FAIL' if a check of the run fails; 'info' when no check applies (deviations reported
+    only) or a reference it would be checked against failed (`unchecked`); else 'pass'."""
     checks = report.get("checks", {})
-    return "info" if not checks else "pass" if all(checks.values()) else "FAIL"
+    if checks and not all(checks.values()):
+        return "FAIL"
+    return "info" if not checks or report.get("unchecked") else "pass"
 
 
 def deviations(report: dict) -> tuple[float | None, float | None]:
