@@ -3,12 +3,21 @@
 A design fixes which LPV embedding the synthesis uses, how the synthesized dK(rho) is turned
 into the controller that runs, and what the result guarantees. Adding a design is adding one
 `Design` to `DESIGNS` (and its embedding form, if new, in `lpv/embedding.py`).
+
+The second table, `CONTROLLER_CLASSES`, maps a controller class (`Design.structure`, a
+controller object's `kind`) to the module of `generator/controllers/` that implements
+`controllers.base.ControllerClass` for it. The stages below that package hold a class through
+`class_for`, `class_of` and `class_of_json` alone: the module is imported by name on first use
+(a plug-in table, as the public API's names are), so the dependency runs from the class down to
+the stages and no stage imports a class.
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 
+from .controllers.base import ControllerClass
 from .errors import LpvFmuError
 
 
@@ -33,8 +42,9 @@ class Design:
     guarantee_kind: str
     incremental: bool
     color: str
-    #: the controller class: 'lpv' (A_k(rho), ..., the change of variables of lmi.py) or
-    #: 'injection' (A_k, C_k constant, rho only in the gains on y: synthesis/injection.py)
+    #: the controller class (a key of CONTROLLER_CLASSES): 'lpv' (A_k(rho), ..., the change of
+    #: variables of lmi.py), 'injection' (A_k, C_k constant, rho only in the gains on y:
+    #: synthesis/injection.py) or 'lti' (one LTI controller for all of P)
     structure: str = "lpv"
 
     def __str__(self) -> str:
@@ -60,6 +70,14 @@ DESIGNS: dict[str, Design] = {d.name: d for d in (
 
 DESIGN_NAMES: tuple[str, ...] = tuple(DESIGNS)
 
+#: controller class -> the module of generator/controllers/ whose CLASS implements it
+CONTROLLER_CLASSES: dict[str, str] = {
+    "lpv": "generator.controllers.lpv",
+    "injection": "generator.controllers.injection",
+    "sampled": "generator.controllers.sampled",
+    "lti": "generator.controllers.lti",
+}
+
 #: the design the CLI and the API build when none is named
 DEFAULT_DESIGN = "li2"
 
@@ -73,3 +91,39 @@ def design_of(name: str, where: str | None = None) -> Design:
     except (KeyError, TypeError):
         prefix = f"{where}: " if where else ""
         raise LpvFmuError(f"{prefix}unknown design {name!r} (designs are {', '.join(DESIGN_NAMES)})") from None
+
+
+def controller_class(name: str) -> ControllerClass:
+    """The registered controller class called `name` (CONTROLLER_CLASSES)."""
+    try:
+        module = CONTROLLER_CLASSES[name]
+    except (KeyError, TypeError):
+        raise LpvFmuError(f"unknown controller class {name!r} (classes are "
+                          f"{', '.join(CONTROLLER_CLASSES)})") from None
+    return importlib.import_module(module).CLASS
+
+
+def class_for(design: Design | str, sampled: bool = False) -> ControllerClass:
+    """The class a synthesis of `design` yields (with sampled=True: the `--sampled` one).
+    A class that has no `--sampled` variant is returned as is: its `sampled_class` is None and
+    `sampled_refusal` says why (synthesis/design.py refuses before any work)."""
+    design = design if isinstance(design, Design) else design_of(design)
+    cls = controller_class(design.structure)
+    if sampled and cls.sampled_class is not None:
+        return controller_class(cls.sampled_class)
+    return cls
+
+
+def class_of(controller) -> ControllerClass:
+    """The class of a synthesized or realized controller object (its `kind`)."""
+    return controller_class(controller.kind)
+
+
+def class_of_json(data: dict) -> ControllerClass:
+    """The class of a controller JSON, from the marks its class writes: li2x's realization
+    form, `--sampled`'s flag, else the class of its design."""
+    if (data.get("realization") or {}).get("form") == "injection":
+        return controller_class("injection")
+    if data.get("sampled"):
+        return controller_class("sampled")
+    return controller_class(getattr(DESIGNS.get(str(data.get("design"))), "structure", "lpv"))

@@ -23,14 +23,21 @@ ALLOWED = {
     "sim": {"foundation"},
     "interop": {"foundation", "model", "lpv", "synthesis", "fmu", "sim"},
     "experiment": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop"},
-    "report": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment"},
+    # a controller class: its synthesis, FMU sources, JSON and references, over every stage
+    "controllers": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop",
+                    "experiment"},
+    "report": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
+               "controllers"},
     "campaign": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
-                 "report"},
+                 "controllers", "report"},
     "top": {"foundation", "model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment",
-            "report", "campaign"},
+            "controllers", "report", "campaign"},
 }
+#: controllers/base.py (the interface, importing nothing of the package) is foundation: the
+#: registry (designs.py) and every stage name the interface; the classes themselves are reached
+#: through the registry alone (designs.CONTROLLER_CLASSES, imported by name on first use)
 FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs", "generator.cores",
-              "generator.__init__"}
+              "generator.__init__", "generator.controllers", "generator.controllers.base"}
 TOP = {"generator.cli", "generator.cli_campaign", "generator.cli_tables", "generator.workflow",
        "generator.__main__"}
 #: the CLI layer: argparse and printing, through the public API (generator/__init__.py) only
@@ -185,6 +192,45 @@ def test_every_error_class_lives_in_errors_py():
                 if any(_error_base(b, errors) for b in bases):
                     elsewhere.append(f"{module}.{node.name}")
     assert not elsewhere, f"exception classes outside errors.py: {elsewhere}"
+
+
+# ---- one room per controller class: no stage tests which class it holds ----------------------
+
+#: the spellings of a class switch: a controller's `kind`, a design's `structure`, a kernel's
+#: entry points, a JSON's class marks (the registry and the class modules may read them)
+CLASS_SWITCHES = (
+    r"\.structure\s*[!=]=", r"structure\s*[!=]=\s*[\"']", r"[\"']kind[\"']\s*,\s*None\)",
+    r"kind\s*[!=]=\s*[\"'](sampled|injection|lpv|lti)[\"']", r"hasattr\(lib",
+    r"(raw|data)\.get\([\"']sampled[\"']\)", r"isinstance\([^)]*(Injection|Sampled)",
+    r"getattr\([^)]*[\"'](fit|channels)[\"']",
+    r"\.get\([\"']form[\"']\)\s*[!=]=",
+)
+#: where the class is decided: the registry and the classes' own modules
+CLASS_ROOMS = {"generator.designs"} | {m for m in _ALL if m.startswith("generator.controllers.")}
+
+
+def class_switches(text: str) -> list[str]:
+    import re
+    return [line.strip() for line in text.splitlines()
+            if any(re.search(p, line) for p in CLASS_SWITCHES)]
+
+
+def test_no_class_switch_outside_the_classes():
+    """Stages call the controller-class interface (controllers/base.py); only the registry and
+    the classes read which class a design, a controller or a JSON is."""
+    bad = {m: found for m, p in _FILES.items()
+           if m not in CLASS_ROOMS and (found := class_switches(p.read_text()))}
+    assert not bad, f"class switches outside generator/controllers/ and designs.py: {bad}"
+
+
+def test_the_switch_checker_sees_every_spelling():
+    seen = ['if design.structure == "injection":', 'getattr(controller, "kind", None) == "sampled"',
+            'if hasattr(lib, "ref_inj_sampled_data"):', 'if raw.get("sampled"):',
+            'a = None if data.get("sampled") else 1', 'if realized.kind != "lpv":',
+            'if getattr(inc, "fit", None) is not None:',
+            'if (data.get("realization") or {}).get("form") == "injection":']
+    assert all(class_switches(line) for line in seen)
+    assert not class_switches('cls = class_of(controller)\nsampled = i.sampled\nkind = "gain"')
 
 
 # ---- the test tree (issue 15): folders that mirror the packages, no test file imports another ----

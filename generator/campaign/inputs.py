@@ -19,7 +19,7 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from ..designs import Design, design_of
+from ..designs import Design, class_of, class_of_json, design_of
 from ..errors import CampaignError, CampaignOptionError
 from ..interop.controller_json import load_controller_json
 from ..lpv.embedding import resolve_design
@@ -115,10 +115,11 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                             f"{str(raw['model_sha256'])[:12]}; {plant.source} has "
                             f"{plant.sha256[:12]}): regenerate the FMUs")
     inc, _ = load_controller_json(ctrl_json)
-    if raw.get("sampled") and abs(float(step_size) - inc.step_size) > 1e-9 * inc.step_size:
+    h = class_of(inc).step_size(inc)
+    if h is not None and abs(float(step_size) - h) > 1e-9 * h:
         raise CampaignOptionError("step_size", f"{step_size:g}: the {design} controller in "
                                   f"{ctrl_json.name} was synthesized for the sampled-data loop at "
-                                  f"h = {inc.step_size:g} s and runs at that step only")
+                                  f"h = {h:g} s and runs at that step only")
     _check_generalized_plant(plant, design, declaration, raw, ctrl_json)
     plant_comp = inspect_fmu(plant_fmu, "plant")
     ctrl_comp = inspect_fmu(ctrl_fmu, "controller")
@@ -160,32 +161,16 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                        parameters=dict(plant.parameters),
                        unsaturated=tuple(f"controller.{n}_unsat" for n in inc.output_names
                                          if f"{n}_unsat" in ctrl_comp.variables))
+    # a class whose gamma bounds the held ratios at its own step gives its own figures
+    own = class_of(inc).campaign_bounds(inc, raw)
+    frozen, sampled = own if own is not None else (frozen_peaks(raw, len(refs)),
+                                                   sampled_norm(raw, step_size))
     return CampaignInputs(plant=plant, design=design, gamma=float(inc.gamma),
                           guarantee=inc.guarantee.text(), preset=inc.preset, options=dict(inc.options),
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
                           controller_fmu=ctrl_fmu, controller_json=ctrl_json, config=config,
                           files=files, record=inc.guarantee,
-                          frozen=(sampled_design_peaks(inc) if raw.get("sampled") else
-                                  frozen_peaks(raw, len(refs))),
-                          sampled=(sampled_design_bound(inc) if raw.get("sampled") else
-                                   sampled_norm(raw, step_size)))
-
-
-def sampled_design_bound(inc) -> dict:
-    """A `--sampled` design (synthesis/sampled.py): gamma itself bounds the held ratios at the
-    design's step (any rate of rho_n); its verification's lifted norm at frozen rho beside it."""
-    fig = inc.guarantee.sampled
-    return {"h": float(inc.step_size), "max": float(inc.gamma), "sampled_design": True,
-            "at_rho": list(fig.rho) if fig else None,
-            "frozen_lifted_norm": float(fig.norm) if fig else None, "points": []}
-
-
-def sampled_design_peaks(inc) -> dict:
-    """The frozen-rho figure of a `--sampled` design: its lifted closed-loop norm (there is no
-    continuous-time loop to take a frequency response of)."""
-    fig = inc.guarantee.sampled
-    return {"points": [], "max_peak": float(fig.norm) if fig else None,
-            "max_peak_rho": list(fig.rho) if fig else None, "max_peak_rad_s": None}
+                          frozen=frozen, sampled=sampled)
 
 
 def sampled_data_norm_samples(raw: dict, step_size: float) -> list[tuple[list, float]]:
@@ -276,20 +261,10 @@ def _check_generalized_plant(plant: Plant, design: Design, declaration: DesignSp
                              path: Path) -> None:
     """The JSON's frozen generalized plants equal the model's at every stored rho."""
     gp = generalized_plant(plant, design, declaration)
-    measured = None
-    if design.structure == "injection":       # li2x reads [r; y]: its JSON stores that plant
-        from ..synthesis.injection import measurement
-        measured = measurement(gp)
-    if raw.get("sampled"):      # --sampled: the JSON stores the lifted plants (sampled.py)
-        from ..synthesis.sampled import lifted_plant_at
-        for sample in raw.get("samples") or []:
-            mine = lifted_plant_at(gp, np.asarray(sample["rho"], float), float(raw["step_size"]))
-            for k, v in sample["lifted_plant"].items():
-                theirs = np.asarray(v, float).reshape(mine[k].shape)
-                if not np.allclose(theirs, mine[k], rtol=1e-9, atol=1e-12):
-                    raise CampaignError(f"{path}: its lifted plant '{k}' at rho = {sample['rho']} "
-                                        f"differs from {plant.source}'s: regenerate the FMUs")
+    cls = class_of_json(raw)
+    if cls.check_json_plant(gp, raw, path, plant):     # a class that stores other plants
         return
+    measured = cls.json_measurement(gp)    # what the controller reads, if not the plant's y
     for sample in raw.get("samples") or []:
         rho = np.asarray(sample["rho"], float)
         mine = gp.at(rho)

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..designs import DEFAULT_DESIGN, Design
+from ..designs import DEFAULT_DESIGN, Design, class_for
 from ..errors import CampaignOptionError, LpvFmuError
 from ..files import check_output_folder, write_json
 from ..interop.engine_c import ENGINES
@@ -280,7 +280,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
             decision["text"] += (f"; the worst case at h = {finer['step_size']:g}: "
                                  f"{finer['ratio_over_gamma']:.3f} gamma (at the campaign's step "
                                  f"{finer['ratio_at_step_size'] / inputs.gamma:.3f})")
-    elif inputs.design.structure == "injection" and inputs.sampled:
+    elif class_for(inputs.design).verdict_by_kind() and inputs.sampled:
         # li2x (issue 17): each kind against the bound that applies to it, as for velocity
         parts = [velocity_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                   inputs.rate_scope, inputs.sampled, inputs.config, kind=k)

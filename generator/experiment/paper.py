@@ -30,7 +30,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..designs import Design, design_of
+from ..designs import Design, class_of, design_of
 from ..files import write_json
 from ..model.loader import builtin_model
 from ..model.plant import Plant
@@ -150,7 +150,7 @@ def paper_figures(plant: Plant, plan: ExperimentPlan, controllers: Mapping[str, 
                                         f"disturbance", ylabel="control input u [N]"))
     for name, ctrl in controllers.items():
         # (a --sampled controller has no continuous frozen-rho counterpart)
-        if ctrl.design.incremental or getattr(ctrl, "kind", None) == "sampled":
+        if ctrl.design.incremental or not class_of(ctrl).continuous:
             continue
         inc = ctrl.incremental
         rhos = np.linspace(inc.lower[0], inc.upper[0], 5)

@@ -38,6 +38,7 @@ import scipy.integrate
 import scipy.linalg
 import sympy as sp
 
+from ..designs import class_of
 from ..errors import BuildError, SimulationError
 from ..model.plant import ActuatorLimits, Plant
 from ..sim.plan import DEFAULT_MODE, EXCHANGE_MODES
@@ -356,6 +357,15 @@ def _names(plant: Plant, controller: RealizedController) -> dict[str, tuple[str,
             "rho_raw": tuple(controller.incremental.scheduling_names)}
 
 
+def _check_class(controller, reference) -> None:
+    """SimulationError unless `reference` is one of the controller's class's references
+    (another class, li2x, simulates its loop in its own module)."""
+    cls = class_of(controller)
+    if reference not in cls.references(controller):
+        raise SimulationError(f"a {cls.name} controller's references are its class's "
+                              f"(controllers/{cls.name}.py names them)")
+
+
 def continuous_reference(plant: Plant, controller: RealizedController, *, reference,
                          disturbance=0.0, stop_time: float, t_eval=None, start_time: float = 0.0,
                          x0=None, method: str = "LSODA", rtol: float = CONTINUOUS_RTOL,
@@ -372,9 +382,7 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     engine: where the right-hand side, the Jacobian and the outputs are evaluated (ENGINES);
     the solver and its tolerances are the same for every engine.
     """
-    if getattr(controller, "kind", None) == "injection":
-        raise SimulationError("a li2x controller's references are reference_injection.py's "
-                              "(reference_injection.references_for picks them)")
+    _check_class(controller, continuous_reference)
     fn = _LoopFunctions(plant, controller)
     compiled, engine_used = _compiled_loop(plant, controller, engine)
     loop = compiled if compiled is not None else _PythonLoop(fn)
@@ -518,9 +526,7 @@ def sampled_data_reference(plant: Plant, controller: RealizedController, *, refe
     both."""
     if timing not in EXCHANGE_MODES:
         raise SimulationError(f"unknown timing '{timing}'")
-    if getattr(controller, "kind", None) == "injection":
-        raise SimulationError("a li2x controller's references are reference_injection.py's "
-                              "(reference_injection.references_for picks them)")
+    _check_class(controller, sampled_data_reference)
     fn = _LoopFunctions(plant, controller)
     grid, r_all, d_all, x = _sampled_inputs(plant, reference, disturbance, fn.ny, fn.nd, start_time,
                                             stop_time, step_size, x0)

@@ -20,24 +20,27 @@ import numpy as np
 import scipy.integrate
 import sympy as sp
 
+from ..designs import class_of
 from ..errors import BuildError, SimulationError
 from ..model.plant import Plant
 from ..sim.plan import DEFAULT_MODE, EXCHANGE_MODES
 from ..sim.signals import time_grid
 from . import reference as ref
-from .reference_kernel import _load_library, _ptr, kernel_source
+from .reference_kernel import _DOUBLE_P, _load_library, _ptr, kernel_source
 
 
 class _Plant:
     """f, its Jacobians, h2, dh2/dx and psi: from the compiled kernel, else lambdified."""
 
-    def __init__(self, plant: Plant, controller, engine: str):
+    def __init__(self, plant: Plant, controller, engine: str, injection: bool = False):
         self.fn = ref._LoopFunctions(plant, controller)
         self.nx, self.nu, self.ny = self.fn.nx, self.fn.nu, self.fn.ny
         self.lib, self.engine = None, "python"
         if engine != "python":
             try:
                 self.lib = _load_library(kernel_source(plant, controller))
+                if injection:
+                    bind_injection(self.lib)
                 self.engine = "compiled"
             except BuildError as exc:
                 if engine == "compiled":
@@ -52,10 +55,10 @@ class _Plant:
         self._ptrs = [_ptr(a) for a in (self._x, self._u, *self._buf)]
         self._adv = [_ptr(a) for a in (self._x, self._u, self._x1, self._stats)]
         # the controller's constant matrices for the kernel's li2x loops (row-major copies);
-        # reference_sampled.py uses the plant's functions alone
+        # reference_sampled.py uses the plant's functions alone (injection=False)
         self.nc = controller.n_states
         self.mats = None
-        if getattr(controller, "kind", None) != "injection":
+        if not injection:
             return
         self.mats = [np.ascontiguousarray(M, dtype=float) for M in controller.gains()]
         self.Bd = np.zeros((self.nu, max(self.fn.nd, 1)))
@@ -137,7 +140,7 @@ def continuous_reference(plant: Plant, controller, *, reference, disturbance=0.0
                          rtol: float = ref.CONTINUOUS_RTOL, atol: float = ref.CONTINUOUS_ATOL,
                          engine: str = "auto"):
     """Reference (a) for li2x (see reference.continuous_reference)."""
-    pl = _Plant(plant, controller, engine)
+    pl = _Plant(plant, controller, engine, injection=True)
     Ak, Bv, Ck, Dv = controller.gains()
     Bd = pl.fn.Bd
     refs = ref._signals(reference, pl.ny, "reference")
@@ -205,7 +208,7 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
     output read at t_k reflects the inputs of t_{k-1} (v_{-1} = v(0, 0))."""
     if timing not in EXCHANGE_MODES:
         raise SimulationError(f"unknown timing '{timing}'")
-    pl = _Plant(plant, controller, engine)
+    pl = _Plant(plant, controller, engine, injection=True)
     Ak, Bv, Ck, Dv = controller.gains()
     Bd = pl.fn.Bd
     grid, r_all, d_all, x = ref._sampled_inputs(plant, reference, disturbance, pl.ny, pl.fn.nd,
@@ -289,8 +292,20 @@ def _compiled_sampled_data(plant, controller, pl: _Plant, grid, r_all, d_all, x,
 
 
 def references_for(controller):
-    """(sampled_data_reference, continuous_reference) of the controller's class (a `--sampled`
-    controller's: reference_sampled.py, runs.py picks it)."""
-    if getattr(controller, "kind", None) == "injection":
-        return sampled_data_reference, continuous_reference
-    return ref.sampled_data_reference, ref.continuous_reference
+    """(sampled_data_reference, continuous_reference or None) of the controller's class
+    (controllers/: each class names its own)."""
+    return class_of(controller).references(controller)
+
+
+def bind_injection(lib) -> None:
+    """The ctypes signatures of the li2x entry points of a kernel built with its injection
+    part (reference_kernel.kernel_source)."""
+    vp, dp, i, l = ctypes.c_void_p, _DOUBLE_P, ctypes.c_int, ctypes.c_long
+    ip = ctypes.POINTER(ctypes.c_int)
+    inj = [i, dp, dp, dp, dp, dp, vp, vp, vp, vp]
+    sigs = {"ref_inj_sampled_data": (l, [l, dp, dp, dp, i, ctypes.c_double, ctypes.c_double,
+                                         dp, i, dp, dp, ip, dp, dp, dp, dp, dp, dp, dp, ip]),
+            "ref_inj_rhs": (i, inj), "ref_inj_jac": (i, inj)}
+    for name, (res, args) in sigs.items():
+        fun = getattr(lib, name)
+        fun.restype, fun.argtypes = res, args

@@ -34,6 +34,7 @@ import numpy as np
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from ..designs import class_of
 from ..errors import BuildError, SimulationError
 from ..fmu.build import c_compiler, object_cache_dir
 from ..fmu.codegen import template
@@ -120,16 +121,14 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
         "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))],
                                  {s: f"y_[{i}]" for i, s in enumerate(ysyms)}),
         "limits": _limits_context(plant, controller),
-        "injection": _injection_context(plant, controller),
+        "injection": class_of(controller).kernel_context(plant, controller),
     }
     return template("reference/closed_loop.c.j2").render(**context)
 
 
-def _injection_context(plant: Plant, controller) -> dict | None:
-    """li2x (a controller of kind 'injection'): G(y), the antiderivatives of its scheduled gains,
-    and dG/dy as C statements (None for the other classes: their kernel has no injection part)."""
-    if getattr(controller, "kind", None) != "injection":
-        return None
+def injection_context(plant: Plant, controller) -> dict:
+    """li2x's part of the kernel (controllers/injection.py): G(y), the antiderivatives of its
+    scheduled gains, and dG/dy as C statements."""
     ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
     exprs = []
     for ch in controller.incremental.channels:
@@ -221,11 +220,7 @@ def _load_library(source: str) -> ctypes.CDLL:
         "ref_plant_advance": (i, [dp, dp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp, dp]),
         "ref_plant": (None, [dp, dp, dp, dp, dp, dp, dp, dp]),
     }
-    inj = [i, dp, dp, dp, dp, dp, vp, vp, vp, vp]
-    if hasattr(lib, "ref_inj_sampled_data"):            # the kernel of a li2x controller
-        sigs |= {"ref_inj_sampled_data": (l, [l, dp, dp, dp, i, ctypes.c_double, ctypes.c_double,
-                                              dp, i, dp, dp, ip, dp, dp, dp, dp, dp, dp, dp, ip]),
-                 "ref_inj_rhs": (i, inj), "ref_inj_jac": (i, inj)}
+    # a class's own entry points (li2x: reference_injection.bind_injection) are bound by it
     for name, (res, args) in sigs.items():
         fun = getattr(lib, name)
         fun.restype, fun.argtypes = res, args

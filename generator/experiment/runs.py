@@ -11,6 +11,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..designs import class_of
 from ..errors import IncompleteSimulation, RunOptionError, SimulationError
 from ..files import check_output_folder, staged_folder, write_json
 from ..interop.engine_c import check_engine
@@ -29,7 +30,6 @@ from .metrics import closed_loop_metrics, step_of
 from .reference import compare
 from .reference_injection import references_for
 from .reference_sampled import NO_CONTINUOUS
-from .reference_sampled import sampled_data_reference as sampled_design_reference
 from .scenario import WINDOW
 
 
@@ -77,8 +77,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
     fmpy = check_engine(engine) == "fmpy"
     # argument errors before anything is written; every signal parsed here, once
     reference, disturbance = _parsed(reference, "reference"), _parsed(disturbance, "disturbance")
-    h = getattr(getattr(controller, "incremental", None), "step_size", None)
-    if getattr(controller, "kind", None) == "sampled" and abs(step_size - h) > 1e-9 * h:
+    h = None if controller is None else class_of(controller).step_size(controller)
+    if h is not None and abs(step_size - h) > 1e-9 * h:
         raise RunOptionError("step_size", f"the controller was synthesized for the sampled-data "
                              f"loop at h = {h:g} s and runs at that step only", f"{step_size:g}")
     check_output_folder(out_dir)
@@ -138,10 +138,8 @@ def run_closed_loop(plant_fmu: Path, controller_fmu: Path, out_dir: Path, *,
         ref_list = [ref_sigs[n] for n in _reference_inputs(plant)]
         dist_list = [dist_sigs[d.name] for d in plant.disturbances]
         t1 = _time.perf_counter()
-        if getattr(controller, "kind", None) == "sampled":    # --sampled: no continuous one
-            sampled_data_reference, continuous_reference = sampled_design_reference, None
-        else:
-            sampled_data_reference, continuous_reference = references_for(controller)
+        # its class's references (a --sampled controller has no continuous one)
+        sampled_data_reference, continuous_reference = references_for(controller)
         sampled = sampled_data_reference(plant, controller, reference=ref_list,
                                          disturbance=dist_list, stop_time=stop_time,
                                          step_size=step_size, timing=mode)

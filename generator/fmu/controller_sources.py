@@ -10,6 +10,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .. import __version__
+from ..designs import class_of
 from ..errors import BuildError
 from ..model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 from ..model.names import controller_state_start_name, reference_input_name
@@ -22,7 +23,6 @@ from .codegen import (
     VariableTable,
     experiment_of,
     header_lines,
-    render_component,
     render_kind,
     template,
 )
@@ -326,16 +326,8 @@ def sampled_context(controller, plant: Plant, model_source: str | None = None) -
 
 def generate_controller_sources(controller: RealizedController, plant: Plant, fmi_version: int = DEFAULT_FMI_VERSION,
                                 model_source: str | None = None) -> FmuSources:
-    if getattr(controller, "kind", None) == "sampled":         # --sampled (synthesis/sampled.py)
-        component, table = sampled_context(controller, plant, model_source)
-        return render_component("controller_sampled.c.j2", component, table, fmi_version)
-    if getattr(controller, "kind", None) == "injection":       # li2x
-        component, table = injection_context(controller, plant, model_source)
-        return render_component("controller_injection.c.j2", component, table, fmi_version,
-                                shared_files=zoh_kernel_files(component["n_k"], component["n_v"]))
-    component, table = controller_context(controller, plant, model_source)
-    return render_component("controller.c.j2", component, table, fmi_version,
-                            shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))
+    """The controller FMU's sources, as its class renders them (controllers/)."""
+    return class_of(controller).fmu_sources(controller, plant, fmi_version, model_source)
 
 
 def zoh_kernel_files(n_x: int, n_e: int, *, prefix: str = "", real: str = "double",

@@ -17,6 +17,7 @@ import re
 from pathlib import Path
 from typing import Mapping
 
+from ..designs import class_of
 from ..errors import ExportError, ExportOptionError, LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
@@ -136,12 +137,9 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
         raise ExportError(f"{json_path}: not found; the C export reads the controller JSON written by "
                           f"'lpvfmu generate' or 'lpvfmu synthesize' (--fmus names their folder)")
     _, realized = load_controller_json(json_path)
-    if getattr(realized.incremental.design, "structure", "") == "injection":
-        raise ExportError(f"{json_path}: the C export covers the l2 and li2 designs; "
-                          f"'{realized.incremental.design.name}' is not exported yet")
-    if getattr(realized, "kind", None) == "sampled":
-        raise ExportError(f"{json_path}: a --sampled controller (a difference equation at its "
-                          f"step h) is not exported to C yet; its FMU and JSON carry it")
+    reason = class_of(realized).export_refusal("c")
+    if reason:
+        raise ExportError(f"{json_path}: {reason}")
     limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
     if realized.incremental.design.name != design:
         raise ExportError(f"{json_path}: holds the design '{realized.incremental.design.name}', not '{design}'")

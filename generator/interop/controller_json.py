@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..designs import design_of
+from ..designs import class_of, class_of_json, design_of
 from ..errors import LpvFmuError
 from ..files import atomic_output
 from ..lpv.affine import Affine
@@ -54,7 +54,7 @@ INJECTION_FORMULA = ("x_k' = Ak x_k + Bv v; u = Ck x_k + Dv v; v = [r; y; G_1(c_
                      "Gateaux derivative; By(rho) = By0 + sum_l rho_l b_l c_l')")
 
 
-def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
+def injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
     """The li2x controller (synthesis/injection.py): constant Ak, Ck, the reference gains, the
     scheduled gains on y, the channels (c_l, G_l) and the Lyapunov matrices of the synthesis."""
     from ..synthesis.injection import measurement
@@ -96,7 +96,8 @@ def _injection_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) ->
     }
 
 
-def _injection_from_json(data: dict, source: str):
+def injection_from_json(data: dict, source: str):
+    """A li2x controller from its JSON (`injection_to_json`)."""
     from ..synthesis.injection import (
         Channel,
         InjectionController,
@@ -141,7 +142,7 @@ SAMPLED_FORMULA = {
 }
 
 
-def _sampled_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
+def sampled_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> dict:
     """A `--sampled` controller (synthesis/sampled.py): the delta-form matrices as Chebyshev
     coefficients over P, the decision data X, Y and the transformed variables' coefficients."""
     from ..synthesis.sampled import lifted_plant_at, uniform_grid
@@ -179,7 +180,8 @@ def _sampled_to_json(inc, plant: Plant, gp: GeneralizedPlant, verification) -> d
     }
 
 
-def _sampled_from_json(data: dict, source: str):
+def sampled_from_json(data: dict, source: str):
+    """A `--sampled` controller from its JSON (`sampled_to_json`)."""
     from ..synthesis.sampled import (
         ChebyshevFit,
         RealizedSampled,
@@ -225,10 +227,13 @@ def _sampled_from_json(data: dict, source: str):
 
 def controller_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
                        verification: Verification | None) -> dict:
-    if getattr(inc, "fit", None) is not None:          # --sampled (synthesis/sampled.py)
-        return _sampled_to_json(inc, plant, gp, verification)
-    if inc.design.structure == "injection":
-        return _injection_to_json(inc, plant, gp, verification)
+    """The controller JSON of `inc`, as its class writes it."""
+    return class_of(inc).to_json(inc, plant, gp, verification)
+
+
+def lpv_to_json(inc: IncrementalController, plant: Plant, gp: GeneralizedPlant,
+                verification: Verification | None) -> dict:
+    """The JSON of an l2/li2 controller (the module docstring's fields)."""
     d = inc.decision
     primal = inc.design.primal_realization
     samples = []
@@ -322,14 +327,19 @@ def _affine(data, shape) -> Affine:
 
 
 def controller_from_json(data: dict, source: str = "<json>") -> tuple[IncrementalController, RealizedController]:
-    """Rebuild dK(rho) (and the realized controller) exactly from the JSON's decision data."""
+    """Rebuild dK(rho) (and the realized controller) exactly from the JSON's decision data, by
+    the JSON's class."""
     try:
         if data.get("format") != FORMAT_VERSION:
             raise LpvFmuError(f"{source}: unsupported controller JSON format {data.get('format')!r}")
-        if (data.get("realization") or {}).get("form") == "injection":
-            return _injection_from_json(data, source)
-        if data.get("sampled"):
-            return _sampled_from_json(data, source)
+        return class_of_json(data).from_json(data, source)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise LpvFmuError(f"{source}: not a controller JSON of lpvfmu ({type(exc).__name__}: {exc})") from None
+
+
+def lpv_from_json(data: dict, source: str = "<json>") -> tuple[IncrementalController, RealizedController]:
+    """An l2/li2 controller from its JSON (`lpv_to_json`)."""
+    try:
         dec, sch = data["decision"], data["scheduling"]
         n = len(dec["X"][0])
         nu, ny = len(data["outputs"]), len(data["inputs"])

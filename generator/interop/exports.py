@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..designs import DESIGNS
+from ..designs import DESIGNS, class_for, class_of
 from ..errors import ExportError
 from ..sim.options import RunOptions
 
@@ -38,9 +38,9 @@ def export_mat(out_path: str | Path, loop) -> Path:
         raise ExportError(f"{loop.controller_json}: not found; the .mat export reads the "
                           f"controller JSON written by 'lpvfmu generate'")
     incremental, realized = load_controller_json(loop.controller_json)
-    if getattr(realized, "kind", None) == "sampled":
-        raise ExportError(f"{loop.controller_json}: a --sampled controller (a difference equation "
-                          f"at its step h) is not exported to .mat yet; its FMU and JSON carry it")
+    reason = class_of(realized).export_refusal("mat")
+    if reason:
+        raise ExportError(f"{loop.controller_json}: {reason}")
     check_controller_record(inspect_fmu(loop.controller, "controller"),
                             json.loads(loop.controller_json.read_text(encoding="utf-8")),
                             loop.controller_json)
@@ -75,10 +75,10 @@ def export_loop(kind: str, *, fmus_dir: str | Path, model: str, design: str,
     if kind not in EXPORT_KINDS:
         raise ExportError(f"unknown export kind '{kind}' (use {', '.join(EXPORT_KINDS)})")
     target = Path(out) if out is not None else default_target(kind, model, design)
-    if kind in ("c", "mat") and str(design) in DESIGNS and DESIGNS[str(design)].structure == "injection":
-        raise ExportError(f"export '{kind}': the {design} controller (scheduled output injection, "
-                          f"docs/li2x.md) is not supported by this export yet; its FMU, the "
-                          f"'ssp' and 'container' exports and its controller JSON carry it")
+    # what the design's class cannot export, refused before any file is read
+    reason = class_for(str(design)).export_refusal(kind) if str(design) in DESIGNS else None
+    if reason:
+        raise ExportError(f"export '{kind}': the {design} controller: {reason}")
     if kind == "c":
         from .c_export import export_c
         return export_c(target, fmus_dir=fmus_dir, model=model, design=design, step_size=step_size)

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..designs import class_of_json
+
 #: frozen points shown in the frequency plots: this many across P for one scheduling variable,
 #: the vertices of P (and its centre) for more
 POINTS_ONE_AXIS = 5
@@ -211,15 +213,10 @@ def conditioning(data: dict) -> dict:
     by I - Y(rho) X(rho) (controller_json.FORMULA), so its condition number bounds how many
     digits Ak and Ck lose; X and Y's condition numbers say how far the Lyapunov matrices are
     from singular."""
+    own = class_of_json(data).json_conditioning(data)
+    if own is not None:             # a class with constant X, Y (li2x, --sampled)
+        return own
     d = data.get("decision")
-    if data.get("sampled"):         # --sampled: constant X, Y (synthesis/sampled.py)
-        X, Y = (np.array(d[k], dtype=float) for k in ("X", "Y"))
-        return {name: {"cond": float(np.linalg.cond(M)), "rho": None}
-                for name, M in (("I - YX", np.eye(len(X)) - Y @ X), ("X", X), ("Y", Y))}
-    if d is None:                   # li2x: constant X, Y; its realization divides by nothing
-        j = data.get("injection") or {}
-        return {name: {"cond": float(np.linalg.cond(np.array(j[name], dtype=float))), "rho": None}
-                for name in ("X", "Y") if name in j}
     n = len(d["X"][0])
 
     def at(terms, rho):

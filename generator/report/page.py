@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import __version__
+from ..designs import class_of_json
 from ..files import atomic_output
 from ..model.expressions import expression_to_text
 from ..model.plant import Plant
@@ -164,7 +165,7 @@ def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, 
     stem = f"{rec.model}_{rec.design}"
     what = f"{rec.model}, design {rec.design} (gamma = {rec.gamma:.4g})"
     # a --sampled controller exists at its step h only: no continuous frozen-rho figures
-    a = None if data.get("sampled") else analyse(data)
+    a = analyse(data) if class_of_json(data).continuous else None
     pngs = [] if a is None else [(f"{stem}_sensitivities.png", sensitivity_figure(
                 a, f"{what}: closed-loop channels at frozen rho", y_unit=y_unit, u_unit=u_unit)),
             (f"{stem}_controller_bode.png", bode_figure(
@@ -185,7 +186,7 @@ def design_context(rec: ControllerRecord, plant) -> tuple[dict, list[tuple[str, 
         "verification": {"points": ver.get("points"), "passed": ver.get("passed"),
                          "checks": checks},
         "sampled_data": sampled,
-        "divides": "I - YX" in cond and (data.get("realization") or {}).get("form") != "injection",
+        "divides": "I - YX" in cond and class_of_json(data).divides_by_i_minus_yx,
         "conditioning": [{"matrix": k, "cond": f"{v['cond']:.3g}",
                           "rho": ", ".join(f"{r:.3g}" for r in v["rho"] or [])}
                          for k, v in cond.items()],

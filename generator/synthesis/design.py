@@ -8,104 +8,42 @@ import time
 from dataclasses import dataclass, replace
 from typing import Sequence
 
-from ..designs import DEFAULT_DESIGN, DESIGNS, Design
-from ..errors import SampledOptionError, SynthesisError
+from ..designs import DEFAULT_DESIGN, DESIGNS, Design, class_for, class_of
+from ..errors import SampledOptionError
 from ..lpv.embedding import resolve_design
-from ..lpv.genplant import GeneralizedPlant, generalized_plant
-from ..model.experiment import DEFAULT_STEP_SIZE
+from ..lpv.genplant import GeneralizedPlant
 from ..model.plant import Plant
-from .injection import RealizedInjection, build_injection_controller, integrable_channels
-from .lmi import SynthesisResult, build_controller, synthesize
-from .options import DEFAULT_PRESET, default_grid_points, preset_options
-from .realization import IncrementalController, RealizedController, realize
-from .sampled import build_sampled_controller, verify_sampled, with_sampled_verification
-from .verify import Verification, verify
+from .lmi import SynthesisResult
+from .options import DEFAULT_PRESET
+from .realization import IncrementalController, RealizedController
+from .verify import Verification
 
 
-def _design_injection(plant, gp, options, design, preset, check, t0, channels, step_size):
-    """li2x: scheduled output injection (injection.py)."""
-    try:
-        inc, realized = build_injection_controller(plant, gp, options, channels, design=design,
-                                                   preset=preset)
-    except SynthesisError as exc:
-        raise type(exc)(f"{plant.source}: {exc}") from None
-    t1 = time.perf_counter()
-    ver = verify(gp, realized, step_size) if check else None
-    if ver is not None:
-        inc, realized = with_verification(inc, ver)
-    t2 = time.perf_counter()
-    s = inc.synthesis
-    result = SynthesisResult(inc.gamma, options, None, gp.lpv.scheduling.vertices(),
-                             f"optimal after {s.iterations} alternating LMI steps (gamma "
-                             f"{s.gamma_lpv:.4g} -> {s.gamma:.4g})" if s.status == "optimal"
-                             else s.status, s.solve_time, 0.0, iterations=s.iterations,
-                             formulation="alternating")
-    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+def sampled_designs() -> tuple[str, ...]:
+    """The designs `--sampled` synthesizes: those whose class has a sampled variant."""
+    return tuple(name for name, d in DESIGNS.items() if class_for(d).sampled_class is not None)
 
 
-#: the designs `--sampled` synthesizes (the 'lpv' controller class: lmi.py's change of variables)
-SAMPLED_DESIGNS = tuple(name for name, d in DESIGNS.items() if d.structure == "lpv")
-
-#: why li2x has no `--sampled` (docs/li2x.md, "Not done")
-LI2X_SAMPLED_REASON = (
-    "its exact realization needs the plant's rho-dependence in the column of y alone, and the "
-    "lifted plant e^{A(rho) h} spreads it over every column, so the exact cancellation of li2x "
-    "breaks (docs/li2x.md); use --design li2 --sampled")
+def __getattr__(name: str):
+    # SAMPLED_DESIGNS asks the classes, which import this module: computed on first use
+    if name == "SAMPLED_DESIGNS":
+        return sampled_designs()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def check_sampled(design: Design, step_size, overrides: dict) -> float:
-    """The step h of a `--sampled` synthesis, or SampledOptionError naming the option."""
-    if design.structure == "injection":
+    """The step h of a `--sampled` synthesis, or SampledOptionError naming the option: the
+    design's class must have a sampled variant (else its reason), the step must be given."""
+    refuse_sampled(design)
+    return class_for(design, sampled=True).check_design(None, design, None, step_size, overrides)
+
+
+def refuse_sampled(design: Design) -> None:
+    """SampledOptionError with the class's reason when `design` has no `--sampled` variant."""
+    cls = class_for(design)
+    if cls.sampled_class is None:
         raise SampledOptionError("sampled", f"design {design.name} cannot be synthesized for the "
-                                 f"sampled-data loop: {LI2X_SAMPLED_REASON}")
-    if step_size is None:
-        raise SampledOptionError("step_size", "--sampled needs the FMU's step size: the model has "
-                                 "no [experiment] step_size and none was given")
-    if isinstance(step_size, bool) or not isinstance(step_size, (int, float)) or \
-            not (math.isfinite(step_size) and step_size > 0):
-        raise SampledOptionError("step_size", f"--sampled needs a positive, finite step size, got "
-                                 f"{step_size!r}")
-    if overrides.get("lyapunov") not in (None, "constant"):
-        raise SampledOptionError("lyapunov", f"--sampled uses a constant Lyapunov matrix (any "
-                                 f"rate of rho_n); got '{overrides['lyapunov']}'")
-    if overrides.get("rate_bound"):
-        raise SampledOptionError("rate_bound", "--sampled covers any rate of rho_n (constant "
-                                 "Lyapunov matrix): a rate bound does not apply")
-    if overrides.get("points") not in (None, "grid"):
-        raise SampledOptionError("points", "--sampled imposes the LMIs on a grid of P (the lifted "
-                                 "plant is not affine in rho: the vertices do not cover P)")
-    return float(step_size)
-
-
-def _design_sampled(plant, design, declaration, preset, overrides, check, t0, h):
-    """`--sampled` (sampled.py): the lifted plant's discrete LMIs, the velocity form."""
-    gp = generalized_plant(plant, design, declaration)
-    options = preset_options(preset, **{**overrides, "lyapunov": "constant", "rate_bound": 0.0,
-                                        "points": "grid"})
-    options.validate(gp.n_rho)
-    guarantee = options.guarantee(design, gp.n_rho).for_sampled(h)
-    if plant.input_limits:
-        guarantee = guarantee.with_saturation(limits_text(plant))
-    try:
-        inc, realized = build_sampled_controller(
-            gp, options, h, preset=preset, input_names=[o.name for o in plant.outputs],
-            output_names=[v.name for v in plant.inputs], guarantee=guarantee)
-    except SynthesisError as exc:
-        raise type(exc)(f"{plant.source}: {exc}") from None
-    t1 = time.perf_counter()
-    ver = None
-    if check:
-        ver = verify_sampled(gp, realized)
-        inc, realized, ver = with_sampled_verification(inc, ver)
-    t2 = time.perf_counter()
-    s = inc.synthesis
-    lmi_grid = gp.lpv.scheduling.grid(options.grid_points or default_grid_points(gp.n_rho))
-    result = SynthesisResult(inc.gamma, options, None, lmi_grid, f"{s.status} after {s.iterations} iterations "
-                             f"(discrete-time LMIs on {s.grid} points, delta form, h = {h:g} s; "
-                             f"fit degree {s.fit_degree}, {s.fit_error:.2g} rel)",
-                             s.solve_time, s.setup_time, iterations=s.iterations,
-                             formulation="sampled")
-    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+                                 f"sampled-data loop: {cls.sampled_refusal}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,7 +62,7 @@ class DesignReport:
 def with_verification(inc: IncrementalController, verification: Verification
                       ) -> tuple[IncrementalController, RealizedController]:
     """The controller whose guarantee record carries the verification's sampled-data figure."""
-    run = RealizedInjection if inc.design.structure == "injection" else realize
+    run = class_of(inc).realize
     if verification.sampled is None:
         return inc, run(inc)
     inc = replace(inc, guarantee=inc.guarantee.with_sampled(verification.sampled))
@@ -189,34 +127,13 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     """
     t0 = time.perf_counter()
     design, declaration = resolve_design(plant, design)
+    # every refusal of the class (an unsupported option, a model it cannot take) before any work
     if sampled:
-        h = check_sampled(design, step_size, overrides)
-        return _design_sampled(plant, design, declaration, preset, overrides, check, t0, h)
-    options = preset_options(preset, **overrides)
-    if design.structure == "injection":
-        # the integrability of the scheduled gains first: it is a property of the model file
-        channels = integrable_channels(plant, design, declaration)
-        return _design_injection(plant, generalized_plant(plant, design, declaration), options,
-                                 design, preset, check, t0, channels,
-                                 DEFAULT_STEP_SIZE if step_size is None else step_size)
-    gp = generalized_plant(plant, design, declaration)
-    try:
-        result = synthesize(gp, options)
-    except SynthesisError as exc:
-        raise type(exc)(f"{plant.source}: {exc}") from None
-    inc = build_controller(gp, result, preset=preset,
-                           input_names=[o.name for o in plant.outputs],
-                           output_names=[v.name for v in plant.inputs])
-    if plant.input_limits:
-        inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
-    realized = realize(inc)
-    t1 = time.perf_counter()
-    ver = verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,
-                 advice_steps=advice_steps) if check else None
-    if ver is not None:
-        inc, realized = with_verification(inc, ver)
-    t2 = time.perf_counter()
-    return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+        refuse_sampled(design)
+    cls = class_for(design, sampled)
+    checked = cls.check_design(plant, design, declaration, step_size, overrides)
+    return cls.design(plant, design, declaration, preset, overrides, checked=checked, check=check,
+                      step_size=step_size, advice_steps=advice_steps, t0=t0)
 
 
 def _design_task(plant: Plant, design: str, preset: str, kwargs: dict):
@@ -250,8 +167,7 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
     if workers <= 1:
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}
-    costly = sorted(designs, key=lambda d: DESIGNS[d].structure != "injection"
-                    if d in DESIGNS else True)
+    costly = sorted(designs, key=lambda d: -class_for(d).synthesis_cost if d in DESIGNS else -1)
     with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {d: pool.submit(_design_task, plant, d, preset, kwargs) for d in costly}
         done = {}

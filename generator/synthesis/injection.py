@@ -48,6 +48,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cvxpy as cp
 import numpy as np
@@ -194,6 +195,8 @@ class InjectionController:
     channels: tuple[Channel, ...]
     synthesis: InjectionSynthesis
     solver: dict = field(default_factory=dict)
+    #: its controller class (designs.CONTROLLER_CLASSES)
+    kind: ClassVar[str] = "injection"
 
     @property
     def n_rho(self) -> int:

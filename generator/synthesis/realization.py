@@ -66,6 +66,11 @@ class IncrementalController:
     solver: dict = field(default_factory=dict)
 
     @property
+    def kind(self) -> str:
+        """Its controller class (designs.CONTROLLER_CLASSES): its design's."""
+        return self.design.structure
+
+    @property
     def n_rho(self) -> int:
         return len(self.scheduling_names)
 
@@ -120,6 +125,11 @@ class RealizedController:
     @property
     def design(self) -> Design:
         return self.incremental.design
+
+    @property
+    def kind(self) -> str:
+        """Its controller class (designs.CONTROLLER_CLASSES)."""
+        return self.incremental.kind
 
     @property
     def n_states(self) -> int:

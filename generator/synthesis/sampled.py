@@ -58,6 +58,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import cvxpy as cp
 import numpy as np
@@ -433,6 +434,8 @@ class SampledController:
     velocity: bool
     synthesis: SampledSynthesis
     solver: dict = field(default_factory=dict)
+    #: its controller class (designs.CONTROLLER_CLASSES)
+    kind: ClassVar[str] = "sampled"
 
     @property
     def n_rho(self) -> int:

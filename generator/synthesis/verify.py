@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import ODEintWarning, odeint
 
+from ..designs import class_of, controller_class
 from ..lpv.genplant import GeneralizedPlant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from .guarantee import ADVICE_STEPS, SampledDataFigure
@@ -83,51 +84,8 @@ class Verification:
 
     def checks(self) -> list[Check]:
         """Every line of the verification: 'pass' or 'fail' for a check with a threshold,
-        'info' for a measured figure that no threshold judges."""
-        if self.structure == "injection":
-            return self._injection_checks()
-        return [
-            Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
-                     f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
-            Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho="
-                     f"{_fmt(self.worst_hinf_rho)} (gamma {self.gamma:.6f})",
-                     self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
-            Check("LMI max eigenvalue / |LMI| on fine grid", f"{self.lmi_max_eig_rel:+.3g} at rho="
-                  f"{_fmt(self.lmi_max_eig_rho)} (between grid points the LMIs are not imposed)",
-                  "info"),
-            Check.of("B_k independent of rho", f"{self.bk_max_rel:.2g} rel", self.bk_max_rel <= BK_TOL),
-            Check("D_k independent of rho", "D_k = D^, a constant decision variable: constant "
-                  "by construction, not measured", "info"),
-            Check.of("K(jw) = dK(jw), 1e-2..1e4 rad/s", _rel(self.tf_max_rel),
-                     None if self.tf_max_rel is None else self.tf_max_rel <= TF_TOL),
-            Check.of("d/dt K(e) = dK(de/dt) along rho(t)", _rel(self.gateaux_max_rel) + (
-                     "" if self.gateaux_max_rel is None else f" (tolerance {self.gateaux_tol:.2g})"),
-                     None if self.gateaux_max_rel is None else self.gateaux_max_rel <= self.gateaux_tol),
-            Check("fastest frozen controller pole", f"{self.fastest_pole:.4g} rad/s at rho="
-                  f"{_fmt(self.fastest_pole_rho)}", "info"),
-        ] + ([] if self.sampled is None else [
-            Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
-            Check("step size", self.sampled.advice_text(), "info")])
-
-    def _injection_checks(self) -> list[Check]:
-        return [
-            Check.of("frozen closed loop stable", f"{self.points} points, slowest pole "
-                     f"{self.slowest_closed_loop_pole:.3g}", self.all_stable),
-            Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {self.worst_hinf:.6f} at rho="
-                     f"{_fmt(self.worst_hinf_rho)} (gamma {self.gamma:.6f})",
-                     self.worst_hinf <= self.gamma * (1 + GAMMA_TOL)),
-            Check.of("LMI max eigenvalue / |LMI| <= 1e-6 on fine grid",
-                     f"{self.lmi_max_eig_rel:+.3g} at rho={_fmt(self.lmi_max_eig_rho)} (affine "
-                     f"in rho: the vertices cover P)", self.lmi_max_eig_rel <= LMI_REL_TOL),
-            Check.of("Gateaux derivative of K = dK (perturbation moving rho)",
-                     _rel(self.exact_gateaux_max_rel),
-                     None if self.exact_gateaux_max_rel is None
-                     else self.exact_gateaux_max_rel <= EXACT_GATEAUX_TOL),
-            Check("fastest controller pole", f"{self.fastest_pole:.4g} rad/s (A_k constant)",
-                  "info"),
-        ] + ([] if self.sampled is None else [
-            Check("sampled-data norm (FMU's ZOH, beside gamma)", self.sampled.text(), "info"),
-            Check("step size", self.sampled.advice_text(), "info")])
+        'info' for a measured figure that no threshold judges (the lines of its class)."""
+        return controller_class(self.structure).checks(self)
 
     def to_json(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k not in ("rows", "sampled")}
@@ -137,6 +95,54 @@ class Verification:
                        for c in self.checks()]
         d["rows"] = self.rows
         return d
+
+
+def lpv_checks(ver: Verification) -> list[Check]:
+    """The lines of an l2/li2 verification (`verify_lpv`)."""
+    return [
+        Check.of("frozen closed loop stable", f"{ver.points} points, slowest pole "
+                 f"{ver.slowest_closed_loop_pole:.3g}", ver.all_stable),
+        Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {ver.worst_hinf:.6f} at rho="
+                 f"{_fmt(ver.worst_hinf_rho)} (gamma {ver.gamma:.6f})",
+                 ver.worst_hinf <= ver.gamma * (1 + GAMMA_TOL)),
+        Check("LMI max eigenvalue / |LMI| on fine grid", f"{ver.lmi_max_eig_rel:+.3g} at rho="
+              f"{_fmt(ver.lmi_max_eig_rho)} (between grid points the LMIs are not imposed)",
+              "info"),
+        Check.of("B_k independent of rho", f"{ver.bk_max_rel:.2g} rel", ver.bk_max_rel <= BK_TOL),
+        Check("D_k independent of rho", "D_k = D^, a constant decision variable: constant "
+              "by construction, not measured", "info"),
+        Check.of("K(jw) = dK(jw), 1e-2..1e4 rad/s", _rel(ver.tf_max_rel),
+                 None if ver.tf_max_rel is None else ver.tf_max_rel <= TF_TOL),
+        Check.of("d/dt K(e) = dK(de/dt) along rho(t)", _rel(ver.gateaux_max_rel) + (
+                 "" if ver.gateaux_max_rel is None else f" (tolerance {ver.gateaux_tol:.2g})"),
+                 None if ver.gateaux_max_rel is None else ver.gateaux_max_rel <= ver.gateaux_tol),
+        Check("fastest frozen controller pole", f"{ver.fastest_pole:.4g} rad/s at rho="
+              f"{_fmt(ver.fastest_pole_rho)}", "info"),
+    ] + ([] if ver.sampled is None else [
+        Check("sampled-data norm (FMU's ZOH, beside gamma)", ver.sampled.text(), "info"),
+        Check("step size", ver.sampled.advice_text(), "info")])
+
+
+def injection_checks(ver: Verification) -> list[Check]:
+    """The lines of a li2x verification (`verify_injection`)."""
+    return [
+        Check.of("frozen closed loop stable", f"{ver.points} points, slowest pole "
+                 f"{ver.slowest_closed_loop_pole:.3g}", ver.all_stable),
+        Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {ver.worst_hinf:.6f} at rho="
+                 f"{_fmt(ver.worst_hinf_rho)} (gamma {ver.gamma:.6f})",
+                 ver.worst_hinf <= ver.gamma * (1 + GAMMA_TOL)),
+        Check.of("LMI max eigenvalue / |LMI| <= 1e-6 on fine grid",
+                 f"{ver.lmi_max_eig_rel:+.3g} at rho={_fmt(ver.lmi_max_eig_rho)} (affine "
+                 f"in rho: the vertices cover P)", ver.lmi_max_eig_rel <= LMI_REL_TOL),
+        Check.of("Gateaux derivative of K = dK (perturbation moving rho)",
+                 _rel(ver.exact_gateaux_max_rel),
+                 None if ver.exact_gateaux_max_rel is None
+                 else ver.exact_gateaux_max_rel <= EXACT_GATEAUX_TOL),
+        Check("fastest controller pole", f"{ver.fastest_pole:.4g} rad/s (A_k constant)",
+              "info"),
+    ] + ([] if ver.sampled is None else [
+        Check("sampled-data norm (FMU's ZOH, beside gamma)", ver.sampled.text(), "info"),
+        Check("step size", ver.sampled.advice_text(), "info")])
 
 
 def _rel(x) -> str:
@@ -261,10 +267,15 @@ ADVICE_STRIDE = 10
 
 def verify(gp: GeneralizedPlant, realized: RealizedController,
            step_size: float = DEFAULT_STEP_SIZE, advice_steps=None) -> Verification:
-    """The checks of the module docstring; `step_size`: the FMU's communication step h of the
-    sampled-data figure, `advice_steps` the steps of its advice (default ADVICE_STEPS)."""
-    if getattr(realized, "kind", None) == "injection":          # li2x (injection.py)
-        return verify_injection(gp, realized, step_size, advice_steps)
+    """The verification of `realized` by its class; `step_size`: the FMU's communication step
+    h of the sampled-data figure, `advice_steps` the steps of its advice (default
+    ADVICE_STEPS)."""
+    return class_of(realized).verify(gp, realized, step_size, advice_steps)
+
+
+def verify_lpv(gp: GeneralizedPlant, realized: RealizedController,
+               step_size: float = DEFAULT_STEP_SIZE, advice_steps=None) -> Verification:
+    """The checks of the module docstring for an l2/li2 controller."""
     ctrl = realized.incremental
     grid = verification_grid(gp)
     nu = ctrl.options.get("rate_bound", 0.0)

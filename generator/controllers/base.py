@@ -1,0 +1,154 @@
+"""The controller-class interface: what every class of controller (l2/li2's change of
+variables, li2x's scheduled output injection, the lifted `--sampled` designs, the LTI baseline)
+provides to the pipeline's stages.
+
+A stage never asks which class it holds: it asks the registry (`generator.designs.class_of`,
+`class_for`, `class_of_json`) for the class of a design, a controller object or a controller
+JSON, and calls the methods below. A class lives in one module of `generator/controllers/`;
+this module imports nothing from the package, so every layer may name the interface.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+
+class ControllerClass(ABC):
+    """One class of controller, end to end.
+
+    Attributes
+    ----------
+    name : str
+        The key of the registry (`Design.structure`, a controller object's `kind`).
+    sampled_class : str or None
+        The class a `--sampled` synthesis of this class's designs yields (None: refused, with
+        `sampled_refusal` as the reason).
+    continuous : bool
+        The controller is a continuous-time system with frozen-rho matrices (frequency
+        responses, sensitivities, a continuous-time reference exist); False for a difference
+        equation that exists at its step h only.
+    synthesis_cost : int
+        Relative wall time of its synthesis: the costlier classes are started first when
+        designs run in parallel.
+    divides_by_i_minus_yx : bool
+        Its realization divides by I - Y X (the change of variables): the condition number of
+        I - Y X bounds the digits its matrices lose (the report says so).
+    """
+
+    name: str = ""
+    sampled_class: str | None = None
+    sampled_refusal: str = ""
+    continuous: bool = True
+    synthesis_cost: int = 1
+    divides_by_i_minus_yx: bool = True
+
+    # ---- what it supports: refusals before any synthesis --------------------------------
+
+    def export_refusal(self, kind: str) -> str | None:
+        """Why export `kind` ('ssp', 'container', 'mat', 'c') cannot carry this class (None:
+        it can)."""
+        return None
+
+    def check_design(self, plant, design, declaration, step_size, overrides: dict) -> object:
+        """The checks of the model file and the options this class needs before any
+        synthesis (an LpvFmuError naming the field otherwise); returns what the synthesis needs
+        from them (None by default)."""
+        return None
+
+    # ---- synthesis, realization, verification --------------------------------------------
+
+    @abstractmethod
+    def design(self, plant, design, declaration, preset: str, overrides: dict, *, checked,
+               check: bool, step_size: float | None, advice_steps, t0: float):
+        """Synthesize, realize and (check=True) verify: (incremental, realized, DesignReport).
+        `overrides`: the fields of the preset's SynthesisOptions to replace; `checked`: what
+        `check_design` returned; `t0`: when the design started (perf_counter)."""
+
+    @abstractmethod
+    def realize(self, incremental):
+        """The controller that runs, from the synthesized one."""
+
+    @abstractmethod
+    def verify(self, gp, realized, step_size: float, advice_steps=None):
+        """The verification of the realized controller (a Verification-like record)."""
+
+    def checks(self, verification) -> list:
+        """The lines (synthesis/verify.Check) of a `Verification` of this class."""
+        raise NotImplementedError(f"{self.name}: its verification lists its own checks")
+
+    # ---- the controller's matrices ------------------------------------------------------
+
+    @abstractmethod
+    def frozen(self, controller, rho):
+        """(A, B, C, D) of the controller at frozen rho, from e = r - y to u for the classes
+        whose input is e; li2x's from v = [r; y; G(y)]."""
+
+    def step_size(self, controller) -> float | None:
+        """The communication step the controller is bound to (None: any step)."""
+        return None
+
+    # ---- code generation ----------------------------------------------------------------
+
+    @abstractmethod
+    def fmu_sources(self, controller, plant, fmi_version: int, model_source: str | None):
+        """The FmuSources of its controller FMU (fmu/codegen.render_component)."""
+
+    def kernel_context(self, plant, controller) -> dict | None:
+        """The class's part of the compiled reference kernel's template context (None: the
+        kernel's common loop covers it)."""
+        return None
+
+    def kernel_signatures(self) -> dict:
+        """ctypes signatures of the class's own kernel entry points, name -> (restype name,
+        argument type names); see experiment/reference_kernel.py."""
+        return {}
+
+    # ---- reference simulations ----------------------------------------------------------
+
+    @abstractmethod
+    def references(self, controller) -> tuple:
+        """(sampled_data_reference, continuous_reference or None) of the class: the functions
+        of experiment/ that simulate its loop."""
+
+    # ---- the controller JSON ------------------------------------------------------------
+
+    @abstractmethod
+    def to_json(self, incremental, plant, gp, verification) -> dict:
+        """The controller JSON (interop/controller_json.py documents the format)."""
+
+    @abstractmethod
+    def from_json(self, data: dict, source: str) -> tuple:
+        """(incremental, realized) exactly from the JSON; LpvFmuError naming `source`."""
+
+    def json_step_size(self, data: dict) -> float | None:
+        """The step a controller JSON's controller is bound to (None: any step)."""
+        return None
+
+    def json_conditioning(self, data: dict) -> dict | None:
+        """The conditioning of the JSON's realization (report/frozen.py), or None for the
+        common change-of-variables formula."""
+        return None
+
+    def check_json_plant(self, gp, data: dict, path, plant) -> bool:
+        """Compare the JSON's stored plants with `gp`; True when this class did the
+        comparison (False: the common frozen-plant comparison applies)."""
+        return False
+
+    def json_measurement(self, gp):
+        """(C, D) of what the controller reads, as its JSON stores the frozen plant (None:
+        the generalized plant's own C2, D21)."""
+        return None
+
+    # ---- the campaign -------------------------------------------------------------------
+
+    def campaign_bounds(self, incremental, data: dict):
+        """(frozen, sampled) figures of the campaign for a class whose gamma bounds the held
+        ratios at its own step; None: the JSON's frozen peaks and sampled-data norm apply."""
+        return None
+
+    def verdict_by_kind(self) -> bool:
+        """The campaign judges each kind of ratio against its own bound (li2x)."""
+        return False
+
+    def __repr__(self) -> str:
+        return f"<controller class {self.name}>"

@@ -1,0 +1,128 @@
+"""The scheduled output-injection class (design li2x): A_k, C_k constant, rho only in the gains
+on y, so the controller that runs has dK as its Gateaux derivative (synthesis/injection.py: the
+alternating LMIs and the controller objects). Its FMU core is `cores/controller_injection.c.j2`,
+its references experiment/reference_injection.py (+ its part of the compiled kernel)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import SynthesisError
+from ..experiment import reference_injection
+from ..experiment.reference_kernel import injection_context as kernel_injection_context
+from ..fmu.codegen import render_component
+from ..fmu.controller_sources import injection_context, zoh_kernel_files
+from ..interop import controller_json
+from ..lpv.genplant import generalized_plant
+from ..model.experiment import DEFAULT_STEP_SIZE
+from ..synthesis import verify as verification
+from ..synthesis.design import DesignReport, with_verification
+from ..synthesis.injection import (
+    RealizedInjection,
+    build_injection_controller,
+    integrable_channels,
+    measurement,
+)
+from ..synthesis.lmi import SynthesisResult
+from ..synthesis.options import preset_options
+from .base import ControllerClass
+
+
+class InjectionClass(ControllerClass):
+    """li2x (module docstring)."""
+
+    name = "injection"
+    #: why li2x has no `--sampled` (docs/li2x.md, "Not done")
+    sampled_refusal = (
+        "its exact realization needs the plant's rho-dependence in the column of y alone, and the "
+        "lifted plant e^{A(rho) h} spreads it over every column, so the exact cancellation of li2x "
+        "breaks (docs/li2x.md); use --design li2 --sampled")
+    # the alternating LMIs take several LPV solves: started first when designs run in parallel
+    synthesis_cost = 2
+    # A_k, C_k come from the alternating LMIs' own variables, no change of variables
+    divides_by_i_minus_yx = False
+
+    def export_refusal(self, kind):
+        if kind in ("c", "mat"):
+            return ("scheduled output injection (docs/li2x.md) is not supported by this export "
+                    "yet; its FMU, the 'ssp' and 'container' exports and its controller JSON "
+                    "carry it")
+        return None
+
+    def check_design(self, plant, design, declaration, step_size, overrides):
+        # the integrability of the scheduled gains first: it is a property of the model file
+        return integrable_channels(plant, design, declaration)
+
+    def design(self, plant, design, declaration, preset, overrides, *, checked, check, step_size,
+               advice_steps, t0):
+        options = preset_options(preset, **overrides)
+        gp = generalized_plant(plant, design, declaration)
+        try:
+            inc, realized = build_injection_controller(plant, gp, options, checked, design=design,
+                                                       preset=preset)
+        except SynthesisError as exc:
+            raise type(exc)(f"{plant.source}: {exc}") from None
+        t1 = time.perf_counter()
+        ver = self.verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size) \
+            if check else None
+        if ver is not None:
+            inc, realized = with_verification(inc, ver)
+        t2 = time.perf_counter()
+        s = inc.synthesis
+        result = SynthesisResult(inc.gamma, options, None, gp.lpv.scheduling.vertices(),
+                                 f"optimal after {s.iterations} alternating LMI steps (gamma "
+                                 f"{s.gamma_lpv:.4g} -> {s.gamma:.4g})" if s.status == "optimal"
+                                 else s.status, s.solve_time, 0.0, iterations=s.iterations,
+                                 formulation="alternating")
+        return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+    def realize(self, incremental):
+        return RealizedInjection(incremental)
+
+    def verify(self, gp, realized, step_size, advice_steps=None):
+        return verification.verify_injection(gp, realized, step_size, advice_steps)
+
+    def checks(self, ver):
+        return verification.injection_checks(ver)
+
+    def frozen(self, controller, rho):
+        # the map from v = [r; y; G(y)] is LTI; dK(rho) on [r; y] is the incremental's
+        return controller.gains()
+
+    def fmu_sources(self, controller, plant, fmi_version, model_source):
+        component, table = injection_context(controller, plant, model_source)
+        return render_component("controller_injection.c.j2", component, table, fmi_version,
+                                shared_files=zoh_kernel_files(component["n_k"], component["n_v"]))
+
+    def kernel_context(self, plant, controller):
+        return kernel_injection_context(plant, controller)
+
+    def references(self, controller):
+        return (reference_injection.sampled_data_reference,
+                reference_injection.continuous_reference)
+
+    def to_json(self, incremental, plant, gp, ver):
+        return controller_json.injection_to_json(incremental, plant, gp, ver)
+
+    def from_json(self, data, source):
+        return controller_json.injection_from_json(data, source)
+
+    def json_conditioning(self, data):
+        if data.get("decision") is not None:     # the LPV start's decision data: the common rule
+            return None
+        # constant X, Y; its realization divides by nothing
+        j = data.get("injection") or {}
+        return {name: {"cond": float(np.linalg.cond(np.array(j[name], dtype=float))), "rho": None}
+                for name in ("X", "Y") if name in j}
+
+    def json_measurement(self, gp):
+        # li2x reads [r; y]: its JSON stores the plant with that measurement
+        return measurement(gp)
+
+    def verdict_by_kind(self):
+        return True
+
+
+CLASS = InjectionClass()

@@ -1,0 +1,81 @@
+"""The LPV change-of-variables class (designs l2 and li2): dK(rho) = (A_k(rho), B_k, C_k(rho),
+D_k) from the LMIs of synthesis/lmi.py, run as dK itself (l2) or as the paper's primal
+realization K (li2: synthesis/realization.py). Its FMU core is `cores/controller.c.j2`, its
+references experiment/reference.py (+ the compiled kernel of reference_kernel.py)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from ..errors import SynthesisError
+from ..experiment import reference as ref
+from ..fmu.codegen import render_component
+from ..fmu.controller_sources import controller_context, zoh_kernel_files
+from ..interop import controller_json
+from ..lpv.genplant import generalized_plant
+from ..model.experiment import DEFAULT_STEP_SIZE
+from ..synthesis import verify as verification
+from ..synthesis.design import DesignReport, limits_text, with_verification
+from ..synthesis.lmi import build_controller, synthesize
+from ..synthesis.options import preset_options
+from ..synthesis.realization import realize
+from .base import ControllerClass
+
+
+class LpvClass(ControllerClass):
+    """l2 and li2 (module docstring)."""
+
+    name = "lpv"
+    sampled_class = "sampled"
+
+    def design(self, plant, design, declaration, preset, overrides, *, checked, check, step_size,
+               advice_steps, t0):
+        options = preset_options(preset, **overrides)
+        gp = generalized_plant(plant, design, declaration)
+        try:
+            result = synthesize(gp, options)
+        except SynthesisError as exc:
+            raise type(exc)(f"{plant.source}: {exc}") from None
+        inc = build_controller(gp, result, preset=preset,
+                               input_names=[o.name for o in plant.outputs],
+                               output_names=[v.name for v in plant.inputs])
+        if plant.input_limits:
+            inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
+        realized = self.realize(inc)
+        t1 = time.perf_counter()
+        ver = self.verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,
+                          advice_steps=advice_steps) if check else None
+        if ver is not None:
+            inc, realized = with_verification(inc, ver)
+        t2 = time.perf_counter()
+        return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+    def realize(self, incremental):
+        return realize(incremental)
+
+    def verify(self, gp, realized, step_size, advice_steps=None):
+        return verification.verify_lpv(gp, realized, step_size, advice_steps)
+
+    def checks(self, ver):
+        return verification.lpv_checks(ver)
+
+    def frozen(self, controller, rho):
+        return controller.state_space(rho)
+
+    def fmu_sources(self, controller, plant, fmi_version, model_source):
+        component, table = controller_context(controller, plant, model_source)
+        return render_component("controller.c.j2", component, table, fmi_version,
+                                shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))
+
+    def references(self, controller):
+        return ref.sampled_data_reference, ref.continuous_reference
+
+    def to_json(self, incremental, plant, gp, ver):
+        return controller_json.lpv_to_json(incremental, plant, gp, ver)
+
+    def from_json(self, data, source):
+        return controller_json.lpv_from_json(data, source)
+
+
+CLASS = LpvClass()
