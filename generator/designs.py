@@ -66,6 +66,11 @@ DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("li2x", "Li2 controller, exact realization", embedding="incremental",
            primal_realization=False, guarantee_kind="incremental_gain", incremental=True,
            color="#77AC30", structure="injection"),
+    # one LTI H-infinity controller for all of P (controllers/lti.py): synthesized at a frozen
+    # rho, its closed loop analysed over P with one Lyapunov matrix; the LPV designs' baseline.
+    # An LTI controller is its own Gateaux derivative: gamma bounds the incremental L2 gain
+    Design("lti", "LTI controller (baseline)", embedding="incremental", primal_realization=False,
+           guarantee_kind="incremental_gain", incremental=True, color="#7E2F8E", structure="lti"),
 )}
 
 DESIGN_NAMES: tuple[str, ...] = tuple(DESIGNS)
@@ -120,10 +125,7 @@ def class_of(controller) -> ControllerClass:
 
 
 def class_of_json(data: dict) -> ControllerClass:
-    """The class of a controller JSON, from the marks its class writes: li2x's realization
-    form, `--sampled`'s flag, else the class of its design."""
-    if (data.get("realization") or {}).get("form") == "injection":
-        return controller_class("injection")
+    """The class of a controller JSON: `--sampled`'s flag, else the class of its design."""
     if data.get("sampled"):
         return controller_class("sampled")
     return controller_class(getattr(DESIGNS.get(str(data.get("design"))), "structure", "lpv"))

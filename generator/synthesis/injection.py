@@ -48,7 +48,6 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import ClassVar
 
 import cvxpy as cp
 import numpy as np
@@ -195,8 +194,12 @@ class InjectionController:
     channels: tuple[Channel, ...]
     synthesis: InjectionSynthesis
     solver: dict = field(default_factory=dict)
-    #: its controller class (designs.CONTROLLER_CLASSES)
-    kind: ClassVar[str] = "injection"
+
+    @property
+    def kind(self) -> str:
+        """Its controller class (designs.CONTROLLER_CLASSES): its design's ('injection' for
+        li2x; the LTI baseline runs in the same form)."""
+        return self.design.structure
 
     @property
     def n_rho(self) -> int:
@@ -414,7 +417,11 @@ class RealizedInjection:
 
     incremental: InjectionController
     primal_form: bool = False
-    kind: str = "injection"
+
+    @property
+    def kind(self) -> str:
+        """Its controller class (designs.CONTROLLER_CLASSES)."""
+        return self.incremental.kind
 
     @property
     def design(self) -> str:
