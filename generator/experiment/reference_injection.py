@@ -32,7 +32,9 @@ from .reference_kernel import _DOUBLE_P, _load_library, _ptr, kernel_source
 class _Plant:
     """f, its Jacobians, h2, dh2/dx and psi: from the compiled kernel, else lambdified."""
 
-    def __init__(self, plant: Plant, controller, engine: str, injection: bool = False):
+    def __init__(self, plant: Plant, controller, engine: str):
+        # the kernel's li2x loop too when this module simulates the controller's class
+        injection = sampled_data_reference in class_of(controller).references(controller)
         self.fn = ref._LoopFunctions(plant, controller)
         self.nx, self.nu, self.ny = self.fn.nx, self.fn.nu, self.fn.ny
         self.lib, self.engine = None, "python"
@@ -55,7 +57,7 @@ class _Plant:
         self._ptrs = [_ptr(a) for a in (self._x, self._u, *self._buf)]
         self._adv = [_ptr(a) for a in (self._x, self._u, self._x1, self._stats)]
         # the controller's constant matrices for the kernel's li2x loops (row-major copies);
-        # reference_sampled.py uses the plant's functions alone (injection=False)
+        # reference_sampled.py uses the plant's functions alone
         self.nc = controller.n_states
         self.mats = None
         if not injection:
@@ -140,7 +142,7 @@ def continuous_reference(plant: Plant, controller, *, reference, disturbance=0.0
                          rtol: float = ref.CONTINUOUS_RTOL, atol: float = ref.CONTINUOUS_ATOL,
                          engine: str = "auto"):
     """Reference (a) for li2x (see reference.continuous_reference)."""
-    pl = _Plant(plant, controller, engine, injection=True)
+    pl = _Plant(plant, controller, engine)
     Ak, Bv, Ck, Dv = controller.gains()
     Bd = pl.fn.Bd
     refs = ref._signals(reference, pl.ny, "reference")
@@ -208,7 +210,7 @@ def sampled_data_reference(plant: Plant, controller, *, reference, disturbance=0
     output read at t_k reflects the inputs of t_{k-1} (v_{-1} = v(0, 0))."""
     if timing not in EXCHANGE_MODES:
         raise SimulationError(f"unknown timing '{timing}'")
-    pl = _Plant(plant, controller, engine, injection=True)
+    pl = _Plant(plant, controller, engine)
     Ak, Bv, Ck, Dv = controller.gains()
     Bd = pl.fn.Bd
     grid, r_all, d_all, x = ref._sampled_inputs(plant, reference, disturbance, pl.ny, pl.fn.nd,

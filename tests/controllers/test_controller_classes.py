@@ -1,0 +1,85 @@
+"""The controller-class registry (generator/designs.py) and the interface every class implements
+(generator/controllers/base.py): each class resolves, each refusal comes before any synthesis."""
+
+from __future__ import annotations
+
+import inspect
+import json
+
+import pytest
+
+from generator.controllers.base import ControllerClass
+from generator.designs import (
+    CONTROLLER_CLASSES,
+    DESIGNS,
+    class_for,
+    class_of,
+    class_of_json,
+    controller_class,
+)
+from generator.errors import LpvFmuError, SampledOptionError
+from generator.interop.controller_json import controller_to_json
+from generator.synthesis.design import design_controller, sampled_designs
+
+
+@pytest.mark.parametrize("name", CONTROLLER_CLASSES)
+def test_every_class_implements_the_interface(name):
+    cls = controller_class(name)
+    assert isinstance(cls, ControllerClass) and cls.name == name
+    assert not inspect.isabstract(type(cls))
+
+
+def test_an_unknown_class_is_an_error_naming_the_known_ones():
+    with pytest.raises(LpvFmuError, match="unknown controller class 'x'.*lpv, injection"):
+        controller_class("x")
+
+
+@pytest.mark.parametrize("design", DESIGNS)
+def test_every_design_has_a_class_and_a_sampled_answer(design):
+    cls = class_for(design)
+    assert cls.name == DESIGNS[design].structure
+    sampled = class_for(design, sampled=True)
+    if cls.sampled_class is None:
+        # no --sampled variant: the class stays, and it says why
+        assert sampled is cls and len(cls.sampled_refusal) > 20
+    else:
+        assert sampled.name == cls.sampled_class and not sampled.continuous
+    assert (design in sampled_designs()) == (cls.sampled_class is not None)
+
+
+@pytest.mark.parametrize("design", [d for d in DESIGNS if class_for(d).sampled_class is None])
+def test_sampled_refusal_comes_before_any_synthesis(duffing, monkeypatch, design):
+    def synthesize(*args, **kwargs):
+        raise AssertionError("synthesis started before the refusal")
+
+    for name in CONTROLLER_CLASSES:
+        monkeypatch.setattr(type(controller_class(name)), "design", synthesize)
+    plant = duffing
+    if design not in plant.designs:         # a design the built-in Duffing does not declare
+        from generator.model.loader import model_from_dict
+        data = plant.to_dict()
+        data["designs"][design] = data["designs"]["li2x"]
+        plant = model_from_dict(data)
+    with pytest.raises(SampledOptionError, match=f"design {design} cannot be synthesized"):
+        design_controller(plant, design, sampled=True, step_size=1e-3)
+
+
+def test_export_refusals_name_their_reason():
+    assert class_for("l2").export_refusal("c") is None
+    assert class_for("l2", sampled=True).export_refusal("mat").startswith("a --sampled controller")
+    assert "scheduled output injection" in class_for("li2x").export_refusal("c")
+    assert class_for("li2x").export_refusal("ssp") is None
+
+
+@pytest.mark.parametrize("design", ["l2", "li2", "li2x"])
+def test_objects_and_json_name_their_class(designs, design):
+    inc, realized, report = designs.get(design, check=False)
+    assert class_of(inc) is class_of(realized) is class_for(design)
+    data = json.loads(json.dumps(controller_to_json(inc, designs.plant(), report.generalized_plant,
+                                                    None)))
+    assert class_of_json(data) is class_for(design)
+    inc2, realized2 = class_of_json(data).from_json(data, "<test>")
+    assert inc2.gamma == inc.gamma and inc2.kind == inc.kind
+    rho = (inc.lower + inc.upper) / 2
+    for a, b in zip(class_of(realized).frozen(realized, rho), class_of(realized2).frozen(realized2, rho)):
+        assert a.shape == b.shape and (a == b).all()
