@@ -37,7 +37,7 @@ ALLOWED = {
 #: registry (designs.py) and every stage name the interface; the classes themselves are reached
 #: through the registry alone (designs.CONTROLLER_CLASSES, imported by name on first use)
 FOUNDATION = {"generator", "generator.errors", "generator.files", "generator.designs", "generator.cores",
-              "generator.__init__", "generator.controllers", "generator.controllers.base"}
+              "generator.lazy", "generator.__init__", "generator.controllers", "generator.controllers.base"}
 TOP = {"generator.cli", "generator.cli_campaign", "generator.cli_tables", "generator.workflow",
        "generator.__main__"}
 #: the CLI layer: argparse and printing, through the public API (generator/__init__.py) only

@@ -30,10 +30,10 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-import cvxpy as cp
 import numpy as np
 
 from ..errors import SynthesisError
+from ..lazy import lazy_module
 from ..lpv.affine import Affine
 from ..lpv.genplant import generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
@@ -53,6 +53,9 @@ from ..synthesis.injection import (
 from ..synthesis.lmi import SynthesisResult, bounded_real_lmi, synthesize
 from ..synthesis.options import preset_options
 from .injection import InjectionClass
+
+#: cvxpy on first use (a JSON reader of this class does not pay for the solver stack)
+cp = lazy_module("cvxpy")
 
 
 class _LtiStep(_Step):
