@@ -30,6 +30,9 @@ class ControllerClass(ABC):
     synthesis_cost : int
         Relative wall time of its synthesis: the costlier classes are started first when
         designs run in parallel.
+    limits_refusal : str or None
+        Why the class cannot run with the model's actuator limits (None: it can); checked
+        before any synthesis.
     divides_by_i_minus_yx : bool
         Its realization divides by I - Y X (the change of variables): the condition number of
         I - Y X bounds the digits its matrices lose (the report says so).
@@ -41,6 +44,7 @@ class ControllerClass(ABC):
     continuous: bool = True
     synthesis_cost: int = 1
     divides_by_i_minus_yx: bool = True
+    limits_refusal: str | None = None
 
     # ---- what it supports: refusals before any synthesis --------------------------------
 

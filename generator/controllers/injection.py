@@ -41,6 +41,8 @@ class InjectionClass(ControllerClass):
         "breaks (docs/li2x.md); use --design li2 --sampled")
     # the alternating LMIs take several LPV solves: started first when designs run in parallel
     synthesis_cost = 2
+    # its FMU core has no saturation, anti-windup or unsaturated outputs yet
+    limits_refusal = "actuator limits are implemented for the l2 and li2 controllers, not yet for this class"
     # A_k, C_k come from the alternating LMIs' own variables, no change of variables
     divides_by_i_minus_yx = False
 

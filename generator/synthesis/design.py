@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 from ..designs import DEFAULT_DESIGN, DESIGNS, Design, class_for, class_of
-from ..errors import SampledOptionError
+from ..errors import ModelError, SampledOptionError
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant
 from ..model.plant import Plant
@@ -131,6 +131,9 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     if sampled:
         refuse_sampled(design)
     cls = class_for(design, sampled)
+    if plant.input_limits and cls.limits_refusal:
+        raise ModelError(f"design {design.name}: {cls.limits_refusal}", source=plant.source,
+                         field=f"inputs.{next(iter(plant.input_limits))}")
     checked = cls.check_design(plant, design, declaration, step_size, overrides)
     return cls.design(plant, design, declaration, preset, overrides, checked=checked, check=check,
                       step_size=step_size, advice_steps=advice_steps, t0=t0)

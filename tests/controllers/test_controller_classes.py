@@ -83,3 +83,21 @@ def test_objects_and_json_name_their_class(designs, design):
     rho = (inc.lower + inc.upper) / 2
     for a, b in zip(class_of(realized).frozen(realized, rho), class_of(realized2).frozen(realized2, rho)):
         assert a.shape == b.shape and (a == b).all()
+
+
+def test_actuator_limits_refused_before_synthesis_where_unsupported(duffing, monkeypatch):
+    from generator.errors import ModelError
+    from generator.model.loader import model_from_dict
+    refusing = [d for d in ("li2x", "lti") if class_for(d).limits_refusal]
+    if not refusing:
+        pytest.skip("every class runs with actuator limits")
+    for name in CONTROLLER_CLASSES:
+        monkeypatch.setattr(type(controller_class(name)), "design",
+                            lambda *a, **k: pytest.fail("synthesis started before the refusal"))
+    data = duffing.to_dict()
+    data["inputs"]["u"] = dict(data["inputs"]["u"], max=8.0)
+    data["designs"]["lti"] = data["designs"]["li2x"]
+    plant = model_from_dict(data, source="limited.toml")
+    for design in refusing:
+        with pytest.raises(ModelError, match=r"limited.toml: field 'inputs.u': design .*actuator limits"):
+            design_controller(plant, design)
