@@ -69,6 +69,12 @@ class ControllerClass(ABC):
         `check_design` returned; `t0`: when the design started (perf_counter)."""
 
     @abstractmethod
+    def guarantee(self, design, options, n_rho: int, checked=None):
+        """The guarantee record (synthesis/guarantee.Guarantee) of `design` synthesized by this
+        class with `options` (a SynthesisOptions); `checked`: what `check_design` returned.
+        Every text about what gamma means comes from it."""
+
+    @abstractmethod
     def realize(self, incremental):
         """The controller that runs, from the synthesized one."""
 

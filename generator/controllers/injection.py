@@ -6,6 +6,7 @@ its references experiment/reference_injection.py (+ its part of the compiled ker
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from ..synthesis.design import DesignReport, with_verification
 from ..synthesis.injection import (
     RealizedInjection,
     build_injection_controller,
+    injection_guarantee,
     integrable_channels,
     measurement,
 )
@@ -66,6 +68,8 @@ class InjectionClass(ControllerClass):
                                                        preset=preset)
         except SynthesisError as exc:
             raise type(exc)(f"{plant.source}: {exc}") from None
+        inc = replace(inc, guarantee=self.guarantee(design, options, gp.n_rho))
+        realized = self.realize(inc)
         t1 = time.perf_counter()
         ver = self.verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size) \
             if check else None
@@ -79,6 +83,9 @@ class InjectionClass(ControllerClass):
                                  else s.status, s.solve_time, 0.0, iterations=s.iterations,
                                  formulation="alternating")
         return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+    def guarantee(self, design, options, n_rho, checked=None):
+        return injection_guarantee(design)
 
     def realize(self, incremental):
         return RealizedInjection(incremental)

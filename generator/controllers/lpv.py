@@ -40,8 +40,10 @@ class LpvClass(ControllerClass):
         inc = build_controller(gp, result, preset=preset,
                                input_names=[o.name for o in plant.outputs],
                                output_names=[v.name for v in plant.inputs])
+        guarantee = self.guarantee(design, options, gp.n_rho)
         if plant.input_limits:
-            inc = replace(inc, guarantee=inc.guarantee.with_saturation(limits_text(plant)))
+            guarantee = guarantee.with_saturation(limits_text(plant))
+        inc = replace(inc, guarantee=guarantee)
         realized = self.realize(inc)
         t1 = time.perf_counter()
         ver = self.verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,
@@ -50,6 +52,9 @@ class LpvClass(ControllerClass):
             inc, realized = with_verification(inc, ver)
         t2 = time.perf_counter()
         return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+    def guarantee(self, design, options, n_rho, checked=None):
+        return options.guarantee(design, n_rho)
 
     def realize(self, incremental):
         return realize(incremental)

@@ -171,7 +171,7 @@ class LtiClass(InjectionClass):
         except SynthesisError as exc:
             raise type(exc)(f"{plant.source}: {exc}") from None
         sched = gp.lpv.scheduling
-        guarantee = lti_guarantee(design)
+        guarantee = self.guarantee(design, options, gp.n_rho)
         if plant.input_limits:
             guarantee = guarantee.with_saturation(limits_text(plant))
         inc = InjectionController(
@@ -200,6 +200,9 @@ class LtiClass(InjectionClass):
                                   f"{s.gamma_lpv:.4g} -> {s.gamma:.4g})", s.solve_time, 0.0,
                                   iterations=s.iterations, formulation="alternating")
         return inc, realized, DesignReport(design, preset, gp, summary, ver, t1 - t0, t2 - t1)
+
+    def guarantee(self, design, options, n_rho, checked=None):
+        return lti_guarantee(design)
 
     def verify(self, gp, realized, step_size, advice_steps=None):
         # li2x's checks: the LMIs on the fine grid, frozen norms, the Gateaux identity

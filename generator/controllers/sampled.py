@@ -71,7 +71,7 @@ class SampledClass(ControllerClass):
         options = preset_options(preset, **{**overrides, "lyapunov": "constant", "rate_bound": 0.0,
                                             "points": "grid"})
         options.validate(gp.n_rho)
-        guarantee = options.guarantee(design, gp.n_rho).for_sampled(h)
+        guarantee = self.guarantee(design, options, gp.n_rho, h)
         if plant.input_limits:
             guarantee = guarantee.with_saturation(limits_text(plant))
         try:
@@ -95,6 +95,10 @@ class SampledClass(ControllerClass):
                                  s.solve_time, s.setup_time, iterations=s.iterations,
                                  formulation="sampled")
         return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
+
+    def guarantee(self, design, options, n_rho, checked=None):
+        # the LPV record of the same options, for the sampled-data loop at the step h (checked)
+        return options.guarantee(design, n_rho).for_sampled(checked)
 
     def realize(self, incremental):
         return RealizedSampled(incremental)
