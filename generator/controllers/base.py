@@ -103,6 +103,11 @@ class ControllerClass(ABC):
     def fmu_sources(self, controller, plant, fmi_version: int, model_source: str | None):
         """The FmuSources of its controller FMU (fmu/codegen.render_component)."""
 
+    def c_library(self, realized, **options) -> dict[str, str]:
+        """The files of `lpvfmu export c` (name -> text) for a class whose `export_refusal('c')`
+        is None; `options`: model, step_size, source, json_name, limits (interop/c_export.py)."""
+        raise NotImplementedError(f"{self.name}: {self.export_refusal('c')}")
+
     def kernel_context(self, plant, controller) -> dict | None:
         """The class's part of the compiled reference kernel's template context (None: the
         kernel's common loop covers it)."""

@@ -12,7 +12,7 @@ from ..errors import SynthesisError
 from ..experiment import reference as ref
 from ..fmu.codegen import render_component
 from ..fmu.controller_sources import controller_context, zoh_kernel_files
-from ..interop import controller_json
+from ..interop import c_export, controller_json
 from ..lpv.genplant import generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..synthesis import verify as verification
@@ -72,6 +72,10 @@ class LpvClass(ControllerClass):
         component, table = controller_context(controller, plant, model_source)
         return render_component("controller.c.j2", component, table, fmi_version,
                                 shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))
+
+    def c_library(self, realized, **options):
+        # the FMU's arithmetic as a standalone C library (templates/export/)
+        return c_export.c_library_files(realized, **options)
 
     def references(self, controller):
         return ref.sampled_data_reference, ref.continuous_reference

@@ -147,8 +147,8 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
     if source:
         source = Path(str(source)).name       # no path of the build machine in the sources
     h = step_size if step_size is not None else default_step_size(fmus_dir, model, design)
-    files = c_library_files(realized, model=model, step_size=h, source=source, json_name=json_path.name,
-                            limits=limits)
+    files = class_of(realized).c_library(realized, model=model, step_size=h, source=source,
+                                         json_name=json_path.name, limits=limits)
     with staged_folder(out_dir) as staging:
         for name, text in files.items():
             (staging / name).write_text(text)
