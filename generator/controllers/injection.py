@@ -11,11 +11,6 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import SynthesisError
-from ..experiment import reference_injection
-from ..experiment.reference_kernel import injection_context as kernel_injection_context
-from ..fmu.codegen import render_component
-from ..fmu.controller_sources import injection_context, zoh_kernel_files
-from ..interop import controller_json
 from ..lpv.genplant import generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..synthesis import verify as verification
@@ -100,22 +95,29 @@ class InjectionClass(ControllerClass):
         # the map from v = [r; y; G(y)] is LTI; dK(rho) on [r; y] is the incremental's
         return controller.gains()
 
+    # code generation, JSON and reference modules where they are used (lpv.py says why)
     def fmu_sources(self, controller, plant, fmi_version, model_source):
+        from ..fmu.codegen import render_component
+        from ..fmu.controller_sources import injection_context, zoh_kernel_files
         component, table = injection_context(controller, plant, model_source)
         return render_component("controller_injection.c.j2", component, table, fmi_version,
                                 shared_files=zoh_kernel_files(component["n_k"], component["n_v"]))
 
     def kernel_context(self, plant, controller):
+        from ..experiment.reference_kernel import injection_context as kernel_injection_context
         return kernel_injection_context(plant, controller)
 
     def references(self, controller):
+        from ..experiment import reference_injection
         return (reference_injection.sampled_data_reference,
                 reference_injection.continuous_reference)
 
     def to_json(self, incremental, plant, gp, ver):
+        from ..interop import controller_json
         return controller_json.injection_to_json(incremental, plant, gp, ver)
 
     def from_json(self, data, source):
+        from ..interop import controller_json
         return controller_json.injection_from_json(data, source)
 
     def json_conditioning(self, data):

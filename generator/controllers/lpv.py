@@ -9,10 +9,6 @@ import time
 from dataclasses import replace
 
 from ..errors import SynthesisError
-from ..experiment import reference as ref
-from ..fmu.codegen import render_component
-from ..fmu.controller_sources import controller_context, zoh_kernel_files
-from ..interop import c_export, controller_json
 from ..lpv.genplant import generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
 from ..synthesis import verify as verification
@@ -68,22 +64,30 @@ class LpvClass(ControllerClass):
     def frozen(self, controller, rho):
         return controller.state_space(rho)
 
+    # the code generation, export and reference modules are imported where they are used: a
+    # command that only synthesizes or reads a JSON does not load them
     def fmu_sources(self, controller, plant, fmi_version, model_source):
+        from ..fmu.codegen import render_component
+        from ..fmu.controller_sources import controller_context, zoh_kernel_files
         component, table = controller_context(controller, plant, model_source)
         return render_component("controller.c.j2", component, table, fmi_version,
                                 shared_files=zoh_kernel_files(component["n_x"], component["n_e"]))
 
     def c_library(self, realized, **options):
         # the FMU's arithmetic as a standalone C library (templates/export/)
+        from ..interop import c_export
         return c_export.c_library_files(realized, **options)
 
     def references(self, controller):
+        from ..experiment import reference as ref
         return ref.sampled_data_reference, ref.continuous_reference
 
     def to_json(self, incremental, plant, gp, ver):
+        from ..interop import controller_json
         return controller_json.lpv_to_json(incremental, plant, gp, ver)
 
     def from_json(self, data, source):
+        from ..interop import controller_json
         return controller_json.lpv_from_json(data, source)
 
 

@@ -11,10 +11,6 @@ import time
 import numpy as np
 
 from ..errors import CampaignError, SampledOptionError, SynthesisError
-from ..experiment import reference_sampled
-from ..fmu.codegen import render_component
-from ..fmu.controller_sources import sampled_context
-from ..interop import controller_json
 from ..lpv.genplant import generalized_plant
 from ..synthesis.design import DesignReport, limits_text
 from ..synthesis.lmi import SynthesisResult
@@ -114,17 +110,23 @@ class SampledClass(ControllerClass):
     def step_size(self, controller):
         return float(getattr(controller, "incremental", controller).step_size)
 
+    # code generation, JSON and reference modules where they are used (lpv.py says why)
     def fmu_sources(self, controller, plant, fmi_version, model_source):
+        from ..fmu.codegen import render_component
+        from ..fmu.controller_sources import sampled_context
         component, table = sampled_context(controller, plant, model_source)
         return render_component("controller_sampled.c.j2", component, table, fmi_version)
 
     def references(self, controller):
+        from ..experiment import reference_sampled
         return reference_sampled.sampled_data_reference, None
 
     def to_json(self, incremental, plant, gp, ver):
+        from ..interop import controller_json
         return controller_json.sampled_to_json(incremental, plant, gp, ver)
 
     def from_json(self, data, source):
+        from ..interop import controller_json
         return controller_json.sampled_from_json(data, source)
 
     def json_step_size(self, data):
