@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     plan = lpv.experiment_plan(plant, stop_time=args.stop_time)
     reference = plan.cases[0].reference
     designed = {}
-    for design in lpv.DESIGNS:
+    for design in plant.designs:          # the designs the model declares
         incremental, realized, report = lpv.design_controller(plant, design, preset="default")
         designed[design] = (incremental, realized, report)
         print(f"{design}: gamma = {incremental.gamma:.4f}, verification "
