@@ -68,6 +68,29 @@ def test_the_lmis_hold_between_the_vertices(lti):
         assert ev[-1] / np.abs(ev).max() < 1e-7
 
 
+def test_a_closed_loop_lyapunov_matrix_certifies_gamma(lti):
+    """Independently of the change of variables' formulas: X, Y give the closed loop's Lyapunov
+    matrix (X_cl [X I; M' 0] = [I Y; 0 I], M' = I - Y X); the bounded-real inequality of the
+    actual closed loop (plant at rho, the constant controller) holds with it at gamma."""
+    _, (inc, _, report) = lti
+    gp = report.generalized_plant
+    X, Y = inc.synthesis.X, inc.synthesis.Y
+    n = X.shape[0]
+    I, Z = np.eye(n), np.zeros((n, n))
+    Pcl = np.block([[I, Y], [Z, I]]) @ np.linalg.inv(np.block([[X, I], [I - Y @ X, Z]]))
+    assert np.abs(Pcl - Pcl.T).max() <= 1e-9 * np.abs(Pcl).max()
+    Pcl = 0.5 * (Pcl + Pcl.T)
+    assert np.linalg.eigvalsh(Pcl)[0] > 0
+    Cm, D21m = measurement(gp)
+    for rho in np.linspace(inc.lower, inc.upper, 13):
+        A, B, C, D = closed_loop(dict(gp.at(rho), C2=Cm, D21=D21m), *inc.matrices(rho))
+        L = np.block([[A.T @ Pcl + Pcl @ A, Pcl @ B, C.T],
+                      [B.T @ Pcl, -inc.gamma * np.eye(B.shape[1]), D.T],
+                      [C, D, -inc.gamma * np.eye(C.shape[0])]])
+        ev = np.linalg.eigvalsh(0.5 * (L + L.T))
+        assert ev[-1] <= 1e-9 * np.abs(ev).max()
+
+
 def test_its_json_round_trips(lti):
     plant, (inc, realized, report) = lti
     data = json.loads(json.dumps(controller_to_json(inc, plant, report.generalized_plant,
