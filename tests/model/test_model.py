@@ -336,7 +336,7 @@ BAD = {
     "adds_to not an input": (_set(("disturbances", "d_in", "adds_to"), "x1"), "disturbances.d_in.adds_to",
                              "adds_to 'x1' is not a control input"),
     "unknown design": (_rename(("designs",), "li2", "lpv"), "designs.lpv", "unknown design 'lpv'"),
-    "design typo": (_rename(("designs",), "li2", "li3"), "designs.li3", "did you mean 'li2'?"),
+    "design typo": (_rename(("designs",), "li2", "lii2"), "designs.lii2", "did you mean 'li2'?"),
     "embedding key form": (_set(("designs", "li2", "embedding"), {"A(1,0)": "rho"}),
                            "designs.li2.embedding.A(1,0)", "not of the form M[i,j]"),
     "embedding matrix": (_set(("designs", "li2", "embedding"), {"B1[0,0]": "rho"}),
