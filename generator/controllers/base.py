@@ -90,8 +90,20 @@ class ControllerClass(ABC):
 
     @abstractmethod
     def frozen(self, controller, rho):
-        """(A, B, C, D) of the controller at frozen rho, from e = r - y to u for the classes
-        whose input is e; li2x's from v = [r; y; G(y)]."""
+        """(A, B, C, D) of the controller frozen at rho (`controller`: the synthesized or the
+        realized one): dK(rho), the LTI system whose closed loop with `frozen_plant` the
+        synthesis bounds by gamma (for li2 the realized K has the same frozen transfer
+        function, verify.py checks it); its inputs are `frozen_inputs`."""
+
+    def frozen_inputs(self, controller) -> tuple[str, ...]:
+        """The names of what `frozen` takes as inputs: e = r - y (e_<y> for several outputs)."""
+        ys = tuple(getattr(controller, "incremental", controller).input_names)
+        return tuple(f"e_{y}" if len(ys) > 1 else "e" for y in ys)
+
+    def frozen_plant(self, gp, controller, rho) -> dict:
+        """The generalized plant at frozen rho as this class's closed loop uses it (A, B1, B2,
+        C1, C2, D11, D12, D21, D22): with `frozen(controller, rho)` its lower LFT is the loop."""
+        return dict(gp.at(rho))
 
     def step_size(self, controller) -> float | None:
         """The communication step the controller is bound to (None: any step)."""

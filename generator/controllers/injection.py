@@ -92,10 +92,21 @@ class InjectionClass(ControllerClass):
         return verification.injection_checks(ver)
 
     def frozen(self, controller, rho):
-        # the map from v = [r; y; G(y)] is LTI; dK(rho) on [r; y] is the incremental's
-        return controller.gains()
+        # dK(rho) on [dr; dy] (K itself is LTI from v = [r; y; G(y)]: RealizedInjection.gains)
+        return getattr(controller, "incremental", controller).matrices(rho)
 
     # code generation, JSON and reference modules where they are used (lpv.py says why)
+    def frozen_inputs(self, controller):
+        ys = tuple(getattr(controller, "incremental", controller).input_names)
+        return tuple(f"r_{y}" if len(ys) > 1 else "r" for y in ys) + ys
+
+    def frozen_plant(self, gp, controller, rho):
+        # li2x reads [r; y]: the measurement of injection.measurement, D22 = 0
+        P = dict(gp.at(rho))
+        P["C2"], P["D21"] = measurement(gp)
+        P["D22"] = np.zeros((P["C2"].shape[0], P["B2"].shape[1]))
+        return P
+
     def fmu_sources(self, controller, plant, fmi_version, model_source):
         from ..fmu.codegen import render_component
         from ..fmu.controller_sources import injection_context, zoh_kernel_files

@@ -62,7 +62,7 @@ class LpvClass(ControllerClass):
         return verification.lpv_checks(ver)
 
     def frozen(self, controller, rho):
-        return controller.state_space(rho)
+        return getattr(controller, "incremental", controller).matrices(rho)
 
     # the code generation, export and reference modules are imported where they are used: a
     # command that only synthesizes or reads a JSON does not load them

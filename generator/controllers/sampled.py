@@ -107,6 +107,10 @@ class SampledClass(ControllerClass):
         # the shift form x_k+ = A x_k + B e, u = C x_k + D e at rho (a discrete-time system)
         return getattr(controller, "incremental", controller).shift_matrices(rho)
 
+    def frozen_plant(self, gp, controller, rho):
+        # the lifted plant at the controller's step h (discrete time, with frozen)
+        return lifted_plant_at(gp, rho, self.step_size(controller))
+
     def step_size(self, controller):
         return float(getattr(controller, "incremental", controller).step_size)
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 from ..designs import DEFAULT_DESIGN, DESIGNS, Design, class_for, class_of
-from ..errors import ModelError, SampledOptionError
+from ..errors import SampledOptionError, SynthesisError
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant
 from ..model.plant import Plant
@@ -36,6 +36,30 @@ def check_sampled(design: Design, step_size, overrides: dict) -> float:
     design's class must have a sampled variant (else its reason), the step must be given."""
     refuse_sampled(design)
     return class_for(design, sampled=True).check_design(None, design, None, step_size, overrides)
+
+
+def unsupported(plant: Plant, design: Design, *, sampled: bool = False) -> list[str]:
+    """Every reason the model's features rule out `design` with its class (sampled=True: the
+    `--sampled` class), each naming the model file's field (empty: supported). Checked before
+    any synthesis."""
+    cls = class_for(design, sampled)
+    reasons = []
+    for name, lim in plant.input_limits.items():
+        if cls.limits_refusal:
+            key = "max" if math.isfinite(lim.max) else "min"
+            reasons.append(f"{plant.source}: field 'inputs.{name}.{key}': design {design.name}: "
+                           f"{cls.limits_refusal}")
+    return reasons
+
+
+def check_supported(plant: Plant, designs: Sequence[str | Design], *, sampled: bool = False) -> None:
+    """SynthesisError with every reason of `unsupported` for `designs`, before anything runs."""
+    reasons = []
+    for d in designs:
+        design = d if isinstance(d, Design) else resolve_design(plant, d)[0]
+        reasons += [r for r in unsupported(plant, design, sampled=sampled) if r not in reasons]
+    if reasons:
+        raise SynthesisError("; ".join(reasons))
 
 
 def refuse_sampled(design: Design) -> None:
@@ -131,9 +155,7 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
     if sampled:
         refuse_sampled(design)
     cls = class_for(design, sampled)
-    if plant.input_limits and cls.limits_refusal:
-        raise ModelError(f"design {design.name}: {cls.limits_refusal}", source=plant.source,
-                         field=f"inputs.{next(iter(plant.input_limits))}")
+    check_supported(plant, [design], sampled=sampled)
     checked = cls.check_design(plant, design, declaration, step_size, overrides)
     return cls.design(plant, design, declaration, preset, overrides, checked=checked, check=check,
                       step_size=step_size, advice_steps=advice_steps, t0=t0)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import inspect
 import json
 
+import numpy as np
 import pytest
 
 from generator.controllers.base import ControllerClass
@@ -86,7 +87,7 @@ def test_objects_and_json_name_their_class(designs, design):
 
 
 def test_actuator_limits_refused_before_synthesis_where_unsupported(duffing, monkeypatch):
-    from generator.errors import ModelError
+    from generator.errors import SynthesisError
     from generator.model.loader import model_from_dict
     refusing = [d for d in ("li2x", "lti") if class_for(d).limits_refusal]
     if not refusing:
@@ -99,5 +100,22 @@ def test_actuator_limits_refused_before_synthesis_where_unsupported(duffing, mon
     data["designs"]["lti"] = data["designs"]["li2x"]
     plant = model_from_dict(data, source="limited.toml")
     for design in refusing:
-        with pytest.raises(ModelError, match=r"limited.toml: field 'inputs.u': design .*actuator limits"):
+        with pytest.raises(SynthesisError, match=r"limited.toml: field 'inputs.u.max': design .*actuator limits"):
             design_controller(plant, design)
+
+
+@pytest.mark.parametrize("design", ["l2", "li2", "li2x"])
+def test_the_frozen_loop_of_the_interface_is_bounded_by_gamma(designs, design):
+    """frozen_plant and frozen give the frozen closed loop the synthesis bounds: its
+    H-infinity norm <= gamma at every rho of a grid of P (frozen rho: every design's scope)."""
+    from generator.synthesis.hinf import closed_loop, hinf_norm
+    inc, realized, report = designs.get(design, check=False)
+    cls = class_of(realized)
+    assert len(cls.frozen_inputs(realized)) == cls.frozen(realized, inc.lower)[1].shape[1]
+    for rho in np.linspace(inc.lower, inc.upper, 7):
+        P = cls.frozen_plant(report.generalized_plant, realized, rho)
+        A, B, C, D = cls.frozen(realized, rho)
+        assert all(np.array_equal(a, b) for a, b in zip((A, B, C, D), cls.frozen(inc, rho)))
+        cl = closed_loop(P, A, B, C, D)
+        assert np.all(np.linalg.eigvals(cl[0]).real < 0)
+        assert hinf_norm(*cl, rtol=1e-9)[0] <= inc.gamma * (1 + 1e-3)
