@@ -125,11 +125,6 @@ class ControllerClass(ABC):
         kernel's common loop covers it)."""
         return None
 
-    def kernel_signatures(self) -> dict:
-        """ctypes signatures of the class's own kernel entry points, name -> (restype name,
-        argument type names); see experiment/reference_kernel.py."""
-        return {}
-
     # ---- reference simulations ----------------------------------------------------------
 
     @abstractmethod
@@ -146,10 +141,6 @@ class ControllerClass(ABC):
     @abstractmethod
     def from_json(self, data: dict, source: str) -> tuple:
         """(incremental, realized) exactly from the JSON; LpvFmuError naming `source`."""
-
-    def json_step_size(self, data: dict) -> float | None:
-        """The step a controller JSON's controller is bound to (None: any step)."""
-        return None
 
     def json_conditioning(self, data: dict) -> dict | None:
         """The conditioning of the JSON's realization (report/frozen.py), or None for the

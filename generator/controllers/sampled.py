@@ -133,9 +133,6 @@ class SampledClass(ControllerClass):
         from ..interop import controller_json
         return controller_json.sampled_from_json(data, source)
 
-    def json_step_size(self, data):
-        return float(data["step_size"])
-
     def json_conditioning(self, data):
         # constant X, Y (synthesis/sampled.py)
         d = data.get("decision")
