@@ -204,6 +204,8 @@ CLASS_SWITCHES = (
     r"(raw|data)\.get\([\"']sampled[\"']\)", r"isinstance\([^)]*(Injection|Sampled)",
     r"getattr\([^)]*[\"'](fit|channels)[\"']",
     r"\.get\([\"']form[\"']\)\s*[!=]=",
+    # a design's name stands for its class nowhere (designs.py: "nothing else compares names")
+    r"[!=]=\s*[\"'](l2|li2|li2x|lti)[\"']",
 )
 #: where the class is decided: the registry and the classes' own modules
 CLASS_ROOMS = {"generator.designs"} | {m for m in _ALL if m.startswith("generator.controllers.")}
@@ -228,7 +230,8 @@ def test_the_switch_checker_sees_every_spelling():
             'if hasattr(lib, "ref_inj_sampled_data"):', 'if raw.get("sampled"):',
             'a = None if data.get("sampled") else 1', 'if realized.kind != "lpv":',
             'if getattr(inc, "fit", None) is not None:',
-            'if (data.get("realization") or {}).get("form") == "injection":']
+            'if (data.get("realization") or {}).get("form") == "injection":',
+            'if design.name == "li2x":']
     assert all(class_switches(line) for line in seen)
     assert not class_switches('cls = class_of(controller)\nsampled = i.sampled\nkind = "gain"')
 
