@@ -119,3 +119,11 @@ def test_the_frozen_loop_of_the_interface_is_bounded_by_gamma(designs, design):
         cl = closed_loop(P, A, B, C, D)
         assert np.all(np.linalg.eigvals(cl[0]).real < 0)
         assert hinf_norm(*cl, rtol=1e-9)[0] <= inc.gamma * (1 + 1e-3)
+
+
+def test_the_builtin_duffing_does_not_declare_the_baseline(duffing):
+    """generate's default set (the registered designs the model declares) stays the paper's
+    two and li2x: a registered class adds no FMU to a model that does not declare it."""
+    from generator.designs import DESIGN_NAMES
+    assert "lti" in DESIGN_NAMES
+    assert tuple(d for d in DESIGN_NAMES if d in duffing.designs) == ("l2", "li2", "li2x")
