@@ -59,6 +59,10 @@ class ControllerClass(ABC):
         from them (None by default)."""
         return None
 
+    def design_fix(self, design) -> str:
+        """What to change in the model when `check_design` refuses it (`lpvfmu check`)."""
+        return ""
+
     # ---- synthesis, realization, verification --------------------------------------------
 
     @abstractmethod

@@ -11,20 +11,10 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import SynthesisError
-from ..lpv.genplant import generalized_plant
-from ..model.experiment import DEFAULT_STEP_SIZE
-from ..synthesis import verify as verification
-from ..synthesis.design import DesignReport, with_verification
-from ..synthesis.injection import (
-    RealizedInjection,
-    build_injection_controller,
-    injection_guarantee,
-    integrable_channels,
-    measurement,
-)
-from ..synthesis.lmi import SynthesisResult
-from ..synthesis.options import preset_options
+from ..synthesis.channels import integrable_channels
 from .base import ControllerClass
+
+# stage modules imported in the methods that need them (lpv.py says why)
 
 
 class InjectionClass(ControllerClass):
@@ -54,8 +44,19 @@ class InjectionClass(ControllerClass):
         # the integrability of the scheduled gains first: it is a property of the model file
         return integrable_channels(plant, design, declaration)
 
+    def design_fix(self, design):
+        return (f"schedule each variable of design '{design.name}' on one output or one "
+                f"combination c'y of the outputs (a map such as \"cos(y)\"), or use li2 "
+                f"(the same embedding, any map; docs/li2x.md)")
+
     def design(self, plant, design, declaration, preset, overrides, *, checked, check, step_size,
                advice_steps, t0):
+        from ..lpv.genplant import generalized_plant
+        from ..model.experiment import DEFAULT_STEP_SIZE
+        from ..synthesis.design import DesignReport, with_verification
+        from ..synthesis.injection import build_injection_controller
+        from ..synthesis.lmi import SynthesisResult
+        from ..synthesis.options import preset_options
         options = preset_options(preset, **overrides)
         gp = generalized_plant(plant, design, declaration)
         try:
@@ -80,16 +81,20 @@ class InjectionClass(ControllerClass):
         return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
 
     def guarantee(self, design, options, n_rho, checked=None):
+        from ..synthesis.injection import injection_guarantee
         return injection_guarantee(design)
 
     def realize(self, incremental):
+        from ..synthesis.injection import RealizedInjection
         return RealizedInjection(incremental)
 
     def verify(self, gp, realized, step_size, advice_steps=None):
-        return verification.verify_injection(gp, realized, step_size, advice_steps)
+        from ..synthesis.verify import verify_injection
+        return verify_injection(gp, realized, step_size, advice_steps)
 
     def checks(self, ver):
-        return verification.injection_checks(ver)
+        from ..synthesis.verify import injection_checks
+        return injection_checks(ver)
 
     def frozen(self, controller, rho):
         # dK(rho) on [dr; dy] (K itself is LTI from v = [r; y; G(y)]: RealizedInjection.gains)
@@ -102,6 +107,7 @@ class InjectionClass(ControllerClass):
 
     def frozen_plant(self, gp, controller, rho):
         # li2x reads [r; y]: the measurement of injection.measurement, D22 = 0
+        from ..synthesis.injection import measurement
         P = dict(gp.at(rho))
         P["C2"], P["D21"] = measurement(gp)
         P["D22"] = np.zeros((P["C2"].shape[0], P["B2"].shape[1]))
@@ -141,6 +147,7 @@ class InjectionClass(ControllerClass):
 
     def json_measurement(self, gp):
         # li2x reads [r; y]: its JSON stores the plant with that measurement
+        from ..synthesis.injection import measurement
         return measurement(gp)
 
     def verdict_by_kind(self):

@@ -8,15 +8,13 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+import numpy as np
+
 from ..errors import SynthesisError
-from ..lpv.genplant import generalized_plant
-from ..model.experiment import DEFAULT_STEP_SIZE
-from ..synthesis import verify as verification
-from ..synthesis.design import DesignReport, limits_text, with_verification
-from ..synthesis.lmi import build_controller, synthesize
-from ..synthesis.options import preset_options
-from ..synthesis.realization import realize
 from .base import ControllerClass
+
+# The stage modules a method needs are imported in it: asking the registry for a class (a plant
+# check, a JSON reader) loads neither the LMI stack nor code generation nor the references.
 
 
 class LpvClass(ControllerClass):
@@ -27,6 +25,12 @@ class LpvClass(ControllerClass):
 
     def design(self, plant, design, declaration, preset, overrides, *, checked, check, step_size,
                advice_steps, t0):
+        from ..lpv.embedding import control_offset
+        from ..lpv.genplant import generalized_plant
+        from ..model.experiment import DEFAULT_STEP_SIZE
+        from ..synthesis.design import DesignReport, limits_text, with_verification
+        from ..synthesis.lmi import build_controller, synthesize
+        from ..synthesis.options import preset_options
         options = preset_options(preset, **overrides)
         gp = generalized_plant(plant, design, declaration)
         try:
@@ -36,6 +40,9 @@ class LpvClass(ControllerClass):
         inc = build_controller(gp, result, preset=preset,
                                input_names=[o.name for o in plant.outputs],
                                output_names=[v.name for v in plant.inputs])
+        offset = control_offset(plant, design)          # u* of an operating point (l2)
+        if np.any(offset):
+            inc = replace(inc, u_offset=tuple(float(v) for v in offset))
         guarantee = self.guarantee(design, options, gp.n_rho)
         if plant.input_limits:
             guarantee = guarantee.with_saturation(limits_text(plant))
@@ -53,19 +60,20 @@ class LpvClass(ControllerClass):
         return options.guarantee(design, n_rho)
 
     def realize(self, incremental):
+        from ..synthesis.realization import realize
         return realize(incremental)
 
     def verify(self, gp, realized, step_size, advice_steps=None):
-        return verification.verify_lpv(gp, realized, step_size, advice_steps)
+        from ..synthesis.verify import verify_lpv
+        return verify_lpv(gp, realized, step_size, advice_steps)
 
     def checks(self, ver):
-        return verification.lpv_checks(ver)
+        from ..synthesis.verify import lpv_checks
+        return lpv_checks(ver)
 
     def frozen(self, controller, rho):
         return getattr(controller, "incremental", controller).matrices(rho)
 
-    # the code generation, export and reference modules are imported where they are used: a
-    # command that only synthesizes or reads a JSON does not load them
     def fmu_sources(self, controller, plant, fmi_version, model_source):
         from ..fmu.codegen import render_component
         from ..fmu.controller_sources import controller_context, zoh_kernel_files

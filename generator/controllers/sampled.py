@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from ..errors import CampaignError, SampledOptionError, SynthesisError
+from ..lpv.embedding import control_offset
 from ..lpv.genplant import generalized_plant
 from ..synthesis.design import DesignReport, limits_text
 from ..synthesis.lmi import SynthesisResult
@@ -41,6 +42,11 @@ class SampledClass(ControllerClass):
 
     def check_design(self, plant, design, declaration, step_size, overrides):
         """The step h of a `--sampled` synthesis, or SampledOptionError naming the option."""
+        if plant is not None and np.any(control_offset(plant, design)):
+            raise SampledOptionError("sampled", f"{plant.source}: field 'model.operating_point': "
+                                     f"the sampled-data controller has no output offset u* yet: "
+                                     f"synthesize '{design.name}' about the operating point "
+                                     f"without --sampled")
         if step_size is None:
             raise SampledOptionError("step_size", "--sampled needs the FMU's step size: the model "
                                      "has no [experiment] step_size and none was given")
