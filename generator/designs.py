@@ -129,3 +129,11 @@ def class_of_json(data: dict) -> ControllerClass:
     if data.get("sampled"):
         return controller_class("sampled")
     return controller_class(getattr(DESIGNS.get(str(data.get("design"))), "structure", "lpv"))
+
+
+def input_scheduling_refusal(design: Design) -> str | None:
+    """Why the controller of `design` cannot compute a scheduling map of its own control inputs
+    u without an algebraic loop (None: it can): its class's rule
+    (ControllerClass.input_scheduling_refusal). The loader applies it to every declared map
+    before any synthesis (docs/guarantees.md)."""
+    return class_for(design).input_scheduling_refusal(design)

@@ -59,6 +59,11 @@ class ControllerClass(ABC):
         from them (None by default)."""
         return None
 
+    def input_scheduling_refusal(self, design) -> str | None:
+        """Why the controller of `design` cannot form a scheduling map of its own control
+        inputs u without an algebraic loop (None: it can)."""
+        return None
+
     def design_fix(self, design) -> str:
         """What to change in the model when `check_design` refuses it (`lpvfmu check`)."""
         return ""

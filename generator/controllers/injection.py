@@ -44,6 +44,13 @@ class InjectionClass(ControllerClass):
         # the integrability of the scheduled gains first: it is a property of the model file
         return integrable_channels(plant, design, declaration)
 
+    def input_scheduling_refusal(self, design):
+        # li2x: u = C_k x + D_r r + Phi_D(y), Phi_D the antiderivative of the scheduled gain on
+        # c'y; a gain scheduled on u has no such antiderivative (docs/li2x.md)
+        return (f"design '{design.name}' schedules only its gains on y and integrates them "
+                f"(u = C_k x + D_r r + Phi_D(y)); a map of u has no antiderivative in y, so "
+                f"its controller would not be the exact realization: schedule on outputs only")
+
     def design_fix(self, design):
         return (f"schedule each variable of design '{design.name}' on one output or one "
                 f"combination c'y of the outputs (a map such as \"cos(y)\"), or use li2 "

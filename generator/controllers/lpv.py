@@ -59,6 +59,15 @@ class LpvClass(ControllerClass):
     def guarantee(self, design, options, n_rho, checked=None):
         return options.guarantee(design, n_rho)
 
+    def input_scheduling_refusal(self, design):
+        if design.primal_realization:
+            # li2: u = x^_k + D_k e with D_k constant; rho enters A_k, C_k only, so the FMU forms
+            # u first and then rho(y, u) for the state's step
+            return None
+        return (f"design '{design.name}' outputs u = C_k(rho) x_k + D_k e, so a map of u would "
+                f"make u depend on itself through rho (an algebraic loop): schedule on outputs "
+                f"only, or use design 'li2'")
+
     def realize(self, incremental):
         from ..synthesis.realization import realize
         return realize(incremental)

@@ -159,6 +159,10 @@ class LtiClass(InjectionClass):
                     "carry it")
         return None
 
+    def input_scheduling_refusal(self, design):
+        return (f"design '{design.name}' is one LTI controller and runs in li2x's form, which "
+                f"forms rho from the outputs only: schedule on outputs only")
+
     def check_design(self, plant, design, declaration, step_size, overrides):
         return ()          # no scheduled gains: nothing of the model to integrate
 

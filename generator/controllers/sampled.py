@@ -64,6 +64,13 @@ class SampledClass(ControllerClass):
             raise SampledOptionError("points", "--sampled imposes the LMIs on a grid of P (the "
                                      "lifted plant is not affine in rho: the vertices do not "
                                      "cover P)")
+        on_inputs = [] if declaration is None else sorted(
+            {s.name for v in declaration.scheduling for s in v.map.free_symbols if s in plant.u})
+        if on_inputs:
+            # its difference-equation core schedules on y only; refused before the synthesis
+            raise SampledOptionError("sampled", f"{plant.source}: design {design.name}'s scheduling "
+                                     f"uses the control input {on_inputs[0]}: a --sampled "
+                                     f"controller schedules on measured outputs only")
         return float(step_size)
 
     def design(self, plant, design, declaration, preset, overrides, *, checked, check, step_size,

@@ -17,7 +17,9 @@ from pathlib import Path
 
 from .. import __version__
 from ..designs import class_of_json
+from ..errors import ReportError
 from ..files import atomic_output
+from ..lpv.embedding import automatic_scheduling
 from ..model.expressions import expression_to_text
 from ..model.plant import Plant
 from .figures import bode_figure, poles_figure, sensitivity_figure
@@ -96,9 +98,10 @@ def model_context(name: str, plant: Plant | str) -> dict:
         "weights": [{"name": f"{w}[{i}]", "tf": _tf_text(tf)}
                     for w in ("W1", "W2", "W3") for i, tf in enumerate(getattr(plant.wiring, w))],
         "wiring": plant.wiring.kind,
-        "scheduling": [{"design": d, "name": s.name, "map": expression_to_text(s.map),
-                        "lower": f"{s.lower:g}", "upper": f"{s.upper:g}"}
-                       for d, spec in plant.designs.items() for s in spec.scheduling],
+        "scheduling": [{"design": d + (" (auto)" if spec.auto else ""), "name": s.name,
+                        "map": expression_to_text(s.map), "lower": f"{s.lower:g}", "upper": f"{s.upper:g}"}
+                       for d, spec in plant.designs.items()
+                       for s in (automatic_scheduling(plant, d).variables if spec.auto else spec.scheduling)],
     }
 
 
@@ -393,8 +396,14 @@ def write_report(folder: str | Path) -> WrittenReport:
     >>> write_report("fmus").page                                  # doctest: +SKIP
     PosixPath('fmus/report.html')
     """
-    sources = read_sources(folder)
-    html, pngs = render_page(sources)
+    sources = read_sources(folder)           # every input checked (report/validate.py)
+    try:
+        html, pngs = render_page(sources)
+    except (ArithmeticError, LookupError, TypeError, ValueError) as exc:
+        # a combination of values the checks do not cover (shapes that do not fit): still
+        # one line, nothing written, the old page kept
+        raise ReportError(f"{sources.folder}: the files' content does not make a page "
+                          f"({type(exc).__name__}: {exc}); regenerate the folder") from None
     written = []
     for name, png in pngs:
         path = sources.folder / DESIGN_FOLDER / name

@@ -20,7 +20,10 @@ def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]
     design = analysis.design
     cls = class_for(design)
     try:
-        cls.check_design(plant, design, plant.designs[design.name], None, {})
+        spec = plant.designs[design.name]
+        if spec.auto and analysis.auto is not None:    # the tool's choice is what is synthesized
+            spec = replace(spec, scheduling=analysis.auto.variables)
+        cls.check_design(plant, design, spec, None, {})
     except ModelError as exc:
         return (Reason(exc.detail.removeprefix(f"{design.name}: "), cls.design_fix(design),
                        exc.field or f"designs.{design.name}.scheduling"),)
