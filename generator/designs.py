@@ -46,20 +46,36 @@ class Design:
     #: variables of lmi.py), 'injection' (A_k, C_k constant, rho only in the gains on y:
     #: synthesis/injection.py) or 'lti' (one LTI controller for all of P)
     structure: str = "lpv"
+    #: the anti-windup law of an actuator limit whose model gives none (model/plant.py
+    #: ANTI_WINDUP): the best of examples/anti_windup.py --sweep for this class
+    #: (docs/model_reference.md, "Which law")
+    default_anti_windup: str = "none"
 
     def __str__(self) -> str:
         # a design reads as its name wherever it is printed (file names, messages, C comments)
         return self.name
 
+    @property
+    def legend(self) -> str:
+        """How figures and reports name the design: its name first (what the user types),
+        then the registry's label, e.g. 'li2x (Li2 controller, exact realization)'."""
+        return f"{self.name} ({self.label})"
+
 
 DESIGNS: dict[str, Design] = {d.name: d for d in (
     Design("l2", "L2 controller", embedding="primal", primal_realization=False,
            guarantee_kind="l2_gain", incremental=False,
-           color="#0072BD"),
+           # the sweep and the examples: the modal clamp settled in all eight cases (the six
+           # Duffing ones, where it overshoots more than none, and the disk example's two, where
+           # none does not settle with the 0.2 N m disturbance); back-calculation diverged in three
+           color="#0072BD", default_anti_windup="clamp"),
     Design("li2", "Li2 controller", embedding="incremental", primal_realization=True,
            # the paper's primal realization K: its Gateaux derivative is not dK, so gamma bounds
            # the velocity gain, not the incremental one (synthesis/guarantee.py)
-           guarantee_kind="velocity_gain", incremental=True, color="#D95319"),
+           guarantee_kind="velocity_gain", incremental=True, color="#D95319",
+           # the sweep: overshoots least in 5 of 6 Duffing cases and never spins the disk; clamp
+           # holds x^_k through the rise but not the fall it commands after (wrong-way swings)
+           default_anti_windup="back_calculation"),
     # scheduled output injection (synthesis/injection.py): A_k, C_k constant, rho only in the
     # gains on y, so the controller that runs has exactly dK as its Gateaux derivative and
     # gamma bounds the incremental L2 gain (paper Thm 1 without the gap of issue 16)

@@ -63,6 +63,22 @@ class InfeasibleError(SynthesisError):
     """The LMI problem is infeasible."""
 
 
+class LmiInfeasibleError(InfeasibleError):
+    """The solver's certificate that the LMIs have no solution for the options used (not a
+    property of the plant alone: another option may remove it, synthesis/remedies.py)."""
+
+
+class SolverTroubleError(SynthesisError):
+    """The LMI solver reached no solution (numerical trouble, iteration limit): the problem's
+    conditioning, not a proof of infeasibility. `diagnosis` is the message without its remedies,
+    `outcome` a few words of what the solver did (synthesis/remedies.py composes both)."""
+
+    def __init__(self, message: str, diagnosis: str = "", outcome: str = ""):
+        super().__init__(message)
+        self.diagnosis = diagnosis or message
+        self.outcome = outcome or message
+
+
 class BuildError(LpvFmuError):
     """C compilation or FMU packaging failed."""
 
@@ -99,6 +115,28 @@ class CampaignError(LpvFmuError):
 
 class LibraryFormatError(BuildError):
     """The bytes are not a 64-bit little-endian ELF, PE or Mach-O shared library."""
+
+
+class MissingDependencyError(LpvFmuError):
+    """A third-party package the command needs is not installed (an environment problem, so one
+    line naming the package and its install command, not a traceback)."""
+
+    #: import name -> what pip installs it as, where they differ
+    PIP_NAMES = {"dask": "dask[distributed]", "distributed": "dask[distributed]",
+                 "yaml": "PyYAML", "PIL": "pillow"}
+
+    @classmethod
+    def of(cls, exc: ModuleNotFoundError) -> MissingDependencyError | None:
+        """The error for `exc`, or None where the missing module is one of lpvfmu's own (a
+        bug, which keeps its traceback) or has no name."""
+        package = (exc.name or "").split(".")[0]
+        if not package or package == __name__.split(".")[0]:
+            return None
+        pip = cls.PIP_NAMES.get(package, package)
+        pip = f'"{pip}"' if "[" in pip else pip       # brackets would be a shell's glob
+        return cls(f"the Python package '{package}' is not installed (this command needs it): "
+                   f"install it with `python -m pip install {pip}` (or all of lpvfmu's "
+                   f"dependencies: `python -m pip install -e .` in its source folder)")
 
 
 class TerminateRequested(Exception):

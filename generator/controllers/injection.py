@@ -28,8 +28,10 @@ class InjectionClass(ControllerClass):
         "breaks (docs/li2x.md); use --design li2 --sampled")
     # the alternating LMIs take several LPV solves: started first when designs run in parallel
     synthesis_cost = 2
-    # its FMU core has no saturation, anti-windup or unsaturated outputs yet
-    limits_refusal = "actuator limits are implemented for the l2 and li2 controllers, not yet for this class"
+    limits_refusal = ("actuator limits are implemented for the l2 and li2 controllers, not for "
+                      "{design} (its exact realization keeps the plant's nonlinearity in the "
+                      "controller; no anti-windup law keeps that exact while u is held at a "
+                      "limit); fix: --design li2, or remove the limits of [inputs.{input}]")
     # A_k, C_k come from the alternating LMIs' own variables, no change of variables
     divides_by_i_minus_yx = False
 

@@ -29,30 +29,44 @@ class LpvClass(ControllerClass):
         from ..lpv.genplant import generalized_plant
         from ..model.experiment import DEFAULT_STEP_SIZE
         from ..synthesis.design import DesignReport, limits_text, with_verification
-        from ..synthesis.lmi import build_controller, synthesize
+        from ..synthesis.lmi import build_controller
         from ..synthesis.options import preset_options
+        from ..synthesis.remedies import synthesize_with_remedies
         options = preset_options(preset, **overrides)
         gp = generalized_plant(plant, design, declaration)
+        h = DEFAULT_STEP_SIZE if step_size is None else step_size
+        timing = {}
+
+        def finish(result):
+            """The realized and (check=True) verified controller of a synthesis result; a
+            remedy's result is refused when its verification fails."""
+            inc = build_controller(gp, result, preset=preset,
+                                   input_names=[o.name for o in plant.outputs],
+                                   output_names=[v.name for v in plant.inputs])
+            offset = control_offset(plant, design)          # u* of an operating point (l2)
+            if np.any(offset):
+                inc = replace(inc, u_offset=tuple(float(v) for v in offset))
+            guarantee = self.guarantee(design, result.options, gp.n_rho)
+            if plant.input_limits:
+                guarantee = guarantee.with_saturation(limits_text(plant, design))
+            inc = replace(inc, guarantee=guarantee)
+            realized = self.realize(inc)
+            timing["t1"] = time.perf_counter()
+            ver = self.verify(gp, realized, h, advice_steps=advice_steps) if check else None
+            if ver is not None:
+                inc, realized = with_verification(inc, ver)
+            failed = [] if ver is None else [c.name for c in ver.checks() if c.state == "fail"]
+            return (inc, realized, ver), (f"its verification failed ({'; '.join(failed)})"
+                                          if failed else None)
+
         try:
-            result = synthesize(gp, options)
+            # remedies run only after a failure: a synthesis that succeeds is the one asked for
+            result, (inc, realized, ver), _ = synthesize_with_remedies(
+                gp, options, fixed=frozenset(k for k, v in overrides.items() if v is not None),
+                accept=finish)
         except SynthesisError as exc:
             raise type(exc)(f"{plant.source}: {exc}") from None
-        inc = build_controller(gp, result, preset=preset,
-                               input_names=[o.name for o in plant.outputs],
-                               output_names=[v.name for v in plant.inputs])
-        offset = control_offset(plant, design)          # u* of an operating point (l2)
-        if np.any(offset):
-            inc = replace(inc, u_offset=tuple(float(v) for v in offset))
-        guarantee = self.guarantee(design, options, gp.n_rho)
-        if plant.input_limits:
-            guarantee = guarantee.with_saturation(limits_text(plant))
-        inc = replace(inc, guarantee=guarantee)
-        realized = self.realize(inc)
-        t1 = time.perf_counter()
-        ver = self.verify(gp, realized, DEFAULT_STEP_SIZE if step_size is None else step_size,
-                          advice_steps=advice_steps) if check else None
-        if ver is not None:
-            inc, realized = with_verification(inc, ver)
+        t1 = timing["t1"]
         t2 = time.perf_counter()
         return inc, realized, DesignReport(design, preset, gp, result, ver, t1 - t0, t2 - t1)
 

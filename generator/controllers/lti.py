@@ -152,6 +152,10 @@ class LtiClass(InjectionClass):
     sampled_refusal = ("the LTI baseline is synthesized for the continuous-time loop only (its "
                        "lifted plant is not affine in rho); use --design li2 --sampled")
 
+    limits_refusal = ("actuator limits are implemented for the l2 and li2 controllers, not for "
+                      "{design} (it runs in li2x's form, whose FMU core has no anti-windup); "
+                      "fix: --design li2, or remove the limits of [inputs.{input}]")
+
     def export_refusal(self, kind):
         if kind in ("c", "mat"):
             return ("the LTI baseline runs in li2x's form, which this export does not support "
@@ -177,7 +181,7 @@ class LtiClass(InjectionClass):
         sched = gp.lpv.scheduling
         guarantee = self.guarantee(design, options, gp.n_rho)
         if plant.input_limits:
-            guarantee = guarantee.with_saturation(limits_text(plant))
+            guarantee = guarantee.with_saturation(limits_text(plant, design))
         inc = InjectionController(
             design=design, preset=preset, gamma=result.gamma, guarantee=guarantee,
             options={"lyapunov": "constant", "rate_bound": 0.0, "points": "vertices",

@@ -35,6 +35,8 @@ class SampledClass(ControllerClass):
 
     name = "sampled"
     continuous = False
+    limits_refusal = ("actuator limits are not implemented for a --sampled controller; fix: leave "
+                      "out --sampled, or remove the limits of [inputs.{input}]")
 
     def export_refusal(self, kind):
         return {"c": _NOT_EXPORTED.format(what="C"),
@@ -82,7 +84,7 @@ class SampledClass(ControllerClass):
         options.validate(gp.n_rho)
         guarantee = self.guarantee(design, options, gp.n_rho, h)
         if plant.input_limits:
-            guarantee = guarantee.with_saturation(limits_text(plant))
+            guarantee = guarantee.with_saturation(limits_text(plant, design))
         try:
             inc, realized = build_sampled_controller(
                 gp, options, h, preset=preset, input_names=[o.name for o in plant.outputs],

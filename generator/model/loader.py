@@ -51,6 +51,7 @@ from .plant import (
     Variable,
     Wiring,
 )
+from .weights import SPEC_KEYS, bandwidth_weights, makeweight, spec_problem
 
 BUILTIN_MODEL_NAME = "duffing"
 
@@ -91,7 +92,7 @@ _DISTURBANCE_KEYS = ("adds_to", "start", "unit", "description")
 _OUTPUT_KEYS = ("expression", "tracked", "unit", "description", "range")
 
 
-_GENPLANT_KEYS = ("wiring", "W1", "W2", "W3")
+_GENPLANT_KEYS = ("wiring", "bandwidth", "W1", "W2", "W3")
 
 
 _WEIGHT_KEYS = ("num", "den")
@@ -103,7 +104,7 @@ _DESIGN_KEYS = ("scheduling", "embedding")
 _SCHEDULING_KEYS = ("map", "range")
 
 
-_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases")
+_EXPERIMENT_KEYS = ("stop_time", "step_size", "reference", "disturbance", "cases", "max_excursion")
 
 
 _CASE_KEYS = ("reference", "disturbance")
@@ -469,7 +470,7 @@ class _Loader:
             rate = self.number(entry["rate_max"], f"{field}.rate_max")
             if rate <= 0:
                 raise self.error(f"{field}.rate_max", f"must be positive, got {rate:g}")
-        law = "clamp"
+        law = None      # the controller class's default (designs.Design.default_anti_windup)
         if "anti_windup" in entry:
             law = self.text(entry["anti_windup"], f"{field}.anti_windup")
             if law not in ANTI_WINDUP:
@@ -477,8 +478,9 @@ class _Loader:
                                                          f"{', '.join(repr(a) for a in ANTI_WINDUP)})")
         tracking = DEFAULT_TRACKING_TIME
         if "tracking_time" in entry:
-            if law != "back_calculation":
-                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\"")
+            if law not in ("back_calculation", None):
+                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\" "
+                                                           "(or the default law, where it is back_calculation)")
             tracking = self.number(entry["tracking_time"], f"{field}.tracking_time")
             if tracking <= 0:
                 raise self.error(f"{field}.tracking_time", f"must be positive, got {tracking:g}")
@@ -533,12 +535,25 @@ class _Loader:
             raise self.error("generalized_plant.wiring",
                              f"unknown wiring '{kind}' (supported: {', '.join(WIRINGS)})")
         weights = {}
+        derived = {}
+        if "bandwidth" in table:
+            # W1 and W2 from a target closed-loop bandwidth (model/weights.py); a W1 or W2
+            # written beside it wins: the bandwidth only fills what is left out
+            bandwidth = self.number(table["bandwidth"], "generalized_plant.bandwidth")
+            if not (math.isfinite(bandwidth) and bandwidth > 0):
+                raise self.error("generalized_plant.bandwidth", f"the target closed-loop "
+                                 f"bandwidth must be a frequency > 0 (rad/s), got {bandwidth:g}")
+            derived = dict(zip(("W1", "W2"), bandwidth_weights(bandwidth)))
         for key, count, per in (("W1", counts["tracked"], "tracked output"),
                                 ("W2", counts["inputs"], "control input"),
                                 ("W3", counts["inputs"], "control input")):
             field = f"generalized_plant.{key}"
+            if key not in table and key in derived:
+                weights[key] = (derived[key],) * count
+                continue
             if key not in table and key != "W3":
-                raise self.error(field, "missing required field")
+                raise self.error(field, "missing required field (or give "
+                                        "generalized_plant.bandwidth to derive W1 and W2)")
             spec = table.get(key, 1.0)  # W3 defaults to 1: d_i is the physical disturbance
             if isinstance(spec, (list, tuple)):
                 if len(spec) != count:
@@ -555,6 +570,8 @@ class _Loader:
             num, den = [self.number(value, field)], [1.0]
         else:
             table = self.table(value, field)
+            if any(k in table for k in SPEC_KEYS):
+                return self.weight_spec(table, field)
             self.check_keys(table, _WEIGHT_KEYS, field)
             num, den = (self.coefficients(table.get(k), f"{field}.{k}") for k in _WEIGHT_KEYS)
         if den[0] == 0.0:
@@ -574,6 +591,29 @@ class _Loader:
                                                  f"the closed right half plane (weights must be "
                                                  f"stable)")
         return TransferFunction(tuple(num), tuple(den))
+
+    def weight_spec(self, table: Mapping, field: str) -> TransferFunction:
+        """A weight written as makeweight's specification (model/weights.py)."""
+        mixed = [k for k in _WEIGHT_KEYS if k in table]
+        if mixed:
+            raise self.error(f"{field}.{mixed[0]}", f"a weight is either num/den or a "
+                                                    f"specification ({', '.join(SPEC_KEYS[:3])}), "
+                                                    f"not both")
+        self.check_keys(table, SPEC_KEYS, field)
+        for key in SPEC_KEYS[:3]:
+            if key not in table:
+                raise self.error(f"{field}.{key}", f"missing required field (a weight by "
+                                                   f"specification gives {', '.join(SPEC_KEYS[:3])})")
+        dc, wc, hf = (self.number(table[k], f"{field}.{k}") for k in SPEC_KEYS[:3])
+        mag = self.number(table.get("crossover_gain", 1.0), f"{field}.crossover_gain")
+        order = table.get("order", 1)
+        if isinstance(order, bool) or not isinstance(order, numbers.Integral):
+            raise self.error(f"{field}.order", f"expected an integer, got {_describe(order)}")
+        problem = spec_problem(dc, wc, hf, mag, int(order))
+        if problem:
+            key = next((k for k in SPEC_KEYS if problem.startswith(k)), None)
+            raise self.error(f"{field}.{key}" if key else field, problem)
+        return makeweight(dc, wc, hf, mag, int(order))
 
     def coefficients(self, value, field: str) -> list[float]:
         if value is None:
@@ -722,9 +762,11 @@ class _Loader:
                                  "tracked output")
         disturbance = self.signals(table.get("disturbance", 0.0), "experiment.disturbance",
                                    disturbances, "disturbance input", default="disturbance" not in table)
+        excursion = (self.positive(table["max_excursion"], "experiment.max_excursion")
+                     if "max_excursion" in table else None)
         if "cases" not in table:
             return Experiment(stop_time, step_size,
-                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),))
+                              (ExperimentCase(NOMINAL_CASE, reference, disturbance),), excursion)
         cases_table = self.table(table["cases"], "experiment.cases")
         if not cases_table:
             raise self.error("experiment.cases", "at least one case is required (or leave out "
@@ -750,7 +792,7 @@ class _Loader:
             dist = (self.signals(entry["disturbance"], f"{field}.disturbance", disturbances,
                                  "disturbance input") if "disturbance" in entry else disturbance)
             cases.append(ExperimentCase(name, ref, dist))
-        return Experiment(stop_time, step_size, tuple(cases))
+        return Experiment(stop_time, step_size, tuple(cases), excursion)
 
     def bounded_parameter(self, table: Mapping, field: str) -> tuple[float, ParameterBounds | None]:
         """`{ value = 1.0, min = 0.5, max = 2.0, positive = true }`: the value and its range."""

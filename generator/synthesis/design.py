@@ -12,7 +12,7 @@ from ..designs import DEFAULT_DESIGN, DESIGNS, Design, class_for, class_of
 from ..errors import SampledOptionError, SynthesisError
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant
-from ..model.plant import Plant
+from ..model.plant import ANTI_WINDUP_MEANING, Plant
 from .lmi import SynthesisResult
 from .options import DEFAULT_PRESET
 from .realization import IncrementalController, RealizedController
@@ -39,16 +39,17 @@ def check_sampled(design: Design, step_size, overrides: dict) -> float:
 
 
 def unsupported(plant: Plant, design: Design, *, sampled: bool = False) -> list[str]:
-    """Every reason the model's features rule out `design` with its class (sampled=True: the
-    `--sampled` class), each naming the model file's field (empty: supported). Checked before
-    any synthesis."""
+    """Every reason the model's features and the options rule out `design` with its class
+    (sampled=True: the `--sampled` class), each naming the model file's field and the change
+    that fixes it (empty: supported). Checked before any synthesis: a refusal after the LMIs of
+    every design costs the user their time for nothing."""
     cls = class_for(design, sampled)
     reasons = []
     for name, lim in plant.input_limits.items():
         if cls.limits_refusal:
             key = "max" if math.isfinite(lim.max) else "min"
-            reasons.append(f"{plant.source}: field 'inputs.{name}.{key}': design {design.name}: "
-                           f"{cls.limits_refusal}")
+            reasons.append(f"{plant.source}: field 'inputs.{name}.{key}': "
+                           + cls.limits_refusal.format(design=design.name, input=name))
     return reasons
 
 
@@ -93,8 +94,9 @@ def with_verification(inc: IncrementalController, verification: Verification
     return inc, run(inc)
 
 
-def limits_text(plant: Plant) -> str:
-    """The model's actuator limits in words, e.g. 'u <= 8 N, anti-windup clamp'."""
+def limits_text(plant: Plant, design: Design) -> str:
+    """The model's actuator limits in words, with the law the controller of `design` applies
+    and what it does, e.g. 'u <= 8 N, anti-windup back_calculation (the class's default: ...)'."""
     parts = []
     for name, lim in plant.input_limits.items():
         unit = next((f" {v.unit}" for v in plant.inputs if v.name == name and v.unit), "")
@@ -103,7 +105,10 @@ def limits_text(plant: Plant) -> str:
                  f"{name} <= {lim.max:g}{unit}" if hi else f"{name} >= {lim.min:g}{unit}")
         if lim.rate_max:
             bound += f", |d{name}/dt| <= {lim.rate_max:g}"
-        parts.append(f"{bound}, anti-windup {lim.anti_windup}")
+        law = lim.law(design)
+        origin = "" if lim.anti_windup else f"the {design.name} default: "
+        tt = f", T_t = {lim.tracking_time:g} s" if law == "back_calculation" else ""
+        parts.append(f"{bound}, anti-windup {law} ({origin}{ANTI_WINDUP_MEANING[law]}{tt})")
     return "; ".join(parts)
 
 
@@ -136,7 +141,10 @@ def design_controller(plant: Plant, design: str | Design = DEFAULT_DESIGN, prese
         plant, discrete-time LMIs, the velocity form on the difference operator); l2 and li2.
     **overrides
         Fields of the preset's SynthesisOptions to replace (lyapunov, rate_bound, points,
-        grid_points, coupling); None leaves a field as the preset has it.
+        grid_points, coupling); None leaves a field as the preset has it. After a failed LMI
+        solve (designs l2, li2) the remedies of `synthesis.remedies` vary the fields not given
+        here, in a stated order, and a remedy counts only when its controller passes the
+        verification (with check=False: when its LMIs are solved).
 
     Returns
     -------
@@ -173,7 +181,8 @@ def _design_task(plant: Plant, design: str, preset: str, kwargs: dict):
 
 
 def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAULT_PRESET, *,
-                       workers: int | None = None, **kwargs) -> dict:
+                       workers: int | None = None, skip_unsupported: bool = False,
+                       **kwargs) -> dict:
     """`design_controller` for each of `designs`: {design: (inc, realized, report)} in the order
     given, the same objects and numbers as one call after the other.
 
@@ -182,12 +191,24 @@ def design_controllers(plant: Plant, designs: Sequence[str], preset: str = DEFAU
     parent's), the costlier
     class first (li2x's alternating LMIs): on the 2-core machine the three designs of the
     built-in Duffing take the time of li2x alone plus a little. A design's error is raised here
-    as it was raised in the worker; its warnings are issued here, in the order of the designs."""
+    as it was raised in the worker; its warnings are issued here, in the order of the designs.
+    A design the model's features rule out (`unsupported`) is refused before any synthesis,
+    with every reason; with `skip_unsupported` it is left out instead, with a warning."""
     import warnings
 
     from ..cores import WorkerPool, idle_cores
 
     designs = list(designs)
+    if skip_unsupported:        # "every design the model declares": those that can run it
+        kept = []
+        for d in designs:
+            reasons = unsupported(plant, resolve_design(plant, d)[0], sampled=bool(kwargs.get("sampled")))
+            if reasons:
+                warnings.warn(f"design {d} skipped: {'; '.join(reasons)}", stacklevel=2)
+            else:
+                kept.append(d)
+        designs = kept or designs       # none left: refused below, with every reason
+    check_supported(plant, designs, sampled=bool(kwargs.get("sampled")))   # every reason, at once
     workers = min(len(designs), idle_cores()) if workers is None else min(workers, len(designs))
     if workers <= 1:
         return {d: design_controller(plant, d, preset, **kwargs) for d in designs}

@@ -125,6 +125,15 @@ MODEL_CASES = [
      r"field 'generalized_plant\.W3': wrong number of weights"),
     ("toml-unstable-weight", edit("den = [1.0, 2.506e-4]", "den = [1.0, -2.506e-4]"),
      r"field 'generalized_plant\.W1\.den': the weight has a pole"),
+    ("toml-weight-spec-order", edit("W1 = { num = [0.5012, 2.506], den = [1.0, 2.506e-4] }",
+                                    "W1 = { dc_gain = 1e4, crossover = 2.9, hf_gain = 2.0 }"),
+     r"field 'generalized_plant\.W1': the gains must be strictly ordered"),
+    ("toml-weight-spec-and-num", edit("W1 = { num = [0.5012, 2.506], den = [1.0, 2.506e-4] }",
+                                      "W1 = { dc_gain = 1e4, crossover = 2.9, hf_gain = 0.5, "
+                                      "num = [1.0] }"),
+     r"field 'generalized_plant\.W1\.num': a weight is either num/den or a specification"),
+    ("toml-bandwidth", edit("wiring = \"tracking\"", "wiring = \"tracking\"\nbandwidth = -3"),
+     r"field 'generalized_plant\.bandwidth': the target closed-loop bandwidth must be"),
     ("toml-embedding-key", edit("[designs.l2]", '[designs.l2.embedding]\n"A(1,0)" = "rho"\n\n[designs.l2]'),
      r"is not of the form M\[i,j\]"),
     ("toml-embedding-range", edit("[designs.l2]", '[designs.l2.embedding]\n"A[5,0]" = "rho"\n\n[designs.l2]'),
@@ -333,7 +342,7 @@ OPTION_CASES = [
     ("opt-generate-stop-1e9", ["generate", "--stop-time", "1e9"],
      r"--stop-time 1e\+09 / --step-size 0\.001: .* communication steps, more than the limit"),
     ("opt-generate-fmi", ["generate", "--fmi", "4"], r"argument --fmi: invalid choice: 4"),
-    ("opt-generate-design", ["generate", "--design", "all"], r"argument --design: invalid choice"),
+    ("opt-generate-design", ["generate", "--design", "every"], r"argument --design: invalid choice"),
     ("opt-simulate-no-plant", ["simulate", "--controller", "c.fmu", "--out", "o"],
      r"the following arguments are required: --plant"),
     ("opt-simulate-no-out", ["simulate", "--plant", "p.fmu", "--controller", "c.fmu"],
@@ -389,7 +398,8 @@ def pendulum_set(designs, tmp_path_factory):
 def _sim(built, out, *extra, plant=None, controller=None):
     return ["simulate", "--plant", plant or built.plant_fmu,
             "--controller", controller or built.controller_fmus["li2"],
-            "--stop-time", "0.3", "--no-progress", "--out", out, *extra]
+            "--reference", "step:0:0.3:5", "--stop-time", "0.3", "--no-progress", "--out", out,
+            *extra]
 
 
 def test_fmu_swapped_plant_and_controller(capsys, tmp_path, pendulum_set):
