@@ -100,7 +100,7 @@ def test_actuator_limits_refused_before_synthesis_where_unsupported(duffing, mon
     data["designs"]["lti"] = data["designs"]["li2x"]
     plant = model_from_dict(data, source="limited.toml")
     for design in refusing:
-        with pytest.raises(SynthesisError, match=r"limited.toml: field 'inputs.u.max': design .*actuator limits"):
+        with pytest.raises(SynthesisError, match=rf"limited.toml: field 'inputs.u.max': actuator limits .* not for {design}"):
             design_controller(plant, design)
 
 
