@@ -20,24 +20,29 @@ import numpy as np
 import scipy  # scipy.integrate: loaded by scipy on first use, not by importing this module
 import sympy as sp
 
+from ..designs import class_of
 from ..errors import BuildError, SimulationError
 from ..model.plant import Plant
 from ..sim.plan import DEFAULT_MODE, EXCHANGE_MODES
 from ..sim.signals import time_grid
 from . import reference as ref
-from .reference_kernel import _load_library, _ptr, kernel_source
+from .reference_kernel import _DOUBLE_P, _load_library, _ptr, kernel_source
 
 
 class _Plant:
     """f, its Jacobians, h2, dh2/dx and psi: from the compiled kernel, else lambdified."""
 
     def __init__(self, plant: Plant, controller, engine: str):
+        # the kernel's li2x loop too when this module simulates the controller's class
+        injection = sampled_data_reference in class_of(controller).references(controller)
         self.fn = ref._LoopFunctions(plant, controller)
         self.nx, self.nu, self.ny = self.fn.nx, self.fn.nu, self.fn.ny
         self.lib, self.engine = None, "python"
         if engine != "python":
             try:
                 self.lib = _load_library(kernel_source(plant, controller))
+                if injection:
+                    bind_injection(self.lib)
                 self.engine = "compiled"
             except BuildError as exc:
                 if engine == "compiled":
@@ -55,7 +60,7 @@ class _Plant:
         # reference_sampled.py uses the plant's functions alone
         self.nc = controller.n_states
         self.mats = None
-        if getattr(controller, "kind", None) != "injection":
+        if not injection:
             return
         self.mats = [np.ascontiguousarray(M, dtype=float) for M in controller.gains()]
         self.Bd = np.zeros((self.nu, max(self.fn.nd, 1)))
@@ -289,8 +294,20 @@ def _compiled_sampled_data(plant, controller, pl: _Plant, grid, r_all, d_all, x,
 
 
 def references_for(controller):
-    """(sampled_data_reference, continuous_reference) of the controller's class (a `--sampled`
-    controller's: reference_sampled.py, runs.py picks it)."""
-    if getattr(controller, "kind", None) == "injection":
-        return sampled_data_reference, continuous_reference
-    return ref.sampled_data_reference, ref.continuous_reference
+    """(sampled_data_reference, continuous_reference or None) of the controller's class
+    (controllers/: each class names its own)."""
+    return class_of(controller).references(controller)
+
+
+def bind_injection(lib) -> None:
+    """The ctypes signatures of the li2x entry points of a kernel built with its injection
+    part (reference_kernel.kernel_source)."""
+    vp, dp, i, l = ctypes.c_void_p, _DOUBLE_P, ctypes.c_int, ctypes.c_long
+    ip = ctypes.POINTER(ctypes.c_int)
+    inj = [i, dp, dp, dp, dp, dp, vp, vp, vp, vp]
+    sigs = {"ref_inj_sampled_data": (l, [l, dp, dp, dp, i, ctypes.c_double, ctypes.c_double,
+                                         dp, i, dp, dp, ip, dp, dp, dp, dp, dp, dp, dp, ip]),
+            "ref_inj_rhs": (i, inj), "ref_inj_jac": (i, inj)}
+    for name, (res, args) in sigs.items():
+        fun = getattr(lib, name)
+        fun.restype, fun.argtypes = res, args

@@ -17,6 +17,7 @@ import re
 from pathlib import Path
 from typing import Mapping
 
+from ..designs import class_of
 from ..errors import ExportError, ExportOptionError, LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
@@ -140,12 +141,9 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
         raise ExportError(f"{json_path}: not found; the C export reads the controller JSON written by "
                           f"'lpvfmu generate' or 'lpvfmu synthesize' (--fmus names their folder)")
     _, realized = load_controller_json(json_path)
-    if getattr(realized.incremental.design, "structure", "") == "injection":
-        raise ExportError(f"{json_path}: the C export covers the l2 and li2 designs; "
-                          f"'{realized.incremental.design.name}' is not exported yet")
-    if getattr(realized, "kind", None) == "sampled":
-        raise ExportError(f"{json_path}: a --sampled controller (a difference equation at its "
-                          f"step h) is not exported to C yet; its FMU and JSON carry it")
+    reason = class_of(realized).export_refusal("c")
+    if reason:
+        raise ExportError(f"{json_path}: {reason}")
     limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
     if realized.incremental.design.name != design:
         raise ExportError(f"{json_path}: holds the design '{realized.incremental.design.name}', not '{design}'")
@@ -157,8 +155,9 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
     if source:
         source = Path(str(source)).name       # no path of the build machine in the sources
     h = step_size if step_size is not None else default_step_size(fmus_dir, model, design)
-    files = c_library_files(realized, model=model, step_size=h, source=source, json_name=json_path.name,
-                            limits=limits, measured_only=measured_only)
+    files = class_of(realized).c_library(realized, model=model, step_size=h, source=source,
+                                         json_name=json_path.name, limits=limits,
+                                         measured_only=measured_only)
     with staged_folder(out_dir) as staging:
         for name, text in files.items():
             (staging / name).write_text(text)

@@ -58,6 +58,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 import sympy as sp
@@ -438,6 +439,8 @@ class SampledController:
     velocity: bool
     synthesis: SampledSynthesis
     solver: dict = field(default_factory=dict)
+    #: its controller class (designs.CONTROLLER_CLASSES)
+    kind: ClassVar[str] = "sampled"
 
     @property
     def n_rho(self) -> int:
