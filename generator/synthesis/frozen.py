@@ -20,11 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..designs import class_of
 from ..errors import OptionError
 from ..lpv.genplant import GeneralizedPlant
 from .hinf import closed_loop
-from .injection import measurement
-from .sampled import lifted_plant_at
 
 #: how far outside [lower, upper] a rho may be (relative to the width) and still count as inside
 _RANGE_TOL = 1e-12
@@ -108,45 +107,24 @@ def checked_rho(controller, rho) -> np.ndarray:
     return np.clip(vec, lower, upper)
 
 
-def _controller_inputs(controller) -> tuple[str, ...]:
-    inc = controller.incremental
-    ys = tuple(inc.input_names)
-    if getattr(controller, "kind", None) == "injection":      # li2x reads [r; y]
-        refs = tuple(f"r_{y}" if len(ys) > 1 else "r" for y in ys)
-        return refs + ys
-    return tuple(f"e_{y}" if len(ys) > 1 else "e" for y in ys)
-
-
 def frozen_controller(controller, rho) -> FrozenSystem:
     """The controller's dK at the frozen `rho` (module docstring), inputs e = r - y (li2x:
-    [r; y]), outputs the control inputs."""
+    [r; y]), outputs the control inputs: the controller's class (`designs.class_of`) says how."""
     rho = checked_rho(controller, rho)
+    cls = class_of(controller)
+    A, B, C, D = cls.frozen(controller, rho)
     inc = controller.incremental
-    kind = getattr(controller, "kind", None)
-    if kind == "sampled":
-        A, B, C, D = inc.shift_matrices(rho)
-        dt = float(inc.step_size)
-    else:
-        A, B, C, D = inc.matrices(rho)
-        dt = None
     return FrozenSystem(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float),
-                        np.asarray(D, float), dt, _controller_inputs(controller),
-                        tuple(inc.output_names), tuple(f"x_k[{i + 1}]" for i in range(A.shape[0])))
+                        np.asarray(D, float), cls.step_size(controller),
+                        tuple(cls.frozen_inputs(controller)), tuple(inc.output_names),
+                        tuple(f"x_k[{i + 1}]" for i in range(A.shape[0])))
 
 
 def frozen_generalized_plant(gp: GeneralizedPlant, controller, rho) -> dict[str, np.ndarray]:
     """The generalized plant at `rho` as the controller's closed loop uses it: A, B1, B2, C1,
-    C2, D11, D12, D21, D22, with C2, D21 of the measurement the controller reads (li2x: [r; y],
-    injection.measurement); for a `--sampled` controller the lifted plant at its step h."""
-    rho = checked_rho(controller, rho)
-    kind = getattr(controller, "kind", None)
-    if kind == "sampled":
-        return lifted_plant_at(gp, rho, float(controller.incremental.step_size))
-    P = dict(gp.at(rho))
-    if kind == "injection":
-        P["C2"], P["D21"] = measurement(gp)
-        P["D22"] = np.zeros((P["C2"].shape[0], P["B2"].shape[1]))
-    return P
+    C2, D11, D12, D21, D22, with C2, D21 of the measurement the controller reads (li2x: [r; y]);
+    for a `--sampled` controller the lifted plant at its step h (the class's `frozen_plant`)."""
+    return class_of(controller).frozen_plant(gp, controller, checked_rho(controller, rho))
 
 
 def generalized_plant_system(gp: GeneralizedPlant, controller, rho) -> FrozenSystem:

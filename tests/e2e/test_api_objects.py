@@ -238,7 +238,7 @@ def test_build_fmu_and_export_c_write_what_the_cli_writes(controllers, tmp_path)
 
 def test_export_c_of_a_design_it_does_not_cover_is_refused_with_the_reason(controllers, tmp_path):
     from generator.errors import ExportError
-    with pytest.raises(ExportError, match="covers the l2 and li2 designs"):
+    with pytest.raises(ExportError, match="scheduled output injection .* not supported by this export"):
         controllers["li2x"].export_c(tmp_path / "c")
     assert not (tmp_path / "c").exists()
 
