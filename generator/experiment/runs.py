@@ -350,8 +350,12 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
     engine : {'fmpy', 'c'}
         The co-simulation engine: the fmpy master (the reference) or the compiled one.
 
-    Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
-    fails mid-run (the partial trajectory and a report saying so are written).
+    Raises
+    ------
+    SimulationError
+        An LpvFmuError, for bad input.
+    IncompleteSimulation
+        When an FMU fails mid-run (the partial trajectory and a report saying so are written).
     """
     import json as _json
 
