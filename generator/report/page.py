@@ -78,6 +78,20 @@ def _source_text(source: str) -> str:
     return source if source.startswith("<") else Path(source).name
 
 
+def _limits_text(limits) -> str:
+    """An input's actuator limits as the page shows them ('none' for an unlimited input)."""
+    if limits is None:
+        return "none"
+    parts = []
+    if math.isfinite(limits.min) or math.isfinite(limits.max):
+        parts.append(f"{num(limits.min, 'g')} <= u <= {num(limits.max, 'g')}"
+                     .replace("n/a <= ", "").replace(" <= n/a", ""))
+    if limits.rate_max is not None:
+        parts.append(f"|du/dt| <= {limits.rate_max:g}")
+    parts.append(f"anti-windup {limits.anti_windup}")
+    return ", ".join(parts)
+
+
 def model_context(name: str, plant: Plant | str) -> dict:
     if isinstance(plant, str):
         return {"name": name, "missing": plant}
@@ -88,7 +102,7 @@ def model_context(name: str, plant: Plant | str) -> dict:
         "parameters": [{"name": k, "value": f"{v:g}"} for k, v in plant.parameters.items()],
         "states": [var(v) | {"equation": f"d{v.name}/dt = {expression_to_text(f)}"}
                    for v, f in zip(plant.states, plant.derivatives)],
-        "inputs": [var(v) for v in plant.inputs],
+        "inputs": [var(v) | {"limits": _limits_text(getattr(v, "limits", None))} for v in plant.inputs],
         "disturbances": [var(v) | {"adds_to": v.adds_to} for v in plant.disturbances],
         "outputs": [var(o) | {"equation": f"{o.name} = {expression_to_text(o.expression)}"}
                     for o in plant.outputs],
@@ -136,7 +150,8 @@ def _guarantee_record(data: dict) -> tuple[dict, dict | None]:
             {"field": "region", "value": g.region}, {"field": "time domain", "value": g.time_domain}]
     if g.lmi_points:
         rows.append({"field": "LMIs imposed", "value": g.lmi_points})
-    guarantee = {"text": g.text(with_sampled=False), "rows": rows, "kind": g.kind}
+    guarantee = {"text": g.text(with_sampled=False), "rows": rows, "kind": g.kind,
+                 "rate": g.rate_text(), "time_domain": g.time_domain}
     sd = g.sampled
     if sd is None:
         return guarantee, None
@@ -283,6 +298,43 @@ def experiment_context(sources: ReportSources, y_unit: str = "", u_unit: str = "
                              for k, v in (claim.get("verdicts") or {}).items()]}}
 
 
+# ---- the summary: the answer first ------------------------------------------------------------
+
+#: the metrics of a run the summary shows (the rest are on the experiment tab)
+SUMMARY_METRICS = ("overshoot [%]", "settling time [s]")
+
+
+def summary_context(designs: list[dict], experiment: dict | None, campaign: dict | None) -> dict:
+    """Per design: gamma, the guarantee (kind, rate scope, time domain, sampled-data norm and
+    step advice), the verification verdict and the experiment's verdicts with key metrics; then
+    the paper's claim and the campaign's verdict. Built from the contexts of the other tabs, so
+    the summary cannot disagree with them."""
+    runs = [r for c in (experiment or {}).get("cases", []) for r in c["runs"]]
+    rows = []
+    for d in designs:
+        mine = [r for r in runs if r["design"] == d["name"]]
+        sd = d["sampled_data"]
+        rows.append({
+            "id": d["id"], "name": d["name"], "model": d["model"], "gamma": d["gamma"],
+            "kind": d["guarantee"].get("kind", ""), "rate": d["guarantee"].get("rate", ""),
+            "time_domain": d["guarantee"].get("time_domain", ""),
+            "sampled": sd["text"] if sd else "", "advice": sd["advice"] if sd else "",
+            "verified": {True: "pass", False: "FAIL"}.get(d["verification"]["passed"], "n/a"),
+            "points": d["verification"]["points"],
+            "runs": [{"name": r["name"], "checks": r["checks_state"],
+                      "verdicts": [{"name": k, "value": v} for k, v in r["verdicts"].items()],
+                      "metrics": [{"name": k, "value": r["metrics"][k]}
+                                  for k in r["metrics"] if k in SUMMARY_METRICS
+                                  or k.startswith("max |e| over the last window")]}
+                     for r in mine]})
+    claim = (experiment or {}).get("claim")
+    return {"designs": rows, "claim": claim,
+            "experiment_passed": None if experiment is None else experiment["passed"],
+            "campaign": None if campaign is None else {
+                "design": campaign["design"], "verdict": campaign["verdict"],
+                "passed": campaign["passed"]}}
+
+
 # ---- a campaign ------------------------------------------------------------------------------
 
 CAMPAIGN_COLUMNS = ("kind", "pair", "member", "mode", "ratio", "rho_in_P", "guarantee_applies",
@@ -356,7 +408,9 @@ def render_page(sources: ReportSources) -> tuple[str, list[tuple[str, bytes]]]:
     first = next(iter(sources.models.values()), None)
     experiment = experiment_context(sources, *_units(first))
     campaign = campaign_context(sources)
-    tabs = ([{"id": "model", "label": "Model"}] if models else [])
+    summary = summary_context(designs, experiment, campaign)
+    tabs = [{"id": "summary", "label": "Summary"}]
+    tabs += ([{"id": "model", "label": "Model"}] if models else [])
     tabs += [{"id": d["id"], "label": f"Design {d['name']}" + (f" ({d['model']})" if len(models) > 1
                                                                 else "")} for d in designs]
     if experiment:
@@ -367,7 +421,7 @@ def render_page(sources: ReportSources) -> tuple[str, list[tuple[str, bytes]]]:
              f" ({sources.kind})")
     html = _template().render(title=title, generator=f"lpvfmu {__version__}",
                               folder=sources.folder.name, kind=sources.kind, tabs=tabs,
-                              models=models, designs=designs, experiment=experiment,
+                              summary=summary, models=models, designs=designs, experiment=experiment,
                               campaign=campaign)
     return html, pngs
 

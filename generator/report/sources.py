@@ -107,18 +107,24 @@ def _campaign_rows(folder: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-def _load_model(source: str) -> Plant | str:
-    """The model a controller JSON names (its 'source'), or why it cannot be shown."""
-    from ..model.loader import BUILTIN_MODEL_NAME, builtin_model, load_model
+def _load_model(record: ControllerRecord) -> Plant | str:
+    """The model as the controller JSON records it (its 'model_definition'), or why it cannot be
+    shown. Built from the JSON alone, never from the working directory: a report rebuilt
+    elsewhere shows the same model (with its actuator limits)."""
+    from ..model.loader import BUILTIN_MODEL_NAME, builtin_model, model_from_dict
 
+    data = record.data
+    source = str(data.get("source", ""))
+    definition = data.get("model_definition")
+    if isinstance(definition, dict):
+        try:      # named by the file the design was made from, not the JSON it came through
+            plant = model_from_dict(definition, source or f"{record.path.name}: model_definition")
+        except LpvFmuError as exc:
+            return f"{record.path.name}: its model_definition does not load ({exc})"
+        return plant
     if source == f"<builtin:{BUILTIN_MODEL_NAME}>":
         return builtin_model()
-    if not Path(source).is_file():
-        return f"the model file '{source}' named by the controller JSON is not there"
-    try:
-        return load_model(source)
-    except LpvFmuError as exc:
-        return str(exc)
+    return f"{record.path.name} holds no model_definition (written by an older lpvfmu)"
 
 
 def read_sources(folder: str | Path) -> ReportSources:
@@ -146,7 +152,7 @@ def read_sources(folder: str | Path) -> ReportSources:
     models: dict = {}
     for r in records:
         if r.model not in models:
-            models[r.model] = _load_model(str(r.data.get("source", "")))
+            models[r.model] = _load_model(r)
     experiment = None
     exp_summary = folder / "experiment" / "summary.json"
     if campaign is None and exp_summary.is_file():

@@ -68,7 +68,7 @@ def test_generate_report_in_chromium(generated, browser_page, tmp_path):
     tabs = page.eval_on_selector_all("nav button", "els => els.map(e => e.dataset.tab)")
     controllers = {json.loads(p.read_text())["design"]: json.loads(p.read_text())
                    for p in generated.glob("*_controller.json")}
-    assert tabs[0] == "model" and "experiment" in tabs
+    assert tabs[:2] == ["summary", "model"] and "experiment" in tabs
     assert len([t for t in tabs if t.startswith("design-")]) == len(controllers)
     shots = []
     for tab in tabs:
@@ -120,3 +120,27 @@ def test_campaign_report_in_chromium(campaigned, browser_page, tmp_path):
                                                                             rel=5e-6)
     page.screenshot(path=str(tmp_path / "campaign.png"), full_page=True)
     assert (tmp_path / "campaign.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_the_page_opens_on_the_answer(generated, browser_page):
+    """Without a click, the visible text shows every design's gamma and guarantee kind: the
+    Summary tab is the first thing a reader sees (the text as rendered, not the page source)."""
+    page = browser_page
+    errors, _ = _open(page, generated / REPORT_NAME)
+    assert errors == []
+    visible = page.eval_on_selector_all(
+        "section.tab", "els => els.filter(e => !e.hidden && e.offsetHeight > 0).map(e => e.id)")
+    assert visible == ["summary"]
+    text = page.inner_text("section#summary")
+    controllers = [json.loads(p.read_text()) for p in sorted(generated.glob("*_controller.json"))]
+    assert controllers
+    for data in controllers:
+        row = page.inner_text(f"tr[data-summary-design='{data['design']}']")
+        assert f"{data['gamma']:.6g}" in row, (data["design"], row)
+        assert data["guarantee_record"]["kind"] in row, (data["design"], row)
+        verified = "pass" if data["verification"]["passed"] else "FAIL"
+        assert page.inner_text(f"[data-summary-verified='{data['design']}']") == verified
+    claim = json.loads((generated / "experiment" / "summary.json").read_text()).get("claim")
+    if claim:
+        assert claim["statement"] in text

@@ -253,3 +253,48 @@ def test_frequency_responses_are_python_controls(generated, design):
             theirs = control.frequency_response(control.ss(*mats), omega, squeeze=False).complex
             assert theirs.shape == ours.shape
             np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-12 * np.abs(theirs).max())
+
+
+# ---- the summary and the model from the controller JSON ----------------------------------------
+
+@pytest.mark.slow
+def test_summary_gives_every_design_its_gamma_guarantee_and_verdict(generated):
+    page = _parse(generated / REPORT_NAME)
+    html = (generated / REPORT_NAME).read_text(encoding="utf-8")
+    # the summary is the first section (and the first tab)
+    assert html.index('id="summary"') < html.index('data-section="model"')
+    for design, data in _controllers(generated).items():
+        (gamma,) = _value(page, "data-summary-gamma", design)
+        assert float(gamma) == pytest.approx(data["gamma"], rel=5e-6)
+        assert _value(page, "data-summary-kind", design) == [data["guarantee_record"]["kind"]]
+        assert _value(page, "data-summary-verified", design) == [
+            "pass" if data["verification"]["passed"] else "FAIL"]
+
+
+LIMITED_INPUT = '[inputs.u]\nunit = "N"\nmax = 8.0\nanti_windup = "back_calculation"\n'
+
+
+@pytest.mark.slow
+def test_model_tab_comes_from_the_controller_json(tmp_path, monkeypatch, capsys):
+    """A report rebuilt by `lpvfmu report DIR` from another working directory, with the model
+    file gone, still shows the model with its actuator limits (from the controller JSON)."""
+    text = (Path(__file__).resolve().parents[2] / "examples" / "duffing.toml").read_text()
+    assert '[inputs.u]\nunit = "N"\n' in text
+    made = tmp_path / "made"
+    made.mkdir()
+    (made / "limited.toml").write_text(text.replace('[inputs.u]\nunit = "N"\n', LIMITED_INPUT, 1))
+    monkeypatch.chdir(made)
+    assert main(["generate", "limited.toml", "--design", "li2", "--no-check", "--out", "out"]) == 0
+    (made / "limited.toml").unlink()                # the model file is not read again
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    (made / "out" / REPORT_NAME).unlink()
+    capsys.readouterr()
+    assert main(["report", str(made / "out")]) == 0
+    page = _parse(made / "out" / REPORT_NAME)
+    (limits,) = _value(page, "data-limits", "u")
+    assert "u <= 8" in limits and "back_calculation" in limits, limits
+    html = (made / "out" / REPORT_NAME).read_text(encoding="utf-8")
+    assert "is not there" not in html
+    assert "dx2/dt" in html                           # the equations are on the page
