@@ -3,6 +3,26 @@ line, exit code 2) and the one internal control-flow signal of the co-simulation
 
 from __future__ import annotations
 
+#: the docs page that explains each rule a user can break; a message about that rule ends with it
+DOC_PAGES = {
+    "plant classes": "docs/model_reference.md",
+    "weights": "docs/model_reference.md",
+    "actuator limits": "docs/actuator_limits.md",
+    "limits": "docs/limits.md",
+    "li2x": "docs/li2x.md",
+    "sampled": "docs/sampled.md",
+    "campaign": "docs/campaign.md",
+}
+
+
+def see_docs(message: str, topic: str) -> str:
+    """`message` ending with the page that explains its rule: '... (see docs/limits.md)'.
+
+    The one place that words the pointer, so every message that has a page reads alike;
+    `topic` is a key of DOC_PAGES (a KeyError for an unknown topic is a bug, not user input).
+    """
+    return f"{message} (see {DOC_PAGES[topic]})"
+
 
 def _rebuilt(cls, args, state):
     """An error as pickled by LpvFmuError.__reduce__, without calling its __init__."""

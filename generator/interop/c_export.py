@@ -17,7 +17,7 @@ import re
 from pathlib import Path
 from typing import Mapping
 
-from ..errors import ExportError, ExportOptionError, LpvFmuError
+from ..errors import DOC_PAGES, ExportError, ExportOptionError, LpvFmuError
 from ..files import check_output_folder, staged_folder
 from ..fmu.codegen import template
 from ..fmu.controller_sources import (
@@ -141,7 +141,8 @@ def export_c(out_dir: str | Path, *, fmus_dir: str | Path, model: str, design: s
                           f"'{realized.incremental.design.name}' is not exported yet")
     if getattr(realized, "kind", None) == "sampled":
         raise ExportError(f"{json_path}: a --sampled controller (a difference equation at its "
-                          f"step h) is not exported to C yet; its FMU and JSON carry it")
+                          f"step h) is not exported to C yet; its FMU and JSON carry it "
+                          f"(see {DOC_PAGES['sampled']})")
     limits = actuator_limits_from_json(json.loads(json_path.read_text()), str(json_path))
     if realized.incremental.design.name != design:
         raise ExportError(f"{json_path}: holds the design '{realized.incremental.design.name}', not '{design}'")

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..designs import DESIGNS
-from ..errors import ExportError
+from ..errors import DOC_PAGES, ExportError
 from ..sim.options import RunOptions
 
 if TYPE_CHECKING:
@@ -40,7 +40,8 @@ def export_mat(out_path: str | Path, loop) -> Path:
     incremental, realized = load_controller_json(loop.controller_json)
     if getattr(realized, "kind", None) == "sampled":
         raise ExportError(f"{loop.controller_json}: a --sampled controller (a difference equation "
-                          f"at its step h) is not exported to .mat yet; its FMU and JSON carry it")
+                          f"at its step h) is not exported to .mat yet; its FMU and JSON carry it "
+                          f"(see {DOC_PAGES['sampled']})")
     check_controller_record(inspect_fmu(loop.controller, "controller"),
                             json.loads(loop.controller_json.read_text(encoding="utf-8")),
                             loop.controller_json)

@@ -21,7 +21,7 @@ import numpy as np
 import sympy as sp
 
 from ..designs import Design, design_of
-from ..errors import EmbeddingError, ModelError
+from ..errors import EmbeddingError, ModelError, see_docs
 from ..model.loader import field_error
 from ..model.plant import DesignSpec, Plant
 from .affine import Affine
@@ -180,9 +180,9 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
                                   f"{what} is {at_zero} at x = 0, u = 0 (the L2 design needs "
                                   f"an equilibrium at the origin)")
             if abs(float(at_zero)) > 1e-12:
-                raise EmbeddingError(
+                raise EmbeddingError(see_docs(
                     f"{plant.source}: the L2 design needs an equilibrium at the origin, but {what} is "
-                    f"{float(at_zero):.6g} at x = 0, u = 0")
+                    f"{float(at_zero):.6g} at x = 0, u = 0", "plant classes"))
         lam = sp.Symbol("lambda_", real=True)
         scale = {s: lam * s for s in plant.x + plant.u}
 
@@ -244,10 +244,11 @@ def embed(plant: Plant, design: Design, declaration: DesignSpec) -> LPVModel:
         if entry_checked and dev > REL_TOL * scale_:
             what = "the entry given in the model" if key in user else "no affine function of " + \
                 ", ".join(sched.names) + " reproduces it"
-            raise EmbeddingError(
+            raise EmbeddingError(see_docs(
                 f"{plant.source}: design '{design.name}' ({form} embedding): entry {key} = "
                 f"{sp.sstr(expr if form == 'incremental' else sp.Integral(expr.subs(scale), (lam, 0, 1)))}"
-                f" is not reproduced: {what} (max deviation {dev:.3g} on {CHECK_SAMPLES} samples)")
+                f" is not reproduced: {what} (max deviation {dev:.3g} on {CHECK_SAMPLES} samples)",
+                "plant classes"))
         shape = {"Abar": (nx, nx), "Bbar2": (nx, nu), "Cbar2": (len(plant.y), nx)}[name]
         mats = matrices.setdefault(paper, [np.zeros(shape) for _ in range(1 + sched.n_rho)])
         for k, c in enumerate(coeffs):
@@ -289,6 +290,7 @@ def _check_primal(plant: Plant, lpv: LPVModel, pts: np.ndarray, basis: np.ndarra
                      if key.startswith(mats) and key.split("[")[1].split(",")[0] == str(row_k)]
             what = (f"the entries given in the model ({', '.join(sorted(given))})" if given
                     else "the factorization")
-            raise EmbeddingError(f"{plant.source}: design '{lpv.design.name}' (primal embedding): row of "
-                                 f"{label} is not reproduced by {what}: A(rho) x + B2(rho) u differs "
-                                 f"from the plant by up to {dev:.3g} on {len(pts)} samples")
+            raise EmbeddingError(see_docs(
+                f"{plant.source}: design '{lpv.design.name}' (primal embedding): row of {label} is not "
+                f"reproduced by {what}: A(rho) x + B2(rho) u differs from the plant by up to {dev:.3g} "
+                f"on {len(pts)} samples", "plant classes"))

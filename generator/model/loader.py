@@ -24,7 +24,7 @@ import numpy as np
 import sympy as sp
 
 from ..designs import DESIGN_NAMES
-from ..errors import ModelError
+from ..errors import ModelError, see_docs
 from .experiment import (
     DEFAULT_STEP_SIZE,
     MAX_EXPERIMENT_CASES,
@@ -425,34 +425,38 @@ class _Loader:
         if not given:
             return None
         if not used:
-            raise self.error(f"{field}.{given[0]}", f"a limit on an unknown input: '{field.split('.', 1)[1]}' "
+            raise self.limit_error(f"{field}.{given[0]}", f"a limit on an unknown input: '{field.split('.', 1)[1]}' "
                                                     f"is not used by any state equation (control inputs "
                                                     f"used: {', '.join(used_inputs) or 'none'})")
         lo = self.number(entry["min"], f"{field}.min") if "min" in entry else -math.inf
         hi = self.number(entry["max"], f"{field}.max") if "max" in entry else math.inf
         if "min" not in entry and "max" not in entry:
-            raise self.error(f"{field}.{given[0]}", "needs a limit: give min, max or both")
+            raise self.limit_error(f"{field}.{given[0]}", "needs a limit: give min, max or both")
         if lo >= hi:
-            raise self.error(f"{field}.min", f"min = {lo:g} must be below max = {hi:g}")
+            raise self.limit_error(f"{field}.min", f"min = {lo:g} must be below max = {hi:g}")
         rate = None
         if "rate_max" in entry:
             rate = self.number(entry["rate_max"], f"{field}.rate_max")
             if rate <= 0:
-                raise self.error(f"{field}.rate_max", f"must be positive, got {rate:g}")
+                raise self.limit_error(f"{field}.rate_max", f"must be positive, got {rate:g}")
         law = "clamp"
         if "anti_windup" in entry:
             law = self.text(entry["anti_windup"], f"{field}.anti_windup")
             if law not in ANTI_WINDUP:
-                raise self.error(f"{field}.anti_windup", f"unknown value '{law}' (use "
+                raise self.limit_error(f"{field}.anti_windup", f"unknown value '{law}' (use "
                                                          f"{', '.join(repr(a) for a in ANTI_WINDUP)})")
         tracking = DEFAULT_TRACKING_TIME
         if "tracking_time" in entry:
             if law != "back_calculation":
-                raise self.error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\"")
+                raise self.limit_error(f"{field}.tracking_time", "only with anti_windup = \"back_calculation\"")
             tracking = self.number(entry["tracking_time"], f"{field}.tracking_time")
             if tracking <= 0:
-                raise self.error(f"{field}.tracking_time", f"must be positive, got {tracking:g}")
+                raise self.limit_error(f"{field}.tracking_time", f"must be positive, got {tracking:g}")
         return ActuatorLimits(min=lo, max=hi, rate_max=rate, anti_windup=law, tracking_time=tracking)
+
+    def limit_error(self, field: str, message: str) -> ModelError:
+        """An error in an actuator limit: the field, and the page that explains the limits."""
+        return self.error(field, see_docs(message, "actuator limits"))
 
     def variables(self, data: Mapping, kind: str, keys: tuple[str, ...], *,
                   required_key: str | None = None, at_least_one: bool = True):

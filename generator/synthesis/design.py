@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 from ..designs import DEFAULT_DESIGN, DESIGNS, Design
-from ..errors import SampledOptionError, SynthesisError
+from ..errors import SampledOptionError, SynthesisError, see_docs
 from ..lpv.embedding import resolve_design
 from ..lpv.genplant import GeneralizedPlant, generalized_plant
 from ..model.experiment import DEFAULT_STEP_SIZE
@@ -56,8 +56,9 @@ LI2X_SAMPLED_REASON = (
 def check_sampled(design: Design, step_size, overrides: dict) -> float:
     """The step h of a `--sampled` synthesis, or SampledOptionError naming the option."""
     if design.structure == "injection":
-        raise SampledOptionError("sampled", f"design {design.name} cannot be synthesized for the "
-                                 f"sampled-data loop: {LI2X_SAMPLED_REASON}")
+        raise SampledOptionError("sampled", see_docs(f"design {design.name} cannot be synthesized for "
+                                                     f"the sampled-data loop: {LI2X_SAMPLED_REASON}",
+                                                     "sampled"))
     if step_size is None:
         raise SampledOptionError("step_size", "--sampled needs the FMU's step size: the model has "
                                  "no [experiment] step_size and none was given")

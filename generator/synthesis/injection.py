@@ -53,7 +53,7 @@ import cvxpy as cp
 import numpy as np
 import sympy as sp
 
-from ..errors import ModelError, SynthesisError
+from ..errors import ModelError, SynthesisError, see_docs
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
 from ..model.expressions import ALLOWED_FUNCTIONS
@@ -98,19 +98,18 @@ def integrable_channels(plant: Plant, design, declaration=None,
             G = np.array([np.broadcast_to(np.asarray(gfun(*p), dtype=float), (len(ysyms),))
                           for p in pts])
         if not np.all(np.isfinite(G)):
-            raise ModelError(f"li2x: the gradient of {s.name} = {s.map} is not finite on samples "
-                             f"of the outputs in [-1, 1]", source=plant.source, field=where)
+            raise ModelError(see_docs(f"li2x: the gradient of {s.name} = {s.map} is not finite on samples "
+                             f"of the outputs in [-1, 1]", "li2x"), source=plant.source, field=where)
         u_, sv, vt = np.linalg.svd(G, full_matrices=False)
         if sv[0] == 0.0:
-            raise ModelError(f"li2x: {s.name} = {s.map} does not depend on the outputs",
-                             source=plant.source, field=where)
+            raise ModelError(see_docs(f"li2x: {s.name} = {s.map} does not depend on the outputs", "li2x"), source=plant.source, field=where)
         if len(sv) > 1 and sv[1] > CURL_TOL * sv[0]:
-            raise ModelError(
+            raise ModelError(see_docs(
                 f"li2x: the gain scheduled by {s.name} = {s.map} cannot be integrated: the map's "
                 f"gradient changes direction (it is not a function of one linear combination of "
                 f"the outputs), so B_y({s.name}) dy has a curl and no static Phi(y) with "
                 f"dPhi/dy = B_y(psi(y)) exists (use li2, or a map of one output or of one "
-                f"combination c'y)", source=plant.source, field=where)
+                f"combination c'y)", "li2x"), source=plant.source, field=where)
         c = vt[0]
         c = c / c[np.argmax(np.abs(c))]          # largest entry 1: c = e_j for a map of y_j
         c[np.abs(c) < 1e-12] = 0.0
@@ -124,17 +123,16 @@ def integrable_channels(plant: Plant, design, declaration=None,
         cy = sum(cj * y for y, cj in zip(ysyms, cs) if cj != 0)
         Gt = sp.integrate(g, (t, 0, t))
         if Gt.has(sp.Integral):
-            raise ModelError(f"li2x: no closed-form antiderivative of {s.name} = {s.map} along "
-                             f"c'y (sympy returns {Gt})", source=plant.source, field=where)
+            raise ModelError(see_docs(f"li2x: no closed-form antiderivative of {s.name} = {s.map} along "
+                             f"c'y (sympy returns {Gt})", "li2x"), source=plant.source, field=where)
         G_y = Gt.subs(t, cy)
         # the FMU's C, the JSON and the references print G with the model grammar's functions
         allowed = set(ALLOWED_FUNCTIONS.values())
         foreign = sorted({str(f.func) for f in G_y.atoms(sp.Function) if f.func not in allowed})
         if foreign:
-            raise ModelError(f"li2x: the antiderivative of {s.name} = {s.map} along c'y is {G_y}, "
+            raise ModelError(see_docs(f"li2x: the antiderivative of {s.name} = {s.map} along c'y is {G_y}, "
                              f"which uses {', '.join(foreign)} (not a function of the model "
-                             f"grammar, so the controller cannot compute it)",
-                             source=plant.source, field=where)
+                             f"grammar, so the controller cannot compute it)", "li2x"), source=plant.source, field=where)
         psi_f = sp.lambdify(ysyms, psi, modules="numpy")
         g_f = sp.lambdify(ysyms, g.subs(t, cy), modules="numpy")
         dG_f = sp.lambdify(ysyms, [sp.diff(G_y, y) for y in ysyms], modules="numpy")
@@ -144,13 +142,11 @@ def integrable_channels(plant: Plant, design, declaration=None,
             dG = np.array([np.broadcast_to(np.asarray(dG_f(*q), float), (len(ysyms),)) for q in pts])
         scale = 1.0 + np.max(np.abs(want))
         if not dev_g <= 1e-9 * scale:
-            raise ModelError(f"li2x: {s.name} = {s.map} is not a function of c'y alone "
-                             f"(c = {c.tolist()}): its gain cannot be integrated",
-                             source=plant.source, field=where)
+            raise ModelError(see_docs(f"li2x: {s.name} = {s.map} is not a function of c'y alone "
+                             f"(c = {c.tolist()}): its gain cannot be integrated", "li2x"), source=plant.source, field=where)
         if not np.max(np.abs(dG - want[:, None] * c[None, :])) <= 1e-9 * scale:
-            raise ModelError(f"li2x: the antiderivative {G_y} of {s.name} = {s.map} along c'y does "
-                             f"not reproduce the map (d/dy differs on samples)",
-                             source=plant.source, field=where)
+            raise ModelError(see_docs(f"li2x: the antiderivative {G_y} of {s.name} = {s.map} along c'y does "
+                             f"not reproduce the map (d/dy differs on samples)", "li2x"), source=plant.source, field=where)
         out.append(Channel(s.name, c, G_y))
     return tuple(out)
 

@@ -75,3 +75,11 @@ def test_the_wording_check_catches_what_it_is_for():
 def test_readme_is_short():
     lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
     assert len(lines) <= 200, f"README.md has {len(lines)} lines (at most 200)"
+
+
+def test_every_page_an_error_names_exists():
+    from generator.errors import DOC_PAGES, see_docs
+
+    for topic, page in DOC_PAGES.items():
+        assert (ROOT / page).is_file(), f"{topic}: {page} is not a docs page"
+        assert see_docs("x", topic) == f"x (see {page})"
