@@ -107,14 +107,14 @@ def run(bench: Bench, quick: bool, timeout: float) -> dict:
 def page(results: list[dict], quick: bool) -> str:
     """The markdown page: header, summary table, then each bench's printed figures."""
     lines = ["# Benchmarks", "",
-             "Written by `python bench/run_all.py --write docs/benchmarks.md`"
-             + (" --quick" if quick else "") + " (do not edit: rerun it). Each bench prints medians",
+             "Written by `python bench/run_all.py --write docs/benchmarks.md"
+             + (" --quick" if quick else "") + "` (do not edit: rerun it). Each bench prints medians",
              "of its repeats; on a machine shared with other jobs wall times follow the load, so",
              "compare figures of one page.", "", *machine(), "",
              "| bench | what it measures | command | wall time | status |", "|---|---|---|---|---|"]
     for r in results:
         cmd = " ".join(["python", f"bench/{r['bench'].script}", *r["args"]])
-        lines.append(f"| [{r['bench'].name}](#{r['bench'].name.replace('_', '-')}) | {r['bench'].measures} "
+        lines.append(f"| [{r['bench'].name}](#{r['bench'].name}) | {r['bench'].measures} "
                      f"| `{cmd}` | {r['wall']:.1f} s | {r['status']} |")
     for r in results:
         lines += ["", f"## {r['bench'].name}", "", r["bench"].measures + ".", "", "```text",
