@@ -7,6 +7,7 @@ exclude_docs: |
   _hooks/
 hooks:
   - docs/_hooks/api_reference.py
+  - docs/_hooks/notebooks.py
 site_dir: site
 strict: true
 theme:

@@ -191,7 +191,8 @@ def test_every_error_class_lives_in_errors_py():
 
 TESTS = Path(__file__).resolve().parent
 #: tests/<folder> for each package, plus cli/ and e2e/ for the end-to-end tests
-TEST_FOLDERS = ("model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment", "campaign", "cli", "e2e")
+TEST_FOLDERS = ("model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment", "campaign", "cli", "e2e",
+                "docs")
 
 
 def _test_files() -> list[Path]:
