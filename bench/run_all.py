@@ -40,6 +40,8 @@ class Bench:
 BENCHES = (
     Bench("synthesis", "bench_synthesis.py", "synthesis time and γ: the Duffing and chains of masses",
           (), ("--quick", "--repeats", "1")),
+    Bench("startup", "bench_startup.py", "every command's whole-process wall and CPU time and import cost",
+          (), ("--repeats", "1", "--only", "help,synthesize")),
     Bench("generate", "bench_generate.py", "wall and CPU time of `lpvfmu generate`, by phase",
           ("--repeats", "3", "--phases"), ("--repeats", "1")),
     Bench("model_loading", "bench_model_loading.py", "loading model files with many experiment cases",
