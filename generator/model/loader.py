@@ -534,17 +534,17 @@ class _Loader:
         while len(num) > 1 and num[0] == 0.0:
             num = num[1:]
         if num == [0.0]:
-            raise self.error(field, "the weight is identically zero")
+            raise self.error(field, see_docs("the weight is identically zero", "weights"))
         if len(num) > len(den):
-            raise self.error(field, f"improper weight: numerator degree {len(num) - 1} > "
-                                    f"denominator degree {len(den) - 1}")
+            raise self.error(field, see_docs(f"improper weight: numerator degree {len(num) - 1} > "
+                                             f"denominator degree {len(den) - 1}", "weights"))
         if len(den) > 1:
             poles = np.roots(den)
             unstable = [p for p in poles if p.real >= 0.0]
             if unstable:
-                raise self.error(f"{field}.den", f"the weight has a pole at {unstable[0]:.4g} in "
-                                                 f"the closed right half plane (weights must be "
-                                                 f"stable)")
+                raise self.error(f"{field}.den", see_docs(
+                    f"the weight has a pole at {unstable[0]:.4g} in the closed right half plane "
+                    f"(weights must be stable)", "weights"))
         return TransferFunction(tuple(num), tuple(den))
 
     def coefficients(self, value, field: str) -> list[float]:
