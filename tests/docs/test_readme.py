@@ -1,5 +1,6 @@
-"""Every fenced ``sh`` block of README.md runs, in order, in one fresh folder, and exits 0 — the
-README is a user's page, so each command in it is one a user can type.
+"""Every fenced ``sh`` block of README.md runs, in order, in one fresh folder, and exits 0 (then
+its ``python`` example) — the README is a user's page, so each command in it is one a user can
+type.
 
 The checkout is the installed package: a ``lpvfmu`` on PATH runs ``python -m generator`` from this
 tree. Two lines are the quick start's install steps and are not re-run here: ``python3 -m venv
@@ -24,9 +25,9 @@ TEST_COMMAND = 'pip install ".[test]" && python -m pytest -q'
 INSTALL_PREFIX = "python3 -m venv .venv && . .venv/bin/activate && pip install . && "
 
 
-def sh_blocks(text):
-    """The bodies of the fenced blocks whose info string is ``sh``, in order."""
-    return re.findall(r"^```sh\n(.*?)^```", text, flags=re.MULTILINE | re.DOTALL)
+def sh_blocks(text, language="sh"):
+    """The bodies of the fenced blocks whose info string is `language`, in order."""
+    return re.findall(rf"^```{language}\n(.*?)^```", text, flags=re.MULTILINE | re.DOTALL)
 
 
 def runnable(block):
@@ -51,6 +52,7 @@ def test_the_readme_test_command_is_what_ci_runs():
 def test_block_extraction():
     text = "x\n```sh\na\nb\n```\n```python\nc\n```\n```sh\nd\n```\n"
     assert sh_blocks(text) == ["a\nb\n", "d\n"]
+    assert sh_blocks(text, "python") == ["c\n"]
 
 
 @pytest.mark.slow
@@ -70,6 +72,11 @@ def test_every_readme_command_runs(tmp_path):
         done = subprocess.run(["bash", "-euo", "pipefail", "-c", body], cwd=work, env=env,
                               capture_output=True, text=True, timeout=900)
         assert done.returncode == 0, f"README block failed ({done.returncode}):\n{body}\n{done.stderr[-3000:]}"
+    # the library's example runs too (after the commands: it writes fmus/ again)
+    for body in sh_blocks(README.read_text(encoding="utf-8"), "python"):
+        done = subprocess.run([sys.executable, "-c", body], cwd=work, env=env, capture_output=True,
+                              text=True, timeout=900)
+        assert done.returncode == 0, f"README python block failed:\n{body}\n{done.stderr[-3000:]}"
     # what the blocks say they write is there
     for path in ("fmus/report.html", "run_li2_d6/trajectory.csv", "duffing_li2_d6.ssp",
                  "duffing_li2_loop.fmu", "duffing_li2_controller.mat", "duffing_li2", "loop.csv",
