@@ -301,7 +301,7 @@ def experiment_context(sources: ReportSources, y_unit: str = "", u_unit: str = "
 # ---- the summary: the answer first ------------------------------------------------------------
 
 #: the metrics of a run the summary shows (the rest are on the experiment tab)
-SUMMARY_METRICS = ("overshoot [%]", "settling time [s]")
+SUMMARY_METRICS = ("overshoot [%]", "settling time [s]", "time saturated [s]")
 
 
 def summary_context(designs: list[dict], experiment: dict | None, campaign: dict | None) -> dict:
