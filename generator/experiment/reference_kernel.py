@@ -50,6 +50,8 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 class _Printer(C99CodePrinter):
     """sympy's C99 printer with pi and e as literals (strict C99 has no M_PI)."""
 
+    math_macros: dict = {}      # nor M_SQRT2, M_LN2, M_PI_2, ... (sympy's defaults)
+
     def _print_Pi(self, expr):  # noqa: ARG002
         return repr(float(sp.pi))
 
@@ -81,11 +83,16 @@ def _c(printer, expr) -> str:
     return " ".join(line.strip() for line in printer.doprint(sp.sympify(expr)).splitlines())
 
 
-def scheduling_maps_in_outputs(plant: Plant, controller: RealizedController):
+def scheduling_maps_in_outputs(plant: Plant, controller: RealizedController, *,
+                               with_inputs: bool = False):
     """(output symbols, psi with numeric parameters): the controller's scheduling maps, written
-    in the measured outputs, matched to the plant's outputs by name."""
+    in the measured outputs, matched to the plant's outputs by name. `with_inputs`: the maps
+    may also use the control inputs (li2 schedules on its own u), whose symbols follow the
+    outputs' in the returned list."""
     inc = controller.incremental
     ysyms = {o.name: sp.Symbol(o.name, real=True) for o in plant.outputs}
+    if with_inputs:
+        ysyms.update({v.name: sp.Symbol(v.name, real=True) for v in plant.inputs})
     maps = []
     for m in inc.scheduling_maps:
         m = sp.sympify(m)
@@ -101,7 +108,15 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
     """The C of the kernel for this plant and the controller's scheduling maps."""
     x, u = list(plant.x), list(plant.u)
     nx, nu, ny = len(x), len(u), len(plant.outputs)
-    ysyms, maps = scheduling_maps_in_outputs(plant, controller)
+    ysyms, maps = scheduling_maps_in_outputs(plant, controller, with_inputs=True)
+    usyms = ysyms[ny:]
+    # li2 scheduled on its own u: the kernel forms u = x^_k + Dk e, then rho (scheduling_u)
+    psi_on_u = any(set(usyms) & m.free_symbols for m in maps)
+    if psi_on_u and not controller.primal_form:
+        raise BuildError("a scheduling map of the control inputs needs the li2 (primal) realization")
+    psi_names = {s: f"y_[{i}]" for i, s in enumerate(ysyms[:ny])}
+    if psi_on_u:
+        psi_names |= {s: f"uc_[{i}]" for i, s in enumerate(usyms)}
     f = plant.f
     h2 = plant.h2
     xu_names = {s: f"x_[{i}]" for i, s in enumerate(x)} | {s: f"u_[{i}]" for i, s in enumerate(u)}
@@ -117,8 +132,8 @@ def kernel_source(plant: Plant, controller: RealizedController) -> str:
             [f"fx_[{i}]" for i in range(nx * nx)] + [f"fu_[{i}]" for i in range(nx * nu)], xu_names),
         "h_code": _assignments(list(h2), [f"y_[{i}]" for i in range(ny)], x_names),
         "hx_code": _assignments(list(hx), [f"hx_[{i}]" for i in range(ny * nx)], x_names),
-        "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))],
-                                 {s: f"y_[{i}]" for i, s in enumerate(ysyms)}),
+        "psi_code": _assignments(maps, [f"rho_[{i}]" for i in range(len(maps))], psi_names),
+        "psi_on_u": psi_on_u,
         "limits": _limits_context(plant, controller),
         "injection": _injection_context(plant, controller),
     }
