@@ -147,7 +147,7 @@ def _overrides(args) -> dict:
             "grid_points": args.grid_points, "coupling": args.coupling}
 
 
-_MARK = {"pass": "pass", "fail": "FAIL", "info": "info"}
+_MARK = {"pass": "pass", "fail": "FAIL", "info": "info", "warn": "warn"}
 
 
 def print_design(report, inc, file=None) -> None:
@@ -254,16 +254,36 @@ def format_analysis(analysis) -> str:
         if d.operating_point is not None:
             op = d.operating_point
             lines.append(f"  operating point ({'declared' if op.declared else 'computed'}): "
-                         + ", ".join(f"{n} = {v:.6g}" for n, v in op.states + op.inputs))
+                         + ", ".join(f"{n} = {v:.6g}" for n, v in op.states + op.inputs)
+                         + (f" ({op.chosen})" if op.chosen else ""))
         for k, r in enumerate(d.reasons, 1):
             lines.append(f"  {k}. {r.problem}")
             lines.append(f"     fix: {r.fix}")
     return "\n".join(lines)
 
 
+def _operating_outputs(plant) -> dict[str, float] | None:
+    """The tracked outputs' values at the experiment's operating point: the final value of
+    each reference of its first case (a sine's offset), None without an [experiment] or
+    where a reference cannot be read (its own check reports that, with the field)."""
+    from . import LpvFmuError, parse_signal
+
+    if plant.experiment is None:
+        return None
+    out = {}
+    for output, spec in zip(plant.tracked_outputs, plant.experiment.cases[0].reference):
+        try:
+            signal = parse_signal(spec.text, name=spec.field)
+        except (LpvFmuError, OSError, ValueError):
+            return None
+        out[output.name] = (signal.params[2] if signal.kind == "sine"
+                            else float(signal(plant.experiment.stop_time)))
+    return out
+
+
 def _analysis(plant, designs):
     from . import analyze_plant
-    return analyze_plant(plant, designs)
+    return analyze_plant(plant, designs, _operating_outputs(plant))
 
 
 def cmd_check(args) -> int:
@@ -545,8 +565,8 @@ def _message(exc: LpvFmuError) -> str:
 
 def main(argv=None) -> int:
     warnings.formatwarning = _one_line_warning
-    parser = build_parser()
     try:
+        parser = build_parser()
         args = parser.parse_args(argv)
         _check_options(args)
         with warnings.catch_warnings():
@@ -559,9 +579,12 @@ def main(argv=None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lpvfmu: error: {_one_line(where + (exc.strerror or str(exc)))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("lpvfmu: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Ctrl-C, or SIGTERM raised as its subclass with exit_code 143 (__main__ installs the
+        # handlers: generator/cores.py)
+        code = getattr(exc, "exit_code", 130)
+        print("lpvfmu: terminated" if code == 143 else "lpvfmu: interrupted", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

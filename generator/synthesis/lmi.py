@@ -62,7 +62,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from ..errors import InfeasibleError, SynthesisError
+from ..errors import LmiInfeasibleError, SolverTroubleError, SynthesisError
 from ..lazy import lazy_module
 from ..lpv.affine import Affine
 from ..lpv.genplant import GeneralizedPlant
@@ -116,6 +116,7 @@ class SynthesisResult:
     setup_time: float
     iterations: int = 0         # of the final solve (the pilot's are not counted)
     formulation: str = "full"   # 'eliminated' (A^ by the projection lemma) or 'full'
+    remedies: tuple[str, ...] = ()   # after a failed synthesis: what each tried remedy gave
 
 
 def _t(M):
@@ -284,7 +285,7 @@ def synthesize(gp: GeneralizedPlant, options: SynthesisOptions) -> SynthesisResu
     status = prob.status
     iterations = int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        raise InfeasibleError(
+        raise LmiInfeasibleError(
             f"design '{gp.design.name}': the LMI problem is infeasible (solver status '{status}'): no "
             f"controller achieves the LMIs with options {asdict(options)} (the generalized plant "
             f"is stabilizable and detectable: the weights ask for more than the plant can do, or "
@@ -519,10 +520,11 @@ class _LmiProblem:
             fewer = max(2, (options.grid_points or default_grid_points(gp.n_rho)) // 2)
             hints.append(f"fewer grid points (--grid-points {fewer})")
         hints.append("weights with poles closer to the plant's time scales")
-        return SynthesisError(
-            f"design '{gp.design.name}': the LMI solver (clarabel) {what}: the problem is badly "
-            f"conditioned (the generalized plant's time scales span {slow:.2g} to {fast:.2g} "
-            f"rad/s, {self.layout.size} decision variables); try " + ", or ".join(hints))
+        diagnosis = (f"design '{gp.design.name}': the LMI solver (clarabel) {what}: the problem "
+                     f"is badly conditioned (the generalized plant's time scales span {slow:.2g} "
+                     f"to {fast:.2g} rad/s, {self.layout.size} decision variables)")
+        return SolverTroubleError(diagnosis + "; try " + ", or ".join(hints), diagnosis=diagnosis,
+                                  outcome=f"the solver {what}")
 
     # ------------------------------------------------------------------ the solution
     def decision(self, z: np.ndarray) -> Decision:
@@ -603,4 +605,5 @@ def build_controller(gp: GeneralizedPlant, result: SynthesisResult, *, preset: s
         upper=sched.upper.copy(), input_names=tuple(input_names), output_names=tuple(output_names),
         decision=d, A=gp.A, B2=gp.B2, C2=gp.C2, Bk=Bk, Dk=Dk,
         solver={"status": result.status, "solve_time": result.solve_time,
-                "setup_time": result.setup_time, "lmi_points": result.points.tolist()})
+                "setup_time": result.setup_time, "lmi_points": result.points.tolist()}
+        | ({"remedies": list(result.remedies)} if result.remedies else {}))
