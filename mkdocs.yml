@@ -18,7 +18,9 @@ theme:
 nav:
   - Getting started: index.md
   - "Tutorial: your own plant": tutorial.md
-  - Model reference: model_reference.md
+  - Your model:
+      - Model reference: model_reference.md
+      - Choosing the weights: weights.md
   - Designs and guarantees:
       - Which design: designs.md
       - What γ bounds: guarantees.md

@@ -6,7 +6,7 @@ from __future__ import annotations
 #: the docs page that explains each rule a user can break; a message about that rule ends with it
 DOC_PAGES = {
     "plant classes": "docs/model_reference.md",
-    "weights": "docs/model_reference.md",
+    "weights": "docs/weights.md",
     "actuator limits": "docs/actuator_limits.md",
     "limits": "docs/limits.md",
     "li2x": "docs/li2x.md",

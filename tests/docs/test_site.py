@@ -40,6 +40,27 @@ def test_site_builds_with_every_page(site):
     assert (site / "index.html").is_file()
 
 
+def test_every_page_is_in_the_nav():
+    import yaml
+
+    class _Loader(yaml.SafeLoader):
+        pass
+    # mkdocs.yml may hold python tags (none today); ignore them rather than fail on them
+    _Loader.add_multi_constructor("tag:yaml.org,2002:python/", lambda *a: None)
+    nav = yaml.load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"), Loader=_Loader)["nav"]
+
+    def pages(entry):
+        if isinstance(entry, str):
+            return [entry]
+        if isinstance(entry, dict):
+            return [p for v in entry.values() for p in pages(v)]
+        return [p for e in entry for p in pages(e)]
+    listed = set(pages(nav))
+    on_disk = {p.name for p in (ROOT / "docs").glob("*.md")}
+    assert on_disk - listed == set(), f"docs pages missing from mkdocs.yml's nav: {on_disk - listed}"
+    assert listed - on_disk == set()
+
+
 def test_api_reference_lists_every_public_name(site):
     import generator
 
