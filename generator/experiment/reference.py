@@ -48,6 +48,15 @@ from .reference_kernel import compiled_loop, scheduling_maps_in_outputs
 
 CONTINUOUS_RTOL = 1e-10
 CONTINUOUS_ATOL = 1e-12
+#: the continuous reference's budget: right-hand-side evaluations per simulated second. A
+#: smooth loop needs a few hundred (the disk's settling li2 run: 450/s; the Duffing's runs
+#: fewer); a loop held at an actuator limit, whose saturation and anti-windup switch at every
+#: step, made LSODA crawl for 8 s and then give up: past the budget (40000 evaluations, about
+#: 0.6 s of work, per 20 s run with the compiled kernel) the reference stops with the reason,
+#: reported as its own failure (experiment/runs.py), never as the FMUs'
+CONTINUOUS_MAX_RHS_PER_SECOND = 2000
+#: the same budget for solve_ivp's methods (Radau, BDF), which need about 10x the evaluations
+CONTINUOUS_MAX_RHS_PER_SECOND_SOLVE_IVP = 10 * CONTINUOUS_MAX_RHS_PER_SECOND
 PLANT_RTOL = 1e-12
 PLANT_ATOL = 1e-14
 #: 'compiled': the C kernel of reference_kernel.py; 'python': scipy and lambdified sympy (the
@@ -210,7 +219,7 @@ class _Actuators:
         self.lower = np.array([lim.min for lim in per], dtype=float)
         self.upper = np.array([lim.max for lim in per], dtype=float)
         self.rate = np.array([lim.rate_max or 0.0 for lim in per], dtype=float)
-        self.law = [lim.anti_windup for lim in per]
+        self.law = [lim.law(controller.incremental.design) for lim in per]
         self.tracking_time = [lim.tracking_time for lim in per]
         if self.active:
             self.V, self.W = integrator_directions(controller)
@@ -425,6 +434,9 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     edges = [float(start_time)] + breaks + [float(stop_time)]
     wall0 = _time.perf_counter()
     nfev = njev = nsteps = 0
+    per_second = (CONTINUOUS_MAX_RHS_PER_SECOND if method == "LSODA"
+                  else CONTINUOUS_MAX_RHS_PER_SECOND_SOLVE_IVP)
+    budget = _Budget(per_second * max(float(stop_time) - float(start_time), 1.0), per_second, method)
     states = np.zeros((len(t_eval), len(z)))
     sig_r = np.zeros((len(t_eval), fn.ny))
     sig_d = np.zeros((len(t_eval), fn.nd))
@@ -434,6 +446,7 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
         r_at, d_at = _segment_values(refs, a, b), _segment_values(dists, a, b)
 
         def rhs(t, z, r_at=r_at, d_at=d_at):
+            budget.spend(t)
             return loop.rhs(z, r_at(t), d_at(t))
 
         def jac(t, z, r_at=r_at, d_at=d_at):
@@ -472,6 +485,23 @@ def continuous_reference(plant: Plant, controller: RealizedController, *, refere
     stats["wall_time"] = _time.perf_counter() - wall0
     return _assemble("continuous", fn, t_eval, states, sig_r, sig_d, names=_names(plant, controller),
                      stats=stats)
+
+
+class _Budget:
+    """Counts the right-hand side's evaluations against `limit`; past it, a SimulationError
+    (raised through the solver, which passes a callback's exception on) naming the time."""
+
+    def __init__(self, limit: float, per_second: float, method: str):
+        self.limit, self.used, self.per_second, self.method = limit, 0, per_second, method
+
+    def spend(self, t: float) -> None:
+        self.used += 1
+        if self.used > self.limit:
+            raise SimulationError(
+                f"continuous reference: stopped at t = {float(t):.4g} s after {self.limit:.0f} "
+                f"right-hand-side evaluations ({self.per_second:g} per simulated second, "
+                f"{self.method}): the loop switches (actuator limits, anti-windup) or runs away "
+                f"faster than the solver can follow")
 
 
 def _lsoda(rhs, jac, z, a: float, b: float, ts, *, rtol: float, atol: float):
@@ -659,10 +689,13 @@ class Deviation:
 
 
 def compare(cosim: CoSimResult, ref: ReferenceResult, *, plant_instance: str = "plant",
-            controller_instance: str = "controller") -> Deviation:
+            controller_instance: str = "controller", until: float | None = None) -> Deviation:
     """max |dy| and max |du| of a co-simulation against a reference, on the co-simulation's
-    recorded times (the reference is interpolated linearly if its grid differs)."""
+    recorded times (the reference is interpolated linearly if its grid differs); with `until`,
+    over the samples at t <= until only."""
     t = cosim.time
+    if until is not None:
+        t = t[t <= until]
     if len(t) == 0:
         return Deviation(ref.kind, math.nan, math.nan, math.nan, math.nan, 0)
     same = len(ref.time) >= len(t) and np.allclose(ref.time[:len(t)], t, rtol=0, atol=1e-12)
@@ -673,7 +706,8 @@ def compare(cosim: CoSimResult, ref: ReferenceResult, *, plant_instance: str = "
     def worst(group: str, inst: str) -> tuple[float, float]:
         dev = np.zeros(len(t))
         for i, name in enumerate(ref.names[group]):
-            dev = np.maximum(dev, np.abs(cosim[f"{inst}.{name}"] - ref_on_grid(getattr(ref, group)[:, i])))
+            dev = np.maximum(dev, np.abs(cosim[f"{inst}.{name}"][:len(t)]
+                                         - ref_on_grid(getattr(ref, group)[:, i])))
         k = int(np.argmax(dev))
         return float(dev[k]), float(t[k])
 
