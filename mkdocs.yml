@@ -27,6 +27,7 @@ nav:
       - "li2x: an exact incremental design": li2x.md
       - Sampled-data designs: sampled.md
       - Actuator limits and anti-windup: actuator_limits.md
+      - What a run's verdict says: verdicts.md
   - Campaigns: campaign.md
   - Tool chains and platforms:
       - Tool chains: toolchains.md

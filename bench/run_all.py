@@ -47,6 +47,8 @@ BENCHES = (
     Bench("model_loading", "bench_model_loading.py", "loading model files with many experiment cases",
           (), ("--cases", "250", "--repeats", "1")),
     Bench("hinf", "bench_hinf.py", "frozen-ρ H∞ norms: synthesis/hinf.py against python-control", (), ()),
+    Bench("continuous_examples", "bench_continuous_examples.py",
+          "the continuous reference on every run of the examples' experiments", ()),
     Bench("reference", "bench_reference.py", "reference simulations: compiled kernel against Python",
           (), ("--repeats", "1", "--stop-time", "5")),
     Bench("cosim", "bench_cosim.py", "the fmpy master's cost per step",
