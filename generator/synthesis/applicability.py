@@ -8,28 +8,25 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from ..designs import class_for
 from ..errors import ModelError
 from ..lpv.analysis import DesignAnalysis, PlantAnalysis, Reason
 from ..lpv.analysis import analyze_plant as analyze_embeddings
 from ..model.plant import Plant
-from .channels import integrable_channels
 
 
 def _class_reasons(plant: Plant, analysis: DesignAnalysis) -> tuple[Reason, ...]:
+    """The class's own checks of the model (ControllerClass.check_design), as reasons."""
     design = analysis.design
-    if design.structure != "injection":
-        return ()
+    cls = class_for(design)
     try:
         spec = plant.designs[design.name]
         if spec.auto and analysis.auto is not None:    # the tool's choice is what is synthesized
             spec = replace(spec, scheduling=analysis.auto.variables)
-        integrable_channels(plant, design, spec)
+        cls.check_design(plant, design, spec, None, {})
     except ModelError as exc:
-        return (Reason(exc.detail.removeprefix("li2x: "),
-                       f"schedule each variable of design '{design.name}' on one output or one "
-                       f"combination c'y of the outputs (a map such as \"cos(y)\"), or use li2 "
-                       f"(the same embedding, any map; docs/li2x.md)", exc.field or
-                       f"designs.{design.name}.scheduling"),)
+        return (Reason(exc.detail.removeprefix(f"{design.name}: "), cls.design_fix(design),
+                       exc.field or f"designs.{design.name}.scheduling"),)
     return ()
 
 

@@ -113,6 +113,12 @@ class InjectionController:
     solver: dict = field(default_factory=dict)
 
     @property
+    def kind(self) -> str:
+        """Its controller class (designs.CONTROLLER_CLASSES): its design's ('injection' for
+        li2x; the LTI baseline runs in the same form)."""
+        return self.design.structure
+
+    @property
     def n_rho(self) -> int:
         return len(self.scheduling_names)
 
@@ -328,7 +334,11 @@ class RealizedInjection:
 
     incremental: InjectionController
     primal_form: bool = False
-    kind: str = "injection"
+
+    @property
+    def kind(self) -> str:
+        """Its controller class (designs.CONTROLLER_CLASSES)."""
+        return self.incremental.kind
 
     @property
     def design(self) -> str:
