@@ -25,6 +25,7 @@ nav:
       - Which design: designs.md
       - What γ bounds: guarantees.md
       - "li2x: an exact incremental design": li2x.md
+      - "The LTI baseline": lti.md
       - Sampled-data designs: sampled.md
       - Actuator limits and anti-windup: actuator_limits.md
       - What a run's verdict says: verdicts.md
