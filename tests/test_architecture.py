@@ -240,7 +240,8 @@ def test_the_switch_checker_sees_every_spelling():
 
 TESTS = Path(__file__).resolve().parent
 #: tests/<folder> for each package, plus cli/ and e2e/ for the end-to-end tests
-TEST_FOLDERS = ("model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment", "campaign", "cli", "e2e")
+TEST_FOLDERS = ("model", "lpv", "synthesis", "fmu", "sim", "interop", "experiment", "campaign", "cli", "e2e",
+                "docs")
 
 
 def _test_files() -> list[Path]:
