@@ -309,3 +309,15 @@ def test_no_test_file_shadows_a_shared_fixture():
            if (names := shared & {n.name for n in ast.parse(p.read_text()).body
                                   if isinstance(n, (ast.FunctionDef, ast.ClassDef))})}
     assert not bad, f"module-level names that shadow tests/conftest.py fixtures: {bad}"
+
+
+def test_every_package_is_installed():
+    """A non-editable install (`pip install .`, what the quick start and CI do) ships only the
+    packages pyproject.toml lists: a new folder of generator/ missing there imports from a
+    checkout but not from the installed tool."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(root).parts) for p in (root / "generator").rglob("__init__.py")}
+    assert found <= listed, f"add to [tool.setuptools] packages: {sorted(found - listed)}"
