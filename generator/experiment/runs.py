@@ -407,8 +407,12 @@ def simulate(plant_fmu: str | Path, controller_fmu: str | Path, out_dir: str | P
         The case of the model's experiment the signals not given come from (default: its
         first). `simulate_experiment` runs every case.
 
-    Raises SimulationError (an LpvFmuError) for bad input, IncompleteSimulation when an FMU
-    fails mid-run (the partial trajectory and a report saying so are written).
+    Raises
+    ------
+    SimulationError
+        An LpvFmuError, for bad input.
+    IncompleteSimulation
+        When an FMU fails mid-run (the partial trajectory and a report saying so are written).
     """
     loaded = _load_pair(plant_fmu, controller_fmu, model)
     needs_plan = (reference is None or disturbance is None or isinstance(reference, Mapping)
