@@ -18,27 +18,16 @@ import time
 import warnings
 from pathlib import Path
 
-from . import (
-    DEFAULT_DESIGN,
-    DEFAULT_FMI_VERSION,
-    DEFAULT_MODE,
-    DEFAULT_PRESET,
-    DEFAULT_STEP_SIZE,
-    DEFAULT_STOP_TIME,
-    DESIGN_NAMES,
-    ENGINES,
-    EXCHANGE_MODES,
-    EXPORT_KINDS,
-    FMI_VERSIONS,
-    LYAPUNOV_CHOICES,
-    PAPER,
-    POINT_CHOICES,
-    PRESETS,
-    LpvFmuError,
-    OptionError,
-    UsageError,
-    __version__,
-)
+from . import __version__
+from .designs import DEFAULT_DESIGN, DESIGN_NAMES
+from .errors import LpvFmuError, OptionError, UsageError
+from .experiment.scenario import PAPER
+from .fmu.versions import DEFAULT_FMI_VERSION, FMI_VERSIONS
+from .interop.engine_c import ENGINES
+from .interop.exports import EXPORT_KINDS
+from .model.experiment import DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
+from .sim.plan import DEFAULT_MODE, EXCHANGE_MODES
+from .synthesis.options import DEFAULT_PRESET, LYAPUNOV_CHOICES, POINT_CHOICES, PRESETS
 
 DEFAULT_OUT = Path("fmus")
 _SIGNAL_HELP = "step:V0:V1:T, constant:V, or a CSV file time,value"
@@ -122,7 +111,7 @@ def _sampled_step(args, plant) -> float | None:
 
 
 def _load_plant(model: str | None):
-    from . import builtin_model, load_model
+    from .model.loader import builtin_model, load_model
     return builtin_model() if model is None else load_model(model)
 
 
@@ -174,7 +163,7 @@ def _check_run(args) -> None:
     """The run's options as one `RunOptions` (args.run_options: what `simulate` and `export`
     pass on). generate: the model's [experiment] decides, its plan builds them; given options
     are checked here with the default of the other, before the model is read."""
-    from . import RunOptions
+    from .sim.options import RunOptions
     args.run_options = None
     if args.step_size is None and args.stop_time is None:
         return
@@ -188,7 +177,7 @@ def _check_run(args) -> None:
 
 
 def _check_signal(option: str, text: str) -> None:
-    from . import parse_signal
+    from .sim.signals import parse_signal
     try:
         parse_signal(text, name=option)
     except LpvFmuError as exc:
@@ -225,7 +214,7 @@ def _named_signals(option: str, given: list[str] | None):
 
 
 def _check_out_folder(out: str) -> None:
-    from . import check_output_folder
+    from .files import check_output_folder
     try:
         check_output_folder(out)
     except LpvFmuError as exc:
@@ -242,7 +231,8 @@ def _check_options(args) -> None:
         args.reference = _named_signals("--reference", args.reference)
         args.disturbance = _named_signals("--disturbance", args.disturbance)
     if args.command == "export":
-        from . import check_target, default_target
+        from .interop.exports import default_target
+        from .interop.loop import check_target
         _check_signal("--reference", args.reference)
         _check_signal("--disturbance", args.disturbance)
         target = args.out if args.out is not None else default_target(args.kind, args.model,
@@ -294,7 +284,7 @@ def _operating_outputs(plant) -> dict[str, float] | None:
     """The tracked outputs' values at the experiment's operating point: the final value of
     each reference of its first case (a sine's offset), None without an [experiment] or
     where a reference cannot be read (its own check reports that, with the field)."""
-    from . import LpvFmuError, parse_signal
+    from .sim.signals import parse_signal
 
     if plant.experiment is None:
         return None
@@ -310,7 +300,7 @@ def _operating_outputs(plant) -> dict[str, float] | None:
 
 
 def _analysis(plant, designs):
-    from . import analyze_plant
+    from .synthesis.applicability import analyze_plant
     return analyze_plant(plant, designs, _operating_outputs(plant))
 
 
@@ -331,7 +321,8 @@ def cmd_check(args) -> int:
 
 
 def cmd_synthesize(args) -> int:
-    from . import design_controller, write_controller_json
+    from .interop.controller_json import write_controller_json
+    from .synthesis.design import design_controller
     plant = _load_plant(args.model)
     _analysis(plant, (args.design,)).require()
     sampled = {"sampled": True, "step_size": _sampled_step(args, plant)} if args.sampled else {}
@@ -346,14 +337,12 @@ def cmd_synthesize(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from . import (
-        build_fmus,
-        check_platforms,
-        design_controllers,
-        experiment_plan,
-        run_model_experiment,
-    )
     from .cli_tables import format_experiment_summary
+    from .experiment.cases import experiment_plan
+    from .experiment.job import run_model_experiment
+    from .fmu.platforms import check_platforms
+    from .synthesis.design import design_controllers
+    from .workflow import build_fmus
 
     platforms = check_platforms(args.platforms, args.fmi)     # before the synthesis
     plant = _load_plant(args.model)
@@ -366,7 +355,7 @@ def cmd_generate(args) -> int:
     designs = tuple(d for d in DESIGN_NAMES if d in plant.designs) if every else (args.design,)
     sampled = {}
     if args.sampled:
-        from . import SAMPLED_DESIGNS
+        from .synthesis.design import SAMPLED_DESIGNS
         sampled = {"sampled": True, "step_size": _sampled_step(args, plant)}
         skipped = [d for d in designs if d not in SAMPLED_DESIGNS]
         if every and skipped:
@@ -410,7 +399,7 @@ def cmd_generate(args) -> int:
 
 
 def _write_report(folder) -> None:
-    from . import write_report
+    from .report import write_report
     t = time.perf_counter()
     written = write_report(folder)
     print(f"wrote {written.page} ({time.perf_counter() - t:.2f} s; figures in "
@@ -423,7 +412,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from . import simulate, simulate_experiment
+    from .experiment.runs import simulate, simulate_experiment
     out = Path(args.out)
     common = dict(model=args.model, progress=False if args.no_progress else None, engine=args.engine)
     if args.reference is None and args.disturbance is None:
@@ -479,7 +468,7 @@ def _print_run(out: Path, report: dict) -> None:
 
 
 def cmd_export(args) -> int:
-    from . import export_loop
+    from .interop.exports import export_loop
     if args.step_size is None and args.kind != "c":     # c: the controller FMU's step
         args.step_size = DEFAULT_STEP_SIZE
     path = export_loop(args.kind, fmus_dir=args.fmus, model=args.model, design=args.design,

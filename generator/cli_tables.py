@@ -3,7 +3,7 @@ experiment's of `generate`; the campaign's are in cli_campaign.py)."""
 
 from __future__ import annotations
 
-from . import checks_state, deviations
+from .experiment.runner import checks_state, deviations
 
 
 def _opt(v, spec: str) -> str:

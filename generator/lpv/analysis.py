@@ -172,6 +172,16 @@ class PlantAnalysis:
         return {"model": self.model, "source": self.source, "applies": self.applies,
                 "designs": [d.to_dict() for d in self.designs]}
 
+    def __repr__(self) -> str:
+        # one screen: a line per design, then its reasons (the full text: `lpvfmu check`)
+        lines = [f"PlantAnalysis of {self.model!r}: "
+                 + ("every design applies" if self.applies else "not every design applies")]
+        for d in self.designs:
+            lines.append(f"  {d.design.name} ({d.form} embedding): "
+                         + ("applies" if d.applies else f"does not apply ({len(d.reasons)})"))
+            lines += [f"    - {r.problem}" for r in d.reasons[:3]]
+        return "\n".join(line if len(line) <= 100 else line[:97] + "..." for line in lines[:15])
+
     def require(self, designs=None) -> None:
         """PlantAnalysisError listing every reason of every design in `designs` (all declared
         ones by default) that does not apply."""

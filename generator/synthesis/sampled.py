@@ -72,7 +72,7 @@ from .hinf import closed_loop
 from .lifting import discrete_hinf_norm, lift_generalized_plant
 from .lmi import PILOT_ATTEMPTS, SOLVER_ATTEMPTS
 from .options import SynthesisOptions, default_grid_points
-from .verify import Check
+from .verify import Check, checks_html, checks_text
 
 #: cvxpy is imported on first use: a module that only reads these types (the controller JSON, a
 #: campaign) does not pay for the solver stack
@@ -581,6 +581,14 @@ class SampledVerification:
     @property
     def passed(self) -> bool:
         return all(c.state != "fail" for c in self.checks())
+
+    def __repr__(self) -> str:
+        return checks_text(f"Sampled-data verification on {self.points} points", self.checks(),
+                           self.passed)
+
+    def _repr_html_(self) -> str:
+        return checks_html(f"Sampled-data verification on {self.points} points", self.checks(),
+                           self.passed)
 
     def to_json(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k != "sampled"}

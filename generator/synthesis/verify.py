@@ -60,6 +60,25 @@ class Check:
         return cls(name, measured, "info" if passed is None else "pass" if passed else "fail")
 
 
+def checks_text(title: str, checks: list[Check], passed: bool, width: int = 100) -> str:
+    """A verification on one screen: its verdict, then one line per check (cut to `width`)."""
+    lines = [f"{title}: {'passed' if passed else 'FAILED'}"]
+    for c in checks:
+        line = f"  {c.state:<5} {c.name}: {c.measured}"
+        lines.append(line if len(line) <= width else line[:width - 3] + "...")
+    return "\n".join(lines)
+
+
+def checks_html(title: str, checks: list[Check], passed: bool) -> str:
+    """The same as a table (a notebook's rendering)."""
+    import html
+    rows = "".join(f"<tr><td>{html.escape(c.state)}</td><td style='text-align:left'>"
+                   f"{html.escape(c.name)}</td><td style='text-align:left'>"
+                   f"{html.escape(c.measured)}</td></tr>" for c in checks)
+    return (f"<div><b>{html.escape(title)}: {'passed' if passed else 'FAILED'}</b>"
+            f"<table>{rows}</table></div>")
+
+
 @dataclass
 class Verification:
     gamma: float
@@ -90,6 +109,12 @@ class Verification:
         """Every line of the verification: 'pass' or 'fail' for a check with a threshold,
         'info' for a measured figure that no threshold judges (the lines of its class)."""
         return controller_class(self.structure).checks(self)
+
+    def __repr__(self) -> str:
+        return checks_text(f"Verification on {self.points} points", self.checks(), self.passed)
+
+    def _repr_html_(self) -> str:
+        return checks_html(f"Verification on {self.points} points", self.checks(), self.passed)
 
     def _pole_warning(self) -> list[Check]:
         """A 'warn' line when the fastest controller pole is more than FAST_POLE_RATIO times the
