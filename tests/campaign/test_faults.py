@@ -21,6 +21,10 @@ CONTROLLER = "duffing_li2_controller.fmu"
 #: s: --run-timeout of the tests per engine (a run takes ~0.01 s in C, ~0.3 s through fmpy
 #: here; the margin is for a loaded machine)
 WATCHDOG = {"c": 1.0, "fmpy": 5.0}
+#: s: --run-timeout where good runs must complete beside a looping one: a run of a freshly
+#: replaced fmpy worker on a loaded machine (its import, the FMUs' extraction and loading, two
+#: cores shared) has taken more than WATCHDOG; a loop exceeds any limit
+GENEROUS = {"c": 10.0, "fmpy": 60.0}
 
 
 @pytest.fixture(scope="module")
@@ -39,11 +43,11 @@ def _faulty(good: Path, designs, controller_of, tmp_path: Path, fault: str, **kw
     return folder
 
 
-def _campaign(fmus: Path, out: Path, engine: str, pairs: int, capsys):
+def _campaign(fmus: Path, out: Path, engine: str, pairs: int, capsys, watchdog=WATCHDOG):
     t0 = time.perf_counter()
     code = main(["campaign", "--fmus", str(fmus), "--design", "li2", "--stop-time", "2",
                  "--pairs", str(pairs), "--workers", "2", "--engine", engine, "--no-progress",
-                 "--run-timeout", str(WATCHDOG[engine]), "--out", str(out)])
+                 "--run-timeout", str(watchdog[engine]), "--out", str(out)])
     elapsed = time.perf_counter() - t0
     captured = capsys.readouterr()
     return code, elapsed, captured, json.loads((out / "summary.json").read_text())
@@ -83,14 +87,15 @@ def test_one_looping_run_of_many_is_failed_and_the_rest_judged(good, designs, co
     claim = tmp_path / "claim"
     claim.write_text("the first run past t = 0.5 s that renames this file loops")
     fmus = _faulty(good, designs, controller_of, tmp_path, "loop", claim=claim)
-    code, elapsed, captured, s = _campaign(fmus, tmp_path / "out", engine, 6, capsys)
+    code, elapsed, captured, s = _campaign(fmus, tmp_path / "out", engine, 6, capsys,
+                                           watchdog=GENEROUS)
     assert not claim.exists()                 # one run took it
     v = s["verdict"]
     assert v.get("judged", True) is not False and v["respects_gamma"] is True, v["text"]
     assert code == 0
     failed = sum(k["count"] - k["complete"] for kind, k in s["kinds"].items()
                  if kind in ("gain", "velocity"))
-    assert failed in (1, 2)                  # one run: a gain row, or a velocity run's rows
+    assert failed in (1, 2), s["kinds"]      # one run: a gain row, or a velocity run's rows
     assert "Traceback" not in captured.err
 
 
