@@ -47,6 +47,9 @@ def _step_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, step: Step | N
     out["step_height"] = float(height)
     after = time >= ts - 1e-12 * max(1.0, abs(ts))
     if height == 0 or not np.any(after):
+        if height != 0:           # a step after the horizon: nothing of it to judge, n/a
+            out["peak_to_peak_e_after_step"] = None
+            out["step_after_end"] = True
         return out
     yy, e = y[after], (r - y)[after]
     out["overshoot_percent"] = float(max(0.0, np.max((yy - v1) / height) * 100.0))
@@ -98,7 +101,7 @@ def closed_loop_metrics(time: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.nd
     for key in ("overshoot_percent", "undershoot_percent", "settling_time",
                 "peak_to_peak_e_after_step", "peak_abs_e_after_change"):
         if any(key in m for m in per):
-            vals = [m[key] for m in per if m.get("step_height")]
+            vals = [m.get(key) for m in per if m.get("step_height")]
             out[key] = (None if not vals or any(v is None for v in vals) else max(vals)) \
                 if key == "settling_time" else worst(key)
     heights = [m["step_height"] for m in per if m["step_height"] is not None]
@@ -147,18 +150,27 @@ def transient(m: dict, max_excursion: float | None = None) -> dict:
         tol = TRACK_TOL * span
         bound = MAX_EXCURSION_FACTOR * span if max_excursion is None else float(max_excursion)
         peak = p.get("peak_abs_e_after_change")
+        who = f"{name}: " if name else ""
+        if p.get("step_after_end"):
+            rows[name] = {"settles": None, "tolerance": tol, "peak_abs_e_after_change": None,
+                          "bound": bound, "within_bound": None}
+            words.append(f"{who}not judged: its reference steps after the end of the run")
+            continue
         row = {"settles": bool(p["max_abs_e_last"] <= tol), "tolerance": tol,
                "peak_abs_e_after_change": peak, "bound": bound,
                "within_bound": peak is None or bool(peak <= bound)}
         rows[name] = row
-        who = f"{name}: " if name else ""
         if not row["settles"]:
             words.append(f"{who}does not settle: max|e| over the final window "
                          f"{p['max_abs_e_last']:.3g} > {tol:.3g}")
         elif not row["within_bound"]:
             words.append(f"{who}settles after an excursion of {peak:.3g} (peak |e| after the "
                          f"reference change; bound {bound:.3g})")
-    settled = all(r["settles"] for r in rows.values())
-    within = all(r["within_bound"] for r in rows.values())
+    judged = [r for r in rows.values() if r["settles"] is not None]
+    if not judged:
+        return {"tracks": None, "settles": None, "within_bound": None, "per_output": rows,
+                "text": "; ".join(words)}
+    settled = all(r["settles"] for r in judged)
+    within = all(r["within_bound"] for r in judged)
     return {"tracks": settled and within, "settles": settled, "within_bound": within,
             "per_output": rows, "text": "; ".join(words) or "tracks"}

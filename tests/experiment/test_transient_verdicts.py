@@ -162,3 +162,30 @@ def test_a_failed_reference_is_reported_as_its_own_failure(tmp_path, monkeypatch
     assert report["unchecked"] == ["sampled-data reference failed: plant integration failed on "
                                    "[1, 1.001] s: made up"]
     assert checks_state(report) == "info"
+
+
+def test_a_step_after_the_horizon_is_not_judged():
+    """Two outputs, the second's reference steps after the run ends: its step figures are
+    not available (None, not a KeyError), the verdict says it is not judged, the first output
+    is judged as before."""
+    t = np.arange(0.0, 4.0, 1e-3)
+    r = np.column_stack([np.where(t >= 1.0, 1.0, 0.0), np.zeros_like(t)])
+    y1 = np.where(t < 1.0, 0.0, np.interp(t, [1.0, 2.0, 3.0, 4.0], [0.0, 1.2, 1.0, 1.0]))
+    y = np.column_stack([y1, 0.01 * np.sin(t)])
+    m = closed_loop_metrics(t, r, y, y[:, :1], y[:, :1], lower=[-2.0], upper=[2.0],
+                            step=[(0.0, 1.0, 1.0), (0.0, -0.2, 8.0)], window=1.0,
+                            output_names=["y1", "y2"])
+    late = m["per_output"]["y2"]
+    assert late["step_after_end"] is True and late["peak_to_peak_e_after_step"] is None
+    assert late["overshoot_percent"] is None and late["settling_time"] is None
+    # the worst over the outputs: not available where one output has nothing to judge
+    assert m["peak_to_peak_e_after_step"] is None and m["settling_time"] is None
+    assert m["per_output"]["y1"]["overshoot_percent"] == pytest.approx(20.0, abs=1e-6)
+    v = transient(m)
+    assert v["per_output"]["y2"]["settles"] is None
+    assert "y2: not judged: its reference steps after the end of the run" in v["text"]
+    assert v["per_output"]["y1"]["settles"] is True and v["tracks"] is True
+    # only the late step: nothing judged, no verdict
+    m2 = closed_loop_metrics(t, r[:, 1:], y[:, 1:], y[:, :1], y[:, :1], lower=[-2.0],
+                             upper=[2.0], step=(0.0, -0.2, 8.0), window=1.0)
+    assert m2["peak_to_peak_e_after_step"] is None and transient(m2)["tracks"] is None
