@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from ..errors import CampaignError, SampledOptionError, SynthesisError
+from ..errors import CampaignError, SampledOptionError, SynthesisError, see_docs
 from ..lpv.embedding import control_offset
 from ..lpv.genplant import generalized_plant
 from ..synthesis.design import DesignReport, limits_text
@@ -39,8 +39,8 @@ class SampledClass(ControllerClass):
                       "out --sampled, or remove the limits of [inputs.{input}]")
 
     def export_refusal(self, kind):
-        return {"c": _NOT_EXPORTED.format(what="C"),
-                "mat": _NOT_EXPORTED.format(what=".mat")}.get(kind)
+        what = {"c": "C", "mat": ".mat"}.get(kind)
+        return see_docs(_NOT_EXPORTED.format(what=what), "sampled") if what else None
 
     def check_design(self, plant, design, declaration, step_size, overrides):
         """The step h of a `--sampled` synthesis, or SampledOptionError naming the option."""
