@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 
 
 def available_cores() -> int:
@@ -67,7 +68,27 @@ def install_interrupt_handlers() -> dict:
     if threading.current_thread() is not threading.main_thread():
         return {}
     _STATE.update(depth=0, pending=None, interrupted=False)
+    sys.unraisablehook = _redeliver_unraisable_interrupt
     return {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _redeliver_unraisable_interrupt(unraisable) -> None:
+    """A signal that landed in a finalizer (a ZipFile's __del__ during garbage collection): the
+    interpreter cannot raise it there and would print "Exception ignored in ..." with a traceback
+    and go on, the interrupt lost. Instead the signal is sent again a moment later, to land in
+    ordinary code; any other unraisable exception is printed as by default."""
+    import signal
+    import threading
+
+    from .errors import Terminated
+
+    kind = unraisable.exc_type
+    if kind is not None and issubclass(kind, (KeyboardInterrupt, Terminated)) and _STATE["interrupted"]:
+        _STATE["interrupted"] = False
+        signum = signal.SIGTERM if issubclass(kind, Terminated) else signal.SIGINT
+        threading.Timer(0.02, os.kill, (os.getpid(), signum)).start()
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 class deferred_interrupts:

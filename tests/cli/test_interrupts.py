@@ -174,3 +174,28 @@ def test_campaign_interrupted_ends_in_one_line(fmus, tmp_path):
             if path.is_file() and path.suffix in (".json", ".png", ".html"):
                 assert _complete(path), path
     assert interrupted >= 2, interrupted
+
+
+def test_a_signal_in_a_finalizer_is_raised_in_ordinary_code():
+    """A signal that lands in a __del__ (a ZipFile collected mid-generate) cannot be raised there:
+    the interpreter would print "Exception ignored in ..." with a traceback and lose the interrupt.
+    The handlers send it again, to land in ordinary code."""
+    code = (
+        "import os, signal, sys, time\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "from generator.cores import install_interrupt_handlers\n"
+        "install_interrupt_handlers()\n"
+        "class Finalized:\n"
+        "    def __del__(self):\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        time.sleep(0.05)\n"
+        "try:\n"
+        "    f = Finalized(); del f\n"
+        "    for _ in range(200):\n"
+        "        time.sleep(0.01)\n"
+        "    print('not interrupted')\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == "interrupted", (done.stdout, done.stderr)
+    assert "Exception ignored" not in done.stderr and "Traceback" not in done.stderr, done.stderr
