@@ -63,6 +63,9 @@ class CampaignInputs:
     frozen: Mapping                            # frozen-rho closed loops: see `frozen_peaks`
     record: Guarantee | None = None            # the controller's guarantee record
     sampled: Mapping | None = None             # the sampled-data norm at the campaign's step
+    #: the controller's class bounds the held ratios at its own step by gamma (its
+    #: `campaign_bounds`): the campaign judges and searches the held ratio against gamma
+    gamma_bounds_held_ratio: bool = False
 
     @property
     def guarantee_kinds(self) -> tuple[str, ...]:
@@ -172,7 +175,7 @@ def load_inputs(*, model: str | Path | None, fmus_dir: str | Path, design: str |
                           scheduling_names=tuple(inc.scheduling_names), plant_fmu=plant_fmu,
                           controller_fmu=ctrl_fmu, controller_json=ctrl_json, config=config,
                           files=files, record=inc.guarantee,
-                          frozen=frozen, sampled=sampled)
+                          frozen=frozen, sampled=sampled, gamma_bounds_held_ratio=own is not None)
 
 
 def sampled_data_norm_samples(raw: dict, step_size: float) -> list[tuple[list, float]]:

@@ -312,7 +312,7 @@ def _campaign(engine: Engine, inputs: CampaignInputs, ranges: Sequence[Parameter
     # the worst case's engine check and figure runs go on while the verdict is decided and
     # the ratio distribution drawn (figures); collected below
     started = start_worst_runs(engine, cfg, worst) if worst is not None else None
-    if (inputs.sampled or {}).get("sampled_design"):
+    if inputs.gamma_bounds_held_ratio:
         # --sampled (issue 17): gamma bounds the held ratios of the loop the FMU runs
         decision = sampled_design_verdict(inputs.design.name, inputs.gamma, rows, search_summary,
                                           inputs.sampled, kind=inputs.guarantee_kinds[0])

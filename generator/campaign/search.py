@@ -209,7 +209,7 @@ def velocity_bounds(inputs: CampaignInputs) -> tuple[float, float]:
     `--sampled` design guarantees the held ratio against gamma: (inf, gamma), the search then
     targets the held ratio alone."""
     sd = (inputs.sampled or {}).get("max")
-    if (inputs.sampled or {}).get("sampled_design"):
+    if inputs.gamma_bounds_held_ratio:
         return math.inf, float(inputs.gamma)
     return float(inputs.gamma), float(sd if sd else inputs.gamma)
 

@@ -41,16 +41,15 @@ from ..synthesis import verify as verification
 from ..synthesis.design import DesignReport, limits_text, with_verification
 from ..synthesis.guarantee import guarantee_of
 from ..synthesis.injection import (
-    ALT_MAX_ITER,
-    ALT_RTOL,
     InjectionController,
     InjectionSynthesis,
     RealizedInjection,
     _check_class,
     _Step,
+    alternate,
     measurement,
 )
-from ..synthesis.lmi import SynthesisResult, bounded_real_lmi, synthesize
+from ..synthesis.lmi import SynthesisResult, bounded_real_lmi
 from ..synthesis.options import preset_options
 from .injection import InjectionClass
 
@@ -88,35 +87,10 @@ def synthesize_lti(gp, options) -> tuple[InjectionSynthesis, dict]:
     """The alternation of the module docstring: (InjectionSynthesis, controller matrices)."""
     _check_class(gp)
     t0 = time.perf_counter()
-    start = synthesize(gp, options)
-    sched = gp.lpv.scheduling
-    X = start.decision.X(0.5 * (sched.lower + sched.upper))
-    scale = max(1.0, max(np.abs(T).max() for T in gp.A.terms))
-    step = _LtiStep(gp, options.coupling, max(options.strictness * scale, 1e-9))
-    history, best, status = [], None, "optimal"
-    for it in range(ALT_MAX_ITER):
-        point = step.step_y(X)
-        if point is None:
-            if best is None:
-                raise SynthesisError(
-                    f"design '{gp.design}': lti: the first convex step (X of the LPV design fixed) "
-                    f"failed with solver status '{step.prob_y.status}': no LTI controller "
-                    f"satisfies the LMIs over P from this start")
-            status = f"stopped at step {2 * it + 1}: {step.prob_y.status}"
-            break
-        if best is None or point["gamma"] < best["gamma"]:
-            best = point
-        history.append(float(point["gamma"]))
-        point = step.step_x(point["Y"], point["b"], point["d"])
-        if point is None:
-            status = f"stopped at step {2 * it + 2}: {step.prob_x.status}"
-            break
-        X = point["X"]
-        if point["gamma"] < best["gamma"]:
-            best = point
-        history.append(float(point["gamma"]))
-        if len(history) >= 3 and history[-3] - history[-1] <= ALT_RTOL * history[-1]:
-            break
+    start, best, history, status = alternate(
+        gp, options, lambda eps: _LtiStep(gp, options.coupling, eps),
+        "lti: the first convex step (X of the LPV design fixed) failed with solver status "
+        "'{status}': no LTI controller satisfies the LMIs over P from this start")
     X, Y = best["X"], best["Y"]
     Bh0, Dh0, Ah0, Ch0 = (best[k] for k in ("Bh0", "Dh0", "Ah0", "Ch0"))
     n, ny = gp.order, gp.C2.shape[0]

@@ -264,29 +264,26 @@ class _Step:
         return dict(X=self.vX.value, Y=Y, b=b, d=d, **{k: v.value for k, v in self.x_vars.items()})
 
 
-def synthesize_injection(gp: GeneralizedPlant, channels, options: SynthesisOptions) -> tuple:
-    """Alternating LMIs (module docstring): (InjectionSynthesis, controller matrices dict)."""
-    _check_class(gp)
-    t0 = time.perf_counter()
-    # the start: X of the preset's LPV design (constant unless lyapunov is 'affine_x'; then its
-    # value at the centre of P). Measured on the Duffing: from the default preset's X the first
-    # step reaches that design's gamma (0.973) and the alternation 0.836 in 10 steps; from the
-    # any-rate design's X (lyapunov 'constant', gamma 1.43) it starts at 3.4 and needs 34 steps.
+def alternate(gp: GeneralizedPlant, options: SynthesisOptions, make_step, first_failure: str):
+    """The alternation of the module docstring, shared by every class that runs it (li2x, lti):
+    from X of the preset's LPV design at the centre of P, Y-steps and X-steps until gamma stops
+    falling by ALT_RTOL over a round (at most ALT_MAX_ITER rounds). `make_step(eps)` builds the
+    class's two convex problems (step_y, step_x, prob_y, prob_x); `first_failure` words the
+    error when the very first step fails ('{status}': its solver status).
+
+    Returns (the LPV start, the best point, the gamma history, the status)."""
     start = synthesize(gp, options)
     sched = gp.lpv.scheduling
     X = start.decision.X(0.5 * (sched.lower + sched.upper))
     scale = max(1.0, max(np.abs(T).max() for T in gp.A.terms))
-    step = _Step(gp, channels, options.coupling, max(options.strictness * scale, 1e-9))
-    B2 = gp.B2.terms[0]
+    step = make_step(max(options.strictness * scale, 1e-9))
     history, best, status = [], None, "optimal"
     for it in range(ALT_MAX_ITER):
         point = step.step_y(X)
         if point is None:
             if best is None:
-                raise SynthesisError(
-                    f"design '{gp.design}': li2x: the first convex step (X of the LPV design "
-                    f"fixed) failed with solver status '{step.prob_y.status}': constant A_k, C_k "
-                    f"with output-scheduled gains cannot satisfy the LMIs from this start")
+                raise SynthesisError(f"design '{gp.design}': "
+                                     + first_failure.format(status=step.prob_y.status))
             status = f"stopped at step {2 * it + 1}: {step.prob_y.status}"
             break
         if best is None or point["gamma"] < best["gamma"]:
@@ -302,6 +299,23 @@ def synthesize_injection(gp: GeneralizedPlant, channels, options: SynthesisOptio
         history.append(float(point["gamma"]))
         if len(history) >= 3 and history[-3] - history[-1] <= ALT_RTOL * history[-1]:
             break
+    return start, best, history, status
+
+
+def synthesize_injection(gp: GeneralizedPlant, channels, options: SynthesisOptions) -> tuple:
+    """Alternating LMIs (module docstring): (InjectionSynthesis, controller matrices dict)."""
+    _check_class(gp)
+    t0 = time.perf_counter()
+    # the start: X of the preset's LPV design (constant unless lyapunov is 'affine_x'; then its
+    # value at the centre of P). Measured on the Duffing: from the default preset's X the first
+    # step reaches that design's gamma (0.973) and the alternation 0.836 in 10 steps; from the
+    # any-rate design's X (lyapunov 'constant', gamma 1.43) it starts at 3.4 and needs 34 steps.
+    start, best, history, status = alternate(
+        gp, options, lambda eps: _Step(gp, channels, options.coupling, eps),
+        "li2x: the first convex step (X of the LPV design fixed) failed with solver status "
+        "'{status}': constant A_k, C_k with output-scheduled gains cannot satisfy the LMIs from "
+        "this start")
+    B2 = gp.B2.terms[0]
     X, Y, b, d = best["X"], best["Y"], best["b"], best["d"]
     Bh0, Dh0, Ah0, Ch0 = (best[k] for k in ("Bh0", "Dh0", "Ah0", "Ch0"))
     gamma = float(best["gamma"])
