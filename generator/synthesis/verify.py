@@ -140,14 +140,21 @@ class Verification:
         return d
 
 
-def lpv_checks(ver: Verification) -> list[Check]:
-    """The lines of an l2/li2 verification (`verify_lpv`)."""
+def _frozen_loop_checks(ver: Verification) -> list[Check]:
+    """The first lines of every verification on the frozen-rho grid: stability and the H-inf
+    norm against gamma."""
     return [
         Check.of("frozen closed loop stable", f"{ver.points} points, slowest pole "
                  f"{ver.slowest_closed_loop_pole:.3g}", ver.all_stable),
         Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {ver.worst_hinf:.6f} at rho="
                  f"{_fmt(ver.worst_hinf_rho)} (gamma {ver.gamma:.6f})",
                  ver.worst_hinf <= ver.gamma * (1 + GAMMA_TOL)),
+    ]
+
+
+def lpv_checks(ver: Verification) -> list[Check]:
+    """The lines of an l2/li2 verification (`verify_lpv`)."""
+    return _frozen_loop_checks(ver) + [
         Check("LMI max eigenvalue / |LMI| on fine grid", f"{ver.lmi_max_eig_rel:+.3g} at rho="
               f"{_fmt(ver.lmi_max_eig_rho)} (between grid points the LMIs are not imposed)",
               "info"),
@@ -168,12 +175,7 @@ def lpv_checks(ver: Verification) -> list[Check]:
 
 def injection_checks(ver: Verification) -> list[Check]:
     """The lines of a li2x verification (`verify_injection`)."""
-    return [
-        Check.of("frozen closed loop stable", f"{ver.points} points, slowest pole "
-                 f"{ver.slowest_closed_loop_pole:.3g}", ver.all_stable),
-        Check.of("frozen Hinf <= gamma (1 + 1e-3)", f"max {ver.worst_hinf:.6f} at rho="
-                 f"{_fmt(ver.worst_hinf_rho)} (gamma {ver.gamma:.6f})",
-                 ver.worst_hinf <= ver.gamma * (1 + GAMMA_TOL)),
+    return _frozen_loop_checks(ver) + [
         Check.of("LMI max eigenvalue / |LMI| <= 1e-6 on fine grid",
                  f"{ver.lmi_max_eig_rel:+.3g} at rho={_fmt(ver.lmi_max_eig_rho)} (affine "
                  f"in rho: the vertices cover P)", ver.lmi_max_eig_rel <= LMI_REL_TOL),
